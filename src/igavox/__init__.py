@@ -1,0 +1,35 @@
+"""igavox: isogeometric analysis time series to voxel frames and animated volumes."""
+
+from importlib.metadata import PackageNotFoundError, version as _version
+
+from .errors import FormatError, IgavoxError, ModelError
+from .model import Field, Model, Patch
+
+try:
+    __version__ = _version("igavox")
+except PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0+src"
+
+__all__ = ["Model", "Patch", "Field", "IgavoxError", "ModelError", "FormatError",
+           "load", "save", "from_arrays", "__version__"]
+
+
+def load(path, **options):
+    """Read a model from a file (format picked by content and extension).
+
+    See :func:`igavox.io.load`.
+    """
+    from .io import load as _load
+    return _load(path, **options)
+
+
+def save(model, path, **options):
+    """Write a model in igavox's native HDF5 format; see :func:`igavox.io.save`."""
+    from .io import save as _save
+    return _save(model, path, **options)
+
+
+def from_arrays(**kwargs):
+    """Build a model from NumPy arrays; see :func:`igavox.builder.from_arrays`."""
+    from .builder import from_arrays as _from_arrays
+    return _from_arrays(**kwargs)

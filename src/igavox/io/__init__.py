@@ -1,0 +1,141 @@
+"""Model readers and writers: one module per format, a small registry.
+
+Each format module exposes ``read(path, **options) -> Model`` and, where it
+can, ``write(model, path, **options)``, plus ``sniff(path, head: bytes) ->
+bool`` that recognizes its files by content.  Formats never import each
+other.  :func:`load` picks the format by content first, extension second.
+
+A *path* may also be a glob pattern (``"run/step_*.xml"``) or a list of paths:
+formats that read time series (G+Smo, CMISS) take the sorted sequence as
+frames.
+"""
+
+from __future__ import annotations
+
+import glob as _glob
+import importlib
+import os
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+from ..errors import FormatError
+
+__all__ = ["load", "save", "FORMATS", "Format", "resolve_paths"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Format:
+    """A registered file format."""
+
+    name: str
+    module: str
+    extensions: tuple[str, ...]
+    description: str
+
+    def load_module(self):
+        return importlib.import_module(self.module, __name__)
+
+
+FORMATS: dict[str, Format] = {
+    "igavox": Format(name="igavox", module=".native", extensions=(".igv", ".h5", ".hdf5"),
+                     description="igavox native HDF5 model (docs/native-format.md)"),
+    "gismo": Format(name="gismo", module=".gismo", extensions=(".xml",),
+                    description="G+Smo XML: TensorBSpline3, TensorNurbs3, MultiPatch"),
+    "cmiss": Format(name="cmiss", module=".cmiss",
+                    extensions=(".exnode", ".exelem", ".ex2", ".exf", ".ex"),
+                    description="CMISS EX v1/v2/v3 through cmlibs.zinc (igavox[cmiss])"),
+}
+
+
+def resolve_paths(path) -> list[str]:
+    """Expand a path, glob pattern or list of paths to a sorted list of files.
+
+    Raises
+    ------
+    FormatError
+        When nothing matches or a file does not exist.
+    """
+    if isinstance(path, (list, tuple)):
+        paths = [os.fspath(p) for p in path]
+    else:
+        p = os.fspath(path)
+        if any(ch in p for ch in "*?["):
+            paths = _natural_sorted(_glob.glob(p))
+            if not paths:
+                raise FormatError(f"{p}: no file matches this pattern")
+        else:
+            paths = [p]
+    for p in paths:
+        if not os.path.exists(p):
+            raise FormatError(f"{p}: no such file")
+        if os.path.isdir(p) and not p.endswith((".igv", ".zarr")):
+            raise FormatError(f"{p}: is a directory, expected a model file")
+    return paths
+
+
+def _natural_sorted(paths: Sequence[str]) -> list[str]:
+    import re
+
+    def key(s):
+        return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
+    return sorted(paths, key=key)
+
+
+def _detect(path: str, fmt: str | None) -> Format:
+    if fmt is not None:
+        if fmt not in FORMATS:
+            raise FormatError(f"{path}: unknown format {fmt!r}; known: {sorted(FORMATS)}")
+        return FORMATS[fmt]
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError as exc:
+        raise FormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    for f in FORMATS.values():
+        try:
+            mod = f.load_module()
+        except ImportError:
+            continue
+        if mod.sniff(path, head):
+            return f
+    ext = os.path.splitext(path)[1].lower()
+    for f in FORMATS.values():
+        if ext in f.extensions:
+            return f
+    raise FormatError(f"{path}: unrecognized model format (known: "
+                      + ", ".join(f"{f.name} {'/'.join(f.extensions)}" for f in FORMATS.values())
+                      + ")")
+
+
+def load(path, *, format: str | None = None, **options):
+    """Read a model.
+
+    Parameters
+    ----------
+    path : str, path-like, glob pattern or list of paths
+        A list or a pattern is a time series: one file per frame.
+    format : str, optional
+        Force a format from :data:`FORMATS`.
+    **options
+        Passed to the format's ``read`` (e.g. ``fields=`` for G+Smo).
+
+    Returns
+    -------
+    Model
+    """
+    paths = resolve_paths(path)
+    f = _detect(paths[0], format)
+    mod = f.load_module()
+    return mod.read(paths if len(paths) > 1 else paths[0], **options)
+
+
+def save(model, path, *, format: str = "igavox", **options) -> None:
+    """Write a model; only formats with a ``write`` function can be targets."""
+    f = FORMATS.get(format)
+    if f is None:
+        raise FormatError(f"{path}: unknown format {format!r}")
+    mod = f.load_module()
+    writer: Callable | None = getattr(mod, "write", None)
+    if writer is None:
+        raise FormatError(f"{path}: format {format!r} cannot be written")
+    writer(model, os.fspath(path), **options)

@@ -1,0 +1,1 @@
+"""Spline kernels: bases, evaluation, Bézier extraction, Hermite conversion, quadrature."""
