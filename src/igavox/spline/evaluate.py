@@ -26,7 +26,7 @@ def homogeneous(points: np.ndarray, weights: np.ndarray | None) -> np.ndarray:
     return np.concatenate([points * w[..., None], w[..., None]], axis=-1)
 
 
-def project(h: np.ndarray, dh: np.ndarray | None = None):
+def project(h: np.ndarray, dh: np.ndarray | None = None, weight_index: int = -1):
     """Homogeneous values (and derivatives) to Euclidean ones.
 
     Parameters
@@ -34,6 +34,9 @@ def project(h: np.ndarray, dh: np.ndarray | None = None):
     h : (M, C + 1) float64
     dh : (M, C + 1, 3) float64, optional
         Parametric derivatives of ``h``.
+    weight_index : int
+        Column of ``h`` holding the weight; the other columns are returned in
+        their order.
 
     Returns
     -------
@@ -41,11 +44,13 @@ def project(h: np.ndarray, dh: np.ndarray | None = None):
     dx : (M, C, 3) float64
         Only when ``dh`` is given: ``dx = (dh[:C] - x dh[C]) / w``.
     """
-    w = h[:, -1]
-    x = h[:, :-1] / w[:, None]
+    wi = weight_index % h.shape[1]
+    keep = np.r_[0:wi, wi + 1:h.shape[1]]
+    w = h[:, wi]
+    x = h[:, keep] / w[:, None]
     if dh is None:
         return x
-    dx = (dh[:, :-1, :] - x[:, :, None] * dh[:, -1:, :]) / w[:, None, None]
+    dx = (dh[:, keep, :] - x[:, :, None] * dh[:, wi:wi + 1, :]) / w[:, None, None]
     return x, dx
 
 
@@ -105,7 +110,8 @@ def evaluate_volume(knots, degrees, control: np.ndarray, params: np.ndarray, *,
 
 
 def evaluate_bezier(control_h: np.ndarray, params: np.ndarray, *,
-                    element: np.ndarray | None = None, derivatives: bool = False):
+                    element: np.ndarray | None = None, derivatives: bool = False,
+                    weight_index: int = -1):
     """Evaluate Bézier volume elements given in homogeneous form.
 
     Parameters
@@ -118,6 +124,9 @@ def evaluate_bezier(control_h: np.ndarray, params: np.ndarray, *,
         Element of each parameter; ``None`` means ``E == 1`` or ``M == E``
         (point ``m`` in element ``m``).
     derivatives : bool
+    weight_index : int
+        Column holding the weight: -1 (last) for plain homogeneous data, 3 for
+        :class:`~igavox.spline.extraction.BezierFrame` nets ``(wx, wy, wz, w, wf...)``.
 
     Returns
     -------
@@ -149,4 +158,5 @@ def evaluate_bezier(control_h: np.ndarray, params: np.ndarray, *,
                                                  Bw[0], local, optimize=True)
             dout[s:s + _CHUNK, :, 2] = np.einsum("ma,mb,mc,mabcx->mx", Bu[0], Bv[0],
                                                  Bw[1], local, optimize=True)
-    return project(out, dout) if derivatives else project(out)
+    return (project(out, dout, weight_index) if derivatives
+            else project(out, weight_index=weight_index))

@@ -1,0 +1,117 @@
+"""Derived scalars of vector and symmetric-tensor fields.
+
+Arrays in, arrays out: every function takes values with the component axis
+last and returns one scalar per point.  Magnitude and von Mises are
+non-linear, so they must be applied to values *evaluated at points* (voxel
+centres, Gauss points), never to spline coefficients; components and the
+first invariant are linear and commute with evaluation.
+
+Quantity names, as used on the command line (``--field stress:von_mises``):
+
+========================  =======================================================
+``magnitude``             Euclidean norm of a vector; Frobenius norm of a tensor
+``x`` ``y`` ``z``         a vector component
+``xx`` ``yy`` ... ``xy``  a tensor component (Voigt order xx, yy, zz, yz, xz, xy)
+``i1`` (``trace``)        first invariant of a tensor
+``von_mises``             sqrt(3 J2) of a tensor
+========================  =======================================================
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ModelError
+from .model import TENSOR_COMPONENTS, VECTOR_COMPONENTS
+
+__all__ = ["QUANTITIES", "derive", "magnitude", "first_invariant", "von_mises",
+           "is_linear", "parse_field_spec"]
+
+QUANTITIES = {
+    "scalar": ("value",),
+    "vector": ("magnitude",) + VECTOR_COMPONENTS,
+    "tensor": ("magnitude", "i1", "trace", "von_mises") + TENSOR_COMPONENTS,
+}
+_LINEAR = {"value", "i1", "trace"} | set(VECTOR_COMPONENTS) | set(TENSOR_COMPONENTS)
+
+
+def magnitude(values: np.ndarray) -> np.ndarray:
+    """Norm of vectors ``(..., 3)`` or Frobenius norm of Voigt tensors ``(..., 6)``."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.shape[-1] == 6:
+        return np.sqrt((v[..., :3] ** 2).sum(-1) + 2.0 * (v[..., 3:] ** 2).sum(-1))
+    return np.sqrt((v ** 2).sum(-1))
+
+
+def first_invariant(values: np.ndarray) -> np.ndarray:
+    """Trace of Voigt tensors ``(..., 6)``."""
+    v = np.asarray(values, dtype=np.float64)
+    return v[..., 0] + v[..., 1] + v[..., 2]
+
+
+def von_mises(values: np.ndarray) -> np.ndarray:
+    """Von Mises equivalent ``sqrt(3 J2)`` of Voigt tensors ``(..., 6)``.
+
+    ``sqrt(((s_xx - s_yy)^2 + (s_yy - s_zz)^2 + (s_zz - s_xx)^2) / 2
+    + 3 (s_yz^2 + s_xz^2 + s_xy^2))``.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    xx, yy, zz, yz, xz, xy = (v[..., i] for i in range(6))
+    return np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
+                   + 3.0 * (yz ** 2 + xz ** 2 + xy ** 2))
+
+
+def is_linear(quantity: str) -> bool:
+    """Whether the quantity commutes with spline evaluation."""
+    return quantity in _LINEAR
+
+
+def derive(values: np.ndarray, kind: str, quantity: str) -> np.ndarray:
+    """One scalar per point from field values.
+
+    Parameters
+    ----------
+    values : (..., C) float64
+        ``C`` = 1, 3 or 6 for kind scalar, vector, tensor.
+    kind : {"scalar", "vector", "tensor"}
+    quantity : str
+        One of :data:`QUANTITIES` ``[kind]``.
+
+    Returns
+    -------
+    (...,) float64
+    """
+    if quantity not in QUANTITIES.get(kind, ()):
+        raise ModelError(f"quantity {quantity!r} is not defined for a {kind} field; "
+                         f"choose one of {', '.join(QUANTITIES.get(kind, ()))}")
+    v = np.asarray(values, dtype=np.float64)
+    if quantity == "value":
+        return v[..., 0]
+    if quantity == "magnitude":
+        return magnitude(v)
+    if quantity in ("i1", "trace"):
+        return first_invariant(v)
+    if quantity == "von_mises":
+        return von_mises(v)
+    names = VECTOR_COMPONENTS if kind == "vector" else TENSOR_COMPONENTS
+    return v[..., names.index(quantity)]
+
+
+def parse_field_spec(spec: str, fields: dict) -> tuple[str, str]:
+    """``"stress:von_mises"`` -> ``("stress", "von_mises")``; bare names keep all components.
+
+    Raises
+    ------
+    ModelError
+        Unknown field or quantity; the message lists what exists.
+    """
+    name, _, quantity = spec.partition(":")
+    if name not in fields:
+        raise ModelError(f"no field {name!r}; the model has "
+                         f"{', '.join(fields) if fields else 'no fields'}")
+    if quantity:
+        kind = fields[name].kind
+        if quantity not in QUANTITIES[kind]:
+            raise ModelError(f"field {name!r} ({kind}): no quantity {quantity!r}; choose "
+                             f"one of {', '.join(QUANTITIES[kind])}")
+    return name, quantity

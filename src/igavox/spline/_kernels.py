@@ -1,0 +1,274 @@
+"""Numba kernels of the spline stage (plain arrays in, plain arrays out).
+
+Each kernel has a NumPy / SciPy twin that the tests compare against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["csr_matmul"]
+
+
+@njit(parallel=True, cache=True)
+def _csr_matmul4(indptr, indices, data, X, out):
+    # the geometry case (w x, w y, w z, w): four accumulators in registers
+    for r in prange(indptr.shape[0] - 1):
+        a0 = a1 = a2 = a3 = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            v = data[j]
+            c = indices[j]
+            a0 += v * X[c, 0]
+            a1 += v * X[c, 1]
+            a2 += v * X[c, 2]
+            a3 += v * X[c, 3]
+        out[r, 0] = a0
+        out[r, 1] = a1
+        out[r, 2] = a2
+        out[r, 3] = a3
+
+
+@njit(parallel=True, cache=True)
+def _csr_matmul(indptr, indices, data, X, out):
+    n_rows = indptr.shape[0] - 1
+    k = X.shape[1]
+    for r in prange(n_rows):
+        for c in range(k):
+            out[r, c] = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            v = data[j]
+            col = indices[j]
+            for c in range(k):
+                out[r, c] += v * X[col, c]
+
+
+def csr_matmul(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+               X: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Sparse CSR matrix times a dense matrix, parallel over rows.
+
+    Twin of ``scipy.sparse.csr_matrix((data, indices, indptr)) @ X``; rows are
+    independent so threads never share an output row.
+
+    Parameters
+    ----------
+    indptr : (R + 1,) int
+    indices : (nnz,) int
+    data : (nnz,) float64
+    X : (N, K) float64, C-contiguous
+    out : (R, K) float64, optional
+        Reused output buffer (first-touch page faults of a fresh 100 MB array
+        cost more than the product itself on small machines).
+
+    Returns
+    -------
+    out : (R, K) float64
+    """
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    shape = (indptr.shape[0] - 1, X.shape[1])
+    if out is None or out.shape != shape or not out.flags.c_contiguous:
+        out = np.empty(shape)
+    (_csr_matmul4 if X.shape[1] == 4 else _csr_matmul)(indptr, indices, data, X, out)
+    return out
+
+
+@njit(parallel=True, cache=True)
+def corner_jacobians(nets, out):
+    """Determinant of the Jacobian at the 8 corners of every Bézier element.
+
+    Twin of evaluating :func:`igavox.spline.evaluate.evaluate_bezier` with
+    ``derivatives=True`` at the corners; at a corner only the control points
+    on the three incident edges matter, so this is exact and cheap.
+
+    Parameters
+    ----------
+    nets : (E, p+1, q+1, r+1, K >= 4) float64
+        Homogeneous nets ``(w x, w y, w z, w, ...)``.
+    out : (E, 8) float64
+        ``det(d x / d xi)`` in element-local coordinates at corner
+        ``cu + 2 cv + 4 cw``; 0 where an edge is collapsed.
+    """
+    E = nets.shape[0]
+    P, Q, R = nets.shape[1] - 1, nets.shape[2] - 1, nets.shape[3] - 1
+    for e in prange(E):
+        for corner in range(8):
+            cu, cv, cw = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
+            i, j, k = cu * P, cv * Q, cw * R
+            iu = i - 1 if cu else i + 1
+            jv = j - 1 if cv else j + 1
+            kw = k - 1 if cw else k + 1
+            su = -P if cu else P
+            sv = -Q if cv else Q
+            sw = -R if cw else R
+            w = nets[e, i, j, k, 3]
+            J = np.empty((3, 3))
+            dwu = su * (nets[e, iu, j, k, 3] - w)
+            dwv = sv * (nets[e, i, jv, k, 3] - w)
+            dww = sw * (nets[e, i, j, kw, 3] - w)
+            for c in range(3):
+                x = nets[e, i, j, k, c] / w
+                J[c, 0] = (su * (nets[e, iu, j, k, c] - nets[e, i, j, k, c]) - x * dwu) / w
+                J[c, 1] = (sv * (nets[e, i, jv, k, c] - nets[e, i, j, k, c]) - x * dwv) / w
+                J[c, 2] = (sw * (nets[e, i, j, kw, c] - nets[e, i, j, k, c]) - x * dww) / w
+            out[e, corner] = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                              - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                              + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+
+
+@njit(parallel=True, cache=True)
+def face_flux(nets, Bs, dBs, Bt, dBt, weights, out):
+    """``int x . (x_s x x_t) ds dt`` over every Bézier face (Gauss quadrature).
+
+    Twin of the NumPy quadrature in ``tests/test_quadrature.py``.
+
+    Parameters
+    ----------
+    nets : (F, a+1, b+1, 4) float64
+        Homogeneous face nets.
+    Bs, dBs : (q, a+1) float64
+        Bernstein values / derivatives at the Gauss points in s.
+    Bt, dBt : (q, b+1) float64
+    weights : (q, q) float64
+        Tensor Gauss weights.
+    out : (F,) float64
+    """
+    F, A, B, _ = nets.shape
+    q = Bs.shape[0]
+    for f in prange(F):
+        # stage over s: T0[i, b, c] = sum_a Bs[i, a] H[a, b, c], T1 with dBs
+        T0 = np.zeros((q, B, 4))
+        T1 = np.zeros((q, B, 4))
+        for i in range(q):
+            for a in range(A):
+                b0 = Bs[i, a]
+                b1 = dBs[i, a]
+                for b in range(B):
+                    for c in range(4):
+                        h = nets[f, a, b, c]
+                        T0[i, b, c] += b0 * h
+                        T1[i, b, c] += b1 * h
+        acc = 0.0
+        for i in range(q):
+            for j in range(q):
+                v0 = v1 = v2 = v3 = 0.0
+                s0 = s1 = s2 = s3 = 0.0
+                t0 = t1 = t2 = t3 = 0.0
+                for b in range(B):
+                    c0 = Bt[j, b]
+                    c1 = dBt[j, b]
+                    v0 += c0 * T0[i, b, 0]
+                    v1 += c0 * T0[i, b, 1]
+                    v2 += c0 * T0[i, b, 2]
+                    v3 += c0 * T0[i, b, 3]
+                    s0 += c0 * T1[i, b, 0]
+                    s1 += c0 * T1[i, b, 1]
+                    s2 += c0 * T1[i, b, 2]
+                    s3 += c0 * T1[i, b, 3]
+                    t0 += c1 * T0[i, b, 0]
+                    t1 += c1 * T0[i, b, 1]
+                    t2 += c1 * T0[i, b, 2]
+                    t3 += c1 * T0[i, b, 3]
+                iw = 1.0 / v3
+                x0, x1, x2 = v0 * iw, v1 * iw, v2 * iw
+                xs0, xs1, xs2 = (s0 - x0 * s3) * iw, (s1 - x1 * s3) * iw, (s2 - x2 * s3) * iw
+                xt0, xt1, xt2 = (t0 - x0 * t3) * iw, (t1 - x1 * t3) * iw, (t2 - x2 * t3) * iw
+                n0 = xs1 * xt2 - xs2 * xt1
+                n1 = xs2 * xt0 - xs0 * xt2
+                n2 = xs0 * xt1 - xs1 * xt0
+                acc += weights[i, j] * (x0 * n0 + x1 * n1 + x2 * n2)
+        out[f] = acc
+
+
+@njit(parallel=True, cache=True)
+def tensor_jacobians(nets, Bu, dBu, Bv, dBv, Bw, dBw, out):
+    """det J at a tensor grid of element-local points of every Bézier element.
+
+    Sum factorization (contract u, then v, then w) in homogeneous
+    coordinates, then the quotient rule.  Twin of the NumPy einsum version in
+    ``tests/test_quadrature.py``.
+
+    Parameters
+    ----------
+    nets : (E, p+1, q+1, r+1, K >= 4) float64
+    Bu, dBu : (gu, p+1) float64
+        Bernstein values and derivatives at the points in u; likewise v, w.
+    out : (E, gu * gv * gw) float64
+        Point ``(i, j, k)`` at ``i * gv * gw + j * gw + k``.
+    """
+    E, P1, Q1, R1, _ = nets.shape
+    gu, gv, gw = Bu.shape[0], Bv.shape[0], Bw.shape[0]
+    for e in prange(E):
+        # A[d, i, b, c, x]: u contracted with B (d=0) or dB (d=1)
+        A = np.zeros((2, gu, Q1, R1, 4))
+        for i in range(gu):
+            for a in range(P1):
+                b0 = Bu[i, a]
+                b1 = dBu[i, a]
+                for b in range(Q1):
+                    for c in range(R1):
+                        for x in range(4):
+                            h = nets[e, a, b, c, x]
+                            A[0, i, b, c, x] += b0 * h
+                            A[1, i, b, c, x] += b1 * h
+        # C[m, i, j, c, x]: m = 0 (B_u B_v), 1 (dB_u B_v), 2 (B_u dB_v)
+        C = np.zeros((3, gu, gv, R1, 4))
+        for i in range(gu):
+            for j in range(gv):
+                for b in range(Q1):
+                    c0 = Bv[j, b]
+                    c1 = dBv[j, b]
+                    for c in range(R1):
+                        for x in range(4):
+                            C[0, i, j, c, x] += c0 * A[0, i, b, c, x]
+                            C[1, i, j, c, x] += c0 * A[1, i, b, c, x]
+                            C[2, i, j, c, x] += c1 * A[0, i, b, c, x]
+        D = np.empty((4, 4))  # rows: value, d/du, d/dv, d/dw; columns: wx wy wz w
+        for i in range(gu):
+            for j in range(gv):
+                for k in range(gw):
+                    for r in range(4):
+                        for x in range(4):
+                            D[r, x] = 0.0
+                    for c in range(R1):
+                        e0 = Bw[k, c]
+                        e1 = dBw[k, c]
+                        for x in range(4):
+                            D[0, x] += e0 * C[0, i, j, c, x]
+                            D[1, x] += e0 * C[1, i, j, c, x]
+                            D[2, x] += e0 * C[2, i, j, c, x]
+                            D[3, x] += e1 * C[0, i, j, c, x]
+                    iw = 1.0 / D[0, 3]
+                    J = np.empty((3, 3))
+                    for x in range(3):
+                        xv = D[0, x] * iw
+                        for d in range(3):
+                            J[x, d] = (D[d + 1, x] - xv * D[d + 1, 3]) * iw
+                    out[e, (i * gv + j) * gw + k] = (
+                        J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                        - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                        + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+
+
+@njit(parallel=True, cache=True)
+def net_boxes(nets, out):
+    """Axis-aligned box of every Euclidean control net (contains the element).
+
+    Parameters
+    ----------
+    nets : (E, n, K >= 4) float64
+        Homogeneous nets flattened over the control points.
+    out : (E, 2, 3) float64
+        ``out[e, 0]`` minimum, ``out[e, 1]`` maximum corner.
+    """
+    for e in prange(nets.shape[0]):
+        for c in range(3):
+            out[e, 0, c] = np.inf
+            out[e, 1, c] = -np.inf
+        for a in range(nets.shape[1]):
+            iw = 1.0 / nets[e, a, 3]
+            for c in range(3):
+                v = nets[e, a, c] * iw
+                if v < out[e, 0, c]:
+                    out[e, 0, c] = v
+                if v > out[e, 1, c]:
+                    out[e, 1, c] = v
