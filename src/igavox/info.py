@@ -1,0 +1,242 @@
+"""What ``igavox info`` reports: sizes, fields, bounding box, volumes, folds.
+
+:func:`summarize` walks the frames once: each frame is extracted to Bézier
+elements and faces (one sparse product), then the volume (boundary flux),
+the bounding box (boundary face nets) and the det J samples (element corners
+and Gauss points) are taken from the extracted nets.  Only one frame is held
+at a time, so it runs on models of any length.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field as dc_field
+from typing import Any, Callable
+
+import numpy as np
+
+from .derived import QUANTITIES, derive
+from .spline import quadrature as quad
+from .spline._kernels import net_boxes
+from .spline.extraction import BezierMesh
+
+__all__ = ["ModelSummary", "FieldSummary", "summarize", "format_summary"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class FieldSummary:
+    """Range of one field over all frames (of its stored values)."""
+
+    name: str
+    kind: str
+    location: str
+    units: str
+    components: list[str]
+    minimum: list[float]
+    maximum: list[float]
+    #: derived quantity -> [min, max] at the stored points (control or Gauss points)
+    derived: dict[str, list[float]] = dc_field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelSummary:
+    """Everything ``igavox info`` prints; ``to_dict`` gives the ``--json`` form."""
+
+    source: str
+    n_patches: int
+    degrees: dict[str, int]
+    rational_patches: int
+    n_control_points: int
+    n_elements: int
+    n_faces: int
+    n_frames: int
+    times: list[float]
+    fields: list[FieldSummary]
+    bounding_box: list[list[float]]
+    volumes: list[float]
+    folded_patches: list[int]
+    folded_frames: dict[int, list[int]]
+    left_handed_patches: list[int]
+    degenerate_elements: list[int]
+    jacobian_range: list[float]
+    timings: dict[str, float]
+    metadata: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["folded_frames"] = {str(k): v for k, v in self.folded_frames.items()}
+        return d
+
+    @property
+    def folded(self) -> bool:
+        return bool(self.folded_patches)
+
+
+def _field_summary(f, n_frames) -> FieldSummary:
+    lo = np.full(f.n_components, np.inf)
+    hi = np.full(f.n_components, -np.inf)
+    quantities = [q for q in QUANTITIES[f.kind] if q not in f.component_names and q != "trace"]
+    dr = {q: [np.inf, -np.inf] for q in quantities if q != "value"}
+    for t in range(n_frames):
+        v = f.frame(t).reshape(-1, f.n_components)
+        lo = np.minimum(lo, v.min(axis=0))
+        hi = np.maximum(hi, v.max(axis=0))
+        for q in dr:
+            s = derive(v, f.kind, q)
+            dr[q] = [min(dr[q][0], float(s.min())), max(dr[q][1], float(s.max()))]
+    names = [c or "value" for c in f.component_names]
+    return FieldSummary(name=f.name, kind=f.kind, location=f.location, units=f.units,
+                        components=names, minimum=lo.tolist(), maximum=hi.tolist(),
+                        derived=dr)
+
+
+def summarize(model, *, jacobian: str = "both", progress: Callable[[int, int], None] | None
+              = None) -> ModelSummary:
+    """Summarize a model over all its frames.
+
+    Parameters
+    ----------
+    model : Model
+    jacobian : {"both", "corners", "gauss"}
+        det J sampling for the fold check (see
+        :func:`igavox.spline.quadrature.jacobian_samples`).
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each frame.
+
+    Returns
+    -------
+    ModelSummary
+    """
+    timings = {"topology": 0.0, "read": 0.0, "extract": 0.0, "volume": 0.0,
+               "jacobian": 0.0, "fields": 0.0}
+    t0 = time.perf_counter()
+    mesh = BezierMesh(model)
+    timings["topology"] = time.perf_counter() - t0
+    T, P = model.n_frames, model.n_patches
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    volumes = np.empty(T)
+    signed_first = None
+    folded_frames: dict[int, list[int]] = {}
+    degenerate = np.zeros(model.n_elements, bool)
+    jrange = [np.inf, -np.inf]
+    frame = None
+    plan = None
+    for t in range(T):
+        t1 = time.perf_counter()
+        pts = model.check_frame(t)
+        t2 = time.perf_counter()
+        frame = mesh.extract(pts, out=frame)
+        t3 = time.perf_counter()
+        if plan is None:
+            plan = quad.face_quadrature_orders(mesh, frame.faces, rtol=1e-12)
+        signed = quad.face_signed_volumes(mesh, frame.faces, P, plan=plan)
+        volumes[t] = np.abs(signed).sum()
+        if signed_first is None:
+            signed_first = signed
+        for H in frame.faces:
+            if len(H):
+                b = np.empty((H.shape[0], 2, 3))
+                net_boxes(np.ascontiguousarray(H.reshape(H.shape[0], -1, 4)), b)
+                lo = np.minimum(lo, b[:, 0].min(axis=0))
+                hi = np.maximum(hi, b[:, 1].max(axis=0))
+        t4 = time.perf_counter()
+        dets = quad.jacobian_samples(mesh, frame, samples=jacobian)
+        ranges = quad.patch_jacobian_ranges(mesh, dets, P)
+        folds = quad.folded_patches(ranges)
+        if folds.size:
+            folded_frames[t] = folds.tolist()
+        for blk, d in zip(mesh.blocks, dets):
+            degenerate[blk.elements] |= (np.abs(d[:, :8]) <= quad.FOLD_TOLERANCE).any(axis=1)
+        jrange = [min(jrange[0], float(ranges[:, 0].min())),
+                  max(jrange[1], float(ranges[:, 1].max()))]
+        t5 = time.perf_counter()
+        timings["read"] += t2 - t1
+        timings["extract"] += t3 - t2
+        timings["volume"] += t4 - t3
+        timings["jacobian"] += t5 - t4
+        if progress is not None:
+            progress(t + 1, T)
+    t6 = time.perf_counter()
+    fields = [_field_summary(f, T) for f in model.fields.values()]
+    timings["fields"] = time.perf_counter() - t6
+    folded = sorted({p for v in folded_frames.values() for p in v})
+    left = [int(p) for p in np.flatnonzero(signed_first < 0) if p not in folded]
+    deg: dict[str, int] = {}
+    for p in model.patches:
+        key = "x".join(str(d) for d in p.degrees)
+        deg[key] = deg.get(key, 0) + 1
+    meta = {k: v for k, v in model.metadata.items() if not k.startswith("_")}
+    return ModelSummary(
+        source=model.source, n_patches=P, degrees=deg,
+        rational_patches=sum(p.rational for p in model.patches),
+        n_control_points=model.n_control_points, n_elements=model.n_elements,
+        n_faces=mesh.n_faces, n_frames=T,
+        times=[float(model.times[0]), float(model.times[-1])], fields=fields,
+        bounding_box=[lo.tolist(), hi.tolist()], volumes=volumes.tolist(),
+        folded_patches=folded, folded_frames=folded_frames, left_handed_patches=left,
+        degenerate_elements=np.flatnonzero(degenerate).tolist(),
+        jacobian_range=jrange, timings=timings, metadata=_jsonable(meta))
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.integer, np.floating)):
+        return obj.item()
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    return str(obj)
+
+
+def _ids(ids, limit=12) -> str:
+    ids = list(ids)
+    s = ", ".join(str(i) for i in ids[:limit])
+    return s + (f", ... ({len(ids)} in all)" if len(ids) > limit else "")
+
+
+def format_summary(s: ModelSummary) -> str:
+    """Human-readable report of a :class:`ModelSummary`."""
+    lo, hi = s.bounding_box
+    v = np.asarray(s.volumes)
+    lines = [
+        f"model          {s.source}",
+        f"patches        {s.n_patches} (degrees " + ", ".join(f"{k}: {n}" for k, n in
+                                                        s.degrees.items())
+        + f"; rational {s.rational_patches})",
+        f"control points {s.n_control_points}",
+        f"Bézier         {s.n_elements} elements, {s.n_faces} boundary faces",
+        f"frames         {s.n_frames} (t = {s.times[0]:g} .. {s.times[1]:g})",
+        "bounding box   [" + ", ".join(f"{x:.6g}" for x in lo) + "] .. ["
+        + ", ".join(f"{x:.6g}" for x in hi) + "]",
+    ]
+    if s.n_frames == 1:
+        lines.append(f"volume         {v[0]:.12g}")
+    else:
+        lines.append(f"volume         frame 0: {v[0]:.12g}; min {v.min():.12g} (frame "
+                     f"{int(v.argmin())}), max {v.max():.12g} (frame {int(v.argmax())})")
+    if s.folded_patches:
+        frames = sorted(s.folded_frames)
+        lines.append(f"FOLDED         patches {_ids(s.folded_patches)}: det J changes sign "
+                     f"inside (frames {_ids(frames)})")
+    else:
+        lines.append("folded         none")
+    if s.left_handed_patches:
+        lines.append(f"left-handed    patches {_ids(s.left_handed_patches)} (det J < 0: legal)")
+    if s.degenerate_elements:
+        lines.append(f"degenerate     {len(s.degenerate_elements)} elements with a singular "
+                     f"corner (collapsed edge or face): {_ids(s.degenerate_elements)}")
+    for f in s.fields:
+        rng = "; ".join(f"{c} [{a:.6g}, {b:.6g}]" for c, a, b in
+                        zip(f.components, f.minimum, f.maximum))
+        lines.append(f"field          {f.name} ({f.kind} at {f.location.replace('_', ' ')}"
+                     f"{', ' + f.units if f.units else ''}): {rng}")
+        for q, (a, b) in f.derived.items():
+            lines.append(f"               {f.name}:{q} [{a:.6g}, {b:.6g}]")
+    for k, val in s.metadata.items():
+        if k in ("approximation_max_deviation", "coordinate_system", "format"):
+            lines.append(f"{k:<15}{val}")
+    return "\n".join(lines)
