@@ -145,6 +145,9 @@ def summarize(model, *, jacobian: str = "both", progress: Callable[[int, int], N
         folds = quad.folded_patches(ranges)
         if folds.size:
             folded_frames[t] = folds.tolist()
+            # a folded patch's signed flux cancels where det J < 0: integrate |det J|
+            absolute, _ = quad.volume_by_jacobian(model, mesh, frame)
+            volumes[t] += (absolute[folds] - np.abs(signed[folds])).sum()
         for blk, d in zip(mesh.blocks, dets):
             degenerate[blk.elements] |= (np.abs(d[:, :8]) <= quad.FOLD_TOLERANCE).any(axis=1)
         jrange = [min(jrange[0], float(ranges[:, 0].min())),

@@ -1,0 +1,64 @@
+"""``igavox`` command line: ``main(argv=None)`` with subcommands.
+
+Every user error (bad file, bad option) ends as one line on stderr and exit
+code 2, without a traceback.  Subcommands live in their own modules and
+register through :data:`COMMANDS`; each exposes ``add_parser(subparsers)``
+and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+from ..errors import IgavoxError
+
+__all__ = ["main", "COMMANDS"]
+
+#: subcommand -> module (inside this package)
+COMMANDS = {
+    "info": ".info",
+    "convert": ".convert",
+    "demo": ".demo",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2: argparse's own convention
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+    parser = _Parser(prog="igavox", description="Isogeometric analysis results to "
+                     "animated voxel volumes.")
+    parser.add_argument("--version", action="version", version=f"igavox {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name, mod in COMMANDS.items():
+        importlib.import_module(mod, __name__).add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit code (0 ok, 2 user error)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except IgavoxError as exc:
+        print(f"igavox {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"igavox {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. `igavox info ... | head`
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+
+
+def _entry() -> None:  # pragma: no cover - console script
+    sys.exit(main())

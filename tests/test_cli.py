@@ -1,0 +1,94 @@
+"""The command line: reports, JSON, conversion, and one-line errors with exit code 2."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from igavox.cli import main
+
+
+def test_info_text_and_json(shared_data, capsys):
+    f = str(shared_data / "gismo/hist2014/water_passage_3p.xml")
+    assert main(["info", f]) == 0
+    out = capsys.readouterr().out
+    assert "patches        3" in out and "FOLDED" in out and "patches 1" in out
+    assert main(["info", f, "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["n_patches"] == 3 and d["folded_patches"] == [1]
+    assert d["n_elements"] == 30 and d["n_faces"] == 102
+
+
+def test_info_several_models(shared_data, capsys):
+    a = str(shared_data / "gismo/hist2014/cube.xml")
+    b = str(shared_data / "gismo/hist2014/camembert.xml")
+    assert main(["info", a, b, "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert [x["volumes"][0] for x in d] == pytest.approx([1.0, 2.3561944902], rel=1e-9)
+
+
+def test_convert_round_trip(shared_data, tmp_path, capsys):
+    src = str(shared_data / "gismo/hist2014/horseshoe.xml")
+    out = str(tmp_path / "h.igv")
+    assert main(["convert", src, "-o", out]) == 0
+    capsys.readouterr()
+    assert main(["info", src, "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["info", out, "--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    assert a["volumes"] == b["volumes"] and a["bounding_box"] == b["bounding_box"]
+
+
+def test_series_of_gismo_files(shared_data, tmp_path, capsys):
+    from igavox.io import gismo
+    m = gismo.read(str(shared_data / "gismo/hist2014/cube.xml"))
+    for t in range(3):
+        frame = m.control_points(0) * (1 + 0.5 * t)
+        gismo.write(type(m)(patches=m.patches, control_points=frame[None]),
+                    str(tmp_path / f"step_{t}.xml"))
+    assert main(["info", str(tmp_path / "step_*.xml"), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["n_frames"] == 3
+    assert d["volumes"] == pytest.approx([1.0, 1.5 ** 3, 8.0], rel=1e-13)
+
+
+@pytest.mark.parametrize("content, message", [
+    ("<xml><Geometry type='TensorBSpline3'>", "not well-formed XML"),
+    ("hello", "unrecognized model format"),
+])
+def test_bad_files_one_line_exit_2(tmp_path, content, message):
+    p = tmp_path / "bad.xml"
+    p.write_text(content)
+    r = subprocess.run([sys.executable, "-m", "igavox", "info", str(p)], capture_output=True,
+                       text=True)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(p) in lines[0] and (message in lines[0] or
+                                                        "not well-formed" in lines[0])
+
+
+def test_missing_file_and_bad_model(tmp_path, capsys):
+    assert main(["info", str(tmp_path / "nope.xml")]) == 2
+    err = capsys.readouterr().err
+    assert "nope.xml: no such file" in err and err.count("\n") == 1
+    # a model whose knot vector decreases: named file, patch, problem
+    bad = tmp_path / "knots.xml"
+    bad.write_text("""<xml><Geometry type="TensorBSpline3"><Basis type="TensorBSplineBasis3">
+<Basis type="BSplineBasis" index="0"><KnotVector degree="1">0 0 1 1</KnotVector></Basis>
+<Basis type="BSplineBasis" index="1"><KnotVector degree="1">0 0 1 0.5</KnotVector></Basis>
+<Basis type="BSplineBasis" index="2"><KnotVector degree="1">0 0 1 1</KnotVector></Basis>
+</Basis><coefs geoDim="3">""" + " ".join(["0"] * 24) + "</coefs></Geometry></xml>")
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "patch 0" in err and "knot vector in v" in err
+
+
+def test_unknown_demo_and_option_errors(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["demo", "nonsense"])
+    assert e.value.code == 2
+    assert main(["info", "demo:nonsense"]) == 2
+    assert "unknown demo" in capsys.readouterr().err
