@@ -9,7 +9,7 @@ from igavox.info import summarize
 from igavox.io import gismo
 from igavox.model import Model, Patch
 from igavox.spline import quadrature as quad
-from igavox.spline._kernels import corner_jacobians, face_flux, net_boxes
+from igavox.spline._kernels import corner_jacobians, element_checks, face_flux, net_boxes
 from igavox.spline.basis import bernstein, gauss_legendre
 from igavox.spline.extraction import BezierMesh
 
@@ -89,6 +89,10 @@ def test_kernels_match_numpy_twins():
         x = nets[e].reshape(-1, 4)
         x = x[:, :3] / x[:, 3:]
         assert np.allclose(boxes[e], [x.min(0), x.max(0)])
+    dets, boxes2 = np.empty((5, 8)), np.empty((5, 2, 3))
+    element_checks(nets, dets, boxes2)
+    diag = np.linalg.norm(boxes[:, 1] - boxes[:, 0], axis=1)
+    assert np.allclose(boxes2, boxes) and np.allclose(dets, corners / diag[:, None] ** 3)
 
 
 def test_volume_by_jacobian_agrees_with_boundary_flux(shared_data):

@@ -90,15 +90,16 @@ def _field_summary(f, n_frames) -> FieldSummary:
                         derived=dr)
 
 
-def summarize(model, *, jacobian: str = "both", progress: Callable[[int, int], None] | None
+def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int, int], None] | None
               = None) -> ModelSummary:
     """Summarize a model over all its frames.
 
     Parameters
     ----------
     model : Model
-    jacobian : {"both", "corners", "gauss"}
-        det J sampling for the fold check (see
+    jacobian_order : int or None
+        Gauss points per direction sampled for the fold check besides the
+        element corners (1: the centre; see
         :func:`igavox.spline.quadrature.jacobian_samples`).
     progress : callable, optional
         Called as ``progress(done, total)`` after each frame.
@@ -140,7 +141,7 @@ def summarize(model, *, jacobian: str = "both", progress: Callable[[int, int], N
                 lo = np.minimum(lo, b[:, 0].min(axis=0))
                 hi = np.maximum(hi, b[:, 1].max(axis=0))
         t4 = time.perf_counter()
-        dets = quad.jacobian_samples(mesh, frame, samples=jacobian)
+        dets = quad.jacobian_samples(mesh, frame, gauss_order=jacobian_order)
         ranges = quad.patch_jacobian_ranges(mesh, dets, P)
         folds = quad.folded_patches(ranges)
         if folds.size:

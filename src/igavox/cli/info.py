@@ -18,8 +18,9 @@ def add_parser(sub) -> None:
                    help="model file (G+Smo XML, CMISS EX, igavox .igv), a glob, or demo:NAME")
     add_load_options(p)
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.add_argument("--jacobian", choices=("both", "corners", "gauss"), default="both",
-                   help="det J samples for the fold check (default: both)")
+    p.add_argument("--jacobian-order", type=int, default=1, metavar="N",
+                   help="fold check: besides the element corners, sample det J at N^3 "
+                   "Gauss points per element (default 1: the centre; 0: corners only)")
     p.set_defaults(run=run)
 
 
@@ -29,7 +30,7 @@ def run(args) -> int:
     reports = []
     for paths in groups:
         model = load_model(paths if len(paths) > 1 else paths[0], args)
-        s = summarize(model, jacobian=args.jacobian)
+        s = summarize(model, jacobian_order=args.jacobian_order)
         reports.append(s)
         if not args.json:
             if len(reports) > 1:

@@ -72,6 +72,73 @@ def csr_matmul(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
     return out
 
 
+@njit(cache=True)
+def _corner_det(nets, e, corner):
+    P, Q, R = nets.shape[1] - 1, nets.shape[2] - 1, nets.shape[3] - 1
+    cu, cv, cw = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
+    i, j, k = cu * P, cv * Q, cw * R
+    iu = i - 1 if cu else i + 1
+    jv = j - 1 if cv else j + 1
+    kw = k - 1 if cw else k + 1
+    su = -P if cu else P
+    sv = -Q if cv else Q
+    sw = -R if cw else R
+    w = nets[e, i, j, k, 3]
+    dwu = su * (nets[e, iu, j, k, 3] - w)
+    dwv = sv * (nets[e, i, jv, k, 3] - w)
+    dww = sw * (nets[e, i, j, kw, 3] - w)
+    # columns of J: d x / d u, d v, d w (quotient rule on homogeneous differences)
+    x0 = nets[e, i, j, k, 0] / w
+    x1 = nets[e, i, j, k, 1] / w
+    x2 = nets[e, i, j, k, 2] / w
+    a00 = (su * (nets[e, iu, j, k, 0] - nets[e, i, j, k, 0]) - x0 * dwu) / w
+    a10 = (su * (nets[e, iu, j, k, 1] - nets[e, i, j, k, 1]) - x1 * dwu) / w
+    a20 = (su * (nets[e, iu, j, k, 2] - nets[e, i, j, k, 2]) - x2 * dwu) / w
+    a01 = (sv * (nets[e, i, jv, k, 0] - nets[e, i, j, k, 0]) - x0 * dwv) / w
+    a11 = (sv * (nets[e, i, jv, k, 1] - nets[e, i, j, k, 1]) - x1 * dwv) / w
+    a21 = (sv * (nets[e, i, jv, k, 2] - nets[e, i, j, k, 2]) - x2 * dwv) / w
+    a02 = (sw * (nets[e, i, j, kw, 0] - nets[e, i, j, k, 0]) - x0 * dww) / w
+    a12 = (sw * (nets[e, i, j, kw, 1] - nets[e, i, j, k, 1]) - x1 * dww) / w
+    a22 = (sw * (nets[e, i, j, kw, 2] - nets[e, i, j, k, 2]) - x2 * dww) / w
+    return (a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
+            + a02 * (a10 * a21 - a11 * a20))
+
+
+@njit(parallel=True, cache=True)
+def element_checks(nets, dets, boxes):
+    """Corner det J (divided by the cube of the net diagonal) and net boxes, fused.
+
+    Parameters
+    ----------
+    nets : (E, p+1, q+1, r+1, K >= 4) float64
+    dets : (E, 8) float64
+        Output: dimensionless det J at the corners (see :func:`corner_jacobians`).
+    boxes : (E, 2, 3) float64
+        Output: box of the Euclidean control net.
+    """
+    E = nets.shape[0]
+    for e in prange(E):
+        for c in range(3):
+            boxes[e, 0, c] = np.inf
+            boxes[e, 1, c] = -np.inf
+        for a in range(nets.shape[1]):
+            for b in range(nets.shape[2]):
+                for k in range(nets.shape[3]):
+                    iw = 1.0 / nets[e, a, b, k, 3]
+                    for c in range(3):
+                        v = nets[e, a, b, k, c] * iw
+                        if v < boxes[e, 0, c]:
+                            boxes[e, 0, c] = v
+                        if v > boxes[e, 1, c]:
+                            boxes[e, 1, c] = v
+        d2 = 0.0
+        for c in range(3):
+            d2 += (boxes[e, 1, c] - boxes[e, 0, c]) ** 2
+        scale = d2 ** 1.5 if d2 > 0 else 1.0
+        for corner in range(8):
+            dets[e, corner] = _corner_det(nets, e, corner) / scale
+
+
 @njit(parallel=True, cache=True)
 def corner_jacobians(nets, out):
     """Determinant of the Jacobian at the 8 corners of every Bézier element.
@@ -88,31 +155,9 @@ def corner_jacobians(nets, out):
         ``det(d x / d xi)`` in element-local coordinates at corner
         ``cu + 2 cv + 4 cw``; 0 where an edge is collapsed.
     """
-    E = nets.shape[0]
-    P, Q, R = nets.shape[1] - 1, nets.shape[2] - 1, nets.shape[3] - 1
-    for e in prange(E):
+    for e in prange(nets.shape[0]):
         for corner in range(8):
-            cu, cv, cw = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
-            i, j, k = cu * P, cv * Q, cw * R
-            iu = i - 1 if cu else i + 1
-            jv = j - 1 if cv else j + 1
-            kw = k - 1 if cw else k + 1
-            su = -P if cu else P
-            sv = -Q if cv else Q
-            sw = -R if cw else R
-            w = nets[e, i, j, k, 3]
-            J = np.empty((3, 3))
-            dwu = su * (nets[e, iu, j, k, 3] - w)
-            dwv = sv * (nets[e, i, jv, k, 3] - w)
-            dww = sw * (nets[e, i, j, kw, 3] - w)
-            for c in range(3):
-                x = nets[e, i, j, k, c] / w
-                J[c, 0] = (su * (nets[e, iu, j, k, c] - nets[e, i, j, k, c]) - x * dwu) / w
-                J[c, 1] = (sv * (nets[e, i, jv, k, c] - nets[e, i, j, k, c]) - x * dwv) / w
-                J[c, 2] = (sw * (nets[e, i, j, kw, c] - nets[e, i, j, k, c]) - x * dww) / w
-            out[e, corner] = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                              - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                              + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+            out[e, corner] = _corner_det(nets, e, corner)
 
 
 @njit(parallel=True, cache=True)
@@ -197,56 +242,61 @@ def tensor_jacobians(nets, Bu, dBu, Bv, dBv, Bw, dBw, out):
     """
     E, P1, Q1, R1, _ = nets.shape
     gu, gv, gw = Bu.shape[0], Bv.shape[0], Bw.shape[0]
-    for e in prange(E):
-        # A[d, i, b, c, x]: u contracted with B (d=0) or dB (d=1)
-        A = np.zeros((2, gu, Q1, R1, 4))
-        for i in range(gu):
-            for a in range(P1):
-                b0 = Bu[i, a]
-                b1 = dBu[i, a]
-                for b in range(Q1):
-                    for c in range(R1):
-                        for x in range(4):
-                            h = nets[e, a, b, c, x]
-                            A[0, i, b, c, x] += b0 * h
-                            A[1, i, b, c, x] += b1 * h
-        # C[m, i, j, c, x]: m = 0 (B_u B_v), 1 (dB_u B_v), 2 (B_u dB_v)
-        C = np.zeros((3, gu, gv, R1, 4))
-        for i in range(gu):
-            for j in range(gv):
-                for b in range(Q1):
-                    c0 = Bv[j, b]
-                    c1 = dBv[j, b]
-                    for c in range(R1):
-                        for x in range(4):
-                            C[0, i, j, c, x] += c0 * A[0, i, b, c, x]
-                            C[1, i, j, c, x] += c0 * A[1, i, b, c, x]
-                            C[2, i, j, c, x] += c1 * A[0, i, b, c, x]
+    n_chunks = (E + 255) // 256
+    for chunk in prange(n_chunks):
+        # scratch buffers once per chunk of elements, not per element
+        A = np.empty((2, gu, Q1, R1, 4))
+        C = np.empty((3, gu, gv, R1, 4))
         D = np.empty((4, 4))  # rows: value, d/du, d/dv, d/dw; columns: wx wy wz w
-        for i in range(gu):
-            for j in range(gv):
-                for k in range(gw):
-                    for r in range(4):
-                        for x in range(4):
-                            D[r, x] = 0.0
-                    for c in range(R1):
-                        e0 = Bw[k, c]
-                        e1 = dBw[k, c]
-                        for x in range(4):
-                            D[0, x] += e0 * C[0, i, j, c, x]
-                            D[1, x] += e0 * C[1, i, j, c, x]
-                            D[2, x] += e0 * C[2, i, j, c, x]
-                            D[3, x] += e1 * C[0, i, j, c, x]
-                    iw = 1.0 / D[0, 3]
-                    J = np.empty((3, 3))
-                    for x in range(3):
-                        xv = D[0, x] * iw
-                        for d in range(3):
-                            J[x, d] = (D[d + 1, x] - xv * D[d + 1, 3]) * iw
-                    out[e, (i * gv + j) * gw + k] = (
-                        J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                        - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                        + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+        for e in range(chunk * 256, min(E, chunk * 256 + 256)):
+            A[:] = 0.0
+            C[:] = 0.0
+            for i in range(gu):
+                for a in range(P1):
+                    b0 = Bu[i, a]
+                    b1 = dBu[i, a]
+                    for b in range(Q1):
+                        for c in range(R1):
+                            for x in range(4):
+                                h = nets[e, a, b, c, x]
+                                A[0, i, b, c, x] += b0 * h
+                                A[1, i, b, c, x] += b1 * h
+            for i in range(gu):
+                for j in range(gv):
+                    for b in range(Q1):
+                        c0 = Bv[j, b]
+                        c1 = dBv[j, b]
+                        for c in range(R1):
+                            for x in range(4):
+                                C[0, i, j, c, x] += c0 * A[0, i, b, c, x]
+                                C[1, i, j, c, x] += c0 * A[1, i, b, c, x]
+                                C[2, i, j, c, x] += c1 * A[0, i, b, c, x]
+            for i in range(gu):
+                for j in range(gv):
+                    for k in range(gw):
+                        D[:] = 0.0
+                        for c in range(R1):
+                            e0 = Bw[k, c]
+                            e1 = dBw[k, c]
+                            for x in range(4):
+                                D[0, x] += e0 * C[0, i, j, c, x]
+                                D[1, x] += e0 * C[1, i, j, c, x]
+                                D[2, x] += e0 * C[2, i, j, c, x]
+                                D[3, x] += e1 * C[0, i, j, c, x]
+                        iw = 1.0 / D[0, 3]
+                        x0, x1, x2 = D[0, 0] * iw, D[0, 1] * iw, D[0, 2] * iw
+                        a00 = (D[1, 0] - x0 * D[1, 3]) * iw
+                        a10 = (D[1, 1] - x1 * D[1, 3]) * iw
+                        a20 = (D[1, 2] - x2 * D[1, 3]) * iw
+                        a01 = (D[2, 0] - x0 * D[2, 3]) * iw
+                        a11 = (D[2, 1] - x1 * D[2, 3]) * iw
+                        a21 = (D[2, 2] - x2 * D[2, 3]) * iw
+                        a02 = (D[3, 0] - x0 * D[3, 3]) * iw
+                        a12 = (D[3, 1] - x1 * D[3, 3]) * iw
+                        a22 = (D[3, 2] - x2 * D[3, 3]) * iw
+                        out[e, (i * gv + j) * gw + k] = (
+                            a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
+                            + a02 * (a10 * a21 - a11 * a20))
 
 
 @njit(parallel=True, cache=True)

@@ -16,21 +16,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import corner_jacobians, face_flux, tensor_jacobians
+from ._kernels import element_checks, face_flux, tensor_jacobians
 from .basis import bernstein, gauss_legendre
 
 __all__ = ["face_signed_volumes", "jacobian_samples", "patch_jacobian_ranges",
            "volume_by_jacobian", "model_volume", "folded_patches", "FOLD_TOLERANCE"]
 
-#: det J values with ``|det J| <= FOLD_TOLERANCE * max |det J|`` of their patch count
-#: as zero (collapsed edges of degenerate elements), not as a sign.
-FOLD_TOLERANCE = 1e-9
+#: Dimensionless det J samples (see :func:`jacobian_samples`) with
+#: ``|det J| <= FOLD_TOLERANCE`` count as zero (collapsed edges of degenerate
+#: elements), not as a sign.
+FOLD_TOLERANCE = 1e-10
 _CHUNK = 4096
 
 
 def _base_order(degrees) -> int:
     # x . (x_s x x_t) has degree 3p - 1 per direction: exact with ceil(3p/2) points
-    return (3 * max(degrees)) // 2 + 1
+    return (3 * max(degrees) + 1) // 2
 
 
 def _block_flux(H, degrees, q):
@@ -43,38 +44,40 @@ def _block_flux(H, degrees, q):
 
 
 def face_quadrature_orders(mesh, faces, *, rtol: float = 1e-13, max_extra: int = 12
-                           ) -> list[int]:
+                           ) -> list[tuple[int, int, np.ndarray]]:
     """Gauss orders per face block that converge the boundary flux of ``faces``.
 
-    Polynomial faces get the exact order.  Rational faces start there and add
-    points until two successive orders agree to ``rtol`` (relative to the
-    block's total absolute flux).  The weights are fixed over time, so the
-    orders found on the first frame serve every frame.
+    Polynomial faces (all weights of the face equal) get the exact order.
+    Rational faces start there and get points added until two successive
+    orders agree to ``rtol`` (relative to the block's total absolute flux).
+    The weights are fixed over time, so the orders found on the first frame
+    serve every frame.
 
     Returns
     -------
-    orders : list of int, one per face block
+    plan : list of (q_polynomial, q_rational, rational_mask (F_k,) bool)
+        One entry per face block.
     """
-    orders = []
+    plan = []
     for fb, H in zip(mesh.face_blocks, faces):
         q = _base_order(fb.degrees)
-        w = H[..., 3]
-        if H.shape[0] == 0 or np.ptp(w / w.max(axis=(1, 2), keepdims=True)) == 0:
-            orders.append(q)
-            continue
-        prev = _block_flux(H, fb.degrees, q)
-        for extra in range(1, max_extra + 1):
-            cur = _block_flux(H, fb.degrees, q + extra)
-            scale = np.abs(cur).sum() or 1.0
-            if np.abs(cur - prev).max() <= rtol * scale:
-                break
-            prev = cur
-        orders.append(q + extra)
-    return orders
+        w = H[..., 3].reshape(H.shape[0], -1)
+        rational = (w.max(axis=1) - w.min(axis=1)) > 1e-15 * w.max(axis=1)
+        q_rat = q
+        if rational.any():
+            Hr = H[rational]
+            prev = _block_flux(Hr, fb.degrees, q)
+            for extra in range(1, max_extra + 1):
+                cur = _block_flux(Hr, fb.degrees, q + extra)
+                if np.abs(cur - prev).max() <= rtol * (np.abs(cur).sum() or 1.0):
+                    break
+                prev = cur
+            q_rat = q + extra
+        plan.append((q, q_rat, rational))
+    return plan
 
 
-def face_signed_volumes(mesh, faces, n_patches: int, *, orders: list[int] | None = None
-                        ) -> np.ndarray:
+def face_signed_volumes(mesh, faces, n_patches: int, *, plan=None) -> np.ndarray:
     """Signed volume ``int det J`` of every patch from its boundary faces.
 
     Parameters
@@ -83,19 +86,24 @@ def face_signed_volumes(mesh, faces, n_patches: int, *, orders: list[int] | None
     faces : list of (F_k, a+1, b+1, 4) float64
         Homogeneous face nets per face block (``BezierFrame.faces``).
     n_patches : int
-    orders : list of int, optional
-        Gauss points per direction per face block, from
-        :func:`face_quadrature_orders` (computed from ``faces`` when omitted).
+    plan : list, optional
+        From :func:`face_quadrature_orders` (computed from ``faces`` when omitted).
 
     Returns
     -------
     volumes : (n_patches,) float64
     """
-    if orders is None:
-        orders = face_quadrature_orders(mesh, faces)
+    if plan is None:
+        plan = face_quadrature_orders(mesh, faces)
     vol = np.zeros(n_patches)
-    for fb, H, q in zip(mesh.face_blocks, faces, orders):
-        np.add.at(vol, fb.patch, _block_flux(H, fb.degrees, q) * fb.sign / 3.0)
+    for fb, H, (q, q_rat, rational) in zip(mesh.face_blocks, faces, plan):
+        flux = np.empty(H.shape[0])
+        if rational.all() or not rational.any():
+            flux[:] = _block_flux(H, fb.degrees, q_rat if rational.any() else q)
+        else:
+            flux[rational] = _block_flux(H[rational], fb.degrees, q_rat)
+            flux[~rational] = _block_flux(H[~rational], fb.degrees, q)
+        np.add.at(vol, fb.patch, flux * fb.sign / 3.0)
     return vol
 
 
@@ -109,36 +117,40 @@ def _gauss_jacobians(nets, points):
     return out
 
 
-def jacobian_samples(mesh, frame, *, samples: str = "corners", order: int | None = None
-                     ) -> list:
-    """det J samples of every element, per element block.
+def jacobian_samples(mesh, frame, *, gauss_order: int | None = 1) -> list:
+    """Dimensionless det J samples of every element, per element block.
 
     Parameters
     ----------
     mesh : BezierMesh
     frame : BezierFrame
-    samples : {"corners", "gauss"}
-        ``corners``: the 8 element corners (exact, cheapest: every knot-line
-        intersection of the patch).  ``gauss``: ``order`` Gauss-Legendre points
-        per direction (default ``p + 1``).
-    order : int, optional
+    gauss_order : int or None
+        Besides the 8 element corners (always: exact, cheap, and every
+        knot-line intersection of the patch), sample a tensor grid of
+        ``gauss_order`` Gauss-Legendre points per direction; 1 is the element
+        centre, ``p + 1`` a thorough interior check, ``None`` or 0 none.
 
     Returns
     -------
     list of (E_b, S) float64
-        det J in element-local coordinates (same sign as in patch coordinates).
+        det J in element-local coordinates divided by the cube of the
+        element's control-net diagonal, so that values near 0 (collapsed
+        edges) compare with :data:`FOLD_TOLERANCE` whatever the model units.
+        Columns 0-7 are the corners ``cu + 2 cv + 4 cw``.
     """
     out = []
     for blk, nets in zip(mesh.blocks, frame.elements):
-        if samples == "corners":
-            d = np.empty((blk.n_elements, 8))
-            corner_jacobians(np.ascontiguousarray(nets), d)
-        elif samples == "gauss":
-            pts = [gauss_legendre(order or (p + 1))[0] for p in blk.degrees]
-            d = _gauss_jacobians(nets, pts)
-        else:
-            raise ValueError(f"samples must be 'corners' or 'gauss', not {samples!r}")
-        out.append(d)
+        nets = np.ascontiguousarray(nets)
+        corners = np.empty((blk.n_elements, 8))
+        boxes = np.empty((blk.n_elements, 2, 3))
+        element_checks(nets, corners, boxes)
+        if gauss_order:
+            pts = [gauss_legendre(int(gauss_order))[0]] * 3
+            diag = np.linalg.norm(boxes[:, 1] - boxes[:, 0], axis=1)
+            diag[diag == 0] = 1.0
+            inner = _gauss_jacobians(nets, pts) / diag[:, None] ** 3
+            corners = np.concatenate([corners, inner], axis=1)
+        out.append(corners)
     return out
 
 
@@ -147,8 +159,11 @@ def patch_jacobian_ranges(mesh, dets: list, n_patches: int) -> np.ndarray:
     rng = np.empty((n_patches, 2))
     rng[:, 0], rng[:, 1] = np.inf, -np.inf
     for blk, d in zip(mesh.blocks, dets):
-        np.minimum.at(rng[:, 0], blk.patch, d.min(axis=1))
-        np.maximum.at(rng[:, 1], blk.patch, d.max(axis=1))
+        # elements of a patch are contiguous in a block: reduce over runs
+        starts = np.flatnonzero(np.r_[True, blk.patch[1:] != blk.patch[:-1]])
+        pids = blk.patch[starts]
+        rng[pids, 0] = np.minimum(rng[pids, 0], np.minimum.reduceat(d.min(axis=1), starts))
+        rng[pids, 1] = np.maximum(rng[pids, 1], np.maximum.reduceat(d.max(axis=1), starts))
     return rng
 
 
@@ -158,11 +173,9 @@ def folded_patches(ranges: np.ndarray, tolerance: float = FOLD_TOLERANCE) -> np.
     Parameters
     ----------
     ranges : (n_patches, 2) float64
-        From :func:`patch_jacobian_ranges`.
+        From :func:`patch_jacobian_ranges` (dimensionless samples).
     """
-    scale = np.maximum(np.abs(ranges[:, 0]), np.abs(ranges[:, 1]))
-    eps = tolerance * scale
-    return np.flatnonzero((ranges[:, 0] < -eps) & (ranges[:, 1] > eps))
+    return np.flatnonzero((ranges[:, 0] < -tolerance) & (ranges[:, 1] > tolerance))
 
 
 def volume_by_jacobian(model, mesh, frame, *, order: int | None = None
