@@ -233,6 +233,9 @@ def format_summary(s: ModelSummary) -> str:
     if s.degenerate_elements:
         lines.append(f"degenerate     {len(s.degenerate_elements)} elements with a singular "
                      f"corner (collapsed edge or face): {_ids(s.degenerate_elements)}")
+    if s.metadata.get("degenerate_elements"):
+        ids = s.metadata["degenerate_elements"]
+        lines.append(f"               ids in the source file: {_ids(ids)}")
     for f in s.fields:
         rng = "; ".join(f"{c} [{a:.6g}, {b:.6g}]" for c, a, b in
                         zip(f.components, f.minimum, f.maximum))
@@ -242,5 +245,5 @@ def format_summary(s: ModelSummary) -> str:
             lines.append(f"               {f.name}:{q} [{a:.6g}, {b:.6g}]")
     for k, val in s.metadata.items():
         if k in ("approximation_max_deviation", "coordinate_system", "format"):
-            lines.append(f"{k:<15}{val}")
+            lines.append(f"{k.replace('_', ' ')}: {val}")
     return "\n".join(lines)

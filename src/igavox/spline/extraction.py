@@ -283,6 +283,11 @@ class BezierMesh:
 
     # ------------------------------------------------------------------ sizes
     @property
+    def face_offsets(self) -> np.ndarray:
+        """``(n_face_blocks + 1,)``: global face id = ``face_offsets[k] + local index``."""
+        return np.cumsum([0] + [fb.n_faces for fb in self.face_blocks]).astype(np.int64)
+
+    @property
     def n_elements(self) -> int:
         return sum(b.n_elements for b in self.blocks)
 
