@@ -157,7 +157,8 @@ def wave(s, frame: int = 0, **options):
     ----------
     s : (M,) float64
         Wave coordinate (arc length, frozen across the arch), mm.
-    frame : int
+    frame : int or (T,) int
+        With an array of frames the results are ``(T, M)``.
 
     Returns
     -------
@@ -170,7 +171,9 @@ def wave(s, frame: int = 0, **options):
         ``mean + half-range * sin(phase)``, mmHg.
     """
     o = _options(options)
-    t = _times(o)[frame]
+    t = _times(o)[np.asarray(frame)]
+    if np.ndim(t):
+        t = t[:, None]
     tau = np.mod(t / o["period"] - np.asarray(s, dtype=np.float64)
                  / (o["wave_speed"] * o["period"]), 1.0)
     phase = 2 * np.pi * tau
@@ -179,7 +182,8 @@ def wave(s, frame: int = 0, **options):
     back = np.where((tau >= 0.35) & (tau < 0.5),
                     -0.1 * np.sin(np.pi * (np.clip(tau, 0.35, 0.5) - 0.35) / 0.15), 0.0)
     pd, ps = o["pressure"]
-    return sigma, o["peak_velocity"] * (sys + back), 0.5 * (pd + ps) + 0.5 * (ps - pd) * np.sin(phase)
+    pressure = 0.5 * (pd + ps) + 0.5 * (ps - pd) * np.sin(phase)
+    return sigma, o["peak_velocity"] * (sys + back), pressure
 
 
 def _rows(seg, R):
@@ -205,7 +209,10 @@ def _rows(seg, R):
     h = R @ h
     om = h[:, -1]
     c, M1, M2, T = np.split(h[:, :-1] / om[:, None], 4, axis=1)
-    r = np.linalg.norm(M1, axis=1) if seg["kind"] == "straight" else np.full(len(om), seg["radius"])
+    if seg["kind"] == "straight":
+        r = np.linalg.norm(M1, axis=1)
+    else:
+        r = np.full(len(om), seg["radius"])
     return c, M1, M2, T, om, r
 
 
@@ -277,15 +284,12 @@ def build(**options) -> Model:
     frames = np.empty((T, N, 3))
     vel = np.empty((T, N, 3))
     pres = np.empty((T, N, 1))
-    waves = [[wave(sw, t, **options) for t in range(T)] for (_, _, _, sw) in blocks[::3]]
+    waves = [wave(sw, np.arange(T), **options) for (_, _, _, sw) in blocks[::3]]
     start = 0
     for pi, (c, off, Tg, sw) in enumerate(blocks):
         nij, nw = off.shape[:2]
         sl = slice(start, start + nij * nw)
-        wv_seg = waves[pi // 3]
-        sig = np.array([w[0] for w in wv_seg])                  # (T, nw)
-        U = np.array([w[1] for w in wv_seg])
-        p = np.array([w[2] for w in wv_seg])
+        sig, U, p = waves[pi // 3]                               # (T, nw) each
         fv = frames[:, sl].reshape(T, nij, nw, 3)       # views: write in place
         vv = vel[:, sl].reshape(T, nij, nw, 3)
         pv = pres[:, sl, 0].reshape(T, nij, nw)

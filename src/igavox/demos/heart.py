@@ -39,8 +39,9 @@ from ..model import Field
 from ..spline.basis import bernstein, gauss_legendre
 from ..spline.hermite import hermite_to_bezier
 
-__all__ = ["build", "exact_map", "node_parameters", "exact_volume", "affine_matrices",
-           "affine_strain", "heartbeat_profile", "collapsed_elements", "DEFAULTS"]
+__all__ = ["build", "hermite_data", "exact_map", "node_parameters", "exact_volume",
+           "affine_matrices", "affine_strain", "heartbeat_profile", "collapsed_elements",
+           "DEFAULTS"]
 
 #: Default options of :func:`build` (lengths in mm, angles in degrees, time in s).
 DEFAULTS = dict(elements=(9, 6, 3), n_frames=200, period=1.0, focus=35.0,
@@ -255,6 +256,60 @@ def exact_volume(*, frame: int = 0, **options) -> float:
     return float(2 * np.pi * mub * (l1 - l0) * np.einsum("i,j,ij->", w, w, f))
 
 
+def hermite_data(**options) -> dict:
+    """The Hermite description that :func:`build` converts, e.g. for writing EX files.
+
+    Node derivatives are taken with respect to arc-length-like node
+    parameters: at frame 0 the first derivatives are unit vectors (``g_k =
+    |dX0/dparam_k|`` divides them), and the element scale factor of
+    derivative ``D`` is ``prod_{k in D} h_k g_k`` (``h_k``: the element's
+    parameter extent), so node values x scale factors = element derivatives.
+    At the apex, where ``dX0/dtheta = 0``, ``g_1`` is the first ring's
+    ``d sinh(lam) dmu`` (any positive value keeps the map exact).
+
+    Returns
+    -------
+    dict
+        ``element_values`` (T, E, 8, 8, 3), ``scale_factors`` (E, 8, 8),
+        ``scalars`` {name: (E, 8, 8)} (``transmural``, ``fiber_angle``, same
+        scale factors), ``times`` (T,).
+    """
+    o = _options(options)
+    n1, n2, n3 = o["elements"]
+    T = int(o["n_frames"])
+    th, mu, lam = _grid(o)
+    TH, MU, LA = np.meshgrid(th, mu, lam, indexing="ij")          # node grid
+    TH, MU, LA = TH.reshape(-1), MU.reshape(-1), LA.reshape(-1)
+    idx = _element_nodes(o)
+    flat = (idx[..., 0] * (n2 + 1) + idx[..., 1]) * (n3 + 1) + idx[..., 2]   # (E, 8)
+    X0 = exact_map(TH, MU, LA, **{**options, "motion": "static"})
+    g = np.linalg.norm(X0[:, [1, 2, 4], :], axis=-1)                       # (Nn, 3)
+    apex = MU == 0.0
+    g[apex, 0] = o["focus"] * np.sinh(LA[apex]) * mu[1]
+    h = np.array([2 * np.pi / n1, mu[1] - mu[0], lam[1] - lam[0]])
+    D = np.arange(8)
+    bits = np.stack([(D >> k) & 1 for k in range(3)], axis=-1)              # (8, 3)
+    node_div = np.prod(np.where(bits[None], g[:, None, :], 1.0), axis=-1)   # (Nn, 8)
+    sf = np.prod(np.where(bits[None, None], (h * g[flat])[:, :, None, :], 1.0), axis=-1)
+    vals = np.empty((T, len(TH), 8, 3))
+    for t in range(T):
+        Xt = X0 if (o["motion"] == "static" or t == 0) else exact_map(TH, MU, LA, frame=t,
+                                                                      **options)
+        vals[t] = Xt / node_div[..., None]
+    # scalar fields, linear through the wall: value and d/dlam only
+    ell = (LA - o["lambda_endo"]) / (o["lambda_epi"] - o["lambda_endo"])
+    dl = 1.0 / (o["lambda_epi"] - o["lambda_endo"])
+    a0, a1 = o["fiber_endo"], o["fiber_epi"]
+    scal = {}
+    for name, v0, dv in (("transmural", ell, dl), ("fiber_angle", a0 + (a1 - a0) * ell,
+                                                   (a1 - a0) * dl)):
+        nv = np.zeros((len(TH), 8))
+        nv[:, 0], nv[:, 4] = v0, dv / g[:, 2]
+        scal[name] = nv[flat]
+    return {"element_values": vals[:, flat], "scale_factors": sf, "scalars": scal,
+            "times": _times(o)}
+
+
 def build(**options):
     """Build the beating-heart demo.
 
@@ -275,63 +330,29 @@ def build(**options):
     Returns
     -------
     Model
-        ``E`` tricubic Bézier patches (from :func:`igavox.builder.from_hermite`),
-        fields ``strain`` (tensor, Gauss points 3x3x3, units "1"),
-        ``transmural`` (scalar, "1") and ``fiber_angle`` (scalar, "deg").
+        ``E`` tricubic Bézier patches (from :func:`igavox.builder.from_hermite`
+        applied to :func:`hermite_data`), fields ``strain`` (tensor, Gauss
+        points 3x3x3, units "1"), ``transmural`` (scalar, "1") and
+        ``fiber_angle`` (scalar, "deg").
     """
     o = _options(options)
-    n1, n2, n3 = o["elements"]
     T = int(o["n_frames"])
-    th, mu, lam = _grid(o)
-    TH, MU, LA = np.meshgrid(th, mu, lam, indexing="ij")          # node grid
-    TH, MU, LA = TH.reshape(-1), MU.reshape(-1), LA.reshape(-1)
-    idx = _element_nodes(o)
-    flat = (idx[..., 0] * (n2 + 1) + idx[..., 1]) * (n3 + 1) + idx[..., 2]   # (E, 8)
-
-    # arc-length-like node metrics g_k = |dX0/dparam_k| (frame 0); at the apex,
-    # where dX0/dtheta vanishes, the length of the first ring's theta-derivative
-    X0 = exact_map(TH, MU, LA, **{**options, "motion": "static"})
-    g = np.linalg.norm(X0[:, [1, 2, 4], :], axis=-1)                       # (Nn, 3)
-    apex = MU == 0.0
-    g[apex, 0] = o["focus"] * np.sinh(LA[apex]) * mu[1]
-    h = np.array([2 * np.pi / n1, mu[1] - mu[0], lam[1] - lam[0]])
-    D = np.arange(8)
-    bits = np.stack([(D >> k) & 1 for k in range(3)], axis=-1)              # (8, 3)
-    node_div = np.prod(np.where(bits[None], g[:, None, :], 1.0), axis=-1)   # (Nn, 8)
-    sf = np.prod(np.where(bits[None, None], (h * g[flat])[:, :, None, :], 1.0), axis=-1)
-
-    vals = np.empty((T, len(TH), 8, 3))
-    for t in range(T):
-        Xt = X0 if (o["motion"] == "static" or t == 0) else exact_map(TH, MU, LA, frame=t,
-                                                                      **options)
-        vals[t] = Xt / node_div[..., None]
-    elem = vals[:, flat]                                                    # (T, E, 8, 8, 3)
-
+    hd = hermite_data(**options)
+    sf = hd["scale_factors"]
     gp, _ = gauss_legendre(3)
-    model = from_hermite(element_values=elem, scale_factors=sf, times=_times(o),
-                         source="demo:heart",
+    model = from_hermite(element_values=hd["element_values"], scale_factors=sf,
+                         times=hd["times"], source="demo:heart",
                          metadata={"demo": "heart", "options": o, "length_unit": "mm",
                                    "collapsed_elements": collapsed_elements(**options)
                                    .tolist()})
     E = model.n_patches
     strain = _strain(np.asarray(model.frames).reshape(T, E, 64, 3), gp)
-
-    # scalar fields at the Hermite nodes, linear through the wall, same scale factors
-    ell_nodes = (LA - o["lambda_endo"]) / (o["lambda_epi"] - o["lambda_endo"])
-    dl = 1.0 / (o["lambda_epi"] - o["lambda_endo"])
-    scal = np.zeros((len(TH), 8, 2))
-    scal[:, 0, 0] = ell_nodes
-    scal[:, 4, 0] = dl / g[:, 2]
-    a0, a1 = o["fiber_endo"], o["fiber_epi"]
-    scal[:, 0, 1] = a0 + (a1 - a0) * ell_nodes
-    scal[:, 4, 1] = (a1 - a0) * dl / g[:, 2]
-    bez = hermite_to_bezier(scal[flat], sf).reshape(1, E * 64, 2)
     fields = [Field(name="strain", kind="tensor", location="gauss_points", values=strain,
                     units="1", gauss_points=(gp, gp, gp))]
-    for c, (name, units) in enumerate((("transmural", "1"), ("fiber_angle", "deg"))):
+    for name, units in (("transmural", "1"), ("fiber_angle", "deg")):
+        bez = hermite_to_bezier(hd["scalars"][name][..., None], sf).reshape(1, E * 64, 1)
         fields.append(Field(name=name, kind="scalar", location="control_points",
-                            values=np.broadcast_to(bez[:, :, c:c + 1], (T, E * 64, 1)),
-                            units=units))
+                            values=np.broadcast_to(bez, (T, E * 64, 1)), units=units))
     return model.with_fields(fields)
 
 
