@@ -1,0 +1,133 @@
+"""The voxel grid and its axis-aligned ray grid (paper Section 3.1).
+
+One grid serves the whole animation so that frames line up: it is sized
+from the bounding box over all frames.  Arrays are stored ``(Z, Y, X)``;
+voxel ``(k, j, i)`` has its centre at ``origin + (i + 0.5, j + 0.5, k + 0.5) *
+spacing`` (x, y, z order).  Rays run along one axis (default ``z``) from the
+voxel centres of the lowest plane: ray ``(a, b)`` indexes the two other axes
+in array order, and a crossing is reported by its world coordinate along the
+ray axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import IgavoxError
+
+__all__ = ["VoxelGrid", "make_grid", "AXES"]
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass(frozen=True, kw_only=True)
+class VoxelGrid:
+    """A regular voxel grid with cubic voxels.
+
+    Attributes
+    ----------
+    origin : (3,) float64
+        World (x, y, z) of the grid's lower corner (not a voxel centre).
+    spacing : float
+        Edge length of a voxel.
+    shape : (3,) int
+        Voxel counts in (x, y, z) order.
+    ray_axis : str
+        ``"x"``, ``"y"`` or ``"z"``.
+    """
+
+    origin: tuple[float, float, float]
+    spacing: float
+    shape: tuple[int, int, int]
+    ray_axis: str = "z"
+
+    @property
+    def array_shape(self) -> tuple[int, int, int]:
+        """``(Z, Y, X)``: the shape of one frame's arrays."""
+        return (self.shape[2], self.shape[1], self.shape[0])
+
+    @property
+    def axis(self) -> int:
+        """Ray axis as an index into (x, y, z)."""
+        return AXES[self.ray_axis]
+
+    @property
+    def cross_axes(self) -> tuple[int, int]:
+        """The two other world axes (x, y, z indices), in increasing order."""
+        return tuple(a for a in range(3) if a != self.axis)
+
+    @property
+    def n_rays(self) -> int:
+        a, b = self.cross_axes
+        return self.shape[a] * self.shape[b]
+
+    def centres(self, axis: int) -> np.ndarray:
+        """Voxel-centre coordinates along world axis ``axis``: ``(n,)`` float64."""
+        return self.origin[axis] + (np.arange(self.shape[axis]) + 0.5) * self.spacing
+
+    def ray_origins(self) -> np.ndarray:
+        """``(n_rays, 2)`` world coordinates of the rays on the two cross axes.
+
+        Ray ``r = ia * shape[b] + ib`` with ``a, b = cross_axes``.
+        """
+        a, b = self.cross_axes
+        ca, cb = np.meshgrid(self.centres(a), self.centres(b), indexing="ij")
+        return np.stack([ca.reshape(-1), cb.reshape(-1)], axis=1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"origin": list(map(float, self.origin)), "spacing": float(self.spacing),
+                "shape": list(map(int, self.shape)), "ray_axis": self.ray_axis,
+                "axis_order": ["z", "y", "x"]}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "VoxelGrid":
+        return cls(origin=tuple(float(v) for v in d["origin"]), spacing=float(d["spacing"]),
+                   shape=tuple(int(v) for v in d["shape"]), ray_axis=str(d["ray_axis"]))
+
+
+def make_grid(bounds: np.ndarray, *, resolution: int | None = None,
+              voxel_size: float | None = None, padding: int = 1,
+              ray_axis: str = "z") -> VoxelGrid:
+    """Grid around a bounding box (paper Table 1: ``NR`` along the longest side).
+
+    Parameters
+    ----------
+    bounds : (2, 3) float64
+        Lower and upper corner over all frames.
+    resolution : int, optional
+        Voxels along the longest side of ``bounds`` (the others in proportion).
+    voxel_size : float, optional
+        Explicit voxel edge length instead of ``resolution``.
+    padding : int
+        Empty voxels added on every side.
+    ray_axis : {"x", "y", "z"}
+
+    Returns
+    -------
+    VoxelGrid
+    """
+    bounds = np.asarray(bounds, dtype=np.float64)
+    if ray_axis not in AXES:
+        raise IgavoxError(f"ray axis must be x, y or z, not {ray_axis!r}")
+    if (resolution is None) == (voxel_size is None):
+        raise IgavoxError("give exactly one of resolution and voxel_size")
+    extent = bounds[1] - bounds[0]
+    if not np.all(np.isfinite(extent)) or extent.max() <= 0:
+        raise IgavoxError(f"cannot size a grid for the bounding box {bounds.tolist()}")
+    if resolution is not None:
+        if int(resolution) < 1:
+            raise IgavoxError(f"resolution must be at least 1, not {resolution}")
+        h = extent.max() / int(resolution)
+    else:
+        if not voxel_size > 0:
+            raise IgavoxError(f"voxel size must be positive, not {voxel_size}")
+        h = float(voxel_size)
+    n = np.maximum(np.ceil(extent / h - 1e-9).astype(int), 1)
+    centre = 0.5 * (bounds[0] + bounds[1])
+    n_total = n + 2 * int(padding)
+    origin = centre - 0.5 * n_total * h
+    return VoxelGrid(origin=tuple(origin.tolist()), spacing=float(h),
+                     shape=tuple(int(v) for v in n_total), ray_axis=ray_axis)
