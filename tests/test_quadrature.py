@@ -126,3 +126,16 @@ def test_fold_in_one_frame_only_is_reported_with_its_frame():
     s = summarize(Model(patches=[Patch(degrees=(2, 2, 2), knots=(k, k, k))],
                         control_points=frames))
     assert s.folded_frames == {1: [0]}
+
+
+def test_fused_element_summary_matches_samples(shared_data):
+    m = gismo.read(str(shared_data / "gismo/hist2014/terrificPart02_vol.xml"))
+    mesh = BezierMesh(m)
+    fr = mesh.extract(m.control_points(0))
+    for order in (1, 3):
+        samples = quad.jacobian_samples(mesh, fr, gauss_order=order)
+        ranges, degen, boxes = quad.element_jacobian_summary(mesh, fr, gauss_order=order)
+        for s, r, d in zip(samples, ranges, degen):
+            assert np.allclose(r[:, 0], s.min(1), rtol=1e-13, atol=0)
+            assert np.allclose(r[:, 1], s.max(1), rtol=1e-13, atol=0)
+            assert np.array_equal(d, (np.abs(s[:, :8]) <= quad.FOLD_TOLERANCE).any(1))

@@ -141,7 +141,8 @@ def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int,
                 lo = np.minimum(lo, b[:, 0].min(axis=0))
                 hi = np.maximum(hi, b[:, 1].max(axis=0))
         t4 = time.perf_counter()
-        dets = quad.jacobian_samples(mesh, frame, gauss_order=jacobian_order)
+        dets, degen, _ = quad.element_jacobian_summary(mesh, frame,
+                                                      gauss_order=jacobian_order)
         ranges = quad.patch_jacobian_ranges(mesh, dets, P)
         folds = quad.folded_patches(ranges)
         if folds.size:
@@ -149,8 +150,8 @@ def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int,
             # a folded patch's signed flux cancels where det J < 0: integrate |det J|
             absolute, _ = quad.volume_by_jacobian(model, mesh, frame)
             volumes[t] += (absolute[folds] - np.abs(signed[folds])).sum()
-        for blk, d in zip(mesh.blocks, dets):
-            degenerate[blk.elements] |= (np.abs(d[:, :8]) <= quad.FOLD_TOLERANCE).any(axis=1)
+        for blk, d in zip(mesh.blocks, degen):
+            degenerate[blk.elements] |= d
         jrange = [min(jrange[0], float(ranges[:, 0].min())),
                   max(jrange[1], float(ranges[:, 1].max()))]
         t5 = time.perf_counter()

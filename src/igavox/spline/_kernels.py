@@ -224,13 +224,68 @@ def face_flux(nets, Bs, dBs, Bt, dBt, weights, out):
         out[f] = acc
 
 
+@njit(cache=True)
+def _tensor_dets(nets, e, Bu, dBu, Bv, dBv, Bw, dBw, A, C, D, out, row, col0):
+    """det J of element ``e`` at the tensor grid, written to ``out[row, col0:]``."""
+    P1, Q1, R1 = nets.shape[1], nets.shape[2], nets.shape[3]
+    gu, gv, gw = Bu.shape[0], Bv.shape[0], Bw.shape[0]
+    A[:] = 0.0
+    C[:] = 0.0
+    for i in range(gu):
+        for a in range(P1):
+            b0 = Bu[i, a]
+            b1 = dBu[i, a]
+            for b in range(Q1):
+                for c in range(R1):
+                    for x in range(4):
+                        h = nets[e, a, b, c, x]
+                        A[0, i, b, c, x] += b0 * h
+                        A[1, i, b, c, x] += b1 * h
+    for i in range(gu):
+        for j in range(gv):
+            for b in range(Q1):
+                c0 = Bv[j, b]
+                c1 = dBv[j, b]
+                for c in range(R1):
+                    for x in range(4):
+                        C[0, i, j, c, x] += c0 * A[0, i, b, c, x]
+                        C[1, i, j, c, x] += c0 * A[1, i, b, c, x]
+                        C[2, i, j, c, x] += c1 * A[0, i, b, c, x]
+    for i in range(gu):
+        for j in range(gv):
+            for k in range(gw):
+                D[:] = 0.0
+                for c in range(R1):
+                    e0 = Bw[k, c]
+                    e1 = dBw[k, c]
+                    for x in range(4):
+                        D[0, x] += e0 * C[0, i, j, c, x]
+                        D[1, x] += e0 * C[1, i, j, c, x]
+                        D[2, x] += e0 * C[2, i, j, c, x]
+                        D[3, x] += e1 * C[0, i, j, c, x]
+                iw = 1.0 / D[0, 3]
+                x0, x1, x2 = D[0, 0] * iw, D[0, 1] * iw, D[0, 2] * iw
+                a00 = (D[1, 0] - x0 * D[1, 3]) * iw
+                a10 = (D[1, 1] - x1 * D[1, 3]) * iw
+                a20 = (D[1, 2] - x2 * D[1, 3]) * iw
+                a01 = (D[2, 0] - x0 * D[2, 3]) * iw
+                a11 = (D[2, 1] - x1 * D[2, 3]) * iw
+                a21 = (D[2, 2] - x2 * D[2, 3]) * iw
+                a02 = (D[3, 0] - x0 * D[3, 3]) * iw
+                a12 = (D[3, 1] - x1 * D[3, 3]) * iw
+                a22 = (D[3, 2] - x2 * D[3, 3]) * iw
+                out[row, col0 + (i * gv + j) * gw + k] = (
+                    a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
+                    + a02 * (a10 * a21 - a11 * a20))
+
+
 @njit(parallel=True, cache=True)
 def tensor_jacobians(nets, Bu, dBu, Bv, dBv, Bw, dBw, out):
     """det J at a tensor grid of element-local points of every Bézier element.
 
     Sum factorization (contract u, then v, then w) in homogeneous
-    coordinates, then the quotient rule.  Twin of the NumPy einsum version in
-    ``tests/test_quadrature.py``.
+    coordinates, then the quotient rule.  Twin: the naive triple sum in
+    ``tests/_naive.py``.
 
     Parameters
     ----------
@@ -241,62 +296,78 @@ def tensor_jacobians(nets, Bu, dBu, Bv, dBv, Bw, dBw, out):
         Point ``(i, j, k)`` at ``i * gv * gw + j * gw + k``.
     """
     E, P1, Q1, R1, _ = nets.shape
-    gu, gv, gw = Bu.shape[0], Bv.shape[0], Bw.shape[0]
+    gu, gv = Bu.shape[0], Bv.shape[0]
     n_chunks = (E + 255) // 256
     for chunk in prange(n_chunks):
         # scratch buffers once per chunk of elements, not per element
         A = np.empty((2, gu, Q1, R1, 4))
         C = np.empty((3, gu, gv, R1, 4))
-        D = np.empty((4, 4))  # rows: value, d/du, d/dv, d/dw; columns: wx wy wz w
+        D = np.empty((4, 4))
         for e in range(chunk * 256, min(E, chunk * 256 + 256)):
-            A[:] = 0.0
-            C[:] = 0.0
-            for i in range(gu):
-                for a in range(P1):
-                    b0 = Bu[i, a]
-                    b1 = dBu[i, a]
-                    for b in range(Q1):
-                        for c in range(R1):
-                            for x in range(4):
-                                h = nets[e, a, b, c, x]
-                                A[0, i, b, c, x] += b0 * h
-                                A[1, i, b, c, x] += b1 * h
-            for i in range(gu):
-                for j in range(gv):
-                    for b in range(Q1):
-                        c0 = Bv[j, b]
-                        c1 = dBv[j, b]
-                        for c in range(R1):
-                            for x in range(4):
-                                C[0, i, j, c, x] += c0 * A[0, i, b, c, x]
-                                C[1, i, j, c, x] += c0 * A[1, i, b, c, x]
-                                C[2, i, j, c, x] += c1 * A[0, i, b, c, x]
-            for i in range(gu):
-                for j in range(gv):
-                    for k in range(gw):
-                        D[:] = 0.0
-                        for c in range(R1):
-                            e0 = Bw[k, c]
-                            e1 = dBw[k, c]
-                            for x in range(4):
-                                D[0, x] += e0 * C[0, i, j, c, x]
-                                D[1, x] += e0 * C[1, i, j, c, x]
-                                D[2, x] += e0 * C[2, i, j, c, x]
-                                D[3, x] += e1 * C[0, i, j, c, x]
-                        iw = 1.0 / D[0, 3]
-                        x0, x1, x2 = D[0, 0] * iw, D[0, 1] * iw, D[0, 2] * iw
-                        a00 = (D[1, 0] - x0 * D[1, 3]) * iw
-                        a10 = (D[1, 1] - x1 * D[1, 3]) * iw
-                        a20 = (D[1, 2] - x2 * D[1, 3]) * iw
-                        a01 = (D[2, 0] - x0 * D[2, 3]) * iw
-                        a11 = (D[2, 1] - x1 * D[2, 3]) * iw
-                        a21 = (D[2, 2] - x2 * D[2, 3]) * iw
-                        a02 = (D[3, 0] - x0 * D[3, 3]) * iw
-                        a12 = (D[3, 1] - x1 * D[3, 3]) * iw
-                        a22 = (D[3, 2] - x2 * D[3, 3]) * iw
-                        out[e, (i * gv + j) * gw + k] = (
-                            a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
-                            + a02 * (a10 * a21 - a11 * a20))
+            _tensor_dets(nets, e, Bu, dBu, Bv, dBv, Bw, dBw, A, C, D, out, e, 0)
+
+
+@njit(parallel=True, cache=True)
+def element_summary(nets, Bu, dBu, Bv, dBv, Bw, dBw, use_gauss, tol, emin, emax,
+                    degenerate, boxes):
+    """Per element: net box, and min / max of the dimensionless det J samples.
+
+    Samples are the 8 corners and (``use_gauss``) the tensor grid given by the
+    tables, divided by the cube of the net diagonal.  An element is
+    degenerate when a corner sample is within ``tol`` of zero.
+
+    Parameters
+    ----------
+    nets : (E, p+1, q+1, r+1, K >= 4) float64
+    Bu, dBu, Bv, dBv, Bw, dBw : Bernstein tables of the grid (see tensor_jacobians)
+    use_gauss : bool
+    tol : float
+    emin, emax : (E,) float64 ; degenerate : (E,) bool ; boxes : (E, 2, 3) float64
+    """
+    E, P1, Q1, R1, _ = nets.shape
+    gu, gv, gw = Bu.shape[0], Bv.shape[0], Bw.shape[0]
+    n_chunks = (E + 255) // 256
+    for chunk in prange(n_chunks):
+        A = np.empty((2, gu, Q1, R1, 4))
+        C = np.empty((3, gu, gv, R1, 4))
+        D = np.empty((4, 4))
+        G = np.empty((1, gu * gv * gw))
+        for e in range(chunk * 256, min(E, chunk * 256 + 256)):
+            for c in range(3):
+                boxes[e, 0, c] = np.inf
+                boxes[e, 1, c] = -np.inf
+            for a in range(P1):
+                for b in range(Q1):
+                    for k in range(R1):
+                        iw = 1.0 / nets[e, a, b, k, 3]
+                        for c in range(3):
+                            v = nets[e, a, b, k, c] * iw
+                            if v < boxes[e, 0, c]:
+                                boxes[e, 0, c] = v
+                            if v > boxes[e, 1, c]:
+                                boxes[e, 1, c] = v
+            d2 = 0.0
+            for c in range(3):
+                d2 += (boxes[e, 1, c] - boxes[e, 0, c]) ** 2
+            scale = d2 ** 1.5 if d2 > 0 else 1.0
+            lo = np.inf
+            hi = -np.inf
+            deg = False
+            for corner in range(8):
+                d = _corner_det(nets, e, corner) / scale
+                lo = min(lo, d)
+                hi = max(hi, d)
+                if abs(d) <= tol:
+                    deg = True
+            if use_gauss:
+                _tensor_dets(nets, e, Bu, dBu, Bv, dBv, Bw, dBw, A, C, D, G, 0, 0)
+                for q in range(G.shape[1]):
+                    d = G[0, q] / scale
+                    lo = min(lo, d)
+                    hi = max(hi, d)
+            emin[e] = lo
+            emax[e] = hi
+            degenerate[e] = deg
 
 
 @njit(parallel=True, cache=True)

@@ -332,9 +332,14 @@ class BezierMesh:
                            out=buf)
             elements.append(Y.reshape(blk.n_elements, *blk.net_shape, X.shape[1]))
         faces = []
-        for fb in self.face_blocks:
+        for k, fb in enumerate(self.face_blocks):
             flat = elements[fb.block].reshape(-1, X.shape[1])
-            faces.append(flat[fb.rows, :4])
+            if X.shape[1] != 4:
+                flat = flat[:, :4]
+            if out is not None and out.faces[k].shape == fb.rows.shape + (4,):
+                faces.append(np.take(flat, fb.rows, axis=0, out=out.faces[k]))
+            else:
+                faces.append(np.take(flat, fb.rows, axis=0))
         return BezierFrame(elements=elements, faces=faces)
 
     def extract_faces(self, points: np.ndarray) -> list:

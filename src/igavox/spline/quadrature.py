@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import element_checks, face_flux, tensor_jacobians
+from ._kernels import element_checks, element_summary, face_flux, tensor_jacobians
 from .basis import bernstein, gauss_legendre
 
 __all__ = ["face_signed_volumes", "jacobian_samples", "patch_jacobian_ranges",
@@ -155,7 +155,11 @@ def jacobian_samples(mesh, frame, *, gauss_order: int | None = 1) -> list:
 
 
 def patch_jacobian_ranges(mesh, dets: list, n_patches: int) -> np.ndarray:
-    """Minimum and maximum sampled det J per patch: ``(n_patches, 2)`` float64."""
+    """Minimum and maximum sampled det J per patch: ``(n_patches, 2)`` float64.
+
+    ``dets`` is a list per element block of ``(E_b, S)`` samples (from
+    :func:`jacobian_samples`) or of ``(E_b, 2)`` per-element (min, max).
+    """
     rng = np.empty((n_patches, 2))
     rng[:, 0], rng[:, 1] = np.inf, -np.inf
     for blk, d in zip(mesh.blocks, dets):
@@ -165,6 +169,36 @@ def patch_jacobian_ranges(mesh, dets: list, n_patches: int) -> np.ndarray:
         rng[pids, 0] = np.minimum(rng[pids, 0], np.minimum.reduceat(d.min(axis=1), starts))
         rng[pids, 1] = np.maximum(rng[pids, 1], np.maximum.reduceat(d.max(axis=1), starts))
     return rng
+
+
+def element_jacobian_summary(mesh, frame, *, gauss_order: int | None = 1):
+    """Per block: ``(E_b, 2)`` min/max of :func:`jacobian_samples`, degenerate flags, boxes.
+
+    The fused, allocation-free form of :func:`jacobian_samples` used per frame
+    by ``igavox info``; elements are degenerate when a corner sample is within
+    :data:`FOLD_TOLERANCE` of zero.
+
+    Returns
+    -------
+    ranges : list of (E_b, 2) float64
+    degenerate : list of (E_b,) bool
+    boxes : list of (E_b, 2, 3) float64
+    """
+    ranges, degenerate, boxes = [], [], []
+    for blk, nets in zip(mesh.blocks, frame.elements):
+        nets = np.ascontiguousarray(nets)
+        n = int(gauss_order or 1)
+        tabs = [bernstein(p, gauss_legendre(n)[0], derivatives=1) for p in blk.degrees]
+        E = blk.n_elements
+        lo, hi = np.empty(E), np.empty(E)
+        deg = np.empty(E, bool)
+        box = np.empty((E, 2, 3))
+        element_summary(nets, tabs[0][0], tabs[0][1], tabs[1][0], tabs[1][1], tabs[2][0],
+                        tabs[2][1], bool(gauss_order), FOLD_TOLERANCE, lo, hi, deg, box)
+        ranges.append(np.stack([lo, hi], axis=1))
+        degenerate.append(deg)
+        boxes.append(box)
+    return ranges, degenerate, boxes
 
 
 def folded_patches(ranges: np.ndarray, tolerance: float = FOLD_TOLERANCE) -> np.ndarray:
