@@ -31,3 +31,82 @@ def bezier_eval(net_h, xi, weight_index=3):
     x = h[:, keep] / w[:, None]
     dx = (dh[:, keep] - x[:, :, None] * dh[:, weight_index][:, None, :]) / w[:, None, None]
     return x, dx
+
+
+def invert_point(patch, grid_points, x, *, seeds=4, tol=1e-10, max_iter=60):
+    """Slow Newton inversion of one patch at one point from a lattice of seeds.
+
+    Parameters
+    ----------
+    patch : Patch
+    grid_points : (nu, nv, nw, 3) float64
+    x : (3,) float64
+
+    Returns
+    -------
+    u : (3,) float64 or None
+        Parameters inside the patch domain whose image is ``x`` (``None`` when no
+        seed converges inside the domain).
+    """
+    from igavox.spline.evaluate import evaluate_volume
+    lo = np.array([k[p] for k, p in zip(patch.knots, patch.degrees)])
+    hi = np.array([k[-p - 1] for k, p in zip(patch.knots, patch.degrees)])
+    size = np.ptp(grid_points.reshape(-1, 3), axis=0).max()
+    s = (np.arange(seeds) + 0.5) / seeds
+    for a in s:
+        for b in s:
+            for c in s:
+                u = lo + np.array([a, b, c]) * (hi - lo)
+                for _ in range(max_iter):
+                    X, J = evaluate_volume(patch.knots, patch.degrees, grid_points, u[None],
+                                           weights=patch.weights, derivatives=True)
+                    f = X[0] - x
+                    if np.abs(f).max() <= tol * size:
+                        if np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12):
+                            return u
+                        break
+                    try:
+                        du = np.linalg.solve(J[0], -f)
+                    except np.linalg.LinAlgError:
+                        break
+                    u = np.clip(u + du, lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo))
+    return None
+
+
+def classify(model, frame, points, **kw):
+    """Owner patch (+1) of each point by naive inversion, 0 outside: (M,) int."""
+    X = model.control_points(frame)
+    out = np.zeros(len(points), np.int64)
+    for m, x in enumerate(points):
+        for pid, p in enumerate(model.patches):
+            g = model.patch_points(X, pid)
+            lo, hi = g.reshape(-1, 3).min(0), g.reshape(-1, 3).max(0)
+            if np.any(x < lo - 1e-9) or np.any(x > hi + 1e-9):
+                continue  # convex hull property: cannot be inside
+            if invert_point(p, g, x, **kw) is not None:
+                out[m] = pid + 1
+                break
+    return out
+
+
+def distance_to_boundary(model, frame, x, *, n=24):
+    """Distance from ``x`` to the union of all patch boundary sides (dense sampling)."""
+    from igavox.spline.evaluate import evaluate_volume
+    X = model.control_points(frame)
+    best = np.inf
+    t = np.linspace(0, 1, n)
+    for pid, p in enumerate(model.patches):
+        g = model.patch_points(X, pid)
+        lo = np.array([k[q] for k, q in zip(p.knots, p.degrees)])
+        hi = np.array([k[-q - 1] for k, q in zip(p.knots, p.degrees)])
+        for axis in range(3):
+            for end in (0, 1):
+                others = [d for d in range(3) if d != axis]
+                S, T = np.meshgrid(t, t, indexing="ij")
+                u = np.empty((S.size, 3))
+                u[:, others[0]] = lo[others[0]] + S.ravel() * (hi - lo)[others[0]]
+                u[:, others[1]] = lo[others[1]] + T.ravel() * (hi - lo)[others[1]]
+                u[:, axis] = hi[axis] if end else lo[axis]
+                pts = evaluate_volume(p.knots, p.degrees, g, u, weights=p.weights)
+                best = min(best, np.linalg.norm(pts - x, axis=1).min())
+    return best

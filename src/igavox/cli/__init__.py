@@ -22,6 +22,8 @@ COMMANDS = {
     "info": ".info",
     "convert": ".convert",
     "demo": ".demo",
+    "voxelize": ".voxelize",
+    "fields": ".fields",
 }
 
 
@@ -52,7 +54,8 @@ def main(argv=None) -> int:
         print(f"igavox {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"igavox {args.command}: interrupted", file=sys.stderr)
+        print(f"igavox {args.command}: interrupted; finished frames are kept, run the same "
+              "command again to resume", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `igavox info ... | head`
         devnull = os.open(os.devnull, os.O_WRONLY)

@@ -1,0 +1,127 @@
+"""``igavox voxelize MODEL -r 256 -o out.zarr [options]``."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from ._common import add_load_options, load_model
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "voxelize", help="voxelize a model's frames into a resumable Zarr store",
+        description="Voxelize the frames of a model (owner labels, fields) into a Zarr v3 "
+        "store (docs/store.md). Running the same command again resumes from the frames "
+        "already written.")
+    p.add_argument("models", nargs="+", metavar="MODEL",
+                   help="model file, glob, several files with --series, or demo:NAME")
+    p.add_argument("-o", "--output", required=True, metavar="STORE", help="output .zarr")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-r", "--resolution", type=int, default=None, metavar="N",
+                   help="voxels along the longest side of the bounding box (default 256)")
+    g.add_argument("--voxel-size", type=float, default=None, metavar="H")
+    p.add_argument("--padding", type=int, default=1, help="empty voxels on every side")
+    p.add_argument("--ray-axis", choices=("x", "y", "z"), default="z",
+                   help="direction of the ray grid (default z)")
+    p.add_argument("--intersect", choices=("watertight", "newton"), default="watertight",
+                   help="ray/face intersection method (default watertight)")
+    p.add_argument("--interp", choices=("exact", "shepard", "nearest"), default="exact",
+                   help="field values per voxel (default exact)")
+    p.add_argument("--field", dest="fields", action="append", default=None,
+                   metavar="NAME[:QUANTITY]",
+                   help="field to store, e.g. strain:von_mises or velocity:magnitude; "
+                   "repeatable (default: every field with its default quantity)")
+    p.add_argument("--shepard-power", type=float, default=2.0)
+    p.add_argument("--tolerance", type=float, default=1e-6,
+                   help="intersection tolerance relative to the model size")
+    p.add_argument("--seed", type=int, default=0, help="seed of Newton re-initialisations")
+    p.add_argument("--frames", default=None, metavar="START:STOP:STEP")
+    p.add_argument("--mode", choices=("sequential", "batch"), default="sequential")
+    p.add_argument("--memory-limit", default="2G", metavar="BYTES",
+                   help="memory for frames in flight in batch mode (e.g. 500M, 4G)")
+    p.add_argument("--dtype", choices=("float32", "float16"), default="float32")
+    p.add_argument("--store-xi", action="store_true",
+                   help="keep parametric coordinates (lets `igavox fields add` work later)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing store made with other settings")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_load_options(p)
+    p.set_defaults(run=run)
+
+
+def parse_bytes(text: str) -> float:
+    from ..errors import IgavoxError
+    t = text.strip().upper().rstrip("B")
+    mult = {"K": 1e3, "M": 1e6, "G": 1e9, "T": 1e12}
+    try:
+        if t and t[-1] in mult:
+            return float(t[:-1]) * mult[t[-1]]
+        return float(t)
+    except ValueError:
+        raise IgavoxError(f"--memory-limit {text!r}: expected bytes such as 500M or 4G") from None
+
+
+class Progress:
+    """A progress bar with ETA on stderr (one line per tenth when not a terminal)."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.last = -1
+
+    def __call__(self, done: int, total: int, per_frame: float) -> None:
+        if self.quiet:
+            return
+        eta = per_frame * (total - done)
+        width = 30
+        fill = int(width * done / total)
+        line = (f"frame {done}/{total} [{'=' * fill}{' ' * (width - fill)}] "
+                f"{per_frame:.2f} s/frame, ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}")
+        if self.tty:
+            print("\r" + line, end="" if done < total else "\n", file=sys.stderr, flush=True)
+        elif done == total or done * 10 // total != self.last:
+            self.last = done * 10 // total
+            print(line, file=sys.stderr, flush=True)
+
+
+def format_table(report) -> str:
+    """Per-phase timing table like the paper's Tables 3 and 4."""
+    n = max(report.frames_written, 1)
+    rows = [("phase", "total s", "s/frame")]
+    for k, v in report.seconds_per_phase.items():
+        rows.append((k.replace("_", " "), f"{v:.3f}", f"{v / n:.4f}"))
+    total = sum(report.seconds_per_phase.values())
+    rows.append(("total", f"{total:.3f}", f"{total / n:.4f}"))
+    w = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a:<{w}}  {b:>10}  {c:>10}" for a, b, c in rows)
+
+
+def run(args) -> int:
+    from ..voxelize.pipeline import VoxelizeOptions
+    from ..voxelize.run import parse_frames, run_voxelize
+    src = args.models if len(args.models) > 1 else args.models[0]
+    model = load_model(src, args)
+    res = args.resolution if args.voxel_size is not None or args.resolution else 256
+    options = VoxelizeOptions(
+        resolution=None if args.voxel_size is not None else res, voxel_size=args.voxel_size,
+        padding=args.padding, ray_axis=args.ray_axis, intersect=args.intersect,
+        interp=args.interp, fields=None if args.fields is None else tuple(args.fields),
+        shepard_power=args.shepard_power, tolerance=args.tolerance, seed=args.seed,
+        store_xi=args.store_xi)
+    frames = parse_frames(args.frames, model.n_frames)
+    report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,
+                          memory_limit=parse_bytes(args.memory_limit), dtype=args.dtype,
+                          overwrite=args.overwrite, progress=Progress(args.quiet))
+    g = report.grid
+    print(f"{report.store}: {report.frames_total} frames "
+          f"({report.frames_resumed} already written, {report.frames_written} now), grid "
+          f"{g['shape'][0]}x{g['shape'][1]}x{g['shape'][2]} voxels of {g['spacing']:.4g}, "
+          f"rays along {g['ray_axis']}")
+    s = report.stats
+    print(f"inside voxels {s['inside_voxels']}, parity defects {s['parity_defects']}, "
+          f"overlapping voxels {s['overlap_voxels']}, inversion failures "
+          f"{s['inversion_failures']}")
+    if report.frames_written:
+        print(format_table(report))
+    return 0

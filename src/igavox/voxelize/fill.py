@@ -1,0 +1,260 @@
+"""Infill and parametric coordinates along the rays (paper Section 4, and beyond).
+
+Pass 1, :func:`infill`: per ray, pair every patch's entering and leaving
+crossings and give the voxels whose centres lie in the half-open interval
+``[t_in, t_out)`` to that patch (label ``patch + 1``).  A voxel already
+owned by another patch stays with its first owner and counts as an overlap;
+an entering crossing of a patch that is already open, a leaving crossing of a
+patch that is not, or an interval still open at the end of the ray count as
+parity defects.  Ownership is decided here and nowhere else.
+
+Pass 2, :func:`invert`: per ray and interval, Newton inversion of the
+trivariate map at every owned voxel centre, seeded at the entry crossing and
+continued from voxel to voxel along the ray (2-3 iterations each), with an
+early exit; the exact control-point fields come out of the same evaluation.
+Voxels are written to compact arrays (ray by ray, in ray order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .patches import MAX_P1, eval_point
+
+__all__ = ["infill", "invert", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
+           "STATUS_OUTSIDE"]
+
+STATUS_OK = 0
+STATUS_MAXITER = 1
+STATUS_SINGULAR = 2
+STATUS_OUTSIDE = 3
+_MAX_OPEN = 64
+
+
+@njit(cache=True)
+def _ray_base(r, nb, stride_a, stride_b):
+    return (r // nb) * stride_a + (r % nb) * stride_b
+
+
+@njit(parallel=True, cache=True)
+def infill(ray_ptr, t, patch, entering, n_b, stride_a, stride_b, stride_k, n_k,
+           t0, h, labels, interval_k0, interval_k1, n_owned, counters):
+    """Pass 1: owner labels from crossings.
+
+    Parameters
+    ----------
+    ray_ptr, t, patch, entering : crossings (see :class:`Crossings`)
+    n_b : int
+        Rays along the second cross axis (ray ``r = ia * n_b + ib``).
+    stride_a, stride_b, stride_k : int
+        Flat-array strides of the two cross axes and of the ray axis.
+    n_k : int
+        Voxels along the ray.
+    t0, h : float
+        World coordinate of the grid's lower face along the ray axis; voxel size.
+    labels : (Z*Y*X,) uint16 or uint32
+        Output, zeroed by the caller.
+    interval_k0, interval_k1 : (H,) int64
+        Output: the voxel range ``[k0, k1)`` of the interval opened by each
+        entering crossing (``k1 <= k0`` where none).
+    n_owned : (n_rays,) int64
+        Output: voxels owned along each ray.
+    counters : (n_rays, 3) int64
+        Output per ray: parity defects, overlapping voxels, open intervals at the end.
+    """
+    n_rays = ray_ptr.shape[0] - 1
+    for r in prange(n_rays):
+        base = _ray_base(r, n_b, stride_a, stride_b)
+        open_patch = np.empty(_MAX_OPEN, np.int64)
+        open_idx = np.empty(_MAX_OPEN, np.int64)
+        n_open = 0
+        defects = 0
+        overlaps = 0
+        owned = 0
+        for c in range(ray_ptr[r], ray_ptr[r + 1]):
+            interval_k0[c] = 0
+            interval_k1[c] = 0
+            p = patch[c]
+            slot = -1
+            for s in range(n_open):
+                if open_patch[s] == p:
+                    slot = s
+                    break
+            if entering[c]:
+                if slot >= 0 or n_open == _MAX_OPEN:
+                    defects += 1
+                    continue
+                open_patch[n_open] = p
+                open_idx[n_open] = c
+                n_open += 1
+            else:
+                if slot < 0:
+                    defects += 1
+                    continue
+                ce = open_idx[slot]
+                # remove the slot
+                n_open -= 1
+                open_patch[slot] = open_patch[n_open]
+                open_idx[slot] = open_idx[n_open]
+                # voxel centres t0 + (k + 0.5) h in [t_in, t_out)
+                k0 = int(np.ceil((t[ce] - t0) / h - 0.5))
+                k1 = int(np.ceil((t[c] - t0) / h - 0.5))
+                if k0 < 0:
+                    k0 = 0
+                if k1 > n_k:
+                    k1 = n_k
+                interval_k0[ce] = k0
+                interval_k1[ce] = k1
+                lab = p + 1
+                for k in range(k0, k1):
+                    v = base + k * stride_k
+                    if labels[v] == 0:
+                        labels[v] = lab
+                        owned += 1
+                    elif labels[v] != lab:
+                        overlaps += 1
+        counters[r, 0] = defects + n_open
+        counters[r, 1] = overlaps
+        counters[r, 2] = n_open
+        n_owned[r] = owned
+
+
+@njit(cache=True)
+def _entry_param(f, s, tt, face_axis, face_end, face_dom, dom, p, out):
+    ax = face_axis[f]
+    j = 0
+    for d in range(3):
+        if d == ax:
+            out[d] = dom[p, d, 1] if face_end[f] else dom[p, d, 0]
+        else:
+            st = s if j == 0 else tt
+            out[d] = face_dom[f, d, 0] + st * (face_dom[f, d, 1] - face_dom[f, d, 0])
+            j += 1
+
+
+@njit(parallel=True, cache=True)
+def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
+           stride_b, stride_k, t0, h, axis, ray_xy, offsets,
+           face_axis, face_end, face_dom,
+           tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, dom, H, F,
+           tol, max_iter, do_invert,
+           out_voxel, out_patch, out_u, out_status, out_f, out_iters):
+    """Pass 2: parametric coordinates (and exact control-point fields) per owned voxel.
+
+    Parameters
+    ----------
+    ray_xy : (n_rays, 2) float64
+        World coordinates of each ray on the two cross axes.
+    offsets : (n_rays + 1,) int64
+        Start of each ray's voxels in the compact outputs.
+    face_axis, face_end : (F,) int64
+        Side of each global face: parameter axis and end (0 or 1).
+    face_dom : (F, 3, 2) float64
+        Parametric box of the face's element in its patch.
+    dom : (P, 3, 2) float64
+        Patch domains.
+    H : (N, 4) float64 ; F : (N, C) float64
+        Homogeneous control points and field coefficients of the frame.
+    tol : float
+        Convergence: ``|x(u) - x_c|_inf <= tol`` (world units).
+    do_invert : bool
+        False: only voxel indices and owners (modes that need no coordinates).
+    out_voxel : (V,) int64 ; out_patch : (V,) int32 ; out_u : (V, 3) float64
+    out_status : (V,) uint8 ; out_f : (V, C) float64 ; out_iters : (n_rays,) int64
+    """
+    n_rays = ray_ptr.shape[0] - 1
+    C = F.shape[1]
+    for r in prange(n_rays):
+        base = _ray_base(r, n_b, stride_a, stride_b)
+        pos = offsets[r]
+        x = np.empty(3)
+        J = np.empty((3, 3))
+        fv = np.empty(C)
+        u = np.empty(3)
+        spans = np.empty(3, np.int64)
+        Nb = np.empty((3, MAX_P1))
+        dNb = np.empty((3, MAX_P1))
+        left = np.empty(MAX_P1)
+        right = np.empty(MAX_P1)
+        ndu = np.empty((MAX_P1, MAX_P1))
+        xc = np.empty(3)
+        iters = 0
+        for c in range(ray_ptr[r], ray_ptr[r + 1]):
+            k0, k1 = interval_k0[c], interval_k1[c]
+            if k1 <= k0:
+                continue
+            p = patch[c]
+            lab = p + 1
+            if do_invert:
+                _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
+                             dom, p, u)
+            j = 0
+            for d in range(3):
+                if d != axis:
+                    xc[d] = ray_xy[r, j]
+                    j += 1
+            for k in range(k0, k1):
+                v = base + k * stride_k
+                if labels[v] != lab:
+                    continue
+                out_voxel[pos] = v
+                out_patch[pos] = p
+                if not do_invert:
+                    pos += 1
+                    continue
+                xc[axis] = t0 + (k + 0.5) * h
+                status = STATUS_MAXITER
+                outside = 0
+                for it in range(max_iter):
+                    eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u,
+                               H, F, x, J, fv, spans, Nb, dNb, left, right, ndu)
+                    iters += 1
+                    f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+                    if max(abs(f0), abs(f1), abs(f2)) <= tol:
+                        status = STATUS_OK
+                        break
+                    det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                           - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                           + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+                    if det == 0.0 or not np.isfinite(det):
+                        status = STATUS_SINGULAR
+                        break
+                    idet = 1.0 / det
+                    # Cramer's rule for J du = -f
+                    d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                                  - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
+                                  + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
+                    d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
+                                  - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                                  + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
+                    d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
+                                  - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
+                                  + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+                    u[0] += d0
+                    u[1] += d1
+                    u[2] += d2
+                    clamped = False
+                    for d in range(3):
+                        if u[d] < dom[p, d, 0]:
+                            u[d] = dom[p, d, 0]
+                            clamped = True
+                        elif u[d] > dom[p, d, 1]:
+                            u[d] = dom[p, d, 1]
+                            clamped = True
+                    # early exit: pushed against the domain boundary three times running
+                    outside = outside + 1 if clamped else 0
+                    if outside >= 3:
+                        status = STATUS_OUTSIDE
+                        break
+                if status != STATUS_OK:
+                    # fields at the best iterate, flagged by the status
+                    eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u,
+                               H, F, x, J, fv, spans, Nb, dNb, left, right, ndu)
+                for d in range(3):
+                    out_u[pos, d] = u[d]
+                for q in range(C):
+                    out_f[pos, q] = fv[q]
+                out_status[pos] = status
+                pos += 1
+        out_iters[r] = iters

@@ -1,0 +1,392 @@
+"""One frame of a model to voxel arrays: the path both the API and the CLI take.
+
+:class:`Voxelizer` holds everything that is fixed over time (Bézier
+extraction operators, patch tables, face tables, the grid, field plans and
+scratch buffers); :meth:`Voxelizer.frame` turns one frame into a
+:class:`VoxelFrame`.  :func:`voxelize` is the one-call convenience.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field as dc_field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..derived import QUANTITIES, derive
+from ..errors import IgavoxError
+from ..spline.extraction import SIDES, BezierMesh
+from ..spline.quadrature import face_signed_volumes
+from ..spline._kernels import net_boxes
+from .fieldeval import element_of, gauss_lagrange, idw_points, support_points
+from .fill import STATUS_OK, infill, invert
+from .grid import VoxelGrid, make_grid
+from .patches import PatchTable
+
+__all__ = ["VoxelizeOptions", "FieldPlan", "VoxelFrame", "Voxelizer", "voxelize",
+           "model_bounds", "INTERP_MODES", "INTERSECT_METHODS"]
+
+INTERP_MODES = ("exact", "shepard", "nearest")
+INTERSECT_METHODS = ("watertight", "newton")
+PHASES = ("extraction", "allocation", "intersection", "infill", "inversion", "fields")
+
+
+@dataclass(frozen=True, kw_only=True)
+class VoxelizeOptions:
+    """Every voxelization parameter (stored verbatim in the Zarr attributes)."""
+
+    resolution: int | None = 256
+    voxel_size: float | None = None
+    padding: int = 1
+    ray_axis: str = "z"
+    intersect: str = "watertight"
+    interp: str = "exact"
+    fields: tuple[str, ...] | None = None
+    shepard_power: float = 2.0
+    tolerance: float = 1e-6
+    inversion_tolerance: float = 1e-6
+    max_iter: int = 12
+    seed: int = 0
+    store_xi: bool = False
+
+    def __post_init__(self):
+        if self.intersect not in INTERSECT_METHODS:
+            raise IgavoxError(f"--intersect must be one of {', '.join(INTERSECT_METHODS)}, "
+                              f"not {self.intersect!r}")
+        if self.interp not in INTERP_MODES:
+            raise IgavoxError(f"--interp must be one of {', '.join(INTERP_MODES)}, "
+                              f"not {self.interp!r}")
+        if not self.tolerance > 0 or not self.inversion_tolerance > 0:
+            raise IgavoxError("tolerances must be positive")
+        if not self.shepard_power > 0:
+            raise IgavoxError("the Shepard power must be positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["fields"] = None if self.fields is None else list(self.fields)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "VoxelizeOptions":
+        d = dict(d)
+        if d.get("fields") is not None:
+            d["fields"] = tuple(d["fields"])
+        return cls(**d)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FieldPlan:
+    """One stored scalar array: a model field and a derived quantity."""
+
+    name: str
+    source: str
+    quantity: str
+    kind: str
+    location: str
+    units: str
+
+
+def default_quantity(kind: str) -> str:
+    return {"scalar": "value", "vector": "magnitude", "tensor": "von_mises"}[kind]
+
+
+def plan_fields(model, specs: Sequence[str] | None) -> list[FieldPlan]:
+    """Resolve ``name[:quantity]`` specs (all fields with defaults when ``None``)."""
+    if specs is None:
+        specs = list(model.fields)
+    plans = []
+    for spec in specs:
+        name, _, q = spec.partition(":")
+        if name not in model.fields:
+            raise IgavoxError(f"no field {name!r}; the model has "
+                              f"{', '.join(model.fields) if model.fields else 'no fields'}")
+        f = model.fields[name]
+        q = q or default_quantity(f.kind)
+        if q not in QUANTITIES[f.kind]:
+            raise IgavoxError(f"field {name!r} ({f.kind}): no quantity {q!r}; choose one of "
+                              f"{', '.join(QUANTITIES[f.kind])}")
+        out = name if q == "value" else f"{name}_{q}"
+        plans.append(FieldPlan(name=out, source=name, quantity=q, kind=f.kind,
+                               location=f.location, units=f.units))
+    if len({p.name for p in plans}) != len(plans):
+        raise IgavoxError("a field is requested twice")
+    return plans
+
+
+@dataclass(kw_only=True, eq=False)
+class VoxelFrame:
+    """Voxel arrays of one frame (shapes ``(Z, Y, X)``)."""
+
+    labels: np.ndarray
+    fields: dict[str, np.ndarray]
+    xi: np.ndarray | None
+    stats: dict[str, Any] = dc_field(default_factory=dict)
+    timings: dict[str, float] = dc_field(default_factory=dict)
+
+
+def model_bounds(model, mesh: BezierMesh, frames: Sequence[int]) -> np.ndarray:
+    """``(2, 3)`` box of the boundary face nets over ``frames`` (contains the model)."""
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for t in frames:
+        for H in mesh.extract_faces(model.control_points(t)):
+            if len(H):
+                b = np.empty((H.shape[0], 2, 3))
+                net_boxes(np.ascontiguousarray(H.reshape(H.shape[0], -1, 4)), b)
+                lo = np.minimum(lo, b[:, 0].min(0))
+                hi = np.maximum(hi, b[:, 1].max(0))
+    return np.stack([lo, hi])
+
+
+class Voxelizer:
+    """Per-topology state for voxelizing the frames of one model.
+
+    Parameters
+    ----------
+    model : Model
+    options : VoxelizeOptions
+    grid : VoxelGrid, optional
+        Default: sized from the bounding box over ``frames``.
+    frames : sequence of int, optional
+        Frames the grid must cover (default: all).
+    """
+
+    def __init__(self, model, options: VoxelizeOptions | None = None, *,
+                 grid: VoxelGrid | None = None, frames: Sequence[int] | None = None):
+        self.model = model
+        self.options = options or VoxelizeOptions()
+        o = self.options
+        self.mesh = BezierMesh(model)
+        self.table = PatchTable.from_model(model)
+        frames = list(range(model.n_frames)) if frames is None else list(frames)
+        if grid is None:
+            grid = make_grid(model_bounds(model, self.mesh, frames), resolution=o.resolution
+                             if o.voxel_size is None else None, voxel_size=o.voxel_size,
+                             padding=o.padding, ray_axis=o.ray_axis)
+        self.grid = grid
+        self.plans = plan_fields(model, o.fields)
+        self._face_tables()
+        self._field_tables()
+        self.single_element = bool(np.all(self.table.element_shape.prod(axis=1) == 1))
+        self.labels_dtype = np.uint16 if model.n_patches < 65535 else np.uint32
+        self._labels = None
+
+    # ------------------------------------------------------------ topology
+    def _face_tables(self):
+        F = self.mesh.n_faces
+        self.face_axis = np.empty(F, np.int64)
+        self.face_end = np.empty(F, np.int64)
+        self.face_dom = np.empty((F, 3, 2))
+        for k, fb in enumerate(self.mesh.face_blocks):
+            sl = slice(self.mesh.face_offsets[k], self.mesh.face_offsets[k + 1])
+            ax = np.array([SIDES[s] for s in fb.side]).reshape(-1, 2)
+            self.face_axis[sl] = ax[:, 0]
+            self.face_end[sl] = ax[:, 1]
+            self.face_dom[sl] = self.mesh.blocks[fb.block].domain[fb.element]
+        # element boundaries per patch and direction, for element lookup
+        br, ptr = [], np.zeros((self.model.n_patches, 3), np.int64)
+        n = 0
+        for i, p in enumerate(self.model.patches):
+            for d in range(3):
+                b = np.unique(p.knots[d][p.degrees[d]:len(p.knots[d]) - p.degrees[d]])
+                ptr[i, d] = n
+                br.append(b)
+                n += len(b)
+        self.breaks = np.concatenate(br)
+        self.break_ptr = ptr
+
+    def _field_tables(self):
+        m = self.model
+        self.cp_sources = [s for s in dict.fromkeys(p.source for p in self.plans)
+                           if m.fields[s].location == "control_points"]
+        self.gauss_sources = [s for s in dict.fromkeys(p.source for p in self.plans)
+                              if m.fields[s].location == "gauss_points"]
+        self.cp_columns = {}
+        c = 0
+        for s in self.cp_sources:
+            n = m.fields[s].n_components
+            self.cp_columns[s] = slice(c, c + n)
+            c += n
+        self.n_cp_columns = c
+        if self.options.interp != "exact" and self.cp_sources:
+            self.support_ptr, self.support_idx = support_points(m, self.table, None)
+
+    def orientation(self, frame_h_faces) -> np.ndarray:
+        """+1 for right-handed patches, -1 for left-handed (sign of int det J)."""
+        vol = face_signed_volumes(self.mesh, frame_h_faces, self.model.n_patches)
+        return np.where(vol < 0, -1.0, 1.0)
+
+    # ---------------------------------------------------------------- frames
+    def frame(self, t: int) -> VoxelFrame:
+        """Voxelize frame ``t``."""
+        from .intersect import find_crossings
+        o, g, m = self.options, self.grid, self.model
+        timings = dict.fromkeys(PHASES, 0.0)
+        c0 = time.perf_counter()
+        pts = m.check_frame(t)
+        bez = self.mesh.extract(pts)
+        H = self.table.homogeneous(pts)
+        w = self.table.weights[:, None]
+        F = np.zeros((len(w), self.n_cp_columns))
+        for s in self.cp_sources:
+            F[:, self.cp_columns[s]] = m.fields[s].frame(t) * w
+        orient = self.orientation(bez.faces)
+        c1 = time.perf_counter()
+        Z, Y, X = g.array_shape
+        if self._labels is None:
+            self._labels = np.zeros(Z * Y * X, self.labels_dtype)
+        else:
+            self._labels[:] = 0
+        labels = self._labels
+        c2 = time.perf_counter()
+        size = float(np.max(g.spacing * np.asarray(g.shape)))
+        cr = find_crossings(self.mesh, bez, g, method=o.intersect, orientation=orient,
+                            tolerance=o.tolerance, seed=o.seed)
+        c3 = time.perf_counter()
+        strides = {0: 1, 1: X, 2: X * Y}  # flat strides of world axes x, y, z
+        a, b = g.cross_axes
+        n_b = g.shape[b]
+        n_k = g.shape[g.axis]
+        t0 = g.origin[g.axis]
+        H_ = cr.n_crossings
+        k0 = np.empty(H_, np.int64)
+        k1 = np.empty(H_, np.int64)
+        n_owned = np.empty(g.n_rays, np.int64)
+        counters = np.zeros((g.n_rays, 3), np.int64)
+        infill(cr.ray_ptr, cr.t, cr.patch, cr.entering, n_b, strides[a], strides[b],
+               strides[g.axis], n_k, t0, g.spacing, labels, k0, k1, n_owned, counters)
+        c4 = time.perf_counter()
+        offsets = np.r_[0, np.cumsum(n_owned)].astype(np.int64)
+        V = int(offsets[-1])
+        need_u = (o.interp == "exact" or o.store_xi or not self.single_element)
+        out_voxel = np.empty(V, np.int64)
+        out_patch = np.empty(V, np.int32)
+        out_u = np.empty((V, 3))
+        out_status = np.zeros(V, np.uint8)
+        out_f = np.empty((V, self.n_cp_columns if o.interp == "exact" else 0))
+        iters = np.zeros(g.n_rays, np.int64)
+        Fk = F if o.interp == "exact" else F[:, :0]
+        invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, n_b, strides[a],
+               strides[b], strides[g.axis], t0, g.spacing, g.axis, g.ray_origins(), offsets,
+               self.face_axis, self.face_end, self.face_dom,
+               self.table.degrees, self.table.shape, self.table.knot_ptr, self.table.knot_len,
+               self.table.knots, self.table.cp_offset, self.table.domain, H,
+               np.ascontiguousarray(Fk), o.inversion_tolerance * g.spacing, o.max_iter, need_u,
+               out_voxel, out_patch, out_u, out_status, out_f, iters)
+        c5 = time.perf_counter()
+        values = self._field_values(t, pts, out_voxel, out_patch, out_u, out_f, need_u)
+        fields = {}
+        for plan in self.plans:
+            dense = np.full(Z * Y * X, np.nan, np.float32)
+            dense[out_voxel] = derive(values[plan.source], plan.kind, plan.quantity)
+            fields[plan.name] = dense.reshape(Z, Y, X)
+        xi = None
+        if o.store_xi:
+            xi = np.full((Z * Y * X, 3), np.nan, np.float32)
+            xi[out_voxel] = out_u
+            xi = xi.reshape(Z, Y, X, 3)
+        c6 = time.perf_counter()
+        timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
+                       infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5)
+        failed = int((out_status != STATUS_OK).sum()) if need_u else 0
+        stats = {"inside_voxels": V, "crossings": cr.n_crossings,
+                 "parity_defects": int(counters[:, 0].sum()),
+                 "defect_rays": int((counters[:, 0] > 0).sum()),
+                 "overlap_voxels": int(counters[:, 1].sum()),
+                 "inversion_failures": failed,
+                 "newton_iterations_per_voxel": float(iters.sum() / V) if V and need_u else 0.0,
+                 "intersect": dict(cr.stats)}
+        return VoxelFrame(labels=labels.reshape(Z, Y, X).copy(), fields=fields, xi=xi,
+                          stats=stats, timings=timings)
+
+    def _field_values(self, t, pts, out_voxel, out_patch, out_u, out_f, need_u):
+        """Per-voxel values ``(V, C)`` of every source field."""
+        m, o, g = self.model, self.options, self.grid
+        values = {}
+        V = len(out_voxel)
+        elem = xi = None
+        if need_u and (self.gauss_sources or o.interp != "exact"):
+            elem = np.empty(V, np.int64)
+            xi = np.empty((V, 3))
+            element_of(out_patch, out_u, self.table.knot_ptr, self.table.knot_len,
+                       self.table.degrees, self.table.knots, self.table.element_shape,
+                       self.table.element_offset, self.breaks, self.break_ptr, elem, xi)
+        if elem is None:
+            elem = self.table.element_offset[out_patch]
+        if o.interp == "exact":
+            for s in self.cp_sources:
+                values[s] = out_f[:, self.cp_columns[s]]
+            for s in self.gauss_sources:
+                f = m.fields[s]
+                out = np.empty((V, f.n_components))
+                gu, gv, gw = (np.asarray(x, np.float64) for x in f.gauss_points)
+                gauss_lagrange(elem, xi, gu, gv, gw, np.ascontiguousarray(f.frame(t)), out)
+                values[s] = out
+            return values
+        xyz = self._voxel_xyz(out_voxel)
+        nearest = o.interp == "nearest"
+        for s in self.cp_sources:
+            f = m.fields[s]
+            out = np.empty((V, f.n_components))
+            idw_points(xyz, elem, self.support_ptr, pts[self.support_idx],
+                       np.ascontiguousarray(f.frame(t)[self.support_idx]), o.shepard_power,
+                       nearest, out)
+            values[s] = out
+        for s in self.gauss_sources:
+            f = m.fields[s]
+            gp = self._gauss_positions(t, f)
+            n_g = gp.shape[1]
+            ptr = np.arange(0, m.n_elements * n_g + 1, n_g, dtype=np.int64)
+            out = np.empty((V, f.n_components))
+            idw_points(xyz, elem, ptr, gp.reshape(-1, 3),
+                       np.ascontiguousarray(f.frame(t).reshape(-1, f.n_components)),
+                       o.shepard_power, nearest, out)
+            values[s] = out
+        return values
+
+    def _voxel_xyz(self, voxels):
+        g = self.grid
+        Z, Y, X = g.array_shape
+        iz, rem = np.divmod(voxels, X * Y)
+        iy, ix = np.divmod(rem, X)
+        idx = np.stack([ix, iy, iz], axis=1)
+        return np.asarray(g.origin) + (idx + 0.5) * g.spacing
+
+    def _gauss_positions(self, t, f):
+        """Physical positions ``(E, G, 3)`` of a Gauss-point field's points in frame t."""
+        from ..spline.evaluate import evaluate_bezier
+        bez = self.mesh.extract(self.model.control_points(t))
+        gu, gv, gw = (np.asarray(x, np.float64) for x in f.gauss_points)
+        grid = np.stack(np.meshgrid(gu, gv, gw, indexing="ij"), -1).reshape(-1, 3)
+        out = np.empty((self.model.n_elements, len(grid), 3))
+        for blk, nets in zip(self.mesh.blocks, bez.elements):
+            e = np.repeat(np.arange(blk.n_elements), len(grid))
+            x = evaluate_bezier(nets[..., :4], np.tile(grid, (blk.n_elements, 1)), element=e)
+            out[blk.elements] = x.reshape(blk.n_elements, len(grid), 3)
+        return out
+
+
+def voxelize(model, frame: int = 0, *, grid: VoxelGrid | None = None, **options
+             ) -> VoxelFrame:
+    """Voxelize one frame of a model.
+
+    Parameters
+    ----------
+    model : Model
+    frame : int
+    grid : VoxelGrid, optional
+        Default: from the bounding box over all frames and ``resolution``.
+    **options
+        Fields of :class:`VoxelizeOptions` (``resolution=256``,
+        ``intersect="watertight"``, ``interp="exact"``, ``fields=None``, ...).
+
+    Returns
+    -------
+    VoxelFrame
+        ``labels`` (Z, Y, X) uint16/uint32 (0 outside, patch + 1 inside),
+        ``fields`` name -> (Z, Y, X) float32 (NaN outside), ``xi`` optional,
+        ``stats`` and per-phase ``timings``.
+    """
+    if "fields" in options and options["fields"] is not None:
+        options["fields"] = tuple(options["fields"])
+    return Voxelizer(model, VoxelizeOptions(**options), grid=grid).frame(frame)
