@@ -1,0 +1,131 @@
+"""Benchmark: voxelize the heart and aorta demos (paper Tables 3 and 4).
+
+Every configuration (demo x resolution x mode x intersection method x field
+mode) runs in its own child process, so that its peak RSS is its own; the
+parent prints one JSON document with seconds per frame per phase, peak RSS,
+store bytes per frame and per inside voxel, and ratios between the two
+intersection methods measured in the same run.
+
+    python benchmarks/voxelize.py                       # the full matrix (slow)
+    python benchmarks/voxelize.py --demos heart --resolutions 256 --frames 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def _dir_bytes(path: str, sub: str | None = None) -> int:
+    root = os.path.join(path, sub) if sub else path
+    total = 0
+    for d, _, files in os.walk(root):
+        total += sum(os.path.getsize(os.path.join(d, f)) for f in files)
+    return total
+
+
+def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
+    """Run one configuration in this process and return its figures."""
+    from igavox.demos import build
+    from igavox.voxelize.pipeline import VoxelizeOptions
+    from igavox.voxelize.run import run_voxelize
+    t0 = time.perf_counter()
+    model = build(demo)
+    t_build = time.perf_counter() - t0
+    fields = {"heart": ("strain:von_mises",), "aorta": ("velocity:magnitude", "pressure")}[demo]
+    opts = VoxelizeOptions(resolution=resolution, intersect=method, interp=interp,
+                           fields=fields)
+    tmp = tempfile.mkdtemp(prefix="igavox-bench-")
+    path = os.path.join(tmp, "out.zarr")
+    try:
+        # warm-up frame outside the timing: numba loads its compiled kernels once
+        run_voxelize(model, os.path.join(tmp, "warm.zarr"), options=opts, frames=[0],
+                     mode="sequential", dtype=dtype)
+        t0 = time.perf_counter()
+        rep = run_voxelize(model, path, options=opts, frames=list(range(frames)), mode=mode,
+                           dtype=dtype)
+        wall = time.perf_counter() - t0
+        n = rep.frames_written
+        inside = rep.stats["inside_voxels"] / n
+        field_bytes = sum(_dir_bytes(path, f"fields/{f.split(':')[0]}"
+                                     + (f"_{f.split(':')[1]}" if ":" in f else ""))
+                          for f in fields) / n
+        return {
+            "demo": demo, "resolution": resolution, "mode": mode, "intersect": method,
+            "interp": interp, "dtype": dtype, "frames": n, "grid": rep.grid["shape"],
+            "build_s": t_build, "wall_s_per_frame": wall / n,
+            "phase_s_per_frame": {k: v / n for k, v in rep.seconds_per_phase.items()},
+            "inside_voxels_per_frame": inside,
+            "parity_defects": rep.stats["parity_defects"],
+            "inversion_failures": rep.stats["inversion_failures"],
+            "store_bytes_per_frame": _dir_bytes(path) / n,
+            "field_bytes_per_inside_voxel": field_bytes / max(inside, 1) / len(fields),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        }
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--demos", nargs="+", default=["heart", "aorta"])
+    ap.add_argument("--resolutions", nargs="+", type=int, default=[64, 128, 256])
+    ap.add_argument("--modes", nargs="+", default=["sequential", "batch"])
+    ap.add_argument("--methods", nargs="+", default=["watertight", "newton"])
+    ap.add_argument("--interps", nargs="+", default=["exact", "nearest"])
+    ap.add_argument("--frames", type=int, default=4)
+    ap.add_argument("--dtype", default="float16")
+    ap.add_argument("--one", nargs=5, metavar=("DEMO", "R", "MODE", "METHOD", "INTERP"),
+                    help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.one:
+        d, r, mode, method, interp = args.one
+        print(json.dumps(one(d, int(r), mode, method, interp, args.frames, args.dtype)))
+        return 0
+    results = []
+    for d in args.demos:
+        for r in args.resolutions:
+            for mode in args.modes:
+                for method in args.methods:
+                    for interp in args.interps:
+                        cmd = [sys.executable, __file__, "--one", d, str(r), mode, method,
+                               interp, "--frames", str(args.frames), "--dtype", args.dtype]
+                        p = subprocess.run(cmd, capture_output=True, text=True)
+                        if p.returncode:
+                            results.append({"demo": d, "resolution": r, "mode": mode,
+                                            "intersect": method, "interp": interp,
+                                            "error": p.stderr.strip().splitlines()[-1:]})
+                        else:
+                            results.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    ratios = []
+    for a in results:
+        if a.get("intersect") != "watertight" or "error" in a:
+            continue
+        for b in results:
+            if (b.get("intersect") == "newton" and "error" not in b
+                    and all(a[k] == b[k] for k in ("demo", "resolution", "mode", "interp"))):
+                ratios.append({k: a[k] for k in ("demo", "resolution", "mode", "interp")}
+                              | {"intersection_newton_over_watertight":
+                                 b["phase_s_per_frame"]["intersection"]
+                                 / a["phase_s_per_frame"]["intersection"],
+                                 "parity_defects_newton": b["parity_defects"],
+                                 "parity_defects_watertight": a["parity_defects"]})
+    json.dump({"benchmark": "voxelize", "cpus": os.cpu_count(), "results": results,
+               "ratios": ratios,
+               "targets_256R": {"heart_nearest_s_per_frame": 0.45, "heart_exact_s_per_frame": 1.0,
+                                "aorta_s_per_frame": 0.9, "sequential_peak_rss_mb": 1024,
+                                "float16_bytes_per_inside_voxel_and_field": 1.0}},
+              sys.stdout, indent=1)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,821 @@
+"""The voxel store: voxel frames in a Zarr v3 group (layout in docs/store.md).
+
+A store holds one animation: ``labels`` (patch + 1, 0 outside) and one array
+per field under ``fields/``, all ``(T, Z, Y, X)`` with one frame per chunk,
+optionally ``xi`` (parametric coordinates) so fields can be added later
+without voxelizing again.  The group attribute ``"igavox"`` holds the
+:class:`StoreSpec` (grid, frames, fields, every parameter, input checksum),
+one record per written frame, and the per-field and per-phase totals;
+``"ome"`` holds OME-NGFF 0.5 ``multiscales`` metadata for OME-Zarr readers.
+
+Crash safety: the skeleton is built beside the target and renamed into
+place; a frame's chunks are written first and the frame is marked done in
+the same atomic write of the group metadata that updates the totals, so a
+kill leaves the frame "not done" and the same command rewrites it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import json
+import math
+import os
+import shutil
+from dataclasses import dataclass, field as dc_field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import zarr
+from zarr.codecs import BloscCodec
+
+from . import __version__
+from .errors import IgavoxError
+from .voxelize.grid import VoxelGrid
+
+__all__ = ["FieldSpec", "StoreSpec", "VoxelStore", "LAYOUT_VERSION", "FIELD_DTYPES",
+           "LABEL_DTYPES", "labels_dtype_for"]
+
+LAYOUT_VERSION = 1
+ATTR_KEY = "igavox"
+FIELD_DTYPES = ("float32", "float16")
+LABEL_DTYPES = ("uint16", "uint32")
+LABELS_PATH = "labels/patches/0"   # an OME-NGFF label image (``labels`` is reserved)
+_MAX_CHUNK_BYTES = 256 << 20    # larger frames become one shard of z-slab chunks
+_INNER_CHUNK_BYTES = 64 << 20
+_BLOCK_BYTES = 16 << 20         # Blosc block: the whole chunk up to this size
+_OME_UNITS = {"m": "meter", "cm": "centimeter", "mm": "millimeter", "um": "micrometer",
+              "µm": "micrometer", "nm": "nanometer", "s": "second", "ms": "millisecond",
+              "us": "microsecond", "min": "minute", "h": "hour"}
+_OME_UNITS.update({v: v for v in list(_OME_UNITS.values())})
+
+
+def labels_dtype_for(n_patches: int) -> str:
+    """``"uint16"`` when patch + 1 fits (``n_patches < 65535``), else ``"uint32"``."""
+    return "uint16" if int(n_patches) < 65535 else "uint32"
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, os.PathLike):
+        return os.fspath(o)
+    if isinstance(o, (set, frozenset)):
+        return sorted(o)
+    raise TypeError(f"{type(o).__name__} is not JSON serializable")
+
+
+def _jsonable(value, what: str):
+    try:
+        return json.loads(json.dumps(value, default=_json_default, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise IgavoxError(f"{what} cannot be stored as JSON ({exc})") from None
+
+
+def _join(items: Sequence[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _plain(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _ranges(idx: Sequence[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    out, idx = [], list(idx)
+    while idx:
+        j = 0
+        while j + 1 < len(idx) and idx[j + 1] == idx[j] + 1:
+            j += 1
+        out.append(str(idx[0]) if j == 0 else f"{idx[0]}-{idx[j]}")
+        idx = idx[j + 1:]
+    return ", ".join(out)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FieldSpec:
+    """One stored scalar field.
+
+    Attributes
+    ----------
+    name : str
+        Array name (``fields/<name>``); no ``/``, not ``.``/``..``, no leading ``__``.
+    units : str
+    dtype : {"float32", "float16"}
+    source_field : str
+        The model field it comes from.
+    quantity : str
+        The derived quantity (``"value"``, ``"magnitude"``, ``"von_mises"``...).
+    """
+
+    name: str
+    units: str = ""
+    dtype: str = "float32"
+    source_field: str = ""
+    quantity: str = "value"
+
+    def __post_init__(self):
+        n = self.name
+        if not isinstance(n, str) or not n or "/" in n or n in (".", "..") \
+                or n.startswith("__"):
+            raise IgavoxError(f"field name {n!r} cannot name a Zarr array (it must be "
+                              "non-empty, without '/', not '.' or '..', not start with '__')")
+        if self.dtype not in FIELD_DTYPES:
+            raise IgavoxError(f"field {n!r}: dtype must be one of {', '.join(FIELD_DTYPES)}, "
+                              f"not {self.dtype!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "units": self.units, "dtype": self.dtype,
+                "source_field": self.source_field, "quantity": self.quantity}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "FieldSpec":
+        return cls(name=str(d["name"]), units=str(d.get("units", "")),
+                   dtype=str(d.get("dtype", "float32")),
+                   source_field=str(d.get("source_field", "")),
+                   quantity=str(d.get("quantity", "value")))
+
+
+@dataclass(frozen=True, kw_only=True)
+class StoreSpec:
+    """Everything that fixes a store's content; a resumed run must match it.
+
+    Attributes
+    ----------
+    grid : VoxelGrid
+    frame_indices : tuple of int
+        Model frame of each stored frame (stored frame ``i`` is model frame
+        ``frame_indices[i]``).
+    times : tuple of float
+        Time of each stored frame.
+    fields : tuple of FieldSpec
+    labels_dtype : {"uint16", "uint32"}
+        See :func:`labels_dtype_for`.
+    store_xi : bool
+        Keep the ``(Z, Y, X, 3)`` parametric coordinates of every frame.
+    parameters : dict
+        Every voxelization parameter (JSON; compared on resume).
+    input_checksum : str
+    igavox_version : str
+        The version that created the store (default: this one; not compared).
+    length_unit, time_unit : str
+        Units of the grid and of ``times`` (for the OME axes; may be empty).
+    """
+
+    grid: VoxelGrid
+    frame_indices: tuple[int, ...]
+    times: tuple[float, ...]
+    fields: tuple[FieldSpec, ...] = ()
+    labels_dtype: str = "uint16"
+    store_xi: bool = False
+    parameters: Mapping[str, Any] = dc_field(default_factory=dict, hash=False)
+    input_checksum: str = ""
+    igavox_version: str = ""
+    length_unit: str = ""
+    time_unit: str = ""
+
+    def __post_init__(self):
+        put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
+        if not isinstance(self.grid, VoxelGrid):
+            raise IgavoxError(f"grid must be a VoxelGrid, not {type(self.grid).__name__}")
+        if min(self.grid.shape) < 1 or not self.grid.spacing > 0:
+            raise IgavoxError(f"grid shape {self.grid.shape} / spacing {self.grid.spacing} "
+                              "is empty")
+        put("grid", VoxelGrid.from_dict(self.grid.to_dict()))   # plain tuples of floats
+        put("frame_indices", tuple(int(i) for i in self.frame_indices))
+        put("times", tuple(float(t) for t in self.times))
+        put("fields", tuple(self.fields))
+        put("parameters", _jsonable(dict(self.parameters), "the parameters"))
+        put("igavox_version", self.igavox_version or __version__)
+        T = len(self.frame_indices)
+        if T < 1:
+            raise IgavoxError("a store needs at least one frame")
+        if len(self.times) != T:
+            raise IgavoxError(f"{len(self.times)} times for {T} frames")
+        if not all(math.isfinite(t) for t in self.times):
+            raise IgavoxError("frame times must be finite")
+        if min(self.frame_indices) < 0 or len(set(self.frame_indices)) != T:
+            raise IgavoxError("frame indices must be distinct and non-negative")
+        if not all(isinstance(f, FieldSpec) for f in self.fields):
+            raise IgavoxError("fields must be FieldSpec instances")
+        if len({f.name for f in self.fields}) != len(self.fields):
+            raise IgavoxError("two fields have the same name")
+        if self.labels_dtype not in LABEL_DTYPES:
+            raise IgavoxError(f"labels dtype must be one of {', '.join(LABEL_DTYPES)}, "
+                              f"not {self.labels_dtype!r}")
+        put("store_xi", bool(self.store_xi))
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_indices)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"grid": self.grid.to_dict(), "frame_indices": list(self.frame_indices),
+                "times": list(self.times), "fields": [f.to_dict() for f in self.fields],
+                "labels_dtype": self.labels_dtype, "store_xi": self.store_xi,
+                "parameters": dict(self.parameters), "input_checksum": self.input_checksum,
+                "igavox_version": self.igavox_version, "length_unit": self.length_unit,
+                "time_unit": self.time_unit}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "StoreSpec":
+        try:
+            return cls(grid=VoxelGrid.from_dict(d["grid"]),
+                       frame_indices=tuple(d["frame_indices"]), times=tuple(d["times"]),
+                       fields=tuple(FieldSpec.from_dict(f) for f in d.get("fields", ())),
+                       labels_dtype=str(d.get("labels_dtype", "uint16")),
+                       store_xi=bool(d.get("store_xi", False)),
+                       parameters=dict(d.get("parameters", {})),
+                       input_checksum=str(d.get("input_checksum", "")),
+                       igavox_version=str(d.get("igavox_version", "")),
+                       length_unit=str(d.get("length_unit", "")),
+                       time_unit=str(d.get("time_unit", "")))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise IgavoxError(f"malformed store spec ({type(exc).__name__}: {exc})") from None
+
+    def differences(self, other: "StoreSpec") -> list[str]:
+        """What differs from ``other``, as phrases ``"a different grid (...)"``."""
+        def pair(what, a, b):
+            return f"{what}: stored {a}, requested {b}"
+
+        out = []
+        g, h = self.grid, other.grid
+        gd = [pair(k, _plain(getattr(g, k)), _plain(getattr(h, k)))
+              for k in ("shape", "spacing", "origin", "ray_axis")
+              if getattr(g, k) != getattr(h, k)]
+        if gd:
+            out.append(f"a different grid ({'; '.join(gd)})")
+        if self.frame_indices != other.frame_indices:
+            out.append(f"different frames (stored {_ranges(self.frame_indices)}, "
+                       f"requested {_ranges(other.frame_indices)})")
+        elif self.times != other.times:
+            k = next((j for j, (a, b) in enumerate(zip(self.times, other.times)) if a != b), 0)
+            out.append(f"different frame times (frame {k}: stored {self.times[k]!r}, "
+                       f"requested {other.times[k]!r})")
+        if self.fields != other.fields:
+            fa = {f.name: f.to_dict() for f in self.fields}
+            fb = {f.name: f.to_dict() for f in other.fields}
+            if list(fa) != list(fb):
+                out.append(f"different fields (stored {list(fa)}, requested {list(fb)})")
+            else:
+                out.append("different fields (" + "; ".join(
+                    f"{n} {k}: stored {fa[n][k]!r}, requested {fb[n][k]!r}"
+                    for n in fa for k in fa[n] if fa[n][k] != fb[n][k]) + ")")
+        for key, what in (("labels_dtype", "labels dtype"), ("store_xi", "xi setting"),
+                          ("length_unit", "length unit"), ("time_unit", "time unit")):
+            a, b = getattr(self, key), getattr(other, key)
+            if a != b:
+                out.append(f"a different {what} (stored {a!r}, requested {b!r})")
+        pa, pb = self.parameters, other.parameters
+        keys = [k for k in sorted(set(pa) | set(pb))
+                if pa.get(k, "<absent>") != pb.get(k, "<absent>")]
+        if keys:
+            out.append("different parameters (" + "; ".join(
+                pair(k, json.dumps(pa.get(k, "<absent>")), json.dumps(pb.get(k, "<absent>")))
+                for k in keys[:6]) + ("; ..." if len(keys) > 6 else "") + ")")
+        if self.input_checksum != other.input_checksum:
+            out.append(f"a different input (checksum: stored {self.input_checksum!r}, "
+                       f"requested {other.input_checksum!r})")
+        return out
+
+
+# ---------------------------------------------------------------- layout
+def _codec_args(shape: tuple[int, ...], dtype: str) -> dict[str, Any]:
+    """One frame per chunk, or per shard of z-slab chunks for frames over 256 MiB."""
+    item = np.dtype(dtype).itemsize
+    frame = (1,) + tuple(shape[1:])
+    frame_bytes = math.prod(frame) * item
+    args: dict[str, Any] = {"chunks": frame}
+    chunk_bytes = frame_bytes
+    if frame_bytes > _MAX_CHUNK_BYTES:
+        slab = math.prod(shape[2:]) * item
+        limit = max(1, _INNER_CHUNK_BYTES // slab)
+        cz = max(d for d in range(1, min(limit, shape[1]) + 1) if shape[1] % d == 0)
+        args = {"shards": frame, "chunks": (1, cz) + tuple(shape[2:])}
+        chunk_bytes = cz * slab
+    block = max(item, min(chunk_bytes, _BLOCK_BYTES) // item * item)
+    args["compressors"] = [BloscCodec(cname="zstd", clevel=3, shuffle="shuffle",
+                                      blocksize=block)]
+    return args
+
+
+def _multiscale(spec: StoreSpec, name: str, path: str) -> dict[str, Any]:
+    g, t = spec.grid, spec.times
+    dt = (t[-1] - t[0]) / (len(t) - 1) if len(t) > 1 and t[-1] > t[0] else 1.0
+    h = g.spacing
+    axes = [{"name": "t", "type": "time"}] + [{"name": a, "type": "space"} for a in "zyx"]
+    for ax, unit in ((axes[0], spec.time_unit), *((a, spec.length_unit) for a in axes[1:])):
+        if _OME_UNITS.get(unit):
+            ax["unit"] = _OME_UNITS[unit]
+    ox, oy, oz = (o + 0.5 * h for o in g.origin)     # centre of voxel 0
+    return {"name": name, "axes": axes, "datasets": [{"path": path, "coordinateTransformations": [
+        {"type": "scale", "scale": [dt, h, h, h]},
+        {"type": "translation", "translation": [t[0], oz, oy, ox]}]}]}
+
+
+def _ome(spec: StoreSpec) -> dict[str, Any]:
+    """OME-NGFF 0.5 ``ome`` attribute of the root: the first field (else the labels)."""
+    if spec.fields:
+        ms = _multiscale(spec, spec.fields[0].name, f"fields/{spec.fields[0].name}")
+    else:
+        ms = _multiscale(spec, "patches", LABELS_PATH)
+    return {"version": "0.5", "multiscales": [ms]}
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def _remove_stale(path: str) -> None:
+    """Remove ``path.tmp-<pid>`` / ``path.old-<pid>`` left by dead processes."""
+    for p in glob.glob(glob.escape(path) + ".tmp-*") + glob.glob(glob.escape(path) + ".old-*"):
+        pid = p.rsplit("-", 1)[-1]
+        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _io(loc: str, doing: str = "write"):
+    try:
+        yield
+    except IgavoxError:
+        raise
+    except (OSError, ValueError, TypeError, KeyError, RuntimeError) as exc:
+        raise IgavoxError(f"{loc}: cannot {doing} ({type(exc).__name__}: {exc})") from None
+
+
+def _stats(source: np.ndarray, dtype: str) -> dict[str, Any]:
+    """Min, max (of the stored values) and count of non-NaN voxels.
+
+    Computed on ``source`` before the cast, which is faster for float16 and the
+    same: rounding to ``dtype`` is monotonic, so ``cast(min) == min(cast)``.
+    """
+    v = source if source.dtype.kind == "f" else source.astype(np.float64)
+    n = int(v.size - np.count_nonzero(np.isnan(v)))
+    if not n:
+        return {"min": None, "max": None, "inside_voxels": 0}
+    lo, hi = np.fmin.reduce(v, axis=None), np.fmax.reduce(v, axis=None)
+    return {"min": float(np.asarray(lo).astype(dtype)),
+            "max": float(np.asarray(hi).astype(dtype)), "inside_voxels": n}
+
+
+# ----------------------------------------------------------------- store
+class VoxelStore:
+    """An open voxel store; get one with :meth:`open` or :meth:`create_or_resume`.
+
+    One writer at a time: the store has no lock.
+    """
+
+    def __init__(self, path: str, group, meta: dict[str, Any], writable: bool):
+        self.path, self._group, self._meta, self._writable = path, group, meta, writable
+        self.spec = StoreSpec.from_dict(meta["spec"])
+        self._arrays: dict[str, Any] = {}
+
+    # -- opening
+    @classmethod
+    def open(cls, path, *, mode: str = "r") -> "VoxelStore":
+        """Open an existing store, ``mode`` ``"r"`` (read only) or ``"r+"``.
+
+        Raises
+        ------
+        IgavoxError
+            ``path`` is missing, not a Zarr v3 group, not an igavox store, of a
+            newer layout, or its arrays do not match its spec.
+        """
+        path = os.fspath(path)
+        if mode not in ("r", "r+"):
+            raise IgavoxError(f"{path}: mode must be 'r' or 'r+', not {mode!r}")
+        if not os.path.isdir(path):
+            raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
+                              else f"{path}: is a file, not a voxel store (a directory)")
+        try:
+            group = zarr.open_group(zarr.storage.LocalStore(path, read_only=mode == "r"),
+                                    mode=mode, zarr_format=3)
+            attrs = group.attrs.asdict()
+        except Exception as exc:   # zarr raises many kinds for a foreign directory
+            raise IgavoxError(f"{path}: not a Zarr v3 group ({type(exc).__name__}: "
+                              f"{exc})") from None
+        meta = attrs.get(ATTR_KEY)
+        if not isinstance(meta, dict) or "spec" not in meta:
+            raise IgavoxError(f"{path}: a Zarr group but not an igavox voxel store "
+                              f"(no '{ATTR_KEY}' attribute)")
+        version = meta.get("layout_version")
+        if not isinstance(version, int) or not 1 <= version <= LAYOUT_VERSION:
+            raise IgavoxError(f"{path}: store layout version {version!r} is not supported "
+                              f"(this igavox reads 1 to {LAYOUT_VERSION})")
+        try:
+            store = cls(path, group, meta, mode == "r+")
+        except IgavoxError as exc:
+            raise IgavoxError(f"{path}: {exc}") from None
+        store._check()
+        return store
+
+    def _paths(self, adding: bool = False) -> dict[str, tuple[tuple[int, ...], str]]:
+        """Array path -> (shape, dtype) of every array of the store."""
+        s, shape = self.spec, (self.spec.n_frames, *self.spec.grid.array_shape)
+        out = {LABELS_PATH: (shape, s.labels_dtype)}
+        out.update({f"fields/{f.name}": (shape, f.dtype)
+                    for f in self.fields + (self._adding() if adding else ())})
+        if s.store_xi:
+            out["xi"] = (shape + (3,), "float32")
+        return out
+
+    def _check(self) -> None:
+        frames, T = self._meta.get("frames"), self.n_frames
+        if not isinstance(frames, list) or len(frames) != T:
+            raise IgavoxError(f"{self.path}: attribute '{ATTR_KEY}.frames' is missing or "
+                              f"does not have {T} entries")
+        for name, (shape, dtype) in self._paths(adding=True).items():
+            try:
+                a = self._array(name)
+            except IgavoxError:
+                raise IgavoxError(f"{self.path}: array '{name}' is missing") from None
+            if a.shape != shape or a.dtype != np.dtype(dtype):
+                raise IgavoxError(f"{self.path}: array '{name}' is {a.dtype} {a.shape}, "
+                                  f"expected {dtype} {shape}")
+
+    @classmethod
+    def create_or_resume(cls, path, spec: StoreSpec, *, overwrite: bool = False
+                         ) -> "VoxelStore":
+        """Create a store, or reopen one with the same spec to resume writing.
+
+        Parameters
+        ----------
+        path : str or path-like
+        spec : StoreSpec
+        overwrite : bool
+            Replace an existing igavox store (never any other directory).
+
+        Raises
+        ------
+        IgavoxError
+            ``path`` holds a store with a different spec (the message names
+            what differs), or something that is not an igavox store.
+        """
+        path = os.fspath(path).rstrip("/") or "/"
+        _remove_stale(path)
+        if os.path.isdir(path) and not os.listdir(path):
+            os.rmdir(path)
+        if os.path.lexists(path):
+            try:
+                store = cls.open(path, mode="r+")
+            except IgavoxError as exc:
+                raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
+                                  "stores)") from None
+            if not overwrite:
+                diffs = store.spec.differences(spec)
+                if diffs:
+                    raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new "
+                                      "path or --overwrite")
+                for d, _, files in os.walk(path):   # zarr's temporaries of a killed write
+                    for f in files:
+                        if f.endswith(".partial"):
+                            os.remove(os.path.join(d, f))
+                return store
+        cls._create(path, spec, replace=os.path.lexists(path))
+        return cls.open(path, mode="r+")
+
+    @staticmethod
+    def _create(path: str, spec: StoreSpec, replace: bool) -> None:
+        tmp, old = f"{path}.tmp-{os.getpid()}", f"{path}.old-{os.getpid()}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        T, shape = spec.n_frames, spec.grid.array_shape
+        try:
+            with _io(path, "create the store"):
+                root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="w-", zarr_format=3)
+                dims = ("t", "z", "y", "x")
+                lg = root.create_group("labels", attributes={"ome": {
+                    "version": "0.5", "labels": ["patches"]}})
+                lg.create_group("patches", attributes={"ome": {
+                    "version": "0.5", "multiscales": [_multiscale(spec, "patches", "0")],
+                    "image-label": {"source": {"image": "../../"}}}})
+                root.create_array(LABELS_PATH, shape=(T, *shape), dtype=spec.labels_dtype,
+                                  fill_value=0, dimension_names=dims,
+                                  attributes={"long_name": "patch index + 1 (0 outside)"},
+                                  **_codec_args((T, *shape), spec.labels_dtype))
+                fg = root.create_group("fields")
+                for f in spec.fields:
+                    VoxelStore._new_field(fg, f, (T, *shape))
+                if spec.store_xi:
+                    root.create_array("xi", shape=(T, *shape, 3), dtype="float32",
+                                      fill_value=np.nan, dimension_names=dims + ("c",),
+                                      attributes={"long_name": "patch parameters (u, v, w)"},
+                                      **_codec_args((T, *shape, 3), "float32"))
+                root.update_attributes({"ome": _ome(spec), ATTR_KEY: {
+                    "layout_version": LAYOUT_VERSION, "spec": spec.to_dict(),
+                    "frames": [None] * T, "field_stats": {}, "timings": {},
+                    "added_fields": [], "adding": [], "complete": False}})
+                if replace:
+                    os.rename(path, old)
+                try:
+                    os.rename(tmp, path)
+                except OSError:
+                    if replace:
+                        os.rename(old, path)
+                    raise
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        shutil.rmtree(old, ignore_errors=True)
+
+    @staticmethod
+    def _new_field(group, f: FieldSpec, shape) -> None:
+        group.create_array(f.name, shape=shape, dtype=f.dtype, fill_value=np.nan,
+                           dimension_names=("t", "z", "y", "x"), overwrite=True,
+                           attributes={"units": f.units, "long_name": f.name,
+                                       ATTR_KEY: f.to_dict()},
+                           **_codec_args(shape, f.dtype))
+
+    # -- state
+    @property
+    def n_frames(self) -> int:
+        return self.spec.n_frames
+
+    @property
+    def fields(self) -> tuple[FieldSpec, ...]:
+        """Complete fields: the voxelized ones, then those added later."""
+        return self.spec.fields + tuple(FieldSpec.from_dict(d)
+                                        for d in self._meta.get("added_fields", []))
+
+    def _adding(self) -> tuple[FieldSpec, ...]:
+        return tuple(FieldSpec.from_dict(d) for d in self._meta.get("adding", []))
+
+    @property
+    def complete(self) -> bool:
+        return bool(self._meta.get("complete"))
+
+    @property
+    def field_stats(self) -> dict[str, dict[str, Any]]:
+        """Per field ``min``, ``max``, ``units``, ``dtype``, ``inside_voxels`` (done frames)."""
+        return json.loads(json.dumps(self._meta["field_stats"]))
+
+    @property
+    def timings(self) -> dict[str, float]:
+        """Seconds per phase, summed over done frames."""
+        return dict(self._meta["timings"])
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        """A copy of the group's ``igavox`` attribute."""
+        return json.loads(json.dumps(self._meta))
+
+    def done_frames(self) -> np.ndarray:
+        """``(T,)`` bool: frames whose data are completely written."""
+        return np.array([r is not None for r in self._meta["frames"]], dtype=bool)
+
+    def pending(self) -> list[int]:
+        """Indices of the frames still to write, in order."""
+        return [i for i, r in enumerate(self._meta["frames"]) if r is None]
+
+    def _array(self, name: str):
+        if name not in self._arrays:
+            with _io(self.path, f"open array '{name}'"):
+                self._arrays[name] = self._group[name]
+        return self._arrays[name]
+
+    def _index(self, i) -> int:
+        i = int(i)
+        if not 0 <= i < self.n_frames:
+            raise IgavoxError(f"{self.path}: frame {i} out of range ({self.n_frames} frames)")
+        return i
+
+    def _need_writable(self) -> None:
+        if not self._writable:
+            raise IgavoxError(f"{self.path}: opened read-only")
+
+    def _save(self) -> None:
+        """Recompute the totals and write the metadata: the one commit point."""
+        m = self._meta
+        stats, timings = {}, {}
+        for f in self.fields + self._adding():
+            recs = [r["stats"][f.name] for r in m["frames"] if r and f.name in r["stats"]]
+            lo = [r["min"] for r in recs if r["min"] is not None]
+            hi = [r["max"] for r in recs if r["max"] is not None]
+            stats[f.name] = {"min": min(lo) if lo else None, "max": max(hi) if hi else None,
+                             "units": f.units, "dtype": f.dtype, "frames": len(recs),
+                             "inside_voxels": sum(r["inside_voxels"] for r in recs)}
+        for r in m["frames"]:
+            for k, v in (r or {}).get("timings", {}).items():
+                timings[k] = timings.get(k, 0.0) + v
+        m["field_stats"], m["timings"] = stats, timings
+        m["complete"] = bool(m.get("complete")) and all(r is not None for r in m["frames"])
+        with _io(self.path, "update the store's attributes"):
+            self._group.update_attributes({ATTR_KEY: m})
+
+    def _cast(self, loc: str, f: FieldSpec, values) -> np.ndarray:
+        v = np.asarray(values)
+        want = self.spec.grid.array_shape
+        if v.shape != want or v.dtype.kind not in "fiu":
+            raise IgavoxError(f"{loc}: field {f.name!r} is {v.dtype} {v.shape}, expected "
+                              f"numbers of shape {want}")
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = v.astype(f.dtype, copy=False)
+        if np.isinf(out).any():
+            if v.dtype.kind == "f" and np.isinf(v).any():
+                raise IgavoxError(f"{loc}: field {f.name!r} contains inf")
+            raise IgavoxError(f"{loc}: field {f.name!r} overflows {f.dtype} (|value| up to "
+                              f"{np.nanmax(np.abs(v)):.4g}); use float32 or other units")
+        return out, _stats(v, f.dtype)
+
+    # -- frames
+    def write_frame(self, i: int, labels, fields: Mapping[str, Any], *, xi=None,
+                    timings: Mapping[str, float] | None = None,
+                    stats: Mapping[str, Any] | None = None) -> None:
+        """Write stored frame ``i`` (an index into ``spec.frame_indices``).
+
+        Parameters
+        ----------
+        i : int
+        labels : (Z, Y, X) int
+            Patch index + 1, 0 outside.
+        fields : dict of str to (Z, Y, X) float
+            Exactly the spec's fields, NaN outside.
+        xi : (Z, Y, X, 3) float, optional
+            Required when ``spec.store_xi``, refused otherwise.
+        timings : dict of str to float, optional
+            Seconds per phase for this frame.
+        stats : dict, optional
+            Any JSON diagnostics of this frame (kept in its record).
+
+        Notes
+        -----
+        The chunks are written first; the frame is then marked done in the
+        single metadata write that also updates the totals.  A done frame is
+        marked not done before it is overwritten.
+        """
+        self._need_writable()
+        i = self._index(i)
+        loc, s = f"{self.path}: frame {i}", self.spec
+        shape = s.grid.array_shape
+        lab = np.asarray(labels)
+        if lab.shape != shape or lab.dtype.kind not in "iu":
+            raise IgavoxError(f"{loc}: labels are {lab.dtype} {lab.shape}, expected integers "
+                              f"of shape {shape}")
+        top = np.iinfo(s.labels_dtype).max
+        if lab.size and (lab.min() < 0 or lab.max() > top):
+            raise IgavoxError(f"{loc}: labels outside 0..{top} ({s.labels_dtype})")
+        names = [f.name for f in s.fields]
+        if set(fields) != set(names):
+            raise IgavoxError(f"{loc}: got fields {sorted(fields)}, the store has {names}")
+        cast = {f.name: self._cast(loc, f, fields[f.name]) for f in s.fields}
+        values = {n: c[0] for n, c in cast.items()}
+        if s.store_xi:
+            x = None if xi is None else np.asarray(xi)
+            if x is None or x.shape != shape + (3,) or x.dtype.kind != "f":
+                got = "none" if x is None else f"{x.dtype} {x.shape}"
+                raise IgavoxError(f"{loc}: xi is {got}, expected float {shape + (3,)}")
+            x = x.astype(np.float32, copy=False)
+        elif xi is not None:
+            raise IgavoxError(f"{loc}: the store keeps no xi (created without store_xi)")
+        if self._meta.get("added_fields") or self._meta.get("adding"):
+            raise IgavoxError(f"{loc}: fields were added to this store; frames can no "
+                              "longer be rewritten")
+        record = {"stats": {n: c[1] for n, c in cast.items()},
+                  "timings": {str(k): float(t) for k, t in (timings or {}).items()},
+                  "frame": _jsonable(dict(stats or {}), f"{loc}: the frame stats")}
+        if self._meta["frames"][i] is not None:
+            self._meta["frames"][i] = None
+            self._save()
+        with _io(loc):
+            self._array(LABELS_PATH)[i] = lab.astype(s.labels_dtype, copy=False)
+            for n, v in values.items():
+                self._array(f"fields/{n}")[i] = v
+            if s.store_xi:
+                self._array("xi")[i] = x
+        self._meta["frames"][i] = record
+        self._save()
+
+    def read_frame(self, i: int, *, fields: Sequence[str] | None = None,
+                   xi: bool | None = None) -> dict[str, Any]:
+        """Read a written frame.
+
+        Parameters
+        ----------
+        i : int
+        fields : sequence of str, optional
+            Fields to read (default: every complete field).
+        xi : bool, optional
+            Read ``xi`` (default: when stored).
+
+        Returns
+        -------
+        dict
+            ``labels``, ``fields`` (name -> array), ``xi`` (array or None),
+            ``time``, ``frame_index`` (the model frame).
+        """
+        i = self._index(i)
+        loc = f"{self.path}: frame {i}"
+        if self._meta["frames"][i] is None:
+            raise IgavoxError(f"{loc}: not written yet (run the same command again to "
+                              "resume)")
+        have = [f.name for f in self.fields]
+        names = have if fields is None else list(fields)
+        for n in names:
+            if n not in have:
+                raise IgavoxError(f"{loc}: no field {n!r}; the store has {have}")
+        if xi and not self.spec.store_xi:
+            raise IgavoxError(f"{loc}: the store keeps no xi (voxelized without store_xi)")
+        with _io(loc, "read"):
+            out = {"labels": self._array(LABELS_PATH)[i],
+                   "fields": {n: self._array(f"fields/{n}")[i] for n in names},
+                   "xi": self._array("xi")[i] if self.spec.store_xi and xi is not False
+                   else None}
+        out.update(time=self.spec.times[i], frame_index=self.spec.frame_indices[i])
+        return out
+
+    def frame_nbytes(self, i: int) -> dict[str, int]:
+        """Bytes on disk of frame ``i`` per array path (0: nothing stored, all fill)."""
+        i, out = self._index(i), {}
+        for name in self._paths():
+            top = os.path.join(self.path, name, "c", str(i))    # chunk keys c/<t>/...
+            out[name] = sum(os.path.getsize(os.path.join(d, f))
+                            for d, _, files in os.walk(top) for f in files)
+        return out
+
+    def finalize(self) -> None:
+        """Mark the store complete once every frame is written.
+
+        Raises
+        ------
+        IgavoxError
+            Frames are still pending (named in the message).
+        """
+        self._need_writable()
+        pend = self.pending()
+        if pend:
+            raise IgavoxError(f"{self.path}: frames {_ranges(pend)} are not written yet "
+                              "(run the same command again to resume)")
+        self._meta["complete"] = True
+        self._save()
+
+    def add_field(self, spec: FieldSpec, values: Callable[[int, dict], Any], *,
+                  overwrite: bool = False) -> None:
+        """Add a field frame by frame (``igavox fields add``); resumable.
+
+        Parameters
+        ----------
+        spec : FieldSpec
+        values : callable
+            ``values(i, frame)`` returns the ``(Z, Y, X)`` values (NaN outside)
+            of stored frame ``i``; ``frame`` is :meth:`read_frame` without
+            fields (``labels``, ``xi``, ``time``, ``frame_index``).
+        overwrite : bool
+            Replace a field added earlier (never one voxelized with the store).
+
+        Raises
+        ------
+        IgavoxError
+            Frames are still pending, the name is taken, or values are bad.
+        """
+        self._need_writable()
+        loc, m = f"{self.path}: field {spec.name!r}", self._meta
+        pend = self.pending()
+        if pend:
+            raise IgavoxError(f"{self.path}: frames {_ranges(pend)} are not voxelized yet; "
+                              "finish voxelizing (run it again to resume) before adding fields")
+        if spec.name in {f.name for f in self.spec.fields}:
+            raise IgavoxError(f"{loc}: voxelized with the store; choose another name")
+        added = {d["name"]: d for d in m["added_fields"]}
+        adding = {d["name"]: d for d in m["adding"]}
+        if (spec.name in added or (spec.name in adding and adding[spec.name]
+                                   != spec.to_dict())) and not overwrite:
+            how = "" if spec.name in added else " (half added, with other settings)"
+            raise IgavoxError(f"{loc}: exists{how}; use --overwrite to replace it")
+        if spec.name in added or spec.name not in adding or adding[spec.name] != spec.to_dict():
+            m["added_fields"] = [d for d in m["added_fields"] if d["name"] != spec.name]
+            m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
+            for r in m["frames"]:
+                r["stats"].pop(spec.name, None)
+            self._save()    # forget the old field before its array is replaced
+            self._arrays.pop(f"fields/{spec.name}", None)
+            with _io(loc, "create the array"):
+                self._new_field(self._group["fields"], spec,
+                                (self.n_frames, *self.spec.grid.array_shape))
+            m["adding"].append(spec.to_dict())
+            self._save()
+        arr = self._array(f"fields/{spec.name}")
+        for i, r in enumerate(m["frames"]):
+            if spec.name in r["stats"]:
+                continue
+            floc = f"{self.path}: frame {i}"
+            v, st = self._cast(floc, spec, values(i, self.read_frame(i, fields=())))
+            with _io(floc):
+                arr[i] = v
+            r["stats"][spec.name] = st
+            self._save()
+        m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
+        m["added_fields"].append(spec.to_dict())
+        self._save()
+
+    def __repr__(self) -> str:
+        done = int(self.done_frames().sum())
+        return (f"VoxelStore({self.path!r}, {done}/{self.n_frames} frames, grid "
+                f"{self.spec.grid.shape}, fields {[f.name for f in self.fields]})")
