@@ -281,25 +281,9 @@ def build(**options) -> Model:
                                  name=f"{seg['name']}/sector-{sector}"))
             blocks.append((c, off.reshape(-1, len(om), 3), Tg, sw))
     N = sum(p.n_control_points for p in patches)
-    frames = np.empty((T, N, 3))
-    vel = np.empty((T, N, 3))
-    pres = np.empty((T, N, 1))
     waves = [wave(sw, np.arange(T), **options) for (_, _, _, sw) in blocks[::3]]
-    start = 0
-    for pi, (c, off, Tg, sw) in enumerate(blocks):
-        nij, nw = off.shape[:2]
-        sl = slice(start, start + nij * nw)
-        sig, U, p = waves[pi // 3]                               # (T, nw) each
-        fv = frames[:, sl].reshape(T, nij, nw, 3)       # views: write in place
-        vv = vel[:, sl].reshape(T, nij, nw, 3)
-        pv = pres[:, sl, 0].reshape(T, nij, nw)
-        assert all(np.shares_memory(x, y) for x, y in ((fv, frames), (vv, vel), (pv, pres)))
-        np.multiply(sig[:, None, :, None], off[None], out=fv)
-        fv += c[None, None]
-        bi = np.repeat(b, nij // len(b))                         # radial index of (i, j)
-        np.multiply((U[:, :, None] * Tg[None])[:, None], bi[None, :, None, None], out=vv)
-        pv[:] = p[:, None, :]
-        start += nij * nw
+    series = _AortaSeries(blocks, waves, b, N, T)
+    frames, vel, pres = (_SeriesView(series, k) for k in ("points", "velocity", "pressure"))
     fields = [Field(name="velocity", kind="vector", location="control_points", values=vel,
                     units="m/s"),
               Field(name="pressure", kind="scalar", location="control_points", values=pres,
@@ -308,6 +292,61 @@ def build(**options) -> Model:
                  source="demo:aorta",
                  metadata={"demo": "aorta", "options": o, "length_unit": "mm",
                            "segments": [s["name"] for s in segs]})
+
+
+class _AortaSeries:
+    """Computes one frame of the aorta on demand (the pulsation is analytic).
+
+    Keeping all 161 frames of points, velocity and pressure in memory would take
+    1.3 GB; one frame of each takes 8 MB and about a millisecond.
+    """
+
+    def __init__(self, blocks, waves, b, N, T):
+        self.blocks, self.waves, self.b, self.N, self.T = blocks, waves, b, N, T
+        self._cache = (None, None)
+
+    def frame(self, t: int):
+        if not -self.T <= t < self.T:
+            raise IndexError(f"aorta: frame {t} out of range ({self.T} frames)")
+        t = t % self.T
+        if self._cache[0] == t:
+            return self._cache[1]
+        N = self.N
+        pts, vel, pres = np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 1))
+        start = 0
+        for pi, (c, off, Tg, sw) in enumerate(self.blocks):
+            nij, nw = off.shape[:2]
+            sl = slice(start, start + nij * nw)
+            sig, U, p = (x[t] for x in self.waves[pi // 3])          # (nw,) each
+            pts[sl] = (sig[None, :, None] * off + c[None]).reshape(-1, 3)
+            bi = np.repeat(self.b, nij // len(self.b))               # radial index of (i, j)
+            vel[sl] = ((U[:, None] * Tg)[None] * bi[:, None, None]).reshape(-1, 3)
+            pres[sl, 0] = np.broadcast_to(p[None, :], (nij, nw)).reshape(-1)
+            start += nij * nw
+        out = {"points": pts, "velocity": vel, "pressure": pres}
+        for v in out.values():
+            v.setflags(write=False)
+        self._cache = (t, out)
+        return out
+
+
+class _SeriesView:
+    """Frame source over one quantity of an :class:`_AortaSeries`."""
+
+    def __init__(self, series: _AortaSeries, key: str):
+        self.series, self.key = series, key
+
+    def __len__(self) -> int:
+        return self.series.T
+
+    def __getitem__(self, t):
+        if isinstance(t, slice):
+            return np.stack([self[i] for i in range(*t.indices(len(self)))])
+        return self.series.frame(int(t))[self.key]
+
+    def __array__(self, dtype=None, copy=None):
+        a = self[:]
+        return a if dtype is None else a.astype(dtype)
 
 
 def _segment(seg, options):
