@@ -72,22 +72,30 @@ class ModelSummary:
         return bool(self.folded_patches)
 
 
-def _field_summary(f, n_frames) -> FieldSummary:
-    lo = np.full(f.n_components, np.inf)
-    hi = np.full(f.n_components, -np.inf)
-    quantities = [q for q in QUANTITIES[f.kind] if q not in f.component_names and q != "trace"]
-    dr = {q: [np.inf, -np.inf] for q in quantities if q != "value"}
-    for t in range(n_frames):
-        v = f.frame(t).reshape(-1, f.n_components)
-        lo = np.minimum(lo, v.min(axis=0))
-        hi = np.maximum(hi, v.max(axis=0))
-        for q in dr:
-            s = derive(v, f.kind, q)
-            dr[q] = [min(dr[q][0], float(s.min())), max(dr[q][1], float(s.max()))]
-    names = [c or "value" for c in f.component_names]
-    return FieldSummary(name=f.name, kind=f.kind, location=f.location, units=f.units,
-                        components=names, minimum=lo.tolist(), maximum=hi.tolist(),
-                        derived=dr)
+class _FieldRange:
+    """Running range of one field (and its derived quantities) over frames."""
+
+    def __init__(self, f):
+        self.f = f
+        self.lo = np.full(f.n_components, np.inf)
+        self.hi = np.full(f.n_components, -np.inf)
+        names = set(f.component_names) | {"trace", "value"}
+        self.derived = {q: [np.inf, -np.inf] for q in QUANTITIES[f.kind] if q not in names}
+
+    def add(self, t: int) -> None:
+        v = self.f.frame(t).reshape(-1, self.f.n_components)
+        self.lo = np.minimum(self.lo, v.min(axis=0))
+        self.hi = np.maximum(self.hi, v.max(axis=0))
+        for q, r in self.derived.items():
+            s = derive(v, self.f.kind, q)
+            r[0], r[1] = min(r[0], float(s.min())), max(r[1], float(s.max()))
+
+    def summary(self) -> FieldSummary:
+        f = self.f
+        return FieldSummary(name=f.name, kind=f.kind, location=f.location, units=f.units,
+                            components=[c or "value" for c in f.component_names],
+                            minimum=self.lo.tolist(), maximum=self.hi.tolist(),
+                            derived=self.derived)
 
 
 def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int, int], None] | None
@@ -122,6 +130,7 @@ def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int,
     jrange = [np.inf, -np.inf]
     frame = None
     plan = None
+    franges = [_FieldRange(f) for f in model.fields.values()]
     for t in range(T):
         t1 = time.perf_counter()
         pts = model.check_frame(t)
@@ -159,11 +168,12 @@ def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int,
         timings["extract"] += t3 - t2
         timings["volume"] += t4 - t3
         timings["jacobian"] += t5 - t4
+        for fr_ in franges:  # while this frame's data is at hand (lazy sources cache it)
+            fr_.add(t)
+        timings["fields"] += time.perf_counter() - t5
         if progress is not None:
             progress(t + 1, T)
-    t6 = time.perf_counter()
-    fields = [_field_summary(f, T) for f in model.fields.values()]
-    timings["fields"] = time.perf_counter() - t6
+    fields = [r.summary() for r in franges]
     folded = sorted({p for v in folded_frames.values() for p in v})
     left = [int(p) for p in np.flatnonzero(signed_first < 0) if p not in folded]
     deg: dict[str, int] = {}

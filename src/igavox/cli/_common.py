@@ -12,7 +12,7 @@ def add_load_options(p) -> None:
                    help="read all MODEL paths as the frames of one time series")
     p.add_argument("--format", default=None, help="force the input format (igavox, gismo, "
                    "cmiss)")
-    p.add_argument("--field", dest="field_files", action="append", default=[],
+    p.add_argument("--field-files", dest="field_files", action="append", default=[],
                    metavar="NAME=PATTERN",
                    help="G+Smo field files (one per frame) for field NAME; repeatable")
     p.add_argument("--option", dest="reader_options", action="append", default=[],
@@ -30,7 +30,7 @@ def load_model(path, args):
     for spec in args.field_files:
         name, sep, pattern = spec.partition("=")
         if not sep or not name:
-            raise IgavoxError(f"--field {spec!r}: expected NAME=PATTERN")
+            raise IgavoxError(f"--field-files {spec!r}: expected NAME=PATTERN")
         fields[name] = pattern
     if fields:
         options["fields"] = fields

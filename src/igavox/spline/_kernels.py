@@ -87,19 +87,21 @@ def _corner_det(nets, e, corner):
     dwu = su * (nets[e, iu, j, k, 3] - w)
     dwv = sv * (nets[e, i, jv, k, 3] - w)
     dww = sw * (nets[e, i, j, kw, 3] - w)
-    # columns of J: d x / d u, d v, d w (quotient rule on homogeneous differences)
-    x0 = nets[e, i, j, k, 0] / w
-    x1 = nets[e, i, j, k, 1] / w
-    x2 = nets[e, i, j, k, 2] / w
-    a00 = (su * (nets[e, iu, j, k, 0] - nets[e, i, j, k, 0]) - x0 * dwu) / w
-    a10 = (su * (nets[e, iu, j, k, 1] - nets[e, i, j, k, 1]) - x1 * dwu) / w
-    a20 = (su * (nets[e, iu, j, k, 2] - nets[e, i, j, k, 2]) - x2 * dwu) / w
-    a01 = (sv * (nets[e, i, jv, k, 0] - nets[e, i, j, k, 0]) - x0 * dwv) / w
-    a11 = (sv * (nets[e, i, jv, k, 1] - nets[e, i, j, k, 1]) - x1 * dwv) / w
-    a21 = (sv * (nets[e, i, jv, k, 2] - nets[e, i, j, k, 2]) - x2 * dwv) / w
-    a02 = (sw * (nets[e, i, j, kw, 0] - nets[e, i, j, k, 0]) - x0 * dww) / w
-    a12 = (sw * (nets[e, i, j, kw, 1] - nets[e, i, j, k, 1]) - x1 * dww) / w
-    a22 = (sw * (nets[e, i, j, kw, 2] - nets[e, i, j, k, 2]) - x2 * dww) / w
+    # columns of J: d x / d u, d v, d w (quotient rule on homogeneous differences);
+    # one reciprocal instead of twelve divisions
+    iw = 1.0 / w
+    x0 = nets[e, i, j, k, 0] * iw
+    x1 = nets[e, i, j, k, 1] * iw
+    x2 = nets[e, i, j, k, 2] * iw
+    a00 = (su * (nets[e, iu, j, k, 0] - nets[e, i, j, k, 0]) - x0 * dwu) * iw
+    a10 = (su * (nets[e, iu, j, k, 1] - nets[e, i, j, k, 1]) - x1 * dwu) * iw
+    a20 = (su * (nets[e, iu, j, k, 2] - nets[e, i, j, k, 2]) - x2 * dwu) * iw
+    a01 = (sv * (nets[e, i, jv, k, 0] - nets[e, i, j, k, 0]) - x0 * dwv) * iw
+    a11 = (sv * (nets[e, i, jv, k, 1] - nets[e, i, j, k, 1]) - x1 * dwv) * iw
+    a21 = (sv * (nets[e, i, jv, k, 2] - nets[e, i, j, k, 2]) - x2 * dwv) * iw
+    a02 = (sw * (nets[e, i, j, kw, 0] - nets[e, i, j, k, 0]) - x0 * dww) * iw
+    a12 = (sw * (nets[e, i, j, kw, 1] - nets[e, i, j, k, 1]) - x1 * dww) * iw
+    a22 = (sw * (nets[e, i, j, kw, 2] - nets[e, i, j, k, 2]) - x2 * dww) * iw
     return (a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
             + a02 * (a10 * a21 - a11 * a20))
 
@@ -160,6 +162,54 @@ def corner_jacobians(nets, out):
             out[e, corner] = _corner_det(nets, e, corner)
 
 
+@njit(cache=True)
+def _face_flux_one(nets, f, Bs, dBs, Bt, dBt, weights, T0, T1):
+    A, B = nets.shape[1], nets.shape[2]
+    q = Bs.shape[0]
+    # stage over s: T0[i, b, c] = sum_a Bs[i, a] H[a, b, c], T1 with dBs
+    T0[:] = 0.0
+    T1[:] = 0.0
+    for i in range(q):
+        for a in range(A):
+            b0 = Bs[i, a]
+            b1 = dBs[i, a]
+            for b in range(B):
+                for c in range(4):
+                    h = nets[f, a, b, c]
+                    T0[i, b, c] += b0 * h
+                    T1[i, b, c] += b1 * h
+    acc = 0.0
+    for i in range(q):
+        for j in range(q):
+            v0 = v1 = v2 = v3 = 0.0
+            s0 = s1 = s2 = s3 = 0.0
+            t0 = t1 = t2 = t3 = 0.0
+            for b in range(B):
+                c0 = Bt[j, b]
+                c1 = dBt[j, b]
+                v0 += c0 * T0[i, b, 0]
+                v1 += c0 * T0[i, b, 1]
+                v2 += c0 * T0[i, b, 2]
+                v3 += c0 * T0[i, b, 3]
+                s0 += c0 * T1[i, b, 0]
+                s1 += c0 * T1[i, b, 1]
+                s2 += c0 * T1[i, b, 2]
+                s3 += c0 * T1[i, b, 3]
+                t0 += c1 * T0[i, b, 0]
+                t1 += c1 * T0[i, b, 1]
+                t2 += c1 * T0[i, b, 2]
+                t3 += c1 * T0[i, b, 3]
+            iw = 1.0 / v3
+            x0, x1, x2 = v0 * iw, v1 * iw, v2 * iw
+            xs0, xs1, xs2 = (s0 - x0 * s3) * iw, (s1 - x1 * s3) * iw, (s2 - x2 * s3) * iw
+            xt0, xt1, xt2 = (t0 - x0 * t3) * iw, (t1 - x1 * t3) * iw, (t2 - x2 * t3) * iw
+            n0 = xs1 * xt2 - xs2 * xt1
+            n1 = xs2 * xt0 - xs0 * xt2
+            n2 = xs0 * xt1 - xs1 * xt0
+            acc += weights[i, j] * (x0 * n0 + x1 * n1 + x2 * n2)
+    return acc
+
+
 @njit(parallel=True, cache=True)
 def face_flux(nets, Bs, dBs, Bt, dBt, weights, out):
     """``int x . (x_s x x_t) ds dt`` over every Bézier face (Gauss quadrature).
@@ -177,51 +227,14 @@ def face_flux(nets, Bs, dBs, Bt, dBt, weights, out):
         Tensor Gauss weights.
     out : (F,) float64
     """
-    F, A, B, _ = nets.shape
-    q = Bs.shape[0]
-    for f in prange(F):
-        # stage over s: T0[i, b, c] = sum_a Bs[i, a] H[a, b, c], T1 with dBs
-        T0 = np.zeros((q, B, 4))
-        T1 = np.zeros((q, B, 4))
-        for i in range(q):
-            for a in range(A):
-                b0 = Bs[i, a]
-                b1 = dBs[i, a]
-                for b in range(B):
-                    for c in range(4):
-                        h = nets[f, a, b, c]
-                        T0[i, b, c] += b0 * h
-                        T1[i, b, c] += b1 * h
-        acc = 0.0
-        for i in range(q):
-            for j in range(q):
-                v0 = v1 = v2 = v3 = 0.0
-                s0 = s1 = s2 = s3 = 0.0
-                t0 = t1 = t2 = t3 = 0.0
-                for b in range(B):
-                    c0 = Bt[j, b]
-                    c1 = dBt[j, b]
-                    v0 += c0 * T0[i, b, 0]
-                    v1 += c0 * T0[i, b, 1]
-                    v2 += c0 * T0[i, b, 2]
-                    v3 += c0 * T0[i, b, 3]
-                    s0 += c0 * T1[i, b, 0]
-                    s1 += c0 * T1[i, b, 1]
-                    s2 += c0 * T1[i, b, 2]
-                    s3 += c0 * T1[i, b, 3]
-                    t0 += c1 * T0[i, b, 0]
-                    t1 += c1 * T0[i, b, 1]
-                    t2 += c1 * T0[i, b, 2]
-                    t3 += c1 * T0[i, b, 3]
-                iw = 1.0 / v3
-                x0, x1, x2 = v0 * iw, v1 * iw, v2 * iw
-                xs0, xs1, xs2 = (s0 - x0 * s3) * iw, (s1 - x1 * s3) * iw, (s2 - x2 * s3) * iw
-                xt0, xt1, xt2 = (t0 - x0 * t3) * iw, (t1 - x1 * t3) * iw, (t2 - x2 * t3) * iw
-                n0 = xs1 * xt2 - xs2 * xt1
-                n1 = xs2 * xt0 - xs0 * xt2
-                n2 = xs0 * xt1 - xs1 * xt0
-                acc += weights[i, j] * (x0 * n0 + x1 * n1 + x2 * n2)
-        out[f] = acc
+    F = nets.shape[0]
+    q, B = Bs.shape[0], nets.shape[2]
+    n_chunks = (F + 511) // 512
+    for chunk in prange(n_chunks):
+        T0 = np.empty((q, B, 4))  # scratch once per chunk of faces
+        T1 = np.empty((q, B, 4))
+        for f in range(chunk * 512, min(F, chunk * 512 + 512)):
+            out[f] = _face_flux_one(nets, f, Bs, dBs, Bt, dBt, weights, T0, T1)
 
 
 @njit(cache=True)
@@ -308,66 +321,131 @@ def tensor_jacobians(nets, Bu, dBu, Bv, dBv, Bw, dBw, out):
 
 
 @njit(parallel=True, cache=True)
-def element_summary(nets, Bu, dBu, Bv, dBv, Bw, dBw, use_gauss, tol, emin, emax,
-                    degenerate, boxes):
+def element_summary(flat, corner_rows, corner_scale, weights, tol, emin, emax, degenerate,
+                    boxes):
     """Per element: net box, and min / max of the dimensionless det J samples.
 
-    Samples are the 8 corners and (``use_gauss``) the tensor grid given by the
-    tables, divided by the cube of the net diagonal.  An element is
-    degenerate when a corner sample is within ``tol`` of zero.
+    Samples are the 8 corners and the points whose evaluation weights are
+    given, divided by the cube of the net diagonal.  An element is
+    degenerate when a corner sample is within ``tol`` of zero.  Working on
+    flattened nets with precomputed index and weight tables keeps the inner
+    loops short and contiguous.
 
     Parameters
     ----------
-    nets : (E, p+1, q+1, r+1, K >= 4) float64
-    Bu, dBu, Bv, dBv, Bw, dBw : Bernstein tables of the grid (see tensor_jacobians)
-    use_gauss : bool
+    flat : (E, n_b, K >= 4) float64
+        Homogeneous nets with the Bézier points flattened (C order).
+    corner_rows : (8, 4) int64
+        Per corner ``cu + 2 cv + 4 cw``: the flat rows of the corner and of its
+        neighbours along u, v and w.
+    corner_scale : (8, 3) float64
+        ``+-p, +-q, +-r``: the one-sided difference factors at each corner.
+    weights : (S, 4, n_b) float64
+        Per sample point, the Bernstein weights of the value and of d/du, d/dv,
+        d/dw (``S`` may be 0).
     tol : float
     emin, emax : (E,) float64 ; degenerate : (E,) bool ; boxes : (E, 2, 3) float64
     """
-    E, P1, Q1, R1, _ = nets.shape
-    gu, gv, gw = Bu.shape[0], Bv.shape[0], Bw.shape[0]
-    n_chunks = (E + 255) // 256
-    for chunk in prange(n_chunks):
-        A = np.empty((2, gu, Q1, R1, 4))
-        C = np.empty((3, gu, gv, R1, 4))
-        D = np.empty((4, 4))
-        G = np.empty((1, gu * gv * gw))
-        for e in range(chunk * 256, min(E, chunk * 256 + 256)):
-            for c in range(3):
-                boxes[e, 0, c] = np.inf
-                boxes[e, 1, c] = -np.inf
-            for a in range(P1):
-                for b in range(Q1):
-                    for k in range(R1):
-                        iw = 1.0 / nets[e, a, b, k, 3]
-                        for c in range(3):
-                            v = nets[e, a, b, k, c] * iw
-                            if v < boxes[e, 0, c]:
-                                boxes[e, 0, c] = v
-                            if v > boxes[e, 1, c]:
-                                boxes[e, 1, c] = v
-            d2 = 0.0
-            for c in range(3):
-                d2 += (boxes[e, 1, c] - boxes[e, 0, c]) ** 2
-            scale = d2 ** 1.5 if d2 > 0 else 1.0
-            lo = np.inf
-            hi = -np.inf
-            deg = False
-            for corner in range(8):
-                d = _corner_det(nets, e, corner) / scale
-                lo = min(lo, d)
-                hi = max(hi, d)
-                if abs(d) <= tol:
-                    deg = True
-            if use_gauss:
-                _tensor_dets(nets, e, Bu, dBu, Bv, dBv, Bw, dBw, A, C, D, G, 0, 0)
-                for q in range(G.shape[1]):
-                    d = G[0, q] / scale
-                    lo = min(lo, d)
-                    hi = max(hi, d)
-            emin[e] = lo
-            emax[e] = hi
-            degenerate[e] = deg
+    E, nb = flat.shape[0], flat.shape[1]
+    S = weights.shape[0]
+    for e in prange(E):
+        lo0 = lo1 = lo2 = np.inf
+        hi0 = hi1 = hi2 = -np.inf
+        for a in range(nb):
+            iw = 1.0 / flat[e, a, 3]
+            x0 = flat[e, a, 0] * iw
+            x1 = flat[e, a, 1] * iw
+            x2 = flat[e, a, 2] * iw
+            lo0 = min(lo0, x0)
+            lo1 = min(lo1, x1)
+            lo2 = min(lo2, x2)
+            hi0 = max(hi0, x0)
+            hi1 = max(hi1, x1)
+            hi2 = max(hi2, x2)
+        boxes[e, 0, 0], boxes[e, 0, 1], boxes[e, 0, 2] = lo0, lo1, lo2
+        boxes[e, 1, 0], boxes[e, 1, 1], boxes[e, 1, 2] = hi0, hi1, hi2
+        d2 = (hi0 - lo0) ** 2 + (hi1 - lo1) ** 2 + (hi2 - lo2) ** 2
+        inv_scale = 1.0 / d2 ** 1.5 if d2 > 0 else 1.0
+        lo = np.inf
+        hi = -np.inf
+        deg = False
+        for corner in range(8):
+            r0 = corner_rows[corner, 0]
+            w = flat[e, r0, 3]
+            iw = 1.0 / w
+            x0 = flat[e, r0, 0] * iw
+            x1 = flat[e, r0, 1] * iw
+            x2 = flat[e, r0, 2] * iw
+            # J[:, d] = s_d (h_nb - h_0)[:3] - x s_d (w_nb - w_0), all over w
+            r = corner_rows[corner, 1]
+            s_ = corner_scale[corner, 0]
+            dw = s_ * (flat[e, r, 3] - w)
+            a00 = (s_ * (flat[e, r, 0] - flat[e, r0, 0]) - x0 * dw) * iw
+            a10 = (s_ * (flat[e, r, 1] - flat[e, r0, 1]) - x1 * dw) * iw
+            a20 = (s_ * (flat[e, r, 2] - flat[e, r0, 2]) - x2 * dw) * iw
+            r = corner_rows[corner, 2]
+            s_ = corner_scale[corner, 1]
+            dw = s_ * (flat[e, r, 3] - w)
+            a01 = (s_ * (flat[e, r, 0] - flat[e, r0, 0]) - x0 * dw) * iw
+            a11 = (s_ * (flat[e, r, 1] - flat[e, r0, 1]) - x1 * dw) * iw
+            a21 = (s_ * (flat[e, r, 2] - flat[e, r0, 2]) - x2 * dw) * iw
+            r = corner_rows[corner, 3]
+            s_ = corner_scale[corner, 2]
+            dw = s_ * (flat[e, r, 3] - w)
+            a02 = (s_ * (flat[e, r, 0] - flat[e, r0, 0]) - x0 * dw) * iw
+            a12 = (s_ * (flat[e, r, 1] - flat[e, r0, 1]) - x1 * dw) * iw
+            a22 = (s_ * (flat[e, r, 2] - flat[e, r0, 2]) - x2 * dw) * iw
+            d = (a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
+                 + a02 * (a10 * a21 - a11 * a20)) * inv_scale
+            lo = min(lo, d)
+            hi = max(hi, d)
+            if abs(d) <= tol:
+                deg = True
+        for q in range(S):
+            h0 = h1 = h2 = h3 = 0.0
+            u0 = u1 = u2 = u3 = 0.0
+            v0 = v1 = v2 = v3 = 0.0
+            t0 = t1 = t2 = t3 = 0.0
+            for a in range(nb):
+                c0, c1, c2, c3 = flat[e, a, 0], flat[e, a, 1], flat[e, a, 2], flat[e, a, 3]
+                b = weights[q, 0, a]
+                h0 += b * c0
+                h1 += b * c1
+                h2 += b * c2
+                h3 += b * c3
+                b = weights[q, 1, a]
+                u0 += b * c0
+                u1 += b * c1
+                u2 += b * c2
+                u3 += b * c3
+                b = weights[q, 2, a]
+                v0 += b * c0
+                v1 += b * c1
+                v2 += b * c2
+                v3 += b * c3
+                b = weights[q, 3, a]
+                t0 += b * c0
+                t1 += b * c1
+                t2 += b * c2
+                t3 += b * c3
+            iw = 1.0 / h3
+            x0, x1, x2 = h0 * iw, h1 * iw, h2 * iw
+            a00 = (u0 - x0 * u3) * iw
+            a10 = (u1 - x1 * u3) * iw
+            a20 = (u2 - x2 * u3) * iw
+            a01 = (v0 - x0 * v3) * iw
+            a11 = (v1 - x1 * v3) * iw
+            a21 = (v2 - x2 * v3) * iw
+            a02 = (t0 - x0 * t3) * iw
+            a12 = (t1 - x1 * t3) * iw
+            a22 = (t2 - x2 * t3) * iw
+            d = (a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
+                 + a02 * (a10 * a21 - a11 * a20)) * inv_scale
+            lo = min(lo, d)
+            hi = max(hi, d)
+        emin[e] = lo
+        emax[e] = hi
+        degenerate[e] = deg
 
 
 @njit(parallel=True, cache=True)

@@ -171,6 +171,35 @@ def patch_jacobian_ranges(mesh, dets: list, n_patches: int) -> np.ndarray:
     return rng
 
 
+def _summary_tables(degrees, gauss_order):
+    """Corner rows / difference factors and Gauss-point weights for element_summary."""
+    p, q, r = degrees
+    net = np.arange((p + 1) * (q + 1) * (r + 1)).reshape(p + 1, q + 1, r + 1)
+    rows = np.empty((8, 4), np.int64)
+    scale = np.empty((8, 3))
+    for corner in range(8):
+        c = [(corner >> k) & 1 for k in range(3)]
+        i, j, k = c[0] * p, c[1] * q, c[2] * r
+        rows[corner] = [net[i, j, k], net[i - 1 if c[0] else i + 1, j, k],
+                        net[i, j - 1 if c[1] else j + 1, k],
+                        net[i, j, k - 1 if c[2] else k + 1]]
+        scale[corner] = [-p if c[0] else p, -q if c[1] else q, -r if c[2] else r]
+    n = int(gauss_order or 0)
+    if n == 0:
+        return rows, scale, np.zeros((0, 4, net.size))
+    g = gauss_legendre(n)[0]
+    Bu, Bv, Bw = (bernstein(d, g, derivatives=1) for d in degrees)
+    W = np.empty((n, n, n, 4, p + 1, q + 1, r + 1))
+    for a in range(n):
+        for b in range(n):
+            for c in range(n):
+                W[a, b, c, 0] = np.einsum("i,j,k->ijk", Bu[0][a], Bv[0][b], Bw[0][c])
+                W[a, b, c, 1] = np.einsum("i,j,k->ijk", Bu[1][a], Bv[0][b], Bw[0][c])
+                W[a, b, c, 2] = np.einsum("i,j,k->ijk", Bu[0][a], Bv[1][b], Bw[0][c])
+                W[a, b, c, 3] = np.einsum("i,j,k->ijk", Bu[0][a], Bv[0][b], Bw[1][c])
+    return rows, scale, W.reshape(n ** 3, 4, net.size)
+
+
 def element_jacobian_summary(mesh, frame, *, gauss_order: int | None = 1):
     """Per block: ``(E_b, 2)`` min/max of :func:`jacobian_samples`, degenerate flags, boxes.
 
@@ -186,15 +215,13 @@ def element_jacobian_summary(mesh, frame, *, gauss_order: int | None = 1):
     """
     ranges, degenerate, boxes = [], [], []
     for blk, nets in zip(mesh.blocks, frame.elements):
-        nets = np.ascontiguousarray(nets)
-        n = int(gauss_order or 1)
-        tabs = [bernstein(p, gauss_legendre(n)[0], derivatives=1) for p in blk.degrees]
         E = blk.n_elements
+        rows, scale, weights = _summary_tables(blk.degrees, gauss_order)
+        flat = np.ascontiguousarray(nets).reshape(E, -1, nets.shape[-1])
         lo, hi = np.empty(E), np.empty(E)
         deg = np.empty(E, bool)
         box = np.empty((E, 2, 3))
-        element_summary(nets, tabs[0][0], tabs[0][1], tabs[1][0], tabs[1][1], tabs[2][0],
-                        tabs[2][1], bool(gauss_order), FOLD_TOLERANCE, lo, hi, deg, box)
+        element_summary(flat, rows, scale, weights, FOLD_TOLERANCE, lo, hi, deg, box)
         ranges.append(np.stack([lo, hi], axis=1))
         degenerate.append(deg)
         boxes.append(box)
