@@ -73,19 +73,60 @@ def invert_point(patch, grid_points, x, *, seeds=4, tol=1e-10, max_iter=60):
     return None
 
 
+def invert_points(patch, grid_points, x, *, seeds=3, tol=1e-10, max_iter=40):
+    """Vectorized :func:`invert_point` for many points: (M, 3) parameters or NaN rows.
+
+    Every point starts Newton from every seed of a ``seeds^3`` lattice at once
+    (plain NumPy over all point-seed pairs); a point is inside when some seed
+    converges to a parameter inside the domain.
+    """
+    from igavox.spline.evaluate import evaluate_volume
+    lo = np.array([k[p] for k, p in zip(patch.knots, patch.degrees)])
+    hi = np.array([k[-p - 1] for k, p in zip(patch.knots, patch.degrees)])
+    size = np.ptp(grid_points.reshape(-1, 3), axis=0).max()
+    s = (np.arange(seeds) + 0.5) / seeds
+    S = np.stack(np.meshgrid(s, s, s, indexing="ij"), -1).reshape(-1, 3)
+    M = len(x)
+    u = np.repeat(lo + S[None] * (hi - lo), M, axis=0).reshape(len(S), M, 3)
+    u = u.transpose(1, 0, 2).reshape(-1, 3).copy()
+    target = np.repeat(x, len(S), axis=0)
+    done = np.zeros(len(u), bool)
+    for _ in range(max_iter):
+        act = np.flatnonzero(~done)
+        if not len(act):
+            break
+        X, J = evaluate_volume(patch.knots, patch.degrees, grid_points, u[act],
+                               weights=patch.weights, derivatives=True)
+        f = X - target[act]
+        conv = np.abs(f).max(axis=1) <= tol * size
+        done[act[conv]] = True
+        act, f, J = act[~conv], f[~conv], J[~conv]
+        ok = np.abs(np.linalg.det(J)) > 1e-300
+        du = np.zeros_like(f)
+        du[ok] = np.linalg.solve(J[ok], -f[ok][..., None])[..., 0]
+        u[act] = np.clip(u[act] + du, lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo))
+    inside = done & np.all(u >= lo - 1e-12, axis=1) & np.all(u <= hi + 1e-12, axis=1)
+    inside = inside.reshape(M, len(S))
+    out = np.full((M, 3), np.nan)
+    uu = u.reshape(M, len(S), 3)
+    for m in np.flatnonzero(inside.any(axis=1)):
+        out[m] = uu[m, np.argmax(inside[m])]
+    return out
+
+
 def classify(model, frame, points, **kw):
     """Owner patch (+1) of each point by naive inversion, 0 outside: (M,) int."""
     X = model.control_points(frame)
     out = np.zeros(len(points), np.int64)
-    for m, x in enumerate(points):
-        for pid, p in enumerate(model.patches):
-            g = model.patch_points(X, pid)
-            lo, hi = g.reshape(-1, 3).min(0), g.reshape(-1, 3).max(0)
-            if np.any(x < lo - 1e-9) or np.any(x > hi + 1e-9):
-                continue  # convex hull property: cannot be inside
-            if invert_point(p, g, x, **kw) is not None:
-                out[m] = pid + 1
-                break
+    for pid, p in enumerate(model.patches):
+        g = model.patch_points(X, pid)
+        lo, hi = g.reshape(-1, 3).min(0), g.reshape(-1, 3).max(0)
+        # convex hull property: points outside the net's box cannot be inside
+        cand = np.flatnonzero((out == 0) & np.all(points >= lo - 1e-9, axis=1)
+                              & np.all(points <= hi + 1e-9, axis=1))
+        if len(cand):
+            u = invert_points(p, g, points[cand], **kw)
+            out[cand[np.isfinite(u[:, 0])]] = pid + 1
     return out
 
 

@@ -54,38 +54,66 @@ def test_heart_demo_against_naive_inversion():
     _check_against_naive(m, vox, fr, np.random.default_rng(2), n=40)
 
 
+def _surface_area(vox, frame=0):
+    """Area of all boundary faces by Gauss quadrature of |x_s x x_t| (independent of voxels)."""
+    from igavox.spline.basis import gauss_legendre
+    from igavox.spline.evaluate import evaluate_bezier
+    g, w = gauss_legendre(8)
+    st = np.array([(a, b, 0.0) for a in g for b in g])
+    ww = np.outer(w, w).reshape(-1)
+    area = 0.0
+    for H in vox.mesh.extract_faces(vox.model.control_points(frame)):
+        for net in H:
+            _, J = evaluate_bezier(net[None, :, :, None, :], st, derivatives=True)
+            area += (ww * np.linalg.norm(np.cross(J[:, :, 0], J[:, :, 1]), axis=1)).sum()
+    return area
+
+
 def test_volume_converges_at_first_order():
     from igavox.demos import shapes
     m = build("cylinder_shell")
     exact = shapes.exact_volume("cylinder_shell")[0]
     errors, sizes = [], []
-    for r in (16, 32, 64):
+    for r in (16, 32, 64, 128):
         vox = Voxelizer(m, VoxelizeOptions(resolution=r, fields=()), frames=[0])
         fr = vox.frame(0)
         h = vox.grid.spacing
-        errors.append(abs((fr.labels > 0).sum() * h ** 3 - exact) / exact)
+        errors.append(abs((fr.labels > 0).sum() * h ** 3 - exact))
         sizes.append(h)
-    # first order: the error shrinks at least about linearly with the voxel size
-    assert errors[-1] < errors[0]
-    assert errors[2] <= 2.0 * errors[0] * sizes[2] / sizes[0] + 1e-3
-    assert errors[-1] < 0.05
+    area = _surface_area(vox)
+    # first order: |V_h - V| <= (area / 2) h (at most half a voxel layer over the boundary)
+    for e, h in zip(errors, sizes):
+        assert e <= 0.5 * area * h, (e, h, area)
+    # and the error at the finest grid is well below the coarsest bound
+    assert errors[-1] <= 0.5 * area * sizes[-1] < 0.5 * area * sizes[0] / 4
+    print("voxel volume error / exact:", [e / exact for e in errors])
 
 
-def test_exact_reproduces_affine_field_and_reports_other_modes(capsys):
-    m = build("twisted_bar")  # field "position" = the control point coordinates
+@pytest.mark.parametrize("name", ["twisted_bar", "torus_section", "cylinder_shell"])
+def test_exact_reproduces_affine_field_and_reports_other_modes(name):
+    m = build(name)  # field "position" = the control point coordinates: x itself
     errs = {}
     for interp in ("exact", "shepard", "nearest"):
         vox = Voxelizer(m, VoxelizeOptions(resolution=24, interp=interp,
                                            fields=("position:x", "position:y", "position:z")))
         fr = vox.frame(0)
+        flags = fr.flags.reshape(-1)
         ins = np.flatnonzero(fr.labels.reshape(-1))
-        xyz = vox._voxel_xyz(ins)
+        ok = ins[flags[ins] == 0]
+        xyz = vox._voxel_xyz(ok)
         scale = np.abs(xyz).max()
-        errs[interp] = max(np.abs(fr.fields[f"position_{c}"].reshape(-1)[ins] - xyz[:, i]).max()
+        errs[interp] = max(np.abs(fr.fields[f"position_{c}"].reshape(-1)[ok] - xyz[:, i]).max()
                            for i, c in enumerate("xyz")) / scale
-    print("affine field, max relative error:", errs)
+        if interp == "exact":
+            # flagged voxels are those whose centre lies (just) outside: within the
+            # crossing tolerance of the boundary, a quarter voxel at silhouettes
+            flagged = ins[flags[ins] != 0]
+            assert len(flagged) <= 0.01 * len(ins)
+            for x in vox._voxel_xyz(flagged):
+                assert distance_to_boundary(m, 0, x, n=60) <= 0.27 * vox.grid.spacing
+    print(name, "affine field, max relative error:", errs)
     assert errs["exact"] <= 1e-6
-    assert errs["shepard"] > errs["exact"] and errs["nearest"] > errs["exact"]
+    assert errs["shepard"] > 100 * errs["exact"] and errs["nearest"] > 100 * errs["exact"]
 
 
 def test_voxelize_api_returns_one_frame():

@@ -133,6 +133,53 @@ def _entry_param(f, s, tt, face_axis, face_end, face_dom, dom, p, out):
             j += 1
 
 
+@njit(cache=True)
+def _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, dom, p, u, xc, H, F, x, J,
+            fv, spans, Nb, dNb, left, right, ndu, tol, max_iter):
+    """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
+
+    A step that would leave the domain is shortened to land halfway to the
+    boundary, never on it (a collapsed boundary has a singular Jacobian);
+    eight shortened steps in a row mean the point lies outside.
+    """
+    limited = 0
+    for it in range(max_iter):
+        eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u, H, F, x, J,
+                   fv, spans, Nb, dNb, left, right, ndu)
+        f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+        if max(abs(f0), abs(f1), abs(f2)) <= tol:
+            return STATUS_OK, it + 1
+        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+        if det == 0.0 or not np.isfinite(det):
+            return STATUS_SINGULAR, it + 1
+        idet = 1.0 / det
+        # Cramer's rule for J du = -f
+        d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                      - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
+                      + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
+        d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
+                      - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                      + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
+        d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
+                      - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
+                      + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+        alpha = 1.0
+        for d, step in ((0, d0), (1, d1), (2, d2)):
+            if step < 0.0 and u[d] + step < dom[p, d, 0]:
+                alpha = min(alpha, 0.5 * (u[d] - dom[p, d, 0]) / -step)
+            elif step > 0.0 and u[d] + step > dom[p, d, 1]:
+                alpha = min(alpha, 0.5 * (dom[p, d, 1] - u[d]) / step)
+        u[0] += alpha * d0
+        u[1] += alpha * d1
+        u[2] += alpha * d2
+        limited = limited + 1 if alpha < 1.0 else 0
+        if limited >= 8:
+            return STATUS_OUTSIDE, it + 1
+    return STATUS_MAXITER, max_iter
+
+
 @njit(parallel=True, cache=True)
 def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
            stride_b, stride_k, t0, h, axis, ray_xy, offsets,
@@ -179,6 +226,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         right = np.empty(MAX_P1)
         ndu = np.empty((MAX_P1, MAX_P1))
         xc = np.empty(3)
+        u_start = np.empty(3)
         iters = 0
         for c in range(ray_ptr[r], ray_ptr[r + 1]):
             k0, k1 = interval_k0[c], interval_k1[c]
@@ -204,49 +252,30 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     pos += 1
                     continue
                 xc[axis] = t0 + (k + 0.5) * h
-                status = STATUS_MAXITER
-                outside = 0
-                for it in range(max_iter):
-                    eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u,
-                               H, F, x, J, fv, spans, Nb, dNb, left, right, ndu)
-                    iters += 1
-                    f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
-                    if max(abs(f0), abs(f1), abs(f2)) <= tol:
-                        status = STATUS_OK
-                        break
-                    det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                           - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                           + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-                    if det == 0.0 or not np.isfinite(det):
-                        status = STATUS_SINGULAR
-                        break
-                    idet = 1.0 / det
-                    # Cramer's rule for J du = -f
-                    d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                                  - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
-                                  + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
-                    d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
-                                  - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                                  + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
-                    d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
-                                  - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
-                                  + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-                    u[0] += d0
-                    u[1] += d1
-                    u[2] += d2
-                    clamped = False
-                    for d in range(3):
-                        if u[d] < dom[p, d, 0]:
-                            u[d] = dom[p, d, 0]
-                            clamped = True
-                        elif u[d] > dom[p, d, 1]:
-                            u[d] = dom[p, d, 1]
-                            clamped = True
-                    # early exit: pushed against the domain boundary three times running
-                    outside = outside + 1 if clamped else 0
-                    if outside >= 3:
-                        status = STATUS_OUTSIDE
-                        break
+                for d in range(3):
+                    u_start[d] = u[d]
+                status, it = _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff,
+                                     dom, p, u, xc, H, F, x, J, fv, spans, Nb, dNb, left,
+                                     right, ndu, tol, max_iter)
+                iters += it
+                if status != STATUS_OK:
+                    # continuation failed (e.g. across a collapsed axis, where the solution
+                    # jumps in parameter space): restart from a lattice of seeds
+                    for seed in range(27):
+                        for d in range(3):
+                            frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3)
+                                    + 0.5) / 3.0
+                            u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
+                        st, it = _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots,
+                                         tab_cpoff, dom, p, u, xc, H, F, x, J, fv, spans, Nb,
+                                         dNb, left, right, ndu, tol, max_iter)
+                        iters += it
+                        if st == STATUS_OK:
+                            status = st
+                            break
+                    if status != STATUS_OK:
+                        for d in range(3):
+                            u[d] = u_start[d]
                 if status != STATUS_OK:
                     # fields at the best iterate, flagged by the status
                     eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u,

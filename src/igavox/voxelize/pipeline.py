@@ -121,6 +121,10 @@ class VoxelFrame:
     labels: np.ndarray
     fields: dict[str, np.ndarray]
     xi: np.ndarray | None
+    #: (Z, Y, X) uint8: 0 where inversion converged (or was not needed), else the
+    #: ``STATUS_*`` code of :mod:`igavox.voxelize.fill` (max iterations, singular,
+    #: outside the patch by less than the crossing tolerance)
+    flags: np.ndarray | None = None
     stats: dict[str, Any] = dc_field(default_factory=dict)
     timings: dict[str, float] = dc_field(default_factory=dict)
 
@@ -285,6 +289,9 @@ class Voxelizer:
             xi = np.full((Z * Y * X, 3), np.nan, np.float32)
             xi[out_voxel] = out_u
             xi = xi.reshape(Z, Y, X, 3)
+        flags = np.zeros(Z * Y * X, np.uint8)
+        if need_u:
+            flags[out_voxel] = out_status
         c6 = time.perf_counter()
         timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
                        infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5)
@@ -297,7 +304,7 @@ class Voxelizer:
                  "newton_iterations_per_voxel": float(iters.sum() / V) if V and need_u else 0.0,
                  "intersect": dict(cr.stats)}
         return VoxelFrame(labels=labels.reshape(Z, Y, X).copy(), fields=fields, xi=xi,
-                          stats=stats, timings=timings)
+                          flags=flags.reshape(Z, Y, X), stats=stats, timings=timings)
 
     def _field_values(self, t, pts, out_voxel, out_patch, out_u, out_f, need_u):
         """Per-voxel values ``(V, C)`` of every source field."""
