@@ -134,6 +134,28 @@ def _entry_param(f, s, tt, face_axis, face_end, face_dom, dom, p, out):
 
 
 @njit(cache=True)
+def _predict(J, axis, h, u, dom, p):
+    """u += J^{-1} (h e_axis), kept inside the patch domain."""
+    det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+           - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+           + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+    if det == 0.0 or not np.isfinite(det):
+        return
+    # column `axis` of J^{-1} times h: cofactors of row `axis` of J
+    a, b = (1, 2) if axis == 0 else ((0, 2) if axis == 1 else (0, 1))
+    sign = 1.0 if axis != 1 else -1.0
+    c0 = sign * (J[a, 1] * J[b, 2] - J[a, 2] * J[b, 1])
+    c1 = -sign * (J[a, 0] * J[b, 2] - J[a, 2] * J[b, 0])
+    c2 = sign * (J[a, 0] * J[b, 1] - J[a, 1] * J[b, 0])
+    f = h / det
+    d = (c0 * f, c1 * f, c2 * f)
+    for q in range(3):
+        v = u[q] + d[q]
+        lo, hi = dom[p, q, 0], dom[p, q, 1]
+        u[q] = min(max(v, lo + 0.5 * (u[q] - lo)), hi - 0.5 * (hi - u[q]))
+
+
+@njit(cache=True)
 def _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, dom, p, u, xc, H, F, x, J,
             fv, spans, Nb, dNb, left, right, ndu, tol, max_iter):
     """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
@@ -258,9 +280,14 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                                      dom, p, u, xc, H, F, x, J, fv, spans, Nb, dNb, left,
                                      right, ndu, tol, max_iter)
                 iters += it
-                if status != STATUS_OK:
-                    # continuation failed (e.g. across a collapsed axis, where the solution
-                    # jumps in parameter space): restart from a lattice of seeds
+                if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
+                        status == STATUS_OUTSIDE
+                        and max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2]))
+                        > 0.3 * h):
+                    # continuation failed far from the boundary (e.g. across a collapsed
+                    # axis, where the solution jumps in parameter space): restart from a
+                    # lattice of seeds.  A voxel just outside its patch (its image within 0.3
+                    # voxel: the crossing tolerance) is a boundary voxel: no restart.
                     for seed in range(27):
                         for d in range(3):
                             frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3)
@@ -276,6 +303,10 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     if status != STATUS_OK:
                         for d in range(3):
                             u[d] = u_start[d]
+                if status == STATUS_OK and k + 1 < k1:
+                    # predictor for the next voxel: u += J^-1 (h e_axis), from the J of
+                    # the converged evaluation (one Newton step's worth, for free)
+                    _predict(J, axis, h, u, dom, p)
                 if status != STATUS_OK:
                     # fields at the best iterate, flagged by the status
                     eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u,

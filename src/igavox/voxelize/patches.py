@@ -107,13 +107,41 @@ def find_span(knots, off, n_knots, p, u):
     return a - off
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def basis_ders1(knots, off, p, span, u, N, dN, left, right, ndu):
     """Non-zero basis functions and first derivatives at ``u`` (NURBS Book A2.3, n=1).
 
     Writes ``N[0:p+1]`` and ``dN[0:p+1]``; ``left``, ``right`` and ``ndu``
-    ``(MAX_P1, MAX_P1)`` are scratch.
+    ``(MAX_P1, MAX_P1)`` are scratch.  A span whose p knots on either side
+    are all equal (a Bézier span, such as every Hermite element) takes the
+    Bernstein recursion instead: no divisions.
     """
+    a = knots[off + span]
+    b = knots[off + span + 1]
+    if knots[off + span - p + 1] == a and knots[off + span + p] == b:
+        inv = 1.0 / (b - a)
+        t = (u - a) * inv
+        s1 = 1.0 - t
+        # Bernstein polynomials of degree p - 1, then the derivative and degree p
+        N[0] = 1.0
+        for k in range(1, p):
+            saved = 0.0
+            for j in range(k):
+                tmp = N[j]
+                N[j] = saved + s1 * tmp
+                saved = t * tmp
+            N[k] = saved
+        for j in range(p + 1):
+            lo = N[j - 1] if j >= 1 else 0.0
+            hi = N[j] if j < p else 0.0
+            dN[j] = p * (lo - hi) * inv
+        saved = 0.0
+        for j in range(p):
+            tmp = N[j]
+            N[j] = saved + s1 * tmp
+            saved = t * tmp
+        N[p] = saved
+        return
     ndu[0, 0] = 1.0
     for j in range(1, p + 1):
         left[j] = u - knots[off + span + 1 - j]
@@ -139,7 +167,7 @@ def basis_ders1(knots, off, p, span, u, N, dN, left, right, ndu):
         dN[r] = p * d
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, patch, u, H, F,
                out_x, out_J, out_f, spans, Nb, dNb, left, right, ndu):
     """Point, Jacobian and (optionally) homogeneous fields of one patch at (u, v, w).
@@ -161,47 +189,73 @@ def eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, patch, u, H
     pu, pv, pw = tab_deg[patch, 0], tab_deg[patch, 1], tab_deg[patch, 2]
     nv, nw = tab_shape[patch, 1], tab_shape[patch, 2]
     off = tab_cpoff[patch]
+    C = F.shape[1]
+    for c in range(C):
+        out_f[c] = 0.0
+    # sum factorization: contract w (value and d/dw), then v, then u
     h0 = h1 = h2 = h3 = 0.0
     du0 = du1 = du2 = du3 = 0.0
     dv0 = dv1 = dv2 = dv3 = 0.0
     dw0 = dw1 = dw2 = dw3 = 0.0
-    C = F.shape[1]
-    for c in range(C):
-        out_f[c] = 0.0
     for a in range(pu + 1):
         ia = spans[0] - pu + a
-        na, da = Nb[0, a], dNb[0, a]
+        # S*: contraction over (b, c) for this a
+        s0 = s1 = s2 = s3 = 0.0      # N_v N_w
+        sv0 = sv1 = sv2 = sv3 = 0.0  # dN_v N_w
+        sw0 = sw1 = sw2 = sw3 = 0.0  # N_v dN_w
         for b in range(pv + 1):
             ib = spans[1] - pv + b
-            nb, db = Nb[1, b], dNb[1, b]
-            nab, dab_u, dab_v = na * nb, da * nb, na * db
             row0 = off + (ia * nv + ib) * nw + spans[2] - pw
+            t0 = t1 = t2 = t3 = 0.0
+            tw0 = tw1 = tw2 = tw3 = 0.0
             for c in range(pw + 1):
                 row = row0 + c
                 nc, dc = Nb[2, c], dNb[2, c]
-                wv = nab * nc
-                wu = dab_u * nc
-                wvv = dab_v * nc
-                ww = nab * dc
                 x0, x1, x2, x3 = H[row, 0], H[row, 1], H[row, 2], H[row, 3]
-                h0 += wv * x0
-                h1 += wv * x1
-                h2 += wv * x2
-                h3 += wv * x3
-                du0 += wu * x0
-                du1 += wu * x1
-                du2 += wu * x2
-                du3 += wu * x3
-                dv0 += wvv * x0
-                dv1 += wvv * x1
-                dv2 += wvv * x2
-                dv3 += wvv * x3
-                dw0 += ww * x0
-                dw1 += ww * x1
-                dw2 += ww * x2
-                dw3 += ww * x3
-                for k in range(C):
-                    out_f[k] += wv * F[row, k]
+                t0 += nc * x0
+                t1 += nc * x1
+                t2 += nc * x2
+                t3 += nc * x3
+                tw0 += dc * x0
+                tw1 += dc * x1
+                tw2 += dc * x2
+                tw3 += dc * x3
+            nb, db = Nb[1, b], dNb[1, b]
+            s0 += nb * t0
+            s1 += nb * t1
+            s2 += nb * t2
+            s3 += nb * t3
+            sv0 += db * t0
+            sv1 += db * t1
+            sv2 += db * t2
+            sv3 += db * t3
+            sw0 += nb * tw0
+            sw1 += nb * tw1
+            sw2 += nb * tw2
+            sw3 += nb * tw3
+            if C:
+                wab = Nb[0, a] * nb
+                for c in range(pw + 1):
+                    wv = wab * Nb[2, c]
+                    for k in range(C):
+                        out_f[k] += wv * F[row0 + c, k]
+        na, da = Nb[0, a], dNb[0, a]
+        h0 += na * s0
+        h1 += na * s1
+        h2 += na * s2
+        h3 += na * s3
+        du0 += da * s0
+        du1 += da * s1
+        du2 += da * s2
+        du3 += da * s3
+        dv0 += na * sv0
+        dv1 += na * sv1
+        dv2 += na * sv2
+        dv3 += na * sv3
+        dw0 += na * sw0
+        dw1 += na * sw1
+        dw2 += na * sw2
+        dw3 += na * sw3
     iw = 1.0 / h3
     out_x[0], out_x[1], out_x[2] = h0 * iw, h1 * iw, h2 * iw
     out_J[0, 0] = (du0 - out_x[0] * du3) * iw

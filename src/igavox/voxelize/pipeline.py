@@ -45,7 +45,7 @@ class VoxelizeOptions:
     fields: tuple[str, ...] | None = None
     shepard_power: float = 2.0
     tolerance: float = 1e-6
-    inversion_tolerance: float = 1e-6
+    inversion_tolerance: float = 1e-5
     max_iter: int = 12
     seed: int = 0
     store_xi: bool = False
