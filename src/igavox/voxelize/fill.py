@@ -134,6 +134,17 @@ def _entry_param(f, s, tt, face_axis, face_end, face_dom, dom, p, out):
 
 
 @njit(cache=True)
+def _clamp_inside(u, dom, p, ref):
+    """Keep an extrapolated u inside the domain (halfway from ``ref`` to the boundary)."""
+    for q in range(3):
+        lo, hi = dom[p, q, 0], dom[p, q, 1]
+        if u[q] < lo:
+            u[q] = lo + 0.5 * (ref[q] - lo)
+        elif u[q] > hi:
+            u[q] = hi - 0.5 * (hi - ref[q])
+
+
+@njit(cache=True)
 def _predict(J, axis, h, u, dom, p):
     """u += J^{-1} (h e_axis), kept inside the patch domain."""
     det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
@@ -249,6 +260,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         ndu = np.empty((MAX_P1, MAX_P1))
         xc = np.empty(3)
         u_start = np.empty(3)
+        hist = np.empty((2, 3))  # the last two converged parameters before u
         iters = 0
         for c in range(ray_ptr[r], ray_ptr[r + 1]):
             k0, k1 = interval_k0[c], interval_k1[c]
@@ -264,6 +276,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                 if d != axis:
                     xc[d] = ray_xy[r, j]
                     j += 1
+            n_hist = 0
+            last_k = -10
             for k in range(k0, k1):
                 v = base + k * stride_k
                 if labels[v] != lab:
@@ -303,10 +317,6 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     if status != STATUS_OK:
                         for d in range(3):
                             u[d] = u_start[d]
-                if status == STATUS_OK and k + 1 < k1:
-                    # predictor for the next voxel: u += J^-1 (h e_axis), from the J of
-                    # the converged evaluation (one Newton step's worth, for free)
-                    _predict(J, axis, h, u, dom, p)
                 if status != STATUS_OK:
                     # fields at the best iterate, flagged by the status
                     eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u,
@@ -316,5 +326,30 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                 for q in range(C):
                     out_f[pos, q] = fv[q]
                 out_status[pos] = status
+                # predictor for the next voxel: quadratic extrapolation from the last three
+                # converged voxels (error O(h^3)), else one free Newton step J^-1 (h e_ray)
+                # with the Jacobian of the converged evaluation
+                if status == STATUS_OK and k + 1 < k1:
+                    if n_hist >= 2 and last_k == k - 1:
+                        for d in range(3):
+                            pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
+                            hist[1, d] = hist[0, d]
+                            hist[0, d] = u[d]
+                            u[d] = pred
+                        _clamp_inside(u, dom, p, hist[0])
+                    else:
+                        if last_k == k - 1 and n_hist == 1:
+                            n_hist = 2
+                            for d in range(3):
+                                hist[1, d] = hist[0, d]
+                        else:
+                            n_hist = 1
+                        for d in range(3):
+                            hist[0, d] = u[d]
+                        _predict(J, axis, h, u, dom, p)
+                    last_k = k
+                else:
+                    n_hist = 0
+                    last_k = -10
                 pos += 1
         out_iters[r] = iters
