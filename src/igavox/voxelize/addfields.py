@@ -7,6 +7,8 @@ import numpy as np
 from ..derived import derive
 from ..errors import IgavoxError
 from .fieldeval import element_of, eval_at, gauss_lagrange
+from ..spline.extraction import BezierMesh
+from .bezeval import ElementTable
 from .patches import PatchTable
 from .pipeline import plan_fields
 
@@ -34,15 +36,8 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
                           "differs)")
     plans = plan_fields(model, specs)
     table = PatchTable.from_model(model)
-    breaks, ptr = [], np.zeros((model.n_patches, 3), np.int64)
-    n = 0
-    for i, p in enumerate(model.patches):
-        for d in range(3):
-            b = np.unique(p.knots[d][p.degrees[d]:len(p.knots[d]) - p.degrees[d]])
-            ptr[i, d] = n
-            breaks.append(b)
-            n += len(b)
-    breaks = np.concatenate(breaks)
+    mesh = BezierMesh(model)
+    et = ElementTable(model, mesh)
 
     def values_for(plan):
         f = model.fields[plan.source]
@@ -54,18 +49,17 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
             patch = (labels[inside].astype(np.int64) - 1)
             u = np.asarray(frame["xi"], np.float64).reshape(-1, 3)[inside]
             if f.location == "control_points":
-                pts = model.control_points(t)
-                w = table.weights[:, None]
+                nets, first = et.flat_nets(mesh.extract(model.control_points(t),
+                                                        fields=f.frame(t)))
                 out = np.empty((len(inside), f.n_components))
-                eval_at(patch, u, table.degrees, table.shape, table.knot_ptr, table.knot_len,
-                        table.knots, table.cp_offset, table.homogeneous(pts),
-                        np.ascontiguousarray(f.frame(t) * w), out)
+                eval_at(patch, u, nets, first, et.degrees, et.element_shape, et.element_offset,
+                        et.breaks, et.break_ptr, out)
             else:
                 elem = np.empty(len(inside), np.int64)
                 xi = np.empty((len(inside), 3))
                 element_of(patch.astype(np.int32), u, table.knot_ptr, table.knot_len,
                            table.degrees, table.knots, table.element_shape,
-                           table.element_offset, breaks, ptr, elem, xi)
+                           table.element_offset, et.breaks, et.break_ptr, elem, xi)
                 out = np.empty((len(inside), f.n_components))
                 gu, gv, gw = (np.asarray(g, np.float64) for g in f.gauss_points)
                 gauss_lagrange(elem, xi, gu, gv, gw, np.ascontiguousarray(f.frame(t)), out)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .patches import MAX_P1, eval_point
+from .bezeval import MAX_P1, eval_bezier_point
 
 __all__ = ["element_of", "gauss_lagrange", "idw_points", "support_points", "eval_at"]
 
@@ -180,16 +180,18 @@ def support_points(model, table, points: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 @njit(parallel=True, cache=True)
-def eval_at(patch, u, tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, H, F, out):
-    """Control-point fields at given parametric coordinates (``igavox fields add``).
+def eval_at(patch, u, nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, out):
+    """Control-point fields at given patch parameters (``igavox fields add``).
 
     Parameters
     ----------
     patch : (V,) int ; u : (V, 3) float64
-    H : (N, 4) float64 ; F : (N, C) float64 homogeneous field coefficients
+    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr
+        Element nets with ``C`` field columns and the element table (see
+        :mod:`igavox.voxelize.bezeval`).
     out : (V, C) float64
     """
-    C = F.shape[1]
+    C = nets.shape[1] - 4
     n = patch.shape[0]
     n_chunks = (n + 1023) // 1024
     for chunk in prange(n_chunks):
@@ -197,16 +199,12 @@ def eval_at(patch, u, tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, H, F
         J = np.empty((3, 3))
         fv = np.empty(C)
         uu = np.empty(3)
-        spans = np.empty(3, np.int64)
-        Nb = np.empty((3, MAX_P1))
-        dNb = np.empty((3, MAX_P1))
-        left = np.empty(MAX_P1)
-        right = np.empty(MAX_P1)
-        ndu = np.empty((MAX_P1, MAX_P1))
+        B = np.empty((3, MAX_P1))
+        dB = np.empty((3, MAX_P1))
         for i in range(chunk * 1024, min(n, chunk * 1024 + 1024)):
             for d in range(3):
                 uu[d] = u[i, d]
-            eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, patch[i], uu,
-                       H, F, x, J, fv, spans, Nb, dNb, left, right, ndu)
+            eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+                              patch[i], uu, x, J, fv, B, dB)
             for c in range(C):
                 out[i, c] = fv[c]

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .patches import MAX_P1, eval_point
+from .bezeval import MAX_P1, eval_bezier_point
 
 __all__ = ["infill", "invert", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
            "STATUS_OUTSIDE"]
@@ -32,7 +32,7 @@ STATUS_OUTSIDE = 3
 _MAX_OPEN = 64
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _ray_base(r, nb, stride_a, stride_b):
     return (r // nb) * stride_a + (r % nb) * stride_b
 
@@ -120,7 +120,7 @@ def infill(ray_ptr, t, patch, entering, n_b, stride_a, stride_b, stride_k, n_k,
         n_owned[r] = owned
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _entry_param(f, s, tt, face_axis, face_end, face_dom, dom, p, out):
     ax = face_axis[f]
     j = 0
@@ -133,7 +133,7 @@ def _entry_param(f, s, tt, face_axis, face_end, face_dom, dom, p, out):
             j += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _clamp_inside(u, dom, p, ref):
     """Keep an extrapolated u inside the domain (halfway from ``ref`` to the boundary)."""
     for q in range(3):
@@ -144,7 +144,7 @@ def _clamp_inside(u, dom, p, ref):
             u[q] = hi - 0.5 * (hi - ref[q])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _predict(J, axis, h, u, dom, p):
     """u += J^{-1} (h e_axis), kept inside the patch domain."""
     det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
@@ -166,9 +166,9 @@ def _predict(J, axis, h, u, dom, p):
         u[q] = min(max(v, lo + 0.5 * (u[q] - lo)), hi - 0.5 * (hi - u[q]))
 
 
-@njit(cache=True)
-def _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, dom, p, u, xc, H, F, x, J,
-            fv, spans, Nb, dNb, left, right, ndu, tol, max_iter):
+@njit(cache=True, inline="always")
+def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom, p, u, xc,
+            x, J, fv, B, dB, tol, max_iter):
     """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
 
     A step that would leave the domain is shortened to land halfway to the
@@ -177,8 +177,8 @@ def _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, dom, p, u, xc,
     """
     limited = 0
     for it in range(max_iter):
-        eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u, H, F, x, J,
-                   fv, spans, Nb, dNb, left, right, ndu)
+        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
+                          u, x, J, fv, B, dB)
         f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
         if max(abs(f0), abs(f1), abs(f2)) <= tol:
             return STATUS_OK, it + 1
@@ -217,7 +217,7 @@ def _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, dom, p, u, xc,
 def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
            stride_b, stride_k, t0, h, axis, ray_xy, offsets,
            face_axis, face_end, face_dom,
-           tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, dom, H, F,
+           nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom,
            tol, max_iter, do_invert,
            out_voxel, out_patch, out_u, out_status, out_f, out_iters):
     """Pass 2: parametric coordinates (and exact control-point fields) per owned voxel.
@@ -232,10 +232,12 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         Side of each global face: parameter axis and end (0 or 1).
     face_dom : (F, 3, 2) float64
         Parametric box of the face's element in its patch.
+    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr
+        Element nets ``(rows, 4 + C)`` of the frame (geometry and ``C``
+        control-point field columns, homogeneous) and the element table (see
+        :mod:`igavox.voxelize.bezeval`).
     dom : (P, 3, 2) float64
         Patch domains.
-    H : (N, 4) float64 ; F : (N, C) float64
-        Homogeneous control points and field coefficients of the frame.
     tol : float
         Convergence: ``|x(u) - x_c|_inf <= tol`` (world units).
     do_invert : bool
@@ -244,7 +246,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
     out_status : (V,) uint8 ; out_f : (V, C) float64 ; out_iters : (n_rays,) int64
     """
     n_rays = ray_ptr.shape[0] - 1
-    C = F.shape[1]
+    C = nets.shape[1] - 4
     for r in prange(n_rays):
         base = _ray_base(r, n_b, stride_a, stride_b)
         pos = offsets[r]
@@ -252,12 +254,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         J = np.empty((3, 3))
         fv = np.empty(C)
         u = np.empty(3)
-        spans = np.empty(3, np.int64)
-        Nb = np.empty((3, MAX_P1))
-        dNb = np.empty((3, MAX_P1))
-        left = np.empty(MAX_P1)
-        right = np.empty(MAX_P1)
-        ndu = np.empty((MAX_P1, MAX_P1))
+        B = np.empty((3, MAX_P1))
+        dB = np.empty((3, MAX_P1))
         xc = np.empty(3)
         u_start = np.empty(3)
         hist = np.empty((2, 3))  # the last two converged parameters before u
@@ -290,9 +288,9 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                 xc[axis] = t0 + (k + 0.5) * h
                 for d in range(3):
                     u_start[d] = u[d]
-                status, it = _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff,
-                                     dom, p, u, xc, H, F, x, J, fv, spans, Nb, dNb, left,
-                                     right, ndu, tol, max_iter)
+                status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                     break_ptr, dom, p, u, xc, x, J, fv, B, dB, tol,
+                                     max_iter)
                 iters += it
                 if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
                         status == STATUS_OUTSIDE
@@ -307,9 +305,9 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                             frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3)
                                     + 0.5) / 3.0
                             u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
-                        st, it = _newton(tab_deg, tab_shape, tab_kp, tab_kl, knots,
-                                         tab_cpoff, dom, p, u, xc, H, F, x, J, fv, spans, Nb,
-                                         dNb, left, right, ndu, tol, max_iter)
+                        st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off,
+                                         breaks, break_ptr, dom, p, u, xc, x, J, fv, B, dB,
+                                         tol, max_iter)
                         iters += it
                         if st == STATUS_OK:
                             status = st
@@ -319,8 +317,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                             u[d] = u_start[d]
                 if status != STATUS_OK:
                     # fields at the best iterate, flagged by the status
-                    eval_point(tab_deg, tab_shape, tab_kp, tab_kl, knots, tab_cpoff, p, u,
-                               H, F, x, J, fv, spans, Nb, dNb, left, right, ndu)
+                    eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                      break_ptr, p, u, x, J, fv, B, dB)
                 for d in range(3):
                     out_u[pos, d] = u[d]
                 for q in range(C):

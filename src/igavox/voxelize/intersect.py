@@ -22,7 +22,9 @@ same output order (per ray by ``t``, exits before entries on ties).
 
 from __future__ import annotations
 
+import math
 import time
+import weakref
 
 import numpy as np
 from numba import njit, prange
@@ -30,11 +32,13 @@ from numba import njit, prange
 from ..errors import IgavoxError
 from .crossings import FLAG_DUPLICATE, Crossings
 from . import newton as _nw
+from . import bounds as _bd
 from . import tessellate as _ts
 from . import watertight as _wt
+from .order import order_crossings, slots
 from .topology import edge_table, face_classes, sym_det, sym_uv_inverse
 
-__all__ = ["find_crossings", "METHODS", "DEFAULT_METHOD", "CHORD_FRACTION"]
+__all__ = ["find_crossings", "watertight_mesh", "METHODS", "DEFAULT_METHOD", "CHORD_FRACTION"]
 
 METHODS = ("watertight", "newton")
 #: Default method (watertight: at least as fast as newton in ``benchmarks/intersect.py``).
@@ -90,7 +94,12 @@ def find_crossings(mesh, frame, grid, *, method: str = DEFAULT_METHOD, orientati
     if prep is None:
         from .crossings import empty_crossings
         return empty_crossings(grid.n_rays)
-    classes = face_classes(prep["P"], prep["H"], prep["offsets"], prep["match_tol"])
+    cache = _cache_for(mesh)
+    classes = face_classes(prep["P"], prep["H"], prep["offsets"], prep["match_tol"],
+                           cached=cache.get("faces"))
+    if classes is not cache.get("faces"):
+        cache.clear()
+        cache["faces"] = classes
     t1 = time.perf_counter()
     stats = {"method": method, "faces": int(prep["offsets"][-1]),
              "unique_faces": int(np.sum(classes.rep == np.arange(len(classes.rep)))),
@@ -102,11 +111,12 @@ def find_crossings(mesh, frame, grid, *, method: str = DEFAULT_METHOD, orientati
         hits = _run_newton(prep, classes, orientation, eps, int(seed), int(max_reinit),
                            int(max_iter), stats)
     else:
-        hits = _run_watertight(prep, classes, orientation, eps, stats)
+        hits = _run_watertight(prep, classes, orientation, eps, stats, cache)
     t2 = time.perf_counter()
     rows = _expand(hits, prep, classes, orientation)
     eps_tie = 1e-6 * grid.spacing
-    ptr, order, dropped, bad = _order(rows, grid.n_rays, method == "watertight", eps_tie)
+    ptr, order, dropped, bad = order_crossings(rows, grid.n_rays, method == "watertight",
+                                               eps_tie)
     t3 = time.perf_counter()
     stats.update(crossings=int(len(order)), repaired_pairs=int(dropped) // 2,
                  unpaired_groups=int(bad),
@@ -117,21 +127,35 @@ def find_crossings(mesh, frame, grid, *, method: str = DEFAULT_METHOD, orientati
 
 
 # ------------------------------------------------------------------ preparation
+#: Per mesh: the face classes and edge structure of the last frame (index
+#: tables only, re-verified against every new frame).
+_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _cache_for(mesh) -> dict:
+    try:
+        return _CACHE.setdefault(mesh, {})
+    except TypeError:   # not weak-referenceable: no cache
+        return {}
+
+
 def _prepare(mesh, frame, grid):
     """Face nets in ray coordinates ``(w p, w q, w z, w)`` and global face tables."""
     ax = grid.axis
     a, b = grid.cross_axes
     perm = [a, b, ax, 3]
     H, P = [], []
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for fb, Hf in zip(mesh.face_blocks, frame.faces):
-        h = np.ascontiguousarray(np.asarray(Hf, dtype=np.float64)[..., perm])
+        Hf = np.ascontiguousarray(Hf, dtype=np.float64)
+        h = np.empty(Hf.shape)
+        p = np.empty(Hf.shape[:-1] + (3,))
+        _ray_nets(Hf, np.asarray(perm, np.int64), h, p, lo, hi)
         H.append(h)
-        P.append(np.ascontiguousarray(h[..., :3] / h[..., 3:4]))
+        P.append(p)
     offsets = mesh.face_offsets
     if offsets[-1] == 0:
         return None
-    lo = np.min([p.reshape(-1, 3).min(0) for p in P if len(p)], axis=0)
-    hi = np.max([p.reshape(-1, 3).max(0) for p in P if len(p)], axis=0)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise IgavoxError("face control points are not finite")
     size = float(np.linalg.norm(hi - lo)) or 1.0
@@ -144,6 +168,24 @@ def _prepare(mesh, frame, grid):
     return dict(H=H, P=P, offsets=offsets, size=size, match_tol=_MATCH_RTOL * size,
                 oa=oa, ob=ob, h=h, na=int(grid.shape[a]), nb=int(grid.shape[b]),
                 parity=parity, blocks=mesh.face_blocks)
+
+
+@njit(cache=True)
+def _ray_nets(Hf, perm, H, P, lo, hi):
+    """Permute nets to ray coordinates, Euclidean points, running box ``lo, hi``."""
+    F, A, B = Hf.shape[0], Hf.shape[1], Hf.shape[2]
+    for f in range(F):
+        for i in range(A):
+            for j in range(B):
+                w = Hf[f, i, j, 3]
+                H[f, i, j, 3] = w
+                for c in range(3):
+                    v = Hf[f, i, j, perm[c]]
+                    H[f, i, j, c] = v
+                    x = v / w
+                    P[f, i, j, c] = x
+                    lo[c] = min(lo[c], x)
+                    hi[c] = max(hi[c], x)
 
 
 def _factor(prep, k, local, orientation):
@@ -177,7 +219,7 @@ def _run_newton(prep, classes, orientation, eps, seed, max_reinit, max_iter, sta
                         prep["oa"], prep["ob"], prep["h"], prep["na"], prep["nb"], dil, eps,
                         seed, max_reinit, max_iter, o_ray, o_t, o_uv, o_ent, n_found, ctr)
         counters += ctr.sum(0)
-        keep = _slots(off[:-1], n_found)
+        keep = slots(off[:-1], n_found)
         out.append(dict(ray=o_ray[keep], t=o_t[keep], ttri=o_t[keep], uv=o_uv[keep],
                         ent=o_ent[keep], flag=np.zeros(len(keep), np.uint8),
                         face=np.repeat(g0 + local, n_found)))
@@ -187,14 +229,20 @@ def _run_newton(prep, classes, orientation, eps, seed, max_reinit, max_iter, sta
     return out
 
 
-def _slots(starts, n):
-    """Indices ``starts[i] .. starts[i] + n[i] - 1`` for every ``i``, concatenated."""
-    n = np.asarray(n, np.int64)
-    return np.repeat(np.asarray(starts, np.int64) - (np.cumsum(n) - n), n) + np.arange(n.sum())
-
-
 # ------------------------------------------------------------------- watertight
-def _run_watertight(prep, classes, orientation, eps, stats):
+def _tessellate(prep, classes, cache, all_faces=False):
+    """Certified tessellation of every unique, non-collapsed face that may be hit
+    (every one with ``all_faces``).
+
+    Returns
+    -------
+    blocks : list of dict
+        Per face block with faces: ``k`` (block), ``local`` (faces), ``tptr,
+        TRI, VX, VY, VZ, VS, VT`` (see :func:`tessellate.face_build`),
+        ``bound`` (certified chordal bound per face).
+    info : dict
+        Counters.
+    """
     tol = CHORD_FRACTION * prep["h"]
     oa, ob, h, na, nb = prep["oa"], prep["ob"], prep["h"], prep["na"], prep["nb"]
     sel = []
@@ -202,47 +250,29 @@ def _run_watertight(prep, classes, orientation, eps, stats):
         gid = prep["offsets"][k] + np.arange(len(H))
         sel.append(np.flatnonzero((classes.rep[gid] == gid)
                                   & ~classes.collapsed[gid]).astype(np.int64))
-    et = edge_table([H[s] for H, s in zip(prep["H"], sel)], prep["match_tol"])
-    # edge vertices: counts from each edge alone, positions from its canonical polygon
-    n_cls = len(et.start)
-    nseg = np.ones(n_cls, np.int64)
-    for L, polys in et.polys.items():
-        cnt = np.empty(len(polys), np.int64)
-        _ts.curve_counts(polys, tol, _NMAX_EDGE, cnt)
-        nseg[et.ids[L]] = cnt
-    eptr = np.r_[0, np.cumsum(nseg + 1)].astype(np.int64)
-    EX = np.empty(eptr[-1], np.int64)
-    EY = np.empty(eptr[-1], np.int64)
-    EZ = np.empty(eptr[-1])
-    for L, polys in et.polys.items():
-        ids = et.ids[L]
-        sub = np.r_[0, np.cumsum(nseg[ids] + 1)].astype(np.int64)
-        vx = np.empty(sub[-1], np.int64)
-        vy = np.empty(sub[-1], np.int64)
-        vz = np.empty(sub[-1])
-        _ts.edge_points(polys, sub, oa, ob, h, vx, vy, vz)
-        dst = _slots(eptr[ids], nseg[ids] + 1)
-        EX[dst], EY[dst], EZ[dst] = vx, vy, vz
-    cfx = np.floor((et.corners[:, 0] - oa) / h * _wt.FIX + 0.5).astype(np.int64)
-    cfy = np.floor((et.corners[:, 1] - ob) / h * _wt.FIX + 0.5).astype(np.int64)
-    for pos, cls in ((eptr[:-1], et.start), (eptr[1:] - 1, et.end)):
-        EX[pos], EY[pos], EZ[pos] = cfx[cls], cfy[cls], et.corners[cls, 2]
-    out = []
-    counters = np.zeros(_wt.W_COUNTERS, np.int64)
-    n_tri = n_vert = 0
-    worst = 0.0
+    # only faces whose box holds a ray centre are tessellated ...
+    active, rows = [], []
     base = 0
-    for k, (H, local) in enumerate(zip(prep["H"], sel)):
+    for P, local in zip(prep["P"], sel):
+        hit = np.empty(len(local), bool)
+        _face_has_rays(P, local, oa, ob, h, na, nb, h / 64.0, hit)
+        hit |= all_faces
+        active.append(hit)
+        rows.append(base + np.flatnonzero(hit))
+        base += len(local)
+    # ... but the edge table's (cached) structure covers every face to tessellate
+    et, cache["edges"] = edge_table(prep["H"], sel, active, prep["match_tol"],
+                                    cache.get("edges"))
+    active = [local[a] for local, a in zip(sel, active)]
+    nseg, eptr, EX, EY, EZ = _edge_vertices(et, tol, oa, ob, h)
+    blocks = []
+    for k, (H, local, r) in enumerate(zip(prep["H"], active, rows)):
         n = len(local)
         if not n:
             continue
-        fe = np.ascontiguousarray(et.face_edge[base:base + n])
-        fr = np.ascontiguousarray(et.face_rev[base:base + n])
-        base += n
-        Ns = np.empty(n, np.int64)
-        Nt = np.empty(n, np.int64)
-        nv = np.empty(n, np.int64)
-        nt = np.empty(n, np.int64)
+        fe = np.ascontiguousarray(et.face_edge[r])
+        fr = np.ascontiguousarray(et.face_rev[r])
+        Ns, Nt, nv, nt = (np.empty(n, np.int64) for _ in range(4))
         bound = np.empty(n)
         ecnt = np.empty((n, 4), np.int64)
         _ts.face_plan(H, local, np.where(et.collapsed[fe], -1, nseg[fe]), tol, _NMAX_FACE,
@@ -255,39 +285,124 @@ def _run_watertight(prep, classes, orientation, eps, stats):
         TRI = np.empty((T, 3), np.int64)
         _ts.face_build(H, local, Ns, Nt, ecnt, vptr, tptr, EX, EY, EZ, eptr, fe, fr, oa, ob,
                        h, VX, VY, VZ, VS, VT, TRI)
+        blocks.append(dict(k=k, local=local, tptr=tptr, TRI=TRI, VX=VX, VY=VY, VZ=VZ, VS=VS,
+                           VT=VT, bound=bound))
+    info = dict(edges=int(len(et.start)), corners=int(len(et.corners)),
+                tessellated_faces=int(sum(len(a) for a in active)),
+                triangles=int(sum(len(b["TRI"]) for b in blocks)),
+                vertices=int(sum(len(b["VX"]) for b in blocks)),
+                chord_bound_voxels=max((float(b["bound"].max()) for b in blocks),
+                                       default=0.0) / h,
+                uncertified_faces=int(sum(int(np.sum(b["bound"] > tol)) for b in blocks)))
+    return blocks, info
+
+
+def _run_watertight(prep, classes, orientation, eps, stats, cache):
+    oa, ob, h, na, nb = prep["oa"], prep["ob"], prep["h"], prep["na"], prep["nb"]
+    blocks, info = _tessellate(prep, classes, cache)
+    out = []
+    counters = np.zeros(_wt.W_COUNTERS, np.int64)
+    for b in blocks:
+        k, local, tptr = b["k"], b["local"], b["tptr"]
+        n = len(local)
         cnt = np.empty(n, np.int64)
-        _wt.raster_count(tptr, TRI, VX, VY, na, nb, cnt)
+        _wt.raster_count(tptr, b["TRI"], b["VX"], b["VY"], na, nb, cnt)
         off = np.r_[0, np.cumsum(cnt)].astype(np.int64)
         C = int(off[-1])
         o_ray, o_t, o_tt = np.empty(C, np.int64), np.empty(C), np.empty(C)
         o_uv, o_ent, o_flag = np.empty((C, 2)), np.empty(C, bool), np.empty(C, np.uint8)
         ctr = np.zeros((n, _wt.W_COUNTERS), np.int64)
-        _wt.raster_fill(H, local, tptr, TRI, VX, VY, VZ, VS, VT, off[:-1],
-                        _factor(prep, k, local, orientation), oa, ob, h, na, nb, eps,
-                        _REFINE_ITER, o_ray, o_t, o_tt, o_uv, o_ent, o_flag, ctr)
+        _wt.raster_fill(prep["H"][k], local, tptr, b["TRI"], b["VX"], b["VY"], b["VZ"],
+                        b["VS"], b["VT"], off[:-1], _factor(prep, k, local, orientation),
+                        oa, ob, h, na, nb, eps, _REFINE_ITER, o_ray, o_t, o_tt, o_uv, o_ent,
+                        o_flag, ctr)
         counters += ctr.sum(0)
-        n_tri += T
-        n_vert += V
-        worst = max(worst, float(bound.max()))
         out.append(dict(ray=o_ray, t=o_t, ttri=o_tt, uv=o_uv, ent=o_ent, flag=o_flag,
                         face=np.repeat(prep["offsets"][k] + local, cnt)))
-    stats.update(edges=int(n_cls), corners=int(len(et.corners)), triangles=int(n_tri),
-                 vertices=int(n_vert), hits=int(counters[0]),
-                 surface_evaluations=int(counters[1]), unconverged=int(counters[2]),
-                 chord_bound_voxels=worst / prep["h"],
-                 uncertified_faces=int(worst > tol))
+    stats.update(info, hits=int(counters[0]), surface_evaluations=int(counters[1]),
+                 unconverged=int(counters[2]))
     return out
+
+
+def watertight_mesh(mesh, frame, grid, *, all_faces: bool = True):
+    """The watertight method's tessellation of one frame (for inspection and tests).
+
+    ``find_crossings`` skips faces whose box holds no ray centre; with
+    ``all_faces`` (the default here) every unique, non-collapsed face is
+    tessellated.
+
+    Parameters
+    ----------
+    mesh : BezierMesh
+    frame : BezierFrame
+    grid : VoxelGrid
+
+    Returns
+    -------
+    blocks : list of dict
+        Per face block: ``faces`` (global face ids of the tessellated faces),
+        ``tptr (n + 1,)``, ``TRI (T, 3)``, ``VX, VY (V,) int64`` (fixed-point
+        cross coordinates, ``FIX`` units per voxel from the grid origin),
+        ``VZ (V,)`` (depth), ``VS, VT (V,)`` (face parameters), ``bound (n,)``.
+    classes : FaceClasses
+    """
+    prep = _prepare(mesh, frame, grid)
+    if prep is None:
+        return [], None
+    classes = face_classes(prep["P"], prep["H"], prep["offsets"], prep["match_tol"])
+    blocks, _ = _tessellate(prep, classes, {}, all_faces)
+    for b in blocks:
+        b["faces"] = prep["offsets"][b.pop("k")] + b.pop("local")
+    return blocks, classes
+
+
+def _edge_vertices(et, tol, oa, ob, h):
+    """Vertices of the used edge classes: counts from each edge alone, positions
+    from its canonical polygon, end points from the corner table."""
+    used = np.flatnonzero(et.used)
+    nseg = np.ones(len(et.start), np.int64)
+    _bd.curve_counts(et.canon, et.length, used, tol, _NMAX_EDGE, nseg)
+    nvtx = np.where(et.used, nseg + 1, 0)
+    eptr = np.r_[0, np.cumsum(nvtx)].astype(np.int64)
+    EX = np.empty(eptr[-1], np.int64)
+    EY = np.empty(eptr[-1], np.int64)
+    EZ = np.empty(eptr[-1])
+    _ts.edge_points(et.canon, et.length, used, eptr, oa, ob, h, EX, EY, EZ)
+    c = et.corners
+    for pos, cls in ((eptr[:-1][used], et.start[used]), (eptr[1:][used] - 1, et.end[used])):
+        EX[pos] = np.floor((c[cls, 0] - oa) / h * _wt.FIX + 0.5).astype(np.int64)
+        EY[pos] = np.floor((c[cls, 1] - ob) / h * _wt.FIX + 0.5).astype(np.int64)
+        EZ[pos] = c[cls, 2]
+    return nseg, eptr, EX, EY, EZ
+
+
+@njit(parallel=True, cache=True)
+def _face_has_rays(P, faces, oa, ob, h, na, nb, margin, out):
+    """Whether the box of each face's control net (dilated by ``margin``) holds a ray centre."""
+    for x in prange(faces.shape[0]):
+        f = faces[x]
+        p0 = p1 = P[f, 0, 0, 0]
+        q0 = q1 = P[f, 0, 0, 1]
+        for i in range(P.shape[1]):
+            for j in range(P.shape[2]):
+                p0 = min(p0, P[f, i, j, 0])
+                p1 = max(p1, P[f, i, j, 0])
+                q0 = min(q0, P[f, i, j, 1])
+                q1 = max(q1, P[f, i, j, 1])
+        ia0 = max(math.ceil((p0 - margin - oa) / h - 0.5), 0)
+        ia1 = min(math.floor((p1 + margin - oa) / h - 0.5), na - 1)
+        ib0 = max(math.ceil((q0 - margin - ob) / h - 0.5), 0)
+        ib1 = min(math.floor((q1 + margin - ob) / h - 0.5), nb - 1)
+        out[x] = ia0 <= ia1 and ib0 <= ib1
 
 
 # ------------------------------------------------------------ shared faces, order
 def _expand(hits, prep, classes, orientation):
     """Report every hit of a class representative for every face of its class."""
-    cat = {key: np.concatenate([h[key] for h in hits]) if hits else None
-           for key in ("ray", "t", "ttri", "uv", "ent", "flag", "face")}
-    if not hits:
-        cat = dict(ray=np.zeros(0, np.int64), t=np.zeros(0), ttri=np.zeros(0),
-                   uv=np.zeros((0, 2)), ent=np.zeros(0, bool), flag=np.zeros(0, np.uint8),
-                   face=np.zeros(0, np.int64))
+    empty = dict(ray=np.zeros(0, np.int64), t=np.zeros(0), ttri=np.zeros(0),
+                 uv=np.zeros((0, 2)), ent=np.zeros(0, bool), flag=np.zeros(0, np.uint8),
+                 face=np.zeros(0, np.int64))
+    cat = {key: np.concatenate([h[key] for h in hits] + [v]) for key, v in empty.items()}
     nF = len(classes.rep)
     order = np.argsort(classes.rep, kind="stable")
     start = np.searchsorted(classes.rep[order], np.arange(nF))
@@ -306,169 +421,3 @@ def _expand(hits, prep, classes, orientation):
     return dict(ray=cat["ray"][src], t=cat["t"][src], ttri=cat["ttri"][src], uv=uv,
                 ent=cat["ent"][src] ^ flip, flag=flag, face=member.astype(np.int64),
                 patch=patch[member])
-
-
-def _order(rows, n_rays, repair, eps_tie):
-    ptr, perm = _bucket(rows["ray"], n_rays)
-    nk = np.zeros(n_rays, np.int64)
-    info = np.zeros((n_rays, 2), np.int64)
-    _order_rays(ptr, perm, rows["t"], rows["ttri"], rows["patch"], rows["ent"], repair,
-                eps_tie, nk, info)
-    out_ptr = np.r_[0, np.cumsum(nk)].astype(np.int64)
-    keep = _slots(ptr[:-1], nk)
-    return out_ptr, perm[keep], info[:, 0].sum(), info[:, 1].sum()
-
-
-@njit(cache=True)
-def _bucket(ray, n_rays):
-    """Counting sort by ray (stable): ``ptr (n_rays + 1,)``, ``perm (H,)``."""
-    ptr = np.zeros(n_rays + 1, np.int64)
-    for r in ray:
-        ptr[r + 1] += 1
-    for r in range(n_rays):
-        ptr[r + 1] += ptr[r]
-    pos = ptr[:-1].copy()
-    perm = np.empty(len(ray), np.int64)
-    for i in range(len(ray)):
-        perm[pos[ray[i]]] = i
-        pos[ray[i]] += 1
-    return ptr, perm
-
-
-@njit(cache=True)
-def _isort(idx, n, major, minor, k2):
-    """Insertion sort of ``idx[:n]`` by ``(major, minor, k2)`` (all arrays indexed by value)."""
-    for i in range(1, n):
-        v = idx[i]
-        j = i - 1
-        while j >= 0:
-            u = idx[j]
-            if major[u] < major[v] or (major[u] == major[v] and (
-                    minor[u] < minor[v] or (minor[u] == minor[v] and k2[u] <= k2[v]))):
-                break
-            idx[j + 1] = u
-            j -= 1
-        idx[j + 1] = v
-
-
-@njit(parallel=True, cache=True)
-def _order_rays(ptr, perm, t, ttri, patch, ent, repair, eps_tie, nk, info):
-    """Per ray: (watertight) parity repair per patch, then sort by ``(t, exits first)``.
-
-    Kept crossings of ray ``r`` end up first in ``perm[ptr[r]:ptr[r+1]]``,
-    ``nk[r]`` of them; ``info[r]`` counts dropped crossings and patch groups
-    left unpaired.
-    """
-    n_rays = ptr.shape[0] - 1
-    for r in prange(n_rays):
-        a = ptr[r]
-        n = ptr[r + 1] - a
-        if n == 0:
-            continue
-        idx = perm[a:a + n]
-        keep = np.ones(n, np.bool_)
-        if repair:
-            _isort(idx, n, patch, ttri, ent)
-            g0 = 0
-            while g0 < n:
-                g1 = g0
-                while g1 < n and patch[idx[g1]] == patch[idx[g0]]:
-                    g1 += 1
-                ok = _alternate(idx, g0, g1, ttri, ent, eps_tie)
-                if ok:
-                    info[r, 0] += _merge(idx, g0, g1, t, keep)
-                else:
-                    info[r, 1] += 1
-                g0 = g1
-        m = 0
-        for i in range(n):
-            if keep[i]:
-                idx[m], idx[i] = idx[i], idx[m]
-                m += 1
-        _isort_t(idx, m, t, ent)
-        nk[r] = m
-
-
-@njit(cache=True)
-def _isort_t(idx, n, t, ent):
-    for i in range(1, n):
-        v = idx[i]
-        j = i - 1
-        while j >= 0:
-            u = idx[j]
-            if t[u] < t[v] or (t[u] == t[v] and (not ent[u] or ent[v])):
-                break
-            idx[j + 1] = u
-            j -= 1
-        idx[j + 1] = v
-
-
-@njit(cache=True)
-def _alternate(idx, g0, g1, ttri, ent, eps_tie):
-    """Reorder near-ties of one patch's crossings (by triangle depth) so that they alternate."""
-    expect = True
-    for k in range(g0, g1):
-        if ent[idx[k]] != expect:
-            found = -1
-            for j in range(k + 1, g1):
-                if ttri[idx[j]] - ttri[idx[k]] > eps_tie:
-                    break
-                if ent[idx[j]] == expect:
-                    found = j
-                    break
-            if found < 0:
-                return False
-            v = idx[found]
-            for j in range(found, k, -1):
-                idx[j] = idx[j - 1]
-            idx[k] = v
-        expect = not expect
-    return expect
-
-
-@njit(cache=True)
-def _merge(idx, g0, g1, t, keep):
-    """Union of one patch's intervals on the refined depths; returns crossings dropped.
-
-    ``keep`` is indexed by position in ``idx`` (relative to the ray start).
-    """
-    n_int = (g1 - g0) // 2
-    order = np.empty(n_int, np.int64)
-    m = 0
-    dropped = 0
-    for q in range(n_int):
-        i_in = g0 + 2 * q
-        if t[idx[i_in + 1]] <= t[idx[i_in]]:
-            keep[i_in] = False
-            keep[i_in + 1] = False
-            dropped += 2
-        else:
-            order[m] = i_in
-            m += 1
-    # insertion sort of the surviving intervals by entry depth
-    for i in range(1, m):
-        v = order[i]
-        j = i - 1
-        while j >= 0 and t[idx[order[j]]] > t[idx[v]]:
-            order[j + 1] = order[j]
-            j -= 1
-        order[j + 1] = v
-    if m == 0:
-        return dropped
-    cur = order[0]
-    cur_out = cur + 1
-    for q in range(1, m):
-        nx = order[q]
-        if t[idx[nx]] < t[idx[cur_out]]:
-            keep[nx] = False
-            dropped += 1
-            if t[idx[nx + 1]] > t[idx[cur_out]]:
-                keep[cur_out] = False
-                cur_out = nx + 1
-            else:
-                keep[nx + 1] = False
-            dropped += 1
-        else:
-            cur = nx
-            cur_out = nx + 1
-    return dropped

@@ -24,6 +24,11 @@ __all__ = ["bernstein_d", "eval_face", "uniform2", "tri_hit", "newton_solve",
 #: rays in the dilated box, pairs with at least one seed, seeds, Newton
 #: iterations, re-initialisations, converged seeds, failed seeds, duplicate roots.
 N_COUNTERS = 8
+#: Extra Newton steps after convergence, so that roots found from several seeds
+#: agree to near machine precision and deduplicate cleanly.
+_POLISH = 2
+#: Two roots of one ray and face are the same when their parameters agree this well.
+_SAME_UV = 1e-6
 
 
 @njit(cache=True)
@@ -205,7 +210,9 @@ def newton_solve(H, f, pc, qc, t, u, v, eps, seed, ray, face, k0, max_reinit, ma
     ``R(t) = (pc, qc, t)``; rational faces use the quotient rule on the
     homogeneous net.  When ``u`` or ``v`` leaves [0, 1] they are redrawn from
     :func:`uniform2`; at most ``max_reinit`` redraws and ``max_iter``
-    iterations in all.
+    iterations in all.  A converged root is polished by up to ``_POLISH``
+    more steps (so that roots from several seeds agree to near machine
+    precision).
 
     Returns
     -------
@@ -218,6 +225,7 @@ def newton_solve(H, f, pc, qc, t, u, v, eps, seed, ray, face, k0, max_reinit, ma
     """
     n_iter = 0
     n_re = 0
+    polish = _POLISH
     while True:
         eval_face(H, f, u, v, Bs, dBs, Bt, dBt, ev)
         w = ev[3]
@@ -237,8 +245,12 @@ def newton_solve(H, f, pc, qc, t, u, v, eps, seed, ray, face, k0, max_reinit, ma
         svy = (ev[9] - sy * ev[11]) * iw
         svz = (ev[10] - sz * ev[11]) * iw
         if rx * rx + ry * ry + rz * rz < eps * eps:
-            return 1, t, u, v, n_iter, n_re, sux * svy - suy * svx
+            if polish == 0:
+                return 1, t, u, v, n_iter, n_re, sux * svy - suy * svx
+            polish -= 1   # converged: polish the root (quadratic convergence)
         if n_iter >= max_iter:
+            if polish < _POLISH:   # converged before the budget ran out
+                return 1, t, u, v, n_iter, n_re, sux * svy - suy * svx
             return 0, t, u, v, n_iter, n_re, 0.0
         # J = [-dR/dt, dS/du, dS/dv], dR/dt = e_z
         ok, dt, du, dv = _solve3(0.0, sux, svx, 0.0, suy, svy, -1.0, suz, svz, rx, ry, rz)
@@ -251,6 +263,9 @@ def newton_solve(H, f, pc, qc, t, u, v, eps, seed, ray, face, k0, max_reinit, ma
         u -= du
         v -= dv
         if not (0.0 <= u <= 1.0 and 0.0 <= v <= 1.0):
+            if polish < _POLISH:   # polishing stepped off the face: keep the root
+                return 1, t + dt, min(max(u + du, 0.0), 1.0), min(max(v + dv, 0.0), 1.0), \
+                    n_iter, n_re, sux * svy - suy * svx
             if n_re >= max_reinit:
                 return 0, t, u, v, n_iter, n_re, 0.0
             u, v = uniform2(seed, ray, face, k0 + n_re)
@@ -480,7 +495,10 @@ def newton_fill(H, P, faces, gids, offsets, factor, oa, ob, h, na, nb, dil, eps,
                     ent = factor[x] * nz < 0.0
                     dup = False
                     for y in range(first, w):
-                        if (o_ent[base + y] == ent and abs(o_t[base + y] - t) <= 4.0 * eps):
+                        if o_ent[base + y] == ent and (
+                                abs(o_t[base + y] - t) <= 4.0 * eps
+                                or max(abs(o_uv[base + y, 0] - s), abs(o_uv[base + y, 1] - u))
+                                <= _SAME_UV):
                             dup = True
                             break
                     if dup:

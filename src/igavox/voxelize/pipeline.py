@@ -22,6 +22,7 @@ from ..spline._kernels import net_boxes
 from .fieldeval import element_of, gauss_lagrange, idw_points, support_points
 from .fill import STATUS_OK, infill, invert
 from .grid import VoxelGrid, make_grid
+from .bezeval import ElementTable
 from .patches import PatchTable
 
 __all__ = ["VoxelizeOptions", "FieldPlan", "VoxelFrame", "Voxelizer", "voxelize",
@@ -162,6 +163,7 @@ class Voxelizer:
         o = self.options
         self.mesh = BezierMesh(model)
         self.table = PatchTable.from_model(model)
+        self.elements = ElementTable(model, self.mesh)
         frames = list(range(model.n_frames)) if frames is None else list(frames)
         if grid is None:
             grid = make_grid(model_bounds(model, self.mesh, frames), resolution=o.resolution
@@ -187,17 +189,6 @@ class Voxelizer:
             self.face_axis[sl] = ax[:, 0]
             self.face_end[sl] = ax[:, 1]
             self.face_dom[sl] = self.mesh.blocks[fb.block].domain[fb.element]
-        # element boundaries per patch and direction, for element lookup
-        br, ptr = [], np.zeros((self.model.n_patches, 3), np.int64)
-        n = 0
-        for i, p in enumerate(self.model.patches):
-            for d in range(3):
-                b = np.unique(p.knots[d][p.degrees[d]:len(p.knots[d]) - p.degrees[d]])
-                ptr[i, d] = n
-                br.append(b)
-                n += len(b)
-        self.breaks = np.concatenate(br)
-        self.break_ptr = ptr
 
     def _field_tables(self):
         m = self.model
@@ -228,12 +219,14 @@ class Voxelizer:
         timings = dict.fromkeys(PHASES, 0.0)
         c0 = time.perf_counter()
         pts = m.check_frame(t)
-        bez = self.mesh.extract(pts)
-        H = self.table.homogeneous(pts)
-        w = self.table.weights[:, None]
-        F = np.zeros((len(w), self.n_cp_columns))
-        for s in self.cp_sources:
-            F[:, self.cp_columns[s]] = m.fields[s].frame(t) * w
+        exact_cp = o.interp == "exact" and self.n_cp_columns > 0
+        F = None
+        if exact_cp:  # control-point fields ride along in the same sparse product
+            F = np.empty((len(pts), self.n_cp_columns))
+            for s in self.cp_sources:
+                F[:, self.cp_columns[s]] = m.fields[s].frame(t)
+        bez = self.mesh.extract(pts, fields=F)
+        nets, net_ptr = self.elements.flat_nets(bez)
         orient = self.orientation(bez.faces)
         c1 = time.perf_counter()
         Z, Y, X = g.array_shape
@@ -267,15 +260,15 @@ class Voxelizer:
         out_patch = np.empty(V, np.int32)
         out_u = np.empty((V, 3))
         out_status = np.zeros(V, np.uint8)
-        out_f = np.empty((V, self.n_cp_columns if o.interp == "exact" else 0))
+        out_f = np.empty((V, nets.shape[1] - 4))
         iters = np.zeros(g.n_rays, np.int64)
-        Fk = F if o.interp == "exact" else F[:, :0]
+        et = self.elements
         invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, n_b, strides[a],
                strides[b], strides[g.axis], t0, g.spacing, g.axis, g.ray_origins(), offsets,
                self.face_axis, self.face_end, self.face_dom,
-               self.table.degrees, self.table.shape, self.table.knot_ptr, self.table.knot_len,
-               self.table.knots, self.table.cp_offset, self.table.domain, H,
-               np.ascontiguousarray(Fk), o.inversion_tolerance * g.spacing, o.max_iter, need_u,
+               nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
+               et.break_ptr, self.table.domain, o.inversion_tolerance * g.spacing,
+               o.max_iter, need_u,
                out_voxel, out_patch, out_u, out_status, out_f, iters)
         c5 = time.perf_counter()
         values = self._field_values(t, pts, out_voxel, out_patch, out_u, out_f, need_u)
@@ -317,7 +310,8 @@ class Voxelizer:
             xi = np.empty((V, 3))
             element_of(out_patch, out_u, self.table.knot_ptr, self.table.knot_len,
                        self.table.degrees, self.table.knots, self.table.element_shape,
-                       self.table.element_offset, self.breaks, self.break_ptr, elem, xi)
+                       self.table.element_offset, self.elements.breaks,
+                       self.elements.break_ptr, elem, xi)
         if elem is None:
             elem = self.table.element_offset[out_patch]
         if o.interp == "exact":

@@ -3,8 +3,8 @@
 Coordinates are *ray coordinates* (see :mod:`igavox.voxelize.newton`): nets
 ``(w p, w q, w z, w)`` with ``p, q`` the cross axes and ``z`` the ray axis.
 
-* **Chordal bounds.**  :func:`net_bounds` bounds ``|S_ss|, |S_st|, |S_tt|``
-  of a (rational) Bézier patch from its net.  For any parameter triangle whose
+* **Chordal bounds** (:mod:`igavox.voxelize.bounds`) of ``|S_ss|, |S_st|,
+  |S_tt|`` over parameter rectangles.  For any parameter triangle whose
   vertices span ``(R_s, R_t)`` the linear interpolant of ``S`` at its vertices
   deviates from ``S`` (at equal parameters) by at most
   ``(M1 R_s^2 + 2 M2 R_s R_t + M3 R_t^2) / 8``: Taylor expansion with integral
@@ -29,311 +29,17 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .bounds import ceil_count, numerators, quick_bounds, scratch, tiled_bounds
 from .newton import bernstein_d, eval_face
 
-__all__ = ["FIX", "numerators", "net_bounds", "curve_counts", "zip_extent", "face_plan",
-           "edge_points", "face_build"]
+__all__ = ["FIX", "zip_extent", "face_plan", "edge_points", "face_build"]
+
+#: Tiles per direction of the strip bounds.
+_TILES = 2
 
 #: Fixed-point units per voxel.
 FIX = 256
 _INF = np.inf
-
-
-def _binom_table(n):
-    t = np.zeros((n, n))
-    for i in range(n):
-        for k in range(i + 1):
-            t[i, k] = math.comb(i, k)
-    return t
-
-
-_BINOM = _binom_table(40)
-#: Tiles per direction of the bounds (tighter than one bound per face).
-_TILES = 2
-
-
-@njit(cache=True)
-def _diff(a, axis):
-    """Bernstein coefficients of the derivative of ``a (p+1, q+1, k)`` along ``axis``."""
-    P = a.shape[0]
-    Q = a.shape[1]
-    K = a.shape[2]
-    if axis == 0:
-        out = np.zeros((max(P - 1, 0), Q, K))
-        for i in range(P - 1):
-            for j in range(Q):
-                for c in range(K):
-                    out[i, j, c] = (P - 1) * (a[i + 1, j, c] - a[i, j, c])
-    else:
-        out = np.zeros((P, max(Q - 1, 0), K))
-        for i in range(P):
-            for j in range(Q - 1):
-                for c in range(K):
-                    out[i, j, c] = (Q - 1) * (a[i, j + 1, c] - a[i, j, c])
-    return out
-
-
-@njit(cache=True)
-def _mul(a, b):
-    """Product of Bernstein polynomials ``a (p1+1, q1+1, k)`` and scalar ``b (p2+1, q2+1, 1)``."""
-    p1 = a.shape[0] - 1
-    q1 = a.shape[1] - 1
-    p2 = b.shape[0] - 1
-    q2 = b.shape[1] - 1
-    K = a.shape[2]
-    out = np.zeros((p1 + p2 + 1, q1 + q2 + 1, K))
-    for i in range(p1 + 1):
-        for j in range(q1 + 1):
-            for k in range(p2 + 1):
-                ck = _BINOM[p1, i] * _BINOM[p2, k] / _BINOM[p1 + p2, i + k]
-                for l in range(q2 + 1):
-                    cf = ck * _BINOM[q1, j] * _BINOM[q2, l] / _BINOM[q1 + q2, j + l] * b[k, l, 0]
-                    for c in range(K):
-                        out[i + k, j + l, c] += cf * a[i, j, c]
-    return out
-
-
-@njit(cache=True)
-def _term(out, coef, a, b, c):
-    """``out += coef * a * b * c`` (``b, c`` scalar); skipped when a factor is empty."""
-    if a.size == 0 or b.size == 0 or c.size == 0:
-        return
-    p = _mul(_mul(a, b), c)
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
-            for k in range(3):
-                out[i, j, k] += coef * p[i, j, k]
-
-
-@njit(cache=True)
-def numerators(N):
-    """Second-derivative numerators of a (rational) Bézier patch in Bernstein form.
-
-    ``S_ss = Dss / W^k``, ``S_st = Dst / W^k``, ``S_tt = Dtt / W^k`` with
-    ``k = 1`` for polynomial nets (``D`` the second derivatives of ``w X``) and
-    ``k = 3`` otherwise, where ``Dss = X_ss W^2 - X W W_ss - 2 X_s W W_s +
-    2 X W_s^2`` (``Dst``, ``Dtt`` alike) is formed exactly with Bernstein
-    products.  ``X`` is shifted to ``X - c W`` (``c`` the net's box centre),
-    which leaves the numerators unchanged and keeps them well conditioned.
-
-    Parameters
-    ----------
-    N : (A, B, 4) float64
-        Homogeneous net (a curve when ``B == 1``).
-
-    Returns
-    -------
-    Dss, Dst, Dtt : (a, b, 3) float64
-        Bernstein coefficients (a zero ``(1, 1, 3)`` array for an identically
-        zero numerator).
-    Wp : (A, B, 1) float64
-        The weights (Bernstein coefficients of ``W``).
-    k : int
-        Power of ``W`` in the denominators; 0 when a weight is not positive.
-    """
-    A = N.shape[0]
-    B = N.shape[1]
-    wmin = _INF
-    wmax = 0.0
-    lo = np.full(3, _INF)
-    hi = np.full(3, -_INF)
-    Wp = np.empty((A, B, 1))
-    zero = np.zeros((1, 1, 3))
-    for i in range(A):
-        for j in range(B):
-            w = N[i, j, 3]
-            Wp[i, j, 0] = w
-            if not w > 0.0:
-                return zero, zero, zero, Wp, 0
-            wmin = min(wmin, w)
-            wmax = max(wmax, w)
-            for c in range(3):
-                x = N[i, j, c] / w
-                lo[c] = min(lo[c], x)
-                hi[c] = max(hi[c], x)
-    Y = np.empty((A, B, 3))
-    for i in range(A):
-        for j in range(B):
-            for c in range(3):
-                Y[i, j, c] = N[i, j, c] - 0.5 * (lo[c] + hi[c]) * N[i, j, 3]
-    m = A - 1
-    n = B - 1
-    Ys = _diff(Y, 0)
-    Yt = _diff(Y, 1)
-    if wmax - wmin <= 1e-15 * wmax:   # polynomial: plain second derivatives
-        Dss = _diff(Ys, 0) if m >= 2 else zero
-        Dst = _diff(Ys, 1) if m >= 1 and n >= 1 else zero
-        Dtt = _diff(Yt, 1) if n >= 2 else zero
-        return Dss, Dst, Dtt, Wp, 1
-    Ws = _diff(Wp, 0)
-    Wt = _diff(Wp, 1)
-    Dss = zero
-    Dst = zero
-    Dtt = zero
-    if m >= 1:
-        Dss = np.zeros((3 * m - 1, 3 * n + 1, 3))
-        _term(Dss, 1.0, _diff(Ys, 0), Wp, Wp)
-        _term(Dss, -1.0, Y, Wp, _diff(Ws, 0))
-        _term(Dss, -2.0, Ys, Wp, Ws)
-        _term(Dss, 2.0, Y, Ws, Ws)
-    if n >= 1:
-        Dtt = np.zeros((3 * m + 1, 3 * n - 1, 3))
-        _term(Dtt, 1.0, _diff(Yt, 1), Wp, Wp)
-        _term(Dtt, -1.0, Y, Wp, _diff(Wt, 1))
-        _term(Dtt, -2.0, Yt, Wp, Wt)
-        _term(Dtt, 2.0, Y, Wt, Wt)
-    if m >= 1 and n >= 1:
-        Dst = np.zeros((3 * m, 3 * n, 3))
-        _term(Dst, 1.0, _diff(Ys, 1), Wp, Wp)
-        _term(Dst, -1.0, Ys, Wp, Wt)
-        _term(Dst, -1.0, Yt, Wp, Ws)
-        _term(Dst, -1.0, Y, Wp, _diff(Ws, 1))
-        _term(Dst, 2.0, Y, Ws, Wt)
-    return Dss, Dst, Dtt, Wp, 3
-
-
-@njit(cache=True)
-def _sub1d(p, a, b, tmp, left):
-    """Bernstein coefficients ``p (L,)`` of a polynomial restricted to ``[a, b]``, in place."""
-    L = p.shape[0]
-    for k in range(L):
-        tmp[k] = p[k]
-    left[0] = tmp[0]
-    for r in range(1, L):
-        for k in range(L - r):
-            tmp[k] = (1.0 - b) * tmp[k] + b * tmp[k + 1]
-        left[r] = tmp[0]
-    x = a / b if b > 0.0 else 0.0
-    for k in range(L):
-        tmp[k] = left[k]
-    p[L - 1] = tmp[L - 1]
-    for r in range(1, L):
-        for k in range(L - r):
-            tmp[k] = (1.0 - x) * tmp[k] + x * tmp[k + 1]
-        p[L - 1 - r] = tmp[L - 1 - r]
-
-
-@njit(cache=True)
-def _restricted(D, s0, s1, t0, t1, out, tmp, left, row):
-    """Coefficients of ``D (a, b, K)`` restricted to ``[s0, s1] x [t0, t1]`` into ``out``."""
-    a = D.shape[0]
-    b = D.shape[1]
-    K = D.shape[2]
-    for i in range(a):
-        for j in range(b):
-            for c in range(K):
-                out[i, j, c] = D[i, j, c]
-    if s0 != 0.0 or s1 != 1.0:
-        for j in range(b):
-            for c in range(K):
-                for i in range(a):
-                    row[i] = out[i, j, c]
-                _sub1d(row[:a], s0, s1, tmp, left)
-                for i in range(a):
-                    out[i, j, c] = row[i]
-    if t0 != 0.0 or t1 != 1.0:
-        for i in range(a):
-            for c in range(K):
-                for j in range(b):
-                    row[j] = out[i, j, c]
-                _sub1d(row[:b], t0, t1, tmp, left)
-                for j in range(b):
-                    out[i, j, c] = row[j]
-
-
-@njit(cache=True)
-def _region_bounds(num, s0, s1, t0, t1, buf):
-    """``(M1, M2, M3)`` over ``[s0, s1] x [t0, t1]`` (derivatives in the face parameters)."""
-    Dss, Dst, Dtt, Wp, k = num
-    if k == 0:
-        return _INF, _INF, _INF
-    out, tmp, left, row = buf
-    _restricted(Wp, s0, s1, t0, t1, out, tmp, left, row)
-    wmin = _INF
-    for i in range(Wp.shape[0]):
-        for j in range(Wp.shape[1]):
-            wmin = min(wmin, out[i, j, 0])
-    if not wmin > 0.0:
-        return _INF, _INF, _INF
-    den = wmin ** k
-    res = np.zeros(3)
-    for q in range(3):
-        D = Dss if q == 0 else (Dst if q == 1 else Dtt)
-        _restricted(D, s0, s1, t0, t1, out, tmp, left, row)
-        mx = 0.0
-        for i in range(D.shape[0]):
-            for j in range(D.shape[1]):
-                mx = max(mx, math.sqrt(out[i, j, 0] ** 2 + out[i, j, 1] ** 2
-                                       + out[i, j, 2] ** 2))
-        res[q] = mx / den
-    return res[0], res[1], res[2]
-
-
-@njit(cache=True)
-def _scratch(num):
-    L = 1
-    for D in (num[0], num[1], num[2]):
-        L = max(L, max(D.shape[0], D.shape[1]))
-    L = max(L, max(num[3].shape[0], num[3].shape[1]))
-    return (np.empty((L, L, 3)), np.empty(L), np.empty(L), np.empty(L))
-
-
-@njit(cache=True)
-def _tiled_bounds(num, s0, s1, t0, t1, ns, nt, buf):
-    """Largest region bounds over an ``ns x nt`` tiling of ``[s0, s1] x [t0, t1]``."""
-    M1 = M2 = M3 = 0.0
-    for i in range(ns):
-        for j in range(nt):
-            a1, a2, a3 = _region_bounds(num, s0 + (s1 - s0) * i / ns,
-                                        s0 + (s1 - s0) * (i + 1) / ns,
-                                        t0 + (t1 - t0) * j / nt,
-                                        t0 + (t1 - t0) * (j + 1) / nt, buf)
-            M1 = max(M1, a1)
-            M2 = max(M2, a2)
-            M3 = max(M3, a3)
-    return M1, M2, M3
-
-
-@njit(cache=True)
-def net_bounds(N):
-    """Bounds ``(M1, M2, M3)`` of ``|S_ss|, |S_st|, |S_tt|`` over ``[0, 1]^2``.
-
-    ``max |coefficients of D| / min W^k`` on each quarter of the face (see
-    :func:`numerators`; Bernstein polynomials are convex combinations of their
-    coefficients and ``W`` is bounded below by its restricted coefficients).
-
-    Parameters
-    ----------
-    N : (A, B, 4) float64
-        Homogeneous net.
-
-    Returns
-    -------
-    M1, M2, M3 : float
-        ``inf`` when a weight is not positive.
-    """
-    num = numerators(N)
-    return _tiled_bounds(num, 0.0, 1.0, 0.0, 1.0, _TILES, _TILES if N.shape[1] > 1 else 1,
-                         _scratch(num))
-
-
-@njit(parallel=True, cache=True)
-def curve_counts(polys, tol, nmax, out):
-    """Segments of every edge from its own curve: ``M / (8 n^2) <= tol / 4``.
-
-    Parameters
-    ----------
-    polys : (E, L, 4) float64
-        Homogeneous control polygons.
-    tol : float
-        Chordal tolerance of the faces (the edge takes a quarter of it).
-    nmax : int
-    out : (E,) int64
-        Output.
-    """
-    for e in prange(polys.shape[0]):
-        M1, _M2, _M3 = net_bounds(polys[e].reshape((polys.shape[1], 1, 4)))
-        out[e] = _ceil_count(math.sqrt(M1 / (2.0 * tol)), nmax, 1)
 
 
 @njit(cache=True)
@@ -366,11 +72,24 @@ def _tri_bound(M1, M2, M3, Rs, Rt):
 
 
 @njit(cache=True)
-def _plan_bound(num, Ns, Nt, ec, local, tiles, buf):
+def _strip_bounds(num, Ns, Nt, buf, out):
+    """Bounds of the four strips ``(4, 3)``: bottom, right, top, left."""
+    hs = 1.0 / Ns
+    ht = 1.0 / Nt
+    out[0, 0], out[0, 1], out[0, 2] = tiled_bounds(num, 0.0, 1.0, 0.0, ht, _TILES, 1, buf)
+    out[1, 0], out[1, 1], out[1, 2] = tiled_bounds(num, 1.0 - hs, 1.0, 0.0, 1.0, 1, _TILES,
+                                                    buf)
+    out[2, 0], out[2, 1], out[2, 2] = tiled_bounds(num, 0.0, 1.0, 1.0 - ht, 1.0, _TILES, 1,
+                                                    buf)
+    out[3, 0], out[3, 1], out[3, 2] = tiled_bounds(num, 0.0, hs, 0.0, 1.0, 1, _TILES, buf)
+
+
+@njit(cache=True)
+def _plan_bound(Ns, Nt, ec, tiles, strips):
     """Largest triangle bound of a face layout and the direction to refine.
 
-    Returns ``(worst, refine_s, refine_t)``; strip triangles use the bounds of
-    their strip (``local``) or the face's ``(M1, M2, M3)`` in ``tiles``.
+    ``tiles`` bounds the interior cells, ``strips[side]`` the zipper triangles
+    of each side.  Returns ``(worst, refine_s, refine_t)``.
     """
     M1, M2, M3 = tiles
     hs = 1.0 / Ns
@@ -381,17 +100,7 @@ def _plan_bound(num, Ns, Nt, ec, local, tiles, buf):
     for side in range(4):
         along_s = side % 2 == 0
         Ra = zip_extent(ec[side], Ns if along_s else Nt)
-        if local:
-            if side == 0:
-                a1, a2, a3 = _tiled_bounds(num, 0.0, 1.0, 0.0, ht, _TILES, 1, buf)
-            elif side == 2:
-                a1, a2, a3 = _tiled_bounds(num, 0.0, 1.0, 1.0 - ht, 1.0, _TILES, 1, buf)
-            elif side == 3:
-                a1, a2, a3 = _tiled_bounds(num, 0.0, hs, 0.0, 1.0, 1, _TILES, buf)
-            else:
-                a1, a2, a3 = _tiled_bounds(num, 1.0 - hs, 1.0, 0.0, 1.0, 1, _TILES, buf)
-        else:
-            a1, a2, a3 = M1, M2, M3
+        a1, a2, a3 = strips[side, 0], strips[side, 1], strips[side, 2]
         if along_s:
             b = _tri_bound(a1, a2, a3, Ra, ht)
             coarse_edge = a1 * Ra * Ra >= a3 * ht * ht and Ra > 1.5 / ec[side]
@@ -411,9 +120,10 @@ def _plan_bound(num, Ns, Nt, ec, local, tiles, buf):
 def face_plan(nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri, bound):
     """Interior grid per face so that every triangle is within ``tol`` of the face.
 
-    Small faces take a cheap path (one bound for the whole face); otherwise
-    the bounds are taken per quarter of the face and per strip, and the grid
-    is doubled in the direction that needs it until every triangle passes.
+    Small faces take a quick path (the coarsest layout passes the cheap
+    :func:`quick_bounds`); otherwise the tight bounds are taken per quarter of
+    the face and per strip, and the grid is doubled in the direction that
+    needs it until every triangle passes.
 
     Parameters
     ----------
@@ -438,29 +148,31 @@ def face_plan(nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri,
         ``nmax`` capped the grid).
     """
     for x in prange(faces.shape[0]):
-        num = numerators(nets[faces[x]])
-        buf = _scratch(num)
         ec = np.empty(4, np.int64)
-        tiles = _tiled_bounds(num, 0.0, 1.0, 0.0, 1.0, 1, 1, buf)
-        local = False
-        Ns = Nt = 2
-        worst = _INF
+        for side in range(4):
+            ec[side] = ecount[x, side] if ecount[x, side] > 0 else 2
+        strips = np.empty((4, 3))
+        tiles = quick_bounds(nets[faces[x]])
+        for side in range(4):
+            strips[side, 0], strips[side, 1], strips[side, 2] = tiles
+        worst, _rs, _rt = _plan_bound(2, 2, ec, tiles, strips)
+        if worst <= tol:   # quick path: the coarsest layout passes the cheap bound
+            _plan_out(x, 2, 2, ec, worst, Ns_out, Nt_out, ecnt, nvert, ntri, bound)
+            continue
+        num = numerators(nets[faces[x]])
+        buf = scratch(num)
+        tiles = tiled_bounds(num, 0.0, 1.0, 0.0, 1.0, _TILES, _TILES, buf)
+        M1, M2, M3 = tiles
+        Ns = ceil_count(math.sqrt((M1 + M2) / (4.0 * tol)), nmax, 2)
+        Nt = ceil_count(math.sqrt((M2 + M3) / (4.0 * tol)), nmax, 2)
         for it in range(24):
-            if it == 0 or it == 1:
-                if it == 1:   # tighter bounds: quarters of the face, strips
-                    tiles = _tiled_bounds(num, 0.0, 1.0, 0.0, 1.0, _TILES, _TILES, buf)
-                    local = True
-                M1, M2, M3 = tiles
-                Ns = _ceil_count(math.sqrt((M1 + M2) / (4.0 * tol)), nmax, 2)
-                Nt = _ceil_count(math.sqrt((M2 + M3) / (4.0 * tol)), nmax, 2)
             for side in range(4):
                 ec[side] = ecount[x, side] if ecount[x, side] > 0 else (
                     Ns if side % 2 == 0 else Nt)
-            worst, rs, rt = _plan_bound(num, Ns, Nt, ec, local, tiles, buf)
+            _strip_bounds(num, Ns, Nt, buf, strips)
+            worst, rs, rt = _plan_bound(Ns, Nt, ec, tiles, strips)
             if worst <= tol:
                 break
-            if it == 0:
-                continue
             if (Ns >= nmax or not rs) and (Nt >= nmax or not rt):
                 if Ns >= nmax and Nt >= nmax:
                     break
@@ -470,21 +182,19 @@ def face_plan(nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri,
                 Ns = min(2 * Ns, nmax)
             if rt:
                 Nt = min(2 * Nt, nmax)
-        Ns_out[x] = Ns
-        Nt_out[x] = Nt
-        bound[x] = worst
-        for side in range(4):
-            ecnt[x, side] = ec[side]
-        e = ec[0] + ec[1] + ec[2] + ec[3]
-        nvert[x] = e + (Ns - 1) * (Nt - 1)
-        ntri[x] = e + 2 * (Ns - 2) + 2 * (Nt - 2) + 2 * (Ns - 2) * (Nt - 2)
+        _plan_out(x, Ns, Nt, ec, worst, Ns_out, Nt_out, ecnt, nvert, ntri, bound)
 
 
 @njit(cache=True)
-def _ceil_count(v, nmax, nmin):
-    if not v < nmax:
-        return nmax
-    return max(nmin, int(math.ceil(v)))
+def _plan_out(x, Ns, Nt, ec, worst, Ns_out, Nt_out, ecnt, nvert, ntri, bound):
+    Ns_out[x] = Ns
+    Nt_out[x] = Nt
+    bound[x] = worst
+    for side in range(4):
+        ecnt[x, side] = ec[side]
+    e = ec[0] + ec[1] + ec[2] + ec[3]
+    nvert[x] = e + (Ns - 1) * (Nt - 1)
+    ntri[x] = e + 2 * (Ns - 2) + 2 * (Nt - 2) + 2 * (Ns - 2) * (Nt - 2)
 
 
 @njit(cache=True)
@@ -493,13 +203,17 @@ def _fix(v, o, h):
 
 
 @njit(parallel=True, cache=True)
-def edge_points(polys, ptr, oa, ob, h, VX, VY, VZ):
-    """Vertices of every edge class, evaluated from its canonical control polygon.
+def edge_points(polys, length, edges, ptr, oa, ob, h, VX, VY, VZ):
+    """Vertices of edge classes, evaluated from their canonical control polygons.
 
     Parameters
     ----------
-    polys : (E, L, 4) float64
-        Homogeneous control polygons in their canonical direction.
+    polys : (E, Lmax, 4) float64
+        Homogeneous control polygons in their canonical direction (the first
+        ``length[e]`` points).
+    length : (E,) int64
+    edges : (n,) int64
+        Edges to evaluate.
     ptr : (E + 1,) int64
         Edge ``e`` owns vertices ``ptr[e] .. ptr[e+1]-1`` at ``k / n_e``,
         ``n_e = ptr[e+1] - ptr[e] - 1``.
@@ -508,10 +222,12 @@ def edge_points(polys, ptr, oa, ob, h, VX, VY, VZ):
     VX, VY : (V,) int64; VZ : (V,) float64
         Outputs (fixed-point cross coordinates, world depth).
     """
-    L = polys.shape[1]
-    for e in prange(polys.shape[0]):
-        B = np.empty(L)
-        dB = np.empty(L)
+    Lmax = polys.shape[1]
+    for q in prange(edges.shape[0]):
+        e = edges[q]
+        L = length[e]
+        B = np.empty(Lmax)
+        dB = np.empty(Lmax)
         ne = ptr[e + 1] - ptr[e] - 1
         for k in range(ne + 1):
             bernstein_d(L - 1, k / ne, B, dB)

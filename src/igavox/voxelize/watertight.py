@@ -25,6 +25,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .crossings import FLAG_UNCONVERGED
 from .newton import eval_face
 from .tessellate import FIX
 
@@ -228,7 +229,7 @@ def raster_fill(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa,
                         o_t[w] = zt
                         o_uv[w, 0] = min(max(s0, 0.0), 1.0)
                         o_uv[w, 1] = min(max(t0, 0.0), 1.0)
-                        o_flag[w] = 1
+                        o_flag[w] = FLAG_UNCONVERGED
                         n_bad += 1
                     w += 1
         counters[x, 0] = w - offsets[x]
