@@ -20,6 +20,7 @@ Quantity names, as used on the command line (``--field stress:von_mises``):
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
 from .errors import ModelError
 from .model import TENSOR_COMPONENTS, VECTOR_COMPONENTS
@@ -56,9 +57,18 @@ def von_mises(values: np.ndarray) -> np.ndarray:
     + 3 (s_yz^2 + s_xz^2 + s_xy^2))``.
     """
     v = np.asarray(values, dtype=np.float64)
-    xx, yy, zz, yz, xz, xy = (v[..., i] for i in range(6))
-    return np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
-                   + 3.0 * (yz ** 2 + xz ** 2 + xy ** 2))
+    flat = np.ascontiguousarray(v.reshape(-1, 6))
+    out = np.empty(flat.shape[0])
+    _von_mises(flat, out)  # one pass instead of a dozen NumPy temporaries
+    return out.reshape(v.shape[:-1])
+
+
+@njit(parallel=True, cache=True)
+def _von_mises(v, out):
+    for i in prange(v.shape[0]):
+        xx, yy, zz, yz, xz, xy = v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5]
+        out[i] = np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
+                         + 3.0 * (yz * yz + xz * xz + xy * xy))
 
 
 def is_linear(quantity: str) -> bool:

@@ -53,7 +53,7 @@ def element_of(out_patch, out_u, tab_kp, tab_kl, tab_deg, knots, elem_shape, ele
         out_elem[i] = elem_off[p] + e
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lagrange(g, x, out):
     n = g.shape[0]
     for a in range(n):
@@ -78,24 +78,30 @@ def gauss_lagrange(out_elem, out_xi, gu, gv, gw, values, out):
     """
     C = values.shape[2]
     nu, nv, nw = gu.shape[0], gv.shape[0], gw.shape[0]
-    for i in prange(out_elem.shape[0]):
-        Lu = np.empty(nu)
+    n = out_elem.shape[0]
+    n_chunks = (n + 2047) // 2048
+    for chunk in prange(n_chunks):
+        Lu = np.empty(nu)  # scratch once per chunk of voxels
         Lv = np.empty(nv)
         Lw = np.empty(nw)
-        _lagrange(gu, out_xi[i, 0], Lu)
-        _lagrange(gv, out_xi[i, 1], Lv)
-        _lagrange(gw, out_xi[i, 2], Lw)
-        e = out_elem[i]
-        for c in range(C):
-            out[i, c] = 0.0
-        for a in range(nu):
-            for b in range(nv):
-                lab = Lu[a] * Lv[b]
-                for k in range(nw):
-                    w = lab * Lw[k]
-                    row = (a * nv + b) * nw + k
-                    for c in range(C):
-                        out[i, c] += w * values[e, row, c]
+        acc = np.empty(C)
+        for i in range(chunk * 2048, min(n, chunk * 2048 + 2048)):
+            _lagrange(gu, out_xi[i, 0], Lu)
+            _lagrange(gv, out_xi[i, 1], Lv)
+            _lagrange(gw, out_xi[i, 2], Lw)
+            e = out_elem[i]
+            for c in range(C):
+                acc[c] = 0.0
+            for a in range(nu):
+                for b in range(nv):
+                    lab = Lu[a] * Lv[b]
+                    row = (a * nv + b) * nw
+                    for k in range(nw):
+                        w = lab * Lw[k]
+                        for c in range(C):
+                            acc[c] += w * values[e, row + k, c]
+            for c in range(C):
+                out[i, c] = acc[c]
 
 
 @njit(parallel=True, cache=True)
