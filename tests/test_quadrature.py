@@ -50,7 +50,6 @@ def test_left_handed_patches_are_legal(shared_data):
 
 def _numpy_face_flux(H, q):
     g, w = gauss_legendre(q)
-    A, B = H.shape[1] - 1, H.shape[2] - 1
     out = np.zeros(len(H))
     for f in range(len(H)):
         st = np.array([(a, b) for a in g for b in g])

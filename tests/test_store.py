@@ -16,7 +16,7 @@ import pytest
 import zarr
 
 import igavox
-from igavox import store as store_mod
+from igavox.store import zarrstore as store_mod
 from igavox.errors import IgavoxError
 from igavox.store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
 from igavox.voxelize.grid import VoxelGrid

@@ -16,7 +16,7 @@ C order of the patch's ``(eu, ev, ew)`` element grid.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
 from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .basis import basis_functions, bernstein, find_spans
+from .basis import basis_functions, bernstein
 
 __all__ = ["evaluate_volume", "evaluate_bezier", "homogeneous", "project"]
 

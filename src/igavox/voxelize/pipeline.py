@@ -236,7 +236,6 @@ class Voxelizer:
             self._labels[:] = 0
         labels = self._labels
         c2 = time.perf_counter()
-        size = float(np.max(g.spacing * np.asarray(g.shape)))
         cr = find_crossings(self.mesh, bez, g, method=o.intersect, orientation=orient,
                             tolerance=o.tolerance, seed=o.seed)
         c3 = time.perf_counter()
@@ -301,7 +300,7 @@ class Voxelizer:
 
     def _field_values(self, t, pts, out_voxel, out_patch, out_u, out_f, need_u):
         """Per-voxel values ``(V, C)`` of every source field."""
-        m, o, g = self.model, self.options, self.grid
+        m, o = self.model, self.options
         values = {}
         V = len(out_voxel)
         elem = xi = None

@@ -1,0 +1,266 @@
+"""Store metadata: frozen keyword-only dataclasses with to_dict/from_dict, and layout constants."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field as dc_field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .. import __version__
+from ..errors import IgavoxError
+from ..voxelize.grid import VoxelGrid
+
+
+__all__ = ["FieldSpec", "StoreSpec", "LAYOUT_VERSION", "ATTR_KEY", "FIELD_DTYPES",
+           "LABEL_DTYPES", "LABELS_PATH", "labels_dtype_for"]
+
+LAYOUT_VERSION = 1
+ATTR_KEY = "igavox"
+FIELD_DTYPES = ("float32", "float16")
+LABEL_DTYPES = ("uint16", "uint32")
+LABELS_PATH = "labels/patches/0"   # an OME-NGFF label image (``labels`` is reserved)
+_MAX_CHUNK_BYTES = 256 << 20    # larger frames become one shard of z-slab chunks
+_INNER_CHUNK_BYTES = 64 << 20
+_BLOCK_BYTES = 16 << 20         # Blosc block: the whole chunk up to this size
+_OME_UNITS = {"m": "meter", "cm": "centimeter", "mm": "millimeter", "um": "micrometer",
+              "µm": "micrometer", "nm": "nanometer", "s": "second", "ms": "millisecond",
+              "us": "microsecond", "min": "minute", "h": "hour"}
+_OME_UNITS.update({v: v for v in list(_OME_UNITS.values())})
+
+
+def labels_dtype_for(n_patches: int) -> str:
+    """``"uint16"`` when patch + 1 fits (``n_patches < 65535``), else ``"uint32"``."""
+    return "uint16" if int(n_patches) < 65535 else "uint32"
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, os.PathLike):
+        return os.fspath(o)
+    if isinstance(o, (set, frozenset)):
+        return sorted(o)
+    raise TypeError(f"{type(o).__name__} is not JSON serializable")
+
+
+def _jsonable(value, what: str):
+    try:
+        return json.loads(json.dumps(value, default=_json_default, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise IgavoxError(f"{what} cannot be stored as JSON ({exc})") from None
+
+
+def _join(items: Sequence[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _plain(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _ranges(idx: Sequence[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    out, idx = [], list(idx)
+    while idx:
+        j = 0
+        while j + 1 < len(idx) and idx[j + 1] == idx[j] + 1:
+            j += 1
+        out.append(str(idx[0]) if j == 0 else f"{idx[0]}-{idx[j]}")
+        idx = idx[j + 1:]
+    return ", ".join(out)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FieldSpec:
+    """One stored scalar field.
+
+    Attributes
+    ----------
+    name : str
+        Array name (``fields/<name>``); no ``/``, not ``.``/``..``, no leading ``__``.
+    units : str
+    dtype : {"float32", "float16"}
+    source_field : str
+        The model field it comes from.
+    quantity : str
+        The derived quantity (``"value"``, ``"magnitude"``, ``"von_mises"``...).
+    """
+
+    name: str
+    units: str = ""
+    dtype: str = "float32"
+    source_field: str = ""
+    quantity: str = "value"
+
+    def __post_init__(self):
+        n = self.name
+        if not isinstance(n, str) or not n or "/" in n or n in (".", "..") \
+                or n.startswith("__"):
+            raise IgavoxError(f"field name {n!r} cannot name a Zarr array (it must be "
+                              "non-empty, without '/', not '.' or '..', not start with '__')")
+        if self.dtype not in FIELD_DTYPES:
+            raise IgavoxError(f"field {n!r}: dtype must be one of {', '.join(FIELD_DTYPES)}, "
+                              f"not {self.dtype!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "units": self.units, "dtype": self.dtype,
+                "source_field": self.source_field, "quantity": self.quantity}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "FieldSpec":
+        return cls(name=str(d["name"]), units=str(d.get("units", "")),
+                   dtype=str(d.get("dtype", "float32")),
+                   source_field=str(d.get("source_field", "")),
+                   quantity=str(d.get("quantity", "value")))
+
+
+@dataclass(frozen=True, kw_only=True)
+class StoreSpec:
+    """Everything that fixes a store's content; a resumed run must match it.
+
+    Attributes
+    ----------
+    grid : VoxelGrid
+    frame_indices : tuple of int
+        Model frame of each stored frame (stored frame ``i`` is model frame
+        ``frame_indices[i]``).
+    times : tuple of float
+        Time of each stored frame.
+    fields : tuple of FieldSpec
+    labels_dtype : {"uint16", "uint32"}
+        See :func:`labels_dtype_for`.
+    store_xi : bool
+        Keep the ``(Z, Y, X, 3)`` parametric coordinates of every frame.
+    parameters : dict
+        Every voxelization parameter (JSON; compared on resume).
+    input_checksum : str
+    igavox_version : str
+        The version that created the store (default: this one; not compared).
+    length_unit, time_unit : str
+        Units of the grid and of ``times`` (for the OME axes; may be empty).
+    """
+
+    grid: VoxelGrid
+    frame_indices: tuple[int, ...]
+    times: tuple[float, ...]
+    fields: tuple[FieldSpec, ...] = ()
+    labels_dtype: str = "uint16"
+    store_xi: bool = False
+    parameters: Mapping[str, Any] = dc_field(default_factory=dict, hash=False)
+    input_checksum: str = ""
+    igavox_version: str = ""
+    length_unit: str = ""
+    time_unit: str = ""
+
+    def __post_init__(self):
+        put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
+        if not isinstance(self.grid, VoxelGrid):
+            raise IgavoxError(f"grid must be a VoxelGrid, not {type(self.grid).__name__}")
+        if min(self.grid.shape) < 1 or not self.grid.spacing > 0:
+            raise IgavoxError(f"grid shape {self.grid.shape} / spacing {self.grid.spacing} "
+                              "is empty")
+        put("grid", VoxelGrid.from_dict(self.grid.to_dict()))   # plain tuples of floats
+        put("frame_indices", tuple(int(i) for i in self.frame_indices))
+        put("times", tuple(float(t) for t in self.times))
+        put("fields", tuple(self.fields))
+        put("parameters", _jsonable(dict(self.parameters), "the parameters"))
+        put("igavox_version", self.igavox_version or __version__)
+        T = len(self.frame_indices)
+        if T < 1:
+            raise IgavoxError("a store needs at least one frame")
+        if len(self.times) != T:
+            raise IgavoxError(f"{len(self.times)} times for {T} frames")
+        if not all(math.isfinite(t) for t in self.times):
+            raise IgavoxError("frame times must be finite")
+        if min(self.frame_indices) < 0 or len(set(self.frame_indices)) != T:
+            raise IgavoxError("frame indices must be distinct and non-negative")
+        if not all(isinstance(f, FieldSpec) for f in self.fields):
+            raise IgavoxError("fields must be FieldSpec instances")
+        if len({f.name for f in self.fields}) != len(self.fields):
+            raise IgavoxError("two fields have the same name")
+        if self.labels_dtype not in LABEL_DTYPES:
+            raise IgavoxError(f"labels dtype must be one of {', '.join(LABEL_DTYPES)}, "
+                              f"not {self.labels_dtype!r}")
+        put("store_xi", bool(self.store_xi))
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_indices)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"grid": self.grid.to_dict(), "frame_indices": list(self.frame_indices),
+                "times": list(self.times), "fields": [f.to_dict() for f in self.fields],
+                "labels_dtype": self.labels_dtype, "store_xi": self.store_xi,
+                "parameters": dict(self.parameters), "input_checksum": self.input_checksum,
+                "igavox_version": self.igavox_version, "length_unit": self.length_unit,
+                "time_unit": self.time_unit}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "StoreSpec":
+        try:
+            return cls(grid=VoxelGrid.from_dict(d["grid"]),
+                       frame_indices=tuple(d["frame_indices"]), times=tuple(d["times"]),
+                       fields=tuple(FieldSpec.from_dict(f) for f in d.get("fields", ())),
+                       labels_dtype=str(d.get("labels_dtype", "uint16")),
+                       store_xi=bool(d.get("store_xi", False)),
+                       parameters=dict(d.get("parameters", {})),
+                       input_checksum=str(d.get("input_checksum", "")),
+                       igavox_version=str(d.get("igavox_version", "")),
+                       length_unit=str(d.get("length_unit", "")),
+                       time_unit=str(d.get("time_unit", "")))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise IgavoxError(f"malformed store spec ({type(exc).__name__}: {exc})") from None
+
+    def differences(self, other: "StoreSpec") -> list[str]:
+        """What differs from ``other``, as phrases ``"a different grid (...)"``."""
+        def pair(what, a, b):
+            return f"{what}: stored {a}, requested {b}"
+
+        out = []
+        g, h = self.grid, other.grid
+        gd = [pair(k, _plain(getattr(g, k)), _plain(getattr(h, k)))
+              for k in ("shape", "spacing", "origin", "ray_axis")
+              if getattr(g, k) != getattr(h, k)]
+        if gd:
+            out.append(f"a different grid ({'; '.join(gd)})")
+        if self.frame_indices != other.frame_indices:
+            out.append(f"different frames (stored {_ranges(self.frame_indices)}, "
+                       f"requested {_ranges(other.frame_indices)})")
+        elif self.times != other.times:
+            k = next((j for j, (a, b) in enumerate(zip(self.times, other.times)) if a != b), 0)
+            out.append(f"different frame times (frame {k}: stored {self.times[k]!r}, "
+                       f"requested {other.times[k]!r})")
+        if self.fields != other.fields:
+            fa = {f.name: f.to_dict() for f in self.fields}
+            fb = {f.name: f.to_dict() for f in other.fields}
+            if list(fa) != list(fb):
+                out.append(f"different fields (stored {list(fa)}, requested {list(fb)})")
+            else:
+                out.append("different fields (" + "; ".join(
+                    f"{n} {k}: stored {fa[n][k]!r}, requested {fb[n][k]!r}"
+                    for n in fa for k in fa[n] if fa[n][k] != fb[n][k]) + ")")
+        for key, what in (("labels_dtype", "labels dtype"), ("store_xi", "xi setting"),
+                          ("length_unit", "length unit"), ("time_unit", "time unit")):
+            a, b = getattr(self, key), getattr(other, key)
+            if a != b:
+                out.append(f"a different {what} (stored {a!r}, requested {b!r})")
+        pa, pb = self.parameters, other.parameters
+        keys = [k for k in sorted(set(pa) | set(pb))
+                if pa.get(k, "<absent>") != pb.get(k, "<absent>")]
+        if keys:
+            out.append("different parameters (" + "; ".join(
+                pair(k, json.dumps(pa.get(k, "<absent>")), json.dumps(pb.get(k, "<absent>")))
+                for k in keys[:6]) + ("; ..." if len(keys) > 6 else "") + ")")
+        if self.input_checksum != other.input_checksum:
+            out.append(f"a different input (checksum: stored {self.input_checksum!r}, "
+                       f"requested {other.input_checksum!r})")
+        return out
+
+
+# ---------------------------------------------------------------- layout
