@@ -36,7 +36,8 @@ from . import bounds as _bd
 from . import tessellate as _ts
 from . import watertight as _wt
 from .order import order_crossings, slots
-from .topology import edge_table, face_classes, sym_det, sym_uv_inverse
+from .edges import edge_table
+from .topology import face_classes, sym_det, sym_uv_inverse
 
 __all__ = ["find_crossings", "watertight_mesh", "METHODS", "DEFAULT_METHOD", "CHORD_FRACTION"]
 

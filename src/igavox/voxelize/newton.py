@@ -27,6 +27,8 @@ N_COUNTERS = 8
 #: Extra Newton steps after convergence, so that roots found from several seeds
 #: agree to near machine precision and deduplicate cleanly.
 _POLISH = 2
+#: Faces per parallel work item (scratch buffers are allocated per item).
+_CHUNK = 64
 #: Two roots of one ray and face are the same when their parameters agree this well.
 _SAME_UV = 1e-6
 
@@ -404,21 +406,23 @@ def newton_count(P, faces, oa, ob, h, na, nb, dil, counts):
     A = P.shape[1]
     B = P.shape[2]
     n_seeds = 2 * (A - 1) * (B - 1) + _n_edge_tris(A, B)
-    for x in prange(faces.shape[0]):
-        f = faces[x]
-        p0, p1, q0, q1 = _box(P, f, dil)
-        ia0, ia1 = _ray_range(p0, p1, oa, h, na)
-        ib0, ib1 = _ray_range(q0, q1, ob, h, nb)
-        c = 0
-        for ia in range(ia0, ia1 + 1):
-            pc = oa + (ia + 0.5) * h
-            for ib in range(ib0, ib1 + 1):
-                qc = ob + (ib + 0.5) * h
-                for k in range(n_seeds):
-                    hit, _t, _s, _u = _seed(P, f, k, A, B, pc, qc)
-                    if hit:
-                        c += 1
-        counts[x] = c
+    n_items = faces.shape[0]
+    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
+        for x in range(chunk * _CHUNK, min(n_items, (chunk + 1) * _CHUNK)):
+            f = faces[x]
+            p0, p1, q0, q1 = _box(P, f, dil)
+            ia0, ia1 = _ray_range(p0, p1, oa, h, na)
+            ib0, ib1 = _ray_range(q0, q1, ob, h, nb)
+            c = 0
+            for ia in range(ia0, ia1 + 1):
+                pc = oa + (ia + 0.5) * h
+                for ib in range(ib0, ib1 + 1):
+                    qc = ob + (ib + 0.5) * h
+                    for k in range(n_seeds):
+                        hit, _t, _s, _u = _seed(P, f, k, A, B, pc, qc)
+                        if hit:
+                            c += 1
+            counts[x] = c
 
 
 @njit(parallel=True, cache=True)
@@ -456,68 +460,70 @@ def newton_fill(H, P, faces, gids, offsets, factor, oa, ob, h, na, nb, dil, eps,
     A = P.shape[1]
     B = P.shape[2]
     n_seeds = 2 * (A - 1) * (B - 1) + _n_edge_tris(A, B)
-    for x in prange(faces.shape[0]):
-        f = faces[x]
+    n_items = faces.shape[0]
+    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
         Bs = np.empty(A)
         dBs = np.empty(A)
         Bt = np.empty(B)
         dBt = np.empty(B)
         ev = np.empty(12)
-        base = offsets[x]
-        w = 0
-        c_box = c_pairs = c_seeds = c_it = c_re = c_conv = c_fail = c_dup = 0
-        p0, p1, q0, q1 = _box(P, f, dil)
-        ia0, ia1 = _ray_range(p0, p1, oa, h, na)
-        ib0, ib1 = _ray_range(q0, q1, ob, h, nb)
-        for ia in range(ia0, ia1 + 1):
-            pc = oa + (ia + 0.5) * h
-            for ib in range(ib0, ib1 + 1):
-                qc = ob + (ib + 0.5) * h
-                ray = ia * nb + ib
-                c_box += 1
-                first = w
-                any_seed = False
-                for k in range(n_seeds):
-                    hit, t, s, u = _seed(P, f, k, A, B, pc, qc)
-                    if not hit:
-                        continue
-                    any_seed = True
-                    c_seeds += 1
-                    st, t, s, u, it, re, nz = newton_solve(
-                        H, f, pc, qc, t, s, u, eps, seed, ray, gids[x],
-                        k * (max_reinit + 1), max_reinit, max_iter, Bs, dBs, Bt, dBt, ev)
-                    c_it += it
-                    c_re += re
-                    if st == 0:
-                        c_fail += 1
-                        continue
-                    c_conv += 1
-                    ent = factor[x] * nz < 0.0
-                    dup = False
-                    for y in range(first, w):
-                        if o_ent[base + y] == ent and (
-                                abs(o_t[base + y] - t) <= 4.0 * eps
-                                or max(abs(o_uv[base + y, 0] - s), abs(o_uv[base + y, 1] - u))
-                                <= _SAME_UV):
-                            dup = True
-                            break
-                    if dup:
-                        c_dup += 1
-                        continue
-                    o_ray[base + w] = ray
-                    o_t[base + w] = t
-                    o_uv[base + w, 0] = s
-                    o_uv[base + w, 1] = u
-                    o_ent[base + w] = ent
-                    w += 1
-                if any_seed:
-                    c_pairs += 1
-        n_found[x] = w
-        counters[x, 0] = c_box
-        counters[x, 1] = c_pairs
-        counters[x, 2] = c_seeds
-        counters[x, 3] = c_it
-        counters[x, 4] = c_re
-        counters[x, 5] = c_conv
-        counters[x, 6] = c_fail
-        counters[x, 7] = c_dup
+        for x in range(chunk * _CHUNK, min(n_items, (chunk + 1) * _CHUNK)):
+            f = faces[x]
+            base = offsets[x]
+            w = 0
+            c_box = c_pairs = c_seeds = c_it = c_re = c_conv = c_fail = c_dup = 0
+            p0, p1, q0, q1 = _box(P, f, dil)
+            ia0, ia1 = _ray_range(p0, p1, oa, h, na)
+            ib0, ib1 = _ray_range(q0, q1, ob, h, nb)
+            for ia in range(ia0, ia1 + 1):
+                pc = oa + (ia + 0.5) * h
+                for ib in range(ib0, ib1 + 1):
+                    qc = ob + (ib + 0.5) * h
+                    ray = ia * nb + ib
+                    c_box += 1
+                    first = w
+                    any_seed = False
+                    for k in range(n_seeds):
+                        hit, t, s, u = _seed(P, f, k, A, B, pc, qc)
+                        if not hit:
+                            continue
+                        any_seed = True
+                        c_seeds += 1
+                        st, t, s, u, it, re, nz = newton_solve(
+                            H, f, pc, qc, t, s, u, eps, seed, ray, gids[x],
+                            k * (max_reinit + 1), max_reinit, max_iter, Bs, dBs, Bt, dBt, ev)
+                        c_it += it
+                        c_re += re
+                        if st == 0:
+                            c_fail += 1
+                            continue
+                        c_conv += 1
+                        ent = factor[x] * nz < 0.0
+                        dup = False
+                        for y in range(first, w):
+                            if o_ent[base + y] == ent and (
+                                    abs(o_t[base + y] - t) <= 4.0 * eps
+                                    or max(abs(o_uv[base + y, 0] - s), abs(o_uv[base + y, 1] - u))
+                                    <= _SAME_UV):
+                                dup = True
+                                break
+                        if dup:
+                            c_dup += 1
+                            continue
+                        o_ray[base + w] = ray
+                        o_t[base + w] = t
+                        o_uv[base + w, 0] = s
+                        o_uv[base + w, 1] = u
+                        o_ent[base + w] = ent
+                        w += 1
+                    if any_seed:
+                        c_pairs += 1
+            n_found[x] = w
+            counters[x, 0] = c_box
+            counters[x, 1] = c_pairs
+            counters[x, 2] = c_seeds
+            counters[x, 3] = c_it
+            counters[x, 4] = c_re
+            counters[x, 5] = c_conv
+            counters[x, 6] = c_fail
+            counters[x, 7] = c_dup

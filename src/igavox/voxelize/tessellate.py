@@ -37,6 +37,8 @@ __all__ = ["FIX", "zip_extent", "face_plan", "edge_points", "face_build"]
 #: Tiles per direction of the strip bounds.
 _TILES = 2
 
+#: Faces per parallel work item (scratch buffers are allocated per item).
+_CHUNK = 64
 #: Fixed-point units per voxel.
 FIX = 256
 _INF = np.inf
@@ -147,42 +149,44 @@ def face_plan(nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri,
         Output: the certified chordal bound reached (``> tol`` only when
         ``nmax`` capped the grid).
     """
-    for x in prange(faces.shape[0]):
+    n_items = faces.shape[0]
+    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
         ec = np.empty(4, np.int64)
-        for side in range(4):
-            ec[side] = ecount[x, side] if ecount[x, side] > 0 else 2
         strips = np.empty((4, 3))
-        tiles = quick_bounds(nets[faces[x]])
-        for side in range(4):
-            strips[side, 0], strips[side, 1], strips[side, 2] = tiles
-        worst, _rs, _rt = _plan_bound(2, 2, ec, tiles, strips)
-        if worst <= tol:   # quick path: the coarsest layout passes the cheap bound
-            _plan_out(x, 2, 2, ec, worst, Ns_out, Nt_out, ecnt, nvert, ntri, bound)
-            continue
-        num = numerators(nets[faces[x]])
-        buf = scratch(num)
-        tiles = tiled_bounds(num, 0.0, 1.0, 0.0, 1.0, _TILES, _TILES, buf)
-        M1, M2, M3 = tiles
-        Ns = ceil_count(math.sqrt((M1 + M2) / (4.0 * tol)), nmax, 2)
-        Nt = ceil_count(math.sqrt((M2 + M3) / (4.0 * tol)), nmax, 2)
-        for it in range(24):
+        for x in range(chunk * _CHUNK, min(n_items, (chunk + 1) * _CHUNK)):
             for side in range(4):
-                ec[side] = ecount[x, side] if ecount[x, side] > 0 else (
-                    Ns if side % 2 == 0 else Nt)
-            _strip_bounds(num, Ns, Nt, buf, strips)
-            worst, rs, rt = _plan_bound(Ns, Nt, ec, tiles, strips)
-            if worst <= tol:
-                break
-            if (Ns >= nmax or not rs) and (Nt >= nmax or not rt):
-                if Ns >= nmax and Nt >= nmax:
+                ec[side] = ecount[x, side] if ecount[x, side] > 0 else 2
+            tiles = quick_bounds(nets[faces[x]])
+            for side in range(4):
+                strips[side, 0], strips[side, 1], strips[side, 2] = tiles
+            worst, _rs, _rt = _plan_bound(2, 2, ec, tiles, strips)
+            if worst <= tol:   # quick path: the coarsest layout passes the cheap bound
+                _plan_out(x, 2, 2, ec, worst, Ns_out, Nt_out, ecnt, nvert, ntri, bound)
+                continue
+            num = numerators(nets[faces[x]])
+            buf = scratch(num)
+            tiles = tiled_bounds(num, 0.0, 1.0, 0.0, 1.0, _TILES, _TILES, buf)
+            M1, M2, M3 = tiles
+            Ns = ceil_count(math.sqrt((M1 + M2) / (4.0 * tol)), nmax, 2)
+            Nt = ceil_count(math.sqrt((M2 + M3) / (4.0 * tol)), nmax, 2)
+            for it in range(24):
+                for side in range(4):
+                    ec[side] = ecount[x, side] if ecount[x, side] > 0 else (
+                        Ns if side % 2 == 0 else Nt)
+                _strip_bounds(num, Ns, Nt, buf, strips)
+                worst, rs, rt = _plan_bound(Ns, Nt, ec, tiles, strips)
+                if worst <= tol:
                     break
-                rs = Ns < nmax
-                rt = Nt < nmax
-            if rs:
-                Ns = min(2 * Ns, nmax)
-            if rt:
-                Nt = min(2 * Nt, nmax)
-        _plan_out(x, Ns, Nt, ec, worst, Ns_out, Nt_out, ecnt, nvert, ntri, bound)
+                if (Ns >= nmax or not rs) and (Nt >= nmax or not rt):
+                    if Ns >= nmax and Nt >= nmax:
+                        break
+                    rs = Ns < nmax
+                    rt = Nt < nmax
+                if rs:
+                    Ns = min(2 * Ns, nmax)
+                if rt:
+                    Nt = min(2 * Nt, nmax)
+            _plan_out(x, Ns, Nt, ec, worst, Ns_out, Nt_out, ecnt, nvert, ntri, bound)
 
 
 @njit(cache=True)
@@ -223,24 +227,26 @@ def edge_points(polys, length, edges, ptr, oa, ob, h, VX, VY, VZ):
         Outputs (fixed-point cross coordinates, world depth).
     """
     Lmax = polys.shape[1]
-    for q in prange(edges.shape[0]):
-        e = edges[q]
-        L = length[e]
+    n_items = edges.shape[0]
+    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
         B = np.empty(Lmax)
         dB = np.empty(Lmax)
-        ne = ptr[e + 1] - ptr[e] - 1
-        for k in range(ne + 1):
-            bernstein_d(L - 1, k / ne, B, dB)
-            h0 = h1 = h2 = h3 = 0.0
-            for i in range(L):
-                h0 += B[i] * polys[e, i, 0]
-                h1 += B[i] * polys[e, i, 1]
-                h2 += B[i] * polys[e, i, 2]
-                h3 += B[i] * polys[e, i, 3]
-            v = ptr[e] + k
-            VX[v] = _fix(h0 / h3, oa, h)
-            VY[v] = _fix(h1 / h3, ob, h)
-            VZ[v] = h2 / h3
+        for q in range(chunk * _CHUNK, min(n_items, (chunk + 1) * _CHUNK)):
+            e = edges[q]
+            L = length[e]
+            ne = ptr[e + 1] - ptr[e] - 1
+            for k in range(ne + 1):
+                bernstein_d(L - 1, k / ne, B, dB)
+                h0 = h1 = h2 = h3 = 0.0
+                for i in range(L):
+                    h0 += B[i] * polys[e, i, 0]
+                    h1 += B[i] * polys[e, i, 1]
+                    h2 += B[i] * polys[e, i, 2]
+                    h3 += B[i] * polys[e, i, 3]
+                v = ptr[e] + k
+                VX[v] = _fix(h0 / h3, oa, h)
+                VY[v] = _fix(h1 / h3, ob, h)
+                VZ[v] = h2 / h3
 
 
 @njit(cache=True)
@@ -290,86 +296,88 @@ def face_build(nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face
     """
     A = nets.shape[1]
     B = nets.shape[2]
-    for x in prange(faces.shape[0]):
-        f = faces[x]
-        Ns = Ns_a[x]
-        Nt = Nt_a[x]
-        v0 = vptr[x]
+    n_items = faces.shape[0]
+    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
         Bs = np.empty(A)
         dBs = np.empty(A)
         Bt = np.empty(B)
         dBt = np.empty(B)
         ev = np.empty(12)
-        ne = ecnt[x]
-        pos = 0
-        for side in range(4):
-            e = face_edge[x, side]
-            n_e = ne[side]
-            for k in range(n_e):
-                kn = k if side < 2 else n_e - k
-                ce = n_e - kn if face_rev[x, side] else kn
-                if eptr[e + 1] - eptr[e] - 1 != n_e:   # a collapsed edge: one point
-                    ce = 0
-                src = eptr[e] + ce
-                v = v0 + pos
-                VX[v] = EX[src]
-                VY[v] = EY[src]
-                VZ[v] = EZ[src]
-                a = kn / n_e
-                if side == 0:
-                    VS[v], VT[v] = a, 0.0
-                elif side == 1:
-                    VS[v], VT[v] = 1.0, a
-                elif side == 2:
-                    VS[v], VT[v] = a, 1.0
-                else:
-                    VS[v], VT[v] = 0.0, a
-                pos += 1
-        R = pos
-        for i in range(1, Ns):
-            for j in range(1, Nt):
-                s = i / Ns
-                t = j / Nt
-                eval_face(nets, f, s, t, Bs, dBs, Bt, dBt, ev)
-                v = v0 + R + (i - 1) * (Nt - 1) + (j - 1)
-                VX[v] = _fix(ev[0] / ev[3], oa, h)
-                VY[v] = _fix(ev[1] / ev[3], ob, h)
-                VZ[v] = ev[2] / ev[3]
-                VS[v] = s
-                VT[v] = t
-        r0 = 0
-        r1 = ne[0]
-        r2 = r1 + ne[1]
-        r3 = r2 + ne[2]
-        c = tptr[x]
-        for side in range(4):
-            m_o = ne[side]
-            Nside = Ns if side % 2 == 0 else Nt
-            m_i = Nside - 2
-            io = 0
-            ii = 0
-            while io < m_o or ii < m_i:
-                o0 = v0 + _ring_index(side, io, r0, r1, r2, r3, R)
-                i0 = v0 + _inner_index(side, ii, Ns, Nt, R)
-                if ii == m_i or (io < m_o and (io + 1) * Nside <= (ii + 2) * m_o):
-                    TRI[c, 0] = o0
-                    TRI[c, 1] = v0 + _ring_index(side, io + 1, r0, r1, r2, r3, R)
-                    TRI[c, 2] = i0
-                    io += 1
-                else:
-                    TRI[c, 0] = o0
-                    TRI[c, 1] = v0 + _inner_index(side, ii + 1, Ns, Nt, R)
-                    TRI[c, 2] = i0
-                    ii += 1
-                c += 1
-        for i in range(1, Ns - 1):
-            for j in range(1, Nt - 1):
-                a00 = v0 + R + (i - 1) * (Nt - 1) + (j - 1)
-                a10 = a00 + (Nt - 1)
-                TRI[c, 0] = a00
-                TRI[c, 1] = a10
-                TRI[c, 2] = a10 + 1
-                TRI[c + 1, 0] = a00
-                TRI[c + 1, 1] = a10 + 1
-                TRI[c + 1, 2] = a00 + 1
-                c += 2
+        for x in range(chunk * _CHUNK, min(n_items, (chunk + 1) * _CHUNK)):
+            f = faces[x]
+            Ns = Ns_a[x]
+            Nt = Nt_a[x]
+            v0 = vptr[x]
+            ne = ecnt[x]
+            pos = 0
+            for side in range(4):
+                e = face_edge[x, side]
+                n_e = ne[side]
+                for k in range(n_e):
+                    kn = k if side < 2 else n_e - k
+                    ce = n_e - kn if face_rev[x, side] else kn
+                    if eptr[e + 1] - eptr[e] - 1 != n_e:   # a collapsed edge: one point
+                        ce = 0
+                    src = eptr[e] + ce
+                    v = v0 + pos
+                    VX[v] = EX[src]
+                    VY[v] = EY[src]
+                    VZ[v] = EZ[src]
+                    a = kn / n_e
+                    if side == 0:
+                        VS[v], VT[v] = a, 0.0
+                    elif side == 1:
+                        VS[v], VT[v] = 1.0, a
+                    elif side == 2:
+                        VS[v], VT[v] = a, 1.0
+                    else:
+                        VS[v], VT[v] = 0.0, a
+                    pos += 1
+            R = pos
+            for i in range(1, Ns):
+                for j in range(1, Nt):
+                    s = i / Ns
+                    t = j / Nt
+                    eval_face(nets, f, s, t, Bs, dBs, Bt, dBt, ev)
+                    v = v0 + R + (i - 1) * (Nt - 1) + (j - 1)
+                    VX[v] = _fix(ev[0] / ev[3], oa, h)
+                    VY[v] = _fix(ev[1] / ev[3], ob, h)
+                    VZ[v] = ev[2] / ev[3]
+                    VS[v] = s
+                    VT[v] = t
+            r0 = 0
+            r1 = ne[0]
+            r2 = r1 + ne[1]
+            r3 = r2 + ne[2]
+            c = tptr[x]
+            for side in range(4):
+                m_o = ne[side]
+                Nside = Ns if side % 2 == 0 else Nt
+                m_i = Nside - 2
+                io = 0
+                ii = 0
+                while io < m_o or ii < m_i:
+                    o0 = v0 + _ring_index(side, io, r0, r1, r2, r3, R)
+                    i0 = v0 + _inner_index(side, ii, Ns, Nt, R)
+                    if ii == m_i or (io < m_o and (io + 1) * Nside <= (ii + 2) * m_o):
+                        TRI[c, 0] = o0
+                        TRI[c, 1] = v0 + _ring_index(side, io + 1, r0, r1, r2, r3, R)
+                        TRI[c, 2] = i0
+                        io += 1
+                    else:
+                        TRI[c, 0] = o0
+                        TRI[c, 1] = v0 + _inner_index(side, ii + 1, Ns, Nt, R)
+                        TRI[c, 2] = i0
+                        ii += 1
+                    c += 1
+            for i in range(1, Ns - 1):
+                for j in range(1, Nt - 1):
+                    a00 = v0 + R + (i - 1) * (Nt - 1) + (j - 1)
+                    a10 = a00 + (Nt - 1)
+                    TRI[c, 0] = a00
+                    TRI[c, 1] = a10
+                    TRI[c, 2] = a10 + 1
+                    TRI[c + 1, 0] = a00
+                    TRI[c + 1, 1] = a10 + 1
+                    TRI[c + 1, 2] = a00 + 1
+                    c += 2
