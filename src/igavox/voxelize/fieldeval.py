@@ -54,17 +54,24 @@ def element_of(out_patch, out_u, tab_kp, tab_kl, tab_deg, knots, elem_shape, ele
 
 
 @njit(cache=True, inline="always")
-def _lagrange(g, x, out):
+def _lagrange(g, inv_den, x, out):
+    # inv_den[a] = 1 / prod_{b != a} (g[a] - g[b]): no division per voxel
     n = g.shape[0]
     for a in range(n):
-        v = 1.0
+        v = inv_den[a]
         for b in range(n):
             if b != a:
-                v *= (x - g[b]) / (g[a] - g[b])
+                v *= x - g[b]
         out[a] = v
 
 
-@njit(parallel=True, cache=True)
+def lagrange_denominators(g: np.ndarray) -> np.ndarray:
+    """``1 / prod_{b != a} (g[a] - g[b])`` for the Lagrange basis through ``g``."""
+    g = np.asarray(g, np.float64)
+    return np.array([1.0 / np.prod([g[a] - g[b] for b in range(len(g)) if b != a])
+                     for a in range(len(g))])
+
+
 def gauss_lagrange(out_elem, out_xi, gu, gv, gw, values, out):
     """Tensor Lagrange interpolation of Gauss-point values at element coordinates.
 
@@ -76,6 +83,12 @@ def gauss_lagrange(out_elem, out_xi, gu, gv, gw, values, out):
     values : (E, gu*gv*gw, C) float64
     out : (V, C) float64
     """
+    _gauss_lagrange(out_elem, out_xi, gu, gv, gw, lagrange_denominators(gu),
+                    lagrange_denominators(gv), lagrange_denominators(gw), values, out)
+
+
+@njit(parallel=True, cache=True)
+def _gauss_lagrange(out_elem, out_xi, gu, gv, gw, du, dv, dw, values, out):
     C = values.shape[2]
     nu, nv, nw = gu.shape[0], gv.shape[0], gw.shape[0]
     n = out_elem.shape[0]
@@ -86,9 +99,9 @@ def gauss_lagrange(out_elem, out_xi, gu, gv, gw, values, out):
         Lw = np.empty(nw)
         acc = np.empty(C)
         for i in range(chunk * 2048, min(n, chunk * 2048 + 2048)):
-            _lagrange(gu, out_xi[i, 0], Lu)
-            _lagrange(gv, out_xi[i, 1], Lv)
-            _lagrange(gw, out_xi[i, 2], Lw)
+            _lagrange(gu, du, out_xi[i, 0], Lu)
+            _lagrange(gv, dv, out_xi[i, 1], Lv)
+            _lagrange(gw, dw, out_xi[i, 2], Lw)
             e = out_elem[i]
             for c in range(C):
                 acc[c] = 0.0

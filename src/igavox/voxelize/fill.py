@@ -168,20 +168,26 @@ def _predict(J, axis, h, u, dom, p):
 
 @njit(cache=True, inline="always")
 def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom, p, u, xc,
-            x, J, fv, B, dB, tol, max_iter):
+            x, J, fv, B, dB, tol, accept, max_iter):
     """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
 
     A step that would leave the domain is shortened to land halfway to the
     boundary, never on it (a collapsed boundary has a singular Jacobian);
-    eight shortened steps in a row mean the point lies outside.
+    eight shortened steps in a row mean the point lies outside.  With
+    ``accept > 0`` (no fields evaluated along), a residual below ``accept``
+    ends the iteration after one more step without evaluating again: Newton's
+    quadratic convergence puts the next residual near ``accept**2 / L`` for an
+    element of size ``L``, below ``tol`` when ``accept = sqrt(tol * h)``.
     """
     limited = 0
     for it in range(max_iter):
         eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
                           u, x, J, fv, B, dB)
         f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
-        if max(abs(f0), abs(f1), abs(f2)) <= tol:
+        r = max(abs(f0), abs(f1), abs(f2))
+        if r <= tol:
             return STATUS_OK, it + 1
+        last_step = r <= accept
         det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
                - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
                + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
@@ -207,6 +213,8 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom
         u[0] += alpha * d0
         u[1] += alpha * d1
         u[2] += alpha * d2
+        if last_step and alpha == 1.0:
+            return STATUS_OK, it + 1
         limited = limited + 1 if alpha < 1.0 else 0
         if limited >= 8:
             return STATUS_OUTSIDE, it + 1
@@ -247,6 +255,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
     """
     n_rays = ray_ptr.shape[0] - 1
     C = nets.shape[1] - 4
+    # fields evaluated along need a final evaluation at the converged point
+    accept = 0.0 if C > 0 else np.sqrt(tol * h)
     for r in prange(n_rays):
         base = _ray_base(r, n_b, stride_a, stride_b)
         pos = offsets[r]
@@ -290,7 +300,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     u_start[d] = u[d]
                 status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
                                      break_ptr, dom, p, u, xc, x, J, fv, B, dB, tol,
-                                     max_iter)
+                                     accept, max_iter)
                 iters += it
                 if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
                         status == STATUS_OUTSIDE
@@ -307,7 +317,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                             u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
                         st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off,
                                          breaks, break_ptr, dom, p, u, xc, x, J, fv, B, dB,
-                                         tol, max_iter)
+                                         tol, accept, max_iter)
                         iters += it
                         if st == STATUS_OK:
                             status = st

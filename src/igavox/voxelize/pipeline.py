@@ -207,9 +207,15 @@ class Voxelizer:
             self.support_ptr, self.support_idx = support_points(m, self.table, None)
 
     def orientation(self, frame_h_faces) -> np.ndarray:
-        """+1 for right-handed patches, -1 for left-handed (sign of int det J)."""
-        vol = face_signed_volumes(self.mesh, frame_h_faces, self.model.n_patches)
-        return np.where(vol < 0, -1.0, 1.0)
+        """+1 for right-handed patches, -1 for left-handed (sign of int det J).
+
+        Handedness cannot change over time unless a patch folds (then parity has
+        no meaning anyway), so it is computed on the first frame voxelized.
+        """
+        if getattr(self, "_orientation", None) is None:
+            vol = face_signed_volumes(self.mesh, frame_h_faces, self.model.n_patches)
+            self._orientation = np.where(vol < 0, -1.0, 1.0)
+        return self._orientation
 
     # ---------------------------------------------------------------- frames
     def frame(self, t: int) -> VoxelFrame:
