@@ -118,12 +118,15 @@ def _gauss_lagrange(out_elem, out_xi, gu, gv, gw, du, dv, dw, values, out):
 
 
 @njit(parallel=True, cache=True)
-def idw_points(voxel_xyz, owner, pts_ptr, pts, vals, power, nearest, out):
+def idw_points(voxels, nx, ny, origin, h, owner, pts_ptr, pts, vals, power, nearest, out):
     """Shepard (inverse distance, power ``power``) or nearest value per voxel.
 
     Parameters
     ----------
-    voxel_xyz : (V, 3) float64
+    voxels : (V,) int64
+        Flat indices into the ``(Z, Y, X)`` grid; centres are computed here.
+    nx, ny : int ; origin : (3,) float64 ; h : float
+        Grid size along x and y, lower corner and voxel size.
     owner : (V,) int64
         Index of the point set (element) of each voxel.
     pts_ptr : (S + 1,) int64 ; pts : (M, 3) float64 ; vals : (M, C) float64
@@ -132,7 +135,15 @@ def idw_points(voxel_xyz, owner, pts_ptr, pts, vals, power, nearest, out):
     out : (V, C) float64
     """
     C = vals.shape[1]
-    for i in prange(voxel_xyz.shape[0]):
+    for i in prange(voxels.shape[0]):
+        v = voxels[i]
+        iz = v // (nx * ny)
+        rem = v - iz * nx * ny
+        iy = rem // nx
+        ix = rem - iy * nx
+        cx = origin[0] + (ix + 0.5) * h
+        cy = origin[1] + (iy + 0.5) * h
+        cz = origin[2] + (iz + 0.5) * h
         s = owner[i]
         a, b = pts_ptr[s], pts_ptr[s + 1]
         for c in range(C):
@@ -142,8 +153,7 @@ def idw_points(voxel_xyz, owner, pts_ptr, pts, vals, power, nearest, out):
         wsum = 0.0
         exact = -1
         for j in range(a, b):
-            d2 = ((voxel_xyz[i, 0] - pts[j, 0]) ** 2 + (voxel_xyz[i, 1] - pts[j, 1]) ** 2
-                  + (voxel_xyz[i, 2] - pts[j, 2]) ** 2)
+            d2 = (cx - pts[j, 0]) ** 2 + (cy - pts[j, 1]) ** 2 + (cz - pts[j, 2]) ** 2
             if d2 < best:
                 best = d2
                 best_j = j

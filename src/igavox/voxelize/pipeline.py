@@ -329,12 +329,13 @@ class Voxelizer:
                 gauss_lagrange(elem, xi, gu, gv, gw, np.ascontiguousarray(f.frame(t)), out)
                 values[s] = out
             return values
-        xyz = self._voxel_xyz(out_voxel)
+        g = self.grid
+        grid_args = (g.shape[0], g.shape[1], np.asarray(g.origin, np.float64), g.spacing)
         nearest = o.interp == "nearest"
         for s in self.cp_sources:
             f = m.fields[s]
             out = np.empty((V, f.n_components))
-            idw_points(xyz, elem, self.support_ptr, pts[self.support_idx],
+            idw_points(out_voxel, *grid_args, elem, self.support_ptr, pts[self.support_idx],
                        np.ascontiguousarray(f.frame(t)[self.support_idx]), o.shepard_power,
                        nearest, out)
             values[s] = out
@@ -344,7 +345,7 @@ class Voxelizer:
             n_g = gp.shape[1]
             ptr = np.arange(0, m.n_elements * n_g + 1, n_g, dtype=np.int64)
             out = np.empty((V, f.n_components))
-            idw_points(xyz, elem, ptr, gp.reshape(-1, 3),
+            idw_points(out_voxel, *grid_args, elem, ptr, gp.reshape(-1, 3),
                        np.ascontiguousarray(f.frame(t).reshape(-1, f.n_components)),
                        o.shepard_power, nearest, out)
             values[s] = out
