@@ -30,17 +30,28 @@ def _csr_matmul4(indptr, indices, data, X, out):
 
 
 @njit(parallel=True, cache=True)
-def _csr_matmul(indptr, indices, data, X, out):
-    n_rows = indptr.shape[0] - 1
-    k = X.shape[1]
-    for r in prange(n_rows):
-        for c in range(k):
-            out[r, c] = 0.0
+def _csr_matmul_cols(indptr, indices, data, X, out, c0, n):
+    # up to four columns c0 .. c0+n-1 at a time, accumulated in registers: writing
+    # partial sums to ``out`` column by column is several times slower
+    for r in prange(indptr.shape[0] - 1):
+        a0 = a1 = a2 = a3 = 0.0
         for j in range(indptr[r], indptr[r + 1]):
             v = data[j]
-            col = indices[j]
-            for c in range(k):
-                out[r, c] += v * X[col, c]
+            c = indices[j]
+            a0 += v * X[c, c0]
+            if n > 1:
+                a1 += v * X[c, c0 + 1]
+            if n > 2:
+                a2 += v * X[c, c0 + 2]
+            if n > 3:
+                a3 += v * X[c, c0 + 3]
+        out[r, c0] = a0
+        if n > 1:
+            out[r, c0 + 1] = a1
+        if n > 2:
+            out[r, c0 + 2] = a2
+        if n > 3:
+            out[r, c0 + 3] = a3
 
 
 def csr_matmul(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
@@ -68,7 +79,12 @@ def csr_matmul(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
     shape = (indptr.shape[0] - 1, X.shape[1])
     if out is None or out.shape != shape or not out.flags.c_contiguous:
         out = np.empty(shape)
-    (_csr_matmul4 if X.shape[1] == 4 else _csr_matmul)(indptr, indices, data, X, out)
+    K = X.shape[1]
+    if K == 4:
+        _csr_matmul4(indptr, indices, data, X, out)
+    else:
+        for c0 in range(0, K, 4):
+            _csr_matmul_cols(indptr, indices, data, X, out, c0, min(4, K - c0))
     return out
 
 

@@ -154,10 +154,15 @@ class Voxelizer:
         Default: sized from the bounding box over ``frames``.
     frames : sequence of int, optional
         Frames the grid must cover (default: all).
+    reuse_outputs : bool
+        Return the same output arrays from every call (overwritten by the next
+        frame): saves the page faults of fresh 100 MB arrays per frame when the
+        caller is done with a frame before asking for the next (sequential mode).
     """
 
     def __init__(self, model, options: VoxelizeOptions | None = None, *,
-                 grid: VoxelGrid | None = None, frames: Sequence[int] | None = None):
+                 grid: VoxelGrid | None = None, frames: Sequence[int] | None = None,
+                 reuse_outputs: bool = False):
         self.model = model
         self.options = options or VoxelizeOptions()
         o = self.options
@@ -176,6 +181,28 @@ class Voxelizer:
         self.single_element = bool(np.all(self.table.element_shape.prod(axis=1) == 1))
         self.labels_dtype = np.uint16 if model.n_patches < 65535 else np.uint32
         self._labels = None
+        self.reuse_outputs = reuse_outputs
+        self._outputs: dict[str, np.ndarray] = {}
+        self._compact: dict[str, np.ndarray] = {}
+
+    def _scratch(self, name, n, tail=(), dtype=np.float64):
+        """A compact per-voxel buffer of at least ``n`` rows, kept across frames."""
+        a = self._compact.get(name)
+        if a is None or a.shape[0] < n or a.shape[1:] != tuple(tail) or a.dtype != dtype:
+            a = np.empty((max(n, int(1.25 * (0 if a is None else a.shape[0]))),) + tuple(tail),
+                         dtype)
+            self._compact[name] = a
+        return a[:n]
+
+    def _output(self, name, shape, dtype, fill):
+        """A dense output array (reused across frames with ``reuse_outputs``)."""
+        if not self.reuse_outputs:
+            return np.full(shape, fill, dtype)
+        a = self._outputs.get(name)
+        if a is None or a.shape != shape or a.dtype != dtype:
+            a = self._outputs[name] = np.empty(shape, dtype)
+        a.fill(fill)
+        return a
 
     # ------------------------------------------------------------ topology
     def _face_tables(self):
@@ -231,7 +258,9 @@ class Voxelizer:
             F = np.empty((len(pts), self.n_cp_columns))
             for s in self.cp_sources:
                 F[:, self.cp_columns[s]] = m.fields[s].frame(t)
-        bez = self.mesh.extract(pts, fields=F)
+        # nets are internal to this call: reuse the buffers of the previous frame
+        bez = self.mesh.extract(pts, fields=F, out=getattr(self, '_bez', None))
+        self._bez = bez
         nets, net_ptr = self.elements.flat_nets(bez)
         orient = self.orientation(bez.faces)
         c1 = time.perf_counter()
@@ -261,11 +290,12 @@ class Voxelizer:
         offsets = np.r_[0, np.cumsum(n_owned)].astype(np.int64)
         V = int(offsets[-1])
         need_u = (o.interp == "exact" or o.store_xi or not self.single_element)
-        out_voxel = np.empty(V, np.int64)
-        out_patch = np.empty(V, np.int32)
-        out_u = np.empty((V, 3))
-        out_status = np.zeros(V, np.uint8)
-        out_f = np.empty((V, nets.shape[1] - 4))
+        out_voxel = self._scratch("voxel", V, (), np.int64)
+        out_patch = self._scratch("patch", V, (), np.int32)
+        out_u = self._scratch("u", V, (3,))
+        out_status = self._scratch("status", V, (), np.uint8)
+        out_status[:] = 0
+        out_f = self._scratch("f", V, (nets.shape[1] - 4,))
         iters = np.zeros(g.n_rays, np.int64)
         et = self.elements
         invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, n_b, strides[a],
@@ -279,15 +309,15 @@ class Voxelizer:
         values = self._field_values(t, pts, out_voxel, out_patch, out_u, out_f, need_u)
         fields = {}
         for plan in self.plans:
-            dense = np.full(Z * Y * X, np.nan, np.float32)
+            dense = self._output(f"field:{plan.name}", (Z * Y * X,), np.float32, np.nan)
             dense[out_voxel] = derive(values[plan.source], plan.kind, plan.quantity)
             fields[plan.name] = dense.reshape(Z, Y, X)
         xi = None
         if o.store_xi:
-            xi = np.full((Z * Y * X, 3), np.nan, np.float32)
+            xi = self._output("xi", (Z * Y * X, 3), np.float32, np.nan)
             xi[out_voxel] = out_u
             xi = xi.reshape(Z, Y, X, 3)
-        flags = np.zeros(Z * Y * X, np.uint8)
+        flags = self._output("flags", (Z * Y * X,), np.uint8, 0)
         if need_u:
             flags[out_voxel] = out_status
         c6 = time.perf_counter()
@@ -301,7 +331,11 @@ class Voxelizer:
                  "inversion_failures": failed,
                  "newton_iterations_per_voxel": float(iters.sum() / V) if V and need_u else 0.0,
                  "intersect": dict(cr.stats)}
-        return VoxelFrame(labels=labels.reshape(Z, Y, X).copy(), fields=fields, xi=xi,
+        # with reuse_outputs the internal buffer, overwritten by the next frame
+        out_labels = labels.reshape(Z, Y, X)
+        if not self.reuse_outputs:
+            out_labels = out_labels.copy()
+        return VoxelFrame(labels=out_labels, fields=fields, xi=xi,
                           flags=flags.reshape(Z, Y, X), stats=stats, timings=timings)
 
     def _field_values(self, t, pts, out_voxel, out_patch, out_u, out_f, need_u):
