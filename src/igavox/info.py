@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field as dc_field
 from typing import Any, Callable
 
 import numpy as np
+from numba import njit, prange
 
 from .derived import QUANTITIES, derive
 from .spline import quadrature as quad
@@ -72,6 +73,39 @@ class ModelSummary:
         return bool(self.folded_patches)
 
 
+@njit(parallel=True, cache=True)
+def _column_ranges(v, lo, hi, mag):
+    """Per column min/max and the range of the row norm (magnitude), one pass.
+
+    ``mag`` gets ``[min, max]`` of ``sqrt(sum v^2)`` with off-diagonal columns
+    (3..5 of a Voigt tensor) counted twice when ``v`` has 6 columns.
+    """
+    n, C = v.shape
+    n_chunks = (n + 4095) // 4096
+    part = np.empty((n_chunks, 2 * C + 2))
+    for k in prange(n_chunks):
+        for c in range(C):
+            part[k, c] = np.inf
+            part[k, C + c] = -np.inf
+        part[k, 2 * C] = np.inf
+        part[k, 2 * C + 1] = -np.inf
+        for i in range(k * 4096, min(n, k * 4096 + 4096)):
+            s = 0.0
+            for c in range(C):
+                x = v[i, c]
+                part[k, c] = min(part[k, c], x)
+                part[k, C + c] = max(part[k, C + c], x)
+                s += x * x * (2.0 if (C == 6 and c >= 3) else 1.0)
+            m = np.sqrt(s)
+            part[k, 2 * C] = min(part[k, 2 * C], m)
+            part[k, 2 * C + 1] = max(part[k, 2 * C + 1], m)
+    for c in range(C):
+        lo[c] = min(lo[c], part[:, c].min())
+        hi[c] = max(hi[c], part[:, C + c].max())
+    mag[0] = min(mag[0], part[:, 2 * C].min())
+    mag[1] = max(mag[1], part[:, 2 * C + 1].max())
+
+
 class _FieldRange:
     """Running range of one field (and its derived quantities) over frames."""
 
@@ -83,10 +117,13 @@ class _FieldRange:
         self.derived = {q: [np.inf, -np.inf] for q in QUANTITIES[f.kind] if q not in names}
 
     def add(self, t: int) -> None:
-        v = self.f.frame(t).reshape(-1, self.f.n_components)
-        self.lo = np.minimum(self.lo, v.min(axis=0))
-        self.hi = np.maximum(self.hi, v.max(axis=0))
+        v = np.ascontiguousarray(self.f.frame(t).reshape(-1, self.f.n_components))
+        mag = np.array([np.inf, -np.inf])
+        _column_ranges(v, self.lo, self.hi, mag)
         for q, r in self.derived.items():
+            if q == "magnitude":
+                r[0], r[1] = min(r[0], float(mag[0])), max(r[1], float(mag[1]))
+                continue
             s = derive(v, self.f.kind, q)
             r[0], r[1] = min(r[0], float(s.min())), max(r[1], float(s.max()))
 
@@ -98,7 +135,12 @@ class _FieldRange:
                             derived=self.derived)
 
 
-def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int, int], None] | None
+#: Above this many elements ``info`` samples det J at the element corners only by
+#: default (the centre sample doubles the per-frame cost on 100k-element models).
+CENTRE_SAMPLE_LIMIT = 20_000
+
+
+def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[int, int], None] | None
               = None) -> ModelSummary:
     """Summarize a model over all its frames.
 
@@ -107,8 +149,9 @@ def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int,
     model : Model
     jacobian_order : int or None
         Gauss points per direction sampled for the fold check besides the
-        element corners (1: the centre; see
-        :func:`igavox.spline.quadrature.jacobian_samples`).
+        element corners (0: none, 1: the centre; see
+        :func:`igavox.spline.quadrature.jacobian_samples`).  Default: 1 up to
+        :data:`CENTRE_SAMPLE_LIMIT` elements, 0 above.
     progress : callable, optional
         Called as ``progress(done, total)`` after each frame.
 
@@ -116,6 +159,8 @@ def summarize(model, *, jacobian_order: int | None = 1, progress: Callable[[int,
     -------
     ModelSummary
     """
+    if jacobian_order is None:
+        jacobian_order = 1 if model.n_elements <= CENTRE_SAMPLE_LIMIT else 0
     timings = {"topology": 0.0, "read": 0.0, "extract": 0.0, "volume": 0.0,
                "jacobian": 0.0, "fields": 0.0}
     t0 = time.perf_counter()

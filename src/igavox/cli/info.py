@@ -18,9 +18,10 @@ def add_parser(sub) -> None:
                    help="model file (G+Smo XML, CMISS EX, igavox .igv), a glob, or demo:NAME")
     add_load_options(p)
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.add_argument("--jacobian-order", type=int, default=1, metavar="N",
+    p.add_argument("--jacobian-order", type=int, default=None, metavar="N",
                    help="fold check: besides the element corners, sample det J at N^3 "
-                   "Gauss points per element (default 1: the centre; 0: corners only)")
+                   "Gauss points per element (default: 1, the centre, up to 20,000 "
+                   "elements; 0, corners only, above)")
     p.set_defaults(run=run)
 
 
