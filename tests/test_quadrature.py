@@ -90,7 +90,9 @@ def test_kernels_match_numpy_twins():
         assert np.allclose(boxes[e], [x.min(0), x.max(0)])
     dets, boxes2 = np.empty((5, 8)), np.empty((5, 2, 3))
     element_checks(nets, dets, boxes2)
-    diag = np.linalg.norm(boxes[:, 1] - boxes[:, 0], axis=1)
+    c = nets[:, [0, -1]][:, :, [0, -1]][:, :, :, [0, -1]].reshape(5, 8, 4)
+    c = c[..., :3] / c[..., 3:]
+    diag = np.linalg.norm(c.max(1) - c.min(1), axis=1)
     assert np.allclose(boxes2, boxes) and np.allclose(dets, corners / diag[:, None] ** 3)
 
 
@@ -133,7 +135,7 @@ def test_fused_element_summary_matches_samples(shared_data):
     fr = mesh.extract(m.control_points(0))
     for order in (1, 3):
         samples = quad.jacobian_samples(mesh, fr, gauss_order=order)
-        ranges, degen, boxes = quad.element_jacobian_summary(mesh, fr, gauss_order=order)
+        ranges, degen = quad.element_jacobian_summary(mesh, fr, gauss_order=order)
         for s, r, d in zip(samples, ranges, degen):
             assert np.allclose(r[:, 0], s.min(1), rtol=1e-13, atol=0)
             assert np.allclose(r[:, 1], s.max(1), rtol=1e-13, atol=0)

@@ -195,7 +195,7 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
                 lo = np.minimum(lo, b[:, 0].min(axis=0))
                 hi = np.maximum(hi, b[:, 1].max(axis=0))
         t4 = time.perf_counter()
-        dets, degen, _ = quad.element_jacobian_summary(mesh, frame,
+        dets, degen = quad.element_jacobian_summary(mesh, frame,
                                                       gauss_order=jacobian_order)
         ranges = quad.patch_jacobian_ranges(mesh, dets, P)
         folds = quad.folded_patches(ranges)

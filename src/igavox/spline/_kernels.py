@@ -122,9 +122,25 @@ def _corner_det(nets, e, corner):
             + a02 * (a10 * a21 - a11 * a20))
 
 
+@njit(cache=True)
+def _corner_scale(nets, e):
+    """Cube of the diagonal of the box of the 8 corner points (1 if they coincide)."""
+    P, Q, R = nets.shape[1] - 1, nets.shape[2] - 1, nets.shape[3] - 1
+    lo0 = lo1 = lo2 = np.inf
+    hi0 = hi1 = hi2 = -np.inf
+    for corner in range(8):
+        i, j, k = (corner & 1) * P, ((corner >> 1) & 1) * Q, ((corner >> 2) & 1) * R
+        iw = 1.0 / nets[e, i, j, k, 3]
+        x0, x1, x2 = nets[e, i, j, k, 0] * iw, nets[e, i, j, k, 1] * iw, nets[e, i, j, k, 2] * iw
+        lo0, lo1, lo2 = min(lo0, x0), min(lo1, x1), min(lo2, x2)
+        hi0, hi1, hi2 = max(hi0, x0), max(hi1, x1), max(hi2, x2)
+    d2 = (hi0 - lo0) ** 2 + (hi1 - lo1) ** 2 + (hi2 - lo2) ** 2
+    return d2 ** 1.5 if d2 > 0 else 1.0
+
+
 @njit(parallel=True, cache=True)
 def element_checks(nets, dets, boxes):
-    """Corner det J (divided by the cube of the net diagonal) and net boxes, fused.
+    """Corner det J (divided by the cube of the corner-box diagonal) and net boxes.
 
     Parameters
     ----------
@@ -149,10 +165,7 @@ def element_checks(nets, dets, boxes):
                             boxes[e, 0, c] = v
                         if v > boxes[e, 1, c]:
                             boxes[e, 1, c] = v
-        d2 = 0.0
-        for c in range(3):
-            d2 += (boxes[e, 1, c] - boxes[e, 0, c]) ** 2
-        scale = d2 ** 1.5 if d2 > 0 else 1.0
+        scale = _corner_scale(nets, e)
         for corner in range(8):
             dets[e, corner] = _corner_det(nets, e, corner) / scale
 
@@ -337,15 +350,14 @@ def tensor_jacobians(nets, Bu, dBu, Bv, dBv, Bw, dBw, out):
 
 
 @njit(parallel=True, cache=True)
-def element_summary(flat, corner_rows, corner_scale, weights, tol, emin, emax, degenerate,
-                    boxes):
-    """Per element: net box, and min / max of the dimensionless det J samples.
+def element_summary(flat, corner_rows, corner_scale, weights, tol, emin, emax, degenerate):
+    """Per element: min / max of the dimensionless det J samples, and degeneracy.
 
     Samples are the 8 corners and the points whose evaluation weights are
-    given, divided by the cube of the net diagonal.  An element is
-    degenerate when a corner sample is within ``tol`` of zero.  Working on
-    flattened nets with precomputed index and weight tables keeps the inner
-    loops short and contiguous.
+    given, divided by the cube of the diagonal of the box of the 8 corner
+    points.  An element is degenerate when a corner sample is within ``tol``
+    of zero.  Working on flattened nets with precomputed index and weight
+    tables keeps the inner loops short and contiguous.
 
     Parameters
     ----------
@@ -360,26 +372,19 @@ def element_summary(flat, corner_rows, corner_scale, weights, tol, emin, emax, d
         Per sample point, the Bernstein weights of the value and of d/du, d/dv,
         d/dw (``S`` may be 0).
     tol : float
-    emin, emax : (E,) float64 ; degenerate : (E,) bool ; boxes : (E, 2, 3) float64
+    emin, emax : (E,) float64 ; degenerate : (E,) bool
     """
     E, nb = flat.shape[0], flat.shape[1]
     S = weights.shape[0]
     for e in prange(E):
         lo0 = lo1 = lo2 = np.inf
         hi0 = hi1 = hi2 = -np.inf
-        for a in range(nb):
-            iw = 1.0 / flat[e, a, 3]
-            x0 = flat[e, a, 0] * iw
-            x1 = flat[e, a, 1] * iw
-            x2 = flat[e, a, 2] * iw
-            lo0 = min(lo0, x0)
-            lo1 = min(lo1, x1)
-            lo2 = min(lo2, x2)
-            hi0 = max(hi0, x0)
-            hi1 = max(hi1, x1)
-            hi2 = max(hi2, x2)
-        boxes[e, 0, 0], boxes[e, 0, 1], boxes[e, 0, 2] = lo0, lo1, lo2
-        boxes[e, 1, 0], boxes[e, 1, 1], boxes[e, 1, 2] = hi0, hi1, hi2
+        for corner in range(8):
+            r0 = corner_rows[corner, 0]
+            iw = 1.0 / flat[e, r0, 3]
+            x0, x1, x2 = flat[e, r0, 0] * iw, flat[e, r0, 1] * iw, flat[e, r0, 2] * iw
+            lo0, lo1, lo2 = min(lo0, x0), min(lo1, x1), min(lo2, x2)
+            hi0, hi1, hi2 = max(hi0, x0), max(hi1, x1), max(hi2, x2)
         d2 = (hi0 - lo0) ** 2 + (hi1 - lo1) ** 2 + (hi2 - lo2) ** 2
         inv_scale = 1.0 / d2 ** 1.5 if d2 > 0 else 1.0
         lo = np.inf

@@ -300,10 +300,14 @@ class BezierMesh:
                           ) -> np.ndarray:
         """``(N, 4 + C)`` array ``(w x, w y, w z, w, w f)`` for one frame."""
         w = self.weights
-        cols = [points * w[:, None], w[:, None]]
-        if fields is not None:
-            cols.append(np.asarray(fields, dtype=np.float64).reshape(len(w), -1) * w[:, None])
-        return np.ascontiguousarray(np.concatenate(cols, axis=1))
+        C = 0 if fields is None else int(np.prod(np.shape(fields)[1:]))
+        X = np.empty((len(w), 4 + C))
+        np.multiply(points, w[:, None], out=X[:, :3])
+        X[:, 3] = w
+        if C:
+            np.multiply(np.asarray(fields, dtype=np.float64).reshape(len(w), C), w[:, None],
+                        out=X[:, 4:])
+        return X
 
     def extract(self, points: np.ndarray, fields: np.ndarray | None = None, *,
                 out: BezierFrame | None = None) -> BezierFrame:

@@ -103,7 +103,7 @@ def face_signed_volumes(mesh, faces, n_patches: int, *, plan=None) -> np.ndarray
         else:
             flux[rational] = _block_flux(H[rational], fb.degrees, q_rat)
             flux[~rational] = _block_flux(H[~rational], fb.degrees, q)
-        np.add.at(vol, fb.patch, flux * fb.sign / 3.0)
+        vol += np.bincount(fb.patch, weights=flux * fb.sign / 3.0, minlength=n_patches)
     return vol
 
 
@@ -134,8 +134,9 @@ def jacobian_samples(mesh, frame, *, gauss_order: int | None = 1) -> list:
     -------
     list of (E_b, S) float64
         det J in element-local coordinates divided by the cube of the
-        element's control-net diagonal, so that values near 0 (collapsed
-        edges) compare with :data:`FOLD_TOLERANCE` whatever the model units.
+        diagonal of the box of the element's 8 corners, so that values near 0
+        (collapsed edges) compare with :data:`FOLD_TOLERANCE` whatever the
+        model units.
         Columns 0-7 are the corners ``cu + 2 cv + 4 cw``.
     """
     out = []
@@ -146,7 +147,9 @@ def jacobian_samples(mesh, frame, *, gauss_order: int | None = 1) -> list:
         element_checks(nets, corners, boxes)
         if gauss_order:
             pts = [gauss_legendre(int(gauss_order))[0]] * 3
-            diag = np.linalg.norm(boxes[:, 1] - boxes[:, 0], axis=1)
+            c = nets[:, [0, -1]][:, :, [0, -1]][:, :, :, [0, -1]].reshape(len(nets), 8, -1)
+            c = c[..., :3] / c[..., 3:4]
+            diag = np.linalg.norm(c.max(axis=1) - c.min(axis=1), axis=1)
             diag[diag == 0] = 1.0
             inner = _gauss_jacobians(nets, pts) / diag[:, None] ** 3
             corners = np.concatenate([corners, inner], axis=1)
@@ -201,7 +204,7 @@ def _summary_tables(degrees, gauss_order):
 
 
 def element_jacobian_summary(mesh, frame, *, gauss_order: int | None = 1):
-    """Per block: ``(E_b, 2)`` min/max of :func:`jacobian_samples`, degenerate flags, boxes.
+    """Per block: ``(E_b, 2)`` min/max of :func:`jacobian_samples` and degenerate flags.
 
     The fused, allocation-free form of :func:`jacobian_samples` used per frame
     by ``igavox info``; elements are degenerate when a corner sample is within
@@ -211,21 +214,18 @@ def element_jacobian_summary(mesh, frame, *, gauss_order: int | None = 1):
     -------
     ranges : list of (E_b, 2) float64
     degenerate : list of (E_b,) bool
-    boxes : list of (E_b, 2, 3) float64
     """
-    ranges, degenerate, boxes = [], [], []
+    ranges, degenerate = [], []
     for blk, nets in zip(mesh.blocks, frame.elements):
         E = blk.n_elements
         rows, scale, weights = _summary_tables(blk.degrees, gauss_order)
         flat = np.ascontiguousarray(nets).reshape(E, -1, nets.shape[-1])
         lo, hi = np.empty(E), np.empty(E)
         deg = np.empty(E, bool)
-        box = np.empty((E, 2, 3))
-        element_summary(flat, rows, scale, weights, FOLD_TOLERANCE, lo, hi, deg, box)
+        element_summary(flat, rows, scale, weights, FOLD_TOLERANCE, lo, hi, deg)
         ranges.append(np.stack([lo, hi], axis=1))
         degenerate.append(deg)
-        boxes.append(box)
-    return ranges, degenerate, boxes
+    return ranges, degenerate
 
 
 def folded_patches(ranges: np.ndarray, tolerance: float = FOLD_TOLERANCE) -> np.ndarray:
