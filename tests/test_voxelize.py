@@ -145,3 +145,36 @@ def test_gauss_lagrange_kernel_matches_numpy_twin():
     xi_g = np.array([[g[0], g[2], g[1]]])
     gauss_lagrange(np.array([1]), xi_g, g, g, g, vals, out[:1])
     assert np.allclose(out[0], vals[1, 0 * 9 + 2 * 3 + 1])
+
+
+def test_folded_model_is_reported(shared_data, tmp_path, capsys):
+    from igavox.cli import main
+    f = str(shared_data / "gismo/hist2014/tensorBSpline.xml")
+    vox = Voxelizer(gismo.read(f), VoxelizeOptions(resolution=16))
+    assert vox.frame(0).stats["folded_patches"] == [0]
+    assert main(["voxelize", f, "-r", "12", "-o", str(tmp_path / "f.zarr"), "--quiet"]) == 0
+    assert "FOLDED patches 0" in capsys.readouterr().out
+    clean = Voxelizer(gismo.read(str(shared_data / "gismo/hist2014/bent_pipe.xml")),
+                      VoxelizeOptions(resolution=16))
+    assert clean.frame(0).stats["folded_patches"] == []
+
+
+@pytest.mark.parametrize("which", ["LV242", "CAP"])
+def test_cardiac_meshes_against_naive_inversion(shared_data, which):
+    pytest.importorskip("cmlibs.zinc")
+    from igavox.io import cmiss
+    if which == "LV242":
+        m = cmiss.read([str(shared_data / "opencmiss_examples/LV242/LV242.exnode"),
+                        str(shared_data / "opencmiss_examples/LV242/LV242.exelem")])
+    else:
+        from igavox.demos import cap
+        m = cap.build(path=str(shared_data / "cap_sunnybrook_SCD0000101"))
+    vox = Voxelizer(m, VoxelizeOptions(resolution=32, fields=()), frames=[0])
+    fr = vox.frame(0)
+    assert fr.stats["parity_defects"] == 0 and fr.stats["overlap_voxels"] == 0
+    _check_against_naive(m, vox, fr, np.random.default_rng(5), n=40)
+    # voxel volume within a half voxel layer over the boundary of the exact volume
+    from igavox.spline.quadrature import model_volume
+    exact = model_volume(m, 0)
+    h = vox.grid.spacing
+    assert abs((fr.labels > 0).sum() * h ** 3 - exact) <= 0.5 * _surface_area(vox) * h

@@ -122,6 +122,12 @@ def run(args) -> int:
     print(f"inside voxels {s['inside_voxels']}, parity defects {s['parity_defects']}, "
           f"overlapping voxels {s['overlap_voxels']}, inversion failures "
           f"{s['inversion_failures']}")
+    if s["folded_frames"]:
+        frames = sorted(s["folded_frames"])
+        patches = sorted({p for v in s["folded_frames"].values() for p in v})
+        print(f"FOLDED patches {', '.join(map(str, patches))} (det J changes sign) in frames "
+              f"{', '.join(map(str, frames[:12]))}{' ...' if len(frames) > 12 else ''}: "
+              "their voxels are not trustworthy")
     if report.frames_written:
         print(format_table(report))
     return 0

@@ -17,6 +17,7 @@ import numpy as np
 from ..derived import QUANTITIES, derive
 from ..errors import IgavoxError
 from ..spline.extraction import SIDES, BezierMesh
+from ..spline import quadrature as quad
 from ..spline.quadrature import face_signed_volumes
 from ..spline._kernels import net_boxes
 from .fieldeval import element_of, gauss_lagrange, idw_points, support_points
@@ -263,6 +264,10 @@ class Voxelizer:
         self._bez = bez
         nets, net_ptr = self.elements.flat_nets(bez)
         orient = self.orientation(bez.faces)
+        # folded patches (det J changes sign) are reported, not silently filled
+        dets, _ = quad.element_jacobian_summary(self.mesh, bez, gauss_order=0)
+        folded = quad.folded_patches(quad.patch_jacobian_ranges(self.mesh, dets,
+                                                                m.n_patches)).tolist()
         c1 = time.perf_counter()
         Z, Y, X = g.array_shape
         if self._labels is None:
@@ -324,7 +329,7 @@ class Voxelizer:
         timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
                        infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5)
         failed = int((out_status != STATUS_OK).sum()) if need_u else 0
-        stats = {"inside_voxels": V, "crossings": cr.n_crossings,
+        stats = {"inside_voxels": V, "crossings": cr.n_crossings, "folded_patches": folded,
                  "parity_defects": int(counters[:, 0].sum()),
                  "defect_rays": int((counters[:, 0] > 0).sum()),
                  "overlap_voxels": int(counters[:, 1].sum()),

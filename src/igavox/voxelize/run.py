@@ -136,6 +136,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     totals = dict.fromkeys(PHASES + ("store_write",), 0.0)
     stats_total = {"parity_defects": 0, "overlap_voxels": 0, "inversion_failures": 0,
                    "inside_voxels": 0}
+    folded: dict[int, list[int]] = {}
 
     def account(fr, write_s):
         for k, v in fr.timings.items():
@@ -143,6 +144,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         totals["store_write"] += write_s
         for k in stats_total:
             stats_total[k] += int(fr.stats.get(k, 0))
+        if fr.stats.get("folded_patches"):
+            folded[fr.stats["frame"]] = fr.stats["folded_patches"]
 
     done = 0
     t_start = time.perf_counter()
@@ -155,6 +158,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                      (time.perf_counter() - t_start) / max(done, 1))
 
     def write(i, fr):
+        fr.stats["frame"] = frames[i]
         t0 = time.perf_counter()
         fr.timings["store_write"] = 0.0
         store.write_frame(i, fr.labels, fr.fields, xi=fr.xi, timings=fr.timings,
@@ -200,6 +204,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
             raise failure[0]
     if not store.pending():
         store.finalize()
+    stats_total["folded_frames"] = folded
     return RunReport(store=os.fspath(path), frames_total=spec.n_frames, frames_written=done,
                      frames_resumed=resumed, seconds_per_phase=totals, stats=stats_total,
                      grid=vox.grid.to_dict())
