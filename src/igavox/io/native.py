@@ -20,6 +20,7 @@ from typing import Iterator, Sequence
 import h5py
 import numpy as np
 
+from .._json import json_default as _json_default
 from ..errors import FormatError, IgavoxError, ModelError, where
 from ..model import FIELD_KINDS, FIELD_LOCATIONS, Field, Model, Patch, _validate_patch
 
@@ -361,18 +362,6 @@ def _writing(path: str):
         yield
     except OSError as exc:
         raise FormatError(f"{path}: cannot write ({exc})") from None
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, os.PathLike):
-        return os.fspath(o)
-    if isinstance(o, (set, frozenset)):
-        return sorted(o)
-    raise TypeError(f"{type(o).__name__} is not JSON serializable")
 
 
 def _chunks(shape: tuple[int, ...]) -> tuple[int, ...]:

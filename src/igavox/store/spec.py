@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import dataclass, field as dc_field
 from typing import Any, Mapping, Sequence
 
-import numpy as np
 
 from .. import __version__
+from .._json import json_default as _json_default
 from ..errors import IgavoxError
 from ..voxelize.grid import VoxelGrid
 
@@ -35,18 +34,6 @@ _OME_UNITS.update({v: v for v in list(_OME_UNITS.values())})
 def labels_dtype_for(n_patches: int) -> str:
     """``"uint16"`` when patch + 1 fits (``n_patches < 65535``), else ``"uint32"``."""
     return "uint16" if int(n_patches) < 65535 else "uint32"
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, os.PathLike):
-        return os.fspath(o)
-    if isinstance(o, (set, frozenset)):
-        return sorted(o)
-    raise TypeError(f"{type(o).__name__} is not JSON serializable")
 
 
 def _jsonable(value, what: str):

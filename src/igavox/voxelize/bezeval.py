@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["ElementTable", "eval_bezier_point", "MAX_P1"]
+__all__ = ["ElementTable", "eval_bezier_point", "locate", "MAX_P1"]
 
 MAX_P1 = 11
 
@@ -73,6 +73,19 @@ class ElementTable:
         for k, (blk, s) in enumerate(zip(mesh.blocks, sizes)):
             ptr[blk.elements] = starts[k] + np.arange(blk.n_elements) * s
         return flat, ptr
+
+
+@njit(cache=True, inline="always")
+def locate(breaks, b0, n, x):
+    """Element ``a`` in ``0..n-1`` with ``breaks[b0+a] <= x < breaks[b0+a+1]`` (clamped)."""
+    lo, hi = 0, n
+    while hi - lo > 1:
+        m = (lo + hi) // 2
+        if x < breaks[b0 + m]:
+            hi = m
+        else:
+            lo = m
+    return lo
 
 
 @njit(cache=True, inline="always")
@@ -228,20 +241,11 @@ def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
     """
     e = 0
     for d in range(3):
-        n = elem_shape[p, d]
-        b0 = break_ptr[p, d]
-        x = u[d]
-        lo, hi = 0, n
-        while hi - lo > 1:
-            m = (lo + hi) // 2
-            if x < breaks[b0 + m]:
-                hi = m
-            else:
-                lo = m
-        a0, a1 = breaks[b0 + lo], breaks[b0 + lo + 1]
+        lo = locate(breaks, break_ptr[p, d], elem_shape[p, d], u[d])
+        a0, a1 = breaks[break_ptr[p, d] + lo], breaks[break_ptr[p, d] + lo + 1]
         inv = 1.0 / (a1 - a0)
-        _bernstein(degrees[p, d], (x - a0) * inv, B, dB, d, inv)
-        e = e * n + lo
+        _bernstein(degrees[p, d], (u[d] - a0) * inv, B, dB, d, inv)
+        e = e * elem_shape[p, d] + lo
     e += elem_off[p]
     r0 = net_ptr[e]
     P1, Q1, R1 = degrees[p, 0] + 1, degrees[p, 1] + 1, degrees[p, 2] + 1

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .bezeval import MAX_P1, eval_bezier_point
+from .bezeval import MAX_P1, eval_bezier_point, locate
 
 __all__ = ["element_of", "gauss_lagrange", "idw_points", "support_points", "eval_at"]
 
@@ -37,19 +37,10 @@ def element_of(out_patch, out_u, tab_kp, tab_kl, tab_deg, knots, elem_shape, ele
         p = out_patch[i]
         e = 0
         for d in range(3):
-            n = elem_shape[p, d]
-            b0 = break_ptr[p, d]
-            x = out_u[i, d]
-            lo, hi = 0, n  # find a with breaks[a] <= x < breaks[a+1]
-            while hi - lo > 1:
-                m = (lo + hi) // 2
-                if x < breaks[b0 + m]:
-                    hi = m
-                else:
-                    lo = m
-            a0, a1 = breaks[b0 + lo], breaks[b0 + lo + 1]
-            out_xi[i, d] = (x - a0) / (a1 - a0)
-            e = e * n + lo
+            lo = locate(breaks, break_ptr[p, d], elem_shape[p, d], out_u[i, d])
+            a0, a1 = breaks[break_ptr[p, d] + lo], breaks[break_ptr[p, d] + lo + 1]
+            out_xi[i, d] = (out_u[i, d] - a0) / (a1 - a0)
+            e = e * elem_shape[p, d] + lo
         out_elem[i] = elem_off[p] + e
 
 
