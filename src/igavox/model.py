@@ -325,6 +325,8 @@ class Model:
     def check_frame(self, t: int) -> np.ndarray:
         """Validate and return the control points of frame ``t``."""
         pts = self.control_points(t)
+        if np.isfinite(pts.sum()):  # one cheap pass; locate the culprit only on failure
+            return pts
         bad = ~np.isfinite(pts).all(axis=1)
         if bad.any():
             cp = int(np.argmax(bad))

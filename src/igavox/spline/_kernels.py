@@ -492,3 +492,21 @@ def net_boxes(nets, out):
                     out[e, 0, c] = v
                 if v > out[e, 1, c]:
                     out[e, 1, c] = v
+
+
+@njit(parallel=True, cache=True)
+def gather_rows4(src, rows, out):
+    """``out[i, :] = src[rows[i], :4]``: the face nets cut from the element nets.
+
+    Twin of ``np.take(src[:, :4], rows, axis=0)``, parallel over rows.
+
+    Parameters
+    ----------
+    src : (R, K >= 4) float64 ; rows : (M,) int64 ; out : (M, 4) float64
+    """
+    for i in prange(rows.shape[0]):
+        r = rows[i]
+        out[i, 0] = src[r, 0]
+        out[i, 1] = src[r, 1]
+        out[i, 2] = src[r, 2]
+        out[i, 3] = src[r, 3]

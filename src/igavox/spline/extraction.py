@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .basis import unique_spans
-from ._kernels import csr_matmul
+from ._kernels import csr_matmul, gather_rows4
 
 __all__ = ["extraction_operators_1d", "ElementBlock", "FaceBlock", "BezierMesh",
            "BezierFrame", "SIDES"]
@@ -129,6 +129,15 @@ class ElementBlock:
     @property
     def n_elements(self) -> int:
         return len(self.elements)
+
+    @property
+    def patch_starts(self) -> np.ndarray:
+        """First element of each patch's run in this block: (n_runs,) int64."""
+        if not hasattr(self, "_patch_starts"):
+            p = self.patch
+            object.__setattr__(self, "_patch_starts",
+                               np.flatnonzero(np.r_[True, p[1:] != p[:-1]]))
+        return self._patch_starts
 
     @property
     def net_shape(self) -> tuple[int, int, int]:
@@ -338,12 +347,11 @@ class BezierMesh:
         faces = []
         for k, fb in enumerate(self.face_blocks):
             flat = elements[fb.block].reshape(-1, X.shape[1])
-            if X.shape[1] != 4:
-                flat = flat[:, :4]
-            if out is not None and out.faces[k].shape == fb.rows.shape + (4,):
-                faces.append(np.take(flat, fb.rows, axis=0, out=out.faces[k]))
-            else:
-                faces.append(np.take(flat, fb.rows, axis=0))
+            shape = fb.rows.shape + (4,)
+            H = (out.faces[k] if out is not None and out.faces[k].shape == shape
+                 else np.empty(shape))
+            gather_rows4(flat, fb.rows.reshape(-1), H.reshape(-1, 4))
+            faces.append(H)
         return BezierFrame(elements=elements, faces=faces)
 
     def extract_faces(self, points: np.ndarray) -> list:

@@ -167,10 +167,12 @@ def patch_jacobian_ranges(mesh, dets: list, n_patches: int) -> np.ndarray:
     rng[:, 0], rng[:, 1] = np.inf, -np.inf
     for blk, d in zip(mesh.blocks, dets):
         # elements of a patch are contiguous in a block: reduce over runs
-        starts = np.flatnonzero(np.r_[True, blk.patch[1:] != blk.patch[:-1]])
+        starts = blk.patch_starts
         pids = blk.patch[starts]
-        rng[pids, 0] = np.minimum(rng[pids, 0], np.minimum.reduceat(d.min(axis=1), starts))
-        rng[pids, 1] = np.maximum(rng[pids, 1], np.maximum.reduceat(d.max(axis=1), starts))
+        lo = d.min(axis=1) if d.shape[1] > 2 else d[:, 0]
+        hi = d.max(axis=1) if d.shape[1] > 2 else d[:, 1]
+        rng[pids, 0] = np.minimum(rng[pids, 0], np.minimum.reduceat(lo, starts))
+        rng[pids, 1] = np.maximum(rng[pids, 1], np.maximum.reduceat(hi, starts))
     return rng
 
 
