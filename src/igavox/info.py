@@ -18,8 +18,7 @@ from numba import njit, prange
 
 from .derived import QUANTITIES, derive
 from .spline import quadrature as quad
-from .spline._kernels import net_boxes
-from .spline.extraction import BezierMesh
+from .spline.extraction import BezierMesh, faces_bounds
 
 __all__ = ["ModelSummary", "FieldSummary", "summarize", "format_summary"]
 
@@ -188,12 +187,8 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
         volumes[t] = np.abs(signed).sum()
         if signed_first is None:
             signed_first = signed
-        for H in frame.faces:
-            if len(H):
-                b = np.empty((H.shape[0], 2, 3))
-                net_boxes(np.ascontiguousarray(H.reshape(H.shape[0], -1, 4)), b)
-                lo = np.minimum(lo, b[:, 0].min(axis=0))
-                hi = np.maximum(hi, b[:, 1].max(axis=0))
+        box = faces_bounds(frame.faces)
+        lo, hi = np.minimum(lo, box[0]), np.maximum(hi, box[1])
         t4 = time.perf_counter()
         dets, degen = quad.element_jacobian_summary(mesh, frame,
                                                       gauss_order=jacobian_order)

@@ -21,10 +21,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .basis import unique_spans
-from ._kernels import csr_matmul, gather_rows4
+from ._kernels import csr_matmul, gather_rows4, net_boxes
 
 __all__ = ["extraction_operators_1d", "ElementBlock", "FaceBlock", "BezierMesh",
-           "BezierFrame", "SIDES"]
+           "BezierFrame", "SIDES", "faces_bounds"]
 
 #: Patch sides in G+Smo order: (axis, end), west/east = u, south/north = v, front/back = w.
 SIDES = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1))
@@ -200,6 +200,23 @@ class BezierFrame:
     def face_points(self, k: int) -> np.ndarray:
         h = self.faces[k]
         return h[..., :3] / h[..., 3:4]
+
+
+def faces_bounds(faces) -> np.ndarray:
+    """``(2, 3)`` box of homogeneous face nets (contains the surfaces they define).
+
+    Parameters
+    ----------
+    faces : list of (F_k, a+1, b+1, 4) float64
+    """
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for H in faces:
+        if len(H):
+            b = np.empty((H.shape[0], 2, 3))
+            net_boxes(np.ascontiguousarray(H.reshape(H.shape[0], -1, 4)), b)
+            lo = np.minimum(lo, b[:, 0].min(axis=0))
+            hi = np.maximum(hi, b[:, 1].max(axis=0))
+    return np.stack([lo, hi])
 
 
 class BezierMesh:

@@ -9,7 +9,6 @@ from ..errors import IgavoxError
 from .fieldeval import element_of, eval_at, gauss_lagrange
 from ..spline.extraction import BezierMesh
 from .bezeval import ElementTable
-from .patches import PatchTable
 from .pipeline import plan_fields
 
 __all__ = ["add_fields"]
@@ -35,7 +34,6 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
         raise IgavoxError(f"{path}: was voxelized from another model (input checksum "
                           "differs)")
     plans = plan_fields(model, specs)
-    table = PatchTable.from_model(model)
     mesh = BezierMesh(model)
     et = ElementTable(model, mesh)
 
@@ -57,9 +55,8 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
             else:
                 elem = np.empty(len(inside), np.int64)
                 xi = np.empty((len(inside), 3))
-                element_of(patch.astype(np.int32), u, table.knot_ptr, table.knot_len,
-                           table.degrees, table.knots, table.element_shape,
-                           table.element_offset, et.breaks, et.break_ptr, elem, xi)
+                element_of(patch.astype(np.int32), u, et.element_shape, et.element_offset,
+                           et.breaks, et.break_ptr, elem, xi)
                 out = np.empty((len(inside), f.n_components))
                 gu, gv, gw = (np.asarray(g, np.float64) for g in f.gauss_points)
                 gauss_lagrange(elem, xi, gu, gv, gw, np.ascontiguousarray(f.frame(t)), out)

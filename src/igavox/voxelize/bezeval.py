@@ -35,6 +35,8 @@ class ElementTable:
     element_offset : (P,) int64
     breaks : (B,) float64 ; break_ptr : (P, 3) int64
         Distinct knots of every patch and direction (``element_shape + 1`` each).
+    domain : (P, 3, 2) float64
+        Parameter domain of every patch.
     """
 
     def __init__(self, model, mesh):
@@ -55,6 +57,8 @@ class ElementTable:
                 n += len(b)
         self.breaks = np.concatenate(br)
         self.break_ptr = ptr
+        self.domain = np.array([[(b[0], b[-1]) for b in br[3 * i:3 * i + 3]]
+                                for i in range(P)]).reshape(P, 3, 2)
         self.mesh = mesh
         self.single_block = len(mesh.blocks) == 1
 

@@ -21,8 +21,7 @@ __all__ = ["element_of", "gauss_lagrange", "idw_points", "support_points", "eval
 
 
 @njit(parallel=True, cache=True)
-def element_of(out_patch, out_u, tab_kp, tab_kl, tab_deg, knots, elem_shape, elem_off,
-               breaks, break_ptr, out_elem, out_xi):
+def element_of(out_patch, out_u, elem_shape, elem_off, breaks, break_ptr, out_elem, out_xi):
     """Global element and element-local coordinates of every voxel.
 
     Parameters
@@ -166,14 +165,12 @@ def idw_points(voxels, nx, ny, origin, h, owner, pts_ptr, pts, vals, power, near
                 out[i, c] /= wsum
 
 
-def support_points(model, table, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def support_points(model) -> tuple[np.ndarray, np.ndarray]:
     """Control points acting on every Bézier element (the paper's element points).
 
     Parameters
     ----------
     model : Model
-    table : PatchTable
-    points : (N, 3) float64
 
     Returns
     -------

@@ -16,15 +16,13 @@ import numpy as np
 
 from ..derived import QUANTITIES, derive
 from ..errors import IgavoxError
-from ..spline.extraction import SIDES, BezierMesh
+from ..spline.extraction import SIDES, BezierMesh, faces_bounds
 from ..spline import quadrature as quad
 from ..spline.quadrature import face_signed_volumes
-from ..spline._kernels import net_boxes
 from .fieldeval import element_of, gauss_lagrange, idw_points, support_points
 from .fill import STATUS_OK, infill, invert
 from .grid import VoxelGrid, make_grid
 from .bezeval import ElementTable
-from .patches import PatchTable
 
 __all__ = ["VoxelizeOptions", "FieldPlan", "VoxelFrame", "Voxelizer", "voxelize",
            "model_bounds", "INTERP_MODES", "INTERSECT_METHODS"]
@@ -133,15 +131,9 @@ class VoxelFrame:
 
 def model_bounds(model, mesh: BezierMesh, frames: Sequence[int]) -> np.ndarray:
     """``(2, 3)`` box of the boundary face nets over ``frames`` (contains the model)."""
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    for t in frames:
-        for H in mesh.extract_faces(model.control_points(t)):
-            if len(H):
-                b = np.empty((H.shape[0], 2, 3))
-                net_boxes(np.ascontiguousarray(H.reshape(H.shape[0], -1, 4)), b)
-                lo = np.minimum(lo, b[:, 0].min(0))
-                hi = np.maximum(hi, b[:, 1].max(0))
-    return np.stack([lo, hi])
+    boxes = np.stack([faces_bounds(mesh.extract_faces(model.control_points(t)))
+                      for t in frames])
+    return np.stack([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
 
 
 class Voxelizer:
@@ -168,7 +160,6 @@ class Voxelizer:
         self.options = options or VoxelizeOptions()
         o = self.options
         self.mesh = BezierMesh(model)
-        self.table = PatchTable.from_model(model)
         self.elements = ElementTable(model, self.mesh)
         frames = list(range(model.n_frames)) if frames is None else list(frames)
         if grid is None:
@@ -179,7 +170,7 @@ class Voxelizer:
         self.plans = plan_fields(model, o.fields)
         self._face_tables()
         self._field_tables()
-        self.single_element = bool(np.all(self.table.element_shape.prod(axis=1) == 1))
+        self.single_element = bool(np.all(self.elements.element_shape.prod(axis=1) == 1))
         self.labels_dtype = np.uint16 if model.n_patches < 65535 else np.uint32
         self._labels = None
         self.reuse_outputs = reuse_outputs
@@ -232,7 +223,7 @@ class Voxelizer:
             c += n
         self.n_cp_columns = c
         if self.options.interp != "exact" and self.cp_sources:
-            self.support_ptr, self.support_idx = support_points(m, self.table, None)
+            self.support_ptr, self.support_idx = support_points(m)
 
     def orientation(self, frame_h_faces) -> np.ndarray:
         """+1 for right-handed patches, -1 for left-handed (sign of int det J).
@@ -307,7 +298,7 @@ class Voxelizer:
                strides[b], strides[g.axis], t0, g.spacing, g.axis, g.ray_origins(), offsets,
                self.face_axis, self.face_end, self.face_dom,
                nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
-               et.break_ptr, self.table.domain, o.inversion_tolerance * g.spacing,
+               et.break_ptr, et.domain, o.inversion_tolerance * g.spacing,
                o.max_iter, need_u,
                out_voxel, out_patch, out_u, out_status, out_f, iters)
         c5 = time.perf_counter()
@@ -352,12 +343,11 @@ class Voxelizer:
         if need_u and (self.gauss_sources or o.interp != "exact"):
             elem = np.empty(V, np.int64)
             xi = np.empty((V, 3))
-            element_of(out_patch, out_u, self.table.knot_ptr, self.table.knot_len,
-                       self.table.degrees, self.table.knots, self.table.element_shape,
-                       self.table.element_offset, self.elements.breaks,
-                       self.elements.break_ptr, elem, xi)
+            et = self.elements
+            element_of(out_patch, out_u, et.element_shape, et.element_offset, et.breaks,
+                       et.break_ptr, elem, xi)
         if elem is None:
-            elem = self.table.element_offset[out_patch]
+            elem = self.elements.element_offset[out_patch]
         if o.interp == "exact":
             for s in self.cp_sources:
                 values[s] = out_f[:, self.cp_columns[s]]
