@@ -26,7 +26,7 @@ from .errors import ModelError
 from .model import TENSOR_COMPONENTS, VECTOR_COMPONENTS
 
 __all__ = ["QUANTITIES", "derive", "magnitude", "first_invariant", "von_mises",
-           "is_linear", "parse_field_spec"]
+           "is_linear", "parse_field_spec", "quantity_code", "derive_point"]
 
 QUANTITIES = {
     "scalar": ("value",),
@@ -105,6 +105,44 @@ def derive(values: np.ndarray, kind: str, quantity: str) -> np.ndarray:
         return von_mises(v)
     names = VECTOR_COMPONENTS if kind == "vector" else TENSOR_COMPONENTS
     return v[..., names.index(quantity)]
+
+
+# codes of the derived quantities for the fused voxel kernels (see derive_point)
+CODE_COMPONENT, CODE_MAGNITUDE, CODE_TRACE, CODE_VON_MISES = 0, 1, 2, 3
+
+
+def quantity_code(kind: str, quantity: str) -> tuple[int, int]:
+    """``(code, component)`` of a quantity for :func:`derive_point`."""
+    if quantity not in QUANTITIES.get(kind, ()):
+        raise ModelError(f"quantity {quantity!r} is not defined for a {kind} field")
+    if quantity == "value":
+        return CODE_COMPONENT, 0
+    if quantity == "magnitude":
+        return CODE_MAGNITUDE, 0
+    if quantity in ("i1", "trace"):
+        return CODE_TRACE, 0
+    if quantity == "von_mises":
+        return CODE_VON_MISES, 0
+    names = VECTOR_COMPONENTS if kind == "vector" else TENSOR_COMPONENTS
+    return CODE_COMPONENT, names.index(quantity)
+
+
+@njit(cache=True, inline="always")
+def derive_point(v, n, code, comp):
+    """One derived scalar of the ``n`` values ``v[:n]`` of one point (the twin of
+    :func:`derive` for the kernels that evaluate, derive and store in one pass)."""
+    if code == CODE_COMPONENT:
+        return v[comp]
+    if code == CODE_MAGNITUDE:
+        s = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+        if n == 6:
+            s += 2.0 * (v[3] * v[3] + v[4] * v[4] + v[5] * v[5])
+        return np.sqrt(s)
+    if code == CODE_TRACE:
+        return v[0] + v[1] + v[2]
+    xx, yy, zz, yz, xz, xy = v[0], v[1], v[2], v[3], v[4], v[5]
+    return np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
+                   + 3.0 * (yz * yz + xz * xz + xy * xy))
 
 
 def parse_field_spec(spec: str, fields: dict) -> tuple[str, str]:

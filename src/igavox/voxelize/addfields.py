@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..derived import derive
 from ..errors import IgavoxError
-from .fieldeval import element_of, eval_at, gauss_lagrange
+from .fieldeval import (derive_codes, eval_at, gauss_fields, lagrange_denominators,
+                        scatter_fields)
 from ..spline.extraction import BezierMesh
 from .bezeval import ElementTable
 from .pipeline import plan_fields
@@ -46,22 +46,20 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
             inside = np.flatnonzero(labels)
             patch = (labels[inside].astype(np.int64) - 1)
             u = np.asarray(frame["xi"], np.float64).reshape(-1, 3)[inside]
+            dense = np.full((1, labels.size), np.nan, np.float32)
+            codes = derive_codes([(0, plan.quantity)], plan.kind)
             if f.location == "control_points":
                 nets, first = et.flat_nets(mesh.extract(model.control_points(t),
                                                         fields=f.frame(t)))
                 out = np.empty((len(inside), f.n_components))
                 eval_at(patch, u, nets, first, et.degrees, et.element_shape, et.element_offset,
                         et.breaks, et.break_ptr, out)
+                scatter_fields(inside, out, codes, dense)
             else:
-                elem = np.empty(len(inside), np.int64)
-                xi = np.empty((len(inside), 3))
-                element_of(patch.astype(np.int32), u, et.element_shape, et.element_offset,
-                           et.breaks, et.break_ptr, elem, xi)
-                out = np.empty((len(inside), f.n_components))
-                gu, gv, gw = (np.asarray(g, np.float64) for g in f.gauss_points)
-                gauss_lagrange(elem, xi, gu, gv, gw, np.ascontiguousarray(f.frame(t)), out)
-            dense = np.full(labels.shape, np.nan, np.float32)
-            dense[inside] = derive(out, plan.kind, plan.quantity)
+                g = [np.asarray(x, np.float64) for x in f.gauss_points]
+                gauss_fields(inside, patch, u, et.element_shape, et.element_offset, et.breaks,
+                             et.break_ptr, *g, *(lagrange_denominators(x) for x in g),
+                             np.ascontiguousarray(f.frame(t)), codes, dense)
             return dense.reshape(spec.grid.array_shape)
         return values
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["ElementTable", "eval_bezier_point", "locate", "MAX_P1"]
+__all__ = ["ElementTable", "eval_bezier_point", "eval_bezier_value", "locate", "MAX_P1"]
 
 MAX_P1 = 11
 
@@ -261,4 +261,101 @@ def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
         _contract(nets, r0, B, dB, 2, 2, 2, out_x, out_J, out_f)
     else:
         _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f)
+    return e
+
+
+@njit(cache=True, inline="always")
+def _bernstein_value(p, t, B, row):
+    """Bernstein values of degree p at t into row (no derivatives)."""
+    s = 1.0 - t
+    if p == 3:
+        B[row, 0] = s * s * s
+        B[row, 1] = 3.0 * t * s * s
+        B[row, 2] = 3.0 * t * t * s
+        B[row, 3] = t * t * t
+    elif p == 2:
+        B[row, 0] = s * s
+        B[row, 1] = 2.0 * t * s
+        B[row, 2] = t * t
+    elif p == 1:
+        B[row, 0] = s
+        B[row, 1] = t
+    else:
+        B[row, 0] = 1.0
+        for k in range(1, p + 1):
+            saved = 0.0
+            for j in range(k):
+                tmp = B[row, j]
+                B[row, j] = saved + s * tmp
+                saved = t * tmp
+            B[row, k] = saved
+
+
+@njit(cache=True, inline="always")
+def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f):
+    """Sum-factorized value and fields of one net (40 % of :func:`_contract`'s work)."""
+    K = nets.shape[1]
+    C = K - 4
+    for k in range(C):
+        out_f[k] = 0.0
+    h0 = h1 = h2 = h3 = 0.0
+    for a in range(P1):
+        s0 = s1 = s2 = s3 = 0.0
+        for b in range(Q1):
+            t0 = t1 = t2 = t3 = 0.0
+            base = r0 + (a * Q1 + b) * R1
+            for c in range(R1):
+                r = base + c
+                nc = B[2, c]
+                t0 += nc * nets[r, 0]
+                t1 += nc * nets[r, 1]
+                t2 += nc * nets[r, 2]
+                t3 += nc * nets[r, 3]
+            nb = B[1, b]
+            s0 += nb * t0
+            s1 += nb * t1
+            s2 += nb * t2
+            s3 += nb * t3
+            if C:
+                wab = B[0, a] * nb
+                for c in range(R1):
+                    wv = wab * B[2, c]
+                    for k in range(C):
+                        out_f[k] += wv * nets[base + c, 4 + k]
+        na = B[0, a]
+        h0 += na * s0
+        h1 += na * s1
+        h2 += na * s2
+        h3 += na * s3
+    iw = 1.0 / h3
+    out_x[0], out_x[1], out_x[2] = h0 * iw, h1 * iw, h2 * iw
+    for k in range(C):
+        out_f[k] *= iw
+
+
+@njit(cache=True, inline="always")
+def eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p, u,
+                      out_x, out_f, B):
+    """Point and fields of patch ``p`` at ``u`` without the Jacobian.
+
+    Same arguments as :func:`eval_bezier_point` less ``out_J`` and ``dB``; for a
+    check of a good predictor, which usually needs no Newton step.
+    """
+    e = 0
+    for d in range(3):
+        lo = locate(breaks, break_ptr[p, d], elem_shape[p, d], u[d])
+        a0, a1 = breaks[break_ptr[p, d] + lo], breaks[break_ptr[p, d] + lo + 1]
+        _bernstein_value(degrees[p, d], (u[d] - a0) / (a1 - a0), B, d)
+        e = e * elem_shape[p, d] + lo
+    e += elem_off[p]
+    r0 = net_ptr[e]
+    P1, Q1, R1 = degrees[p, 0] + 1, degrees[p, 1] + 1, degrees[p, 2] + 1
+    if P1 == 4 and Q1 == 4 and R1 == 4:
+        _contract_value(nets, r0, B, 4, 4, 4, out_x, out_f)
+    elif P1 == 3 and Q1 == 3 and R1 == 3:
+        _contract_value(nets, r0, B, 3, 3, 3, out_x, out_f)
+    elif P1 == 2 and Q1 == 2 and R1 == 2:
+        _contract_value(nets, r0, B, 2, 2, 2, out_x, out_f)
+    else:
+        _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f)
     return e

@@ -15,9 +15,24 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..derived import derive_point, quantity_code
 from .bezeval import MAX_P1, eval_bezier_point, locate
 
-__all__ = ["element_of", "gauss_lagrange", "idw_points", "support_points", "eval_at"]
+__all__ = ["element_of", "gauss_lagrange", "support_points", "eval_at", "derive_codes",
+           "scatter_fields", "gauss_fields", "point_fields", "lagrange_denominators"]
+
+
+@njit(cache=True, inline="always")
+def _element_local(p, u0, u1, u2, elem_shape, elem_off, breaks, break_ptr, xi):
+    """Global element of patch ``p`` containing ``u`` and element-local ``xi``."""
+    e = 0
+    for d in range(3):
+        x = u0 if d == 0 else (u1 if d == 1 else u2)
+        lo = locate(breaks, break_ptr[p, d], elem_shape[p, d], x)
+        a0, a1 = breaks[break_ptr[p, d] + lo], breaks[break_ptr[p, d] + lo + 1]
+        xi[d] = (x - a0) / (a1 - a0)
+        e = e * elem_shape[p, d] + lo
+    return elem_off[p] + e
 
 
 @njit(parallel=True, cache=True)
@@ -33,20 +48,20 @@ def element_of(out_patch, out_u, elem_shape, elem_off, breaks, break_ptr, out_el
     out_elem : (V,) int64 ; out_xi : (V, 3) float64
     """
     for i in prange(out_patch.shape[0]):
-        p = out_patch[i]
-        e = 0
-        for d in range(3):
-            lo = locate(breaks, break_ptr[p, d], elem_shape[p, d], out_u[i, d])
-            a0, a1 = breaks[break_ptr[p, d] + lo], breaks[break_ptr[p, d] + lo + 1]
-            out_xi[i, d] = (out_u[i, d] - a0) / (a1 - a0)
-            e = e * elem_shape[p, d] + lo
-        out_elem[i] = elem_off[p] + e
+        out_elem[i] = _element_local(out_patch[i], out_u[i, 0], out_u[i, 1], out_u[i, 2],
+                                     elem_shape, elem_off, breaks, break_ptr, out_xi[i])
 
 
 @njit(cache=True, inline="always")
 def _lagrange(g, inv_den, x, out):
     # inv_den[a] = 1 / prod_{b != a} (g[a] - g[b]): no division per voxel
     n = g.shape[0]
+    if n == 3:  # the common 3-point rule, unrolled
+        d0, d1, d2 = x - g[0], x - g[1], x - g[2]
+        out[0] = inv_den[0] * d1 * d2
+        out[1] = inv_den[1] * d0 * d2
+        out[2] = inv_den[2] * d0 * d1
+        return
     for a in range(n):
         v = inv_den[a]
         for b in range(n):
@@ -60,6 +75,63 @@ def lagrange_denominators(g: np.ndarray) -> np.ndarray:
     g = np.asarray(g, np.float64)
     return np.array([1.0 / np.prod([g[a] - g[b] for b in range(len(g)) if b != a])
                      for a in range(len(g))])
+
+
+@njit(cache=True, inline="always")
+def _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc):
+    """Tensor Lagrange interpolant of element ``e``'s Gauss values at ``xi`` into acc.
+
+    The tensor weights go to ``wts`` first; then each component is one dot
+    product accumulated in a register (accumulating all components at once in
+    ``acc`` makes every step wait on a store to memory).
+    """
+    C = values.shape[2]
+    nv, nw = gv.shape[0], gw.shape[0]
+    _lagrange(gu, du, xi[0], Lu)
+    _lagrange(gv, dv, xi[1], Lv)
+    _lagrange(gw, dw, xi[2], Lw)
+    q = 0
+    for a in range(gu.shape[0]):
+        for b in range(nv):
+            lab = Lu[a] * Lv[b]
+            for k in range(nw):
+                wts[q] = lab * Lw[k]
+                q += 1
+    _weighted_rows(wts, q, values, e, C, acc)
+
+
+@njit(cache=True, inline="always")
+def _weighted_rows(wts, q, values, e, C, acc):
+    """``acc[:C] = sum_j wts[j] values[e, j, :C]``, accumulated in registers.
+
+    Accumulating in ``acc`` itself makes every step wait on a store to memory
+    (3x slower); the common widths get one register per component.
+    """
+    if C == 6:
+        s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+        for j in range(q):
+            w = wts[j]
+            s0 += w * values[e, j, 0]
+            s1 += w * values[e, j, 1]
+            s2 += w * values[e, j, 2]
+            s3 += w * values[e, j, 3]
+            s4 += w * values[e, j, 4]
+            s5 += w * values[e, j, 5]
+        acc[0], acc[1], acc[2], acc[3], acc[4], acc[5] = s0, s1, s2, s3, s4, s5
+    elif C == 3:
+        s0 = s1 = s2 = 0.0
+        for j in range(q):
+            w = wts[j]
+            s0 += w * values[e, j, 0]
+            s1 += w * values[e, j, 1]
+            s2 += w * values[e, j, 2]
+        acc[0], acc[1], acc[2] = s0, s1, s2
+    else:
+        for c in range(C):
+            s0 = 0.0
+            for j in range(q):
+                s0 += wts[j] * values[e, j, c]
+            acc[c] = s0
 
 
 def gauss_lagrange(out_elem, out_xi, gu, gv, gw, values, out):
@@ -79,90 +151,193 @@ def gauss_lagrange(out_elem, out_xi, gu, gv, gw, values, out):
 
 @njit(parallel=True, cache=True)
 def _gauss_lagrange(out_elem, out_xi, gu, gv, gw, du, dv, dw, values, out):
-    C = values.shape[2]
-    nu, nv, nw = gu.shape[0], gv.shape[0], gw.shape[0]
     n = out_elem.shape[0]
     n_chunks = (n + 2047) // 2048
     for chunk in prange(n_chunks):
-        Lu = np.empty(nu)  # scratch once per chunk of voxels
-        Lv = np.empty(nv)
-        Lw = np.empty(nw)
-        acc = np.empty(C)
+        Lu = np.empty(gu.shape[0])  # scratch once per chunk of voxels
+        Lv = np.empty(gv.shape[0])
+        Lw = np.empty(gw.shape[0])
+        wts = np.empty(values.shape[1])
         for i in range(chunk * 2048, min(n, chunk * 2048 + 2048)):
-            _lagrange(gu, du, out_xi[i, 0], Lu)
-            _lagrange(gv, dv, out_xi[i, 1], Lv)
-            _lagrange(gw, dw, out_xi[i, 2], Lw)
-            e = out_elem[i]
-            for c in range(C):
-                acc[c] = 0.0
-            for a in range(nu):
-                for b in range(nv):
-                    lab = Lu[a] * Lv[b]
-                    row = (a * nv + b) * nw
-                    for k in range(nw):
-                        w = lab * Lw[k]
-                        for c in range(C):
-                            acc[c] += w * values[e, row + k, c]
-            for c in range(C):
-                out[i, c] = acc[c]
+            _gauss_point(values, out_elem[i], out_xi[i], gu, gv, gw, du, dv, dw, Lu, Lv, Lw,
+                         wts, out[i])
+
+
+# --------------------------------------------------------------------------------------
+# Fused kernels: evaluate a source field at each voxel, derive the requested scalars and
+# store them straight into the dense float32 outputs.  No per-voxel (V, C) float64
+# intermediate exists (276 MB for a tensor field on 5.7 M voxels).
+#
+# ``codes`` (n, 3) int64 rows are (output row in ``dense``, quantity code, component);
+# see :func:`igavox.derived.quantity_code`.  ``dense`` is (n_outputs, Z*Y*X) float32.
+
+@njit(cache=True, inline="always")
+def _store(acc, C, codes, dense, v):
+    for j in range(codes.shape[0]):
+        dense[codes[j, 0], v] = derive_point(acc, C, codes[j, 1], codes[j, 2])
+
+
+def derive_codes(rows_and_quantities, kind: str) -> np.ndarray:
+    """``(n, 3)`` int64 code table from ``[(output row, quantity), ...]``."""
+    return np.array([(r, *quantity_code(kind, q)) for r, q in rows_and_quantities],
+                    np.int64).reshape(-1, 3)
 
 
 @njit(parallel=True, cache=True)
-def idw_points(voxels, nx, ny, origin, h, owner, pts_ptr, pts, vals, power, nearest, out):
-    """Shepard (inverse distance, power ``power``) or nearest value per voxel.
+def scatter_fields(voxels, values, codes, dense):
+    """Derived scalars of per-voxel values into the dense outputs.
+
+    voxels : (V,) int64 ; values : (V, C) float64 ; codes : (n, 3) int64 ;
+    dense : (n_outputs, N) float32
+    """
+    C = values.shape[1]
+    n = voxels.shape[0]
+    n_chunks = (n + 4095) // 4096
+    for chunk in prange(n_chunks):
+        acc = np.empty(max(C, 6))
+        for i in range(chunk * 4096, min(n, chunk * 4096 + 4096)):
+            for c in range(C):
+                acc[c] = values[i, c]
+            _store(acc, C, codes, dense, voxels[i])
+
+
+@njit(parallel=True, cache=True)
+def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
+                 gu, gv, gw, du, dv, dw, values, codes, dense):
+    """``exact`` for Gauss-point data: Lagrange interpolation at each voxel's ``u``.
+
+    voxels : (V,) int64 ; patch : (V,) int ; u : (V, 3) float64 patch parameters ;
+    gu, gv, gw : Gauss positions and du, dv, dw their :func:`lagrange_denominators` ;
+    values : (E, G, C) float64 ; codes, dense : see the section comment.
+    """
+    C = values.shape[2]
+    n = voxels.shape[0]
+    n_chunks = (n + 2047) // 2048
+    for chunk in prange(n_chunks):
+        Lu = np.empty(gu.shape[0])
+        Lv = np.empty(gv.shape[0])
+        Lw = np.empty(gw.shape[0])
+        wts = np.empty(values.shape[1])
+        xi = np.empty(3)
+        acc = np.empty(max(C, 6))
+        for i in range(chunk * 2048, min(n, chunk * 2048 + 2048)):
+            e = _element_local(patch[i], u[i, 0], u[i, 1], u[i, 2], elem_shape, elem_off,
+                               breaks, break_ptr, xi)
+            _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc)
+            _store(acc, C, codes, dense, voxels[i])
+
+
+@njit(parallel=True, cache=True)
+def point_fields(voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
+                 nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes, dense):
+    """``shepard`` (paper Eq. 5) or ``nearest`` over the owner element's points.
 
     Parameters
     ----------
     voxels : (V,) int64
-        Flat indices into the ``(Z, Y, X)`` grid; centres are computed here.
-    nx, ny : int ; origin : (3,) float64 ; h : float
-        Grid size along x and y, lower corner and voxel size.
-    owner : (V,) int64
-        Index of the point set (element) of each voxel.
-    pts_ptr : (S + 1,) int64 ; pts : (M, 3) float64 ; vals : (M, C) float64
-        Point sets, CSR.
+        Flat indices into the ``(Z, Y, X)`` grid, in ray order; centres are
+        computed here.
+    patch : (V,) int ; u : (V, 3) float64 ; use_u : bool
+        Owner patch and parameters; the owner element is the patch's only one when
+        ``use_u`` is False.
+    nx, ny : int ; origin : (3,) float64 ; h : float ; axis : int
+        Grid size along x and y, lower corner, voxel size and the ray axis.
+    pts_ptr : (E + 1,) int64 ; pts_idx : (M,) int64
+        Points of every element, CSR, as rows of ``pts`` and ``vals``.
+    pts : (N, 3) float64 ; vals : (N, C) float64  For ``nearest`` the values may already be
+        the derived scalars (the nearest point's scalar is the scalar of its value).
     nearest : bool
-    out : (V, C) float64
+    codes, dense : see the section comment.
+
+    Notes
+    -----
+    ``nearest`` follows the rays: along ``c + s e`` the difference of the squared
+    distances to point ``j`` and to the current winner ``b`` is linear in ``s``,
+    ``D_j + 2 s e.(p_b - p_j)``, so one scan gives the exact distance ``s*``
+    along the ray at which another point overtakes; the voxels before it keep
+    the winner without computing any distance.  Ties resolve as in the full
+    scan (the first point wins) because the scan repeats at ``s*``.
     """
     C = vals.shape[1]
-    for i in prange(voxels.shape[0]):
-        v = voxels[i]
-        iz = v // (nx * ny)
-        rem = v - iz * nx * ny
-        iy = rem // nx
-        ix = rem - iy * nx
-        cx = origin[0] + (ix + 0.5) * h
-        cy = origin[1] + (iy + 0.5) * h
-        cz = origin[2] + (iz + 0.5) * h
-        s = owner[i]
-        a, b = pts_ptr[s], pts_ptr[s + 1]
-        for c in range(C):
-            out[i, c] = 0.0
-        best = np.inf
-        best_j = a
-        wsum = 0.0
-        exact = -1
-        for j in range(a, b):
-            d2 = (cx - pts[j, 0]) ** 2 + (cy - pts[j, 1]) ** 2 + (cz - pts[j, 2]) ** 2
-            if d2 < best:
-                best = d2
-                best_j = j
+    n = voxels.shape[0]
+    nxy = nx * ny
+    stride = 1 if axis == 0 else (nx if axis == 1 else nxy)
+    n_chunks = (n + 2047) // 2048
+    for chunk in prange(n_chunks):
+        acc = np.empty(max(C, 6))
+        xi = np.empty(3)
+        c = np.empty(3)
+        prev_e = -1
+        prev_v = -2 * nxy - 2  # no voxel is a neighbour of this
+        best_j = 0
+        travel = 0.0  # distance along the ray since the last scan
+        keep = -1.0   # the winner is unchanged while travel < keep
+        for i in range(chunk * 2048, min(n, chunk * 2048 + 2048)):
+            v = voxels[i]
+            along = v - prev_v == stride
+            if along:  # the next voxel on the ray: one addition, no integer division
+                c[axis] += h
+            else:
+                iz = v // nxy
+                rem = v - iz * nxy
+                iy = rem // nx
+                c[0] = origin[0] + (rem - iy * nx + 0.5) * h
+                c[1] = origin[1] + (iy + 0.5) * h
+                c[2] = origin[2] + (iz + 0.5) * h
+            prev_v = v
+            p = patch[i]
+            if use_u:
+                e = _element_local(p, u[i, 0], u[i, 1], u[i, 2], elem_shape, elem_off,
+                                   breaks, break_ptr, xi)
+            else:
+                e = elem_off[p]
+            a, b = pts_ptr[e], pts_ptr[e + 1]
             if nearest:
-                continue
-            if d2 == 0.0:
-                exact = j
-                break
-            w = d2 ** (-0.5 * power)
-            wsum += w
-            for c in range(C):
-                out[i, c] += w * vals[j, c]
-        if nearest or exact >= 0:
-            j = best_j if nearest else exact
-            for c in range(C):
-                out[i, c] = vals[j, c]
-        else:
-            for c in range(C):
-                out[i, c] /= wsum
+                travel += h
+                if not (along and e == prev_e and travel < keep):
+                    b1 = np.inf
+                    best_j = pts_idx[a]
+                    for jj in range(a, b):
+                        j = pts_idx[jj]
+                        d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
+                              + (c[2] - pts[j, 2]) ** 2)
+                        if d2 < b1:
+                            b1 = d2
+                            best_j = j
+                    keep = np.inf
+                    for jj in range(a, b):
+                        j = pts_idx[jj]
+                        rate = 2.0 * (pts[j, axis] - pts[best_j, axis])  # -dD_j/ds
+                        if rate > 0.0:
+                            d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
+                                  + (c[2] - pts[j, 2]) ** 2)
+                            keep = min(keep, (d2 - b1) / rate)
+                    travel = 0.0
+                    for q in range(C):
+                        acc[q] = vals[best_j, q]
+                prev_e = e
+            else:
+                wsum = 0.0
+                exact = -1
+                for q in range(C):
+                    acc[q] = 0.0
+                for jj in range(a, b):
+                    j = pts_idx[jj]
+                    d2 = (c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2 + (c[2] - pts[j, 2]) ** 2
+                    if d2 == 0.0:
+                        exact = j
+                        break
+                    w = d2 ** (-0.5 * power)
+                    wsum += w
+                    for q in range(C):
+                        acc[q] += w * vals[j, q]
+                if exact >= 0:
+                    for q in range(C):
+                        acc[q] = vals[exact, q]
+                else:
+                    for q in range(C):
+                        acc[q] /= wsum
+            _store(acc, C, codes, dense, v)
 
 
 def support_points(model) -> tuple[np.ndarray, np.ndarray]:

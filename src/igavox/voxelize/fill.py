@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .bezeval import MAX_P1, eval_bezier_point
+from .bezeval import MAX_P1, eval_bezier_point, eval_bezier_value
 
 __all__ = ["infill", "invert", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
            "STATUS_OUTSIDE"]
@@ -167,8 +167,29 @@ def _predict(J, axis, h, u, dom, p):
 
 
 @njit(cache=True, inline="always")
+def _inverse3(J, out):
+    """``out = J^-1`` (3x3, adjugate); False when J is singular."""
+    det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+           - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+           + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+    if det == 0.0 or not np.isfinite(det):
+        return False
+    i = 1.0 / det
+    out[0, 0] = (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1]) * i
+    out[0, 1] = (J[0, 2] * J[2, 1] - J[0, 1] * J[2, 2]) * i
+    out[0, 2] = (J[0, 1] * J[1, 2] - J[0, 2] * J[1, 1]) * i
+    out[1, 0] = (J[1, 2] * J[2, 0] - J[1, 0] * J[2, 2]) * i
+    out[1, 1] = (J[0, 0] * J[2, 2] - J[0, 2] * J[2, 0]) * i
+    out[1, 2] = (J[0, 2] * J[1, 0] - J[0, 0] * J[1, 2]) * i
+    out[2, 0] = (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]) * i
+    out[2, 1] = (J[0, 1] * J[2, 0] - J[0, 0] * J[2, 1]) * i
+    out[2, 2] = (J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) * i
+    return True
+
+
+@njit(cache=True, inline="always")
 def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom, p, u, xc,
-            x, J, fv, B, dB, tol, accept, max_iter):
+            x, J, fv, B, dB, tol, accept, max_iter, cheap_first):
     """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
 
     A step that would leave the domain is shortened to land halfway to the
@@ -178,7 +199,16 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom
     ends the iteration after one more step without evaluating again: Newton's
     quadratic convergence puts the next residual near ``accept**2 / L`` for an
     element of size ``L``, below ``tol`` when ``accept = sqrt(tol * h)``.
+    ``cheap_first`` (a good predictor) first checks ``u`` with a value-only
+    evaluation, 40 % of a full one, and iterates only if that misses ``tol``.
     """
+    spent = 0
+    if cheap_first:
+        spent = 1
+        eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
+                          u, x, fv, B)
+        if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
+            return STATUS_OK, 1
     limited = 0
     for it in range(max_iter):
         eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
@@ -186,13 +216,13 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom
         f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
         r = max(abs(f0), abs(f1), abs(f2))
         if r <= tol:
-            return STATUS_OK, it + 1
+            return STATUS_OK, it + 1 + spent
         last_step = r <= accept
         det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
                - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
                + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
         if det == 0.0 or not np.isfinite(det):
-            return STATUS_SINGULAR, it + 1
+            return STATUS_SINGULAR, it + 1 + spent
         idet = 1.0 / det
         # Cramer's rule for J du = -f
         d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
@@ -214,11 +244,11 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom
         u[1] += alpha * d1
         u[2] += alpha * d2
         if last_step and alpha == 1.0:
-            return STATUS_OK, it + 1
+            return STATUS_OK, it + 1 + spent
         limited = limited + 1 if alpha < 1.0 else 0
         if limited >= 8:
-            return STATUS_OUTSIDE, it + 1
-    return STATUS_MAXITER, max_iter
+            return STATUS_OUTSIDE, it + 1 + spent
+    return STATUS_MAXITER, max_iter + spent
 
 
 @njit(parallel=True, cache=True)
@@ -268,7 +298,9 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         dB = np.empty((3, MAX_P1))
         xc = np.empty(3)
         u_start = np.empty(3)
-        hist = np.empty((2, 3))  # the last two converged parameters before u
+        hist = np.empty((3, 3))  # the last three converged parameters before u
+        Jinv = np.empty((3, 3))
+        ucorr = np.empty(3)
         iters = 0
         for c in range(ray_ptr[r], ray_ptr[r + 1]):
             k0, k1 = interval_k0[c], interval_k1[c]
@@ -286,6 +318,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     j += 1
             n_hist = 0
             last_k = -10
+            cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
+            have_jinv = False
             for k in range(k0, k1):
                 v = base + k * stride_k
                 if labels[v] != lab:
@@ -300,8 +334,20 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     u_start[d] = u[d]
                 status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
                                      break_ptr, dom, p, u, xc, x, J, fv, B, dB, tol,
-                                     accept, max_iter)
+                                     accept, max_iter, cheap)
                 iters += it
+                # a cubic prediction accepted by the value-only check: its residual f
+                # (<= tol) times the inverse Jacobian of the last full evaluation in this
+                # interval corrects the history, so that the extrapolation (which
+                # amplifies history errors 15-fold) keeps passing the check
+                corrected = cheap and it == 1 and status == STATUS_OK and have_jinv
+                if corrected:
+                    f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+                    for d in range(3):
+                        ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
+                                           + Jinv[d, 2] * f2)
+                elif status == STATUS_OK and not (cheap and it == 1):
+                    have_jinv = _inverse3(J, Jinv)
                 if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
                         status == STATUS_OUTSIDE
                         and max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2]))
@@ -317,7 +363,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                             u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
                         st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off,
                                          breaks, break_ptr, dom, p, u, xc, x, J, fv, B, dB,
-                                         tol, accept, max_iter)
+                                         tol, accept, max_iter, False)
                         iters += it
                         if st == STATUS_OK:
                             status = st
@@ -331,33 +377,43 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                                       break_ptr, p, u, x, J, fv, B, dB)
                 for d in range(3):
                     out_u[pos, d] = u[d]
+                    if corrected:
+                        u[d] = ucorr[d]
                 for q in range(C):
                     out_f[pos, q] = fv[q]
                 out_status[pos] = status
-                # predictor for the next voxel: quadratic extrapolation from the last three
-                # converged voxels (error O(h^3)), else one free Newton step J^-1 (h e_ray)
-                # with the Jacobian of the converged evaluation
+                # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
+                # extrapolation from the last converged voxels of this interval, else one
+                # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
+                # evaluation.  A cubic prediction is checked with a value-only evaluation.
                 if status == STATUS_OK and k + 1 < k1:
-                    if n_hist >= 2 and last_k == k - 1:
+                    if last_k != k - 1:
+                        n_hist = 0
+                    if n_hist >= 2:
                         for d in range(3):
-                            pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
+                            if n_hist >= 3:
+                                pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
+                                        - hist[2, d])
+                            else:
+                                pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
+                            hist[2, d] = hist[1, d]
                             hist[1, d] = hist[0, d]
                             hist[0, d] = u[d]
                             u[d] = pred
                         _clamp_inside(u, dom, p, hist[0])
+                        cheap = n_hist >= 3
+                        n_hist = min(n_hist + 1, 3)
                     else:
-                        if last_k == k - 1 and n_hist == 1:
-                            n_hist = 2
-                            for d in range(3):
-                                hist[1, d] = hist[0, d]
-                        else:
-                            n_hist = 1
+                        cheap = False
                         for d in range(3):
+                            hist[1, d] = hist[0, d]
                             hist[0, d] = u[d]
+                        n_hist += 1
                         _predict(J, axis, h, u, dom, p)
                     last_k = k
                 else:
                     n_hist = 0
                     last_k = -10
+                    cheap = False
                 pos += 1
         out_iters[r] = iters

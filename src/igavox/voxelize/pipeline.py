@@ -19,7 +19,8 @@ from ..errors import IgavoxError
 from ..spline.extraction import SIDES, BezierMesh, faces_bounds
 from ..spline import quadrature as quad
 from ..spline.quadrature import face_signed_volumes
-from .fieldeval import element_of, gauss_lagrange, idw_points, support_points
+from .fieldeval import (derive_codes, gauss_fields, lagrange_denominators, point_fields,
+                        scatter_fields, support_points)
 from .fill import STATUS_OK, infill, invert
 from .grid import VoxelGrid, make_grid
 from .bezeval import ElementTable
@@ -45,7 +46,8 @@ class VoxelizeOptions:
     fields: tuple[str, ...] | None = None
     shepard_power: float = 2.0
     tolerance: float = 1e-6
-    inversion_tolerance: float = 1e-5
+    #: Newton stops when |x(u) - x_c| <= this times the grid's longest side
+    inversion_tolerance: float = 1e-7
     max_iter: int = 12
     seed: int = 0
     store_xi: bool = False
@@ -298,16 +300,14 @@ class Voxelizer:
                strides[b], strides[g.axis], t0, g.spacing, g.axis, g.ray_origins(), offsets,
                self.face_axis, self.face_end, self.face_dom,
                nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
-               et.break_ptr, et.domain, o.inversion_tolerance * g.spacing,
+               et.break_ptr, et.domain, o.inversion_tolerance * g.spacing * max(g.shape),
                o.max_iter, need_u,
                out_voxel, out_patch, out_u, out_status, out_f, iters)
         c5 = time.perf_counter()
-        values = self._field_values(t, pts, out_voxel, out_patch, out_u, out_f, need_u)
-        fields = {}
-        for plan in self.plans:
-            dense = self._output(f"field:{plan.name}", (Z * Y * X,), np.float32, np.nan)
-            dense[out_voxel] = derive(values[plan.source], plan.kind, plan.quantity)
-            fields[plan.name] = dense.reshape(Z, Y, X)
+        N = Z * Y * X
+        dense = self._output("fields", (len(self.plans), N), np.float32, np.nan)
+        self._fill_fields(t, pts, out_voxel, out_patch, out_u, out_f, need_u, dense)
+        fields = {plan.name: dense[j].reshape(Z, Y, X) for j, plan in enumerate(self.plans)}
         xi = None
         if o.store_xi:
             xi = self._output("xi", (Z * Y * X, 3), np.float32, np.nan)
@@ -334,51 +334,50 @@ class Voxelizer:
         return VoxelFrame(labels=out_labels, fields=fields, xi=xi,
                           flags=flags.reshape(Z, Y, X), stats=stats, timings=timings)
 
-    def _field_values(self, t, pts, out_voxel, out_patch, out_u, out_f, need_u):
-        """Per-voxel values ``(V, C)`` of every source field."""
-        m, o = self.model, self.options
-        values = {}
-        V = len(out_voxel)
-        elem = xi = None
-        if need_u and (self.gauss_sources or o.interp != "exact"):
-            elem = np.empty(V, np.int64)
-            xi = np.empty((V, 3))
-            et = self.elements
-            element_of(out_patch, out_u, et.element_shape, et.element_offset, et.breaks,
-                       et.break_ptr, elem, xi)
-        if elem is None:
-            elem = self.elements.element_offset[out_patch]
+    def _codes(self, source):
+        """Derive-code table of the plans of one source field (rows into ``dense``)."""
+        kind = self.model.fields[source].kind
+        return derive_codes([(j, p.quantity) for j, p in enumerate(self.plans)
+                             if p.source == source], kind)
+
+    def _fill_fields(self, t, pts, out_voxel, out_patch, out_u, out_f, need_u, dense):
+        """Evaluate, derive and store every planned field into ``dense`` (n, Z*Y*X)."""
+        m, o, et = self.model, self.options, self.elements
+        tables = (et.element_shape, et.element_offset, et.breaks, et.break_ptr)
         if o.interp == "exact":
             for s in self.cp_sources:
-                values[s] = out_f[:, self.cp_columns[s]]
+                scatter_fields(out_voxel, out_f[:, self.cp_columns[s]], self._codes(s), dense)
             for s in self.gauss_sources:
                 f = m.fields[s]
-                out = np.empty((V, f.n_components))
-                gu, gv, gw = (np.asarray(x, np.float64) for x in f.gauss_points)
-                gauss_lagrange(elem, xi, gu, gv, gw, np.ascontiguousarray(f.frame(t)), out)
-                values[s] = out
-            return values
+                g = [np.asarray(x, np.float64) for x in f.gauss_points]
+                gauss_fields(out_voxel, out_patch, out_u, *tables, *g,
+                             *(lagrange_denominators(x) for x in g),
+                             np.ascontiguousarray(f.frame(t)), self._codes(s), dense)
+            return
         g = self.grid
-        grid_args = (g.shape[0], g.shape[1], np.asarray(g.origin, np.float64), g.spacing)
+        grid_args = (g.shape[0], g.shape[1], np.asarray(g.origin, np.float64), g.spacing,
+                     g.axis)
+        owner = (out_voxel, out_patch, out_u, bool(need_u), *tables)
         nearest = o.interp == "nearest"
-        for s in self.cp_sources:
+        for s in self.cp_sources + self.gauss_sources:
             f = m.fields[s]
-            out = np.empty((V, f.n_components))
-            idw_points(out_voxel, *grid_args, elem, self.support_ptr, pts[self.support_idx],
-                       np.ascontiguousarray(f.frame(t)[self.support_idx]), o.shepard_power,
-                       nearest, out)
-            values[s] = out
-        for s in self.gauss_sources:
-            f = m.fields[s]
-            gp = self._gauss_positions(t, f)
-            n_g = gp.shape[1]
-            ptr = np.arange(0, m.n_elements * n_g + 1, n_g, dtype=np.int64)
-            out = np.empty((V, f.n_components))
-            idw_points(out_voxel, *grid_args, elem, ptr, gp.reshape(-1, 3),
-                       np.ascontiguousarray(f.frame(t).reshape(-1, f.n_components)),
-                       o.shepard_power, nearest, out)
-            values[s] = out
-        return values
+            if f.location == "control_points":
+                ptr, idx, points, vals = self.support_ptr, self.support_idx, pts, f.frame(t)
+            else:
+                gp = self._gauss_positions(t, f)
+                ptr = np.arange(0, m.n_elements * gp.shape[1] + 1, gp.shape[1], dtype=np.int64)
+                idx = np.arange(ptr[-1], dtype=np.int64)
+                points, vals = gp.reshape(-1, 3), f.frame(t).reshape(-1, f.n_components)
+            codes = self._codes(s)
+            if nearest:
+                # the nearest point's scalar is the scalar of its value: derive per point
+                vals = np.stack([derive(vals, f.kind, self.plans[r].quantity)
+                                 for r in codes[:, 0]], axis=1)
+                codes = np.stack([codes[:, 0], np.zeros_like(codes[:, 0]),
+                                  np.arange(len(codes))], axis=1)
+            point_fields(*owner, *grid_args, ptr, idx, np.ascontiguousarray(points, np.float64),
+                         np.ascontiguousarray(vals, np.float64), o.shepard_power, nearest,
+                         codes, dense)
 
     def _voxel_xyz(self, voxels):
         g = self.grid
