@@ -263,10 +263,10 @@ def test_interrupted_rewrite_of_a_done_frame_leaves_it_not_done(tmp_path, monkey
     write(s, 0)
     real = VoxelStore._array
 
-    def failing(self, name):
+    def failing(self, name, *args, **kwargs):
         if name == "fields/strain":
             raise KeyboardInterrupt
-        return real(self, name)
+        return real(self, name, *args, **kwargs)
 
     monkeypatch.setattr(VoxelStore, "_array", failing)
     with pytest.raises(KeyboardInterrupt):
@@ -452,3 +452,19 @@ def test_float16_smooth_field_under_one_byte_per_inside_voxel(tmp_path):
         assert 0.01 < per_voxel <= 1.0, per_voxel
         assert nbytes["fields/f32"] > nbytes["fields/f16"]
         assert nbytes["labels/patches/0"] < 0.1 * inside.sum()
+
+
+def test_rewriting_a_frame_as_empty_removes_its_chunks(tmp_path):
+    """Empty frames store no chunk, also when they replace a non-empty one."""
+    path = str(tmp_path / "out.zarr")
+    s = VoxelStore.create_or_resume(path, make_spec(store_xi=False))
+    labels, fields, _ = make_frame(0)
+    s.write_frame(0, labels, fields)
+    assert s.frame_nbytes(0)["labels/patches/0"] > 0 and s.frame_nbytes(0)["fields/strain"] > 0
+    shape = GRID.array_shape
+    s.write_frame(0, np.zeros(shape, np.uint16),
+                  {"pressure": np.full(shape, np.nan), "strain": np.full(shape, np.nan)})
+    nb = s.frame_nbytes(0)
+    assert nb["labels/patches/0"] == 0 and nb["fields/strain"] == 0 and nb["fields/pressure"] == 0
+    back = VoxelStore.open(path).read_frame(0)
+    assert not back["labels"].any() and np.isnan(back["fields"]["pressure"]).all()

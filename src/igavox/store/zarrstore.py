@@ -15,6 +15,7 @@ import zarr
 from zarr.codecs import BloscCodec
 
 from ..errors import IgavoxError
+from .cast import cast_with_stats
 from .spec import (ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _BLOCK_BYTES,
                    _INNER_CHUNK_BYTES, _MAX_CHUNK_BYTES, _OME_UNITS, _join, _jsonable,
                    _ranges)
@@ -90,21 +91,6 @@ def _io(loc: str, doing: str = "write"):
         raise
     except (OSError, ValueError, TypeError, KeyError, RuntimeError) as exc:
         raise IgavoxError(f"{loc}: cannot {doing} ({type(exc).__name__}: {exc})") from None
-
-
-def _stats(source: np.ndarray, dtype: str) -> dict[str, Any]:
-    """Min, max (of the stored values) and count of non-NaN voxels.
-
-    Computed on ``source`` before the cast, which is faster for float16 and the
-    same: rounding to ``dtype`` is monotonic, so ``cast(min) == min(cast)``.
-    """
-    v = source if source.dtype.kind == "f" else source.astype(np.float64)
-    n = int(v.size - np.count_nonzero(np.isnan(v)))
-    if not n:
-        return {"min": None, "max": None, "inside_voxels": 0}
-    lo, hi = np.fmin.reduce(v, axis=None), np.fmax.reduce(v, axis=None)
-    return {"min": float(np.asarray(lo).astype(dtype)),
-            "max": float(np.asarray(hi).astype(dtype)), "inside_voxels": n}
 
 
 # ----------------------------------------------------------------- store
@@ -315,11 +301,20 @@ class VoxelStore:
         """Indices of the frames still to write, in order."""
         return [i for i, r in enumerate(self._meta["frames"]) if r is None]
 
-    def _array(self, name: str):
-        if name not in self._arrays:
+    def _array(self, name: str, empty: bool = False):
+        """An array of the group; ``empty=False`` when the data is known not all fill.
+
+        Zarr scans every chunk for the fill value before writing it (60-100 ms
+        per 256R labels frame).  The frame statistics already tell whether a
+        frame is empty: non-empty frames skip the scan, empty ones go through
+        it, so that they store no chunk (and remove a stale one).
+        """
+        key = (name, empty)
+        if key not in self._arrays:
             with _io(self.path, f"open array '{name}'"):
-                self._arrays[name] = self._group[name]
-        return self._arrays[name]
+                a = self._group[name]
+                self._arrays[key] = a if empty else a.with_config({"write_empty_chunks": True})
+        return self._arrays[key]
 
     def _index(self, i) -> int:
         i = int(i)
@@ -351,19 +346,35 @@ class VoxelStore:
             self._group.update_attributes({ATTR_KEY: m})
 
     def _cast(self, loc: str, f: FieldSpec, values) -> np.ndarray:
+        """The stored array of a field and its min, max (of the stored values) and count.
+
+        Min and max are taken on the float32 source in the same pass as the cast,
+        which is the same: rounding to ``dtype`` is monotonic.
+        """
         v = np.asarray(values)
         want = self.spec.grid.array_shape
         if v.shape != want or v.dtype.kind not in "fiu":
             raise IgavoxError(f"{loc}: field {f.name!r} is {v.dtype} {v.shape}, expected "
                               f"numbers of shape {want}")
-        with np.errstate(over="ignore", invalid="ignore"):
-            out = v.astype(f.dtype, copy=False)
-        if np.isinf(out).any():
-            if v.dtype.kind == "f" and np.isinf(v).any():
-                raise IgavoxError(f"{loc}: field {f.name!r} contains inf")
+        if v.dtype == np.float32:
+            out, st = cast_with_stats(v, f.dtype)
+        else:  # other inputs: NumPy casts directly (no double rounding through float32)
+            with np.errstate(over="ignore", invalid="ignore"):
+                out = v.astype(f.dtype)
+            st = cast_with_stats(out.astype(np.float32), "float32")[1]
+            if st["inf"] and not (v.dtype.kind == "f" and np.isinf(v).any()):
+                st["inf"], st["overflow"] = False, True
+                st["min"], st["max"] = float(np.nanmin(v)), float(np.nanmax(v))
+        if st["inf"]:
+            raise IgavoxError(f"{loc}: field {f.name!r} contains inf")
+        if st["overflow"]:
             raise IgavoxError(f"{loc}: field {f.name!r} overflows {f.dtype} (|value| up to "
-                              f"{np.nanmax(np.abs(v)):.4g}); use float32 or other units")
-        return out, _stats(v, f.dtype)
+                              f"{max(abs(st['min']), abs(st['max'])):.4g}); use float32 or "
+                              "other units")
+        if not st["count"]:
+            return out, {"min": None, "max": None, "inside_voxels": 0}
+        lo, hi = np.array([st["min"], st["max"]], np.float32).astype(f.dtype)
+        return out, {"min": float(lo), "max": float(hi), "inside_voxels": st["count"]}
 
     # -- frames
     def write_frame(self, i: int, labels, fields: Mapping[str, Any], *, xi=None,
@@ -400,7 +411,7 @@ class VoxelStore:
             raise IgavoxError(f"{loc}: labels are {lab.dtype} {lab.shape}, expected integers "
                               f"of shape {shape}")
         top = np.iinfo(s.labels_dtype).max
-        if lab.size and (lab.min() < 0 or lab.max() > top):
+        if lab.size and lab.dtype != s.labels_dtype and (lab.min() < 0 or lab.max() > top):
             raise IgavoxError(f"{loc}: labels outside 0..{top} ({s.labels_dtype})")
         names = [f.name for f in s.fields]
         if set(fields) != set(names):
@@ -424,12 +435,15 @@ class VoxelStore:
         if self._meta["frames"][i] is not None:
             self._meta["frames"][i] = None
             self._save()
+        empty = {n: c[1]["inside_voxels"] == 0 for n, c in cast.items()}
+        # labels are non-zero wherever a field has a value
+        labels_empty = all(empty.values()) and not lab.any()
         with _io(loc):
-            self._array(LABELS_PATH)[i] = lab.astype(s.labels_dtype, copy=False)
+            self._array(LABELS_PATH, labels_empty)[i] = lab.astype(s.labels_dtype, copy=False)
             for n, v in values.items():
-                self._array(f"fields/{n}")[i] = v
+                self._array(f"fields/{n}", empty[n])[i] = v
             if s.store_xi:
-                self._array("xi")[i] = x
+                self._array("xi", labels_empty)[i] = x
         self._meta["frames"][i] = record
         self._save()
 
@@ -535,20 +549,20 @@ class VoxelStore:
             for r in m["frames"]:
                 r["stats"].pop(spec.name, None)
             self._save()    # forget the old field before its array is replaced
-            self._arrays.pop(f"fields/{spec.name}", None)
+            for empty in (False, True):
+                self._arrays.pop((f"fields/{spec.name}", empty), None)
             with _io(loc, "create the array"):
                 self._new_field(self._group["fields"], spec,
                                 (self.n_frames, *self.spec.grid.array_shape))
             m["adding"].append(spec.to_dict())
             self._save()
-        arr = self._array(f"fields/{spec.name}")
         for i, r in enumerate(m["frames"]):
             if spec.name in r["stats"]:
                 continue
             floc = f"{self.path}: frame {i}"
             v, st = self._cast(floc, spec, values(i, self.read_frame(i, fields=())))
             with _io(floc):
-                arr[i] = v
+                self._array(f"fields/{spec.name}", st["inside_voxels"] == 0)[i] = v
             r["stats"][spec.name] = st
             self._save()
         m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
