@@ -53,7 +53,7 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
                                                         fields=f.frame(t)))
                 out = np.empty((len(inside), f.n_components))
                 eval_at(patch, u, nets, first, et.degrees, et.element_shape, et.element_offset,
-                        et.breaks, et.break_ptr, out)
+                        et.breaks, et.break_ptr, et.rational, out)
                 scatter_fields(inside, out, codes, dense)
             else:
                 g = [np.asarray(x, np.float64) for x in f.gauss_points]

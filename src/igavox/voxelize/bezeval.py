@@ -37,6 +37,8 @@ class ElementTable:
         Distinct knots of every patch and direction (``element_shape + 1`` each).
     domain : (P, 3, 2) float64
         Parameter domain of every patch.
+    rational : (P,) uint8
+        1 where a patch has weights other than 1.
     """
 
     def __init__(self, model, mesh):
@@ -59,6 +61,8 @@ class ElementTable:
         self.break_ptr = ptr
         self.domain = np.array([[(b[0], b[-1]) for b in br[3 * i:3 * i + 3]]
                                 for i in range(P)]).reshape(P, 3, 2)
+        self.rational = np.array([p.weights is not None and not np.all(p.weights == 1.0)
+                                  for p in model.patches], np.uint8).reshape(P)
         self.mesh = mesh
         self.single_block = len(mesh.blocks) == 1
 
@@ -141,8 +145,11 @@ def _bernstein(p, t, B, dB, row, scale):
 
 
 @njit(cache=True, inline="always")
-def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f):
-    """Sum-factorized value, Jacobian (quotient rule) and fields of one net."""
+def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f, rat):
+    """Sum-factorized value, Jacobian (quotient rule) and fields of one net.
+
+    ``rat`` False (all weights 1) skips the weight coordinate: a quarter less work.
+    """
     K = nets.shape[1]
     C = K - 4
     for k in range(C):
@@ -161,16 +168,18 @@ def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f):
             base = r0 + (a * Q1 + b) * R1
             for c in range(R1):
                 r = base + c
-                x0, x1, x2, x3 = nets[r, 0], nets[r, 1], nets[r, 2], nets[r, 3]
+                x0, x1, x2 = nets[r, 0], nets[r, 1], nets[r, 2]
                 nc, dc = B[2, c], dB[2, c]
                 t0 += nc * x0
                 t1 += nc * x1
                 t2 += nc * x2
-                t3 += nc * x3
                 tw0 += dc * x0
                 tw1 += dc * x1
                 tw2 += dc * x2
-                tw3 += dc * x3
+                if rat:
+                    x3 = nets[r, 3]
+                    t3 += nc * x3
+                    tw3 += dc * x3
             nb, db = B[1, b], dB[1, b]
             s0 += nb * t0
             s1 += nb * t1
@@ -207,6 +216,8 @@ def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f):
         w1 += na * sw1
         w2 += na * sw2
         w3 += na * sw3
+    if not rat:
+        h3 = 1.0
     iw = 1.0 / h3
     x0, x1, x2 = h0 * iw, h1 * iw, h2 * iw
     out_x[0], out_x[1], out_x[2] = x0, x1, x2
@@ -225,7 +236,7 @@ def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f):
 
 @njit(cache=True, inline="always")
 def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p, u,
-                      out_x, out_J, out_f, B, dB):
+                      out_x, out_J, out_f, B, dB, rational):
     """Point, Jacobian d x / d u (patch parameters) and fields of patch ``p`` at ``u``.
 
     Parameters
@@ -237,6 +248,8 @@ def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
     u : (3,) float64
         Patch parameters (inside the patch domain).
     out_x : (3,) ; out_J : (3, 3) ; out_f : (C,) ; B, dB : (3, MAX_P1) scratch.
+    rational : (P,) uint8
+        0 for patches whose weights are all 1 (the weight coordinate is skipped).
 
     Returns
     -------
@@ -252,15 +265,16 @@ def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
         e = e * elem_shape[p, d] + lo
     e += elem_off[p]
     r0 = net_ptr[e]
+    rat = rational[p] != 0
     P1, Q1, R1 = degrees[p, 0] + 1, degrees[p, 1] + 1, degrees[p, 2] + 1
     if P1 == 4 and Q1 == 4 and R1 == 4:
-        _contract(nets, r0, B, dB, 4, 4, 4, out_x, out_J, out_f)
+        _contract(nets, r0, B, dB, 4, 4, 4, out_x, out_J, out_f, rat)
     elif P1 == 3 and Q1 == 3 and R1 == 3:
-        _contract(nets, r0, B, dB, 3, 3, 3, out_x, out_J, out_f)
+        _contract(nets, r0, B, dB, 3, 3, 3, out_x, out_J, out_f, rat)
     elif P1 == 2 and Q1 == 2 and R1 == 2:
-        _contract(nets, r0, B, dB, 2, 2, 2, out_x, out_J, out_f)
+        _contract(nets, r0, B, dB, 2, 2, 2, out_x, out_J, out_f, rat)
     else:
-        _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f)
+        _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f, rat)
     return e
 
 
@@ -292,7 +306,7 @@ def _bernstein_value(p, t, B, row):
 
 
 @njit(cache=True, inline="always")
-def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f):
+def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f, rat):
     """Sum-factorized value and fields of one net (40 % of :func:`_contract`'s work)."""
     K = nets.shape[1]
     C = K - 4
@@ -310,7 +324,8 @@ def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f):
                 t0 += nc * nets[r, 0]
                 t1 += nc * nets[r, 1]
                 t2 += nc * nets[r, 2]
-                t3 += nc * nets[r, 3]
+                if rat:
+                    t3 += nc * nets[r, 3]
             nb = B[1, b]
             s0 += nb * t0
             s1 += nb * t1
@@ -327,7 +342,7 @@ def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f):
         h1 += na * s1
         h2 += na * s2
         h3 += na * s3
-    iw = 1.0 / h3
+    iw = 1.0 / h3 if rat else 1.0
     out_x[0], out_x[1], out_x[2] = h0 * iw, h1 * iw, h2 * iw
     for k in range(C):
         out_f[k] *= iw
@@ -335,7 +350,7 @@ def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f):
 
 @njit(cache=True, inline="always")
 def eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p, u,
-                      out_x, out_f, B):
+                      out_x, out_f, B, rational):
     """Point and fields of patch ``p`` at ``u`` without the Jacobian.
 
     Same arguments as :func:`eval_bezier_point` less ``out_J`` and ``dB``; for a
@@ -349,13 +364,14 @@ def eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
         e = e * elem_shape[p, d] + lo
     e += elem_off[p]
     r0 = net_ptr[e]
+    rat = rational[p] != 0
     P1, Q1, R1 = degrees[p, 0] + 1, degrees[p, 1] + 1, degrees[p, 2] + 1
     if P1 == 4 and Q1 == 4 and R1 == 4:
-        _contract_value(nets, r0, B, 4, 4, 4, out_x, out_f)
+        _contract_value(nets, r0, B, 4, 4, 4, out_x, out_f, rat)
     elif P1 == 3 and Q1 == 3 and R1 == 3:
-        _contract_value(nets, r0, B, 3, 3, 3, out_x, out_f)
+        _contract_value(nets, r0, B, 3, 3, 3, out_x, out_f, rat)
     elif P1 == 2 and Q1 == 2 and R1 == 2:
-        _contract_value(nets, r0, B, 2, 2, 2, out_x, out_f)
+        _contract_value(nets, r0, B, 2, 2, 2, out_x, out_f, rat)
     else:
-        _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f)
+        _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f, rat)
     return e

@@ -372,13 +372,14 @@ def support_points(model) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(parallel=True, cache=True)
-def eval_at(patch, u, nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, out):
+def eval_at(patch, u, nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+            rational, out):
     """Control-point fields at given patch parameters (``igavox fields add``).
 
     Parameters
     ----------
     patch : (V,) int ; u : (V, 3) float64
-    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr
+    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational
         Element nets with ``C`` field columns and the element table (see
         :mod:`igavox.voxelize.bezeval`).
     out : (V, C) float64
@@ -397,6 +398,6 @@ def eval_at(patch, u, nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
             for d in range(3):
                 uu[d] = u[i, d]
             eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                              patch[i], uu, x, J, fv, B, dB)
+                              patch[i], uu, x, J, fv, B, dB, rational)
             for c in range(C):
                 out[i, c] = fv[c]

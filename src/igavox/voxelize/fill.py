@@ -188,8 +188,8 @@ def _inverse3(J, out):
 
 
 @njit(cache=True, inline="always")
-def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom, p, u, xc,
-            x, J, fv, B, dB, tol, accept, max_iter, cheap_first):
+def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
+            u, xc, x, J, fv, B, dB, tol, accept, max_iter, cheap_first):
     """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
 
     A step that would leave the domain is shortened to land halfway to the
@@ -206,13 +206,13 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom
     if cheap_first:
         spent = 1
         eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
-                          u, x, fv, B)
+                          u, x, fv, B, rational)
         if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
             return STATUS_OK, 1
     limited = 0
     for it in range(max_iter):
         eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
-                          u, x, J, fv, B, dB)
+                          u, x, J, fv, B, dB, rational)
         f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
         r = max(abs(f0), abs(f1), abs(f2))
         if r <= tol:
@@ -251,11 +251,14 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom
     return STATUS_MAXITER, max_iter + spent
 
 
+_RAY_CHUNK = 32
+
+
 @njit(parallel=True, cache=True)
 def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
            stride_b, stride_k, t0, h, axis, ray_xy, offsets,
            face_axis, face_end, face_dom,
-           nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, dom,
+           nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
            tol, max_iter, do_invert,
            out_voxel, out_patch, out_u, out_status, out_f, out_iters):
     """Pass 2: parametric coordinates (and exact control-point fields) per owned voxel.
@@ -270,7 +273,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         Side of each global face: parameter axis and end (0 or 1).
     face_dom : (F, 3, 2) float64
         Parametric box of the face's element in its patch.
-    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr
+    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational
         Element nets ``(rows, 4 + C)`` of the frame (geometry and ``C``
         control-point field columns, homogeneous) and the element table (see
         :mod:`igavox.voxelize.bezeval`).
@@ -287,9 +290,9 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
     C = nets.shape[1] - 4
     # fields evaluated along need a final evaluation at the converged point
     accept = 0.0 if C > 0 else np.sqrt(tol * h)
-    for r in prange(n_rays):
-        base = _ray_base(r, n_b, stride_a, stride_b)
-        pos = offsets[r]
+    # rays in chunks: the scratch arrays are allocated once per chunk, not per ray
+    n_chunks = (n_rays + _RAY_CHUNK - 1) // _RAY_CHUNK
+    for chunk in prange(n_chunks):
         x = np.empty(3)
         J = np.empty((3, 3))
         fv = np.empty(C)
@@ -301,119 +304,123 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         hist = np.empty((3, 3))  # the last three converged parameters before u
         Jinv = np.empty((3, 3))
         ucorr = np.empty(3)
-        iters = 0
-        for c in range(ray_ptr[r], ray_ptr[r + 1]):
-            k0, k1 = interval_k0[c], interval_k1[c]
-            if k1 <= k0:
-                continue
-            p = patch[c]
-            lab = p + 1
-            if do_invert:
-                _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
-                             dom, p, u)
-            j = 0
-            for d in range(3):
-                if d != axis:
-                    xc[d] = ray_xy[r, j]
-                    j += 1
-            n_hist = 0
-            last_k = -10
-            cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
-            have_jinv = False
-            for k in range(k0, k1):
-                v = base + k * stride_k
-                if labels[v] != lab:
+        for r in range(chunk * _RAY_CHUNK, min(n_rays, chunk * _RAY_CHUNK + _RAY_CHUNK)):
+            base = _ray_base(r, n_b, stride_a, stride_b)
+            pos = offsets[r]
+            iters = 0
+            for c in range(ray_ptr[r], ray_ptr[r + 1]):
+                k0, k1 = interval_k0[c], interval_k1[c]
+                if k1 <= k0:
                     continue
-                out_voxel[pos] = v
-                out_patch[pos] = p
-                if not do_invert:
-                    pos += 1
-                    continue
-                xc[axis] = t0 + (k + 0.5) * h
+                p = patch[c]
+                lab = p + 1
+                if do_invert:
+                    _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
+                                 dom, p, u)
+                j = 0
                 for d in range(3):
-                    u_start[d] = u[d]
-                status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
-                                     break_ptr, dom, p, u, xc, x, J, fv, B, dB, tol,
-                                     accept, max_iter, cheap)
-                iters += it
-                # a cubic prediction accepted by the value-only check: its residual f
-                # (<= tol) times the inverse Jacobian of the last full evaluation in this
-                # interval corrects the history, so that the extrapolation (which
-                # amplifies history errors 15-fold) keeps passing the check
-                corrected = cheap and it == 1 and status == STATUS_OK and have_jinv
-                if corrected:
-                    f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+                    if d != axis:
+                        xc[d] = ray_xy[r, j]
+                        j += 1
+                n_hist = 0
+                last_k = -10
+                cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
+                have_jinv = False
+                for k in range(k0, k1):
+                    v = base + k * stride_k
+                    if labels[v] != lab:
+                        continue
+                    out_voxel[pos] = v
+                    out_patch[pos] = p
+                    if not do_invert:
+                        pos += 1
+                        continue
+                    xc[axis] = t0 + (k + 0.5) * h
                     for d in range(3):
-                        ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
-                                           + Jinv[d, 2] * f2)
-                elif status == STATUS_OK and not (cheap and it == 1):
-                    have_jinv = _inverse3(J, Jinv)
-                if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
-                        status == STATUS_OUTSIDE
-                        and max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2]))
-                        > 0.3 * h):
-                    # continuation failed far from the boundary (e.g. across a collapsed
-                    # axis, where the solution jumps in parameter space): restart from a
-                    # lattice of seeds.  A voxel just outside its patch (its image within 0.3
-                    # voxel: the crossing tolerance) is a boundary voxel: no restart.
-                    for seed in range(27):
-                        for d in range(3):
-                            frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3)
-                                    + 0.5) / 3.0
-                            u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
-                        st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off,
-                                         breaks, break_ptr, dom, p, u, xc, x, J, fv, B, dB,
-                                         tol, accept, max_iter, False)
-                        iters += it
-                        if st == STATUS_OK:
-                            status = st
-                            break
-                    if status != STATUS_OK:
-                        for d in range(3):
-                            u[d] = u_start[d]
-                if status != STATUS_OK:
-                    # fields at the best iterate, flagged by the status
-                    eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
-                                      break_ptr, p, u, x, J, fv, B, dB)
-                for d in range(3):
-                    out_u[pos, d] = u[d]
+                        u_start[d] = u[d]
+                    status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                         break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB, tol,
+                                         accept, max_iter, cheap)
+                    iters += it
+                    # a cubic prediction accepted by the value-only check: its residual f
+                    # (<= tol) times the inverse Jacobian of the last full evaluation in this
+                    # interval corrects the history, so that the extrapolation (which
+                    # amplifies history errors 15-fold) keeps passing the check
+                    corrected = cheap and it == 1 and status == STATUS_OK and have_jinv
                     if corrected:
-                        u[d] = ucorr[d]
-                for q in range(C):
-                    out_f[pos, q] = fv[q]
-                out_status[pos] = status
-                # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
-                # extrapolation from the last converged voxels of this interval, else one
-                # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
-                # evaluation.  A cubic prediction is checked with a value-only evaluation.
-                if status == STATUS_OK and k + 1 < k1:
-                    if last_k != k - 1:
-                        n_hist = 0
-                    if n_hist >= 2:
+                        f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
                         for d in range(3):
-                            if n_hist >= 3:
-                                pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
-                                        - hist[2, d])
-                            else:
-                                pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
-                            hist[2, d] = hist[1, d]
-                            hist[1, d] = hist[0, d]
-                            hist[0, d] = u[d]
-                            u[d] = pred
-                        _clamp_inside(u, dom, p, hist[0])
-                        cheap = n_hist >= 3
-                        n_hist = min(n_hist + 1, 3)
+                            ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
+                                               + Jinv[d, 2] * f2)
+                    elif status == STATUS_OK and not (cheap and it == 1):
+                        have_jinv = _inverse3(J, Jinv)
+                    if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
+                            status == STATUS_OUTSIDE
+                            and max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2]))
+                            > 0.3 * h):
+                        # continuation failed far from the boundary (e.g. across a collapsed
+                        # axis, where the solution jumps in parameter space): restart from a
+                        # lattice of seeds.  A voxel just outside its patch (its image within 0.3
+                        # voxel: the crossing tolerance) is a boundary voxel: no restart.
+                        for seed in range(27):
+                            for d in range(3):
+                                frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3)
+                                        + 0.5) / 3.0
+                                u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
+                            st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off,
+                                             breaks, break_ptr, rational, dom, p, u, xc, x, J,
+                                             fv, B, dB,
+                                             tol, accept, max_iter, False)
+                            iters += it
+                            if st == STATUS_OK:
+                                status = st
+                                break
+                        if status != STATUS_OK:
+                            for d in range(3):
+                                u[d] = u_start[d]
+                    if status != STATUS_OK:
+                        # fields at the best iterate, flagged by the status
+                        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                          break_ptr, p, u, x, J, fv, B, dB, rational)
+                    for d in range(3):
+                        out_u[pos, d] = u[d]
+                        if corrected:
+                            u[d] = ucorr[d]
+                    for q in range(C):
+                        out_f[pos, q] = fv[q]
+                    out_status[pos] = status
+                    # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
+                    # extrapolation from the last converged voxels of this interval, else one
+                    # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
+                    # evaluation.  A cubic prediction is checked with a value-only evaluation.
+                    if status == STATUS_OK and k + 1 < k1:
+                        if last_k != k - 1:
+                            n_hist = 0
+                        if n_hist >= 2:
+                            for d in range(3):
+                                if n_hist >= 3:
+                                    pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
+                                            - hist[2, d])
+                                else:
+                                    pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
+                                hist[2, d] = hist[1, d]
+                                hist[1, d] = hist[0, d]
+                                hist[0, d] = u[d]
+                                u[d] = pred
+                            _clamp_inside(u, dom, p, hist[0])
+                            cheap = n_hist >= 3
+                            n_hist = min(n_hist + 1, 3)
+                        else:
+                            cheap = False
+                            for d in range(3):
+                                hist[1, d] = hist[0, d]
+                                hist[0, d] = u[d]
+                            n_hist += 1
+                            _predict(J, axis, h, u, dom, p)
+                        last_k = k
                     else:
+                        n_hist = 0
+                        last_k = -10
                         cheap = False
-                        for d in range(3):
-                            hist[1, d] = hist[0, d]
-                            hist[0, d] = u[d]
-                        n_hist += 1
-                        _predict(J, axis, h, u, dom, p)
-                    last_k = k
-                else:
-                    n_hist = 0
-                    last_k = -10
-                    cheap = False
-                pos += 1
-        out_iters[r] = iters
+                    pos += 1
+            out_iters[r] = iters

@@ -296,12 +296,12 @@ class Voxelizer:
         out_f = self._scratch("f", V, (nets.shape[1] - 4,))
         iters = np.zeros(g.n_rays, np.int64)
         et = self.elements
+        tol = o.inversion_tolerance * g.spacing * max(g.shape)
         invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, n_b, strides[a],
                strides[b], strides[g.axis], t0, g.spacing, g.axis, g.ray_origins(), offsets,
                self.face_axis, self.face_end, self.face_dom,
                nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
-               et.break_ptr, et.domain, o.inversion_tolerance * g.spacing * max(g.shape),
-               o.max_iter, need_u,
+               et.break_ptr, et.rational, et.domain, tol, o.max_iter, need_u,
                out_voxel, out_patch, out_u, out_status, out_f, iters)
         c5 = time.perf_counter()
         N = Z * Y * X
