@@ -352,8 +352,10 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                         for d in range(3):
                             ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
                                                + Jinv[d, 2] * f2)
-                    elif status == STATUS_OK and not (cheap and it == 1):
+                    fresh = False  # Jinv is the inverse Jacobian at this voxel's solution
+                    if status == STATUS_OK and not (cheap and it == 1):
                         have_jinv = _inverse3(J, Jinv)
+                        fresh = have_jinv
                     if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
                             status == STATUS_OUTSIDE
                             and max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2]))
@@ -401,6 +403,9 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                                 if n_hist >= 3:
                                     pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
                                             - hist[2, d])
+                                elif fresh:  # cubic Hermite: the last three and the slope
+                                    pred = (-1.5 * u[d] + 3.0 * hist[0, d] - 0.5 * hist[1, d]
+                                            + 3.0 * h * Jinv[d, axis])
                                 else:
                                     pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
                                 hist[2, d] = hist[1, d]
@@ -408,8 +413,18 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                                 hist[0, d] = u[d]
                                 u[d] = pred
                             _clamp_inside(u, dom, p, hist[0])
-                            cheap = n_hist >= 3
+                            cheap = n_hist >= 3 or fresh
                             n_hist = min(n_hist + 1, 3)
+                        elif n_hist == 1 and fresh:
+                            # the slope and the previous voxel: u(k+1) = u(k-1) + 2 h u'(k)
+                            cheap = False
+                            for d in range(3):
+                                pred = hist[0, d] + 2.0 * h * Jinv[d, axis]
+                                hist[1, d] = hist[0, d]
+                                hist[0, d] = u[d]
+                                u[d] = pred
+                            _clamp_inside(u, dom, p, hist[0])
+                            n_hist = 2
                         else:
                             cheap = False
                             for d in range(3):
