@@ -4,7 +4,9 @@ Every configuration (demo x resolution x mode x intersection method x field
 mode) runs in its own child process, so that its peak RSS is its own; the
 parent prints one JSON document with seconds per frame per phase, peak RSS,
 store bytes per frame and per inside voxel, and ratios between the two
-intersection methods measured in the same run.
+intersection methods measured in the same run.  Per-phase figures are means
+over the frames; ``phase_s_median`` and ``compute_s_median`` (everything but
+the store write) are per-frame medians, robust to a noisy shared machine.
 
     python benchmarks/voxelize.py                       # the full matrix (slow)
     python benchmarks/voxelize.py --demos heart --resolutions 256 --frames 4
@@ -17,6 +19,7 @@ import json
 import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -54,6 +57,11 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
         wall = time.perf_counter() - t0
         n = rep.frames_written
         inside = rep.stats["inside_voxels"] / n
+        # per-frame records: medians are robust to the noise of a shared machine
+        from igavox.store import VoxelStore
+        recs = [r["timings"] for r in VoxelStore.open(path).attrs["frames"] if r]
+        median = {k: statistics.median(r.get(k, 0.0) for r in recs) for k in recs[0]}
+        compute = [sum(v for k, v in r.items() if k != "store_write") for r in recs]
         field_bytes = sum(_dir_bytes(path, f"fields/{f.split(':')[0]}"
                                      + (f"_{f.split(':')[1]}" if ":" in f else ""))
                           for f in fields) / n
@@ -62,6 +70,9 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
             "interp": interp, "dtype": dtype, "frames": n, "grid": rep.grid["shape"],
             "build_s": t_build, "wall_s_per_frame": wall / n,
             "phase_s_per_frame": {k: v / n for k, v in rep.seconds_per_phase.items()},
+            "phase_s_median": median,
+            "compute_s_median": statistics.median(compute),
+            "compute_s_min": min(compute),
             "inside_voxels_per_frame": inside,
             "parity_defects": rep.stats["parity_defects"],
             "inversion_failures": rep.stats["inversion_failures"],

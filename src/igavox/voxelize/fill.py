@@ -10,8 +10,10 @@ parity defects.  Ownership is decided here and nowhere else.
 
 Pass 2, :func:`invert`: per ray and interval, Newton inversion of the
 trivariate map at every owned voxel centre, seeded at the entry crossing and
-continued from voxel to voxel along the ray (2-3 iterations each), with an
-early exit; the exact control-point fields come out of the same evaluation.
+continued from voxel to voxel along the ray by extrapolation (cubic after
+the first voxels, so that a value-only evaluation usually confirms the
+prediction: 1.1 evaluations per voxel on the 256R heart), with an early
+exit; the exact control-point fields come out of the same evaluation.
 Voxels are written to compact arrays (ray by ray, in ray order).
 """
 
