@@ -262,7 +262,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
            face_axis, face_end, face_dom,
            nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
            tol, max_iter, do_invert,
-           out_voxel, out_patch, out_u, out_status, out_f, out_iters):
+           out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags):
     """Pass 2: parametric coordinates (and exact control-point fields) per owned voxel.
 
     Parameters
@@ -287,6 +287,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         False: only voxel indices and owners (modes that need no coordinates).
     out_voxel : (V,) int64 ; out_patch : (V,) int32 ; out_u : (V, 3) float64
     out_status : (V,) uint8 ; out_f : (V, C) float64 ; out_iters : (n_rays,) int64
+    out_flags : (Z*Y*X,) uint8
+        Dense status per voxel (zero on entry; written where inversion ran).
     """
     n_rays = ray_ptr.shape[0] - 1
     C = nets.shape[1] - 4
@@ -393,6 +395,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     for q in range(C):
                         out_f[pos, q] = fv[q]
                     out_status[pos] = status
+                    out_flags[v] = status
                     # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
                     # extrapolation from the last converged voxels of this interval, else one
                     # free Newton step J^-1 (h e_ray) with the Jacobian of the converged

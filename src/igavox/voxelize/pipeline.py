@@ -295,6 +295,7 @@ class Voxelizer:
         out_status[:] = 0
         out_f = self._scratch("f", V, (nets.shape[1] - 4,))
         iters = np.zeros(g.n_rays, np.int64)
+        flags = self._output("flags", (Z * Y * X,), np.uint8, 0)  # written by invert
         et = self.elements
         tol = o.inversion_tolerance * g.spacing * max(g.shape)
         invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, n_b, strides[a],
@@ -302,7 +303,7 @@ class Voxelizer:
                self.face_axis, self.face_end, self.face_dom,
                nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
                et.break_ptr, et.rational, et.domain, tol, o.max_iter, need_u,
-               out_voxel, out_patch, out_u, out_status, out_f, iters)
+               out_voxel, out_patch, out_u, out_status, out_f, iters, flags)
         c5 = time.perf_counter()
         N = Z * Y * X
         dense = self._output("fields", (len(self.plans), N), np.float32, np.nan)
@@ -313,9 +314,6 @@ class Voxelizer:
             xi = self._output("xi", (Z * Y * X, 3), np.float32, np.nan)
             xi[out_voxel] = out_u
             xi = xi.reshape(Z, Y, X, 3)
-        flags = self._output("flags", (Z * Y * X,), np.uint8, 0)
-        if need_u:
-            flags[out_voxel] = out_status
         c6 = time.perf_counter()
         timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
                        infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5)
