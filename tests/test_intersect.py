@@ -619,3 +619,42 @@ def test_errors_and_stats():
     c = find_crossings(mesh, fr, g, orientation=orient)
     assert set(c.stats) >= {"method", "faces", "triangles", "hits", "unconverged", "seconds"}
     assert c.ray_ptr[-1] == c.n_crossings == 32 and AXES[g.ray_axis] == 2
+
+
+def test_expand_kernel_matches_numpy_twin():
+    """The numba expansion of class hits to every member face = the NumPy formulas."""
+    from types import SimpleNamespace
+    from igavox.voxelize.crossings import FLAG_DUPLICATE
+    from igavox.voxelize.intersect import _expand
+    from igavox.voxelize.topology import sym_det, sym_uv_inverse
+    rng = np.random.default_rng(3)
+    nF, H, P = 40, 500, 5
+    rep = np.arange(nF)
+    rep[rng.random(nF) < 0.4] = 0  # faces sharing class 0 ...
+    rep[5:9] = 5                   # ... and class 5
+    size = np.bincount(rep, minlength=nF)
+    classes = SimpleNamespace(rep=rep, size=size, sym=rng.integers(0, 8, nF))
+    reps = np.unique(rep)
+    hits = [dict(ray=rng.integers(0, 99, H), t=rng.random(H), ttri=rng.random(H),
+                 uv=rng.random((H, 2)), ent=rng.random(H) < 0.5,
+                 flag=rng.integers(0, 2, H).astype(np.uint8), face=rng.choice(reps, H))]
+    block = SimpleNamespace(sign=rng.choice([-1.0, 1.0], nF), patch=rng.integers(0, P, nF))
+    orientation = rng.choice([-1.0, 1.0], P)
+    got = _expand(hits, {"blocks": [block]}, classes, orientation)
+    # NumPy twin: one row per (hit, member of the hit face's class), members in face order
+    h = hits[0]
+    want = {k: [] for k in ("ray", "face", "uv", "ent", "flag", "patch")}
+    fac = block.sign * orientation[block.patch]
+    for i in range(H):
+        f = h["face"][i]
+        members = np.flatnonzero(rep == f)
+        for g in members:
+            k = classes.sym[g]
+            want["ray"].append(h["ray"][i])
+            want["face"].append(g)
+            want["uv"].append(sym_uv_inverse(h["uv"][i:i + 1], np.array([k]))[0])
+            want["ent"].append(h["ent"][i] ^ (fac[g] * sym_det(np.array([k]))[0] * fac[f] < 0))
+            want["flag"].append(h["flag"][i] | (FLAG_DUPLICATE if len(members) > 1 else 0))
+            want["patch"].append(block.patch[g])
+    for key, v in want.items():
+        np.testing.assert_array_equal(got[key], np.array(v), err_msg=key)

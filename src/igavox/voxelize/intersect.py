@@ -37,7 +37,7 @@ from . import tessellate as _ts
 from . import watertight as _wt
 from .order import order_crossings, slots
 from .edges import edge_table
-from .topology import face_classes, sym_det, sym_uv_inverse
+from .topology import face_classes
 
 __all__ = ["find_crossings", "watertight_mesh", "METHODS", "DEFAULT_METHOD", "CHORD_FRACTION"]
 
@@ -406,19 +406,47 @@ def _expand(hits, prep, classes, orientation):
     cat = {key: np.concatenate([h[key] for h in hits] + [v]) for key, v in empty.items()}
     nF = len(classes.rep)
     order = np.argsort(classes.rep, kind="stable")
-    start = np.searchsorted(classes.rep[order], np.arange(nF))
-    rep = cat["face"]
-    size = classes.size[rep]
-    src = np.repeat(np.arange(len(rep)), size)
-    within = np.arange(len(src)) - np.repeat(np.cumsum(size) - size, size)
-    member = order[start[rep][src] + within]
+    start = np.searchsorted(classes.rep[order], np.arange(nF)).astype(np.int64)
+    rep = cat["face"].astype(np.int64)
+    size = np.asarray(classes.size, np.int64)
+    offs = np.r_[0, np.cumsum(size[rep])].astype(np.int64)
     sign = np.concatenate([fb.sign for fb in prep["blocks"]])
     patch = np.concatenate([fb.patch for fb in prep["blocks"]]).astype(np.int32)
-    fac = sign * orientation[patch]
-    k = classes.sym[member]
-    flip = fac[member] * sym_det(k) * fac[rep[src]] < 0
-    uv = sym_uv_inverse(cat["uv"][src], k)
-    flag = cat["flag"][src] | np.where(size[src] > 1, FLAG_DUPLICATE, 0).astype(np.uint8)
-    return dict(ray=cat["ray"][src], t=cat["t"][src], ttri=cat["ttri"][src], uv=uv,
-                ent=cat["ent"][src] ^ flip, flag=flag, face=member.astype(np.int64),
-                patch=patch[member])
+    fac = (sign * orientation[patch]).astype(np.float64)
+    n = int(offs[-1])
+    out = dict(ray=np.empty(n, np.int64), t=np.empty(n), ttri=np.empty(n),
+               uv=np.empty((n, 2)), ent=np.empty(n, bool), flag=np.empty(n, np.uint8),
+               face=np.empty(n, np.int64), patch=np.empty(n, np.int32))
+    _expand_rows(rep, offs, start, order.astype(np.int64),
+                 np.asarray(classes.sym, np.int64), fac, patch, size, cat["ray"], cat["t"],
+                 cat["ttri"], np.ascontiguousarray(cat["uv"]), cat["ent"], cat["flag"],
+                 out["ray"], out["t"], out["ttri"], out["uv"], out["ent"], out["flag"],
+                 out["face"], out["patch"])
+    return out
+
+
+@njit(parallel=True, cache=True)
+def _expand_rows(rep, offs, start, order, sym, fac, patch, size, ray, t, ttri, uv, ent, flag,
+                 o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, o_face, o_patch):
+    """One pass of :func:`_expand` (the twin of ``topology.sym_uv_inverse``/``sym_det``)."""
+    for i in prange(rep.shape[0]):
+        f = rep[i]
+        n = size[f]
+        for j in range(n):
+            o = offs[i] + j
+            g = order[start[f] + j]
+            k = sym[g]
+            det = 1.0 - 2.0 * (((k & 1) + ((k >> 1) & 1) + ((k >> 2) & 1)) % 2)
+            flip = fac[g] * det * fac[f] < 0.0
+            a0, a1 = uv[i, 0], uv[i, 1]
+            if k & 4:
+                a0, a1 = a1, a0
+            o_uv[o, 0] = 1.0 - a0 if k & 1 else a0
+            o_uv[o, 1] = 1.0 - a1 if k & 2 else a1
+            o_ent[o] = ent[i] != flip
+            o_flag[o] = flag[i] | (FLAG_DUPLICATE if n > 1 else 0)
+            o_ray[o] = ray[i]
+            o_t[o] = t[i]
+            o_ttri[o] = ttri[i]
+            o_face[o] = g
+            o_patch[o] = patch[g]
