@@ -97,51 +97,76 @@ def locate(breaks, b0, n, x):
 
 
 @njit(cache=True, inline="always")
-def _bernstein(p, t, B, dB, row, scale):
-    """Bernstein values and derivatives (times ``scale``) of degree p at t into row."""
+def _bernstein_step(B, row, k, s, t):
+    """Degree k - 1 to k in place: one step of the Bernstein recursion at t (s = 1 - t)."""
+    saved = 0.0
+    for j in range(k):
+        tmp = B[row, j]
+        B[row, j] = saved + s * tmp
+        saved = t * tmp
+    B[row, k] = saved
+
+
+@njit(cache=True, inline="always")
+def _bernstein_value(p, t, B, row):
+    """Bernstein values of degree p at t into row (no derivatives)."""
     s = 1.0 - t
     if p == 3:
         B[row, 0] = s * s * s
         B[row, 1] = 3.0 * t * s * s
         B[row, 2] = 3.0 * t * t * s
         B[row, 3] = t * t * t
+    elif p == 2:
+        B[row, 0] = s * s
+        B[row, 1] = 2.0 * t * s
+        B[row, 2] = t * t
+    elif p == 1:
+        B[row, 0] = s
+        B[row, 1] = t
+    else:
+        B[row, 0] = 1.0
+        for k in range(1, p + 1):
+            _bernstein_step(B, row, k, s, t)
+
+
+@njit(cache=True, inline="always")
+def _bernstein(p, t, B, dB, row, scale):
+    """Bernstein values and derivatives (times ``scale``) of degree p at t into row."""
+    s = 1.0 - t
+    if p <= 3:
+        _bernstein_value(p, t, B, row)
+    if p == 3:
         dB[row, 0] = -3.0 * s * s * scale
         dB[row, 1] = (3.0 * s * s - 6.0 * t * s) * scale
         dB[row, 2] = (6.0 * t * s - 3.0 * t * t) * scale
         dB[row, 3] = 3.0 * t * t * scale
     elif p == 2:
-        B[row, 0] = s * s
-        B[row, 1] = 2.0 * t * s
-        B[row, 2] = t * t
         dB[row, 0] = -2.0 * s * scale
         dB[row, 1] = (2.0 * s - 2.0 * t) * scale
         dB[row, 2] = 2.0 * t * scale
     elif p == 1:
-        B[row, 0] = s
-        B[row, 1] = t
         dB[row, 0] = -scale
         dB[row, 1] = scale
     else:
         # degree p - 1 by the de Casteljau-like recursion, then derivative and degree p
         B[row, 0] = 1.0
         for k in range(1, p):
-            saved = 0.0
-            for j in range(k):
-                tmp = B[row, j]
-                B[row, j] = saved + s * tmp
-                saved = t * tmp
-            B[row, k] = saved
+            _bernstein_step(B, row, k, s, t)
         prev = 0.0
         for j in range(p + 1):
             cur = B[row, j] if j < p else 0.0
             dB[row, j] = p * (prev - cur) * scale
             prev = cur
-        saved = 0.0
-        for j in range(p):
-            tmp = B[row, j]
-            B[row, j] = saved + s * tmp
-            saved = t * tmp
-        B[row, p] = saved
+        _bernstein_step(B, row, p, s, t)
+
+
+@njit(cache=True, inline="always")
+def _add_fields(nets, base, wab, B, R1, C, out_f):
+    """Homogeneous field columns of one (a, b) row of a net, weighted, into out_f."""
+    for c in range(R1):
+        wv = wab * B[2, c]
+        for k in range(C):
+            out_f[k] += wv * nets[base + c, 4 + k]
 
 
 @njit(cache=True, inline="always")
@@ -194,11 +219,7 @@ def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f, rat):
             sw2 += nb * tw2
             sw3 += nb * tw3
             if C:
-                wab = B[0, a] * nb
-                for c in range(R1):
-                    wv = wab * B[2, c]
-                    for k in range(C):
-                        out_f[k] += wv * nets[base + c, 4 + k]
+                _add_fields(nets, base, B[0, a] * nb, B, R1, C, out_f)
         na, da = B[0, a], dB[0, a]
         h0 += na * s0
         h1 += na * s1
@@ -279,33 +300,6 @@ def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
 
 
 @njit(cache=True, inline="always")
-def _bernstein_value(p, t, B, row):
-    """Bernstein values of degree p at t into row (no derivatives)."""
-    s = 1.0 - t
-    if p == 3:
-        B[row, 0] = s * s * s
-        B[row, 1] = 3.0 * t * s * s
-        B[row, 2] = 3.0 * t * t * s
-        B[row, 3] = t * t * t
-    elif p == 2:
-        B[row, 0] = s * s
-        B[row, 1] = 2.0 * t * s
-        B[row, 2] = t * t
-    elif p == 1:
-        B[row, 0] = s
-        B[row, 1] = t
-    else:
-        B[row, 0] = 1.0
-        for k in range(1, p + 1):
-            saved = 0.0
-            for j in range(k):
-                tmp = B[row, j]
-                B[row, j] = saved + s * tmp
-                saved = t * tmp
-            B[row, k] = saved
-
-
-@njit(cache=True, inline="always")
 def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f, rat):
     """Sum-factorized value and fields of one net (40 % of :func:`_contract`'s work)."""
     K = nets.shape[1]
@@ -332,11 +326,7 @@ def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f, rat):
             s2 += nb * t2
             s3 += nb * t3
             if C:
-                wab = B[0, a] * nb
-                for c in range(R1):
-                    wv = wab * B[2, c]
-                    for k in range(C):
-                        out_f[k] += wv * nets[base + c, 4 + k]
+                _add_fields(nets, base, B[0, a] * nb, B, R1, C, out_f)
         na = B[0, a]
         h0 += na * s0
         h1 += na * s1
