@@ -59,7 +59,8 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
         inside = rep.stats["inside_voxels"] / n
         # per-frame records: medians are robust to the noise of a shared machine
         from igavox.store import VoxelStore
-        recs = [r["timings"] for r in VoxelStore.open(path).attrs["frames"] if r]
+        frame_recs = [r for r in VoxelStore.open(path).attrs["frames"] if r]
+        recs = [r["timings"] for r in frame_recs]
         median = {k: statistics.median(r.get(k, 0.0) for r in recs) for k in recs[0]}
         compute = [sum(v for k, v in r.items() if k != "store_write") for r in recs]
         field_bytes = sum(_dir_bytes(path, f"fields/{f.split(':')[0]}"
@@ -73,6 +74,8 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
             "phase_s_median": median,
             "compute_s_median": statistics.median(compute),
             "compute_s_min": min(compute),
+            "newton_evaluations_per_voxel": statistics.median(
+                r["frame"].get("newton_iterations_per_voxel", 0.0) for r in frame_recs),
             "inside_voxels_per_frame": inside,
             "parity_defects": rep.stats["parity_defects"],
             "inversion_failures": rep.stats["inversion_failures"],

@@ -37,10 +37,6 @@ def test_gauss_fields_is_lagrange_then_derive():
         assert np.isnan(dense[row, rest]).all()
 
 
-def _centres(vox, voxels):
-    return vox._voxel_xyz(voxels)
-
-
 def test_nearest_gauss_points_match_brute_force():
     """Ray-coherent nearest search = argmin over the owner element's Gauss points."""
     from igavox.spline.evaluate import evaluate_bezier
@@ -59,7 +55,7 @@ def test_nearest_gauss_points_match_brute_force():
         for k, e in enumerate(blk.elements):
             pos[e] = evaluate_bezier(nets[k:k + 1, ..., :4], gp,
                                      element=np.zeros(len(gp), np.int64))
-    xyz = _centres(vox, inside)
+    xyz = vox._voxel_xyz(inside)
     d2 = ((xyz[:, None, :] - pos[elem]) ** 2).sum(-1)
     best = d2.argmin(axis=1)
     vals = f.frame(3)[elem, best]
@@ -86,15 +82,15 @@ def test_point_modes_on_multielement_patches_match_brute_force(interp):
     for i in range(len(inside)):  # the owner element by direct search of the breaks
         e = 0
         for d in range(3):
-            b = et.breaks[et.break_ptr[p[i], d]:et.break_ptr[p[i], d] + et.element_shape[p[i], d] + 1]
-            k = min(max(np.searchsorted(b, float(fr.xi.reshape(-1, 3)[inside[i], d]), "right") - 1, 0),
-                    len(b) - 2)
+            b0 = et.break_ptr[p[i], d]
+            b = et.breaks[b0:b0 + et.element_shape[p[i], d] + 1]
+            k = min(max(np.searchsorted(b, u[i, d], "right") - 1, 0), len(b) - 2)
             e = e * et.element_shape[p[i], d] + k
         elem[i] = et.element_offset[p[i]] + e
     ptr, idx = support_points(m)
     pts = m.control_points(0)
     vals = m.fields["position"].frame(0)
-    xyz = _centres(vox, inside)
+    xyz = vox._voxel_xyz(inside)
     got_x = fr.fields["position_x"].reshape(-1)[inside]
     got_m = fr.fields["position_magnitude"].reshape(-1)[inside]
     want = np.empty((len(inside), 3))

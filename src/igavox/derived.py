@@ -66,9 +66,7 @@ def von_mises(values: np.ndarray) -> np.ndarray:
 @njit(parallel=True, cache=True)
 def _von_mises(v, out):
     for i in prange(v.shape[0]):
-        xx, yy, zz, yz, xz, xy = v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5]
-        out[i] = np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
-                         + 3.0 * (yz * yz + xz * xz + xy * xy))
+        out[i] = derive_point(v[i], 6, CODE_VON_MISES, 0)
 
 
 def is_linear(quantity: str) -> bool:

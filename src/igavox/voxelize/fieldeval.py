@@ -18,7 +18,7 @@ from numba import njit, prange
 from ..derived import derive_point, quantity_code
 from .bezeval import MAX_P1, eval_bezier_point, locate
 
-__all__ = ["element_of", "gauss_lagrange", "support_points", "eval_at", "derive_codes",
+__all__ = ["gauss_lagrange", "support_points", "eval_at", "derive_codes",
            "scatter_fields", "gauss_fields", "point_fields", "lagrange_denominators"]
 
 
@@ -33,23 +33,6 @@ def _element_local(p, u0, u1, u2, elem_shape, elem_off, breaks, break_ptr, xi):
         xi[d] = (x - a0) / (a1 - a0)
         e = e * elem_shape[p, d] + lo
     return elem_off[p] + e
-
-
-@njit(parallel=True, cache=True)
-def element_of(out_patch, out_u, elem_shape, elem_off, breaks, break_ptr, out_elem, out_xi):
-    """Global element and element-local coordinates of every voxel.
-
-    Parameters
-    ----------
-    breaks : (B,) float64
-        Distinct knots (element boundaries) of every patch and direction, concatenated.
-    break_ptr : (P, 3) int64
-        Offset of each patch/direction in ``breaks`` (``elem_shape + 1`` values).
-    out_elem : (V,) int64 ; out_xi : (V, 3) float64
-    """
-    for i in prange(out_patch.shape[0]):
-        out_elem[i] = _element_local(out_patch[i], out_u[i, 0], out_u[i, 1], out_u[i, 2],
-                                     elem_shape, elem_off, breaks, break_ptr, out_xi[i])
 
 
 @njit(cache=True, inline="always")
@@ -229,7 +212,8 @@ def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
 
 @njit(parallel=True, cache=True)
 def point_fields(voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
-                 nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes, dense):
+                 nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes,
+                 dense):
     """``shepard`` (paper Eq. 5) or ``nearest`` over the owner element's points.
 
     Parameters
@@ -323,7 +307,8 @@ def point_fields(voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_pt
                     acc[q] = 0.0
                 for jj in range(a, b):
                     j = pts_idx[jj]
-                    d2 = (c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2 + (c[2] - pts[j, 2]) ** 2
+                    d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
+                          + (c[2] - pts[j, 2]) ** 2)
                     if d2 == 0.0:
                         exact = j
                         break

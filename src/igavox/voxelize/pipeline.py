@@ -307,7 +307,7 @@ class Voxelizer:
         c5 = time.perf_counter()
         N = Z * Y * X
         dense = self._output("fields", (len(self.plans), N), np.float32, np.nan)
-        self._fill_fields(t, pts, out_voxel, out_patch, out_u, out_f, need_u, dense)
+        self._fill_fields(t, pts, bez, out_voxel, out_patch, out_u, out_f, need_u, dense)
         fields = {plan.name: dense[j].reshape(Z, Y, X) for j, plan in enumerate(self.plans)}
         xi = None
         if o.store_xi:
@@ -338,7 +338,7 @@ class Voxelizer:
         return derive_codes([(j, p.quantity) for j, p in enumerate(self.plans)
                              if p.source == source], kind)
 
-    def _fill_fields(self, t, pts, out_voxel, out_patch, out_u, out_f, need_u, dense):
+    def _fill_fields(self, t, pts, bez, out_voxel, out_patch, out_u, out_f, need_u, dense):
         """Evaluate, derive and store every planned field into ``dense`` (n, Z*Y*X)."""
         m, o, et = self.model, self.options, self.elements
         tables = (et.element_shape, et.element_offset, et.breaks, et.break_ptr)
@@ -362,7 +362,7 @@ class Voxelizer:
             if f.location == "control_points":
                 ptr, idx, points, vals = self.support_ptr, self.support_idx, pts, f.frame(t)
             else:
-                gp = self._gauss_positions(t, f)
+                gp = self._gauss_positions(bez, f)
                 ptr = np.arange(0, m.n_elements * gp.shape[1] + 1, gp.shape[1], dtype=np.int64)
                 idx = np.arange(ptr[-1], dtype=np.int64)
                 points, vals = gp.reshape(-1, 3), f.frame(t).reshape(-1, f.n_components)
@@ -385,10 +385,13 @@ class Voxelizer:
         idx = np.stack([ix, iy, iz], axis=1)
         return np.asarray(g.origin) + (idx + 0.5) * g.spacing
 
-    def _gauss_positions(self, t, f):
-        """Physical positions ``(E, G, 3)`` of a Gauss-point field's points in frame t."""
+    def _gauss_positions(self, bez, f):
+        """Physical positions ``(E, G, 3)`` of a Gauss-point field's points.
+
+        ``bez`` is the frame's extraction (geometry in columns 0-3, possibly
+        followed by field columns).
+        """
         from ..spline.evaluate import evaluate_bezier
-        bez = self.mesh.extract(self.model.control_points(t))
         gu, gv, gw = (np.asarray(x, np.float64) for x in f.gauss_points)
         grid = np.stack(np.meshgrid(gu, gv, gw, indexing="ij"), -1).reshape(-1, 3)
         out = np.empty((self.model.n_elements, len(grid), 3))
