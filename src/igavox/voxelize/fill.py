@@ -258,7 +258,7 @@ _RAY_CHUNK = 32
 
 @njit(parallel=True, cache=True)
 def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
-           stride_b, stride_k, t0, h, axis, ray_xy, offsets,
+           stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
            face_axis, face_end, face_dom,
            nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
            tol, max_iter, do_invert,
@@ -267,6 +267,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
 
     Parameters
     ----------
+    cross : (2,) int64
+        The two cross axes (world axis indices, ``grid.cross_axes``).
     ray_xy : (n_rays, 2) float64
         World coordinates of each ray on the two cross axes.
     offsets : (n_rays + 1,) int64
@@ -321,11 +323,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                 if do_invert:
                     _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
                                  dom, p, u)
-                j = 0
-                for d in range(3):
-                    if d != axis:
-                        xc[d] = ray_xy[r, j]
-                        j += 1
+                xc[cross[0]] = ray_xy[r, 0]
+                xc[cross[1]] = ray_xy[r, 1]
                 n_hist = 0
                 last_k = -10
                 cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation

@@ -56,8 +56,13 @@ class VoxelGrid:
 
     @property
     def cross_axes(self) -> tuple[int, int]:
-        """The two other world axes (x, y, z indices), in increasing order."""
-        return tuple(a for a in range(3) if a != self.axis)
+        """The two other world axes (x, y, z indices), in decreasing order.
+
+        The second one varies fastest over the ray index and has the smaller
+        stride in the (z, y, x) voxel arrays, so that consecutive rays touch
+        neighbouring voxels (one cache line serves 32 rays of a chunk).
+        """
+        return tuple(a for a in (2, 1, 0) if a != self.axis)
 
     @property
     def n_rays(self) -> int:

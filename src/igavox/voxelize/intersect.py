@@ -165,7 +165,9 @@ def _prepare(mesh, frame, grid):
     lim = 2.0 ** 30 / _wt.FIX
     if max(abs(lo[0] - oa), abs(hi[0] - oa), abs(lo[1] - ob), abs(hi[1] - ob)) / h > lim:
         raise IgavoxError("the model extends more than 4 million voxels beyond the grid")
-    parity = -1.0 if ax == 1 else 1.0
+    # the sign of the permutation (a, b, ax) of the world axes: ray coordinates of
+    # odd permutations are left-handed, which flips which side a face enters
+    parity = 1.0 if (a, b, ax) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
     return dict(H=H, P=P, offsets=offsets, size=size, match_tol=_MATCH_RTOL * size,
                 oa=oa, ob=ob, h=h, na=int(grid.shape[a]), nb=int(grid.shape[b]),
                 parity=parity, blocks=mesh.face_blocks)

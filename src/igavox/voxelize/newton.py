@@ -2,7 +2,7 @@
 
 Rays are axis-aligned.  Every kernel works in *ray coordinates*: the face nets
 are permuted so that components ``(0, 1, 2, 3)`` are ``(w p, w q, w z, w)``
-with ``p, q`` the two cross axes of the ray grid (``a < b``) and ``z`` the
+with ``p, q`` the two cross axes of the ray grid (``grid.cross_axes``) and ``z`` the
 ray axis; ray ``(ia, ib)`` is the line ``p = oa + (ia + 0.5) h``,
 ``q = ob + (ib + 0.5) h`` and its parameter ``t`` is the world coordinate
 ``z``.  Faces are processed in parallel (``prange``), each writing into its

@@ -299,7 +299,8 @@ class Voxelizer:
         et = self.elements
         tol = o.inversion_tolerance * g.spacing * max(g.shape)
         invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, n_b, strides[a],
-               strides[b], strides[g.axis], t0, g.spacing, g.axis, g.ray_origins(), offsets,
+               strides[b], strides[g.axis], t0, g.spacing, g.axis, np.array([a, b], np.int64),
+               g.ray_origins(), offsets,
                self.face_axis, self.face_end, self.face_dom,
                nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
                et.break_ptr, et.rational, et.domain, tol, o.max_iter, need_u,
