@@ -13,11 +13,17 @@ degrees 1, 2 and 3 (LLVM unrolls them); a general path serves the others.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, uint64
 
-__all__ = ["ElementTable", "eval_bezier_point", "eval_bezier_value", "locate", "MAX_P1"]
+__all__ = ["ElementTable", "eval_bezier_point", "eval_bezier_value", "locate", "MAX_P1",
+           "CONTRACT"]
 
 MAX_P1 = 11
+
+#: LLVM flags of the voxel kernels: fuse a * b + c into one FMA (one rounding
+#: instead of two: as accurate or better, and half the instructions of the
+#: contractions).  No reassociation: results do not depend on vector widths.
+CONTRACT = {"contract"}
 
 
 class ElementTable:

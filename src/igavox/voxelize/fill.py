@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .bezeval import MAX_P1, eval_bezier_point, eval_bezier_value
+from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, eval_bezier_value
 
 __all__ = ["infill", "invert", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
            "STATUS_OUTSIDE"]
@@ -256,7 +256,7 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rat
 _RAY_CHUNK = 32
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
            stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
            face_axis, face_end, face_dom,
