@@ -125,26 +125,34 @@ def test_voxelize_api_returns_one_frame():
         assert np.isnan(v[fr.labels == 0]).all() and np.isfinite(v[fr.labels > 0]).all()
 
 
-def test_gauss_lagrange_kernel_matches_numpy_twin():
+@pytest.mark.parametrize("sizes", [(3, 3, 3), (2, 2, 2), (4, 4, 4), (2, 3, 4)])
+def test_gauss_lagrange_kernel_matches_numpy_twin(sizes):
+    # 3x3x3 takes the sum-factorized path, the others the tensor-weight path
     from igavox.voxelize.fieldeval import gauss_lagrange
+    from igavox.spline.basis import gauss_legendre
     rng = np.random.default_rng(4)
-    g = np.array([0.1127, 0.5, 0.8873])
-    vals = rng.normal(size=(3, 27, 2))
-    elem = rng.integers(0, 3, size=50)
-    xi = rng.random((50, 3))
-    out = np.empty((50, 2))
-    gauss_lagrange(elem, xi, g, g, g, vals, out)
+    gs = [gauss_legendre(n)[0] for n in sizes]
+    G = int(np.prod(sizes))
+    for C in (1, 2, 6):
+        vals = rng.normal(size=(3, G, C))
+        elem = rng.integers(0, 3, size=50)
+        xi = rng.random((50, 3))
+        out = np.empty((50, C))
+        gauss_lagrange(elem, xi, *gs, vals, out)
 
-    def L(x):  # NumPy Lagrange basis, (M, 3)
-        return np.stack([np.prod([(x - g[b]) / (g[a] - g[b]) for b in range(3) if b != a], 0)
-                         for a in range(3)], axis=-1)
-    Lu, Lv, Lw = L(xi[:, 0]), L(xi[:, 1]), L(xi[:, 2])
-    want = np.einsum("ma,mb,mc,mabcx->mx", Lu, Lv, Lw, vals[elem].reshape(50, 3, 3, 3, 2))
-    assert np.allclose(out, want, rtol=1e-12, atol=1e-12)
-    # it interpolates: at a Gauss point it returns that point's value
-    xi_g = np.array([[g[0], g[2], g[1]]])
-    gauss_lagrange(np.array([1]), xi_g, g, g, g, vals, out[:1])
-    assert np.allclose(out[0], vals[1, 0 * 9 + 2 * 3 + 1])
+        def L(x, g):  # NumPy Lagrange basis, (M, n)
+            n = len(g)
+            return np.stack([np.prod([(x - g[b]) / (g[a] - g[b]) for b in range(n) if b != a],
+                                     0) for a in range(n)], axis=-1)
+        Lu, Lv, Lw = (L(xi[:, d], gs[d]) for d in range(3))
+        want = np.einsum("ma,mb,mc,mabcx->mx", Lu, Lv, Lw,
+                         vals[elem].reshape(50, *sizes, C))
+        assert np.allclose(out, want, rtol=1e-12, atol=1e-12)
+        # it interpolates: at a Gauss point it returns that point's value
+        i, j, k = sizes[0] - 1, 0, sizes[2] // 2
+        xi_g = np.array([[gs[0][i], gs[1][j], gs[2][k]]])
+        gauss_lagrange(np.array([1]), xi_g, *gs, vals, out[:1])
+        assert np.allclose(out[0], vals[1, (i * sizes[1] + j) * sizes[2] + k])
 
 
 def test_folded_model_is_reported(shared_data, tmp_path, capsys):

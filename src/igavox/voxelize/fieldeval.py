@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..derived import derive_point, quantity_code
-from .bezeval import MAX_P1, eval_bezier_point, locate
+from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, locate
 
 __all__ = ["gauss_lagrange", "support_points", "eval_at", "derive_codes",
            "scatter_fields", "gauss_fields", "point_fields", "lagrange_denominators"]
@@ -73,6 +73,9 @@ def _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc):
     _lagrange(gu, du, xi[0], Lu)
     _lagrange(gv, dv, xi[1], Lv)
     _lagrange(gw, dw, xi[2], Lw)
+    if gu.shape[0] == 3 and nv == 3 and nw == 3:
+        _sum_factorized_27(values, e, Lu, Lv, Lw, C, acc)
+        return
     q = 0
     for a in range(gu.shape[0]):
         for b in range(nv):
@@ -81,6 +84,26 @@ def _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc):
                 wts[q] = lab * Lw[k]
                 q += 1
     _weighted_rows(wts, q, values, e, C, acc)
+
+
+@njit(cache=True, inline="always")
+def _sum_factorized_27(values, e, Lu, Lv, Lw, C, acc):
+    """The 3x3x3 rule by sum factorization: contract w, then v, then u.
+
+    Dependency chains of length 3 instead of 27 (the tensor-weight form waits
+    on each of its 27 accumulations in turn), and no weight array.
+    """
+    w0, w1, w2 = Lw[0], Lw[1], Lw[2]
+    for c in range(C):
+        r = 0.0
+        for a in range(3):
+            s = 0.0
+            for b in range(3):
+                j = (a * 3 + b) * 3
+                t = w0 * values[e, j, c] + w1 * values[e, j + 1, c] + w2 * values[e, j + 2, c]
+                s += Lv[b] * t
+            r += Lu[a] * s
+        acc[c] = r
 
 
 @njit(cache=True, inline="always")
@@ -132,7 +155,7 @@ def gauss_lagrange(out_elem, out_xi, gu, gv, gw, values, out):
                     lagrange_denominators(gv), lagrange_denominators(gw), values, out)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def _gauss_lagrange(out_elem, out_xi, gu, gv, gw, du, dv, dw, values, out):
     n = out_elem.shape[0]
     n_chunks = (n + 2047) // 2048
@@ -166,7 +189,7 @@ def derive_codes(rows_and_quantities, kind: str) -> np.ndarray:
                     np.int64).reshape(-1, 3)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def scatter_fields(voxels, values, codes, dense):
     """Derived scalars of per-voxel values into the dense outputs.
 
@@ -184,7 +207,7 @@ def scatter_fields(voxels, values, codes, dense):
             _store(acc, C, codes, dense, voxels[i])
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
                  gu, gv, gw, du, dv, dw, values, codes, dense):
     """``exact`` for Gauss-point data: Lagrange interpolation at each voxel's ``u``.
@@ -210,7 +233,7 @@ def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
             _store(acc, C, codes, dense, voxels[i])
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def point_fields(voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
                  nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes,
                  dense):
@@ -356,7 +379,7 @@ def support_points(model) -> tuple[np.ndarray, np.ndarray]:
     return ptr, np.concatenate([a.reshape(-1) for a in idx]).astype(np.int64)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def eval_at(patch, u, nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
             rational, out):
     """Control-point fields at given patch parameters (``igavox fields add``).
