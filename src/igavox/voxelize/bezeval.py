@@ -319,7 +319,7 @@ def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f, rat):
             t0 = t1 = t2 = t3 = 0.0
             base = r0 + (a * Q1 + b) * R1
             for c in range(R1):
-                r = base + c
+                r = uint64(base + c)
                 nc = B[2, c]
                 t0 += nc * nets[r, 0]
                 t1 += nc * nets[r, 1]
