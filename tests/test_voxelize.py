@@ -186,3 +186,54 @@ def test_cardiac_meshes_against_naive_inversion(shared_data, which):
     exact = model_volume(m, 0)
     h = vox.grid.spacing
     assert abs((fr.labels > 0).sum() * h ** 3 - exact) <= 0.5 * _surface_area(vox) * h
+
+
+def _boxes_model(boxes):
+    """One trilinear patch per axis-aligned box ``(lo, hi)``: overlaps known exactly."""
+    from igavox import from_arrays
+    k = np.array([0.0, 0.0, 1.0, 1.0])
+    grids = []
+    for lo, hi in boxes:
+        axes = [np.array([lo[i], hi[i]]) for i in range(3)]
+        grids.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1))
+    return from_arrays(patches=[{"degrees": (1, 1, 1), "knots": (k, k, k)}] * len(boxes),
+                       control_points=grids)
+
+
+def test_overlapping_patches_are_reported(tmp_path, capsys):
+    from igavox.cli import main
+    boxes = [((0, 0, 0), (1, 1, 1)), ((0.53, 0.21, 0.12), (1.5, 0.8, 0.9)),
+             ((-0.5, 0.02, 0.31), (0.26, 0.47, 0.7))]
+    m = _boxes_model(boxes)
+    vox = Voxelizer(m, VoxelizeOptions(resolution=37, fields=()))
+    fr = vox.frame(0)
+    xyz = vox._voxel_xyz(np.arange(fr.labels.size))
+    inside = np.array([np.all((xyz > lo) & (xyz < hi), axis=1) for lo, hi in boxes])
+    # no voxel centre on a box face, so the truth is unambiguous
+    for lo, hi in boxes:
+        assert np.abs(xyz[:, None, :] - np.array([lo, hi])[None]).min() > 1e-6
+    want = {(p, q): int((inside[p] & inside[q]).sum()) for p in range(3) for q in range(p + 1, 3)}
+    want = sorted(([p, q, n] for (p, q), n in want.items() if n), key=lambda r: -r[2])
+    assert len(want) == 2  # A with B, A with C; B and C are apart
+    for axis in "xyz":  # the same pairs and counts whichever way the rays run
+        st = Voxelizer(m, VoxelizeOptions(resolution=37, fields=(), ray_axis=axis)).frame(0).stats
+        assert st["overlapping_patches"] == want, axis
+        assert st["overlap_voxels"] == sum(n for _, _, n in want)
+        assert st["parity_defects"] == 0
+    # every voxel inside some box is owned by one of the boxes that contain it
+    lab = fr.labels.reshape(-1).astype(np.int64)
+    assert np.array_equal(lab > 0, inside.any(axis=0))
+    owned = lab[lab > 0] - 1
+    assert inside[owned, np.flatnonzero(lab)].all()
+    # the command line names the pairs
+    f = str(tmp_path / "boxes.igv")
+    from igavox.io import native
+    native.write(m, f)
+    assert main(["voxelize", f, "-r", "37", "-o", str(tmp_path / "b.zarr"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    p, q, n = want[0]
+    assert f"OVERLAPPING patches {p} and {q}: {n} voxels in 1 frames (0)" in out
+    assert f"OVERLAPPING patches {want[1][0]} and {want[1][1]}: {want[1][2]} voxels" in out
+    # a clean model reports none
+    clean = Voxelizer(_boxes_model(boxes[:1]), VoxelizeOptions(resolution=16, fields=()))
+    assert clean.frame(0).stats["overlapping_patches"] == []

@@ -128,6 +128,14 @@ def run(args) -> int:
         print(f"FOLDED patches {', '.join(map(str, patches))} (det J changes sign) in frames "
               f"{', '.join(map(str, frames[:12]))}{' ...' if len(frames) > 12 else ''}: "
               "their voxels are not trustworthy")
+    for o in s["overlapping_patches"][:12]:
+        frames = o["frames"]
+        print(f"OVERLAPPING patches {o['patches'][0]} and {o['patches'][1]}: {o['voxels']} "
+              f"voxels in {len(frames)} frames ({', '.join(map(str, frames[:12]))}"
+              f"{' ...' if len(frames) > 12 else ''}); each such voxel keeps one of the "
+              "two labels")
+    if len(s["overlapping_patches"]) > 12:
+        print(f"... and {len(s['overlapping_patches']) - 12} more overlapping patch pairs")
     if report.frames_written:
         print(format_table(report))
     return 0

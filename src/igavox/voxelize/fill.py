@@ -24,7 +24,7 @@ from numba import njit, prange
 
 from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, eval_bezier_value
 
-__all__ = ["infill", "invert", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
+__all__ = ["infill", "invert", "overlap_pairs", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
            "STATUS_OUTSIDE"]
 
 STATUS_OK = 0
@@ -120,6 +120,62 @@ def infill(ray_ptr, t, patch, entering, n_b, stride_a, stride_b, stride_k, n_k,
         counters[r, 1] = overlaps
         counters[r, 2] = n_open
         n_owned[r] = owned
+
+
+def overlap_pairs(ray_ptr, patch, interval_k0, interval_k1, counters) -> np.ndarray:
+    """Which patches claim the same voxels, from the intervals :func:`infill` wrote.
+
+    Only rays with overlaps are looked at, so the cost is nil on clean models.
+
+    Parameters
+    ----------
+    ray_ptr, patch : crossings (see :class:`Crossings`)
+    interval_k0, interval_k1 : (H,) int64
+        The voxel ranges written by :func:`infill`.
+    counters : (n_rays, 3) int64
+        Its per-ray counters (column 1: overlapping voxels).
+
+    Returns
+    -------
+    (P, 3) int64
+        Rows ``(p, q, n)`` with patch indices ``p < q`` and ``n`` the voxels
+        whose centres lie in an interval of both, most voxels first.  With
+        three patches over one voxel it counts once per pair, so the sum may
+        exceed the ``overlap_voxels`` count.
+    """
+    rays = np.flatnonzero(counters[:, 1] > 0)
+    if len(rays) == 0:
+        return np.zeros((0, 3), np.int64)
+    lengths = ray_ptr[rays + 1] - ray_ptr[rays]
+    c = np.repeat(ray_ptr[rays] - np.r_[0, np.cumsum(lengths)[:-1]], lengths) \
+        + np.arange(lengths.sum())
+    ray_of = np.repeat(rays, lengths)
+    keep = interval_k1[c] > interval_k0[c]  # the intervals (opened at entering crossings)
+    c, ray_of = c[keep], ray_of[keep]
+    if len(c) == 0:
+        return np.zeros((0, 3), np.int64)
+    k0, k1, pa = interval_k0[c], interval_k1[c], patch[c].astype(np.int64)
+    n_patches = int(pa.max()) + 1
+    keys, counts = [], []
+    # intervals are grouped by ray: pair each with the next d on the same ray
+    for d in range(1, int(np.bincount(ray_of - rays[0]).max())):
+        i = np.flatnonzero(ray_of[:-d] == ray_of[d:])
+        if len(i) == 0:
+            break
+        j = i + d
+        n = np.minimum(k1[i], k1[j]) - np.maximum(k0[i], k0[j])
+        sel = (n > 0) & (pa[i] != pa[j])
+        lo = np.minimum(pa[i], pa[j])[sel]
+        hi = np.maximum(pa[i], pa[j])[sel]
+        keys.append(lo * n_patches + hi)
+        counts.append(n[sel])
+    if not keys:
+        return np.zeros((0, 3), np.int64)
+    u, inv = np.unique(np.concatenate(keys), return_inverse=True)
+    n = np.bincount(inv, weights=np.concatenate(counts)).astype(np.int64)
+    order = np.lexsort((u, -n))
+    u, n = u[order], n[order]
+    return np.stack([u // n_patches, u % n_patches, n], axis=1)
 
 
 @njit(cache=True, inline="always")

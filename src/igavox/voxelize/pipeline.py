@@ -21,7 +21,7 @@ from ..spline import quadrature as quad
 from ..spline.quadrature import face_signed_volumes
 from .fieldeval import (derive_codes, gauss_fields, lagrange_denominators, point_fields,
                         scatter_fields, support_points)
-from .fill import STATUS_OK, infill, invert
+from .fill import STATUS_OK, infill, invert, overlap_pairs
 from .grid import VoxelGrid, make_grid
 from .bezeval import ElementTable
 
@@ -323,6 +323,8 @@ class Voxelizer:
                  "parity_defects": int(counters[:, 0].sum()),
                  "defect_rays": int((counters[:, 0] > 0).sum()),
                  "overlap_voxels": int(counters[:, 1].sum()),
+                 "overlapping_patches": overlap_pairs(cr.ray_ptr, cr.patch, k0, k1,
+                                                      counters).tolist(),
                  "inversion_failures": failed,
                  "newton_iterations_per_voxel": float(iters.sum() / V) if V and need_u else 0.0,
                  "intersect": dict(cr.stats)}

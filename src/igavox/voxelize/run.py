@@ -137,6 +137,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     stats_total = {"parity_defects": 0, "overlap_voxels": 0, "inversion_failures": 0,
                    "inside_voxels": 0}
     folded: dict[int, list[int]] = {}
+    overlaps: dict[tuple[int, int], list] = {}  # (p, q) -> [voxels, frames]
 
     def account(fr, write_s):
         for k, v in fr.timings.items():
@@ -146,6 +147,10 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
             stats_total[k] += int(fr.stats.get(k, 0))
         if fr.stats.get("folded_patches"):
             folded[fr.stats["frame"]] = fr.stats["folded_patches"]
+        for p, q, n in fr.stats.get("overlapping_patches", ()):
+            entry = overlaps.setdefault((p, q), [0, []])
+            entry[0] += n
+            entry[1].append(fr.stats["frame"])
 
     done = 0
     t_start = time.perf_counter()
@@ -205,6 +210,9 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     if not store.pending():
         store.finalize()
     stats_total["folded_frames"] = folded
+    stats_total["overlapping_patches"] = [
+        {"patches": [p, q], "voxels": n, "frames": sorted(f)}
+        for (p, q), (n, f) in sorted(overlaps.items(), key=lambda kv: -kv[1][0])]
     return RunReport(store=os.fspath(path), frames_total=spec.n_frames, frames_written=done,
                      frames_resumed=resumed, seconds_per_phase=totals, stats=stats_total,
                      grid=vox.grid.to_dict())
