@@ -16,7 +16,7 @@ import pytest
 import zarr
 
 import igavox
-from igavox.store import zarrstore as store_mod
+from igavox.store import layout as store_layout
 from igavox.errors import IgavoxError
 from igavox.store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
 from igavox.voxelize.grid import VoxelGrid
@@ -138,8 +138,8 @@ def test_one_frame_per_chunk_and_zstd_shuffle(tmp_path):
 
 
 def test_large_frames_become_one_shard(tmp_path, monkeypatch):
-    monkeypatch.setattr(store_mod, "_MAX_CHUNK_BYTES", 1000)
-    monkeypatch.setattr(store_mod, "_INNER_CHUNK_BYTES", 12 * 10 * 4 * 3)
+    monkeypatch.setattr(store_layout, "_MAX_CHUNK_BYTES", 1000)
+    monkeypatch.setattr(store_layout, "_INNER_CHUNK_BYTES", 12 * 10 * 4 * 3)
     path = str(tmp_path / "big.zarr")
     s = VoxelStore.create_or_resume(path, make_spec())
     for i in range(4):
@@ -337,7 +337,7 @@ def test_half_created_store_leaves_nothing(tmp_path, monkeypatch):
 
     def boom(*a, **k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(store_mod, "_multiscale", boom)
+    monkeypatch.setattr(store_layout, "_multiscale", boom)
     with pytest.raises(KeyboardInterrupt):
         VoxelStore.create_or_resume(path, make_spec())
     assert os.listdir(tmp_path) == []

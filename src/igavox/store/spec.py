@@ -22,13 +22,6 @@ ATTR_KEY = "igavox"
 FIELD_DTYPES = ("float32", "float16")
 LABEL_DTYPES = ("uint16", "uint32")
 LABELS_PATH = "labels/patches/0"   # an OME-NGFF label image (``labels`` is reserved)
-_MAX_CHUNK_BYTES = 256 << 20    # larger frames become one shard of z-slab chunks
-_INNER_CHUNK_BYTES = 64 << 20
-_BLOCK_BYTES = 16 << 20         # Blosc block: the whole chunk up to this size
-_OME_UNITS = {"m": "meter", "cm": "centimeter", "mm": "millimeter", "um": "micrometer",
-              "µm": "micrometer", "nm": "nanometer", "s": "second", "ms": "millisecond",
-              "us": "microsecond", "min": "minute", "h": "hour"}
-_OME_UNITS.update({v: v for v in list(_OME_UNITS.values())})
 
 
 def labels_dtype_for(n_patches: int) -> str:

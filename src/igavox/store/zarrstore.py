@@ -5,64 +5,20 @@ from __future__ import annotations
 import contextlib
 import glob
 import json
-import math
 import os
 import shutil
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import zarr
-from zarr.codecs import BloscCodec
 
 from ..errors import IgavoxError
 from .cast import cast_with_stats
-from .spec import (ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _BLOCK_BYTES,
-                   _INNER_CHUNK_BYTES, _MAX_CHUNK_BYTES, _OME_UNITS, _join, _jsonable,
+from .layout import codec_args, label_attributes, ome_attribute
+from .spec import (ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _jsonable,
                    _ranges)
 
 __all__ = ["VoxelStore"]
-
-
-def _codec_args(shape: tuple[int, ...], dtype: str) -> dict[str, Any]:
-    """One frame per chunk, or per shard of z-slab chunks for frames over 256 MiB."""
-    item = np.dtype(dtype).itemsize
-    frame = (1,) + tuple(shape[1:])
-    frame_bytes = math.prod(frame) * item
-    args: dict[str, Any] = {"chunks": frame}
-    chunk_bytes = frame_bytes
-    if frame_bytes > _MAX_CHUNK_BYTES:
-        slab = math.prod(shape[2:]) * item
-        limit = max(1, _INNER_CHUNK_BYTES // slab)
-        cz = max(d for d in range(1, min(limit, shape[1]) + 1) if shape[1] % d == 0)
-        args = {"shards": frame, "chunks": (1, cz) + tuple(shape[2:])}
-        chunk_bytes = cz * slab
-    block = max(item, min(chunk_bytes, _BLOCK_BYTES) // item * item)
-    args["compressors"] = [BloscCodec(cname="zstd", clevel=3, shuffle="shuffle",
-                                      blocksize=block)]
-    return args
-
-
-def _multiscale(spec: StoreSpec, name: str, path: str) -> dict[str, Any]:
-    g, t = spec.grid, spec.times
-    dt = (t[-1] - t[0]) / (len(t) - 1) if len(t) > 1 and t[-1] > t[0] else 1.0
-    h = g.spacing
-    axes = [{"name": "t", "type": "time"}] + [{"name": a, "type": "space"} for a in "zyx"]
-    for ax, unit in ((axes[0], spec.time_unit), *((a, spec.length_unit) for a in axes[1:])):
-        if _OME_UNITS.get(unit):
-            ax["unit"] = _OME_UNITS[unit]
-    ox, oy, oz = (o + 0.5 * h for o in g.origin)     # centre of voxel 0
-    return {"name": name, "axes": axes, "datasets": [{"path": path, "coordinateTransformations": [
-        {"type": "scale", "scale": [dt, h, h, h]},
-        {"type": "translation", "translation": [t[0], oz, oy, ox]}]}]}
-
-
-def _ome(spec: StoreSpec) -> dict[str, Any]:
-    """OME-NGFF 0.5 ``ome`` attribute of the root: the first field (else the labels)."""
-    if spec.fields:
-        ms = _multiscale(spec, spec.fields[0].name, f"fields/{spec.fields[0].name}")
-    else:
-        ms = _multiscale(spec, "patches", LABELS_PATH)
-    return {"version": "0.5", "multiscales": [ms]}
 
 
 def _pid_alive(pid: int) -> bool:
@@ -218,15 +174,13 @@ class VoxelStore:
             with _io(path, "create the store"):
                 root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="w-", zarr_format=3)
                 dims = ("t", "z", "y", "x")
-                lg = root.create_group("labels", attributes={"ome": {
-                    "version": "0.5", "labels": ["patches"]}})
-                lg.create_group("patches", attributes={"ome": {
-                    "version": "0.5", "multiscales": [_multiscale(spec, "patches", "0")],
-                    "image-label": {"source": {"image": "../../"}}}})
+                labels_group, label_image = label_attributes(spec)
+                lg = root.create_group("labels", attributes={"ome": labels_group})
+                lg.create_group("patches", attributes={"ome": label_image})
                 root.create_array(LABELS_PATH, shape=(T, *shape), dtype=spec.labels_dtype,
                                   fill_value=0, dimension_names=dims,
                                   attributes={"long_name": "patch index + 1 (0 outside)"},
-                                  **_codec_args((T, *shape), spec.labels_dtype))
+                                  **codec_args((T, *shape), spec.labels_dtype))
                 fg = root.create_group("fields")
                 for f in spec.fields:
                     VoxelStore._new_field(fg, f, (T, *shape))
@@ -234,8 +188,8 @@ class VoxelStore:
                     root.create_array("xi", shape=(T, *shape, 3), dtype="float32",
                                       fill_value=np.nan, dimension_names=dims + ("c",),
                                       attributes={"long_name": "patch parameters (u, v, w)"},
-                                      **_codec_args((T, *shape, 3), "float32"))
-                root.update_attributes({"ome": _ome(spec), ATTR_KEY: {
+                                      **codec_args((T, *shape, 3), "float32"))
+                root.update_attributes({"ome": ome_attribute(spec), ATTR_KEY: {
                     "layout_version": LAYOUT_VERSION, "spec": spec.to_dict(),
                     "frames": [None] * T, "field_stats": {}, "timings": {},
                     "added_fields": [], "adding": [], "complete": False}})
@@ -258,7 +212,7 @@ class VoxelStore:
                            dimension_names=("t", "z", "y", "x"), overwrite=True,
                            attributes={"units": f.units, "long_name": f.name,
                                        ATTR_KEY: f.to_dict()},
-                           **_codec_args(shape, f.dtype))
+                           **codec_args(shape, f.dtype))
 
     # -- state
     @property
