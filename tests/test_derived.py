@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from igavox.derived import derive, first_invariant, magnitude, von_mises
+from igavox.derived import (derive, first_invariant, magnitude, second_invariant,
+                            third_invariant, von_mises)
 from igavox.errors import ModelError
 
 
@@ -26,8 +27,16 @@ def test_invariants_do_not_depend_on_the_frame():
     S = A + A.T
     Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     R = Q @ S @ Q.T
-    for f in (von_mises, first_invariant, magnitude):
+    for f in (von_mises, first_invariant, second_invariant, third_invariant, magnitude):
         assert f(_voigt(R)) == pytest.approx(f(_voigt(S)), rel=1e-12)
+    # the invariants from the eigenvalues (independent of the Voigt formulas)
+    e = np.linalg.eigvalsh(S)
+    assert second_invariant(_voigt(S)) == pytest.approx(e[0] * e[1] + e[1] * e[2] + e[2] * e[0])
+    assert third_invariant(_voigt(S)) == pytest.approx(np.linalg.det(S))
+    assert derive(_voigt(S)[None], "tensor", "det") == pytest.approx([np.prod(e)])
+    # J2 = I1^2 / 3 - I2, so von Mises = sqrt(3 J2)
+    i1, i2 = first_invariant(_voigt(S)), second_invariant(_voigt(S))
+    assert von_mises(_voigt(S)) == pytest.approx(np.sqrt(i1 ** 2 - 3 * i2), rel=1e-12)
     assert magnitude(_voigt(S)) == pytest.approx(np.linalg.norm(S))
     assert first_invariant(_voigt(S)) == pytest.approx(np.trace(S))
 

@@ -23,7 +23,7 @@ def test_gauss_fields_is_lagrange_then_derive():
     off = np.arange(E, dtype=np.int64)
     breaks = np.tile([0.0, 1.0], 3 * E)
     ptr = (2 * np.arange(3 * E)).reshape(E, 3).astype(np.int64)
-    quantities = ["von_mises", "magnitude", "i1", "yz"]
+    quantities = ["von_mises", "magnitude", "i1", "yz", "i2", "i3"]
     dense = np.full((len(quantities), N), np.nan, np.float32)
     d = lagrange_denominators(g)
     gauss_fields(voxels, patch, u, shape, off, breaks, ptr, g, g, g, d, d, d, vals,

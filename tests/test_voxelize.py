@@ -117,8 +117,11 @@ def test_exact_reproduces_affine_field_and_reports_other_modes(name):
 
 
 def test_voxelize_api_returns_one_frame():
+    import igavox
     m = build("twisted_bar")
-    fr = voxelize(m, 0, resolution=20)
+    fr = igavox.voxelize(m, 0, resolution=20)     # the public call
+    direct = voxelize(m, 0, resolution=20)
+    assert np.array_equal(fr.labels, direct.labels)
     assert fr.labels.dtype == np.uint16 and fr.labels.max() == 1
     assert set(fr.fields) == {p.name for p in Voxelizer(m, VoxelizeOptions(resolution=20)).plans}
     for v in fr.fields.values():

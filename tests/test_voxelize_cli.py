@@ -7,6 +7,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from igavox.cli import main
 from igavox.store import VoxelStore
@@ -106,3 +107,17 @@ def test_fields_add_needs_xi_and_then_matches_a_direct_run(tmp_path, capsys):
     capsys.readouterr()
     assert main(["fields", "add", c, "demo:cube", "--field", "height"]) == 2
     assert "--store-xi" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, names", [
+    (["-r", "0"], "-r/--resolution"), (["-r", "-3"], "-r/--resolution"),
+    (["--voxel-size", "0"], "--voxel-size"), (["--voxel-size", "nan"], "--voxel-size"),
+    (["--padding", "-1"], "--padding"), (["--tolerance", "0"], "--tolerance"),
+    (["--shepard-power", "-2"], "--shepard-power"), (["--memory-limit", "lots"], "--memory-limit"),
+])
+def test_bad_options_name_the_option_and_write_nothing(tmp_path, capsys, args, names):
+    out = tmp_path / "o.zarr"
+    assert main(["voxelize", "demo:cube", "-o", str(out), "--quiet", *args]) == 2
+    err = capsys.readouterr().err
+    assert names in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() and list(tmp_path.iterdir()) == []

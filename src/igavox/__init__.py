@@ -4,6 +4,7 @@ from importlib.metadata import PackageNotFoundError, version as _version
 
 from .errors import FormatError, IgavoxError, ModelError
 from .model import Field, Model, Patch
+from . import voxelize  # a callable subpackage: igavox.voxelize(model, frame, ...)
 
 try:
     __version__ = _version("igavox")
@@ -11,7 +12,7 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+src"
 
 __all__ = ["Model", "Patch", "Field", "IgavoxError", "ModelError", "FormatError",
-           "load", "save", "from_arrays", "__version__"]
+           "load", "save", "from_arrays", "voxelize", "__version__"]
 
 
 def load(path, **options):

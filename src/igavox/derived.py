@@ -4,7 +4,8 @@ Arrays in, arrays out: every function takes values with the component axis
 last and returns one scalar per point.  Magnitude and von Mises are
 non-linear, so they must be applied to values *evaluated at points* (voxel
 centres, Gauss points), never to spline coefficients; components and the
-first invariant are linear and commute with evaluation.
+first invariant are linear and commute with evaluation (the second and third
+invariants are not).
 
 Quantity names, as used on the command line (``--field stress:von_mises``):
 
@@ -13,6 +14,8 @@ Quantity names, as used on the command line (``--field stress:von_mises``):
 ``x`` ``y`` ``z``         a vector component
 ``xx`` ``yy`` ... ``xy``  a tensor component (Voigt order xx, yy, zz, yz, xz, xy)
 ``i1`` (``trace``)        first invariant of a tensor
+``i2``                    second invariant (sum of the principal 2x2 minors)
+``i3`` (``det``)          third invariant, the determinant
 ``von_mises``             sqrt(3 J2) of a tensor
 ========================  =======================================================
 """
@@ -25,13 +28,14 @@ from numba import njit, prange
 from .errors import ModelError
 from .model import TENSOR_COMPONENTS, VECTOR_COMPONENTS
 
-__all__ = ["QUANTITIES", "derive", "magnitude", "first_invariant", "von_mises",
+__all__ = ["QUANTITIES", "derive", "magnitude", "first_invariant", "second_invariant",
+           "third_invariant", "von_mises",
            "is_linear", "parse_field_spec", "quantity_code", "derive_point"]
 
 QUANTITIES = {
     "scalar": ("value",),
     "vector": ("magnitude",) + VECTOR_COMPONENTS,
-    "tensor": ("magnitude", "i1", "trace", "von_mises") + TENSOR_COMPONENTS,
+    "tensor": ("magnitude", "i1", "trace", "i2", "i3", "det", "von_mises") + TENSOR_COMPONENTS,
 }
 _LINEAR = {"value", "i1", "trace"} | set(VECTOR_COMPONENTS) | set(TENSOR_COMPONENTS)
 
@@ -48,6 +52,20 @@ def first_invariant(values: np.ndarray) -> np.ndarray:
     """Trace of Voigt tensors ``(..., 6)``."""
     v = np.asarray(values, dtype=np.float64)
     return v[..., 0] + v[..., 1] + v[..., 2]
+
+
+def second_invariant(values: np.ndarray) -> np.ndarray:
+    """``xx yy + yy zz + zz xx - yz^2 - xz^2 - xy^2`` of Voigt tensors ``(..., 6)``."""
+    v = np.asarray(values, dtype=np.float64)
+    xx, yy, zz, yz, xz, xy = (v[..., i] for i in range(6))
+    return xx * yy + yy * zz + zz * xx - yz ** 2 - xz ** 2 - xy ** 2
+
+
+def third_invariant(values: np.ndarray) -> np.ndarray:
+    """Determinant of Voigt tensors ``(..., 6)``."""
+    v = np.asarray(values, dtype=np.float64)
+    xx, yy, zz, yz, xz, xy = (v[..., i] for i in range(6))
+    return xx * yy * zz + 2.0 * yz * xz * xy - xx * yz ** 2 - yy * xz ** 2 - zz * xy ** 2
 
 
 def von_mises(values: np.ndarray) -> np.ndarray:
@@ -99,6 +117,10 @@ def derive(values: np.ndarray, kind: str, quantity: str) -> np.ndarray:
         return magnitude(v)
     if quantity in ("i1", "trace"):
         return first_invariant(v)
+    if quantity == "i2":
+        return second_invariant(v)
+    if quantity in ("i3", "det"):
+        return third_invariant(v)
     if quantity == "von_mises":
         return von_mises(v)
     names = VECTOR_COMPONENTS if kind == "vector" else TENSOR_COMPONENTS
@@ -106,7 +128,7 @@ def derive(values: np.ndarray, kind: str, quantity: str) -> np.ndarray:
 
 
 # codes of the derived quantities for the fused voxel kernels (see derive_point)
-CODE_COMPONENT, CODE_MAGNITUDE, CODE_TRACE, CODE_VON_MISES = 0, 1, 2, 3
+CODE_COMPONENT, CODE_MAGNITUDE, CODE_TRACE, CODE_VON_MISES, CODE_I2, CODE_I3 = 0, 1, 2, 3, 4, 5
 
 
 def quantity_code(kind: str, quantity: str) -> tuple[int, int]:
@@ -119,6 +141,10 @@ def quantity_code(kind: str, quantity: str) -> tuple[int, int]:
         return CODE_MAGNITUDE, 0
     if quantity in ("i1", "trace"):
         return CODE_TRACE, 0
+    if quantity == "i2":
+        return CODE_I2, 0
+    if quantity in ("i3", "det"):
+        return CODE_I3, 0
     if quantity == "von_mises":
         return CODE_VON_MISES, 0
     names = VECTOR_COMPONENTS if kind == "vector" else TENSOR_COMPONENTS
@@ -139,6 +165,11 @@ def derive_point(v, n, code, comp):
     if code == CODE_TRACE:
         return v[0] + v[1] + v[2]
     xx, yy, zz, yz, xz, xy = v[0], v[1], v[2], v[3], v[4], v[5]
+    if code == CODE_I2:
+        return xx * yy + yy * zz + zz * xx - yz * yz - xz * xz - xy * xy
+    if code == CODE_I3:
+        return (xx * yy * zz + 2.0 * yz * xz * xy - xx * yz * yz - yy * xz * xz
+                - zz * xy * xy)
     return np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
                    + 3.0 * (yz * yz + xz * xz + xy * xy))
 

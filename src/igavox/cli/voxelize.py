@@ -102,7 +102,7 @@ def run(args) -> int:
     from ..voxelize.run import parse_frames, run_voxelize
     src = args.models if len(args.models) > 1 else args.models[0]
     model = load_model(src, args)
-    res = args.resolution if args.voxel_size is not None or args.resolution else 256
+    res = 256 if args.resolution is None else args.resolution
     options = VoxelizeOptions(
         resolution=None if args.voxel_size is not None else res, voxel_size=args.voxel_size,
         padding=args.padding, ray_axis=args.ray_axis, intersect=args.intersect,

@@ -8,6 +8,7 @@ scratch buffers); :meth:`Voxelizer.frame` turns one frame into a
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field as dc_field
 from typing import Any, Mapping, Sequence
@@ -59,10 +60,30 @@ class VoxelizeOptions:
         if self.interp not in INTERP_MODES:
             raise IgavoxError(f"--interp must be one of {', '.join(INTERP_MODES)}, "
                               f"not {self.interp!r}")
-        if not self.tolerance > 0 or not self.inversion_tolerance > 0:
-            raise IgavoxError("tolerances must be positive")
-        if not self.shepard_power > 0:
-            raise IgavoxError("the Shepard power must be positive")
+        if self.resolution is None and self.voxel_size is None:
+            raise IgavoxError("give a resolution (-r N) or a voxel size (--voxel-size H)")
+        if self.resolution is not None and (int(self.resolution) != self.resolution
+                                            or self.resolution < 1):
+            raise IgavoxError(f"-r/--resolution must be a positive integer, not "
+                              f"{self.resolution!r}")
+        if self.voxel_size is not None and not (0 < self.voxel_size < math.inf):
+            raise IgavoxError(f"--voxel-size must be positive and finite, not "
+                              f"{self.voxel_size!r}")
+        if int(self.padding) != self.padding or self.padding < 0:
+            raise IgavoxError(f"--padding must be a whole number of voxels >= 0, not "
+                              f"{self.padding!r}")
+        if self.ray_axis not in ("x", "y", "z"):
+            raise IgavoxError(f"--ray-axis must be x, y or z, not {self.ray_axis!r}")
+        if not 0 < self.tolerance < 0.1:
+            raise IgavoxError(f"--tolerance must be in (0, 0.1) (relative to the model "
+                              f"size), not {self.tolerance!r}")
+        if not 0 < self.inversion_tolerance < 0.1:
+            raise IgavoxError(f"inversion_tolerance must be in (0, 0.1), not "
+                              f"{self.inversion_tolerance!r}")
+        if not 0 < self.shepard_power < math.inf:
+            raise IgavoxError(f"--shepard-power must be positive, not {self.shepard_power!r}")
+        if int(self.max_iter) != self.max_iter or not 1 <= self.max_iter <= 100:
+            raise IgavoxError(f"max_iter must be 1..100, not {self.max_iter!r}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
