@@ -240,3 +240,39 @@ def test_overlapping_patches_are_reported(tmp_path, capsys):
     # a clean model reports none
     clean = Voxelizer(_boxes_model(boxes[:1]), VoxelizeOptions(resolution=16, fields=()))
     assert clean.frame(0).stats["overlapping_patches"] == []
+
+
+def test_grid_covers_every_frame_with_padding_and_voxel_size(tmp_path):
+    from igavox import from_arrays
+    from igavox.cli import main
+    from igavox.store import VoxelStore
+    k = np.array([0.0, 0.0, 1.0, 1.0])
+    frames = []
+    for t in range(5):  # a 1 x 2 x 0.5 box sliding along x by 0.1 per frame
+        axes = [np.array([0.1 * t, 1 + 0.1 * t]), np.array([0.0, 2.0]), np.array([0.0, 0.5])]
+        frames.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1))
+    m = from_arrays(patches=[{"degrees": (1, 1, 1), "knots": (k, k, k)}],
+                    control_points=[np.stack(frames)])
+    # box over all frames: [0, 1.4] x [0, 2] x [0, 0.5]; 20 voxels along y (the longest)
+    vox = Voxelizer(m, VoxelizeOptions(resolution=20, fields=()))
+    g = vox.grid
+    assert g.spacing == pytest.approx(0.1) and g.shape == (14 + 2, 20 + 2, 5 + 2)
+    assert np.allclose(g.origin, (-0.1, -0.1, -0.1))
+    for t in range(5):
+        lab = vox.frame(t).labels                      # (Z, Y, X)
+        assert (lab > 0).sum() == 10 * 20 * 5          # box faces lie between voxel centres
+        for ax in range(3):                            # the padding layer stays empty
+            assert not np.take(lab, [0, -1], axis=ax).any()
+    g3 = Voxelizer(m, VoxelizeOptions(resolution=20, padding=3, fields=())).grid
+    assert g3.shape == (14 + 6, 20 + 6, 5 + 6) and np.allclose(g3.origin, (-0.3, -0.3, -0.3))
+    gh = Voxelizer(m, VoxelizeOptions(resolution=None, voxel_size=0.25, fields=())).grid
+    assert gh.spacing == 0.25 and gh.shape == (6 + 2, 8 + 2, 2 + 2)
+    # stores of different frame ranges get the grid of the whole animation
+    f = str(tmp_path / "slide.igv")
+    from igavox.io import native
+    native.write(m, f)
+    for rng in ("0:2", "3:5"):
+        assert main(["voxelize", f, "--voxel-size", "0.25", "--frames", rng, "--quiet",
+                     "-o", str(tmp_path / f"s{rng[0]}.zarr")]) == 0
+    a, b = (VoxelStore.open(str(tmp_path / f"s{i}.zarr")).spec.grid for i in "03")
+    assert a == b and a.shape == gh.shape and np.allclose(a.origin, gh.origin)

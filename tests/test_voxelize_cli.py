@@ -37,10 +37,11 @@ def test_voxelize_writes_a_complete_store(tmp_path, capsys):
     assert "4 already written, 0 now" in capsys.readouterr().out
 
 
-def test_killed_run_resumes_from_finished_frames(tmp_path):
+@pytest.mark.parametrize("sig, mode", [(signal.SIGKILL, "sequential"), (signal.SIGINT, "batch")])
+def test_killed_run_resumes_from_finished_frames(tmp_path, capsys, sig, mode):
     out = str(tmp_path / "heart.zarr")
     args = ["voxelize", "demo:heart", "-r", "48", "-o", out, "--frames", "0:12",
-            "--field", "strain:von_mises", "--quiet"]
+            "--field", "strain:von_mises", "--quiet", "--mode", mode]
     p = subprocess.Popen([sys.executable, "-m", "igavox", *args], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE)
     deadline = time.time() + 240
@@ -55,8 +56,11 @@ def test_killed_run_resumes_from_finished_frames(tmp_path):
             if done >= 2:
                 break
     assert p.poll() is None, "the run finished before it could be killed"
-    p.send_signal(signal.SIGKILL)
-    p.wait()
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=120)
+    if sig == signal.SIGINT:  # Ctrl-C: one line, exit 130, no traceback
+        assert p.returncode == 130 and b"Traceback" not in err, err
+        assert len(err.decode().strip().splitlines()) == 1, err
     s = VoxelStore.open(out)
     finished = int(s.done_frames().sum())
     assert 2 <= finished < 12
@@ -65,9 +69,10 @@ def test_killed_run_resumes_from_finished_frames(tmp_path):
     assert f"{finished} already written" in r.stdout or "already written" in r.stdout
     s = VoxelStore.open(out)
     assert s.complete
-    # the resumed store equals an uninterrupted run, frame by frame
+    # the resumed store equals an uninterrupted sequential run, frame by frame
     ref = str(tmp_path / "ref.zarr")
-    assert _run(*args[:5], ref, *args[6:]).returncode == 0
+    assert main([*args[:5], ref, *args[6:-2]]) == 0
+    capsys.readouterr()
     a, b = VoxelStore.open(out), VoxelStore.open(ref)
     for i in range(12):
         fa, fb = a.read_frame(i), b.read_frame(i)
@@ -121,3 +126,15 @@ def test_bad_options_name_the_option_and_write_nothing(tmp_path, capsys, args, n
     err = capsys.readouterr().err
     assert names in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_progress_bar_reports_frames_and_eta(tmp_path, capsys):
+    out = str(tmp_path / "cube.zarr")
+    assert main(["voxelize", "demo:cube", "-r", "8", "-o", out, "--frames", "0:5"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    # not a terminal: one line per tenth of the run, the last one at 5/5
+    assert len(err) == 5 and err[-1].startswith("frame 5/5 [") and "ETA 00:00:00" in err[-1]
+    assert all("s/frame, ETA" in line for line in err)
+    assert main(["voxelize", "demo:cube", "-r", "8", "-o", out + "2", "--frames", "0:5",
+                 "--quiet"]) == 0
+    assert capsys.readouterr().err == ""

@@ -118,7 +118,9 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     from ..store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
     if mode not in ("sequential", "batch"):
         raise IgavoxError(f"--mode must be sequential or batch, not {mode!r}")
-    vox = Voxelizer(model, options, frames=frames, reuse_outputs=(mode == "sequential"))
+    # the grid covers every frame of the model, not only the selected ones, so that
+    # stores of different frame ranges of one animation line up voxel for voxel
+    vox = Voxelizer(model, options, reuse_outputs=(mode == "sequential"))
     spec = StoreSpec(
         grid=vox.grid, frame_indices=tuple(frames),
         times=tuple(float(model.times[t]) for t in frames),
