@@ -89,7 +89,8 @@ def test_round_trip_is_exact(saved):
     r = native.read(path)
     assert_same(m, r)
     assert r.source == str(path)
-    assert r.metadata == {"solver": "test", "step": 3, "original_source": "made-in-test"}
+    assert r.metadata == {"solver": "test", "step": 3, "original_source": "made-in-test",
+                          "files": [os.path.abspath(path)]}   # what the checksum hashes
     assert r.patches[1].weights is None and r.patches[0].rational
 
 

@@ -276,3 +276,31 @@ def test_grid_covers_every_frame_with_padding_and_voxel_size(tmp_path):
                      "-o", str(tmp_path / f"s{rng[0]}.zarr")]) == 0
     a, b = (VoxelStore.open(str(tmp_path / f"s{i}.zarr")).spec.grid for i in "03")
     assert a == b and a.shape == gh.shape and np.allclose(a.origin, gh.origin)
+
+
+def test_input_checksum_sees_every_frame_and_field(tmp_path):
+    import hashlib
+    from igavox import from_arrays
+    from igavox.io import native
+    from igavox.voxelize.run import model_checksum
+    k = np.array([0.0, 0.0, 1.0, 1.0])
+    g = np.stack(np.meshgrid(*3 * [np.array([0.0, 1.0])], indexing="ij"), -1)
+    cps = np.stack([g, 1.1 * g, 1.2 * g, 1.3 * g, 1.4 * g])
+
+    def model(cp, temp):
+        return from_arrays(patches=[{"degrees": (1, 1, 1), "knots": (k, k, k)}],
+                           control_points=[cp], fields={"T": {"values": [temp], "kind": "scalar"}})
+    temp = cps[..., 0].copy()
+    base = model_checksum(model(cps, temp))
+    assert base == model_checksum(model(cps.copy(), temp.copy()))   # same input, same sum
+    moved = cps.copy()
+    moved[3, 1, 1, 1, 2] += 1e-9         # one coordinate of frame 3 of 5
+    assert model_checksum(model(moved, temp)) != base
+    hot = temp.copy()
+    hot[1, 0, 0, 0] += 1e-9              # one field value of frame 1
+    assert model_checksum(model(cps, hot)) != base
+    # a model read from a file is summed by its bytes
+    f = str(tmp_path / "m.igv")
+    native.write(model(cps, temp), f)
+    with open(f, "rb") as fh:
+        assert model_checksum(native.read(f)) == "sha256:" + hashlib.sha256(fh.read()).hexdigest()

@@ -231,6 +231,10 @@ def _read(handle: H5File, only: Sequence[str] | None) -> Model:
     original = _attr_str(f.attrs.get("source"))
     if original is not None:
         metadata.setdefault("original_source", original)
+    # the files behind this model are now this one (the input checksum hashes them)
+    if "files" in metadata:
+        metadata.setdefault("original_files", metadata.pop("files"))
+    metadata["files"] = [os.path.abspath(src)]
     return Model(patches=patches, control_points=H5Frames(handle, ds.name, ds.shape),
                  times=np.asarray(times[()], dtype=np.float64), fields=flds, source=src,
                  metadata=metadata)

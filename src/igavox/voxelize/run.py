@@ -66,11 +66,13 @@ def model_checksum(model) -> str:
         if p.weights is not None:
             h.update(np.asarray(p.weights, np.float64).tobytes())
     h.update(np.asarray(model.times, np.float64).tobytes())
-    for t in sorted({0, model.n_frames // 2, model.n_frames - 1}):
-        h.update(np.ascontiguousarray(model.control_points(t)).tobytes())
+    # every frame: a resumed run must not mix frames of two different inputs
+    for t in range(model.n_frames):
+        h.update(np.ascontiguousarray(model.control_points(t)).data)
     for name, f in sorted(model.fields.items()):
         h.update(name.encode())
-        h.update(np.ascontiguousarray(f.frame(0)).tobytes())
+        for t in range(model.n_frames):
+            h.update(np.ascontiguousarray(f.frame(t)).data)
     return "sha256:" + h.hexdigest()
 
 
