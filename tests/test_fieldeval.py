@@ -66,11 +66,13 @@ def test_nearest_gauss_points_match_brute_force():
         assert np.mean(got == want) > 0.9999, np.mean(got == want)
 
 
-@pytest.mark.parametrize("interp", ["nearest", "shepard"])
-def test_point_modes_on_multielement_patches_match_brute_force(interp):
+@pytest.mark.parametrize("interp, power", [("nearest", 2.0), ("shepard", 2.0),
+                                           ("shepard", 1.0), ("shepard", 3.5)])
+def test_point_modes_on_multielement_patches_match_brute_force(interp, power):
     """Control-point field on a multi-element patch: owner element from the parameters."""
     m = build("twisted_bar")
     vox = Voxelizer(m, VoxelizeOptions(resolution=20, interp=interp, store_xi=True,
+                                       shepard_power=power,
                                        fields=("position:x", "position:magnitude")))
     assert not vox.single_element
     fr = vox.frame(0)
@@ -100,7 +102,7 @@ def test_point_modes_on_multielement_patches_match_brute_force(interp):
         if interp == "nearest":
             want[i] = vals[j[np.argmin(d2)]]
         else:
-            w = d2 ** -1.0
+            w = np.sqrt(d2) ** -power          # Eq. 5: w_i = 1 / d_i^p
             want[i] = (w[:, None] * vals[j]).sum(0) / w.sum()
     # float32 xi can move a voxel across an element boundary: allow a few
     close = np.isclose(got_x, want[:, 0].astype(np.float32), rtol=1e-5, atol=1e-6)

@@ -604,6 +604,10 @@ def test_newton_deterministic_across_threads():
         numba.set_num_threads(n0)
     assert np.array_equal(c1.t, c2.t) and np.array_equal(c1.face, c2.face)
     assert c1.stats["reinits"] == c2.stats["reinits"] > 0
+    # the seed takes effect: other re-initialisation points, the same roots
+    c3 = find_crossings(mesh, fr, g, method="newton", orientation=orient, seed=8)
+    assert c3.stats["reinits"] != c1.stats["reinits"]
+    assert c3.n_crossings == c1.n_crossings and np.allclose(c3.t, c1.t, atol=1e-6 * g.spacing)
     u = newton.uniform2(7, 3, 4, 5)
     assert u == newton.uniform2(7, 3, 4, 5) != newton.uniform2(8, 3, 4, 5)
 
@@ -658,3 +662,29 @@ def test_expand_kernel_matches_numpy_twin():
             want["patch"].append(block.patch[g])
     for key, v in want.items():
         np.testing.assert_array_equal(got[key], np.array(v), err_msg=key)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_tolerance_option_sets_the_crossing_accuracy(method):
+    """x-rays through the NURBS cylinder shell: depths sqrt(r^2 - y^2), exactly known."""
+    m = demos.build("cylinder_shell", n_frames=1)
+    mesh, fr, orient = prepared(m)
+    box = np.array([face_points(fr).min(0), face_points(fr).max(0)])
+    g = make_grid(box, resolution=24, ray_axis="x")
+    size = np.linalg.norm(box[1] - box[0])
+    errors = {}
+    for tol in (1e-2, 1e-11):
+        c = find_crossings(mesh, fr, g, method=method, orientation=orient, tolerance=tol)
+        ray = np.repeat(np.arange(c.n_rays), np.diff(c.ray_ptr))
+        y = rays_xy(g)[ray, 1]
+        # on the curved faces (not the flat side x = 0) the depth is sqrt(r^2 - y^2)
+        with np.errstate(invalid="ignore"):
+            depths = np.sqrt(np.array([0.25, 1.0])[:, None] - y[None] ** 2)
+        curved = c.t > 0.05
+        err = np.nanmin(np.abs(depths[:, curved] - c.t[curved]), axis=0)
+        assert curved.sum() > 200 and np.isfinite(err).all()
+        # |S(u, v) - R(t)| <= tol * size and the surface is transversal here
+        assert err.max() <= 5 * tol * size, (tol, err.max())
+        errors[tol] = err.max()
+    print(method, "max depth error at tolerance 1e-2 / 1e-11:", errors)
+    assert errors[1e-11] < 1e-9 and errors[1e-11] < errors[1e-2] / 100
