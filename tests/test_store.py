@@ -50,9 +50,15 @@ def make_frame(i: int, shape=GRID.array_shape, seed: int = 0):
     return labels, {"pressure": p, "strain": e}, xi
 
 
+def make_flags(labels):
+    """Inversion status: some inside voxels flagged 3 (outside), the rest 0."""
+    every7 = (np.arange(labels.size).reshape(labels.shape) % 7) == 0
+    return np.where((labels > 0) & every7, 3, 0).astype(np.uint8)
+
+
 def write(store, i, seed=0, timings=None):
     labels, fields, xi = make_frame(i, seed=seed)
-    store.write_frame(i, labels, fields, xi=xi,
+    store.write_frame(i, labels, fields, xi=xi, flags=make_flags(labels),
                       timings=timings or {"intersection": 0.5 + i, "infill": 0.25})
 
 
@@ -66,6 +72,7 @@ def assert_frame(store, i, seed=0):
     assert got["fields"]["strain"].dtype == np.float16
     np.testing.assert_array_equal(got["fields"]["strain"], fields["strain"].astype(np.float16))
     np.testing.assert_array_equal(got["xi"], xi)
+    np.testing.assert_array_equal(got["flags"], make_flags(labels))
     for a in (got["fields"]["pressure"], got["fields"]["strain"], got["xi"][..., 0]):
         np.testing.assert_array_equal(np.isnan(a), labels == 0)      # NaN exactly outside
     assert got["time"] == TIMES[i] and got["frame_index"] == 2 * i
@@ -221,7 +228,7 @@ _CRASH = textwrap.dedent("""
     Z, Y, X = spec.grid.array_shape
     lab = np.ones((Z, Y, X), np.uint16)
     s.write_frame(1, lab, {"pressure": np.full((Z, Y, X), 7.0), "strain": np.ones((Z, Y, X))},
-                  xi=np.zeros((Z, Y, X, 3), np.float32))
+                  xi=np.zeros((Z, Y, X, 3), np.float32), flags=np.zeros((Z, Y, X), np.uint8))
     print("not killed")
 """)
 
@@ -370,14 +377,16 @@ def test_bad_frames_give_clear_errors(tmp_path):
         (dict(fields={**fields, "pressure": fields["pressure"][0]}), "'pressure' is float64"),
         (dict(xi=None), "xi is none"),
         (dict(xi=xi[..., :2]), r"xi is float32 \(8, 10, 12, 2\)"),
+        (dict(flags=None), "flags are none"),
+        (dict(flags=make_flags(labels).astype(np.int64)), r"flags are int64 \(8, 10, 12\)"),
     ]
     for change, pattern in cases:
-        args = dict(labels=labels, fields=fields, xi=xi) | change
+        args = dict(labels=labels, fields=fields, xi=xi, flags=make_flags(labels)) | change
         with pytest.raises(IgavoxError, match=pattern) as info:
-            s.write_frame(0, args["labels"], args["fields"], xi=args["xi"])
+            s.write_frame(0, args["labels"], args["fields"], xi=args["xi"], flags=args["flags"])
         assert str(info.value).startswith(f"{path}: frame 0: ")
     with pytest.raises(IgavoxError, match=f"{path}: frame 4 out of range"):
-        s.write_frame(4, labels, fields, xi=xi)
+        s.write_frame(4, labels, fields, xi=xi, flags=make_flags(labels))
     assert s.pending() == [0, 1, 2, 3]
     nox = VoxelStore.create_or_resume(tmp_path / "b.zarr", make_spec(store_xi=False))
     with pytest.raises(IgavoxError, match="keeps no xi"):
@@ -468,3 +477,29 @@ def test_rewriting_a_frame_as_empty_removes_its_chunks(tmp_path):
     assert nb["labels/patches/0"] == 0 and nb["fields/strain"] == 0 and nb["fields/pressure"] == 0
     back = VoxelStore.open(path).read_frame(0)
     assert not back["labels"].any() and np.isnan(back["fields"]["pressure"]).all()
+
+
+def test_ome_ngff_models_validate_the_store(tmp_path):
+    """An independent OME-Zarr 0.5 validator (ome-zarr-models) reads image, labels, label image."""
+    import zarr
+    from ome_zarr_models import open_ome_zarr
+    from ome_zarr_models.v05.image import Image
+    from ome_zarr_models.v05.image_label import ImageLabel
+    from ome_zarr_models.v05.labels import Labels
+    path = str(tmp_path / "out.zarr")
+    s = VoxelStore.create_or_resume(path, make_spec())
+    for i in range(4):
+        write(s, i)
+    assert isinstance(open_ome_zarr(path, version="0.5"), Image)
+    assert isinstance(open_ome_zarr(zarr.open_group(f"{path}/labels", mode="r"), version="0.5"),
+                      Labels)
+    label = open_ome_zarr(zarr.open_group(f"{path}/labels/patches", mode="r"), version="0.5")
+    assert isinstance(label, ImageLabel)
+    # a broken multiscale (a missing scale of the 4 axes) is refused by the validator
+    meta = zjson(path)
+    meta["attributes"]["ome"]["multiscales"][0]["datasets"][0][
+        "coordinateTransformations"][0]["scale"] = [1.0, 1.0, 1.0]
+    with open(os.path.join(path, "zarr.json"), "w") as fh:
+        json.dump(meta, fh)
+    with pytest.raises(Exception):
+        open_ome_zarr(path, version="0.5")

@@ -89,29 +89,43 @@ def test_volume_converges_at_first_order():
     print("voxel volume error / exact:", [e / exact for e in errors])
 
 
-@pytest.mark.parametrize("name", ["twisted_bar", "torus_section", "cylinder_shell"])
-def test_exact_reproduces_affine_field_and_reports_other_modes(name):
-    m = build(name)  # field "position" = the control point coordinates: x itself
+@pytest.mark.parametrize("name, resolution", [("twisted_bar", 24), ("torus_section", 64),
+                                              ("cylinder_shell", 64), ("heart", 32)])
+def test_exact_reproduces_affine_field_and_reports_other_modes(name, resolution, capsys):
+    m = build(name)
+    if name == "heart":  # an affine field on the tricubic-Hermite heart: the positions
+        from igavox import from_arrays
+        cps = np.stack([m.control_points(0)])
+        m = from_arrays(patches=m.patches, control_points=cps,
+                        fields={"position": {"values": cps, "kind": "vector"}})
+    # field "position" = the control point coordinates: x itself
     errs = {}
     for interp in ("exact", "shepard", "nearest"):
-        vox = Voxelizer(m, VoxelizeOptions(resolution=24, interp=interp,
+        vox = Voxelizer(m, VoxelizeOptions(resolution=resolution, interp=interp,
                                            fields=("position:x", "position:y", "position:z")))
         fr = vox.frame(0)
-        flags = fr.flags.reshape(-1)
         ins = np.flatnonzero(fr.labels.reshape(-1))
-        ok = ins[flags[ins] == 0]
-        xyz = vox._voxel_xyz(ok)
+        xyz = vox._voxel_xyz(ins)
         scale = np.abs(xyz).max()
-        errs[interp] = max(np.abs(fr.fields[f"position_{c}"].reshape(-1)[ok] - xyz[:, i]).max()
+        # every inside voxel, flagged ones included
+        errs[interp] = max(np.abs(fr.fields[f"position_{c}"].reshape(-1)[ins] - xyz[:, i]).max()
                            for i, c in enumerate("xyz")) / scale
         if interp == "exact":
-            # flagged voxels are those whose centre lies (just) outside: within the
-            # crossing tolerance of the boundary, a quarter voxel at silhouettes
-            flagged = ins[flags[ins] != 0]
-            assert len(flagged) <= 0.01 * len(ins)
-            for x in vox._voxel_xyz(flagged):
+            flags = fr.flags.reshape(-1)[ins]
+            # a flagged voxel is a centre just outside its patch (owned within the
+            # crossing tolerance at a silhouette, status 4), never a failed inversion
+            assert set(np.unique(flags).tolist()) <= {0, 4}
+            assert fr.stats["inversion_failures"] == 0
+            assert fr.stats["extended_voxels"] == int((flags == 4).sum())
+            flagged = ins[flags != 0]  # a sample of them: the naive distance is slow
+            pick = np.random.default_rng(3).choice(flagged, min(3, len(flagged)), replace=False)
+            for x in vox._voxel_xyz(pick):
                 assert distance_to_boundary(m, 0, x, n=60) <= 0.27 * vox.grid.spacing
-    print(name, "affine field, max relative error:", errs)
+            n_flagged = int((flags != 0).sum())
+    with capsys.disabled():
+        print(f"\n  {name} {resolution}R affine field, max relative error over all "
+              f"{len(ins)} inside voxels ({n_flagged} outside their patch): "
+              + ", ".join(f"{k} {v:.1e}" for k, v in errs.items()))
     assert errs["exact"] <= 1e-6
     assert errs["shepard"] > 100 * errs["exact"] and errs["nearest"] > 100 * errs["exact"]
 
@@ -168,6 +182,11 @@ def test_folded_model_is_reported(shared_data, tmp_path, capsys):
     clean = Voxelizer(gismo.read(str(shared_data / "gismo/hist2014/bent_pipe.xml")),
                       VoxelizeOptions(resolution=16))
     assert clean.frame(0).stats["folded_patches"] == []
+    # a thin fold between the corner samples (patch 9: det J down to -1.3e-6 of 3.5e-4);
+    # G+Smo counts 2 folded patches here (VOLUMES_by_gismo.txt)
+    thin = Voxelizer(gismo.read(str(shared_data / "gismo/hist2014/terrificPart02_vol.xml")),
+                     VoxelizeOptions(resolution=12, fields=()))
+    assert thin.frame(0).stats["folded_patches"] == [8, 9]
 
 
 @pytest.mark.parametrize("which", ["LV242", "CAP"])

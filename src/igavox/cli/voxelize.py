@@ -121,7 +121,8 @@ def run(args) -> int:
     s = report.stats
     print(f"inside voxels {s['inside_voxels']}, parity defects {s['parity_defects']}, "
           f"overlapping voxels {s['overlap_voxels']}, inversion failures "
-          f"{s['inversion_failures']}")
+          f"{s['inversion_failures']} (and {s['extended_voxels']} centres just outside "
+          "their patch, on its extension)")
     if s["folded_frames"]:
         frames = sorted(s["folded_frames"])
         patches = sorted({p for v in s["folded_frames"].values() for p in v})

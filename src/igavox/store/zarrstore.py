@@ -108,6 +108,7 @@ class VoxelStore:
                     for f in self.fields + (self._adding() if adding else ())})
         if s.store_xi:
             out["xi"] = (shape + (3,), "float32")
+            out["flags"] = (shape, "uint8")
         return out
 
     def _check(self) -> None:
@@ -189,6 +190,13 @@ class VoxelStore:
                                       fill_value=np.nan, dimension_names=dims + ("c",),
                                       attributes={"long_name": "patch parameters (u, v, w)"},
                                       **codec_args((T, *shape, 3), "float32"))
+                    root.create_array("flags", shape=(T, *shape), dtype="uint8", fill_value=0,
+                                      dimension_names=dims,
+                                      attributes={"long_name": "inversion status (0 solved, "
+                                                  "4 solved on the extension just outside; "
+                                                  "failed: 1 iterations, 2 singular, "
+                                                  "3 outside)"},
+                                      **codec_args((T, *shape), "uint8"))
                 root.update_attributes({"ome": ome_attribute(spec), ATTR_KEY: {
                     "layout_version": LAYOUT_VERSION, "spec": spec.to_dict(),
                     "frames": [None] * T, "field_stats": {}, "timings": {},
@@ -331,7 +339,7 @@ class VoxelStore:
         return out, {"min": float(lo), "max": float(hi), "inside_voxels": st["count"]}
 
     # -- frames
-    def write_frame(self, i: int, labels, fields: Mapping[str, Any], *, xi=None,
+    def write_frame(self, i: int, labels, fields: Mapping[str, Any], *, xi=None, flags=None,
                     timings: Mapping[str, float] | None = None,
                     stats: Mapping[str, Any] | None = None) -> None:
         """Write stored frame ``i`` (an index into ``spec.frame_indices``).
@@ -345,6 +353,8 @@ class VoxelStore:
             Exactly the spec's fields, NaN outside.
         xi : (Z, Y, X, 3) float, optional
             Required when ``spec.store_xi``, refused otherwise.
+        flags : (Z, Y, X) uint8, optional
+            The inversion status per voxel; required with ``xi``.
         timings : dict of str to float, optional
             Seconds per phase for this frame.
         stats : dict, optional
@@ -378,8 +388,13 @@ class VoxelStore:
                 got = "none" if x is None else f"{x.dtype} {x.shape}"
                 raise IgavoxError(f"{loc}: xi is {got}, expected float {shape + (3,)}")
             x = x.astype(np.float32, copy=False)
-        elif xi is not None:
-            raise IgavoxError(f"{loc}: the store keeps no xi (created without store_xi)")
+            fl = None if flags is None else np.asarray(flags)
+            if fl is None or fl.shape != shape or fl.dtype != np.uint8:
+                got = "none" if fl is None else f"{fl.dtype} {fl.shape}"
+                raise IgavoxError(f"{loc}: flags are {got}, expected uint8 {shape}")
+        elif xi is not None or flags is not None:
+            raise IgavoxError(f"{loc}: the store keeps no xi or flags (created without "
+                              "store_xi)")
         if self._meta.get("added_fields") or self._meta.get("adding"):
             raise IgavoxError(f"{loc}: fields were added to this store; frames can no "
                               "longer be rewritten")
@@ -398,6 +413,7 @@ class VoxelStore:
                 self._array(f"fields/{n}", empty[n])[i] = v
             if s.store_xi:
                 self._array("xi", labels_empty)[i] = x
+                self._array("flags", not fl.any())[i] = fl
         self._meta["frames"][i] = record
         self._save()
 
@@ -411,12 +427,12 @@ class VoxelStore:
         fields : sequence of str, optional
             Fields to read (default: every complete field).
         xi : bool, optional
-            Read ``xi`` (default: when stored).
+            Read ``xi`` and ``flags`` (default: when stored).
 
         Returns
         -------
         dict
-            ``labels``, ``fields`` (name -> array), ``xi`` (array or None),
+            ``labels``, ``fields`` (name -> array), ``xi`` and ``flags`` (arrays or None),
             ``time``, ``frame_index`` (the model frame).
         """
         i = self._index(i)
@@ -435,6 +451,8 @@ class VoxelStore:
             out = {"labels": self._array(LABELS_PATH)[i],
                    "fields": {n: self._array(f"fields/{n}")[i] for n in names},
                    "xi": self._array("xi")[i] if self.spec.store_xi and xi is not False
+                   else None,
+                   "flags": self._array("flags")[i] if self.spec.store_xi and xi is not False
                    else None}
         out.update(time=self.spec.times[i], frame_index=self.spec.frame_indices[i])
         return out

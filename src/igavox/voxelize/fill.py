@@ -22,15 +22,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, eval_bezier_value
+from .bezeval import CONTRACT, MAX_P1, eval_bezier_point
+from .pointinv import (STATUS_MAXITER, STATUS_OK, STATUS_OUTSIDE, STATUS_SINGULAR, _inverse3,
+                       _newton, _recover)
 
 __all__ = ["infill", "invert", "overlap_pairs", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
            "STATUS_OUTSIDE"]
 
-STATUS_OK = 0
-STATUS_MAXITER = 1
-STATUS_SINGULAR = 2
-STATUS_OUTSIDE = 3
 _MAX_OPEN = 64
 
 
@@ -224,91 +222,6 @@ def _predict(J, axis, h, u, dom, p):
         u[q] = min(max(v, lo + 0.5 * (u[q] - lo)), hi - 0.5 * (hi - u[q]))
 
 
-@njit(cache=True, inline="always")
-def _inverse3(J, out):
-    """``out = J^-1`` (3x3, adjugate); False when J is singular."""
-    det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-           - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-           + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-    if det == 0.0 or not np.isfinite(det):
-        return False
-    i = 1.0 / det
-    out[0, 0] = (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1]) * i
-    out[0, 1] = (J[0, 2] * J[2, 1] - J[0, 1] * J[2, 2]) * i
-    out[0, 2] = (J[0, 1] * J[1, 2] - J[0, 2] * J[1, 1]) * i
-    out[1, 0] = (J[1, 2] * J[2, 0] - J[1, 0] * J[2, 2]) * i
-    out[1, 1] = (J[0, 0] * J[2, 2] - J[0, 2] * J[2, 0]) * i
-    out[1, 2] = (J[0, 2] * J[1, 0] - J[0, 0] * J[1, 2]) * i
-    out[2, 0] = (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]) * i
-    out[2, 1] = (J[0, 1] * J[2, 0] - J[0, 0] * J[2, 1]) * i
-    out[2, 2] = (J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) * i
-    return True
-
-
-@njit(cache=True, inline="always")
-def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
-            u, xc, x, J, fv, B, dB, tol, accept, max_iter, cheap_first):
-    """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
-
-    A step that would leave the domain is shortened to land halfway to the
-    boundary, never on it (a collapsed boundary has a singular Jacobian);
-    eight shortened steps in a row mean the point lies outside.  With
-    ``accept > 0`` (no fields evaluated along), a residual below ``accept``
-    ends the iteration after one more step without evaluating again: Newton's
-    quadratic convergence puts the next residual near ``accept**2 / L`` for an
-    element of size ``L``, below ``tol`` when ``accept = sqrt(tol * h)``.
-    ``cheap_first`` (a good predictor) first checks ``u`` with a value-only
-    evaluation, 40 % of a full one, and iterates only if that misses ``tol``.
-    """
-    spent = 0
-    if cheap_first:
-        spent = 1
-        eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
-                          u, x, fv, B, rational)
-        if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
-            return STATUS_OK, 1
-    limited = 0
-    for it in range(max_iter):
-        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
-                          u, x, J, fv, B, dB, rational)
-        f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
-        r = max(abs(f0), abs(f1), abs(f2))
-        if r <= tol:
-            return STATUS_OK, it + 1 + spent
-        last_step = r <= accept
-        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-        if det == 0.0 or not np.isfinite(det):
-            return STATUS_SINGULAR, it + 1 + spent
-        idet = 1.0 / det
-        # Cramer's rule for J du = -f
-        d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                      - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
-                      + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
-        d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
-                      - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                      + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
-        d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
-                      - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
-                      + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-        alpha = 1.0
-        for d, step in ((0, d0), (1, d1), (2, d2)):
-            if step < 0.0 and u[d] + step < dom[p, d, 0]:
-                alpha = min(alpha, 0.5 * (u[d] - dom[p, d, 0]) / -step)
-            elif step > 0.0 and u[d] + step > dom[p, d, 1]:
-                alpha = min(alpha, 0.5 * (dom[p, d, 1] - u[d]) / step)
-        u[0] += alpha * d0
-        u[1] += alpha * d1
-        u[2] += alpha * d2
-        if last_step and alpha == 1.0:
-            return STATUS_OK, it + 1 + spent
-        limited = limited + 1 if alpha < 1.0 else 0
-        if limited >= 8:
-            return STATUS_OUTSIDE, it + 1 + spent
-    return STATUS_MAXITER, max_iter + spent
-
-
 _RAY_CHUNK = 32
 
 
@@ -415,30 +328,15 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     if status == STATUS_OK and not (cheap and it == 1):
                         have_jinv = _inverse3(J, Jinv)
                         fresh = have_jinv
-                    if status == STATUS_MAXITER or status == STATUS_SINGULAR or (
-                            status == STATUS_OUTSIDE
-                            and max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2]))
-                            > 0.3 * h):
-                        # continuation failed far from the boundary (e.g. across a collapsed
-                        # axis, where the solution jumps in parameter space): restart from a
-                        # lattice of seeds.  A voxel just outside its patch (its image within 0.3
-                        # voxel: the crossing tolerance) is a boundary voxel: no restart.
-                        for seed in range(27):
-                            for d in range(3):
-                                frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3)
-                                        + 0.5) / 3.0
-                                u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
-                            st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off,
-                                             breaks, break_ptr, rational, dom, p, u, xc, x, J,
-                                             fv, B, dB,
-                                             tol, accept, max_iter, False)
-                            iters += it
-                            if st == STATUS_OK:
-                                status = st
-                                break
-                        if status != STATUS_OK:
-                            for d in range(3):
-                                u[d] = u_start[d]
+                    if status != STATUS_OK:
+                        status, it = _recover(nets, net_ptr, degrees, elem_shape, elem_off,
+                                              breaks, break_ptr, rational, dom, p, u, xc, x, J,
+                                              fv, B, dB, tol, accept, max_iter, h, u_start,
+                                              ucorr, status)
+                        iters += it
+                        if status == STATUS_OK:
+                            have_jinv = _inverse3(J, Jinv)
+                            fresh = have_jinv
                     if status != STATUS_OK:
                         # fields at the best iterate, flagged by the status
                         eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,

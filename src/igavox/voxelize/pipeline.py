@@ -18,11 +18,12 @@ import numpy as np
 from ..derived import QUANTITIES, derive
 from ..errors import IgavoxError
 from ..spline.extraction import SIDES, BezierMesh, faces_bounds
-from ..spline import quadrature as quad
+from ..spline.folds import jacobian_sign_ranges
 from ..spline.quadrature import face_signed_volumes
 from .fieldeval import (derive_codes, gauss_fields, lagrange_denominators, point_fields,
                         scatter_fields, support_points)
-from .fill import STATUS_OK, infill, invert, overlap_pairs
+from .fill import infill, invert, overlap_pairs
+from .pointinv import FAILED_STATUSES, STATUS_EXTENDED
 from .grid import VoxelGrid, make_grid
 from .bezeval import ElementTable
 
@@ -278,10 +279,10 @@ class Voxelizer:
         self._bez = bez
         nets, net_ptr = self.elements.flat_nets(bez)
         orient = self.orientation(bez.faces)
-        # folded patches (det J changes sign) are reported, not silently filled
-        dets, _ = quad.element_jacobian_summary(self.mesh, bez, gauss_order=0)
-        folded = quad.folded_patches(quad.patch_jacobian_ranges(self.mesh, dets,
-                                                                m.n_patches)).tolist()
+        # folded patches (det J changes sign) are reported, not silently filled: a
+        # certified check (Bernstein bounds of det J), so a fold between samples counts
+        folds = jacobian_sign_ranges(self.mesh, bez, n_patches=m.n_patches)
+        folded = list(folds.folded)
         c1 = time.perf_counter()
         Z, Y, X = g.array_shape
         if self._labels is None:
@@ -339,14 +340,17 @@ class Voxelizer:
         c6 = time.perf_counter()
         timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
                        infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5)
-        failed = int((out_status != STATUS_OK).sum()) if need_u else 0
+        failed = int(np.isin(out_status, FAILED_STATUSES).sum()) if need_u else 0
+        extended = int((out_status == STATUS_EXTENDED).sum()) if need_u else 0
         stats = {"inside_voxels": V, "crossings": cr.n_crossings, "folded_patches": folded,
+                 "fold_uncertain_patches": list(folds.uncertain),
                  "parity_defects": int(counters[:, 0].sum()),
                  "defect_rays": int((counters[:, 0] > 0).sum()),
                  "overlap_voxels": int(counters[:, 1].sum()),
                  "overlapping_patches": overlap_pairs(cr.ray_ptr, cr.patch, k0, k1,
                                                       counters).tolist(),
                  "inversion_failures": failed,
+                 "extended_voxels": extended,
                  "newton_iterations_per_voxel": float(iters.sum() / V) if V and need_u else 0.0,
                  "intersect": dict(cr.stats)}
         # with reuse_outputs the internal buffer, overwritten by the next frame

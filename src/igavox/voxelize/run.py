@@ -139,7 +139,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     resumed = spec.n_frames - len(pending)
     totals = dict.fromkeys(PHASES + ("store_write",), 0.0)
     stats_total = {"parity_defects": 0, "overlap_voxels": 0, "inversion_failures": 0,
-                   "inside_voxels": 0}
+                   "extended_voxels": 0, "inside_voxels": 0}
     folded: dict[int, list[int]] = {}
     overlaps: dict[tuple[int, int], list] = {}  # (p, q) -> [voxels, frames]
 
@@ -170,7 +170,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         fr.stats["frame"] = frames[i]
         t0 = time.perf_counter()
         fr.timings["store_write"] = 0.0
-        store.write_frame(i, fr.labels, fr.fields, xi=fr.xi, timings=fr.timings,
+        store.write_frame(i, fr.labels, fr.fields, xi=fr.xi,
+                          flags=fr.flags if fr.xi is not None else None, timings=fr.timings,
                           stats={k: v for k, v in fr.stats.items() if k != "intersect"})
         return time.perf_counter() - t0
 

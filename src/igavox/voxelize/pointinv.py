@@ -1,0 +1,240 @@
+"""Newton inversion of the trivariate map at one point, and what to do when it fails.
+
+The kernels here are inlined into :func:`igavox.voxelize.fill.invert`, which
+continues the solution from voxel to voxel along each ray.  A voxel whose
+Newton fails goes through :func:`_recover`: a lattice restart, then a Newton
+free to leave the domain a little (seams and boundaries of closed patches,
+mirror images across collapsed faces, centres just outside their patch).
+The status codes end up in the per-voxel flags (docs/voxelize.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .bezeval import eval_bezier_point, eval_bezier_value
+
+__all__ = ["STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR", "STATUS_OUTSIDE",
+           "STATUS_EXTENDED", "FAILED_STATUSES"]
+
+STATUS_OK = 0
+STATUS_MAXITER = 1        # failed: too many iterations
+STATUS_SINGULAR = 2       # failed: singular Jacobian
+STATUS_OUTSIDE = 3        # failed: Newton kept leaving the domain
+STATUS_EXTENDED = 4       # the centre lies just outside its patch: solved on the extension
+FAILED_STATUSES = (STATUS_MAXITER, STATUS_SINGULAR, STATUS_OUTSIDE)
+
+
+@njit(cache=True, inline="always")
+def _inverse3(J, out):
+    """``out = J^-1`` (3x3, adjugate); False when J is singular."""
+    det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+           - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+           + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+    if det == 0.0 or not np.isfinite(det):
+        return False
+    i = 1.0 / det
+    out[0, 0] = (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1]) * i
+    out[0, 1] = (J[0, 2] * J[2, 1] - J[0, 1] * J[2, 2]) * i
+    out[0, 2] = (J[0, 1] * J[1, 2] - J[0, 2] * J[1, 1]) * i
+    out[1, 0] = (J[1, 2] * J[2, 0] - J[1, 0] * J[2, 2]) * i
+    out[1, 1] = (J[0, 0] * J[2, 2] - J[0, 2] * J[2, 0]) * i
+    out[1, 2] = (J[0, 2] * J[1, 0] - J[0, 0] * J[1, 2]) * i
+    out[2, 0] = (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]) * i
+    out[2, 1] = (J[0, 1] * J[2, 0] - J[0, 0] * J[2, 1]) * i
+    out[2, 2] = (J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) * i
+    return True
+
+
+@njit(cache=True, inline="always")
+def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
+            u, xc, x, J, fv, B, dB, tol, accept, max_iter, cheap_first):
+    """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
+
+    A step that would leave the domain is shortened to land halfway to the
+    boundary, never on it (a collapsed boundary has a singular Jacobian);
+    eight shortened steps in a row mean the point lies outside.  With
+    ``accept > 0`` (no fields evaluated along), a residual below ``accept``
+    ends the iteration after one more step without evaluating again: Newton's
+    quadratic convergence puts the next residual near ``accept**2 / L`` for an
+    element of size ``L``, below ``tol`` when ``accept = sqrt(tol * h)``.
+    ``cheap_first`` (a good predictor) first checks ``u`` with a value-only
+    evaluation, 40 % of a full one, and iterates only if that misses ``tol``.
+    """
+    spent = 0
+    if cheap_first:
+        spent = 1
+        eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
+                          u, x, fv, B, rational)
+        if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
+            return STATUS_OK, 1
+    limited = 0
+    for it in range(max_iter):
+        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
+                          u, x, J, fv, B, dB, rational)
+        f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+        r = max(abs(f0), abs(f1), abs(f2))
+        if r <= tol:
+            return STATUS_OK, it + 1 + spent
+        last_step = r <= accept
+        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+        if det == 0.0 or not np.isfinite(det):
+            return STATUS_SINGULAR, it + 1 + spent
+        idet = 1.0 / det
+        # Cramer's rule for J du = -f
+        d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                      - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
+                      + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
+        d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
+                      - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                      + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
+        d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
+                      - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
+                      + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+        alpha = 1.0
+        for d, step in ((0, d0), (1, d1), (2, d2)):
+            if step < 0.0 and u[d] + step < dom[p, d, 0]:
+                alpha = min(alpha, 0.5 * (u[d] - dom[p, d, 0]) / -step)
+            elif step > 0.0 and u[d] + step > dom[p, d, 1]:
+                alpha = min(alpha, 0.5 * (dom[p, d, 1] - u[d]) / step)
+        u[0] += alpha * d0
+        u[1] += alpha * d1
+        u[2] += alpha * d2
+        if last_step and alpha == 1.0:
+            return STATUS_OK, it + 1 + spent
+        limited = limited + 1 if alpha < 1.0 else 0
+        if limited >= 8:
+            return STATUS_OUTSIDE, it + 1 + spent
+    return STATUS_MAXITER, max_iter + spent
+
+
+@njit(cache=True)
+def _newton_free(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational,
+                 dom, p, u, xc, x, J, fv, B, dB, tol, max_iter):
+    """Newton on x(u) = xc that may leave the domain by half a boundary element.
+
+    The fallback after :func:`_newton` gave up: its steps stop halfway to the
+    boundary, so a path that must bend outside the domain to reach a point
+    inside never arrives, and a voxel centre just outside its patch (owned
+    within the crossing tolerance) has no solution inside.  Beyond the domain
+    the boundary element's polynomial (rational) map continues smoothly, so a
+    converged ``u`` there gives the fields' natural extension at the centre.
+    Returns (converged, evaluations); converged means ``|x(u) - x_c|_inf <= tol``
+    with ``x``, ``J``, ``fv`` at ``u``.
+    """
+    for it in range(max_iter):
+        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
+                          u, x, J, fv, B, dB, rational)
+        f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+        if max(abs(f0), abs(f1), abs(f2)) <= tol:
+            return True, it + 1
+        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+        if det == 0.0 or not np.isfinite(det):
+            return False, it + 1
+        idet = 1.0 / det
+        d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                      - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
+                      + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
+        d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
+                      - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                      + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
+        d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
+                      - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
+                      + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+        for d, step in ((0, d0), (1, d1), (2, d2)):
+            b0 = break_ptr[p, d]
+            n_e = elem_shape[p, d]
+            lo = dom[p, d, 0] - 0.5 * (breaks[b0 + 1] - breaks[b0])
+            hi = dom[p, d, 1] + 0.5 * (breaks[b0 + n_e] - breaks[b0 + n_e - 1])
+            v = u[d] + step
+            if v < lo or v > hi:
+                return False, it + 1  # the point is not within reach of the extension
+            u[d] = v
+    return False, max_iter
+
+
+@njit(cache=True)
+def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
+             u, xc, x, J, fv, B, dB, tol, accept, max_iter):
+    """Newton from a 3x3x3 lattice of seeds in the patch domain; (status, evaluations)."""
+    spent = 0
+    for seed in range(27):
+        for d in range(3):
+            frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3) + 0.5) / 3.0
+            u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
+        st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+                         rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter, False)
+        spent += it
+        if st == STATUS_OK:
+            return STATUS_OK, spent
+    return STATUS_OUTSIDE, spent
+
+
+@njit(cache=True)  # a rare path: compiled once, called, not inlined
+def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
+             u, xc, x, J, fv, B, dB, tol, accept, max_iter, h, u_start, u_best, status):
+    """After the continuation's Newton failed at a voxel: (status, evaluations).
+
+    1. Far from the boundary (residual over 0.3 voxel, e.g. across a collapsed
+       axis, where the solution jumps in parameter space): restart from a
+       lattice of seeds.
+    2. Newton free to leave the domain by half a boundary element
+       (:func:`_newton_free`).  Converged inside: OK.  Converged outside, but
+       the clamped point is a solution too: OK (the centre lies on a boundary
+       or on a seam of a closed patch, which the halfway steps never reach).
+    3. Otherwise (no lattice restart yet): a centre near a collapsed face,
+       where Newton stalls on the face or finds the mirror image beyond it,
+       is found from the lattice.
+    4. Still unsolved but the free Newton converged outside: a centre just
+       outside the patch, owned within the crossing tolerance: STATUS_EXTENDED
+       with ``u`` there, so the fields take their natural extension.  Else the
+       first failure's status, at its best iterate.
+    On return ``x``, ``J``, ``fv`` are at ``u`` when the status is OK.
+    """
+    spent = 0
+    restarted = False
+    if status != STATUS_OUTSIDE or max(abs(x[0] - xc[0]), abs(x[1] - xc[1]),
+                                       abs(x[2] - xc[2])) > 0.3 * h:
+        restarted = True
+        st, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+                          rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter)
+        spent += it
+        if st == STATUS_OK:
+            return st, spent
+        for d in range(3):
+            u[d] = u_start[d]
+    for d in range(3):
+        u_best[d] = u[d]
+    ok, it = _newton_free(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+                          rational, dom, p, u, xc, x, J, fv, B, dB, tol, max_iter)
+    spent += it
+    if ok:
+        inside = True
+        for d in range(3):
+            inside = inside and dom[p, d, 0] <= u[d] <= dom[p, d, 1]
+        if inside:
+            return STATUS_OK, spent
+        for d in range(3):
+            u_start[d] = u[d]       # the extension's solution (u_start is free now)
+            u[d] = min(max(u[d], dom[p, d, 0]), dom[p, d, 1])
+        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
+                          u, x, J, fv, B, dB, rational)
+        spent += 1
+        if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
+            return STATUS_OK, spent
+    if not restarted:
+        # e.g. a centre near a collapsed face, where Newton stalls on the face or finds
+        # the mirror image beyond it: the lattice finds the solution inside
+        st, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+                          rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter)
+        spent += it
+        if st == STATUS_OK:
+            return st, spent
+    for d in range(3):
+        u[d] = u_start[d] if ok else u_best[d]
+    return (STATUS_EXTENDED if ok else status), spent
