@@ -12,7 +12,8 @@ COLUMNS = ("extraction", "intersection", "infill", "inversion", "fields", "store
 
 
 def rows(doc: dict) -> list[str]:
-    head = ("| demo | R | grid | mode | intersect | interp | s/frame (wall, incl. store) "
+    head = ("| demo | R | grid | mode | intersect | interp | run setup s "
+            "| s/frame (wall, incl. store) "
             "| compute (median) | " + " | ".join(c.replace("_", " ") for c in COLUMNS)
             + " | peak RSS MB | float16 B per inside voxel and field | parity defects |")
     out = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -26,7 +27,8 @@ def rows(doc: dict) -> list[str]:
                         sum(v for k, v in ph.items() if k != "store_write"))
         grid = "x".join(str(n) for n in r["grid"])
         out.append(f"| {r['demo']} | {r['resolution']} | {grid} | {r['mode']} | "
-                   f"{r['intersect']} | {r['interp']} | {r['wall_s_per_frame']:.3f} | "
+                   f"{r['intersect']} | {r['interp']} | {r.get('run_setup_s', 0.0):.2f} | "
+                   f"{r.get('frame_wall_s_per_frame', r['wall_s_per_frame']):.3f} | "
                    f"{compute:.3f} | " + " | ".join(f"{ph.get(c, 0.0):.3f}" for c in COLUMNS)
                    + f" | {r['peak_rss_mb']:.0f} | {r['field_bytes_per_inside_voxel']:.2f} | "
                    f"{r['parity_defects']} |")

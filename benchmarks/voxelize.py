@@ -51,9 +51,10 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
         # warm-up frame outside the timing: numba loads its compiled kernels once
         run_voxelize(model, os.path.join(tmp, "warm.zarr"), options=opts, frames=[0],
                      mode="sequential", dtype=dtype)
+        ticks: list[float] = []
         t0 = time.perf_counter()
         rep = run_voxelize(model, path, options=opts, frames=list(range(frames)), mode=mode,
-                           dtype=dtype)
+                           dtype=dtype, progress=lambda *a: ticks.append(time.perf_counter()))
         wall = time.perf_counter() - t0
         n = rep.frames_written
         inside = rep.stats["inside_voxels"] / n
@@ -63,13 +64,18 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
         recs = [r["timings"] for r in frame_recs]
         median = {k: statistics.median(r.get(k, 0.0) for r in recs) for k in recs[0]}
         compute = [sum(v for k, v in r.items() if k != "store_write") for r in recs]
+        # once per run, not per frame: the grid over every frame of the animation, the
+        # input checksum, the per-topology tables and the store's creation; the first
+        # frame is done (computed and written) at the first progress tick
+        setup = max(ticks[0] - t0 - sum(recs[0].values()), 0.0)
         field_bytes = sum(_dir_bytes(path, f"fields/{f.split(':')[0]}"
                                      + (f"_{f.split(':')[1]}" if ":" in f else ""))
                           for f in fields) / n
         return {
             "demo": demo, "resolution": resolution, "mode": mode, "intersect": method,
             "interp": interp, "dtype": dtype, "frames": n, "grid": rep.grid["shape"],
-            "build_s": t_build, "wall_s_per_frame": wall / n,
+            "build_s": t_build, "wall_s_per_frame": wall / n, "run_setup_s": setup,
+            "frame_wall_s_per_frame": (wall - setup) / n,
             "phase_s_per_frame": {k: v / n for k, v in rep.seconds_per_phase.items()},
             "phase_s_median": median,
             "compute_s_median": statistics.median(compute),

@@ -73,6 +73,31 @@ def invert_point(patch, grid_points, x, *, seeds=4, tol=1e-10, max_iter=60):
     return None
 
 
+def _newton_batch(patch, grid_points, u, target, lo, hi, tol, max_iter):
+    """Newton from many starts ``u`` (N, 3) towards ``target`` (N, 3), each on its own.
+
+    Steps may leave the domain ``[lo, hi]`` by a fifth of its size; returns
+    (N,) bool: converged (``|x - target|_inf <= tol``) inside the domain.
+    """
+    from igavox.spline.evaluate import evaluate_volume
+    done = np.zeros(len(u), bool)
+    for _ in range(max_iter):
+        act = np.flatnonzero(~done)
+        if not len(act):
+            break
+        X, J = evaluate_volume(patch.knots, patch.degrees, grid_points, u[act],
+                               weights=patch.weights, derivatives=True)
+        f = X - target[act]
+        conv = np.abs(f).max(axis=1) <= tol
+        done[act[conv]] = True
+        act, f, J = act[~conv], f[~conv], J[~conv]
+        ok = np.abs(np.linalg.det(J)) > 1e-300
+        du = np.zeros_like(f)
+        du[ok] = np.linalg.solve(J[ok], -f[ok][..., None])[..., 0]
+        u[act] = np.clip(u[act] + du, lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo))
+    return done & np.all(u >= lo - 1e-12, axis=1) & np.all(u <= hi + 1e-12, axis=1)
+
+
 def invert_points(patch, grid_points, x, *, seeds=3, tol=1e-10, max_iter=40):
     """Vectorized :func:`invert_point` for many points: (M, 3) parameters or NaN rows.
 
@@ -80,7 +105,6 @@ def invert_points(patch, grid_points, x, *, seeds=3, tol=1e-10, max_iter=40):
     (plain NumPy over all point-seed pairs); a point is inside when some seed
     converges to a parameter inside the domain.
     """
-    from igavox.spline.evaluate import evaluate_volume
     lo = np.array([k[p] for k, p in zip(patch.knots, patch.degrees)])
     hi = np.array([k[-p - 1] for k, p in zip(patch.knots, patch.degrees)])
     size = np.ptp(grid_points.reshape(-1, 3), axis=0).max()
@@ -90,22 +114,7 @@ def invert_points(patch, grid_points, x, *, seeds=3, tol=1e-10, max_iter=40):
     u = np.repeat(lo + S[None] * (hi - lo), M, axis=0).reshape(len(S), M, 3)
     u = u.transpose(1, 0, 2).reshape(-1, 3).copy()
     target = np.repeat(x, len(S), axis=0)
-    done = np.zeros(len(u), bool)
-    for _ in range(max_iter):
-        act = np.flatnonzero(~done)
-        if not len(act):
-            break
-        X, J = evaluate_volume(patch.knots, patch.degrees, grid_points, u[act],
-                               weights=patch.weights, derivatives=True)
-        f = X - target[act]
-        conv = np.abs(f).max(axis=1) <= tol * size
-        done[act[conv]] = True
-        act, f, J = act[~conv], f[~conv], J[~conv]
-        ok = np.abs(np.linalg.det(J)) > 1e-300
-        du = np.zeros_like(f)
-        du[ok] = np.linalg.solve(J[ok], -f[ok][..., None])[..., 0]
-        u[act] = np.clip(u[act] + du, lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo))
-    inside = done & np.all(u >= lo - 1e-12, axis=1) & np.all(u <= hi + 1e-12, axis=1)
+    inside = _newton_batch(patch, grid_points, u, target, lo, hi, tol * size, max_iter)
     inside = inside.reshape(M, len(S))
     out = np.full((M, 3), np.nan)
     uu = u.reshape(M, len(S), 3)
@@ -449,22 +458,7 @@ def classify_dense(model, frame, points, *, per_span=3, nearest=6, tol=1e-10, ma
         near = np.argpartition(d2, k - 1, axis=1)[:, :k]               # (C, k)
         u = U[near].reshape(-1, 3).copy()
         target = np.repeat(points[cand], k, axis=0)
-        done = np.zeros(len(u), bool)
-        for _ in range(max_iter):
-            act = np.flatnonzero(~done)
-            if not len(act):
-                break
-            Xu, J = evaluate_volume(p.knots, p.degrees, g, u[act], weights=p.weights,
-                                    derivatives=True)
-            f = Xu - target[act]
-            conv = np.abs(f).max(axis=1) <= tol * size
-            done[act[conv]] = True
-            act, f, J = act[~conv], f[~conv], J[~conv]
-            ok = np.abs(np.linalg.det(J)) > 1e-300
-            du = np.zeros_like(f)
-            du[ok] = np.linalg.solve(J[ok], -f[ok][..., None])[..., 0]
-            u[act] = np.clip(u[act] + du, lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo))
-        inside = done & np.all(u >= lo - 1e-12, axis=1) & np.all(u <= hi + 1e-12, axis=1)
+        inside = _newton_batch(p, g, u, target, lo, hi, tol * size, max_iter)
         hit = inside.reshape(len(cand), k).any(axis=1)
         out[cand[hit]] = pid + 1
     return out

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import functools
 import math
-import re
 
 import numpy as np
 import pytest
@@ -40,6 +39,7 @@ from igavox.voxelize.intersect import CHORD_FRACTION
 from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
 
 from _naive import Boundary, classify, classify_dense
+from _refdata import gismo_volumes
 from conftest import SHARED
 
 METHODS = ("watertight", "newton")
@@ -48,18 +48,7 @@ METHODS = ("watertight", "newton")
 # ------------------------------------------------------------------------- models
 def _gismo_rows():
     """(folder/file, patches, volume, folded patches) of every file G+Smo measured."""
-    rows = []
-    path = SHARED / "gismo" / "VOLUMES_by_gismo.txt"
-    if not path.is_file():
-        return rows
-    for line in path.read_text().splitlines():
-        if not line.strip() or line.startswith("#"):
-            continue
-        folder, name = line.split()[:2]
-        rows.append((f"{folder}/{name}", int(re.search(r"patches=\s*(\d+)", line).group(1)),
-                     float(re.search(r"volume=(\S+)", line).group(1)),
-                     int(re.search(r"sign_change_at_gauss_pts=(\d+)", line).group(1))))
-    return rows
+    return [(r.name, r.patches, r.volume, r.folded) for r in gismo_volumes(SHARED)]
 
 
 GISMO = _gismo_rows()

@@ -2,7 +2,6 @@
 the exact Bernstein form of det J, and the numba kernels against NumPy twins."""
 
 import itertools
-import re
 
 import numpy as np
 import pytest
@@ -18,18 +17,12 @@ from igavox.spline.basis import bernstein
 from igavox.spline.extraction import BezierMesh
 
 from _naive import bezier_eval
+from _refdata import gismo_volumes
 
 
 def _reference(shared):
     """(path, G+Smo number of patches whose det J changes sign) for every listed file."""
-    rows = []
-    for line in (shared / "gismo" / "VOLUMES_by_gismo.txt").read_text().splitlines():
-        if line.startswith("#") or not line.strip():
-            continue
-        folder, name = line.split()[:2]
-        rows.append((shared / folder / name,
-                     int(re.search(r"sign_change_at_gauss_pts=(\d+)", line).group(1))))
-    return rows
+    return [(r.path, r.folded) for r in gismo_volumes(shared)]
 
 
 def _check(model, frame=0, **kw):

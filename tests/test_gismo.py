@@ -22,6 +22,8 @@ from igavox.io import gismo
 from igavox.model import Model, Patch
 from igavox.spline.evaluate import evaluate_volume
 
+from _refdata import gismo_volumes
+
 FOLDERS = ("gismo/hist2014", "gismo/head2024", "gismo/c3a24cee_2023", "gsElasticity",
            "gsIncompressibleFlow", "splinepy_tests")
 SPLINEPY_ASCII = "splinepy_tests/gismo_indent_nolabels_ascii_3d.xml"
@@ -36,12 +38,7 @@ def volume_files(shared: Path) -> list[Path]:
 
 def reference_counts(shared: Path) -> dict[str, int]:
     """``folder/file -> patches`` from G+Smo's own listing."""
-    ref = {}
-    for line in (shared / "gismo" / "VOLUMES_by_gismo.txt").read_text().splitlines():
-        if line.startswith("#") or not line.strip():
-            continue
-        folder, name = line.split()[:2]
-        ref[f"{folder}/{name}"] = int(re.search(r"patches=\s*(\d+)", line).group(1))
+    ref = {r.name: r.patches for r in gismo_volumes(shared)}
     assert len(ref) == 47
     return ref
 

@@ -1,6 +1,5 @@
 """Volumes and fold checks against G+Smo's own numbers; kernels against NumPy twins."""
 
-import re
 
 import numpy as np
 import pytest
@@ -14,18 +13,12 @@ from igavox.spline.basis import bernstein, gauss_legendre
 from igavox.spline.extraction import BezierMesh
 
 from _naive import bezier_eval
+from _refdata import gismo_volumes
 
 
 def _reference(shared):
     """(path, G+Smo volume, number of folded patches) for every listed file."""
-    rows = []
-    for line in (shared / "gismo" / "VOLUMES_by_gismo.txt").read_text().splitlines():
-        if line.startswith("#") or not line.strip():
-            continue
-        folder, name = line.split()[:2]
-        rows.append((shared / folder / name, float(re.search(r"volume=(\S+)", line).group(1)),
-                     int(line.rsplit("=", 1)[1])))
-    return rows
+    return [(r.path, r.volume, r.folded) for r in gismo_volumes(shared)]
 
 
 def test_volumes_match_gismo(shared_data):

@@ -318,6 +318,9 @@ def test_input_checksum_sees_every_frame_and_field(tmp_path):
     hot = temp.copy()
     hot[1, 0, 0, 0] += 1e-9              # one field value of frame 1
     assert model_checksum(model(cps, hot)) != base
+    # a demo by its recipe: the same build, the same sum; other options, another
+    assert model_checksum(build("cube")) == model_checksum(build("cube"))
+    assert model_checksum(build("cube", n_frames=3)) != model_checksum(build("cube"))
     # a model read from a file is summed by its bytes
     f = str(tmp_path / "m.igv")
     native.write(model(cps, temp), f)

@@ -48,6 +48,27 @@ def _inverse3(J, out):
 
 
 @njit(cache=True, inline="always")
+def _newton_step(J, f0, f1, f2):
+    """Cramer's rule for ``J du = -f``: (solvable, du0, du1, du2)."""
+    det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+           - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+           + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+    if det == 0.0 or not np.isfinite(det):
+        return False, 0.0, 0.0, 0.0
+    idet = 1.0 / det
+    d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                  - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
+                  + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
+    d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
+                  - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                  + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
+    d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
+                  - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
+                  + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+    return True, d0, d1, d2
+
+
+@njit(cache=True, inline="always")
 def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
             u, xc, x, J, fv, B, dB, tol, accept, max_iter, cheap_first):
     """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
@@ -78,22 +99,9 @@ def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rat
         if r <= tol:
             return STATUS_OK, it + 1 + spent
         last_step = r <= accept
-        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-        if det == 0.0 or not np.isfinite(det):
+        ok, d0, d1, d2 = _newton_step(J, f0, f1, f2)
+        if not ok:
             return STATUS_SINGULAR, it + 1 + spent
-        idet = 1.0 / det
-        # Cramer's rule for J du = -f
-        d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                      - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
-                      + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
-        d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
-                      - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                      + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
-        d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
-                      - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
-                      + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
         alpha = 1.0
         for d, step in ((0, d0), (1, d1), (2, d2)):
             if step < 0.0 and u[d] + step < dom[p, d, 0]:
@@ -131,21 +139,9 @@ def _newton_free(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr
         f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
         if max(abs(f0), abs(f1), abs(f2)) <= tol:
             return True, it + 1
-        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-        if det == 0.0 or not np.isfinite(det):
+        ok, d0, d1, d2 = _newton_step(J, f0, f1, f2)
+        if not ok:
             return False, it + 1
-        idet = 1.0 / det
-        d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                      - J[0, 1] * (f1 * J[2, 2] - J[1, 2] * f2)
-                      + J[0, 2] * (f1 * J[2, 1] - J[1, 1] * f2))
-        d1 = -idet * (J[0, 0] * (f1 * J[2, 2] - J[1, 2] * f2)
-                      - f0 * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                      + J[0, 2] * (J[1, 0] * f2 - f1 * J[2, 0]))
-        d2 = -idet * (J[0, 0] * (J[1, 1] * f2 - f1 * J[2, 1])
-                      - J[0, 1] * (J[1, 0] * f2 - f1 * J[2, 0])
-                      + f0 * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
         for d, step in ((0, d0), (1, d1), (2, d2)):
             b0 = break_ptr[p, d]
             n_e = elem_shape[p, d]
@@ -180,33 +176,25 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
              u, xc, x, J, fv, B, dB, tol, accept, max_iter, h, u_start, u_best, status):
     """After the continuation's Newton failed at a voxel: (status, evaluations).
 
-    1. Far from the boundary (residual over 0.3 voxel, e.g. across a collapsed
-       axis, where the solution jumps in parameter space): restart from a
-       lattice of seeds.
-    2. Newton free to leave the domain by half a boundary element
-       (:func:`_newton_free`).  Converged inside: OK.  Converged outside, but
-       the clamped point is a solution too: OK (the centre lies on a boundary
-       or on a seam of a closed patch, which the halfway steps never reach).
-    3. Otherwise (no lattice restart yet): a centre near a collapsed face,
-       where Newton stalls on the face or finds the mirror image beyond it,
-       is found from the lattice.
-    4. Still unsolved but the free Newton converged outside: a centre just
+    1. Newton free to leave the domain by half a boundary element
+       (:func:`_newton_free`), from the failed iterate, or from the
+       prediction where that failed far off (residual over 0.3 voxel).
+       Converged inside: OK.  Converged outside, but the clamped point is a
+       solution too: OK (the centre lies on a boundary or on a seam of a
+       closed patch, which the halfway steps never reach).
+    2. A lattice restart: the continuation jumped (a solution across a
+       collapsed axis), or Newton stalls on a collapsed face or finds the
+       mirror image beyond it.
+    3. Still unsolved but the free Newton converged outside: a centre just
        outside the patch, owned within the crossing tolerance: STATUS_EXTENDED
        with ``u`` there, so the fields take their natural extension.  Else the
        first failure's status, at its best iterate.
     On return ``x``, ``J``, ``fv`` are at ``u`` when the status is OK.
     """
     spent = 0
-    restarted = False
     if status != STATUS_OUTSIDE or max(abs(x[0] - xc[0]), abs(x[1] - xc[1]),
                                        abs(x[2] - xc[2])) > 0.3 * h:
-        restarted = True
-        st, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                          rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter)
-        spent += it
-        if st == STATUS_OK:
-            return st, spent
-        for d in range(3):
+        for d in range(3):   # failed far off: start again from the prediction
             u[d] = u_start[d]
     for d in range(3):
         u_best[d] = u[d]
@@ -227,14 +215,13 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
         spent += 1
         if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
             return STATUS_OK, spent
-    if not restarted:
-        # e.g. a centre near a collapsed face, where Newton stalls on the face or finds
-        # the mirror image beyond it: the lattice finds the solution inside
-        st, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                          rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter)
-        spent += it
-        if st == STATUS_OK:
-            return st, spent
+    # the continuation jumped (a solution across a collapsed axis), or Newton stalls on a
+    # collapsed face or finds the mirror image beyond it: the lattice finds the one inside
+    st, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+                      rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter)
+    spent += it
+    if st == STATUS_OK:
+        return st, spent
     for d in range(3):
         u[d] = u_start[d] if ok else u_best[d]
     return (STATUS_EXTENDED if ok else status), spent

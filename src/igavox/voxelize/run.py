@@ -12,6 +12,7 @@ it finished.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import queue
 import threading
@@ -50,9 +51,19 @@ def parse_frames(spec: str | None, n_frames: int) -> list[int]:
 
 
 def model_checksum(model) -> str:
-    """SHA-256 of the input: its files when the reader names them, else its arrays."""
+    """SHA-256 of the input: its files when the reader names them, a demo's recipe, else
+    its arrays (every frame)."""
     h = hashlib.sha256()
     files = model.metadata.get("files")
+    meta = model.metadata
+    if str(model.source).startswith("demo:") and "demo" in meta:
+        # a built-in demo is a deterministic function of its recipe and the code: hash
+        # those (computing every frame of the aorta just to hash it takes 2 s)
+        from .. import __version__
+        recipe = {"demo": meta["demo"], "options": meta.get("options", {}),
+                  "igavox": __version__}
+        h.update(json.dumps(recipe, sort_keys=True, default=repr).encode())
+        return "sha256:" + h.hexdigest()
     if files:
         for f in files:
             with open(f, "rb") as fh:
