@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from .basis import bernstein
+from .quadrature import patch_jacobian_ranges
 
 __all__ = ["FoldCheck", "jacobian_sign_ranges", "det_bernstein", "FOLD_RTOL"]
 
@@ -403,16 +404,10 @@ class FoldCheck:
     uncertain: list
 
 
-def _per_patch(mesh, values, func, n):
-    """Reduce per-element values (concatenated over blocks) to ``(n,)`` per patch."""
-    out = np.full(n, np.inf if func is np.minimum else -np.inf)
-    off = 0
-    for blk in mesh.blocks:   # a patch's elements are contiguous in its block
-        starts = blk.patch_starts
-        pids = blk.patch[starts]
-        out[pids] = func(out[pids], func.reduceat(values[off:off + blk.n_elements], starts))
-        off += blk.n_elements
-    return out
+def _per_patch(mesh, lo, hi, n, offsets):
+    """Per-element ``lo``, ``hi`` (concatenated over blocks) to ``(n, 2)`` per patch."""
+    per_block = np.split(np.stack([lo, hi], axis=1), offsets[1:-1])
+    return patch_jacobian_ranges(mesh, per_block, n)
 
 
 def jacobian_sign_ranges(mesh, frame, *, rtol: float = FOLD_RTOL, max_depth: int = 12,
@@ -455,8 +450,7 @@ def jacobian_sign_ranges(mesh, frame, *, rtol: float = FOLD_RTOL, max_depth: int
     offsets = np.cumsum([0] + [b.n_elements for b in mesh.blocks])
     undecided = np.zeros(len(pid), bool)
     for final in (False, True):
-        pmin = _per_patch(mesh, smin, np.minimum, P)
-        pmax = _per_patch(mesh, smax, np.maximum, P)
+        pmin, pmax = _per_patch(mesh, smin, smax, P, offsets).T
         t = rtol * np.maximum(np.abs(pmin), np.abs(pmax))
         folded = (pmin < -t) & (pmax > t)
         if final:
@@ -474,9 +468,9 @@ def jacobian_sign_ranges(mesh, frame, *, rtol: float = FOLD_RTOL, max_depth: int
             undecided[e] = u and not f
     unc = np.zeros(P, bool)
     unc[pid[undecided]] = True
+    plo, phi = _per_patch(mesh, lo, hi, P, offsets).T
     return FoldCheck(folded=[int(p) for p in np.flatnonzero(folded)],
-                     bounds=np.stack([np.minimum(_per_patch(mesh, lo, np.minimum, P), pmin),
-                                      np.maximum(_per_patch(mesh, hi, np.maximum, P), pmax)],
+                     bounds=np.stack([np.minimum(plo, pmin), np.maximum(phi, pmax)],
                                      axis=1),   # samples are values: inside up to round-off
                      samples=np.stack([pmin, pmax], axis=1),
                      uncertain=[int(p) for p in np.flatnonzero(unc & ~folded)])

@@ -54,7 +54,6 @@ def model_checksum(model) -> str:
     """SHA-256 of the input: its files when the reader names them, a demo's recipe, else
     its arrays (every frame)."""
     h = hashlib.sha256()
-    files = model.metadata.get("files")
     meta = model.metadata
     if str(model.source).startswith("demo:") and "demo" in meta:
         # a built-in demo is a deterministic function of its recipe and the code: hash
@@ -64,6 +63,7 @@ def model_checksum(model) -> str:
                   "igavox": __version__}
         h.update(json.dumps(recipe, sort_keys=True, default=repr).encode())
         return "sha256:" + h.hexdigest()
+    files = meta.get("files")
     if files:
         for f in files:
             with open(f, "rb") as fh:
