@@ -136,7 +136,7 @@ def test_one_frame_per_chunk_and_zstd_shuffle(tmp_path):
         assert meta["dimension_names"] == dims
         assert meta["chunk_grid"]["configuration"]["chunk_shape"] == [1] + shape[1:]
         codecs = [c["name"] for c in meta["codecs"]]
-        assert codecs == ["bytes", "blosc"], name
+        assert codecs == ["bytes", "blosc", "crc32c"], name     # a checksum on every chunk
         blosc = meta["codecs"][1]["configuration"]
         assert (blosc["cname"], blosc["clevel"], blosc["shuffle"]) == ("zstd", 3, "shuffle")
         assert blosc["typesize"] == np.dtype(dtype).itemsize
@@ -158,7 +158,8 @@ def test_large_frames_become_one_shard(tmp_path, monkeypatch):
     assert shard["name"] == "sharding_indexed"
     inner = shard["configuration"]["chunk_shape"]
     assert inner[:2] == [1, 2] and Z % inner[1] == 0 and inner[2:] == [Y, X]
-    assert [c["name"] for c in shard["configuration"]["codecs"]] == ["bytes", "blosc"]
+    assert [c["name"] for c in shard["configuration"]["codecs"]] == ["bytes", "blosc", "crc32c"]
+    assert [c["name"] for c in shard["configuration"]["index_codecs"]][-1] == "crc32c"
     assert zjson(path, "xi")["codecs"][0]["configuration"]["chunk_shape"] == [1, 1, Y, X, 3]
     for i in range(4):
         assert_frame(VoxelStore.open(path), i)
@@ -173,7 +174,7 @@ def test_attributes_complete(tmp_path):
     s.finalize()
     attrs = zarr.open_group(path, mode="r").attrs.asdict()     # plain zarr, no igavox
     meta = attrs["igavox"]
-    assert meta["layout_version"] == 1 and meta["complete"] is True
+    assert meta["layout_version"] == 2 and meta["complete"] is True
     spec = meta["spec"]
     assert spec["grid"]["origin"] == [-1.0, 2.0, 0.5] and spec["grid"]["spacing"] == 0.25
     assert spec["grid"]["shape"] == [12, 10, 8] and spec["grid"]["axis_order"] == ["z", "y", "x"]
@@ -188,8 +189,12 @@ def test_attributes_complete(tmp_path):
         assert st["units"] == units and st["dtype"] == np.dtype(dtype).name
         assert st["min"] == float(np.nanmin(stored)) and st["max"] == float(np.nanmax(stored))
         assert st["inside_voxels"] == int((~np.isnan(stored)).sum())
-    assert meta["timings"] == pytest.approx({"intersection": 0.5 + 1.5 + 2.5 + 3.5,
-                                             "infill": 1.0})
+    timings = dict(meta["timings"])
+    # the store books its own write time per frame (it used to record 0.0)
+    per_frame = [r["timings"]["store_write"] for r in meta["frames"]]
+    assert all(t > 0 for t in per_frame)
+    assert timings.pop("store_write") == pytest.approx(sum(per_frame))
+    assert timings == pytest.approx({"intersection": 0.5 + 1.5 + 2.5 + 3.5, "infill": 1.0})
     assert zjson(path, "fields", "pressure")["attributes"]["units"] == "kPa"
     # OME-NGFF 0.5
     ome = attrs["ome"]
@@ -240,6 +245,7 @@ def test_resume_after_sigkill_between_data_and_done_mark(tmp_path):
     write(s, 0)
     write(s, 2)
     before = s.attrs
+    s.close()                                 # the writer lock: one writer at a time
     run = subprocess.run([sys.executable, "-c", _CRASH, path, json.dumps(spec.to_dict())],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == -signal.SIGKILL, run.stderr
@@ -279,6 +285,7 @@ def test_interrupted_rewrite_of_a_done_frame_leaves_it_not_done(tmp_path, monkey
     with pytest.raises(KeyboardInterrupt):
         write(s, 0, seed=1)                  # labels and pressure overwritten, then stop
     monkeypatch.undo()
+    s.close()
     s = VoxelStore.create_or_resume(path, make_spec())
     assert s.pending() == [0, 1, 2, 3]
     assert s.attrs["field_stats"]["pressure"]["frames"] == 0
@@ -413,10 +420,12 @@ def test_add_field_later_and_resume_it(tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         s.add_field(new, values)
+    s.close()
     s = VoxelStore.open(path, mode="r+")
     assert [f.name for f in s.fields] == ["pressure", "strain"]
-    s.add_field(new, values)                   # resumes at frame 2
+    assert s.add_field(new, values)            # resumes at frame 2
     assert calls == [0, 1, 2, 2, 3]
+    s.close()
     back = VoxelStore.open(path)
     assert [f.name for f in back.fields] == ["pressure", "strain", "u_sum"]
     for i in range(4):
@@ -424,10 +433,16 @@ def test_add_field_later_and_resume_it(tmp_path):
                                       make_frame(i)[2].sum(axis=-1))
     st = back.field_stats["u_sum"]
     assert st["frames"] == 4 and st["min"] >= 0.0 and st["max"] <= 3.0
-    with pytest.raises(IgavoxError, match="'u_sum': exists; use --overwrite"):
-        VoxelStore.open(path, mode="r+").add_field(new, values)
-    with pytest.raises(IgavoxError, match="voxelized with the store"):
-        VoxelStore.open(path, mode="r+").add_field(FieldSpec(name="pressure"), values)
+    with VoxelStore.open(path, mode="r+") as again:   # the same field again: nothing to do
+        assert again.add_field(new, values) is False and calls == [0, 1, 2, 2, 3]
+    other = FieldSpec(name="u_sum", units="mm", source_field="xi", quantity="sum")
+    with pytest.raises(IgavoxError, match="'u_sum': exists with other settings "
+                       r"\(units: stored '1', requested 'mm'\); use --overwrite"), \
+            VoxelStore.open(path, mode="r+") as again:
+        again.add_field(other, values)
+    with pytest.raises(IgavoxError, match="voxelized with the store"), \
+            VoxelStore.open(path, mode="r+") as again:
+        again.add_field(FieldSpec(name="pressure"), values)
     VoxelStore.open(path, mode="r+").add_field(new, lambda i, f: np.zeros(GRID.array_shape),
                                                overwrite=True)
     assert VoxelStore.open(path).field_stats["u_sum"]["max"] == 0.0

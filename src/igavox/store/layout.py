@@ -11,7 +11,7 @@ import math
 from typing import Any
 
 import numpy as np
-from zarr.codecs import BloscCodec
+from zarr.codecs import BloscCodec, Crc32cCodec
 
 from .spec import LABELS_PATH, StoreSpec
 
@@ -28,7 +28,10 @@ _OME_UNITS.update({v: v for v in list(_OME_UNITS.values())})
 
 
 def codec_args(shape: tuple[int, ...], dtype: str) -> dict[str, Any]:
-    """One frame per chunk, or per shard of z-slab chunks for frames over 256 MiB."""
+    """One frame per chunk, or per shard of z-slab chunks for frames over 256 MiB.
+
+    Codecs: blosc (zstd, byte shuffle) then a crc32c checksum of each chunk.
+    """
     item = np.dtype(dtype).itemsize
     frame = (1,) + tuple(shape[1:])
     frame_bytes = math.prod(frame) * item
@@ -41,8 +44,10 @@ def codec_args(shape: tuple[int, ...], dtype: str) -> dict[str, Any]:
         args = {"shards": frame, "chunks": (1, cz) + tuple(shape[2:])}
         chunk_bytes = cz * slab
     block = max(item, min(chunk_bytes, _BLOCK_BYTES) // item * item)
+    # crc32c after compression: every stored chunk carries its checksum, so a flipped
+    # byte is an error on read instead of garbage that blosc happily decodes
     args["compressors"] = [BloscCodec(cname="zstd", clevel=3, shuffle="shuffle",
-                                      blocksize=block)]
+                                      blocksize=block), Crc32cCodec()]
     return args
 
 

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
-import glob
 import json
 import os
-import shutil
+import time
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -14,63 +12,86 @@ import zarr
 
 from ..errors import IgavoxError
 from .cast import cast_with_stats
-from .layout import codec_args, label_attributes, ome_attribute
-from .spec import (ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _jsonable,
-                   _ranges)
+from .create import StoreAppeared, build_store, io_errors as _io, new_field_array, remove_stale
+from .lock import StoreLock
+from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _jsonable, \
+    _ranges
 
-__all__ = ["VoxelStore"]
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):
-        return True
-    return True
+__all__ = ["VoxelStore", "StoreDamagedError"]
 
 
-def _remove_stale(path: str) -> None:
-    """Remove ``path.tmp-<pid>`` / ``path.old-<pid>`` left by dead processes."""
-    for p in glob.glob(glob.escape(path) + ".tmp-*") + glob.glob(glob.escape(path) + ".old-*"):
-        pid = p.rsplit("-", 1)[-1]
-        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-            shutil.rmtree(p, ignore_errors=True)
+class StoreDamagedError(IgavoxError):
+    """A done frame's chunk is missing or fails its checksum."""
 
 
-@contextlib.contextmanager
-def _io(loc: str, doing: str = "write"):
-    try:
-        yield
-    except IgavoxError:
-        raise
-    except (OSError, ValueError, TypeError, KeyError, RuntimeError) as exc:
-        raise IgavoxError(f"{loc}: cannot {doing} ({type(exc).__name__}: {exc})") from None
+def _damaged(path: str, name: str, i: int, what: str) -> StoreDamagedError:
+    return StoreDamagedError(f"{path}: array '{name}', frame {i}: {what}; run `igavox check "
+                             f"{path} --repair` and then the same command again to rewrite it")
+
+
+def _spec_diff(stored: Mapping[str, Any], spec: FieldSpec) -> str:
+    new = spec.to_dict()
+    return "; ".join(f"{k}: stored {stored.get(k)!r}, requested {v!r}" for k, v in new.items()
+                     if stored.get(k) != v) or "same"
+
+
+def _check_record(path: str, i: int, r) -> None:
+    """A frame record is ``null`` or a dict with dict ``stats`` of dicts (hand edits)."""
+    if r is None:
+        return
+    bad = None
+    if not isinstance(r, dict) or not isinstance(r.get("stats"), dict):
+        bad = "has no 'stats'"
+    elif not all(isinstance(v, dict) and {"min", "max", "inside_voxels"} <= set(v)
+                 for v in r["stats"].values()):
+        bad = "has a field entry without min, max and inside_voxels"
+    elif not isinstance(r.get("timings", {}), dict) or not isinstance(r.get("chunks", {}), dict):
+        bad = "has 'timings' or 'chunks' that are not objects"
+    if bad:
+        raise IgavoxError(f"{path}: the record of frame {i} in attribute '{ATTR_KEY}.frames' "
+                          f"{bad} (edited by hand?); set it to null to have the frame "
+                          "rewritten")
 
 
 # ----------------------------------------------------------------- store
 class VoxelStore:
     """An open voxel store; get one with :meth:`open` or :meth:`create_or_resume`.
 
-    One writer at a time: the store has no lock.
+    A writable store holds the store's exclusive writer lock (``igavox.lock``
+    in the store) until :meth:`close` or the end of the process; readers
+    take no lock.  Use it as a context manager to release the lock early.
     """
 
     def __init__(self, path: str, group, meta: dict[str, Any], writable: bool):
         self.path, self._group, self._meta, self._writable = path, group, meta, writable
         self.spec = StoreSpec.from_dict(meta["spec"])
         self._arrays: dict[str, Any] = {}
+        self._lock: StoreLock | None = None
+        #: how :meth:`create_or_resume` got it: "created", "resumed", "replaced", or
+        #: "kept" (``overwrite`` asked for, but the settings are the same: resumed)
+        self.how = "opened"
 
     # -- opening
     @classmethod
-    def open(cls, path, *, mode: str = "r") -> "VoxelStore":
+    def open(cls, path, *, mode: str = "r", wait: bool | float = False,
+             _lock: StoreLock | None = None) -> "VoxelStore":
         """Open an existing store, ``mode`` ``"r"`` (read only) or ``"r+"``.
+
+        Parameters
+        ----------
+        path : str or path-like
+        mode : {"r", "r+"}
+            ``"r+"`` takes the store's writer lock first.
+        wait : bool or float
+            With ``"r+"``: wait for another writer to finish (``True``, or
+            seconds) instead of failing at once.
 
         Raises
         ------
         IgavoxError
             ``path`` is missing, not a Zarr v3 group, not an igavox store, of a
-            newer layout, or its arrays do not match its spec.
+            newer layout, its arrays or frame records do not match its spec, or
+            (``"r+"``) another process holds the writer lock.
         """
         path = os.fspath(path)
         if mode not in ("r", "r+"):
@@ -78,6 +99,21 @@ class VoxelStore:
         if not os.path.isdir(path):
             raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                               else f"{path}: is a file, not a voxel store (a directory)")
+        lock = _lock
+        if mode == "r+" and lock is None:
+            cls.open(path)            # an igavox store? (no lock file in foreign folders)
+            lock = StoreLock(path).acquire(wait=wait, name=path)
+        try:
+            store = cls._open_locked(path, mode)
+        except BaseException:
+            if lock is not None:
+                lock.release()
+            raise
+        store._lock = lock
+        return store
+
+    @classmethod
+    def _open_locked(cls, path: str, mode: str) -> "VoxelStore":
         try:
             group = zarr.open_group(zarr.storage.LocalStore(path, read_only=mode == "r"),
                                     mode=mode, zarr_format=3)
@@ -100,6 +136,23 @@ class VoxelStore:
         store._check()
         return store
 
+    def close(self) -> None:
+        """Release the writer lock (the store can no longer be written)."""
+        self._writable = False
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def __enter__(self) -> "VoxelStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def layout_version(self) -> int:
+        return int(self._meta["layout_version"])
+
     def _paths(self, adding: bool = False) -> dict[str, tuple[tuple[int, ...], str]]:
         """Array path -> (shape, dtype) of every array of the store."""
         s, shape = self.spec, (self.spec.n_frames, *self.spec.grid.array_shape)
@@ -116,6 +169,18 @@ class VoxelStore:
         if not isinstance(frames, list) or len(frames) != T:
             raise IgavoxError(f"{self.path}: attribute '{ATTR_KEY}.frames' is missing or "
                               f"does not have {T} entries")
+        for i, r in enumerate(frames):
+            _check_record(self.path, i, r)
+        for key in ("added_fields", "adding"):
+            v = self._meta.setdefault(key, [])
+            if not isinstance(v, list) or not all(isinstance(d, dict) and "name" in d for d in v):
+                raise IgavoxError(f"{self.path}: attribute '{ATTR_KEY}.{key}' is malformed "
+                                  "(edited by hand?)")
+        try:
+            self.fields, self._adding()
+        except (IgavoxError, KeyError, TypeError, ValueError) as exc:
+            raise IgavoxError(f"{self.path}: a field spec in '{ATTR_KEY}' is malformed "
+                              f"({exc})") from None
         for name, (shape, dtype) in self._paths(adding=True).items():
             try:
                 a = self._array(name)
@@ -126,8 +191,8 @@ class VoxelStore:
                                   f"expected {dtype} {shape}")
 
     @classmethod
-    def create_or_resume(cls, path, spec: StoreSpec, *, overwrite: bool = False
-                         ) -> "VoxelStore":
+    def create_or_resume(cls, path, spec: StoreSpec, *, overwrite: bool = False,
+                         wait: bool | float = False) -> "VoxelStore":
         """Create a store, or reopen one with the same spec to resume writing.
 
         Parameters
@@ -135,92 +200,61 @@ class VoxelStore:
         path : str or path-like
         spec : StoreSpec
         overwrite : bool
-            Replace an existing igavox store (never any other directory).
+            Replace an existing igavox store whose spec differs (never any
+            other directory).  A store with the same spec is resumed, not
+            replaced (``store.how == "kept"``).
+        wait : bool or float
+            Wait for another writer of the store to finish instead of failing.
 
         Raises
         ------
         IgavoxError
             ``path`` holds a store with a different spec (the message names
-            what differs), or something that is not an igavox store.
+            what differs), something that is not an igavox store, or a store
+            another process is writing.
         """
         path = os.fspath(path).rstrip("/") or "/"
-        _remove_stale(path)
+        for _ in range(3):           # another writer may create it while we build ours
+            try:
+                return cls._create_or_resume(path, spec, overwrite, wait)
+            except StoreAppeared:
+                continue
+        raise IgavoxError(f"{path}: appeared and vanished while being created; try again")
+
+    @classmethod
+    def _create_or_resume(cls, path, spec, overwrite, wait) -> "VoxelStore":
+        remove_stale(path)
         if os.path.isdir(path) and not os.listdir(path):
             os.rmdir(path)
-        if os.path.lexists(path):
-            try:
-                store = cls.open(path, mode="r+")
-            except IgavoxError as exc:
-                raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
-                                  "stores)") from None
-            if not overwrite:
-                diffs = store.spec.differences(spec)
-                if diffs:
-                    raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new "
-                                      "path or --overwrite")
+        if not os.path.lexists(path):
+            store = cls.open(path, mode="r+", _lock=build_store(path, spec, replace=False))
+            store.how = "created"
+            return store
+        try:
+            cls.open(path)
+        except IgavoxError as exc:
+            raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
+                              "stores)") from None
+        store = cls.open(path, mode="r+", wait=wait)
+        try:
+            diffs = store.spec.differences(spec)
+            if diffs and not overwrite:
+                raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new "
+                                  "path or --overwrite")
+            if not diffs:
                 for d, _, files in os.walk(path):   # zarr's temporaries of a killed write
                     for f in files:
                         if f.endswith(".partial"):
                             os.remove(os.path.join(d, f))
+                store.how = "kept" if overwrite else "resumed"
                 return store
-        cls._create(path, spec, replace=os.path.lexists(path))
-        return cls.open(path, mode="r+")
-
-    @staticmethod
-    def _create(path: str, spec: StoreSpec, replace: bool) -> None:
-        tmp, old = f"{path}.tmp-{os.getpid()}", f"{path}.old-{os.getpid()}"
-        shutil.rmtree(tmp, ignore_errors=True)
-        T, shape = spec.n_frames, spec.grid.array_shape
-        try:
-            with _io(path, "create the store"):
-                root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="w-", zarr_format=3)
-                dims = ("t", "z", "y", "x")
-                labels_group, label_image = label_attributes(spec)
-                lg = root.create_group("labels", attributes={"ome": labels_group})
-                lg.create_group("patches", attributes={"ome": label_image})
-                root.create_array(LABELS_PATH, shape=(T, *shape), dtype=spec.labels_dtype,
-                                  fill_value=0, dimension_names=dims,
-                                  attributes={"long_name": "patch index + 1 (0 outside)"},
-                                  **codec_args((T, *shape), spec.labels_dtype))
-                fg = root.create_group("fields")
-                for f in spec.fields:
-                    VoxelStore._new_field(fg, f, (T, *shape))
-                if spec.store_xi:
-                    root.create_array("xi", shape=(T, *shape, 3), dtype="float32",
-                                      fill_value=np.nan, dimension_names=dims + ("c",),
-                                      attributes={"long_name": "patch parameters (u, v, w)"},
-                                      **codec_args((T, *shape, 3), "float32"))
-                    root.create_array("flags", shape=(T, *shape), dtype="uint8", fill_value=0,
-                                      dimension_names=dims,
-                                      attributes={"long_name": "inversion status (0 solved, "
-                                                  "4 solved on the extension just outside; "
-                                                  "failed: 1 iterations, 2 singular, "
-                                                  "3 outside)"},
-                                      **codec_args((T, *shape), "uint8"))
-                root.update_attributes({"ome": ome_attribute(spec), ATTR_KEY: {
-                    "layout_version": LAYOUT_VERSION, "spec": spec.to_dict(),
-                    "frames": [None] * T, "field_stats": {}, "timings": {},
-                    "added_fields": [], "adding": [], "complete": False}})
-                if replace:
-                    os.rename(path, old)
-                try:
-                    os.rename(tmp, path)
-                except OSError:
-                    if replace:
-                        os.rename(old, path)
-                    raise
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        shutil.rmtree(old, ignore_errors=True)
-
-    @staticmethod
-    def _new_field(group, f: FieldSpec, shape) -> None:
-        group.create_array(f.name, shape=shape, dtype=f.dtype, fill_value=np.nan,
-                           dimension_names=("t", "z", "y", "x"), overwrite=True,
-                           attributes={"units": f.units, "long_name": f.name,
-                                       ATTR_KEY: f.to_dict()},
-                           **codec_args(shape, f.dtype))
+            new_lock = build_store(path, spec, replace=True)
+        finally:
+            if store.how not in ("kept", "resumed"):
+                store.close()     # the old store (now swapped out) or a refusal
+        store = cls.open(path, mode="r+", _lock=new_lock)
+        store.how = "replaced"
+        return store
 
     # -- state
     @property
@@ -363,9 +397,18 @@ class VoxelStore:
         Notes
         -----
         The chunks are written first; the frame is then marked done in the
-        single metadata write that also updates the totals.  A done frame is
-        marked not done before it is overwritten.
+        single metadata write that also updates the totals; its record lists
+        the chunk keys written.  A done frame is marked not done before it is
+        overwritten.  ``timings["store_write"]`` defaults to the seconds this
+        call took before that final write (validation, cast, compression,
+        chunk writes).
+
+        Returns
+        -------
+        float
+            The ``store_write`` seconds recorded.
         """
+        t_start = time.perf_counter()
         self._need_writable()
         i = self._index(i)
         loc, s = f"{self.path}: frame {i}", self.spec
@@ -395,8 +438,11 @@ class VoxelStore:
         elif xi is not None or flags is not None:
             raise IgavoxError(f"{loc}: the store keeps no xi or flags (created without "
                               "store_xi)")
-        if self._meta.get("added_fields") or self._meta.get("adding"):
-            raise IgavoxError(f"{loc}: fields were added to this store; frames can no "
+        if (self._meta.get("added_fields") or self._meta.get("adding")) \
+                and self._meta["frames"][i] is not None:
+            # a frame marked not done by `igavox check --repair` may be rewritten: its
+            # added fields lost their values there and `fields add` recomputes them
+            raise IgavoxError(f"{loc}: fields were added to this store; done frames can no "
                               "longer be rewritten")
         record = {"stats": {n: c[1] for n, c in cast.items()},
                   "timings": {str(k): float(t) for k, t in (timings or {}).items()},
@@ -414,8 +460,44 @@ class VoxelStore:
             if s.store_xi:
                 self._array("xi", labels_empty)[i] = x
                 self._array("flags", not fl.any())[i] = fl
+            record["chunks"] = {n: self.chunk_keys(n, i) for n in self._paths()
+                                if not n.startswith("fields/") or n[7:] in values}
+        seconds = float(record["timings"].setdefault("store_write",
+                                                     time.perf_counter() - t_start))
         self._meta["frames"][i] = record
         self._save()
+        return seconds
+
+    def chunk_keys(self, name: str, i: int) -> list[str]:
+        """Keys (``c/<i>/...``) of the files stored for frame ``i`` of array ``name``."""
+        top = os.path.join(self.path, *name.split("/"))
+        base = os.path.join(top, "c", str(int(i)))
+        if os.path.isfile(base):               # a 1-d key (not used by this layout)
+            return [f"c/{i}"]
+        out = []
+        for d, _, files in os.walk(base):
+            out.extend(os.path.relpath(os.path.join(d, f), top).replace(os.sep, "/")
+                       for f in files if not f.endswith(".partial"))
+        return sorted(out)
+
+    def _read(self, name: str, i: int):
+        """Frame ``i`` of array ``name``, its recorded chunks checked (missing, checksum)."""
+        rec = self._meta["frames"][i]
+        keys = (rec or {}).get("chunks", {}).get(name)
+        top = os.path.join(self.path, *name.split("/"))
+        for k in keys or ():
+            if not os.path.isfile(os.path.join(top, *k.split("/"))):
+                raise _damaged(self.path, name, i, f"chunk {k} is missing")
+        try:
+            return self._array(name)[i]
+        except ValueError as exc:
+            if "checksum" in str(exc):
+                raise _damaged(self.path, name, i, "a chunk fails its crc32c checksum "
+                               "(corrupted on disk)") from None
+            raise _damaged(self.path, name, i, f"a chunk cannot be decoded ({exc})") from None
+        except (OSError, RuntimeError, TypeError) as exc:
+            raise _damaged(self.path, name, i, f"a chunk cannot be read "
+                           f"({type(exc).__name__}: {exc})") from None
 
     def read_frame(self, i: int, *, fields: Sequence[str] | None = None,
                    xi: bool | None = None) -> dict[str, Any]:
@@ -447,13 +529,11 @@ class VoxelStore:
                 raise IgavoxError(f"{loc}: no field {n!r}; the store has {have}")
         if xi and not self.spec.store_xi:
             raise IgavoxError(f"{loc}: the store keeps no xi (voxelized without store_xi)")
-        with _io(loc, "read"):
-            out = {"labels": self._array(LABELS_PATH)[i],
-                   "fields": {n: self._array(f"fields/{n}")[i] for n in names},
-                   "xi": self._array("xi")[i] if self.spec.store_xi and xi is not False
-                   else None,
-                   "flags": self._array("flags")[i] if self.spec.store_xi and xi is not False
-                   else None}
+        with_xi = self.spec.store_xi and xi is not False
+        out = {"labels": self._read(LABELS_PATH, i),
+               "fields": {n: self._read(f"fields/{n}", i) for n in names},
+               "xi": self._read("xi", i) if with_xi else None,
+               "flags": self._read("flags", i) if with_xi else None}
         out.update(time=self.spec.times[i], frame_index=self.spec.frame_indices[i])
         return out
 
@@ -483,8 +563,8 @@ class VoxelStore:
         self._save()
 
     def add_field(self, spec: FieldSpec, values: Callable[[int, dict], Any], *,
-                  overwrite: bool = False) -> None:
-        """Add a field frame by frame (``igavox fields add``); resumable.
+                  overwrite: bool = False) -> bool:
+        """Add a field frame by frame (``igavox fields add``); resumable and idempotent.
 
         Parameters
         ----------
@@ -496,10 +576,17 @@ class VoxelStore:
         overwrite : bool
             Replace a field added earlier (never one voxelized with the store).
 
+        Returns
+        -------
+        bool
+            ``False`` when the same field (same spec) was already added and
+            ``overwrite`` is not set: nothing was to do.
+
         Raises
         ------
         IgavoxError
-            Frames are still pending, the name is taken, or values are bad.
+            Frames are still pending, the name is taken (by a voxelized field,
+            or an added one with other settings), or values are bad.
         """
         self._need_writable()
         loc, m = f"{self.path}: field {spec.name!r}", self._meta
@@ -511,20 +598,25 @@ class VoxelStore:
             raise IgavoxError(f"{loc}: voxelized with the store; choose another name")
         added = {d["name"]: d for d in m["added_fields"]}
         adding = {d["name"]: d for d in m["adding"]}
+        if spec.name in added and added[spec.name] == spec.to_dict() and not overwrite:
+            return False
         if (spec.name in added or (spec.name in adding and adding[spec.name]
                                    != spec.to_dict())) and not overwrite:
-            how = "" if spec.name in added else " (half added, with other settings)"
-            raise IgavoxError(f"{loc}: exists{how}; use --overwrite to replace it")
+            how = " (half added)" if spec.name in adding else ""
+            raise IgavoxError(f"{loc}: exists{how} with other settings "
+                              f"({_spec_diff(added.get(spec.name) or adding[spec.name], spec)}); "
+                              "use --overwrite to replace it")
         if spec.name in added or spec.name not in adding or adding[spec.name] != spec.to_dict():
             m["added_fields"] = [d for d in m["added_fields"] if d["name"] != spec.name]
             m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
             for r in m["frames"]:
                 r["stats"].pop(spec.name, None)
+                r.get("chunks", {}).pop(f"fields/{spec.name}", None)
             self._save()    # forget the old field before its array is replaced
             for empty in (False, True):
                 self._arrays.pop((f"fields/{spec.name}", empty), None)
             with _io(loc, "create the array"):
-                self._new_field(self._group["fields"], spec,
+                new_field_array(self._group["fields"], spec,
                                 (self.n_frames, *self.spec.grid.array_shape))
             m["adding"].append(spec.to_dict())
             self._save()
@@ -533,13 +625,16 @@ class VoxelStore:
                 continue
             floc = f"{self.path}: frame {i}"
             v, st = self._cast(floc, spec, values(i, self.read_frame(i, fields=())))
+            name = f"fields/{spec.name}"
             with _io(floc):
-                self._array(f"fields/{spec.name}", st["inside_voxels"] == 0)[i] = v
+                self._array(name, st["inside_voxels"] == 0)[i] = v
+                r.setdefault("chunks", {})[name] = self.chunk_keys(name, i)
             r["stats"][spec.name] = st
             self._save()
         m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
         m["added_fields"].append(spec.to_dict())
         self._save()
+        return True
 
     def __repr__(self) -> str:
         done = int(self.done_frames().sum())

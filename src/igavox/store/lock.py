@@ -1,0 +1,136 @@
+"""The writer lock of a voxel store: one exclusive OS file lock per store.
+
+Every writer (``voxelize``, ``fields add``, ``check --repair``) holds
+``STORE/igavox.lock`` (an ``flock`` through the ``filelock`` package) for as
+long as it writes.  The OS drops the lock when the process ends, however it
+ends (SIGKILL included), so a lock never outlives its writer and there is
+nothing to clean up.  The holder's pid, host and command are written beside
+it (``igavox.lock.owner``) so that a second writer can say who holds it.
+
+A new store is built in a temporary directory whose lock is taken *before*
+it is renamed into place: the lock moves with the directory (it is on the
+inode), so no other writer can slip in between the rename and the lock.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+import time
+
+import filelock
+
+from ..errors import IgavoxError
+
+__all__ = ["StoreLock", "LOCK_NAME", "OWNER_NAME", "StoreLockedError"]
+
+LOCK_NAME = "igavox.lock"
+OWNER_NAME = "igavox.lock.owner"
+
+
+class StoreLockedError(IgavoxError):
+    """Another process holds the store's writer lock."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def _owner_text(directory: str) -> str:
+    """Who holds the lock, from the owner record ("another process" if it is stale)."""
+    try:
+        with open(os.path.join(directory, OWNER_NAME)) as fh:
+            o = json.load(fh)
+        pid, host = int(o["pid"]), str(o.get("host", ""))
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process"
+    local = host == socket.gethostname()
+    if local and not _alive(pid):   # left by an earlier writer; the holder has not yet written
+        return "another process"
+    where = "" if local else f" on {host}"
+    cmd = str(o.get("command", ""))[:80]
+    return f"pid {pid}{where}" + (f" ({cmd})" if cmd else "")
+
+
+class StoreLock:
+    """The exclusive writer lock of the store directory ``directory``.
+
+    Parameters
+    ----------
+    directory : str
+        The store (or the temporary directory a new store is built in).
+    """
+
+    def __init__(self, directory: str):
+        self.directory = directory
+        self._lock = filelock.FileLock(os.path.join(directory, LOCK_NAME), timeout=0)
+
+    def acquire(self, *, wait: bool | float = False, name: str | None = None) -> "StoreLock":
+        """Take the lock, or fail at once naming the holder (``wait``: block, or seconds).
+
+        Parameters
+        ----------
+        wait : bool or float
+            ``False``: fail at once; ``True``: wait as long as it takes; a
+            number: wait that many seconds.
+        name : str, optional
+            The store path to name in messages (default ``directory``).
+
+        Raises
+        ------
+        StoreLockedError
+            Another writer holds the lock (the message names its pid).
+        """
+        timeout = 0 if wait is False else (-1 if wait is True else float(wait))
+        try:
+            self._lock.acquire(timeout=timeout, poll_interval=0.05)
+        except filelock.Timeout:
+            # the holder writes its owner record just after locking: give it a moment
+            text = _owner_text(self.directory)
+            for _ in range(10):
+                if text != "another process":
+                    break
+                time.sleep(0.02)
+                text = _owner_text(self.directory)
+            waited = "" if timeout == 0 else f" (waited {timeout:g} s)"
+            raise StoreLockedError(
+                f"{name or self.directory}: is being written by {text}{waited}; one writer "
+                "at a time: wait for it to finish, or pass --wait") from None
+        except OSError as exc:
+            raise IgavoxError(f"{name or self.directory}: cannot lock the store "
+                              f"({type(exc).__name__}: {exc})") from None
+        self._write_owner()
+        return self
+
+    def _write_owner(self) -> None:
+        rec = {"pid": os.getpid(), "host": socket.gethostname(),
+               "command": " ".join(os.path.basename(a) if i == 0 else a
+                                   for i, a in enumerate(sys.argv))[:200],
+               "since": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        tmp = os.path.join(self.directory, f"{OWNER_NAME}.tmp-{os.getpid()}")
+        try:
+            with open(tmp, "w") as fh:
+                json.dump(rec, fh)
+            os.replace(tmp, os.path.join(self.directory, OWNER_NAME))
+        except OSError:  # informational only (a full disk must not stop a reader of it)
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+
+    @property
+    def held(self) -> bool:
+        return bool(self._lock.is_locked)
+
+    def release(self) -> None:
+        """Release the lock (a no-op when not held)."""
+        if self._lock.is_locked:
+            self._lock.release(force=True)
