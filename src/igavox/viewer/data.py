@@ -1,0 +1,310 @@
+"""What the viewer reads from a voxel store: metadata, quantized frames, occupancy.
+
+Shared by the HTTP server (:mod:`.server`) and the Jupyter widget
+(:mod:`.widget`), so both give the browser the same bytes.  Everything is
+read only inside the store: the store's real path is fixed once, every array
+and file is checked to resolve inside it (symlinks leaving it are refused),
+and names come only from the store's own list of fields.
+
+Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
+
+* field, ``bits=8``: ``(Z, Y, X, 2)`` uint8, channel 0 ``round(x * 255)`` and
+  channel 1 ``255`` inside (finite value), both ``0`` outside, where ``x =
+  (v - lo) / (hi - lo)`` clipped to ``[0, 1]`` over the field's global range
+  ``[lo, hi]`` (all written frames).  The viewer uploads it as one RG8
+  texture: hardware trilinear filtering of both channels gives the
+  renderer's masked sample ``R / M`` (docs/view.md).
+* field, ``bits=16``: the same as ``(Z, Y, X, 2)`` float16 (``x`` and ``1``
+  inside, ``0`` outside), an RG16F texture.
+* labels: ``(Z, Y, X)`` uint8 when every label fits (``labels_dtype`` max
+  < 256 seen), else uint16: patch + 1, 0 outside.
+* occupancy: ``(ceil(Z/B), ceil(Y/B), ceil(X/B))`` uint8, 1 where a block of
+  ``B = 8`` voxels, dilated by one voxel, holds an inside voxel (so that
+  skipping empty blocks never drops a trilinear sample).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import IgavoxError
+from ..store import LABELS_PATH, VoxelStore
+
+__all__ = ["StoreSource", "BLOCK", "quantize", "occupancy", "UnsafePath", "NotFound",
+           "BadRequest"]
+
+BLOCK = 8                 # occupancy block edge in voxels
+_META_TTL = 1.0           # seconds between re-reads of the store's attributes
+
+
+class BadRequest(IgavoxError):
+    """A malformed request (HTTP 400)."""
+
+
+class NotFound(IgavoxError):
+    """Something the store does not have (HTTP 404)."""
+
+
+class UnsafePath(IgavoxError):
+    """A path that would leave the store (HTTP 403)."""
+
+
+class NotReady(IgavoxError):
+    """A frame not written yet (HTTP 409)."""
+
+
+def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
+    """Quantize a field frame over ``[lo, hi]`` with its inside mask.
+
+    Parameters
+    ----------
+    values : (Z, Y, X) float
+        NaN outside.
+    lo, hi : float
+        The field's global range; ``hi <= lo`` maps every value to 0.
+    bits : {8, 16}
+
+    Returns
+    -------
+    (Z, Y, X, 2) uint8 (``bits=8``) or float16 (``bits=16``)
+        Channel 0 the masked normalized value, channel 1 the mask (see module doc).
+    """
+    v = np.asarray(values, dtype=np.float32)
+    inside = np.isfinite(v)
+    scale = 1.0 / (hi - lo) if hi > lo else 0.0
+    x = np.clip((np.where(inside, v, lo) - np.float32(lo)) * np.float32(scale), 0.0, 1.0)
+    out_dtype = np.uint8 if bits == 8 else np.float16
+    out = np.empty(v.shape + (2,), out_dtype)
+    if bits == 8:
+        out[..., 0] = np.rint(x * 255.0).astype(np.uint8)
+        out[..., 1] = inside.view(np.uint8) * np.uint8(255)
+    else:
+        out[..., 0] = x.astype(np.float16)
+        out[..., 1] = inside.astype(np.float16)
+    out[..., 0][~inside] = 0
+    return out
+
+
+def occupancy(labels: np.ndarray, block: int = BLOCK) -> np.ndarray:
+    """Coarse occupancy of a labels frame: ``(ceil(Z/b), ceil(Y/b), ceil(X/b))`` uint8.
+
+    A block is 1 when it, grown by one voxel on every side, holds an inside
+    voxel: trilinear samples reach one voxel centre beyond the block.
+    """
+    inside = np.asarray(labels) > 0
+    grown = inside.copy()
+    for ax in range(3):          # dilation by one voxel, axis by axis (a 3x3x3 box)
+        a = np.swapaxes(grown, 0, ax)
+        b = a.copy()
+        b[1:] |= a[:-1]
+        b[:-1] |= a[1:]
+        grown = np.swapaxes(b, 0, ax)
+    Z, Y, X = inside.shape
+    nz, ny, nx = (math.ceil(n / block) for n in (Z, Y, X))
+    pad = np.zeros((nz * block, ny * block, nx * block), bool)
+    pad[:Z, :Y, :X] = grown
+    return pad.reshape(nz, block, ny, block, nx, block).any(axis=(1, 3, 5)).astype(np.uint8)
+
+
+def _inside(root: str, path: str) -> bool:
+    real = os.path.realpath(path)
+    return real == root or real.startswith(root + os.sep)
+
+
+class StoreSource:
+    """A voxel store opened for the viewer (read only, thread safe).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The store; its real path is fixed here.
+
+    Raises
+    ------
+    IgavoxError
+        Not a voxel store (missing, half created, foreign, newer layout).
+    """
+
+    def __init__(self, path):
+        given = os.fspath(path)
+        self.root = os.path.realpath(given)
+        self.name = os.path.basename(given.rstrip("/")) or given
+        self._lock = threading.Lock()
+        self._store = VoxelStore.open(self.root)
+        self._loaded = time.monotonic()
+        self._label_max: int | None = None
+
+    # -- metadata
+    def store(self) -> VoxelStore:
+        """The store, re-opened at most once a second (a store may still be written)."""
+        with self._lock:
+            if time.monotonic() - self._loaded > _META_TTL:
+                try:
+                    self._store = VoxelStore.open(self.root)
+                except IgavoxError as exc:
+                    raise IgavoxError(f"{self.name}: the store can no longer be read "
+                                      f"({exc})") from None
+                self._loaded = time.monotonic()
+            return self._store
+
+    def field_range(self, name: str) -> tuple[float, float]:
+        """The field's global range over the written frames (``(0, 1)`` if none)."""
+        st = self.store().field_stats.get(name, {})
+        lo, hi = st.get("min"), st.get("max")
+        if lo is None or hi is None:
+            return 0.0, 1.0
+        return float(lo), float(hi)
+
+    def metadata(self) -> dict[str, Any]:
+        """Everything the viewer needs to know about the store (JSON)."""
+        s = self.store()
+        spec, g = s.spec, s.spec.grid
+        fields = []
+        for f in s.fields:
+            lo, hi = self.field_range(f.name)
+            fields.append({"name": f.name, "units": f.units, "dtype": f.dtype,
+                           "quantity": f.quantity, "source_field": f.source_field,
+                           "min": lo, "max": hi})
+        Z, Y, X = g.array_shape
+        return {"name": self.name, "layout_version": s.attrs.get("layout_version"),
+                "grid": g.to_dict(), "array_shape": [Z, Y, X],
+                "n_frames": s.n_frames, "done": s.done_frames().tolist(),
+                "complete": s.complete, "frame_indices": list(spec.frame_indices),
+                "times": list(spec.times), "time_unit": spec.time_unit,
+                "length_unit": spec.length_unit, "fields": fields,
+                "labels": {"dtype": spec.labels_dtype, "max_label": self.label_max()},
+                "occupancy_block": BLOCK}
+
+    def label_max(self) -> int:
+        """Largest label (patch + 1) of the first written frame, then cached."""
+        if self._label_max is None:
+            s = self.store()
+            done = np.flatnonzero(s.done_frames())
+            if not len(done):
+                return 0
+            self._label_max = int(self._read(s, int(done[0]), None)["labels"].max())
+        return self._label_max
+
+    # -- frames
+    def frame_index(self, t) -> int:
+        """Validate a frame index from a request."""
+        s = self.store()
+        if isinstance(t, (int, np.integer)) and not isinstance(t, bool):
+            i = int(t)
+        elif isinstance(t, str) and t.isascii() and t.isdigit() and len(t) < 12:
+            i = int(t)
+        else:
+            raise BadRequest(f"frame {t!r} is not a non-negative integer")
+        if not 0 <= i < s.n_frames:
+            raise NotFound(f"{self.name}: frame {i} out of range ({s.n_frames} frames, "
+                           f"0 to {s.n_frames - 1})")
+        if not s.done_frames()[i]:
+            raise NotReady(f"{self.name}: frame {i} is not written yet")
+        return i
+
+    def field_name(self, name) -> str:
+        """Validate a field name from a request (only the store's own names)."""
+        have = [f.name for f in self.store().fields]
+        if name not in have:
+            raise NotFound(f"{self.name}: no field {name!r}; the store has "
+                           f"{', '.join(have) or 'no fields'}")
+        return name
+
+    def _check_arrays(self, array_path: str, i: int) -> None:
+        """Refuse an array or frame chunk that resolves outside the store."""
+        base = os.path.join(self.root, *array_path.split("/"))
+        paths = [base, os.path.join(base, "zarr.json")]
+        top = os.path.join(base, "c", str(i))
+        paths.append(top)
+        for d, dirs, files in os.walk(top):
+            paths += [os.path.join(d, f) for f in files + dirs]
+        for p in paths:
+            if os.path.lexists(p) and not _inside(self.root, p):
+                raise UnsafePath(f"{self.name}: {os.path.relpath(p, self.root)} leads "
+                                 "outside the store; refused")
+
+    def _read(self, s: VoxelStore, i: int, field: str | None) -> dict[str, Any]:
+        self._check_arrays(LABELS_PATH, i)
+        if field is not None:
+            self._check_arrays(f"fields/{field}", i)
+        try:
+            return s.read_frame(i, fields=() if field is None else (field,), xi=False)
+        except IgavoxError:
+            raise
+        except Exception as exc:   # a chunk replaced by garbage, a vanished file
+            raise IgavoxError(f"{self.name}: frame {i}: cannot read ({type(exc).__name__}: "
+                              f"{exc})") from None
+
+    def field_frame(self, name: str, t, bits: int) -> tuple[np.ndarray, dict[str, Any]]:
+        """Quantized field frame (see module doc) and its description."""
+        if bits not in (8, 16):
+            raise BadRequest(f"bits must be 8 or 16, not {bits!r}")
+        name, i = self.field_name(name), self.frame_index(t)
+        s = self.store()
+        lo, hi = self.field_range(name)
+        v = self._read(s, i, name)["fields"][name]
+        q = quantize(v, lo, hi, bits)
+        return q, {"kind": "field", "field": name, "frame": i, "bits": bits,
+                   "dtype": str(q.dtype), "shape": list(q.shape), "range": [lo, hi],
+                   "time": s.spec.times[i]}
+
+    def labels_frame(self, t) -> tuple[np.ndarray, dict[str, Any]]:
+        """Labels of a frame, uint8 when they fit, else uint16."""
+        i = self.frame_index(t)
+        s = self.store()
+        lab = self._read(s, i, None)["labels"]
+        m = int(lab.max()) if lab.size else 0
+        lab = lab.astype(np.uint8 if m < 256 else np.uint16, copy=False)
+        return np.ascontiguousarray(lab), {"kind": "labels", "frame": i,
+                                           "dtype": str(lab.dtype), "shape": list(lab.shape),
+                                           "max_label": m, "time": s.spec.times[i]}
+
+    def occupancy_frame(self, t) -> tuple[np.ndarray, dict[str, Any]]:
+        """Coarse occupancy of a frame (see :func:`occupancy`)."""
+        i = self.frame_index(t)
+        occ = occupancy(self._read(self.store(), i, None)["labels"])
+        return occ, {"kind": "occupancy", "frame": i, "dtype": "uint8",
+                     "shape": list(occ.shape), "block": BLOCK}
+
+    # -- raw files (a read-only Zarr HTTP store for other readers)
+    def file(self, rel: str, raw: str | None = None) -> str:
+        """The real path of a file of the store named by a request path.
+
+        Parameters
+        ----------
+        rel : str
+            The decoded path inside the store (``"zarr.json"``,
+            ``"fields/p/c/0/0/0/0"``).
+        raw : str, optional
+            The path as sent, still percent-encoded: encoded dots, slashes,
+            backslashes or NULs are refused outright.
+
+        Raises
+        ------
+        UnsafePath
+            ``..`` or ``.`` segments, an absolute path, a backslash, a NUL,
+            encoded separators or dots, or a path whose real location (after
+            symlinks) is outside the store.
+        NotFound
+            No such file.
+        """
+        if raw is not None and any(e in raw.lower() for e in ("%2e", "%2f", "%5c", "%00")):
+            raise UnsafePath(f"{raw!r}: encoded path characters are refused")
+        if (not rel or rel.startswith(("/", "\\")) or "\\" in rel or "\x00" in rel
+                or (len(rel) > 1 and rel[1] == ":")):
+            raise UnsafePath(f"{rel!r}: not a relative path inside the store; refused")
+        parts = rel.split("/")
+        if any(p in ("", ".", "..") for p in parts):
+            raise UnsafePath(f"{rel!r}: '.', '..' and empty segments are refused")
+        path = os.path.join(self.root, *parts)
+        if not _inside(self.root, path):
+            raise UnsafePath(f"{rel!r} leads outside the store; refused")
+        if not os.path.isfile(path):
+            raise NotFound(f"{self.name}: no file {rel!r}")
+        return path

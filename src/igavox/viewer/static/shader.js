@@ -1,0 +1,261 @@
+// The ray caster: one full-screen fragment shader (WebGL2, GLSL ES 3.00).
+// Same algorithm and conventions as the offline renderer (docs/view.md):
+// ray-box entry and exit, samples at t_k = t_in + (k + 1/2) * step * h, masked
+// trilinear samples (value R / M where the trilinear mask M >= 1/2), the
+// transfer function table, front-to-back compositing with opacity
+// 1 - exp(-density * w * step), early termination, empty-space skipping
+// over the occupancy blocks, clip and slice planes, the label view.
+
+const VERT = `#version 300 es
+void main() {
+  vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+  gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}`;
+
+const FRAG = `#version 300 es
+precision highp float;
+precision highp int;
+precision highp sampler3D;
+precision highp usampler3D;
+uniform sampler3D uVolume;       // RG: masked value, mask
+uniform usampler3D uLabels;      // patch + 1
+uniform usampler3D uOcc;         // occupancy blocks
+uniform sampler2D uTF;           // 256 x 1 RGBA32F: colour, weight
+uniform sampler2D uPalette;      // 256 x 1 RGBA32F: patch colours
+uniform vec2 uViewport;
+uniform vec3 uEye, uFwd, uRight, uUp;
+uniform float uTanHalf, uOrthoScale;
+uniform int uOrtho;
+uniform vec3 uOrigin;            // grid lower corner (world)
+uniform float uH;                // voxel size
+uniform vec3 uDims;              // voxels (X, Y, Z)
+uniform float uOccBlock;
+uniform float uStep, uDensity;
+uniform vec2 uGlobal;            // the field's global range (quantization)
+uniform vec2 uRange;             // the view's range
+uniform int uMode;               // 0 field, 1 labels
+uniform int uVolumeOn;
+uniform int uHasVolume, uHasLabels;
+uniform float uLabelOpacity;
+uniform int uHighlight;          // 1: some patch highlighted
+uniform vec3 uBackground;
+uniform float uTerminate;
+uniform int uNPlanes;
+uniform vec3 uPlaneN[3];
+uniform vec3 uPlaneP[3];
+uniform int uPlaneMode[3];       // 0 off, 1 clip, 2 slice
+uniform float uPlaneOpacity[3];
+uniform int uShading;
+uniform vec4 uShade;             // ambient, diffuse, specular, shininess
+out vec4 outColor;
+
+vec4 tf(float u) {
+  float f = clamp(u, 0.0, 1.0) * 255.0;
+  int i0 = int(floor(f));
+  int i1 = min(i0 + 1, 255);
+  return mix(texelFetch(uTF, ivec2(i0, 0), 0), texelFetch(uTF, ivec2(i1, 0), 0), f - float(i0));
+}
+
+// label at a world point: the voxel containing it (nearest), 0 outside the grid
+uint labelAt(vec3 x) {
+  vec3 v = floor((x - uOrigin) / uH);
+  if (any(lessThan(v, vec3(0.0))) || any(greaterThanEqual(v, uDims))) return 0u;
+  return texelFetch(uLabels, ivec3(v), 0).r;
+}
+
+// patch colour and per-voxel opacity; alpha < 0: hidden
+vec4 patchStyle(uint lab) {
+  vec4 c = texelFetch(uPalette, ivec2(int((lab - 1u) % 256u), 0), 0);
+  return c;   // rgb colour, a: 0 hidden, 1 normal, 2 highlighted (see palette upload)
+}
+
+bool clipped(vec3 x) {
+  for (int i = 0; i < 3; i++) {
+    if (i >= uNPlanes) break;
+    if (uPlaneMode[i] == 1 && dot(x - uPlaneP[i], uPlaneN[i]) < 0.0) return true;
+  }
+  return false;
+}
+
+// masked trilinear field sample: x in [0, 1] of the global range, or -1 outside
+float fieldAt(vec3 x) {
+  vec2 rm = texture(uVolume, (x - uOrigin) / (uH * uDims)).rg;
+  if (rm.g < 0.5) return -1.0;
+  return rm.r / rm.g;
+}
+
+float viewU(float x) {    // global-normalized value -> position in the view's range
+  float v = uGlobal.x + x * (uGlobal.y - uGlobal.x);
+  return (v - uRange.x) / (uRange.y - uRange.x);
+}
+
+vec3 gradientAt(vec3 x) {
+  float e = uH;
+  vec3 g;
+  g.x = max(fieldAt(x + vec3(e, 0, 0)), 0.0) - max(fieldAt(x - vec3(e, 0, 0)), 0.0);
+  g.y = max(fieldAt(x + vec3(0, e, 0)), 0.0) - max(fieldAt(x - vec3(0, e, 0)), 0.0);
+  g.z = max(fieldAt(x + vec3(0, 0, e)), 0.0) - max(fieldAt(x - vec3(0, 0, e)), 0.0);
+  return g;
+}
+
+vec3 shade(vec3 rgb, vec3 x, vec3 dir) {
+  vec3 g = gradientAt(x);
+  float n = length(g);
+  if (n < 1e-8) return rgb * (uShade.x + uShade.y);
+  vec3 nn = g / n;
+  float d = abs(dot(nn, -dir));
+  return rgb * (uShade.x + uShade.y * d) + uShade.z * pow(d, uShade.w);
+}
+
+// one sample (volume or slice): rgb and opacity (already for its step)
+vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
+  uint lab = uHasLabels == 1 ? labelAt(x) : 0u;
+  vec4 ps = lab > 0u ? patchStyle(lab) : vec4(0.0);
+  if (lab > 0u && ps.a == 0.0) return vec4(0.0);         // hidden patch
+  if (uMode == 1) {
+    if (lab == 0u) return vec4(0.0);
+    if (slice) return vec4(ps.rgb, sliceOpacity);
+    float o = uLabelOpacity * ((uHighlight == 1 && ps.a < 1.5) ? 0.25 : 1.0);
+    return vec4(ps.rgb, 1.0 - pow(1.0 - o, stepVox));
+  }
+  if (uHasVolume == 0) return vec4(0.0);
+  float f = fieldAt(x);
+  if (f < 0.0) return vec4(0.0);
+  vec4 c = tf(viewU(f));
+  if (slice) return vec4(c.rgb, sliceOpacity);
+  float a = 1.0 - exp(-uDensity * c.a * stepVox);
+  vec3 rgb = uShading == 1 ? shade(c.rgb, x, dir) : c.rgb;
+  return vec4(rgb, a);
+}
+
+void main() {
+  vec2 ndc = vec2(gl_FragCoord.x / uViewport.x * 2.0 - 1.0,
+                  gl_FragCoord.y / uViewport.y * 2.0 - 1.0);
+  float aspect = uViewport.x / uViewport.y;
+  vec3 ro, rd;
+  if (uOrtho == 1) {
+    ro = uEye + uRight * (ndc.x * uOrthoScale * aspect) + uUp * (ndc.y * uOrthoScale);
+    rd = uFwd;
+  } else {
+    ro = uEye;
+    rd = normalize(uFwd + uRight * (ndc.x * uTanHalf * aspect) + uUp * (ndc.y * uTanHalf));
+  }
+  vec3 lo = uOrigin, hi = uOrigin + uDims * uH;
+  vec3 inv = 1.0 / rd;
+  vec3 ta = (lo - ro) * inv, tb = (hi - ro) * inv;
+  vec3 tmn = min(ta, tb), tmx = max(ta, tb);
+  float tIn = max(max(max(tmn.x, tmn.y), tmn.z), 0.0);
+  float tOut = min(min(tmx.x, tmx.y), tmx.z);
+  vec3 acc = vec3(0.0);
+  float A = 0.0;
+  if (tOut > tIn) {
+    // slice planes crossed inside the box, in ray order
+    float st[3]; int si[3]; int ns = 0;
+    for (int i = 0; i < 3; i++) {
+      if (i >= uNPlanes || uPlaneMode[i] != 2) continue;
+      float dn = dot(rd, uPlaneN[i]);
+      if (abs(dn) < 1e-12) continue;
+      float t = dot(uPlaneP[i] - ro, uPlaneN[i]) / dn;
+      if (t < tIn || t > tOut) continue;
+      int j = ns;
+      while (j > 0 && st[j - 1] > t) { st[j] = st[j - 1]; si[j] = si[j - 1]; j--; }
+      st[j] = t; si[j] = i; ns++;
+    }
+    float dt = uStep * uH;
+    int n = int(ceil((tOut - tIn) / dt - 0.5));
+    int s = 0;
+    int k = 0;
+    int guard = 0;
+    while (A < uTerminate && guard < 100000) {
+      guard++;
+      float t = tIn + (float(k) + 0.5) * dt;
+      bool more = uVolumeOn == 1 && k < n;
+      if (s < ns && (!more || st[s] <= t)) {        // a slice before the next sample
+        vec3 x = ro + rd * st[s];
+        if (!clipped(x)) {
+          vec4 c = sampleAt(x, 0.0, true, uPlaneOpacity[si[s]], rd);
+          acc += (1.0 - A) * c.a * c.rgb;
+          A += (1.0 - A) * c.a;
+        }
+        s++;
+        continue;
+      }
+      if (!more) break;
+      vec3 x = ro + rd * t;
+      if (uHasLabels == 1) {
+        vec3 b = floor((x - uOrigin) / (uH * uOccBlock));
+        if (texelFetch(uOcc, ivec3(b), 0).r == 0u) {
+          // skip to the first sample past this empty block (same sample lattice)
+          vec3 blo = uOrigin + b * (uH * uOccBlock), bhi = blo + uH * uOccBlock;
+          vec3 qa = (blo - ro) * inv, qb = (bhi - ro) * inv;
+          vec3 qx = max(qa, qb);
+          float tEx = min(min(qx.x, qx.y), qx.z);
+          k = max(k + 1, int(ceil((tEx - tIn) / dt - 0.5)));
+          continue;
+        }
+      }
+      if (!clipped(x)) {
+        vec4 c = sampleAt(x, uStep, false, 0.0, rd);
+        acc += (1.0 - A) * c.a * c.rgb;
+        A += (1.0 - A) * c.a;
+      }
+      k++;
+    }
+  }
+  outColor = vec4(acc + (1.0 - A) * uBackground, 1.0);
+}`;
+
+function compile(gl, type, src) {
+  const s = gl.createShader(type);
+  gl.shaderSource(s, src);
+  gl.compileShader(s);
+  if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) {
+    throw new Error("shader: " + gl.getShaderInfoLog(s));
+  }
+  return s;
+}
+
+export function createRaycaster(gl) {
+  const prog = gl.createProgram();
+  gl.attachShader(prog, compile(gl, gl.VERTEX_SHADER, VERT));
+  gl.attachShader(prog, compile(gl, gl.FRAGMENT_SHADER, FRAG));
+  gl.linkProgram(prog);
+  if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) {
+    throw new Error("program: " + gl.getProgramInfoLog(prog));
+  }
+  const vao = gl.createVertexArray();
+  const loc = {};
+  const n = gl.getProgramParameter(prog, gl.ACTIVE_UNIFORMS);
+  for (let i = 0; i < n; i++) {
+    const info = gl.getActiveUniform(prog, i);
+    const name = info.name.replace(/\[0\]$/, "");
+    loc[name] = { at: gl.getUniformLocation(prog, info.name), type: info.type };
+  }
+  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4 };
+  function set(name, v) {
+    const u = loc[name];
+    if (!u) return;
+    const T = u.type;
+    const arr = Array.isArray(v) || ArrayBuffer.isView(v) ? v : [v];
+    if (T === gl.FLOAT) gl.uniform1fv(u.at, arr);
+    else if (T === gl.FLOAT_VEC2) gl.uniform2fv(u.at, arr);
+    else if (T === gl.FLOAT_VEC3) gl.uniform3fv(u.at, arr.flat ? arr.flat() : arr);
+    else if (T === gl.FLOAT_VEC4) gl.uniform4fv(u.at, arr);
+    else gl.uniform1iv(u.at, arr);
+  }
+  // draw(uniforms, textures): textures {uVolume, uLabels, uOcc, uTF, uPalette} (WebGLTexture)
+  function draw(uniforms, textures) {
+    gl.useProgram(prog);
+    gl.bindVertexArray(vao);
+    for (const [name, unit] of Object.entries(units)) {
+      const tex = textures[name];
+      gl.activeTexture(gl.TEXTURE0 + unit);
+      const target = name === "uTF" || name === "uPalette" ? gl.TEXTURE_2D : gl.TEXTURE_3D;
+      gl.bindTexture(target, tex || null);
+      set(name, unit);
+    }
+    for (const [k, v] of Object.entries(uniforms)) set(k, v);
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
+  }
+  return { draw, program: prog };
+}

@@ -1,0 +1,109 @@
+"""View specs and transfer functions for the browser, from :mod:`igavox.view`.
+
+The viewer never builds a colour table or a default itself: it asks for the
+resolved spec (:func:`igavox.view.defaults.resolve`) and the tables
+(:mod:`igavox.view.tables`) that the offline renderer uses, so both draw from
+the same numbers.  Everything here returns plain JSON.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import IgavoxError
+from ..view.defaults import resolve
+from ..view.spec import COLORMAP_PRESETS, OPACITY_PRESETS, ViewSpec
+from ..view.tables import label_table, transfer_function as _tf, visible_patches
+
+__all__ = ["parse", "resolved", "default_view", "normalize", "transfer_function", "ticks"]
+
+
+def parse(view) -> ViewSpec:
+    """A ViewSpec from a spec, a dict or JSON text (errors name the key)."""
+    if isinstance(view, ViewSpec):
+        return view
+    if isinstance(view, str):
+        return ViewSpec.from_json(view)
+    if not isinstance(view, Mapping):
+        raise IgavoxError(f"view spec: expected a JSON object, got {type(view).__name__}")
+    return ViewSpec.from_dict(view)
+
+
+def _size(size) -> tuple[int, int] | None:
+    if size is None:
+        return None
+    w, h = size
+    return (int(w), int(h))
+
+
+def resolved(view, source, *, size=None) -> ViewSpec:
+    """``view`` with every store-dependent default filled in for ``source``'s store."""
+    return resolve(parse(view), source.store(), size=_size(size))
+
+
+def default_view(source, *, size=None) -> dict[str, Any]:
+    """The store's default view (JSON), framed for ``size`` (width, height)."""
+    return resolved(ViewSpec(), source, size=size).to_dict()
+
+
+def normalize(view, source, *, size=None) -> dict[str, Any]:
+    """Validate a view against the store; the resolved spec as JSON."""
+    return resolved(view, source, size=size).to_dict()
+
+
+def ticks(lo: float, hi: float, n: int = 5) -> list[dict[str, Any]]:
+    """Round colour-bar ticks inside ``[lo, hi]``: ``[{"value", "x", "label"}]``.
+
+    ``x`` is the tick's position in [0, 1] along the bar; labels use the
+    fewest significant digits that tell the ticks apart.
+    """
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        return []
+    raw = (hi - lo) / max(n - 1, 1)
+    mag = 10.0 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw)
+    first = math.ceil(lo / step - 1e-9) * step
+    vals = [first + k * step for k in range(int((hi - first) / step + 1e-9) + 1)]
+    digits = max(0, -int(math.floor(math.log10(step))) + (1 if step / mag == 2.5 else 0))
+    out = []
+    for v in vals:
+        v = 0.0 if abs(v) < step * 1e-9 else v
+        label = f"{v:.{digits}f}" if abs(v) < 1e6 and (abs(v) >= 1e-3 or v == 0) \
+            else f"{v:.3g}"
+        out.append({"value": v, "x": (v - lo) / (hi - lo), "label": label})
+    return out
+
+
+def transfer_function(view, source) -> dict[str, Any]:
+    """The tables of a view (JSON) for the viewer.
+
+    Returns
+    -------
+    dict
+        ``table``: 1024 floats, the ``(256, 4)`` RGBA transfer function row by
+        row; ``vmin``, ``vmax``; ``labels``: ``(n + 1) * 4`` floats, the label
+        table (row ``p + 1`` patch ``p``); ``visible``: ``n + 1`` ints;
+        ``n_patches``; ``ticks``; ``title`` (field name and units);
+        ``presets`` (colormap and opacity names).
+    """
+    spec = resolved(view, source)
+    meta = {f.name: f for f in source.store().fields}
+    n = max(source.label_max(), 1)
+    out: dict[str, Any] = {"view": spec.to_dict(), "n_patches": n,
+                           "labels": label_table(spec, n).ravel().tolist(),
+                           "visible": visible_patches(spec, n).tolist(),
+                           "presets": {"colormaps": list(COLORMAP_PRESETS),
+                                       "opacity": list(OPACITY_PRESETS)}}
+    if spec.field is not None and spec.range is not None:
+        tf = _tf(spec)
+        f = meta[spec.field]
+        out.update(table=np.asarray(tf.table, np.float32).ravel().tolist(),
+                   vmin=tf.vmin, vmax=tf.vmax, ticks=ticks(tf.vmin, tf.vmax),
+                   title=f"{f.name} [{f.units}]" if f.units else f.name,
+                   units=f.units)
+    else:
+        out.update(table=None, vmin=None, vmax=None, ticks=[], title="patches", units="")
+    return out
