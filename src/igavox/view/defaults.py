@@ -1,0 +1,171 @@
+"""Defaults that depend on the store: the field, range, density and a camera framing the model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import IgavoxError
+from .spec import Camera, ViewSpec
+
+__all__ = ["resolve", "default_view", "mean_chord", "camera_basis", "DEFAULT_SIZE",
+           "DEFAULT_DIRECTION"]
+
+#: image size when neither the spec nor the caller gives one
+DEFAULT_SIZE = (1920, 1080)
+#: direction from the focal point to the default camera: 30 degrees left of -y, 20 up
+DEFAULT_DIRECTION = (-math.sin(math.radians(30)) * math.cos(math.radians(20)),
+                     -math.cos(math.radians(30)) * math.cos(math.radians(20)),
+                     math.sin(math.radians(20)))
+#: optical depth of one mean chord at opacity weight 1 (the default density)
+CHORD_DEPTH = 2.0
+_MARGIN = 1.05
+
+
+def mean_chord(labels) -> float:
+    """Mean chord length of the labelled region, in voxels (Cauchy: 4 V / S).
+
+    ``V`` counts the voxels with a label, ``S`` the voxel faces between a
+    labelled voxel and an unlabelled one (or the array's edge).  For a convex
+    body this is the mean length of a random line's chord; for a shell (the
+    heart) it is about the wall thickness along a ray.
+
+    Parameters
+    ----------
+    labels : (Z, Y, X) int
+    """
+    m = np.asarray(labels) > 0
+    v = int(m.sum())
+    if not v:
+        return 1.0
+    s = 0
+    for ax in range(3):
+        a = np.moveaxis(m, ax, 0)
+        s += int(np.count_nonzero(a[1:] != a[:-1])) + int(a[0].sum()) + int(a[-1].sum())
+    return 4.0 * v / s
+
+
+def camera_basis(cam: Camera):
+    """``(forward, right, up)`` unit vectors of a camera with position and focal point set.
+
+    ``right = forward x up`` normalized, then ``up = right x forward``.
+    """
+    p = np.asarray(cam.position, float)
+    f = np.asarray(cam.focal_point, float) - p
+    if np.linalg.norm(f) < 1e-12:
+        raise IgavoxError("camera: position and focal_point coincide")
+    f /= np.linalg.norm(f)
+    r = np.cross(f, np.asarray(cam.up, float))
+    if np.linalg.norm(r) < 1e-9:
+        raise IgavoxError("camera.up: parallel to the view direction")
+    r /= np.linalg.norm(r)
+    return f, r, np.cross(r, f)
+
+
+def _box(grid):
+    lo = np.asarray(grid.origin, float)
+    return lo, lo + np.asarray(grid.shape, float) * grid.spacing
+
+
+def _frame_camera(cam: Camera, grid, aspect: float) -> Camera:
+    """Fill in focal point, position and ortho scale so the grid's box fills the image."""
+    lo, hi = _box(grid)
+    focal = (lo + hi) / 2 if cam.focal_point is None else np.asarray(cam.focal_point)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])]) - focal
+    if cam.position is None:
+        d = np.asarray(DEFAULT_DIRECTION)
+        if abs(np.dot(d, cam.up)) > 0.99:        # an up along the default direction
+            d = np.cross(cam.up, (1.0, 0.0, 0.0)) if abs(cam.up[0]) < 0.9 \
+                else np.cross(cam.up, (0.0, 1.0, 0.0))
+            d /= np.linalg.norm(d)
+        tmp = Camera(position=tuple(focal + d), focal_point=tuple(focal), up=cam.up)
+    else:
+        tmp = Camera(position=cam.position, focal_point=tuple(focal), up=cam.up)
+    f, r, u = camera_basis(tmp)
+    x, y, z = corners @ r, corners @ u, corners @ f
+    out = {"focal_point": tuple(float(c) for c in focal)}
+    if cam.position is None:
+        if cam.projection == "perspective":
+            ty = math.tan(math.radians(cam.fov) / 2)
+            dist = max(np.max(np.abs(y) / ty - z), np.max(np.abs(x) / (ty * aspect) - z))
+        else:
+            dist = 2.0 * np.max(np.linalg.norm(corners, axis=1))
+        out["position"] = tuple(float(c) for c in focal - f * dist * _MARGIN)
+    if cam.ortho_scale is None:
+        out["ortho_scale"] = float(max(np.max(np.abs(y)), np.max(np.abs(x)) / aspect)
+                                   * _MARGIN)
+    d = cam.to_dict()
+    d.update(out)
+    return Camera.from_dict(d)
+
+
+def resolve(spec: ViewSpec, store, *, size=None) -> ViewSpec:
+    """Fill in every store-dependent default of a view.
+
+    Parameters
+    ----------
+    spec : ViewSpec
+    store : VoxelStore
+    size : (2,) int, optional
+        Image ``(width, height)`` the camera is framed for (default
+        ``spec.size``, else :data:`DEFAULT_SIZE`).
+
+    Returns
+    -------
+    ViewSpec
+        With ``field`` (the first field; ``mode`` becomes ``"labels"`` when the
+        store has none), ``range`` (the field's global range over the written
+        frames), ``density`` (``2 / mean chord`` of frame ``spec.frame``'s
+        labels), the camera's focal point, position and ortho scale (framing
+        the grid's box), and the planes' points (the box centre).
+
+    Raises
+    ------
+    IgavoxError
+        The field is not in the store, or the frame is out of range.
+    """
+    names = [f.name for f in store.fields]
+    d = spec.to_dict()
+    if not 0 <= spec.frame < store.n_frames:
+        raise IgavoxError(f"{store.path}: frame: {spec.frame} out of range (the store has "
+                          f"{store.n_frames} frames)")
+    if spec.field is None:
+        if names:
+            d["field"] = names[0]
+        else:
+            d["mode"] = "labels"
+    elif spec.field not in names:
+        raise IgavoxError(f"{store.path}: field: no field {spec.field!r} (the store has "
+                          f"{', '.join(names) or 'no fields'})")
+    field = d["field"]
+    if spec.range is None and field is not None:
+        st = store.field_stats.get(field, {})
+        lo, hi = st.get("min"), st.get("max")
+        if lo is None or hi is None:
+            lo, hi = 0.0, 1.0
+        if not hi > lo:         # a constant field sits in the middle of the colormap
+            lo, hi = lo - 0.5, hi + 0.5
+        d["range"] = [float(lo), float(hi)]
+    if spec.density is None:
+        frame = spec.frame
+        done = np.flatnonzero(store.done_frames())
+        if not store.done_frames()[frame] and done.size:
+            frame = int(done[0])
+        chord = mean_chord(store.read_frame(frame, fields=())["labels"]) if done.size else 1.0
+        d["density"] = CHORD_DEPTH / max(chord, 1.0)
+    w, h = size or spec.size or DEFAULT_SIZE
+    d["camera"] = _frame_camera(spec.camera, store.spec.grid, w / h).to_dict()
+    lo, hi = _box(store.spec.grid)
+    centre = [float(c) for c in (lo + hi) / 2]
+    d["planes"] = [dict(p.to_dict(), point=centre if p.point is None else list(p.point))
+                   for p in spec.planes]
+    return ViewSpec.from_dict(d)
+
+
+def default_view(store, *, size=None) -> ViewSpec:
+    """The first picture of a store: its first field, global range, a ramp shown
+    through the model, a perspective camera framing it (see :func:`resolve`)."""
+    return resolve(ViewSpec(), store, size=size)
+

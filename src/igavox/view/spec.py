@@ -1,0 +1,566 @@
+"""The view spec: what a renderer draws, as frozen dataclasses that round-trip to JSON.
+
+Both renderers (the offline ray caster ``igavox render`` and the WebGL2
+viewer) read the same :class:`ViewSpec` and draw the same picture; every key,
+its default and the sampling conventions are in docs/view.md.  A key that is
+missing takes its default; an unknown key or a wrong value raises
+:class:`~igavox.errors.IgavoxError` naming the key path (``camera.fov``,
+``planes[1].normal``...).  Keys whose default depends on the store (camera,
+range, density, field) are ``None`` here and filled in by
+:func:`igavox.view.resolve`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, fields as dc_fields
+from typing import Any, Mapping
+
+from ..errors import IgavoxError
+
+__all__ = ["ViewSpec", "Camera", "Plane", "Shading", "LabelStyle", "FrameRange",
+           "SPEC_VERSION", "COLORMAP_PRESETS", "OPACITY_PRESETS", "parse_color"]
+
+#: version written to (and the highest read from) the ``version`` key
+SPEC_VERSION = 1
+
+#: colormap preset -> cmap catalog name (the colour tables come from ``cmap``)
+COLORMAP_PRESETS = {"viridis": "bids:viridis", "magma": "bids:magma",
+                    "inferno": "bids:inferno", "plasma": "bids:plasma",
+                    "cividis": "cividis:cividis", "coolwarm": "matplotlib:coolwarm",
+                    "turbo": "google:turbo", "gray": "matlab:gray"}
+
+#: opacity preset -> control points ``(x, weight)``, x over the value range in [0, 1]
+OPACITY_PRESETS = {"ramp": ((0.0, 0.0), (1.0, 1.0)),
+                   "ramp_down": ((0.0, 1.0), (1.0, 0.0)),
+                   "flat": ((0.0, 1.0), (1.0, 1.0)),
+                   "tent": ((0.0, 0.0), (0.5, 1.0), (1.0, 0.0)),
+                   "valley": ((0.0, 1.0), (0.5, 0.0), (1.0, 1.0))}
+
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0),
+         "-x": (-1.0, 0.0, 0.0), "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
+
+
+def _err(path: str, msg: str) -> IgavoxError:
+    return IgavoxError(f"{path}: {msg}")
+
+
+# ------------------------------------------------------------------ value checks
+def _number(v, path, *, lo=None, hi=None, lo_open=False, integer=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not
+                                                                    float(v).is_integer()):
+        raise _err(path, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
+    v = int(v) if integer else float(v)
+    if not math.isfinite(v):
+        raise _err(path, f"expected a finite number, got {v!r}")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise _err(path, f"must be {'>' if lo_open else '>='} {lo}, got {v!r}")
+    if hi is not None and v > hi:
+        raise _err(path, f"must be <= {hi}, got {v!r}")
+    return v
+
+
+def _bool(v, path) -> bool:
+    if not isinstance(v, bool):
+        raise _err(path, f"expected true or false, got {v!r}")
+    return v
+
+
+def _choice(v, path, options) -> str:
+    if v not in options:
+        raise _err(path, f"must be one of {', '.join(map(repr, options))}, got {v!r}")
+    return v
+
+
+def _vec3(v, path, *, unit=False) -> tuple[float, float, float]:
+    if isinstance(v, str) and unit and v in _AXES:
+        return _AXES[v]
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
+        extra = " or one of 'x', 'y', 'z', '-x', '-y', '-z'" if unit else ""
+        raise _err(path, f"expected 3 numbers [x, y, z]{extra}, got {v!r}")
+    out = tuple(_number(c, f"{path}[{i}]") for i, c in enumerate(v))
+    if unit:
+        n = math.sqrt(sum(c * c for c in out))
+        if n < 1e-12:
+            raise _err(path, "must not be the zero vector")
+        out = tuple(c / n for c in out)
+    return out
+
+
+def parse_color(v, path: str = "color") -> tuple[float, float, float]:
+    """A colour as ``(r, g, b)`` floats in [0, 1].
+
+    Accepts ``[r, g, b]`` floats in [0, 1], ``"#rrggbb"`` / ``"#rgb"`` or a CSS
+    colour name (parsed by ``cmap``).
+    """
+    if isinstance(v, (list, tuple)):
+        if len(v) != 3:
+            raise _err(path, f"expected [r, g, b] with each in [0, 1], got {v!r}")
+        return tuple(_number(c, f"{path}[{i}]", lo=0.0, hi=1.0) for i, c in enumerate(v))
+    if isinstance(v, str):
+        from cmap import Color
+        try:
+            rgba = Color(v).rgba
+        except (ValueError, TypeError):
+            raise _err(path, f"{v!r} is not a colour (use '#rrggbb', a CSS name or "
+                       "[r, g, b] in [0, 1])") from None
+        return (float(rgba[0]), float(rgba[1]), float(rgba[2]))
+    raise _err(path, f"expected a colour ('#rrggbb', a CSS name or [r, g, b]), got {v!r}")
+
+
+def _mapping(d, path) -> Mapping[str, Any]:
+    if not isinstance(d, Mapping):
+        raise _err(path, f"expected an object, got {type(d).__name__} {d!r}")
+    return d
+
+
+def _known(cls, d: Mapping[str, Any], path: str) -> None:
+    names = [f.name for f in dc_fields(cls)]
+    for k in d:
+        if k not in names:
+            raise _err(f"{path}.{k}" if path else str(k),
+                       f"unknown key (known: {', '.join(names)})")
+
+
+def _sub(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+class _Node:
+    """to_dict / from_dict over the dataclass fields, each checked by ``_parse_<name>``.
+
+    The parsers normalize (tuples of floats, unit normals) and are idempotent,
+    so that direct construction validates too (``__post_init__``) and
+    ``from_dict(to_dict(x)) == x``.
+    """
+
+    def __post_init__(self):
+        for f in dc_fields(self):
+            parse = getattr(type(self), f"_parse_{f.name}", None)
+            if parse is not None:
+                object.__setattr__(self, f.name, parse(getattr(self, f.name), f.name))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: _plain(getattr(self, f.name)) for f in dc_fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], *, path: str = ""):
+        d = _mapping(d, path or "view")
+        _known(cls, d, path)
+        kw = {}
+        for f in dc_fields(cls):
+            if f.name in d:
+                parse = getattr(cls, f"_parse_{f.name}", None)
+                v = d[f.name]
+                kw[f.name] = v if parse is None else parse(v, _sub(path, f.name))
+        return cls(**kw)
+
+
+def _plain(v):
+    if isinstance(v, _Node):
+        return v.to_dict()
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return v
+
+
+# ------------------------------------------------------------------ the tree
+@dataclass(frozen=True, kw_only=True)
+class Camera(_Node):
+    """The camera.
+
+    Attributes
+    ----------
+    projection : {"perspective", "orthographic"}
+    position, focal_point : (3,) float or None
+        World coordinates (the store's length unit); ``None``: framing the model.
+    up : (3,) float
+        View-up direction (made orthogonal to the view direction when rendering).
+    fov : float
+        Vertical field of view in degrees (perspective), in (0, 180).
+    ortho_scale : float or None
+        Half the image height in world units (orthographic; VTK's parallel
+        scale); ``None``: framing the model.
+    """
+
+    projection: str = "perspective"
+    position: tuple[float, float, float] | None = None
+    focal_point: tuple[float, float, float] | None = None
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    fov: float = 30.0
+    ortho_scale: float | None = None
+
+    _parse_projection = staticmethod(lambda v, p: _choice(v, p, ("perspective",
+                                                                 "orthographic")))
+    _parse_position = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
+    _parse_focal_point = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
+    _parse_up = staticmethod(lambda v, p: _vec3(v, p, unit=True))
+    _parse_fov = staticmethod(lambda v, p: _number(v, p, lo=0.0, lo_open=True, hi=179.0))
+    _parse_ortho_scale = staticmethod(lambda v, p: None if v is None
+                                      else _number(v, p, lo=0.0, lo_open=True))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plane(_Node):
+    """A section plane through ``point`` with unit ``normal``.
+
+    Attributes
+    ----------
+    enabled : bool
+    normal : (3,) float
+        Unit normal (JSON also takes ``"x"``, ``"-y"``...; normalized on read).
+    point : (3,) float or None
+        A world point on the plane; ``None``: the centre of the grid's box.
+    mode : {"clip", "slice"}
+        ``"clip"`` keeps the half-space the normal points into, ``(p - point) .
+        normal >= 0``, and removes the rest; ``"slice"`` draws the plane itself,
+        coloured by the field (or the patch colours in the label view).
+    opacity : float
+        Opacity of a slice, in [0, 1].
+    """
+
+    enabled: bool = True
+    normal: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    point: tuple[float, float, float] | None = None
+    mode: str = "clip"
+    opacity: float = 1.0
+
+    _parse_enabled = staticmethod(_bool)
+    _parse_normal = staticmethod(lambda v, p: _vec3(v, p, unit=True))
+    _parse_point = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
+    _parse_mode = staticmethod(lambda v, p: _choice(v, p, ("clip", "slice")))
+    _parse_opacity = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Shading(_Node):
+    """Gradient (Phong) shading with a headlight.
+
+    Attributes
+    ----------
+    enabled : bool
+    ambient, diffuse, specular : float
+        Coefficients in [0, 1] (colour = tf * (ambient + diffuse |n.l|) + specular |n.h|^shininess).
+    shininess : float
+        Specular exponent, >= 1.
+    """
+
+    enabled: bool = False
+    ambient: float = 0.35
+    diffuse: float = 0.65
+    specular: float = 0.2
+    shininess: float = 16.0
+
+    _parse_enabled = staticmethod(_bool)
+    _parse_ambient = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
+    _parse_diffuse = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
+    _parse_specular = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
+    _parse_shininess = staticmethod(lambda v, p: _number(v, p, lo=1.0, hi=1024.0))
+
+
+def _patch_ids(v, path) -> tuple[int, ...]:
+    if not isinstance(v, (list, tuple)):
+        raise _err(path, f"expected a list of patch indices, got {v!r}")
+    return tuple(sorted({_number(x, f"{path}[{i}]", lo=0, integer=True)
+                         for i, x in enumerate(v)}))
+
+
+@dataclass(frozen=True, kw_only=True)
+class LabelStyle(_Node):
+    """How patches look in the label view (and which are hidden in every view).
+
+    Attributes
+    ----------
+    opacity : float
+        Opacity of one voxel of a patch (at the reference step of one voxel), in [0, 1].
+    hidden : tuple of int
+        Patch indices (label - 1) not drawn, in the label view and the field view.
+    highlight : tuple of int
+        When not empty, the other patches are drawn at a quarter of ``opacity``.
+    colormap : str
+        cmap name of the patch colours; patch ``p`` gets entry ``p % 256`` of
+        its 256-entry table.
+    """
+
+    opacity: float = 0.1
+    hidden: tuple[int, ...] = ()
+    highlight: tuple[int, ...] = ()
+    colormap: str = "glasbey"
+
+    _parse_opacity = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
+    _parse_hidden = staticmethod(_patch_ids)
+    _parse_highlight = staticmethod(_patch_ids)
+
+    @staticmethod
+    def _parse_colormap(v, p):
+        _check_cmap_name(v, p)
+        return v
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrameRange(_Node):
+    """The frames an animation plays: ``range(start, stop, stride)`` over stored frames.
+
+    Attributes
+    ----------
+    start : int
+    stop : int or None
+        Exclusive; ``None``: to the last frame.
+    stride : int
+    """
+
+    start: int = 0
+    stop: int | None = None
+    stride: int = 1
+
+    _parse_start = staticmethod(lambda v, p: _number(v, p, lo=0, integer=True))
+    _parse_stop = staticmethod(lambda v, p: None if v is None
+                               else _number(v, p, lo=0, integer=True))
+    _parse_stride = staticmethod(lambda v, p: _number(v, p, lo=1, integer=True))
+
+    def indices(self, n_frames: int) -> list[int]:
+        """The stored frame indices this range selects in a store of ``n_frames``."""
+        stop = n_frames if self.stop is None else min(self.stop, n_frames)
+        return list(range(self.start, stop, self.stride))
+
+
+def _check_cmap_name(v, path) -> None:
+    if not isinstance(v, str) or not v:
+        raise _err(path, f"expected a colormap name, got {v!r}")
+    from cmap import Colormap
+    try:
+        Colormap(COLORMAP_PRESETS.get(v, v))
+    except Exception:   # cmap raises ValueError / KeyError for unknown names
+        raise _err(path, f"unknown colormap {v!r} (presets: "
+                   f"{', '.join(COLORMAP_PRESETS)}; or any cmap catalog name, "
+                   "or a list of colours)") from None
+
+
+def _parse_colormap(v, path):
+    if isinstance(v, str):
+        base = v[:-2] if v.endswith("_r") and v[:-2] in COLORMAP_PRESETS else v
+        if base not in COLORMAP_PRESETS:
+            _check_cmap_name(v, path)
+        return v
+    if isinstance(v, (list, tuple)):
+        if len(v) < 2:
+            raise _err(path, f"a list of colours needs at least 2, got {len(v)}")
+        return tuple(parse_color(c, f"{path}[{i}]") for i, c in enumerate(v))
+    raise _err(path, f"expected a preset name or a list of colours, got {v!r}")
+
+
+def _parse_opacity(v, path):
+    if isinstance(v, str):
+        return _choice(v, path, tuple(OPACITY_PRESETS))
+    if not isinstance(v, (list, tuple)) or len(v) < 2:
+        raise _err(path, f"expected a preset ({', '.join(OPACITY_PRESETS)}) or at least 2 "
+                   f"control points [[x, weight], ...], got {v!r}")
+    pts = []
+    for i, pt in enumerate(v):
+        if not isinstance(pt, (list, tuple)) or len(pt) != 2:
+            raise _err(f"{path}[{i}]", f"expected [x, weight], got {pt!r}")
+        x = _number(pt[0], f"{path}[{i}][0]", lo=0.0, hi=1.0)
+        w = _number(pt[1], f"{path}[{i}][1]", lo=0.0, hi=1.0)
+        if pts and x < pts[-1][0]:
+            raise _err(f"{path}[{i}][0]", f"x must not decrease ({x} after {pts[-1][0]})")
+        pts.append((x, w))
+    return tuple(pts)
+
+
+def _parse_range(v, path):
+    if v is None:
+        return None
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise _err(path, f"expected [low, high] or null, got {v!r}")
+    lo, hi = (_number(x, f"{path}[{i}]") for i, x in enumerate(v))
+    if not hi > lo:
+        raise _err(path, f"high must be greater than low, got [{lo}, {hi}]")
+    return (lo, hi)
+
+
+def _parse_planes(v, path):
+    if not isinstance(v, (list, tuple)):
+        raise _err(path, f"expected a list of planes, got {v!r}")
+    if len(v) > 3:
+        raise _err(path, f"at most 3 section planes, got {len(v)}")
+    return tuple(p if isinstance(p, Plane) else Plane.from_dict(p, path=f"{path}[{i}]")
+                 for i, p in enumerate(v))
+
+
+def _parse_size(v, path):
+    if v is None:
+        return None
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise _err(path, f"expected [width, height] or null, got {v!r}")
+    return tuple(_number(x, f"{path}[{i}]", lo=1, hi=16384, integer=True)
+                 for i, x in enumerate(v))
+
+
+def _parse_field(v, path):
+    if v is not None and (not isinstance(v, str) or not v):
+        raise _err(path, f"expected a field name or null, got {v!r}")
+    return v
+
+
+def _node(cls):
+    return staticmethod(lambda v, p: v if isinstance(v, cls) else cls.from_dict(v, path=p))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ViewSpec(_Node):
+    """Everything a renderer needs besides the store; see docs/view.md for every key.
+
+    Attributes
+    ----------
+    version : int
+        Spec version (:data:`SPEC_VERSION`).
+    camera : Camera
+    mode : {"field", "labels"}
+        Show a field, or the patch labels coloured by patch.
+    field : str or None
+        The field shown; ``None``: the store's first field.
+    colormap : str or tuple of (3,) float
+        A preset (:data:`COLORMAP_PRESETS`, ``_r`` reverses), any ``cmap``
+        catalog name, or a list of colours interpolated evenly.
+    range : (2,) float or None
+        Values mapped to the colormap's ends; ``None``: the store's global
+        range of the field over all frames.
+    opacity : str or tuple of (x, weight)
+        Opacity weight over the range (x in [0, 1]): a preset
+        (:data:`OPACITY_PRESETS`) or control points, linear between them.
+    density : float or None
+        Extinction per voxel at weight 1: a voxel of weight ``w`` has opacity
+        ``1 - exp(-density * w)``.  ``None``: ``2 / mean chord`` of the model
+        (in voxels), which lets one see through it.
+    step : float
+        Sampling step along rays, in voxels (> 0).
+    volume : bool
+        Draw the volume (off: only slices).
+    planes : tuple of Plane
+        Up to three section planes.
+    background : (3,) float
+    shading : Shading
+    labels : LabelStyle
+    frame : int
+        The stored frame of a still image.
+    frames : FrameRange
+        The frames an animation plays.
+    fps : float
+        Playback rate, frames per second.
+    loop : bool
+    colorbar, time_label : bool
+        Draw the colour bar and the time.
+    size : (2,) int or None
+        Image ``(width, height)`` in pixels; ``None``: the renderer's default.
+    """
+
+    version: int = SPEC_VERSION
+    camera: Camera = Camera()
+    mode: str = "field"
+    field: str | None = None
+    colormap: Any = "viridis"
+    range: tuple[float, float] | None = None
+    opacity: Any = "ramp"
+    density: float | None = None
+    step: float = 1.0
+    volume: bool = True
+    planes: tuple[Plane, ...] = ()
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shading: Shading = Shading()
+    labels: LabelStyle = LabelStyle()
+    frame: int = 0
+    frames: FrameRange = FrameRange()
+    fps: float = 10.0
+    loop: bool = True
+    colorbar: bool = True
+    time_label: bool = True
+    size: tuple[int, int] | None = None
+
+    @staticmethod
+    def _parse_version(v, p):
+        v = _number(v, p, lo=1, integer=True)
+        if v > SPEC_VERSION:
+            raise _err(p, f"view spec version {v} is newer than this igavox reads "
+                       f"({SPEC_VERSION})")
+        return v
+
+    _parse_camera = _node(Camera)
+    _parse_mode = staticmethod(lambda v, p: _choice(v, p, ("field", "labels")))
+    _parse_field = staticmethod(_parse_field)
+    _parse_colormap = staticmethod(_parse_colormap)
+    _parse_range = staticmethod(_parse_range)
+    _parse_opacity = staticmethod(_parse_opacity)
+    _parse_density = staticmethod(lambda v, p: None if v is None else _number(v, p, lo=0.0))
+    _parse_step = staticmethod(lambda v, p: _number(v, p, lo=0.01, hi=64.0))
+    _parse_volume = staticmethod(_bool)
+    _parse_planes = staticmethod(_parse_planes)
+    _parse_background = staticmethod(parse_color)
+    _parse_shading = _node(Shading)
+    _parse_labels = _node(LabelStyle)
+    _parse_frame = staticmethod(lambda v, p: _number(v, p, lo=0, integer=True))
+    _parse_frames = _node(FrameRange)
+    _parse_fps = staticmethod(lambda v, p: _number(v, p, lo=0.0, lo_open=True, hi=1000.0))
+    _parse_loop = staticmethod(_bool)
+    _parse_colorbar = staticmethod(_bool)
+    _parse_time_label = staticmethod(_bool)
+    _parse_size = staticmethod(_parse_size)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form: plain dicts, lists, numbers and strings (``version`` included)."""
+        return super().to_dict()
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], *, path: str = "") -> "ViewSpec":
+        """Parse a dict; missing keys take their defaults.
+
+        Raises
+        ------
+        IgavoxError
+            An unknown key or a wrong value, naming its path (``planes[0].mode``).
+        """
+        return super().from_dict(d, path=path)
+
+    def to_json(self, path=None, *, indent: int = 2) -> str:
+        """The spec as JSON text; written to ``path`` (atomically) when given."""
+        text = json.dumps(self.to_dict(), indent=indent) + "\n"
+        if path is not None:
+            path = os.fspath(path)
+            tmp = os.path.join(os.path.dirname(path) or ".",
+                               f".{os.path.basename(path)}.tmp-{os.getpid()}")
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, path)
+        return text
+
+    @classmethod
+    def from_json(cls, text_or_path) -> "ViewSpec":
+        """Parse JSON text, or read a ``.json`` file (errors name the file and the key)."""
+        src = None
+        text = text_or_path
+        if isinstance(text_or_path, os.PathLike) or (
+                isinstance(text_or_path, str) and not text_or_path.lstrip().startswith("{")):
+            src = os.fspath(text_or_path)
+            try:
+                with open(src, encoding="utf-8") as fh:
+                    text = fh.read()
+            except OSError as exc:
+                raise IgavoxError(f"{src}: cannot read the view spec ({exc.strerror})") \
+                    from None
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise IgavoxError(f"{src or 'view spec'}: not valid JSON ({exc})") from None
+        try:
+            return cls.from_dict(d)
+        except IgavoxError as exc:
+            raise IgavoxError(f"{src}: {exc}" if src else str(exc)) from None
+
+    def replace(self, **changes) -> "ViewSpec":
+        """A copy with some keys changed (values validated as in :meth:`from_dict`)."""
+        d = self.to_dict()
+        for k, v in changes.items():
+            d[k] = _plain(v)
+        return ViewSpec.from_dict(d)
+
