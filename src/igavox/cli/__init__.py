@@ -24,6 +24,8 @@ COMMANDS = {
     "demo": ".demo",
     "voxelize": ".voxelize",
     "fields": ".fields",
+    "export": ".export",
+    "check": ".check",
 }
 
 

@@ -1,0 +1,273 @@
+"""What every export format shares: the job (arrays, frames, grid), atomic files, resuming.
+
+Formats never import each other; each reads its frames through
+:class:`ExportJob` and records finished work in a :class:`Manifest`, so an
+interrupted export run again skips what it finished.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field as dc_field
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+from ..errors import IgavoxError
+
+__all__ = ["ExportArray", "ExportJob", "ExportReport", "Manifest", "atomic_file",
+           "build_job", "GHOST_NAME", "HIDDEN_CELL"]
+
+#: VTK's ghost array and its "hidden cell" bit (vtkDataSetAttributes::HIDDENCELL):
+#: ParaView does not draw, pick or volume-render hidden cells.
+GHOST_NAME = "vtkGhostType"
+HIDDEN_CELL = 32
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExportArray:
+    """One exported array: a store field (float32, NaN outside) or the labels.
+
+    Attributes
+    ----------
+    name : str
+        Name in the exported files (the field name, or ``"labels"``).
+    path : str
+        Array path inside the store.
+    dtype : str
+        Exported dtype (``"float32"`` for fields: VTK and NRRD have no float16).
+    units : str
+    kind : {"field", "labels"}
+    """
+
+    name: str
+    path: str
+    dtype: str
+    units: str = ""
+    kind: str = "field"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "path": self.path, "dtype": self.dtype,
+                "units": self.units, "kind": self.kind}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExportReport:
+    """What an export did: the files it made, frames written now and before."""
+
+    path: str
+    format: str
+    files: tuple[str, ...]
+    frames_written: int
+    frames_skipped: int
+    seconds: float
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ExportJob:
+    """Frames and arrays of one store to export, with the grid they live on.
+
+    Attributes
+    ----------
+    store : igavox.store.VoxelStore
+    arrays : tuple of ExportArray
+    frames : tuple of int
+        Stored frame indices to export, in order.
+    times : tuple of float
+        Time of each exported frame.
+    frame_indices : tuple of int
+        Model frame of each exported frame.
+    origin : (3,) float
+        Lower corner (x, y, z) of the grid (not a voxel centre).
+    spacing : float
+    shape : (Z, Y, X) int
+    length_unit, time_unit : str
+    """
+
+    store: Any
+    arrays: tuple[ExportArray, ...]
+    frames: tuple[int, ...]
+    times: tuple[float, ...]
+    frame_indices: tuple[int, ...]
+    origin: tuple[float, float, float]
+    spacing: float
+    shape: tuple[int, int, int]
+    length_unit: str = ""
+    time_unit: str = ""
+    options: dict = dc_field(default_factory=dict)
+
+    @property
+    def centre0(self) -> tuple[float, float, float]:
+        """World (x, y, z) of the centre of voxel (0, 0, 0)."""
+        return tuple(o + 0.5 * self.spacing for o in self.origin)
+
+    def key(self, fmt: str, **extra) -> dict[str, Any]:
+        """What fixes the export's content: compared when an export resumes."""
+        s = self.store
+        records = [s.attrs["frames"][i] for i in self.frames]
+        digest = hashlib.sha256(json.dumps([s.spec.to_dict(), records], sort_keys=True,
+                                           default=str).encode()).hexdigest()
+        return {"format": fmt, "store": os.path.abspath(s.path), "store_digest": digest,
+                "arrays": [a.to_dict() for a in self.arrays], "frames": list(self.frames),
+                **self.options, **extra}
+
+    def read(self, i: int) -> dict[str, np.ndarray]:
+        """Stored frame ``i``: every exported array (Z, Y, X) and ``outside`` (bool)."""
+        names = [a.name for a in self.arrays if a.kind == "field"]
+        fr = self.store.read_frame(i, fields=names, xi=False)
+        out = {a.name: (fr["labels"].astype(a.dtype, copy=False) if a.kind == "labels"
+                        else np.asarray(fr["fields"][a.name], dtype=np.float32))
+               for a in self.arrays}
+        out["outside"] = fr["labels"] == 0
+        return out
+
+
+def build_job(store, *, fields: Sequence[str] | None = None, labels: bool | None = None,
+              frames: str | Sequence[int] | None = None, options: dict | None = None
+              ) -> ExportJob:
+    """Choose arrays and frames of ``store`` (a :class:`~igavox.store.VoxelStore`).
+
+    With neither ``fields`` nor ``labels`` given, every field and the labels are
+    exported; ``fields`` exports those fields (and the labels with ``labels=True``);
+    ``labels=True`` alone exports only the labels.
+    """
+    from ..store import LABELS_PATH
+    have = {f.name: f for f in store.fields}
+    if fields is None and labels is None:      # everything
+        names, labels = list(have), True
+    elif fields is None:                       # labels=True: only them; False: fields only
+        names = [] if labels else list(have)
+    else:
+        names = list(fields)
+        labels = bool(labels)
+    for n in names:
+        if n not in have:
+            raise IgavoxError(f"{store.path}: no field {n!r}; the store has "
+                              f"{list(have) or 'no fields'}")
+    arrays = [ExportArray(name=n, path=f"fields/{n}", dtype="float32", units=have[n].units)
+              for n in names]
+    if labels:
+        arrays.append(ExportArray(name="labels", path=LABELS_PATH,
+                                  dtype=store.spec.labels_dtype, units="", kind="labels"))
+    if not arrays:
+        raise IgavoxError(f"{store.path}: nothing to export (no fields; add --labels)")
+    if len({a.name for a in arrays}) != len(arrays):
+        raise IgavoxError(f"{store.path}: a field is named 'labels'; export it without "
+                          "--labels")
+    T = store.n_frames
+    if frames is None or isinstance(frames, str):
+        from ..voxelize.run import parse_frames
+        sel = parse_frames(frames, T)
+    else:
+        sel = [int(i) for i in frames]
+        if not sel or min(sel) < 0 or max(sel) >= T:
+            raise IgavoxError(f"{store.path}: frames {sel} outside the store's 0..{T - 1}")
+    done = store.done_frames()
+    missing = [i for i in sel if not done[i]]
+    if missing:
+        from ..store.spec import _ranges
+        raise IgavoxError(f"{store.path}: frames {_ranges(missing)} are not written yet "
+                          "(finish voxelizing first: run the same voxelize command again)")
+    s = store.spec
+    return ExportJob(store=store, arrays=tuple(arrays), frames=tuple(sel),
+                     times=tuple(s.times[i] for i in sel),
+                     frame_indices=tuple(s.frame_indices[i] for i in sel),
+                     origin=tuple(float(o) for o in s.grid.origin),
+                     spacing=float(s.grid.spacing), shape=tuple(s.grid.array_shape),
+                     length_unit=s.length_unit, time_unit=s.time_unit,
+                     options=dict(options or {}))
+
+
+@contextlib.contextmanager
+def atomic_file(final: str, suffix: str = "") -> Iterator[str]:
+    """Yield a temporary name beside ``final``; rename it to ``final`` on success.
+
+    ``suffix`` keeps the extension on the temporary (some writers need it).
+    """
+    d, base = os.path.split(os.path.abspath(final))
+    tmp = os.path.join(d, f".{base}.tmp-{os.getpid()}{suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, final)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+
+
+def write_json(path: str, obj) -> None:
+    with atomic_file(path) as tmp:
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, indent=1, allow_nan=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+class Manifest:
+    """A JSON record of finished work beside an export (resuming).
+
+    Parameters
+    ----------
+    path : str
+        The manifest file.
+    key : dict
+        What fixes the content (:meth:`ExportJob.key`).
+    overwrite : bool
+        Start over when an existing manifest has another key (else refuse).
+    target : str
+        Named in the error message.
+    """
+
+    def __init__(self, path: str, key: dict, *, overwrite: bool, target: str):
+        self.path, self.key = path, json.loads(json.dumps(key))
+        self.done: set[str] = set()
+        self.fresh = True
+        if os.path.exists(path):
+            try:
+                with open(path) as fh:
+                    old = json.load(fh)
+            except (OSError, ValueError):
+                old = None
+            if isinstance(old, dict) and old.get("key") == self.key:
+                self.done = set(old.get("done", []))
+                self.fresh = False
+            elif not overwrite:
+                raise IgavoxError(f"{target}: exists from an export with other settings "
+                                  "(store, arrays, frames or options); use a new path or "
+                                  "--overwrite")
+
+    def is_done(self, item) -> bool:
+        return str(item) in self.done
+
+    def mark(self, item) -> None:
+        self.done.add(str(item))
+        self.save()
+
+    def save(self, **extra) -> None:
+        write_json(self.path, {"igavox_export": 1, "key": self.key,
+                               "done": sorted(self.done), **extra})
+
+
+def check_target(path: str, overwrite: bool, manifest_path: str) -> None:
+    """Refuse to replace a file or folder that no igavox export made."""
+    if os.path.exists(path) and not os.path.exists(manifest_path) and not overwrite:
+        raise IgavoxError(f"{path}: exists and is not an igavox export in progress; use a "
+                          "new path or --overwrite")
+
+
+class Ticker:
+    """Calls ``progress(done, total, seconds_per_frame)`` after each frame."""
+
+    def __init__(self, progress: Callable | None, total: int, skipped: int):
+        self.progress, self.total, self.n = progress, total, 0
+        self.skipped, self.t0 = skipped, time.perf_counter()
+
+    def __call__(self) -> None:
+        self.n += 1
+        if self.progress is not None:
+            self.progress(self.skipped + self.n, self.total,
+                          (time.perf_counter() - self.t0) / self.n)
