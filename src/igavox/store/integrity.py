@@ -167,6 +167,6 @@ def describe_repair(path: str, done: dict[str, list[int]]) -> str:
         parts.append(f"marked frames {_ranges(done['frames'])} not done: run the same "
                      "`igavox voxelize` command again to rewrite them")
     if done["fields"]:
-        parts.append(f"then `igavox fields add {path} MODEL` again for "
+        parts.append(f"{'then ' if parts else ''}run `igavox fields add {path} MODEL` again for "
                      f"{', '.join(done['fields'])} (same settings) to recompute them")
     return f"{path}: " + "; ".join(parts) if parts else f"{path}: nothing to repair"
