@@ -8,14 +8,17 @@ and names come only from the store's own list of fields.
 
 Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
 
-* field, ``bits=8``: ``(Z, Y, X, 2)`` uint8, channel 0 ``round(x * 255)`` and
-  channel 1 ``255`` inside (finite value), both ``0`` outside, where ``x =
-  (v - lo) / (hi - lo)`` clipped to ``[0, 1]`` over the field's global range
-  ``[lo, hi]`` (all written frames).  The viewer uploads it as one RG8
-  texture: hardware trilinear filtering of both channels gives the
-  renderer's masked sample ``R / M`` (docs/view.md).
-* field, ``bits=16``: the same as ``(Z, Y, X, 2)`` float16 (``x`` and ``1``
-  inside, ``0`` outside), an RG16F texture.
+* field, ``bits=8``: ``(Z + 2, Y + 2, X + 2, 2)`` uint8 (a border of one
+  empty voxel on every side), channel 0 ``q - 1`` and channel 1 ``255`` inside,
+  both ``0`` outside, where ``q`` is the code of
+  :func:`igavox.view.quantize.quantize` over the field's global range
+  (``1 .. 255``; docs/view.md).  The viewer uploads it as one RG8 texture:
+  hardware trilinear filtering of both channels gives the renderer's
+  NaN-aware sample ``trilinear(v m) / trilinear(m)`` (rule 5 of docs/view.md),
+  and the empty border gives voxels outside the array weight 0 as there.
+* field, ``bits=16``: the same as ``(Z + 2, Y + 2, X + 2, 2)`` float16, channel 0
+  ``(q - 1) / 65534`` (the dequantized value's place in the range) and
+  channel 1 ``1`` inside, an RG16F texture.
 * labels: ``(Z, Y, X)`` uint8 when every label fits (``labels_dtype`` max
   < 256 seen), else uint16: patch + 1, 0 outside.
 * occupancy: ``(ceil(Z/B), ceil(Y/B), ceil(X/B))`` uint8, 1 where a block of
@@ -59,35 +62,48 @@ class NotReady(IgavoxError):
     """A frame not written yet (HTTP 409)."""
 
 
+def _codes(values, lo, hi, bits):
+    """Codes ``q`` (0 NaN, ``1 .. 2^bits - 1``), by docs/view.md's formula."""
+    try:
+        from ..view.quantize import quantize as _q     # the one definition, when present
+        return np.asarray(_q(values, lo, hi, bits=bits))
+    except ImportError:
+        L = float((1 << bits) - 2)
+        v = np.asarray(values, np.float64)
+        inside = np.isfinite(v)
+        x = (np.clip(np.where(inside, v, lo), lo, hi) - lo) / (hi - lo)
+        q = 1 + np.floor(x * L + 0.5)
+        return np.where(inside, q, 0).astype(np.uint8 if bits == 8 else np.uint16)
+
+
 def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
-    """Quantize a field frame over ``[lo, hi]`` with its inside mask.
+    """Quantize a field frame over ``[lo, hi]`` with its inside mask, padded by one voxel.
 
     Parameters
     ----------
     values : (Z, Y, X) float
         NaN outside.
     lo, hi : float
-        The field's global range; ``hi <= lo`` maps every value to 0.
+        The field's global range, ``hi > lo``.
     bits : {8, 16}
 
     Returns
     -------
-    (Z, Y, X, 2) uint8 (``bits=8``) or float16 (``bits=16``)
-        Channel 0 the masked normalized value, channel 1 the mask (see module doc).
+    (Z + 2, Y + 2, X + 2, 2) uint8 (``bits=8``) or float16 (``bits=16``)
+        Channel 0 the masked code - 1 (or its place in the range), channel 1
+        the mask; an empty border (see module doc).
     """
-    v = np.asarray(values, dtype=np.float32)
-    inside = np.isfinite(v)
-    scale = 1.0 / (hi - lo) if hi > lo else 0.0
-    x = np.clip((np.where(inside, v, lo) - np.float32(lo)) * np.float32(scale), 0.0, 1.0)
-    out_dtype = np.uint8 if bits == 8 else np.float16
-    out = np.empty(v.shape + (2,), out_dtype)
+    q = _codes(values, lo, hi, bits).astype(np.int64)
+    inside = q > 0
+    Z, Y, X = q.shape
+    out = np.zeros((Z + 2, Y + 2, X + 2, 2), np.uint8 if bits == 8 else np.float16)
+    core = out[1:-1, 1:-1, 1:-1]
     if bits == 8:
-        out[..., 0] = np.rint(x * 255.0).astype(np.uint8)
-        out[..., 1] = inside.view(np.uint8) * np.uint8(255)
+        core[..., 0] = np.where(inside, q - 1, 0)
+        core[..., 1] = np.where(inside, 255, 0)
     else:
-        out[..., 0] = x.astype(np.float16)
-        out[..., 1] = inside.astype(np.float16)
-    out[..., 0][~inside] = 0
+        core[..., 0] = np.where(inside, (q - 1) / 65534.0, 0.0)
+        core[..., 1] = inside
     return out
 
 
@@ -154,12 +170,17 @@ class StoreSource:
             return self._store
 
     def field_range(self, name: str) -> tuple[float, float]:
-        """The field's global range over the written frames (``(0, 1)`` if none)."""
+        """The field's global range over the written frames, as the view's default.
+
+        ``(0, 1)`` when nothing is written, ``(c - 0.5, c + 0.5)`` for a constant ``c``
+        (as :func:`igavox.view.resolve`).
+        """
         st = self.store().field_stats.get(name, {})
         lo, hi = st.get("min"), st.get("max")
         if lo is None or hi is None:
             return 0.0, 1.0
-        return float(lo), float(hi)
+        lo, hi = float(lo), float(hi)
+        return (lo - 0.5, hi + 0.5) if not hi > lo else (lo, hi)
 
     def metadata(self) -> dict[str, Any]:
         """Everything the viewer needs to know about the store (JSON)."""
@@ -250,7 +271,8 @@ class StoreSource:
         lo, hi = self.field_range(name)
         v = self._read(s, i, name)["fields"][name]
         q = quantize(v, lo, hi, bits)
-        return q, {"kind": "field", "field": name, "frame": i, "bits": bits,
+        return q, {"kind": "field", "field": name, "frame": i, "bits": bits, "pad": 1,
+                   "scale": 255.0 / 254.0 if bits == 8 else 1.0,
                    "dtype": str(q.dtype), "shape": list(q.shape), "range": [lo, hi],
                    "time": s.spec.times[i]}
 

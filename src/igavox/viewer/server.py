@@ -247,7 +247,11 @@ def make_app(store, *, view=None) -> web.Application:
         path = source.file(request.match_info["tail"], request.raw_path.split("?")[0])
         return web.FileResponse(path, headers={"Cache-Control": "no-store"})
 
+    async def favicon(request):
+        return web.Response(status=204)
+
     app.router.add_get("/", index)
+    app.router.add_get("/favicon.ico", favicon)
     app.router.add_get("/static/{name}", static_file)
     app.router.add_get("/api/meta", meta)
     app.router.add_get("/api/view", get_view)

@@ -1,6 +1,7 @@
 // Camera maths: the spec's camera (position, focal point, up, vertical field
 // of view or orthographic scale) and mouse orbit / zoom / pan on it.
-// A camera here is {position, focal_point, up, fov, orthographic, scale}.
+// A camera is the spec's camera object: {projection, position, focal_point, up,
+// fov, ortho_scale}.
 
 export const sub = (a, b) => [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
 export const add = (a, b) => [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
@@ -39,7 +40,7 @@ export function orbit(cam, dx, dy) {
 
 // Zoom by a factor (> 1 closer): dolly for perspective, scale for orthographic.
 export function zoom(cam, f) {
-  if (cam.orthographic) return { ...cam, scale: cam.scale / f };
+  if (cam.projection === "orthographic") return { ...cam, ortho_scale: cam.ortho_scale / f };
   const off = sub(cam.position, cam.focal_point);
   return { ...cam, position: add(cam.focal_point, mul(off, 1 / f)) };
 }
@@ -47,7 +48,7 @@ export function zoom(cam, f) {
 // Pan by fractions of the view height (dx right, dy up).
 export function pan(cam, dx, dy) {
   const b = basis(cam);
-  const h = cam.orthographic ? 2 * cam.scale
+  const h = cam.projection === "orthographic" ? 2 * cam.ortho_scale
     : 2 * Math.hypot(...sub(cam.position, cam.focal_point)) * Math.tan(cam.fov * Math.PI / 360);
   const d = add(mul(b.right, -dx * h), mul(b.up, -dy * h));
   return { ...cam, position: add(cam.position, d), focal_point: add(cam.focal_point, d) };

@@ -3,7 +3,7 @@
 // ray-box entry and exit, samples at t_k = t_in + (k + 1/2) * step * h, masked
 // trilinear samples (value R / M where the trilinear mask M >= 1/2), the
 // transfer function table, front-to-back compositing with opacity
-// 1 - exp(-density * w * step), early termination, empty-space skipping
+// 1 - (1 - a)^step with a the table's one-voxel opacity, early termination, empty-space skipping
 // over the occupancy blocks, clip and slice planes, the label view.
 
 const VERT = `#version 300 es
@@ -21,7 +21,7 @@ uniform sampler3D uVolume;       // RG: masked value, mask
 uniform usampler3D uLabels;      // patch + 1
 uniform usampler3D uOcc;         // occupancy blocks
 uniform sampler2D uTF;           // 256 x 1 RGBA32F: colour, weight
-uniform sampler2D uPalette;      // 256 x 1 RGBA32F: patch colours
+uniform sampler2D uPalette;      // (n + 1) x 2 RGBA32F: row 0 label colour and opacity, row 1 visible
 uniform vec2 uViewport;
 uniform vec3 uEye, uFwd, uRight, uUp;
 uniform float uTanHalf, uOrthoScale;
@@ -30,14 +30,13 @@ uniform vec3 uOrigin;            // grid lower corner (world)
 uniform float uH;                // voxel size
 uniform vec3 uDims;              // voxels (X, Y, Z)
 uniform float uOccBlock;
-uniform float uStep, uDensity;
+uniform float uStep;
 uniform vec2 uGlobal;            // the field's global range (quantization)
+uniform float uQScale;           // channel 0 / channel 1 * uQScale = place in the global range
 uniform vec2 uRange;             // the view's range
 uniform int uMode;               // 0 field, 1 labels
 uniform int uVolumeOn;
 uniform int uHasVolume, uHasLabels;
-uniform float uLabelOpacity;
-uniform int uHighlight;          // 1: some patch highlighted
 uniform vec3 uBackground;
 uniform float uTerminate;
 uniform int uNPlanes;
@@ -63,25 +62,31 @@ uint labelAt(vec3 x) {
   return texelFetch(uLabels, ivec3(v), 0).r;
 }
 
-// patch colour and per-voxel opacity; alpha < 0: hidden
+// label colour and one-voxel opacity (igavox.view.tables.label_table)
 vec4 patchStyle(uint lab) {
-  vec4 c = texelFetch(uPalette, ivec2(int((lab - 1u) % 256u), 0), 0);
-  return c;   // rgb colour, a: 0 hidden, 1 normal, 2 highlighted (see palette upload)
+  int n = textureSize(uPalette, 0).x - 1;
+  return texelFetch(uPalette, ivec2(min(int(lab), n), 0), 0);
 }
 
-bool clipped(vec3 x) {
+bool visible(uint lab) {
+  int n = textureSize(uPalette, 0).x - 1;
+  return int(lab) <= n && texelFetch(uPalette, ivec2(int(lab), 1), 0).r > 0.5;
+}
+
+bool clipped(vec3 x, float tol) {
   for (int i = 0; i < 3; i++) {
     if (i >= uNPlanes) break;
-    if (uPlaneMode[i] == 1 && dot(x - uPlaneP[i], uPlaneN[i]) < 0.0) return true;
+    if (uPlaneMode[i] == 1 && dot(x - uPlaneP[i], uPlaneN[i]) < -tol) return true;
   }
   return false;
 }
 
 // masked trilinear field sample: x in [0, 1] of the global range, or -1 outside
 float fieldAt(vec3 x) {
-  vec2 rm = texture(uVolume, (x - uOrigin) / (uH * uDims)).rg;
+  // the texture has an empty border of one voxel: outside voxels weigh 0
+  vec2 rm = texture(uVolume, ((x - uOrigin) / uH + 1.0) / (uDims + 2.0)).rg;
   if (rm.g < 0.5) return -1.0;
-  return rm.r / rm.g;
+  return rm.r / rm.g * uQScale;
 }
 
 float viewU(float x) {    // global-normalized value -> position in the view's range
@@ -89,42 +94,37 @@ float viewU(float x) {    // global-normalized value -> position in the view's r
   return (v - uRange.x) / (uRange.y - uRange.x);
 }
 
-vec3 gradientAt(vec3 x) {
-  float e = uH;
-  vec3 g;
-  g.x = max(fieldAt(x + vec3(e, 0, 0)), 0.0) - max(fieldAt(x - vec3(e, 0, 0)), 0.0);
-  g.y = max(fieldAt(x + vec3(0, e, 0)), 0.0) - max(fieldAt(x - vec3(0, e, 0)), 0.0);
-  g.z = max(fieldAt(x + vec3(0, 0, e)), 0.0) - max(fieldAt(x - vec3(0, 0, e)), 0.0);
-  return g;
-}
+// an empty neighbour takes the centre's value (docs/view.md rule 9)
+float fieldOr(vec3 x, float c) { float f = fieldAt(x); return f < 0.0 ? c : f; }
 
-vec3 shade(vec3 rgb, vec3 x, vec3 dir) {
-  vec3 g = gradientAt(x);
+vec3 shade(vec3 rgb, vec3 x, vec3 dir, float c) {
+  float e = uH;
+  vec3 g = vec3(fieldOr(x + vec3(e, 0, 0), c) - fieldOr(x - vec3(e, 0, 0), c),
+                fieldOr(x + vec3(0, e, 0), c) - fieldOr(x - vec3(0, e, 0), c),
+                fieldOr(x + vec3(0, 0, e), c) - fieldOr(x - vec3(0, 0, e), c));
   float n = length(g);
-  if (n < 1e-8) return rgb * (uShade.x + uShade.y);
-  vec3 nn = g / n;
-  float d = abs(dot(nn, -dir));
-  return rgb * (uShade.x + uShade.y * d) + uShade.z * pow(d, uShade.w);
+  if (n == 0.0) return rgb;
+  float d = abs(dot(g / n, -dir));
+  return min(rgb * (uShade.x + uShade.y * d) + uShade.z * pow(d, uShade.w), vec3(1.0));
 }
 
 // one sample (volume or slice): rgb and opacity (already for its step)
 vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
   uint lab = uHasLabels == 1 ? labelAt(x) : 0u;
-  vec4 ps = lab > 0u ? patchStyle(lab) : vec4(0.0);
-  if (lab > 0u && ps.a == 0.0) return vec4(0.0);         // hidden patch
+  if (lab > 0u && !visible(lab)) return vec4(0.0);        // hidden patch
   if (uMode == 1) {
     if (lab == 0u) return vec4(0.0);
+    vec4 ps = patchStyle(lab);
     if (slice) return vec4(ps.rgb, sliceOpacity);
-    float o = uLabelOpacity * ((uHighlight == 1 && ps.a < 1.5) ? 0.25 : 1.0);
-    return vec4(ps.rgb, 1.0 - pow(1.0 - o, stepVox));
+    return vec4(ps.rgb, 1.0 - pow(1.0 - ps.a, stepVox));
   }
   if (uHasVolume == 0) return vec4(0.0);
   float f = fieldAt(x);
   if (f < 0.0) return vec4(0.0);
   vec4 c = tf(viewU(f));
   if (slice) return vec4(c.rgb, sliceOpacity);
-  float a = 1.0 - exp(-uDensity * c.a * stepVox);
-  vec3 rgb = uShading == 1 ? shade(c.rgb, x, dir) : c.rgb;
+  float a = 1.0 - pow(1.0 - c.a, stepVox);
+  vec3 rgb = (uShading == 1 && a > 0.0) ? shade(c.rgb, x, dir, f) : c.rgb;
   return vec4(rgb, a);
 }
 
@@ -144,7 +144,8 @@ void main() {
   vec3 inv = 1.0 / rd;
   vec3 ta = (lo - ro) * inv, tb = (hi - ro) * inv;
   vec3 tmn = min(ta, tb), tmx = max(ta, tb);
-  float tIn = max(max(max(tmn.x, tmn.y), tmn.z), 0.0);
+  float tIn = max(max(tmn.x, tmn.y), tmn.z);
+  if (uOrtho == 0) tIn = max(tIn, 0.0);     // orthographic rays see the whole box
   float tOut = min(min(tmx.x, tmx.y), tmx.z);
   vec3 acc = vec3(0.0);
   float A = 0.0;
@@ -172,7 +173,7 @@ void main() {
       bool more = uVolumeOn == 1 && k < n;
       if (s < ns && (!more || st[s] <= t)) {        // a slice before the next sample
         vec3 x = ro + rd * st[s];
-        if (!clipped(x)) {
+        if (!clipped(x, 1e-4 * uH)) {
           vec4 c = sampleAt(x, 0.0, true, uPlaneOpacity[si[s]], rd);
           acc += (1.0 - A) * c.a * c.rgb;
           A += (1.0 - A) * c.a;
@@ -194,7 +195,7 @@ void main() {
           continue;
         }
       }
-      if (!clipped(x)) {
+      if (!clipped(x, 0.0)) {
         vec4 c = sampleAt(x, uStep, false, 0.0, rd);
         acc += (1.0 - A) * c.a * c.rgb;
         A += (1.0 - A) * c.a;

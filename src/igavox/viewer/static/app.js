@@ -1,0 +1,14 @@
+// Page entry of `igavox view`: the viewer over HTTP; ?width=&height=&bits=&budget= override defaults.
+import { httpApi } from "./api.js";
+import { startViewer } from "./main.js";
+
+const p = new URLSearchParams(location.search);
+const num = (k) => (p.has(k) ? Number(p.get(k)) : undefined);
+startViewer(document.getElementById("igavox"), httpApi(""), {
+  width: num("width"), height: num("height"), bits: num("bits") || 8,
+  budgetMB: num("budget") || 1024, keyboardTarget: "document",
+}).then((v) => { window.igavoxViewer = v; })
+  .catch((e) => {
+    document.getElementById("igavox").textContent = "igavox view: " + e.message;
+    window.igavoxError = e.message;
+  });

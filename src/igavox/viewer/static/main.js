@@ -1,0 +1,224 @@
+// The viewer: state (the view spec, the playhead), drawing, playback, prefetch.
+// startViewer(el, api, options) builds it inside el; the same code runs in the
+// page of `igavox view` (api: HTTP) and in the Jupyter widget (api: messages).
+
+import { basis } from "./camera.js";
+import { createRaycaster } from "./shader.js";
+import { createTransferFunction } from "./tf.js";
+import { createVolumeCache } from "./volume.js";
+import { buildUI } from "./ui.js";
+
+function dummy3D(gl, integer) {
+  const t = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_3D, t);
+  if (integer) gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8UI, 1, 1, 1, 0, gl.RED_INTEGER, gl.UNSIGNED_BYTE, new Uint8Array([integer === 2 ? 1 : 0]));
+  else gl.texImage3D(gl.TEXTURE_3D, 0, gl.RG8, 1, 1, 1, 0, gl.RG, gl.UNSIGNED_BYTE, new Uint8Array([0, 0]));
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+  return t;
+}
+
+const clone = (o) => JSON.parse(JSON.stringify(o));
+
+export function frameList(spec, meta) {
+  const fr = spec.frames || {};
+  const stop = fr.stop == null ? meta.n_frames : Math.min(fr.stop, meta.n_frames);
+  const out = [];
+  for (let i = fr.start || 0; i < stop; i += Math.max(1, fr.stride || 1)) if (meta.done[i]) out.push(i);
+  return out;
+}
+
+export async function startViewer(el, api, options = {}) {
+  const opts = { width: 0, height: 0, bits: 8, budgetMB: 1024, ahead: 8, ...options };
+  const meta = (await api.get("/api/meta")).json;
+  const ui = buildUI(el, meta, opts);
+  const canvas = ui.canvas;
+  const size = () => [canvas.width, canvas.height];
+  const gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
+    alpha: false, depth: false, premultipliedAlpha: false });
+  if (!gl) throw new Error("this browser has no WebGL2");
+  let spec = opts.spec || (await api.get("/api/view", { width: canvas.width, height: canvas.height })).json;
+  const rc = createRaycaster(gl);
+  const tf = createTransferFunction(gl, api);
+  const cache = createVolumeCache(gl, api, { budgetMB: opts.budgetMB });
+  const dummies = { uVolume: dummy3D(gl, 0), uLabels: dummy3D(gl, 1), uOcc: dummy3D(gl, 2) };
+  const listeners = [];
+  const st = {
+    playing: false, speed: 1, bits: opts.bits, frame: spec.frame, lastAdvance: 0,
+    drawn: null, drawCount: 0, drawMs: [], fps: 0, frameTimes: [], stalls: 0,
+    firstFrameMs: null, t0: performance.now(), dirty: true, tfReady: false, error: null,
+  };
+
+  const reqs = (frame) => {
+    const r = [{ kind: "labels", frame }, { kind: "occupancy", frame }];
+    if (spec.mode === "field" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits: st.bits });
+    return r;
+  };
+
+  async function refreshTF() {
+    st.tfReady = false;
+    try {
+      const r = await tf.update(spec);
+      if (!r) return;
+      tf.drawColorbar(ui.colorbar, spec.mode === "field" && spec.colorbar !== false ? r : null);
+      st.tfReady = true; st.error = null;
+    } catch (e) { st.error = e.message; ui.status(e.message); }
+    st.dirty = true;
+  }
+
+  function setSpec(next, { tables = true } = {}) {
+    spec = clone(next);
+    st.frame = spec.frame;
+    ui.sync(spec, st);
+    if (tables) refreshTF();
+    st.dirty = true;
+    for (const f of listeners) f(spec);
+  }
+  // change part of the spec: fn(spec) edits a copy in place
+  function edit(fn, opts2) { const s = clone(spec); fn(s); setSpec(s, opts2); }
+
+  function setFrame(i) {
+    const list = frameList(spec, meta);
+    if (!list.length) return;
+    if (!list.includes(i)) i = list.reduce((a, b) => Math.abs(b - i) < Math.abs(a - i) ? b : a);
+    spec.frame = i; st.frame = i; st.dirty = true;
+    ui.sync(spec, st);
+    for (const f of listeners) f(spec);
+  }
+  function step(d) {
+    const list = frameList(spec, meta);
+    if (!list.length) return;
+    let k = list.indexOf(st.frame) + d;
+    if (k >= list.length) k = spec.loop ? 0 : list.length - 1;
+    if (k < 0) k = spec.loop ? list.length - 1 : 0;
+    setFrame(list[k]);
+  }
+
+  function prefetch() {
+    const list = frameList(spec, meta);
+    const k = Math.max(0, list.indexOf(st.frame));
+    const want = [];
+    for (let j = 0; j <= opts.ahead && j < list.length; j++) want.push(...reqs(list[(k + j) % list.length]));
+    cache.prefetch(want);
+  }
+
+  function uniforms() {
+    const g = meta.grid, cam = spec.camera, b = basis(cam);
+    const [W, H] = size();
+    const planes = (spec.planes || []).filter((p) => p.enabled).slice(0, 3);
+    const f = meta.fields.find((x) => x.name === spec.field);
+    const range = spec.range || (f ? [f.min, f.max] : [0, 1]);
+    const global = f ? (f.max > f.min ? [f.min, f.max] : [f.min - 0.5, f.max + 0.5]) : [0, 1];
+    const sh = spec.shading || {};
+    const pn = [], pp = [], pm = [], po = [];
+    for (let i = 0; i < 3; i++) {
+      const p = planes[i];
+      pn.push(...(p ? p.normal : [1, 0, 0])); pp.push(...(p ? p.point : [0, 0, 0]));
+      pm.push(p ? (p.mode === "slice" ? 2 : 1) : 0); po.push(p ? p.opacity : 0);
+    }
+    return {
+      uViewport: [W, H], uEye: cam.position, uFwd: b.fwd, uRight: b.right, uUp: b.up,
+      uTanHalf: Math.tan(cam.fov * Math.PI / 360), uOrthoScale: cam.ortho_scale || 1,
+      uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
+      uDims: g.shape, uOccBlock: meta.occupancy_block, uStep: spec.step,
+      uGlobal: global, uRange: range, uQScale: st.bits === 8 ? 255 / 254 : 1,
+      uMode: spec.mode === "labels" ? 1 : 0, uVolumeOn: spec.volume === false ? 0 : 1,
+      uHasVolume: 1, uHasLabels: 1, uBackground: spec.background, uTerminate: 0.99,
+      uNPlanes: planes.length, uPlaneN: pn, uPlaneP: pp, uPlaneMode: pm, uPlaneOpacity: po,
+      uShading: sh.enabled && spec.mode !== "labels" ? 1 : 0,
+      uShade: [sh.ambient ?? 0.35, sh.diffuse ?? 0.65, sh.specular ?? 0.2, sh.shininess ?? 16],
+    };
+  }
+
+  function draw() {
+    if (!st.tfReady) return false;
+    const r = reqs(st.frame);
+    const tex = r.map((q) => cache.get(q));
+    if (tex.some((t) => !t)) return false;
+    const t0 = performance.now();
+    const [W, H] = size();
+    gl.viewport(0, 0, W, H);
+    rc.draw(uniforms(), { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume });
+    const px = new Uint8Array(4);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // waits for the GPU: honest timing
+    const ms = performance.now() - t0;
+    st.drawMs.push(ms); if (st.drawMs.length > 30) st.drawMs.shift();
+    st.drawCount++; st.drawn = st.frame;
+    if (st.firstFrameMs === null) st.firstFrameMs = performance.now() - st.t0;
+    const now = performance.now();
+    st.frameTimes.push(now); while (st.frameTimes.length > 1 && now - st.frameTimes[0] > 2000) st.frameTimes.shift();
+    st.fps = st.frameTimes.length > 1 ? 1000 * (st.frameTimes.length - 1) / (now - st.frameTimes[0]) : 0;
+    return true;
+  }
+
+  function tick(now) {
+    if (st.playing) {
+      const period = 1000 / (spec.fps * st.speed);
+      if (now - st.lastAdvance >= period) {
+        const list = frameList(spec, meta);
+        const k = list.indexOf(st.frame);
+        const nxt = list[k + 1 < list.length ? k + 1 : 0];
+        if (k + 1 >= list.length && !spec.loop) st.playing = false;
+        else if (reqs(nxt).every((q) => cache.has(q))) { setFrame(nxt); st.lastAdvance = now; }
+        else { st.stalls++; reqs(nxt).forEach((q) => cache.load(q, true)); }
+      }
+    }
+    prefetch();
+    if (st.dirty && draw()) st.dirty = false;
+    ui.readout(spec, st, cache);
+    raf = requestAnimationFrame(tick);
+  }
+
+  const viewer = {
+    meta, api, canvas, gl, state: st, cache,
+    get spec() { return clone(spec); },
+    setSpec, edit, setFrame, step,
+    play() { st.playing = true; st.lastAdvance = performance.now(); ui.sync(spec, st); },
+    pause() { st.playing = false; ui.sync(spec, st); },
+    toggle() { st.playing ? viewer.pause() : viewer.play(); },
+    setSpeed(x) { st.speed = x; },
+    setBits(b) { st.bits = b; st.dirty = true; },
+    onChange(f) { listeners.push(f); },
+    redraw() { st.dirty = true; },
+    // resolves once the current state is drawn
+    whenDrawn() {
+      return new Promise((resolve) => {
+        const check = () => (!st.dirty && st.drawn === st.frame) ? resolve(st.drawCount) : setTimeout(check, 20);
+        check();
+      });
+    },
+    pixels() {         // RGBA rows top to bottom
+      const [W, H] = size();
+      const px = new Uint8Array(W * H * 4);
+      gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
+      const out = new Uint8Array(W * H * 4);
+      for (let j = 0; j < H; j++) out.set(px.subarray((H - 1 - j) * W * 4, (H - j) * W * 4), j * W * 4);
+      return out;
+    },
+    screenshot() {
+      const a = document.createElement("a");
+      a.href = canvas.toDataURL("image/png");
+      a.download = `${meta.name.replace(/\.zarr$/, "")}-frame${String(st.frame).padStart(4, "0")}.png`;
+      a.click();
+    },
+    async saveView() {      // validated and normalized by the server: igavox render --view reads it
+      const s = clone(spec);
+      s.size = [canvas.width, canvas.height];
+      const r = (await api.send("/api/view", s, "PUT")).json;
+      const a = document.createElement("a");
+      a.href = URL.createObjectURL(new Blob([JSON.stringify(r, null, 2) + "\n"], { type: "application/json" }));
+      a.download = "view.json";
+      a.click();
+      return r;
+    },
+    async resetView() {
+      setSpec((await api.get("/api/view/default", { width: canvas.width, height: canvas.height })).json);
+    },
+    msPerFrame() { const d = [...st.drawMs].sort((a, b) => a - b); return d.length ? d[d.length >> 1] : null; },
+  };
+  ui.bind(viewer);
+  setSpec(spec);
+  let raf = requestAnimationFrame(tick);
+  viewer.destroy = () => { cancelAnimationFrame(raf); cache.clear(); ui.destroy(); };
+  return viewer;
+}
