@@ -5,6 +5,15 @@ elements and faces (one sparse product), then the volume (boundary flux),
 the bounding box (boundary face nets) and the det J samples (element corners
 and Gauss points) are taken from the extracted nets.  Only one frame is held
 at a time, so it runs on models of any length.
+
+Folds: on the *certified* frames the fold check is the one ``voxelize`` runs
+(:func:`igavox.spline.folds.jacobian_sign_ranges`: Bernstein bounds of det J,
+so a fold between sample points is found), and the two commands agree
+there.  Which frames are certified is :func:`certified_frames`: every frame
+when the model has at most :data:`CERTIFY_BUDGET` element-frames, else an
+evenly spaced subset starting at frame 0; the other frames are only sampled
+(corners and Gauss points, a fold between samples is missed) and the report
+says so.
 """
 
 from __future__ import annotations
@@ -17,10 +26,13 @@ import numpy as np
 from numba import njit, prange
 
 from .derived import QUANTITIES, derive
+from .errors import IgavoxError
 from .spline import quadrature as quad
 from .spline.extraction import BezierMesh, faces_bounds
+from .spline.folds import jacobian_sign_ranges
 
-__all__ = ["ModelSummary", "FieldSummary", "summarize", "format_summary"]
+__all__ = ["ModelSummary", "FieldSummary", "summarize", "format_summary", "certified_frames",
+           "CERTIFY_BUDGET", "CERTIFY_CHOICES"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,8 +68,15 @@ class ModelSummary:
     volumes: list[float]
     folded_patches: list[int]
     folded_frames: dict[int, list[int]]
+    #: frames whose fold check is certified (the check ``voxelize`` runs); on the
+    #: others det J is only sampled at element corners (and Gauss points)
+    certified_frames: list[int]
+    #: frame -> patches whose certification ran out of subdivision depth (not folded)
+    fold_uncertain: dict[int, list[int]]
     left_handed_patches: list[int]
     degenerate_elements: list[int]
+    #: the ``degenerate_elements`` as element ids of the source file (CMISS), same set
+    degenerate_source_ids: list[int]
     jacobian_range: list[float]
     timings: dict[str, float]
     metadata: dict[str, Any]
@@ -65,7 +84,13 @@ class ModelSummary:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["folded_frames"] = {str(k): v for k, v in self.folded_frames.items()}
+        d["fold_uncertain"] = {str(k): v for k, v in self.fold_uncertain.items()}
         return d
+
+    @property
+    def fully_certified(self) -> bool:
+        """True when every frame's fold check is certified."""
+        return len(self.certified_frames) == self.n_frames
 
     @property
     def folded(self) -> bool:
@@ -137,20 +162,59 @@ class _FieldRange:
 #: Above this many elements ``info`` samples det J at the element corners only by
 #: default (the centre sample doubles the per-frame cost on 100k-element models).
 CENTRE_SAMPLE_LIMIT = 20_000
+#: ``certify="auto"`` certifies every frame up to this many Bézier elements x
+#: frames (the heart demo: 162 x 200), else as many evenly spaced frames as fit
+#: (at least frame 0): the certified check costs ~0.1 ms per element that its
+#: cheap screen cannot settle (most tricubic Hermite elements), so the aorta's
+#: 161 frames of 101,136 elements would take ~60 s, against info's 10 s.
+CERTIFY_BUDGET = 50_000
+CERTIFY_CHOICES = ("auto", "all", "first")
 
 
-def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[int, int], None] | None
-              = None) -> ModelSummary:
+def certified_frames(n_elements: int, n_frames: int, certify: str = "auto") -> list[int]:
+    """Frames whose fold check :func:`summarize` certifies.
+
+    Parameters
+    ----------
+    n_elements, n_frames : int
+    certify : {"auto", "all", "first"}
+        ``"all"``: every frame; ``"first"``: frame 0; ``"auto"``: every frame
+        when ``n_elements * n_frames <= CERTIFY_BUDGET``, else
+        ``max(1, CERTIFY_BUDGET // n_elements)`` evenly spaced frames from 0
+        to the last.
+
+    Returns
+    -------
+    list of int
+        Sorted frame indices.
+    """
+    if certify not in CERTIFY_CHOICES:
+        raise IgavoxError(f"certify must be one of {', '.join(CERTIFY_CHOICES)}, got "
+                          f"{certify!r}")
+    if certify == "all" or (certify == "auto"
+                            and n_elements * n_frames <= CERTIFY_BUDGET):
+        return list(range(n_frames))
+    k = 1 if certify == "first" else max(1, CERTIFY_BUDGET // max(n_elements, 1))
+    if k == 1:
+        return [0]
+    return sorted({int(round(x)) for x in np.linspace(0, n_frames - 1, min(k, n_frames))})
+
+
+def summarize(model, *, jacobian_order: int | None = None, certify: str = "auto",
+              progress: Callable[[int, int], None] | None = None) -> ModelSummary:
     """Summarize a model over all its frames.
 
     Parameters
     ----------
     model : Model
     jacobian_order : int or None
-        Gauss points per direction sampled for the fold check besides the
-        element corners (0: none, 1: the centre; see
-        :func:`igavox.spline.quadrature.jacobian_samples`).  Default: 1 up to
-        :data:`CENTRE_SAMPLE_LIMIT` elements, 0 above.
+        Gauss points per direction where det J is sampled besides the element
+        corners (0: none, 1: the centre; see
+        :func:`igavox.spline.quadrature.jacobian_samples`), for the Jacobian
+        range, and for the fold check of the frames that are not certified.
+        Default: 1 up to :data:`CENTRE_SAMPLE_LIMIT` elements, 0 above.
+    certify : {"auto", "all", "first"}
+        Frames whose fold check is certified, see :func:`certified_frames`.
     progress : callable, optional
         Called as ``progress(done, total)`` after each frame.
 
@@ -158,10 +222,16 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
     -------
     ModelSummary
     """
+    if jacobian_order is not None and not (isinstance(jacobian_order, (int, np.integer))
+                                           and 0 <= jacobian_order <= 20):
+        raise IgavoxError(f"jacobian order must be an integer from 0 to 20, got "
+                          f"{jacobian_order!r}")
+    certified = certified_frames(model.n_elements, model.n_frames, certify)
+    to_certify = set(certified)
     if jacobian_order is None:
         jacobian_order = 1 if model.n_elements <= CENTRE_SAMPLE_LIMIT else 0
     timings = {"topology": 0.0, "read": 0.0, "extract": 0.0, "volume": 0.0,
-               "jacobian": 0.0, "fields": 0.0}
+               "jacobian": 0.0, "certify": 0.0, "fields": 0.0}
     t0 = time.perf_counter()
     mesh = BezierMesh(model)
     timings["topology"] = time.perf_counter() - t0
@@ -170,6 +240,7 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
     volumes = np.empty(T)
     signed_first = None
     folded_frames: dict[int, list[int]] = {}
+    uncertain: dict[int, list[int]] = {}
     degenerate = np.zeros(model.n_elements, bool)
     jrange = [np.inf, -np.inf]
     frame = None
@@ -193,7 +264,16 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
         dets, degen = quad.element_jacobian_summary(mesh, frame,
                                                       gauss_order=jacobian_order)
         ranges = quad.patch_jacobian_ranges(mesh, dets, P)
-        folds = quad.folded_patches(ranges)
+        dt_cert = 0.0
+        if t in to_certify:   # exactly voxelize's check: the two never disagree here
+            tc = time.perf_counter()
+            check = jacobian_sign_ranges(mesh, frame, n_patches=P)
+            dt_cert = time.perf_counter() - tc
+            folds = np.asarray(check.folded, np.int64)
+            if check.uncertain:
+                uncertain[t] = list(check.uncertain)
+        else:
+            folds = quad.folded_patches(ranges)
         if folds.size:
             folded_frames[t] = folds.tolist()
             # a folded patch's signed flux cancels where det J < 0: integrate |det J|
@@ -207,7 +287,8 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
         timings["read"] += t2 - t1
         timings["extract"] += t3 - t2
         timings["volume"] += t4 - t3
-        timings["jacobian"] += t5 - t4
+        timings["jacobian"] += t5 - t4 - dt_cert
+        timings["certify"] += dt_cert
         for fr_ in franges:  # while this frame's data is at hand (lazy sources cache it)
             fr_.add(t)
         timings["fields"] += time.perf_counter() - t5
@@ -216,6 +297,10 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
     fields = [r.summary() for r in franges]
     folded = sorted({p for v in folded_frames.values() for p in v})
     left = [int(p) for p in np.flatnonzero(signed_first < 0) if p not in folded]
+    elem_patch = np.empty(model.n_elements, np.int64)
+    for blk in mesh.blocks:
+        elem_patch[blk.elements] = blk.patch
+    deg_ids = np.flatnonzero(degenerate)
     deg: dict[str, int] = {}
     for p in model.patches:
         key = "x".join(str(d) for d in p.degrees)
@@ -226,11 +311,31 @@ def summarize(model, *, jacobian_order: int | None = None, progress: Callable[[i
         rational_patches=sum(p.rational for p in model.patches),
         n_control_points=model.n_control_points, n_elements=model.n_elements,
         n_faces=mesh.n_faces, n_frames=T,
-        times=[float(model.times[0]), float(model.times[-1])], fields=fields,
+        times=[float(x) for x in model.times], fields=fields,
         bounding_box=[lo.tolist(), hi.tolist()], volumes=volumes.tolist(),
-        folded_patches=folded, folded_frames=folded_frames, left_handed_patches=left,
-        degenerate_elements=np.flatnonzero(degenerate).tolist(),
+        folded_patches=folded, folded_frames=folded_frames, certified_frames=certified,
+        fold_uncertain=uncertain, left_handed_patches=left,
+        degenerate_elements=deg_ids.tolist(),
+        degenerate_source_ids=_source_ids(model, elem_patch[deg_ids]),
         jacobian_range=jrange, timings=timings, metadata=_jsonable(meta))
+
+
+def _source_ids(model, patches) -> list[int]:
+    """Source-file element ids of ``patches`` (CMISS: one patch per file element)."""
+    ids = model.metadata.get("element_ids")
+    if not isinstance(ids, (list, tuple)) or len(ids) != model.n_patches:
+        return []
+    return sorted({int(ids[p]) for p in patches})
+
+
+def _frames_text(frames, n_frames) -> str:
+    """``0, 5, 10`` or ``all 200 frames`` or ``frames 0..9``-style short list."""
+    frames = list(frames)
+    if len(frames) == n_frames:
+        return f"all {n_frames} frames" if n_frames > 1 else "the frame"
+    if frames == list(range(frames[0], frames[-1] + 1)) and len(frames) > 2:
+        return f"frames {frames[0]}..{frames[-1]}"
+    return ("frame " if len(frames) == 1 else "frames ") + _ids(frames)
 
 
 def _jsonable(obj):
@@ -264,7 +369,7 @@ def format_summary(s: ModelSummary) -> str:
         + f"; rational {s.rational_patches})",
         f"control points {s.n_control_points}",
         f"Bézier         {s.n_elements} elements, {s.n_faces} boundary faces",
-        f"frames         {s.n_frames} (t = {s.times[0]:g} .. {s.times[1]:g})",
+        f"frames         {s.n_frames} (t = {s.times[0]:g} .. {s.times[-1]:g})",
         "bounding box   [" + ", ".join(f"{x:.6g}" for x in lo) + "] .. ["
         + ", ".join(f"{x:.6g}" for x in hi) + "]",
     ]
@@ -273,20 +378,32 @@ def format_summary(s: ModelSummary) -> str:
     else:
         lines.append(f"volume         frame 0: {v[0]:.12g}; min {v.min():.12g} (frame "
                      f"{int(v.argmin())}), max {v.max():.12g} (frame {int(v.argmax())})")
+    cert = s.certified_frames
+    how = (f"certified on {_frames_text(cert, s.n_frames)}" + (
+        "" if s.fully_certified else
+        f"; the other {s.n_frames - len(cert)} frames only sampled at element corners and "
+        "Gauss points, not certified (--certify all)"))
     if s.folded_patches:
         frames = sorted(s.folded_frames)
         lines.append(f"FOLDED         patches {_ids(s.folded_patches)}: det J changes sign "
-                     f"inside (frames {_ids(frames)})")
+                     f"inside (frames {_ids(frames)}; {how})")
     else:
-        lines.append("folded         none")
+        lines.append(f"folded         none ({how})")
+    if s.fold_uncertain:
+        pu = sorted({p for v in s.fold_uncertain.values() for p in v})
+        lines.append(f"               patches {_ids(pu)}: no fold found, but det J's sign "
+                     "is not certified to the subdivision depth (near-zero det J)")
     if s.left_handed_patches:
         lines.append(f"left-handed    patches {_ids(s.left_handed_patches)} (det J < 0: legal)")
     if s.degenerate_elements:
         lines.append(f"degenerate     {len(s.degenerate_elements)} elements with a singular "
                      f"corner (collapsed edge or face): {_ids(s.degenerate_elements)}")
-    if s.metadata.get("degenerate_elements"):
-        ids = s.metadata["degenerate_elements"]
-        lines.append(f"               ids in the source file: {_ids(ids)}")
+    if s.degenerate_elements and s.degenerate_source_ids:
+        ids = s.degenerate_source_ids
+        extra = ("" if len(ids) == len(s.degenerate_elements) else
+                 f"; {len(ids)} file elements, split into Bézier elements")
+        lines.append(f"               the same elements by id in the source file: "
+                     f"{_ids(ids)}{extra}")
     for f in s.fields:
         rng = "; ".join(f"{c} [{a:.6g}, {b:.6g}]" for c, a, b in
                         zip(f.components, f.minimum, f.maximum))
