@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore
+from ..view.quantize import quantize as _quantize
 
 __all__ = ["StoreSource", "BLOCK", "quantize", "occupancy", "UnsafePath", "NotFound",
            "BadRequest"]
@@ -62,20 +63,6 @@ class NotReady(IgavoxError):
     """A frame not written yet (HTTP 409)."""
 
 
-def _codes(values, lo, hi, bits):
-    """Codes ``q`` (0 NaN, ``1 .. 2^bits - 1``), by docs/view.md's formula."""
-    try:
-        from ..view.quantize import quantize as _q     # the one definition, when present
-        return np.asarray(_q(values, lo, hi, bits=bits))
-    except ImportError:
-        L = float((1 << bits) - 2)
-        v = np.asarray(values, np.float64)
-        inside = np.isfinite(v)
-        x = (np.clip(np.where(inside, v, lo), lo, hi) - lo) / (hi - lo)
-        q = 1 + np.floor(x * L + 0.5)
-        return np.where(inside, q, 0).astype(np.uint8 if bits == 8 else np.uint16)
-
-
 def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
     """Quantize a field frame over ``[lo, hi]`` with its inside mask, padded by one voxel.
 
@@ -93,7 +80,7 @@ def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
         Channel 0 the masked code - 1 (or its place in the range), channel 1
         the mask; an empty border (see module doc).
     """
-    q = _codes(values, lo, hi, bits).astype(np.int64)
+    q = _quantize(values, lo, hi, bits=bits).astype(np.int64)
     inside = q > 0
     Z, Y, X = q.shape
     out = np.zeros((Z + 2, Y + 2, X + 2, 2), np.uint8 if bits == 8 else np.float16)
