@@ -26,6 +26,7 @@ COMMANDS = {
     "fields": ".fields",
     "export": ".export",
     "check": ".check",
+    "view": ".view",
 }
 
 

@@ -1,0 +1,53 @@
+"""``igavox view STORE [--port 0] [--host 127.0.0.1] [--open] [--view view.json]``."""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("view", help="open the WebGL2 viewer of a voxel store in the browser",
+                       description="Serve the interactive viewer of a voxel store on a local "
+                       "web server and print its URL; Ctrl-C stops it. The server reads only "
+                       "inside STORE and listens on loopback unless --host says otherwise.")
+    p.add_argument("store", metavar="STORE", help="voxel store (.zarr) written by igavox "
+                   "voxelize")
+    p.add_argument("--port", type=int, default=0, help="TCP port (default 0: a free one)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to listen on (default "
+                   "127.0.0.1; 0.0.0.0 exposes the store to the network)")
+    p.add_argument("--open", action="store_true", help="open the URL in the default browser")
+    p.add_argument("--view", default=None, metavar="VIEW.json",
+                   help="initial view spec (as saved by the viewer's 'save view')")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from ..errors import IgavoxError
+    if not 0 <= args.port <= 65535:
+        raise IgavoxError(f"--port {args.port}: must be 0..65535")
+    try:
+        from ..viewer.server import ViewerServer
+    except ImportError as exc:   # aiohttp missing from a partial install
+        raise IgavoxError(f"the viewer server needs aiohttp ({exc})") from None
+    view = None
+    if args.view is not None:
+        from ..view.spec import ViewSpec
+        view = ViewSpec.from_json(args.view)
+    server = ViewerServer(args.store, host=args.host, port=args.port, view=view).start()
+    print(f"igavox view: serving {args.store} at {server.url}  (Ctrl-C stops)", flush=True)
+    if args.host not in LOOPBACK:
+        print(f"igavox view: listening on {args.host}, not only on loopback: anyone who can "
+              "reach this machine can read the store", file=sys.stderr, flush=True)
+    if args.open:
+        import webbrowser
+        webbrowser.open(server.url)
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0
