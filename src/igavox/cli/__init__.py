@@ -25,6 +25,7 @@ COMMANDS = {
     "voxelize": ".voxelize",
     "fields": ".fields",
     "export": ".export",
+    "export-mesh": ".export_mesh",
     "check": ".check",
     "view": ".view",
 }
