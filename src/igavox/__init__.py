@@ -34,3 +34,12 @@ def from_arrays(**kwargs):
     """Build a model from NumPy arrays; see :func:`igavox.builder.from_arrays`."""
     from .builder import from_arrays as _from_arrays
     return _from_arrays(**kwargs)
+
+
+def __getattr__(name):
+    # ``igavox.view(store)``: the view package is callable (the Jupyter viewer);
+    # imported on first use so ``import igavox`` stays light
+    if name == "view":
+        import importlib
+        return importlib.import_module(".view", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
