@@ -1,0 +1,161 @@
+"""Issue 13, items 1, 2, 4, 5, 6, 8 and 14: info, convert, demo and the readers.
+
+Each test checks against an independent truth (a dense naive det J sampling,
+the file system, the model's own arrays) and failed on the code before the fix.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import uuid
+
+import numpy as np
+import pytest
+
+import igavox
+from igavox.builder import bezier_knots
+from igavox.cli import main
+from igavox.info import format_summary, summarize
+from igavox.spline.extraction import BezierMesh
+from igavox.spline.folds import jacobian_sign_ranges
+
+from _naive import bezier_eval
+
+SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src")
+
+
+# ------------------------------------------------------------------ helpers
+def _cube_grid(p=3):
+    return np.stack(np.meshgrid(*[np.linspace(0, 1, p + 1)] * 3, indexing="ij"), -1)
+
+
+def _pulled_through():
+    """Tricubic unit cube whose interior control point (1, 1, 1) is pulled 2 units in -x,
+    through its neighbour (0, 1, 1): det J < 0 in a pocket near the u = 0 face that
+    neither the 8 corners nor the centre sample (info's default before the fix) sees."""
+    g = _cube_grid()
+    g[1, 1, 1, 0] -= 2.0
+    return g
+
+
+def _dense_det(grid, n=41):
+    """det J of one polynomial Bézier net on an n^3 lattice, by the naive triple sum."""
+    net = np.concatenate([grid, np.ones(grid.shape[:3] + (1,))], -1)
+    t = np.linspace(0, 1, n)
+    xi = np.stack(np.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
+    return np.linalg.det(bezier_eval(net, xi)[1])
+
+
+def _model(frames, **kw):
+    k = bezier_knots(3)
+    return igavox.from_arrays(patches=[{"degrees": (3, 3, 3), "knots": (k, k, k)}],
+                              control_points=[np.stack(frames)], **kw)
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# ------------------------------------------------------------------ item 1
+def test_fold_between_samples_is_found_and_info_agrees_with_voxelize(capsys):
+    clean, folded = _cube_grid(), _pulled_through()
+    det = _dense_det(folded)
+    assert det.min() < -0.1 * det.max() and (det < 0).sum() > 100   # the truth: a fold
+    assert _dense_det(clean).min() > 0
+    model = _model([clean, folded, clean])
+    s = summarize(model)
+    assert s.folded_patches == [0] and s.folded_frames == {1: [0]}
+    assert s.certified_frames == [0, 1, 2] and s.fully_certified
+    # the very check voxelize runs, frame by frame
+    mesh = BezierMesh(model)
+    for t in range(3):
+        check = jacobian_sign_ranges(mesh, mesh.extract(model.check_frame(t)), n_patches=1)
+        assert check.folded == s.folded_frames.get(t, [])
+    # the plain samples info took before the fix do miss it: that is the point
+    assert summarize(model, certify="first").folded_frames == {}
+    text = format_summary(s)
+    assert "FOLDED" in text and "certified on all 3 frames" in text
+    # a folded patch's volume is int |det J| (not the signed flux)
+    assert s.volumes[1] > s.volumes[0] > 0
+
+
+def test_uncertified_frames_are_said_plainly(capsys):
+    model = _model([_cube_grid(), _pulled_through()])
+    s = summarize(model, certify="first")
+    assert s.certified_frames == [0] and not s.fully_certified
+    text = format_summary(s)
+    assert "not certified" in text and "--certify all" in text
+    d = s.to_dict()
+    assert d["certified_frames"] == [0]
+    code, out, _ = _run(["info", "--json", "--certify", "all", "demo:cube"], capsys)
+    d = json.loads(out)
+    assert code == 0 and d["certified_frames"] == list(range(d["n_frames"]))
+
+
+def test_certified_frame_choice():
+    from igavox.info import CERTIFY_BUDGET, certified_frames
+    assert certified_frames(10, 20) == list(range(20))
+    many = certified_frames(CERTIFY_BUDGET // 4, 100)
+    assert many[0] == 0 and many[-1] == 99 and len(many) == 4
+    assert certified_frames(CERTIFY_BUDGET * 3, 161) == [0]
+    assert certified_frames(CERTIFY_BUDGET * 3, 161, "all") == list(range(161))
+    with pytest.raises(igavox.IgavoxError):
+        certified_frames(1, 1, "sometimes")
+
+
+# ------------------------------------------------------------------ item 2
+def _collapsed_and_clean():
+    """Patch 0 has a collapsed edge (singular corners), patch 1 is a clean cube."""
+    a = _cube_grid()
+    a[:, 0, 0] = a[0, 0, 0]     # the edge v = w = 0 collapses to a point
+    b = _cube_grid()
+    b[..., 0] += 2.0
+    return a, b
+
+
+def test_degenerate_ids_in_both_numberings_are_the_same_elements():
+    k = bezier_knots(3)
+    a, b = _collapsed_and_clean()
+    # a reader's own list (e.g. repeated nodes) names another element than the
+    # one with the singular corner: info must not print that list as "the same"
+    meta = {"element_ids": [17, 40], "degenerate_elements": [40]}
+    model = igavox.from_arrays(patches=[{"degrees": (3, 3, 3), "knots": (k, k, k)}] * 2,
+                               control_points=[a, b], metadata=meta)
+    # truth: det J at the 8 corners of each patch, naive
+    corners = np.array([[i, j, kk] for i in (0, 1) for j in (0, 1) for kk in (0, 1)], float)
+    singular = []
+    for p, g in enumerate((a, b)):
+        net = np.concatenate([g, np.ones((4, 4, 4, 1))], -1)
+        d = np.linalg.det(bezier_eval(net, corners)[1])
+        if np.abs(d).min() < 1e-12:
+            singular.append(p)
+    assert singular == [0]
+    s = summarize(model)
+    assert s.degenerate_elements == [0]
+    assert s.degenerate_source_ids == [17]
+    text = format_summary(s)
+    line = next(ln for ln in text.splitlines() if "source file" in ln)
+    assert re.findall(r"\d+", line.split(":", 1)[1]) == ["17"]
+
+
+def test_degenerate_ids_of_the_cap_model_map_element_by_element(shared_data):
+    pytest.importorskip("cmlibs.zinc")
+    from igavox.demos import cap
+    m = cap.build(shared_data / "cap_sunnybrook_SCD0000101")
+    s = summarize(m, certify="first")
+    ids = m.metadata["element_ids"]
+    mesh = BezierMesh(m)
+    patch_of = np.empty(m.n_elements, int)
+    for blk in mesh.blocks:
+        patch_of[blk.elements] = blk.patch
+    assert s.degenerate_source_ids == sorted({ids[patch_of[e]] for e in s.degenerate_elements})
+    assert len(s.degenerate_source_ids) == len(s.degenerate_elements) == 4
