@@ -159,3 +159,22 @@ def test_degenerate_ids_of_the_cap_model_map_element_by_element(shared_data):
         patch_of[blk.elements] = blk.patch
     assert s.degenerate_source_ids == sorted({ids[patch_of[e]] for e in s.degenerate_elements})
     assert len(s.degenerate_source_ids) == len(s.degenerate_elements) == 4
+
+
+# ------------------------------------------------------------------ item 6
+def test_unknown_reader_option_is_one_line_naming_the_accepted_ones(shared_data, capsys):
+    import inspect
+    from igavox.io import gismo
+    xml = str(shared_data / "gismo/hist2014/horseshoe.xml")
+    code, out, err = _run(["info", xml, "--option", "bogus=1"], capsys)
+    accepted = [p for p in inspect.signature(gismo.read).parameters if p != "path"]
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert "'bogus'" in err and all(a in err for a in accepted), err
+    code, out, err = _run(["info", xml, "--option", 'times="abc"'], capsys)
+    assert code == 2 and err.count("\n") == 1 and "times" in err
+    code, out, err = _run(["convert", xml, "-o", "never.igv", "--option", "nope=2"], capsys)
+    assert code == 2 and "'nope'" in err and not os.path.exists("never.igv")
+    code, out, err = _run(["info", "demo:cube", "--option", "a=1"], capsys)
+    assert code == 2 and "--option" in err
+    # a good option still works
+    assert main(["info", xml, "--option", "validate=false"]) == 0

@@ -24,6 +24,11 @@ def load_model(path, args):
     from .. import demos
     from ..io import load
     if isinstance(path, str) and path.startswith("demo:"):
+        given = [o for o, v in (("--option", args.reader_options),
+                                ("--field-files", args.field_files),
+                                ("--format", args.format)) if v]
+        if given:
+            raise IgavoxError(f"{path}: {given[0]} does not apply to a demo (it reads no file)")
         return demos.build(path[5:])
     options = {}
     fields = {}

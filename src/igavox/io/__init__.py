@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import glob as _glob
 import importlib
+import inspect
 import os
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
-from ..errors import FormatError
+from ..errors import FormatError, IgavoxError
 
-__all__ = ["load", "save", "FORMATS", "Format", "resolve_paths"]
+__all__ = ["load", "save", "FORMATS", "Format", "resolve_paths", "reader_options"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -126,7 +127,29 @@ def load(path, *, format: str | None = None, **options):
     paths = resolve_paths(path)
     f = _detect(paths[0], format)
     mod = f.load_module()
-    return mod.read(paths if len(paths) > 1 else paths[0], **options)
+    accepted = reader_options(f.name, mod)
+    unknown = [k for k in options if k not in accepted]
+    if unknown:
+        raise FormatError(f"{paths[0]}: unknown option {unknown[0]!r} for the {f.name} "
+                          f"format; it accepts: {', '.join(accepted) or 'none'}")
+    try:
+        return mod.read(paths if len(paths) > 1 else paths[0], **options)
+    except (TypeError, ValueError) as exc:
+        # a user's option of the wrong type reaches the reader unchecked; without
+        # options the same exception is a bug and keeps its traceback
+        if isinstance(exc, IgavoxError) or not options:
+            raise
+        raise FormatError(f"{paths[0]}: the {f.name} reader rejects the options "
+                          f"{', '.join(f'{k}={v!r}' for k, v in options.items())} "
+                          f"({exc})") from None
+
+
+def reader_options(name: str, module=None) -> list[str]:
+    """Keyword options that format ``name``'s ``read`` accepts, in signature order."""
+    mod = module if module is not None else FORMATS[name].load_module()
+    params = list(inspect.signature(mod.read).parameters.values())[1:]   # after path
+    return [p.name for p in params
+            if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
 
 
 def save(model, path, *, format: str = "igavox", **options) -> None:
