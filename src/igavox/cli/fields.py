@@ -17,7 +17,10 @@ def add_parser(sub) -> None:
     a.add_argument("--field", dest="fields", action="append", required=True,
                    metavar="NAME[:QUANTITY]")
     a.add_argument("--dtype", choices=("float32", "float16"), default="float32")
-    a.add_argument("--overwrite", action="store_true")
+    a.add_argument("--overwrite", action="store_true",
+                   help="recompute a field added before (even with the same settings)")
+    a.add_argument("--wait", action="store_true",
+                   help="wait for another writer of the store instead of failing")
     add_load_options(a)
     a.set_defaults(run=run)
 
@@ -26,7 +29,11 @@ def run(args) -> int:
     from ..voxelize.addfields import add_fields
     src = args.models if len(args.models) > 1 else args.models[0]
     model = load_model(src, args)
-    names = add_fields(args.store, model, args.fields, dtype=args.dtype,
-                       overwrite=args.overwrite)
-    print(f"{args.store}: added {', '.join(names)}")
+    added, kept = add_fields(args.store, model, args.fields, dtype=args.dtype,
+                             overwrite=args.overwrite, wait=args.wait)
+    if added:
+        print(f"{args.store}: added {', '.join(added)}")
+    if kept:
+        print(f"{args.store}: {', '.join(kept)} already added with the same settings; "
+              "nothing to do")
     return 0

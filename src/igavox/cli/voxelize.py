@@ -44,7 +44,11 @@ def add_parser(sub) -> None:
     p.add_argument("--store-xi", action="store_true",
                    help="keep parametric coordinates (lets `igavox fields add` work later)")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing store made with other settings")
+                   help="replace an existing store made with other settings (one with the "
+                   "same settings is resumed, not replaced)")
+    p.add_argument("--wait", action="store_true",
+                   help="wait for another process writing the same store to finish "
+                   "(default: fail at once, naming its pid)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_load_options(p)
     p.set_defaults(run=run)
@@ -112,14 +116,22 @@ def run(args) -> int:
     frames = parse_frames(args.frames, model.n_frames)
     report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,
                           memory_limit=parse_bytes(args.memory_limit), dtype=args.dtype,
-                          overwrite=args.overwrite, progress=Progress(args.quiet))
+                          overwrite=args.overwrite, wait=args.wait,
+                          progress=Progress(args.quiet))
     g = report.grid
+    if report.how == "kept":
+        print(f"{report.store}: --overwrite: the store has the same settings, so it is "
+              "resumed, not replaced")
     print(f"{report.store}: {report.frames_total} frames "
           f"({report.frames_resumed} already written, {report.frames_written} now), grid "
           f"{g['shape'][0]}x{g['shape'][1]}x{g['shape'][2]} voxels of {g['spacing']:.4g}, "
           f"rays along {g['ray_axis']}")
+    if not report.frames_written:
+        print(f"{report.store}: nothing to do, every frame is written")
     s = report.stats
-    print(f"inside voxels {s['inside_voxels']}, parity defects {s['parity_defects']}, "
+    # totals over every done frame of the store, not only those written now
+    print(f"store totals over {s['frames']} frames: "
+          f"inside voxels {s['inside_voxels']}, parity defects {s['parity_defects']}, "
           f"overlapping voxels {s['overlap_voxels']}, inversion failures "
           f"{s['inversion_failures']} (and {s['extended_voxels']} centres just outside "
           "their patch, on its extension)")

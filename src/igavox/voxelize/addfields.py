@@ -15,17 +15,32 @@ __all__ = ["add_fields"]
 
 
 def add_fields(path: str, model, specs, *, dtype: str = "float32",
-               overwrite: bool = False) -> list[str]:
+               overwrite: bool = False, wait: bool = False) -> tuple[list[str], list[str]]:
     """Evaluate ``specs`` (``name[:quantity]``) at the store's ``xi`` and add them.
+
+    Holds the store's writer lock throughout (``wait``: wait for another
+    writer instead of failing).  A field already added with the same settings
+    is left as it is unless ``overwrite``.
+
+    Returns
+    -------
+    (list of str, list of str)
+        The fields added now, and those already there (nothing to do).
 
     Raises
     ------
     IgavoxError
-        The store keeps no ``xi``, or was made from another model.
+        The store keeps no ``xi``, was made from another model, or is being
+        written by another process.
     """
-    from ..store import FieldSpec, VoxelStore
+    from ..store import VoxelStore
+    with VoxelStore.open(path, mode="r+", wait=wait) as store:
+        return _add(store, path, model, specs, dtype, overwrite)
+
+
+def _add(store, path, model, specs, dtype, overwrite):
+    from ..store import FieldSpec
     from .run import model_checksum
-    store = VoxelStore.open(path, mode="r+")
     spec = store.spec
     if not spec.store_xi:
         raise IgavoxError(f"{path}: the store keeps no parametric coordinates; voxelize "
@@ -63,8 +78,10 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
             return dense.reshape(spec.grid.array_shape)
         return values
 
+    added, kept = [], []
     for plan in plans:
-        store.add_field(FieldSpec(name=plan.name, units=plan.units, dtype=dtype,
-                                  source_field=plan.source, quantity=plan.quantity),
-                        values_for(plan), overwrite=overwrite)
-    return [p.name for p in plans]
+        new = store.add_field(FieldSpec(name=plan.name, units=plan.units, dtype=dtype,
+                                        source_field=plan.source, quantity=plan.quantity),
+                              values_for(plan), overwrite=overwrite)
+        (added if new else kept).append(plan.name)
+    return added, kept

@@ -44,6 +44,12 @@ def parse_frames(spec: str | None, n_frames: int) -> list[int]:
             raise ValueError
     except ValueError:
         raise IgavoxError(f"--frames {spec!r}: expected start:stop:step") from None
+    # Python slices clamp silently: 0:100 of 8 frames would store 8 and look complete
+    for what, v in zip(("start", "stop"), vals if len(parts) > 1 else ()):
+        if v is not None and not -n_frames <= v <= n_frames:
+            raise IgavoxError(f"--frames {spec!r}: {what} {v} is past the model's {n_frames} "
+                              f"frames (0..{n_frames - 1}); use e.g. --frames "
+                              f"0:{n_frames} or leave {what} out")
     if not frames or min(frames) < 0 or max(frames) >= n_frames:
         raise IgavoxError(f"--frames {spec!r} selects no frame of the model's "
                           f"{n_frames} (0..{n_frames - 1})")
@@ -89,7 +95,13 @@ def model_checksum(model) -> str:
 
 @dataclass(kw_only=True)
 class RunReport:
-    """What a run did: frames written now and before, totals per phase, stats."""
+    """What a run did: frames written now and before, totals per phase, the store's stats.
+
+    ``seconds_per_phase`` covers the frames written by this run; ``stats`` the
+    whole store (every done frame, also those of earlier runs).  ``how`` is
+    the store's :attr:`~igavox.store.VoxelStore.how` (``"kept"``: ``overwrite``
+    was asked for, but the settings are the same, so the store was resumed).
+    """
 
     store: str
     frames_total: int
@@ -98,11 +110,77 @@ class RunReport:
     seconds_per_phase: dict
     stats: dict
     grid: dict
+    how: str = "created"
+    memory: dict | None = None
+
+
+def _refusal(path, est, avail, limit_name, *, options, mode, store_xi, n_fields) -> str:
+    from .memory import format_bytes
+    g = est.grid_voxels
+    tips = []
+    scaled = max(est.added - est.model, 1)
+    room = (avail or 0) - est.model
+    ratio = (room / scaled) ** (1 / 3) if room > 0 else 0.0
+    if options.resolution is not None and ratio > 0:
+        r = int(options.resolution * ratio) // 8 * 8
+        tips.append(f"-r {r}" if r >= 8 else "a much smaller -r")
+    elif options.voxel_size is not None and ratio > 0:
+        tips.append(f"--voxel-size {options.voxel_size / ratio:.3g}")
+    else:
+        tips.append("a smaller -r")
+    if mode == "batch":
+        tips.append("--mode sequential or a lower --memory-limit")
+    if store_xi:
+        tips.append("no --store-xi")
+    if n_fields > 1:
+        tips.append("fewer --field")
+    return (f"{path}: this run needs about {format_bytes(est.peak)} ({format_bytes(est.added)} "
+            f"beyond the {format_bytes(est.base)} in use: {g:,} voxels per frame, "
+            f"{est.frames_in_flight} frame(s) in flight) but {limit_name} leaves "
+            f"{format_bytes(avail)}; use {', '.join(tips)} (--dtype float16 shrinks the store, "
+            "not the run); nothing was created")
+
+
+def _remove_new_store(store) -> None:
+    """Remove a store this run created (or swapped in) when no frame got done."""
+    import shutil
+    if store.how in ("created", "replaced") and not store.done_frames().any():
+        store.close()
+        shutil.rmtree(store.path, ignore_errors=True)
+
+
+def store_totals(store) -> dict:
+    """Voxelizer diagnostics summed over every done frame of ``store``."""
+    total = {"parity_defects": 0, "overlap_voxels": 0, "inversion_failures": 0,
+             "extended_voxels": 0, "inside_voxels": 0, "frames": 0}
+    folded: dict[int, list[int]] = {}
+    overlaps: dict[tuple[int, int], list] = {}  # (p, q) -> [voxels, frames]
+    for i, rec in enumerate(store.attrs["frames"]):
+        if rec is None:
+            continue
+        fr = rec.get("frame", {})
+        total["frames"] += 1
+        for k in ("parity_defects", "overlap_voxels", "inversion_failures", "extended_voxels",
+                  "inside_voxels"):
+            total[k] += int(fr.get(k, 0) or 0)
+        t = int(fr.get("frame", store.spec.frame_indices[i]))
+        if fr.get("folded_patches"):
+            folded[t] = list(fr["folded_patches"])
+        for p, q, n in fr.get("overlapping_patches", ()):
+            entry = overlaps.setdefault((p, q), [0, []])
+            entry[0] += n
+            entry[1].append(t)
+    total["folded_frames"] = folded
+    total["overlapping_patches"] = [
+        {"patches": [p, q], "voxels": n, "frames": sorted(f)}
+        for (p, q), (n, f) in sorted(overlaps.items(), key=lambda kv: -kv[1][0])]
+    return total
 
 
 def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int],
                  mode: str = "sequential", memory_limit: float = 2.0e9,
-                 dtype: str = "float32", overwrite: bool = False,
+                 dtype: str = "float32", overwrite: bool = False, wait: bool = False,
+                 check_memory: bool = True,
                  progress: Callable[[int, int, float], None] | None = None) -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
@@ -119,16 +197,30 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         Bytes that frames in flight may use in batch mode.
     dtype : {"float32", "float16"}
     overwrite : bool
-        Replace an existing store with different settings.
+        Replace an existing store made with different settings (one with the
+        same settings is resumed).
+    wait : bool
+        Wait for another writer of the store to finish instead of failing.
+    check_memory : bool
+        Refuse (before creating anything) a run whose estimated peak memory
+        exceeds what the process may allocate.
     progress : callable, optional
         ``progress(done, total, seconds_per_frame)`` after each frame.
 
     Returns
     -------
     RunReport
+
+    Raises
+    ------
+    IgavoxError
+        Bad options, a store with other settings or held by another writer,
+        not enough memory (by the estimate, or when an allocation fails).
     """
     from .. import __version__
     from ..store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
+    from .memory import (available_memory, batch_depth, estimate_run_memory, format_bytes,
+                         frame_bytes)
     if mode not in ("sequential", "batch"):
         raise IgavoxError(f"--mode must be sequential or batch, not {mode!r}")
     # the grid covers every frame of the model, not only the selected ones, so that
@@ -145,90 +237,96 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         input_checksum=model_checksum(model), igavox_version=__version__,
         length_unit=str(model.metadata.get("length_unit", "")),
         time_unit=str(model.metadata.get("time_unit", "")))
-    store = VoxelStore.create_or_resume(path, spec, overwrite=overwrite)
-    pending = store.pending()
-    resumed = spec.n_frames - len(pending)
-    totals = dict.fromkeys(PHASES + ("store_write",), 0.0)
-    stats_total = {"parity_defects": 0, "overlap_voxels": 0, "inversion_failures": 0,
-                   "extended_voxels": 0, "inside_voxels": 0}
-    folded: dict[int, list[int]] = {}
-    overlaps: dict[tuple[int, int], list] = {}  # (p, q) -> [voxels, frames]
+    # memory: estimated from the grid, fields and mode before anything is allocated
+    est = estimate_run_memory(vox, frames=frames, mode=mode, memory_limit=memory_limit,
+                              dtype=dtype, store_xi=options.store_xi)
+    avail, limit_name = available_memory()
+    if check_memory and avail is not None and est.added > avail:
+        raise IgavoxError(_refusal(path, est, avail, limit_name, options=options, mode=mode,
+                                   store_xi=options.store_xi, n_fields=len(vox.plans)))
 
-    def account(fr, write_s):
-        for k, v in fr.timings.items():
-            totals[k] += v
-        totals["store_write"] += write_s
-        for k in stats_total:
-            stats_total[k] += int(fr.stats.get(k, 0))
-        if fr.stats.get("folded_patches"):
-            folded[fr.stats["frame"]] = fr.stats["folded_patches"]
-        for p, q, n in fr.stats.get("overlapping_patches", ()):
-            entry = overlaps.setdefault((p, q), [0, []])
-            entry[0] += n
-            entry[1].append(fr.stats["frame"])
+    store = VoxelStore.create_or_resume(path, spec, overwrite=overwrite, wait=wait)
+    try:
+        pending = store.pending()
+        resumed = spec.n_frames - len(pending)
+        totals = dict.fromkeys(PHASES + ("store_write",), 0.0)
+        done = _run_frames(vox, store, frames, pending, mode=mode, totals=totals,
+                           progress=progress, resumed=resumed,
+                           depth=batch_depth(frame_bytes(vox.grid, len(vox.plans),
+                                                         options.store_xi), memory_limit))
+        if not store.pending():
+            store.finalize()
+    except MemoryError:
+        _remove_new_store(store)
+        raise IgavoxError(f"{path}: out of memory while voxelizing (estimated peak "
+                          f"{format_bytes(est.peak)}, {limit_name} {format_bytes(avail)}"
+                          " at the start); use a smaller -r, --mode sequential or fewer "
+                          "--field; finished frames are kept") from None
+    except BaseException:
+        _remove_new_store(store)
+        raise
+    finally:
+        store.close()
+    return RunReport(store=os.fspath(path), frames_total=spec.n_frames, frames_written=done,
+                     frames_resumed=resumed, seconds_per_phase=totals,
+                     stats=store_totals(store), grid=vox.grid.to_dict(), how=store.how,
+                     memory={**est.to_dict(), "available": avail, "limit": limit_name})
 
+
+def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed, depth) -> int:
+    """Voxelize and write the ``pending`` stored frames; returns how many were written."""
     done = 0
     t_start = time.perf_counter()
+    n_total = store.n_frames
+
+    def write(i, fr):
+        fr.stats["frame"] = frames[i]
+        # the store times its own write (validation, cast, compression, chunks) and
+        # books it in the frame record: the table and the store show the same figure
+        seconds = store.write_frame(
+            i, fr.labels, fr.fields, xi=fr.xi, flags=fr.flags if fr.xi is not None else None,
+            timings={k: v for k, v in fr.timings.items() if k != "store_write"},
+            stats={k: v for k, v in fr.stats.items() if k != "intersect"})
+        for k, v in fr.timings.items():
+            totals[k] = totals.get(k, 0.0) + v
+        totals["store_write"] += seconds
 
     def tick():
         nonlocal done
         done += 1
         if progress is not None:
-            progress(resumed + done, spec.n_frames,
-                     (time.perf_counter() - t_start) / max(done, 1))
-
-    def write(i, fr):
-        fr.stats["frame"] = frames[i]
-        t0 = time.perf_counter()
-        fr.timings["store_write"] = 0.0
-        store.write_frame(i, fr.labels, fr.fields, xi=fr.xi,
-                          flags=fr.flags if fr.xi is not None else None, timings=fr.timings,
-                          stats={k: v for k, v in fr.stats.items() if k != "intersect"})
-        return time.perf_counter() - t0
+            progress(resumed + done, n_total, (time.perf_counter() - t_start) / max(done, 1))
 
     if mode == "sequential" or len(pending) < 2:
         for i in pending:
-            fr = vox.frame(frames[i])
-            account(fr, write(i, fr))
+            write(i, vox.frame(frames[i]))
             tick()
-    else:
-        Z, Y, X = vox.grid.array_shape
-        per_frame = Z * Y * X * (2 + 4 * max(len(vox.plans), 1) + (12 if options.store_xi else 0))
-        depth = int(max(1, min(8, memory_limit // max(per_frame, 1) - 1)))
-        q: queue.Queue = queue.Queue(maxsize=depth)
-        failure: list[BaseException] = []
+        return done
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    failure: list[BaseException] = []
 
-        def writer():
-            while True:
-                item = q.get()
-                if item is None:
-                    return
-                i, fr = item
-                try:
-                    if not failure:
-                        account(fr, write(i, fr))
-                        tick()
-                except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
-                    failure.append(exc)
+    def writer():
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            try:
+                if not failure:
+                    write(*item)
+                    tick()
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
+                failure.append(exc)
 
-        th = threading.Thread(target=writer, name="igavox-store-writer", daemon=True)
-        th.start()
-        try:
-            for i in pending:
-                if failure:
-                    break
-                q.put((i, vox.frame(frames[i])))
-        finally:
-            q.put(None)
-            th.join()
-        if failure:
-            raise failure[0]
-    if not store.pending():
-        store.finalize()
-    stats_total["folded_frames"] = folded
-    stats_total["overlapping_patches"] = [
-        {"patches": [p, q], "voxels": n, "frames": sorted(f)}
-        for (p, q), (n, f) in sorted(overlaps.items(), key=lambda kv: -kv[1][0])]
-    return RunReport(store=os.fspath(path), frames_total=spec.n_frames, frames_written=done,
-                     frames_resumed=resumed, seconds_per_phase=totals, stats=stats_total,
-                     grid=vox.grid.to_dict())
+    th = threading.Thread(target=writer, name="igavox-store-writer", daemon=True)
+    th.start()
+    try:
+        for i in pending:
+            if failure:
+                break
+            q.put((i, vox.frame(frames[i])))
+    finally:
+        q.put(None)
+        th.join()
+    if failure:
+        raise failure[0]
+    return done
