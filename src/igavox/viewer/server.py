@@ -193,7 +193,6 @@ def make_app(store, *, view=None) -> web.Application:
     views.resolved(state["view"], source)         # a view that does not fit fails here
     frames = _Frames()
     app = web.Application(middlewares=[_errors], client_max_size=_MAX_BODY)
-    app["source"], app["frames"] = source, frames
 
     async def index(request):
         return web.Response(body=static["index.html"], content_type="text/html",

@@ -14,6 +14,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import IgavoxError
+from .data import BadRequest
 from ..view.defaults import resolve
 from ..view.spec import COLORMAP_PRESETS, OPACITY_PRESETS, ViewSpec
 from ..view.tables import label_table, transfer_function as _tf, visible_patches
@@ -22,14 +23,25 @@ __all__ = ["parse", "resolved", "default_view", "normalize", "transfer_function"
 
 
 def parse(view) -> ViewSpec:
-    """A ViewSpec from a spec, a dict or JSON text (errors name the key)."""
+    """A ViewSpec from a spec, a dict or JSON text.
+
+    Raises
+    ------
+    BadRequest
+        An unknown key or a wrong value (the message names the key).
+    """
     if isinstance(view, ViewSpec):
         return view
-    if isinstance(view, str):
-        return ViewSpec.from_json(view)
-    if not isinstance(view, Mapping):
-        raise IgavoxError(f"view spec: expected a JSON object, got {type(view).__name__}")
-    return ViewSpec.from_dict(view)
+    try:
+        if isinstance(view, str):
+            return ViewSpec.from_json(view)
+        if not isinstance(view, Mapping):
+            raise IgavoxError(f"view spec: expected a JSON object, got {type(view).__name__}")
+        return ViewSpec.from_dict(view)
+    except BadRequest:
+        raise
+    except IgavoxError as exc:
+        raise BadRequest(f"view spec: {exc}") from None
 
 
 def _size(size) -> tuple[int, int] | None:
@@ -40,8 +52,18 @@ def _size(size) -> tuple[int, int] | None:
 
 
 def resolved(view, source, *, size=None) -> ViewSpec:
-    """``view`` with every store-dependent default filled in for ``source``'s store."""
-    return resolve(parse(view), source.store(), size=_size(size))
+    """``view`` with every store-dependent default filled in for ``source``'s store.
+
+    Raises
+    ------
+    BadRequest
+        The view is malformed or does not fit the store (unknown field, frame).
+    """
+    spec = parse(view)
+    try:
+        return resolve(spec, source.store(), size=_size(size))
+    except IgavoxError as exc:
+        raise BadRequest(f"view spec: {exc}") from None
 
 
 def default_view(source, *, size=None) -> dict[str, Any]:
