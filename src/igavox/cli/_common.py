@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 
 from ..errors import IgavoxError
 
@@ -48,3 +50,57 @@ def load_model(path, args):
         except json.JSONDecodeError:
             options[key] = value
     return load(path, format=args.format, **options)
+
+
+def input_files(specs, args, model=None) -> list[str]:
+    """Every file a command reads: its MODEL paths and globs, the --field-files,
+    and the files the reader reports in ``model.metadata["files"]`` (e.g. the
+    .exelem found beside an .exnode)."""
+    from ..io import resolve_paths
+    out = []
+    for spec in ([specs] if isinstance(specs, str) else list(specs)):
+        if not str(spec).startswith("demo:"):
+            out += resolve_paths(spec)
+    for spec in args.field_files:
+        pattern = spec.partition("=")[2]
+        if pattern:
+            with contextlib.suppress(IgavoxError):
+                out += resolve_paths(pattern)
+    if model is not None:
+        for key in ("files", "original_files"):
+            files = model.metadata.get(key)
+            if isinstance(files, (list, tuple)):
+                out += [str(f) for f in files]
+    return out
+
+
+def check_output(path: str, inputs, *, overwrite: bool) -> None:
+    """Refuse to write a model file over an input or over a file not to replace.
+
+    An existing ``path`` is replaced only with ``overwrite`` and only when it
+    is an igavox model (a text file, a G+Smo XML or a store never is); never
+    when it is one of ``inputs`` (e.g. ``convert self.xml -o self.xml``).
+    """
+    from ..io import native
+    for p in inputs:
+        with contextlib.suppress(OSError):
+            if os.path.exists(path) and os.path.samefile(p, path):
+                raise IgavoxError(f"{path}: is an input of this command; write to "
+                                  "another file")
+        if os.path.abspath(p) == os.path.abspath(path):
+            raise IgavoxError(f"{path}: is an input of this command; write to another file")
+    if not os.path.lexists(path):
+        return
+    if os.path.isdir(path):
+        raise IgavoxError(f"{path}: is a directory")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(native.SIGNATURE))
+    except OSError as exc:
+        raise IgavoxError(f"{path}: exists and cannot be read ({exc.strerror or exc})") \
+            from None
+    if not native.sniff(path, head):
+        raise IgavoxError(f"{path}: exists and is not an igavox model; igavox will not "
+                          "replace it (remove it yourself or choose another name)")
+    if not overwrite:
+        raise IgavoxError(f"{path}: exists; pass --overwrite to replace it")

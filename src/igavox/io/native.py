@@ -23,6 +23,7 @@ import numpy as np
 from .._json import json_default as _json_default
 from ..errors import FormatError, IgavoxError, ModelError, where
 from ..model import FIELD_KINDS, FIELD_LOCATIONS, Field, Model, Patch, _validate_patch
+from ._h5guard import GuardedFile, write_error as _write_error
 
 __all__ = ["read", "write", "sniff", "close", "opened", "H5File", "H5Frames",
            "FORMAT_NAME", "FORMAT_VERSION", "SIGNATURE", "COMPRESSIONS"]
@@ -365,7 +366,7 @@ def _writing(path: str):
     try:
         yield
     except OSError as exc:
-        raise FormatError(f"{path}: cannot write ({exc})") from None
+        raise _write_error(path, exc) from None
 
 
 def _chunks(shape: tuple[int, ...]) -> tuple[int, ...]:
@@ -422,25 +423,29 @@ def write(model: Model, path, *, compression: str | None = None) -> None:
     if "" in model.fields:
         raise FormatError(f"{path}: a field has an empty name")
     tmp = f"{path}.tmp-{os.getpid()}"
+    guard = None
     try:
         with _writing(path):
-            f = h5py.File(tmp, "w")
+            guard = GuardedFile(tmp)
+            f = h5py.File(guard, "w")
         try:
-            _write(f, model, path, compression, meta_json)
-        except BaseException:
-            with contextlib.suppress(Exception):
-                f.close()
-            raise
+            _write(f, model, path, compression, meta_json, guard)
+        finally:
+            f.close()          # cannot fail: the guard swallows write errors
+        guard.check(path)
+        guard.close()
         with _writing(path):
-            f.close()
             os.replace(tmp, path)
     except BaseException:
+        if guard is not None:
+            with contextlib.suppress(OSError):
+                guard.close()
         with contextlib.suppress(OSError):
             os.remove(tmp)
         raise
 
 
-def _write(f, model: Model, path: str, compression, meta_json: str) -> None:
+def _write(f, model: Model, path: str, compression, meta_json: str, guard) -> None:
     from .. import __version__
     opts = {"compression": compression, "shuffle": compression is not None,
             "fletcher32": True}
@@ -483,7 +488,9 @@ def _write(f, model: Model, path: str, compression, meta_json: str) -> None:
                 for a, g in zip("uvw", fld.gauss_points):
                     ds.attrs[f"gauss_{a}"] = np.asarray(g, dtype=np.float64)
             targets.append((fld, ds, shape[1:]))
+    guard.check(path)
     for t in range(n_t):          # frame-major: friendly to file-per-frame sources
+        guard.check(path)         # a full disk stops at the next frame, not the last
         pts = model.check_frame(t)
         with _writing(path):
             cps[t] = pts

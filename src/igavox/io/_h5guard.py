@@ -1,0 +1,72 @@
+"""A raw file for h5py's file-object driver that survives a full disk."""
+
+from __future__ import annotations
+
+from ..errors import FormatError
+
+__all__ = ["GuardedFile", "write_error"]
+
+
+class GuardedFile:
+    """Unbuffered file for h5py's file-object driver that keeps the first OSError.
+
+    On a full disk HDF5 cannot close a file it failed to write: the metadata
+    flush at close fails again, the file stays open inside the library, and
+    h5py crashes at interpreter exit (segfault, hundreds of tracebacks).  After
+    the first failed write this object discards further writes and reports
+    success, so HDF5 closes cleanly; :func:`write` then removes the temporary
+    file and raises the kept error as one line.
+    """
+
+    def __init__(self, path: str):
+        self.raw = open(path, "w+b", buffering=0)
+        self.error: OSError | None = None
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        if self.error is None:
+            try:
+                done = 0
+                while done < len(view):          # raw writes may be partial
+                    done += self.raw.write(view[done:])
+            except OSError as exc:
+                self.error = exc
+        return len(view)
+
+    def readinto(self, buf) -> int:
+        return self.raw.readinto(buf)
+
+    def read(self, n: int = -1) -> bytes:
+        return self.raw.read(n)
+
+    def seek(self, pos: int, whence: int = 0) -> int:
+        return self.raw.seek(pos, whence)
+
+    def tell(self) -> int:
+        return self.raw.tell()
+
+    def truncate(self, size: int | None = None) -> int:
+        if self.error is None:
+            try:
+                return self.raw.truncate(size)
+            except OSError as exc:
+                self.error = exc
+        return self.raw.tell() if size is None else size
+
+    def flush(self) -> None:
+        pass                                       # unbuffered: nothing to flush
+
+    def check(self, path: str) -> None:
+        """Raise the first write error as a :class:`FormatError` naming ``path``."""
+        if self.error is not None:
+            raise write_error(path, self.error)
+
+    def close(self) -> None:
+        self.raw.close()
+
+
+def write_error(path: str, exc: OSError) -> FormatError:
+    # HDF5's own messages span lines (they embed a ctime); keep one line
+    reason = exc.strerror or " ".join(str(exc).split())
+    code = f" (errno {exc.errno})" if exc.errno else ""
+    return FormatError(f"{path}: cannot write: {reason}{code}; nothing was written")
