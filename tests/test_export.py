@@ -217,8 +217,7 @@ def test_interrupted_export_resumes_without_rewriting(store, tmp_path, fmt):
                 np.testing.assert_array_equal(fa["VTKHDF/CellData"][n][:],
                                               fb["VTKHDF/CellData"][n][:])
     # run again when finished: nothing to do
-    if fmt != "vtkhdf":
-        assert export_store(store, out, format=fmt).frames_written == 0
+    assert export_store(store, out, format=fmt).frames_written == 0
 
 
 def test_leftover_partial_of_another_export_is_replaced(store, tmp_path):
@@ -239,7 +238,8 @@ def test_errors_are_one_line(store, tmp_path, capsys):
     assert len(err) == 1 and "no field 'nope'" in err[0]
     assert main(["export", store, "--format", "raw", "-o", str(tmp_path / "a"),
                  "--frames", "7:9"]) == 2
-    assert "selects no frame" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--frames '7:9'" in err[0]
     assert main(["export", str(tmp_path / "missing.zarr"), "--format", "raw", "-o",
                  str(tmp_path / "a")]) == 2
     assert "no such voxel store" in capsys.readouterr().err

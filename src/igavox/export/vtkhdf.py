@@ -86,7 +86,7 @@ def _create(f, job: ExportJob, key: str, compress: bool) -> None:
 
 
 def _open_partial(partial: str, key: str):
-    """The partial file of the same export, or None (missing, other key, unreadable)."""
+    """The (partial) file of the same export, or None (missing, other key, unreadable)."""
     if not os.path.exists(partial):
         return None
     try:
@@ -126,10 +126,16 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
     """
     t0 = time.perf_counter()
     path = path if path.endswith(EXTENSION) else path + EXTENSION
-    if os.path.exists(path) and not overwrite:
-        raise IgavoxError(f"{path}: exists; use a new path or --overwrite")
     partial = path + ".partial"
     key = json.dumps(job.key("vtkhdf", compress=compress), sort_keys=True)
+    if os.path.exists(path) and not overwrite:
+        done = _open_partial(path, key)         # the same export, finished: nothing to do
+        if done is None:
+            raise IgavoxError(f"{path}: exists from another export; use a new path or "
+                              "--overwrite")
+        done.close()
+        return ExportReport(path=path, format="vtkhdf", files=(path,), frames_written=0,
+                            frames_skipped=len(job.frames), seconds=time.perf_counter() - t0)
     f = _open_partial(partial, key)
     if f is None:
         with contextlib.suppress(FileNotFoundError):
