@@ -178,3 +178,193 @@ def test_unknown_reader_option_is_one_line_naming_the_accepted_ones(shared_data,
     assert code == 2 and "--option" in err
     # a good option still works
     assert main(["info", xml, "--option", "validate=false"]) == 0
+
+
+# ------------------------------------------------------------------ item 4
+_INJECT = r"""
+import errno, sys
+from igavox.io import _h5guard
+
+class Full:   # the file system fills after 256 kB
+    def __init__(self, raw):
+        self.raw, self.n = raw, 0
+    def write(self, b):
+        self.n += len(b)
+        if self.n > 262144:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self.raw.write(b)
+    def __getattr__(self, k):
+        return getattr(self.raw, k)
+
+init = _h5guard.GuardedFile.__init__
+def patched(self, path):
+    init(self, path)
+    self.raw = Full(self.raw)
+_h5guard.GuardedFile.__init__ = patched
+from igavox.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.fixture
+def full_dir(tmp_path):
+    """(folder, how): a 256 kB tmpfs when this process may mount one, else a plain
+    folder where the subprocess injects ENOSPC into the writer's file object."""
+    d = tmp_path / "full"
+    d.mkdir()
+    mounted = False
+    if hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("mount"):
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(d)],
+                           capture_output=True)
+        mounted = r.returncode == 0
+    try:
+        yield d, ("tmpfs" if mounted else "inject")
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(d)], capture_output=True)
+
+
+def _cli(args, how, cwd):
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    code = ["-m", "igavox"] if how == "tmpfs" else ["-c", _INJECT]
+    return subprocess.run([sys.executable, *code, *args], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=300)
+
+
+@pytest.mark.parametrize("command", ["convert", "demo"])
+def test_full_disk_is_one_line_exit_2_and_no_temp_file(command, full_dir, tmp_path):
+    folder, how = full_dir
+    target = str(folder / "h.igv")
+    if command == "convert":
+        src = tmp_path / "heart.igv"
+        from igavox.demos import build
+        igavox.save(build("heart"), src)
+        args = ["convert", str(src), "-o", target]
+    else:
+        args = ["demo", "heart", "-o", target, "--compression", "none"]
+    r = _cli(args, how, tmp_path)
+    assert r.returncode == 2, (how, r.returncode, r.stderr[-2000:])
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "No space left" in lines[0] and target in lines[0], r.stderr
+    assert os.listdir(folder) == []            # neither the target nor the temp file
+
+
+# ------------------------------------------------------------------ item 5
+def test_convert_never_writes_over_an_input_or_a_foreign_file(shared_data, tmp_path,
+                                                            capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    xml = tmp_path / "self.xml"
+    shutil.copy(shared_data / "gismo/hist2014/horseshoe.xml", xml)
+    before = xml.read_bytes()
+    code, _, err = _run(["convert", str(xml), "-o", str(xml)], capsys)
+    assert code == 2 and "input" in err and xml.read_bytes() == before
+    code, _, err = _run(["convert", str(xml), "-o", "self.xml", "--overwrite"], capsys)
+    assert code == 2 and xml.read_bytes() == before
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    for extra in ([], ["--overwrite"]):
+        code, _, err = _run(["convert", str(xml), "-o", str(notes), *extra], capsys)
+        assert code == 2 and "not an igavox model" in err
+        assert notes.read_text() == "my notes\n"
+    out = tmp_path / "h.igv"
+    assert _run(["convert", str(xml), "-o", str(out)], capsys)[0] == 0
+    first = out.stat().st_mtime_ns
+    code, _, err = _run(["convert", str(xml), "-o", str(out)], capsys)
+    assert code == 2 and "--overwrite" in err and out.stat().st_mtime_ns == first
+    assert _run(["convert", str(xml), "-o", str(out), "--overwrite"], capsys)[0] == 0
+    # the .igv itself is an input when converting it again
+    code, _, err = _run(["convert", str(out), "-o", "./h.igv", "--overwrite"], capsys)
+    assert code == 2 and "input" in err
+    assert igavox.load(out).n_patches == 1
+    # a CMISS element file found by the reader (not named on the command line)
+    lv = tmp_path / "lv"
+    shutil.copytree(shared_data / "opencmiss_examples/LV242", lv)
+    pytest.importorskip("cmlibs.zinc")
+    elem = lv / "LV242.exelem"
+    before = elem.read_bytes()
+    code, _, err = _run(["convert", str(lv / "LV242.exnode"), "-o", str(elem),
+                         "--overwrite"], capsys)
+    assert code == 2 and elem.read_bytes() == before
+
+
+# ------------------------------------------------------------------ item 8
+def _cap_copy(shared_data, tmp_path):
+    d = tmp_path / "cap"
+    shutil.copytree(shared_data / "cap_sunnybrook_SCD0000101", d)
+    return d
+
+
+def _drop_node(path, node):
+    text = path.read_text()
+    blocks = re.split(r"(?m)^(?=\s*Node:)", text)
+    kept = [b for b in blocks if not re.match(rf"\s*Node:\s+{node}\s*$", b.splitlines()[0])]
+    assert len(kept) == len(blocks) - 1
+    path.write_text("".join(kept))
+
+
+def test_cmiss_series_with_a_node_missing_from_one_frame_is_an_error(shared_data,
+                                                                     tmp_path, capsys):
+    pytest.importorskip("cmlibs.zinc")
+    d = _cap_copy(shared_data, tmp_path)
+    nodes = sorted(d.glob("SCD0000101_*.model.exnode"),
+                   key=lambda p: int(p.name.split("_")[1].split(".")[0]))
+    args = ["info", "--series", *map(str, nodes), str(d / "GlobalHermiteParam.exelem")]
+    assert _run(args, capsys)[0] == 0                       # intact: reads
+    broken = d / "SCD0000101_5.model.exnode"               # phase 5 = third frame
+    _drop_node(broken, 40)
+    code, out, err = _run(args, capsys)
+    assert code == 2 and err.count("\n") == 1, err
+    assert str(broken) in err and "node 40" in err and "frame 2" in err
+
+
+# ------------------------------------------------------------------ item 14
+def test_demo_help_lists_one_line_per_demo_and_only_real_demos(capsys):
+    from igavox.demos import DEMOS
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    out = capsys.readouterr().out
+    for name in DEMOS:
+        assert re.search(rf"(?m)^  {name}\s+\S", out), name
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    top = capsys.readouterr().out
+    named = re.search(r"demo\s+build a built-in demo model \(([^)]*)\)", " ".join(top.split()))
+    assert named and {n.strip() for n in named.group(1).split(",")} <= set(DEMOS)
+
+
+def test_info_of_an_exnode_with_its_exelem_reports_once(shared_data, capsys):
+    pytest.importorskip("cmlibs.zinc")
+    d = shared_data / "opencmiss_examples/LV242"
+    code, out, _ = _run(["info", str(d / "LV242.exnode"), str(d / "LV242.exelem")], capsys)
+    assert code == 0 and out.count("model ") == 1
+
+
+def test_info_json_times_hold_every_frame(capsys):
+    from igavox.demos import build
+    m = build("heart")
+    code, out, _ = _run(["info", "--json", "--certify", "first", "demo:heart"], capsys)
+    d = json.loads(out)
+    assert code == 0 and np.array_equal(d["times"], m.times) and len(d["times"]) == 200
+
+
+def test_demo_output_is_compressed_by_default(tmp_path, capsys):
+    import h5py
+    out = tmp_path / "t.igv"
+    assert _run(["demo", "twisted_bar", "-o", str(out)], capsys)[0] == 0
+    with h5py.File(out, "r") as f:
+        assert f["control_points"].compression is not None
+    assert _run(["demo", "twisted_bar", "-o", str(out)], capsys)[0] == 2   # exists
+    assert _run(["demo", "twisted_bar", "-o", str(out), "--overwrite",
+                 "--compression", "none"], capsys)[0] == 0
+    with h5py.File(out, "r") as f:
+        assert f["control_points"].compression is None
+
+
+def test_gitignore_covers_the_quick_start_outputs():
+    root = os.path.dirname(SRC)
+    if not os.path.isdir(os.path.join(root, ".git")) or not shutil.which("git"):
+        pytest.skip("not a git checkout")
+    names = ["heart.zarr/zarr.json", "other.zarr/x", ".numba_cache/a.nbi", "aorta.igv"]
+    r = subprocess.run(["git", "check-ignore", "--no-index", *names], cwd=root,
+                       capture_output=True, text=True)
+    assert sorted(r.stdout.split()) == sorted(names)

@@ -135,7 +135,7 @@ def _read_region(z, nodes, elems, times, label):
         sir.createStreamresourceFile(p)
     if root.read(sir) != z.OK:
         raise FormatError(_diagnose(z, nodes + elems, logger))
-    return ctx, root, frame_times
+    return ctx, root, frame_times, nodes
 
 
 def _diagnose(z, files, logger) -> str:
@@ -371,7 +371,7 @@ def read(path, *, coordinates: str | None = None, deformed: str | None = "auto",
         raise FormatError(f"{label}: degree must be an integer from 3 to 10, got {degree!r}")
     if not tolerance > 0:
         raise FormatError(f"{label}: tolerance must be positive, got {tolerance!r}")
-    ctx, root, file_times = _read_region(z, nodes, elems, times, label)
+    ctx, root, file_times, frame_files = _read_region(z, nodes, elems, times, label)
     reg = _find_region(z, root, region, label)
     fm = reg.getFieldmodule()
     S = _Sampler(z, fm, label)
@@ -388,6 +388,9 @@ def read(path, *, coordinates: str | None = None, deformed: str | None = "auto",
                               f"(fields: {', '.join(fe)})")
     names = [n for n in names if not auto or S.defined(fe[n])]
     frames, model_times = _frames(z, fm, fe, geo, dfield, names, file_times, times, reference)
+    if file_times is not None:
+        _check_series(S, [geo] + ([dfield] if dfield is not None else [])
+                      + [fe[n] for n in names], frame_files, file_times)
 
     native, systems, residual, bad = [], [], 0.0, []
     for t, f in frames:
@@ -482,6 +485,42 @@ def _frames(z, fm, fe, geo, dfield, names, file_times, times, reference):
         frames = [(t, dfield) for t in eval_times]
     timed = None not in eval_times and len(frames) == len(eval_times)
     return frames, ([t for t, _ in frames] if timed else list(range(len(frames))))
+
+
+def _check_series(S, fields, files, file_times) -> None:
+    """Every node file of a series defines every node and field the mesh uses.
+
+    Zinc merges the files into one time sequence per node: a node missing from
+    one file is silently interpolated from the neighbouring times, which
+    changes that frame without a word.  Each used node's time sequence of
+    each field must hold every file's time.
+    """
+    z, nodeset = S.z, S.fm.findNodesetByFieldDomainType(S.z.Field.DOMAIN_TYPE_NODES)
+    tmpl = nodeset.createNodetemplate()
+    for f in fields:
+        used: dict[int, object] = {}
+        for e in S.elements:
+            for c in range(1, f.getNumberOfComponents() + 1):
+                eft = e.getElementfieldtemplate(f, c)
+                if not eft.isValid():
+                    continue
+                for j in range(1, eft.getNumberOfLocalNodes() + 1):
+                    n = e.getNode(eft, j)
+                    if n.isValid():
+                        used.setdefault(n.getIdentifier(), n)
+        for nid in sorted(used):
+            ok = tmpl.defineFieldFromNode(f, used[nid]) == z.OK
+            ts = tmpl.getTimesequence(f) if ok else None
+            have = set()
+            if ts is not None and ts.isValid():
+                have = {ts.getTime(i) for i in range(1, ts.getNumberOfTimes() + 1)}
+            elif ok:
+                continue          # not time-varying: one value serves every frame
+            for k, (path, t) in enumerate(zip(files, file_times)):
+                if t not in have:
+                    raise FormatError(f"{path}: frame {k}: node {nid} is missing or does not "
+                                      f"define field {f.getName()!r}, which the mesh uses "
+                                      "(every file of a series must define every node)")
 
 
 def _degenerate(S, geo, ctrl0, p, s) -> dict:
