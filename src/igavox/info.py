@@ -71,6 +71,8 @@ class ModelSummary:
     #: frames whose fold check is certified (the check ``voxelize`` runs); on the
     #: others det J is only sampled at element corners (and Gauss points)
     certified_frames: list[int]
+    #: Gauss points per direction of the det J samples (0: element corners only)
+    jacobian_order: int
     #: frame -> patches whose certification ran out of subdivision depth (not folded)
     fold_uncertain: dict[int, list[int]]
     left_handed_patches: list[int]
@@ -314,7 +316,7 @@ def summarize(model, *, jacobian_order: int | None = None, certify: str = "auto"
         times=[float(x) for x in model.times], fields=fields,
         bounding_box=[lo.tolist(), hi.tolist()], volumes=volumes.tolist(),
         folded_patches=folded, folded_frames=folded_frames, certified_frames=certified,
-        fold_uncertain=uncertain, left_handed_patches=left,
+        jacobian_order=int(jacobian_order), fold_uncertain=uncertain, left_handed_patches=left,
         degenerate_elements=deg_ids.tolist(),
         degenerate_source_ids=_source_ids(model, elem_patch[deg_ids]),
         jacobian_range=jrange, timings=timings, metadata=_jsonable(meta))
@@ -381,8 +383,9 @@ def format_summary(s: ModelSummary) -> str:
     cert = s.certified_frames
     how = (f"certified on {_frames_text(cert, s.n_frames)}" + (
         "" if s.fully_certified else
-        f"; the other {s.n_frames - len(cert)} frames only sampled at element corners and "
-        "Gauss points, not certified (--certify all)"))
+        f"; the other {s.n_frames - len(cert)} frames only sampled at element corners"
+        + (f" and {s.jacobian_order}^3 Gauss points" if s.jacobian_order else "")
+        + ", not certified: --certify all"))
     if s.folded_patches:
         frames = sorted(s.folded_frames)
         lines.append(f"FOLDED         patches {_ids(s.folded_patches)}: det J changes sign "
