@@ -518,3 +518,67 @@ def test_ome_ngff_models_validate_the_store(tmp_path):
         json.dump(meta, fh)
     with pytest.raises(Exception):
         open_ome_zarr(path, version="0.5")
+
+
+# ------------------------------------------------------- layout 1 and the lock
+def test_layout_1_store_still_opens_resumes_and_checks(tmp_path, monkeypatch):
+    """A store as written before checksums (no crc32c, no chunk keys, layout 1)."""
+    from zarr.codecs import BloscCodec
+    from igavox.store.integrity import verify
+    from igavox.store import create as store_create
+    real = store_layout.codec_args
+
+    def old_codecs(shape, dtype):
+        args = real(shape, dtype)
+        args["compressors"] = [c for c in args["compressors"] if isinstance(c, BloscCodec)]
+        return args
+
+    monkeypatch.setattr(store_create, "codec_args", old_codecs)
+    path = str(tmp_path / "old.zarr")
+    s = VoxelStore.create_or_resume(path, make_spec())
+    write(s, 0)
+    write(s, 1)
+    meta = s.attrs
+    meta["layout_version"] = 1
+    for r in meta["frames"]:
+        if r:
+            r.pop("chunks")
+    s._group.update_attributes({"igavox": meta})
+    s.close()
+    monkeypatch.undo()
+    assert [c["name"] for c in zjson(path, "fields", "pressure")["codecs"]] == ["bytes", "blosc"]
+    s = VoxelStore.create_or_resume(path, make_spec())      # resumes
+    assert s.layout_version == 1 and s.pending() == [2, 3]
+    write(s, 2)
+    write(s, 3)
+    s.finalize()
+    s.close()
+    for i in range(4):
+        assert_frame(VoxelStore.open(path), i)
+    assert verify(VoxelStore.open(path)) == []
+    # without checksums, a lost chunk still shows: its values disagree with the record
+    os.remove(os.path.join(path, "fields", "pressure", "c", "1", "0", "0", "0"))
+    (p,) = verify(VoxelStore.open(path))
+    assert (p.frame, p.array) == (1, "fields/pressure") and "values inside" in p.what
+
+
+def test_writer_lock_is_exclusive_and_released(tmp_path):
+    path = str(tmp_path / "l.zarr")
+    s = VoxelStore.create_or_resume(path, make_spec())
+    with pytest.raises(IgavoxError, match=rf"is being written by pid {os.getpid()}"):
+        VoxelStore.open(path, mode="r+")
+    with pytest.raises(IgavoxError, match="being written by pid"):
+        VoxelStore.create_or_resume(path, make_spec())
+    assert VoxelStore.open(path).pending() == [0, 1, 2, 3]  # readers take no lock
+    with pytest.raises(IgavoxError, match=r"waited 0.2 s"):
+        VoxelStore.open(path, mode="r+", wait=0.2)
+    s.close()
+    with VoxelStore.open(path, mode="r+") as again:
+        write(again, 0)
+    # a foreign directory gets no lock file
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("x")
+    with pytest.raises(IgavoxError):
+        VoxelStore.open(str(foreign), mode="r+")
+    assert os.listdir(foreign) == ["notes.txt"]
