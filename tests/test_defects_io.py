@@ -342,7 +342,7 @@ def test_info_of_an_exnode_with_its_exelem_reports_once(shared_data, capsys):
 def test_info_json_times_hold_every_frame(capsys):
     from igavox.demos import build
     m = build("heart")
-    code, out, _ = _run(["info", "--json", "--certify", "first", "demo:heart"], capsys)
+    code, out, _ = _run(["info", "--json", "demo:heart"], capsys)
     d = json.loads(out)
     assert code == 0 and np.array_equal(d["times"], m.times) and len(d["times"]) == 200
 
