@@ -24,10 +24,45 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import IgavoxError
-from .spec import LABELS_PATH, _ranges
+from typing import Mapping
 
-__all__ = ["Problem", "verify", "repair"]
+from ..errors import IgavoxError
+from .spec import ATTR_KEY, LABELS_PATH, FieldSpec, _ranges
+
+__all__ = ["Problem", "verify", "repair", "StoreDamagedError", "check_record", "damaged"]
+
+
+class StoreDamagedError(IgavoxError):
+    """A done frame's chunk is missing or fails its checksum."""
+
+
+def damaged(path: str, name: str, i: int, what: str) -> StoreDamagedError:
+    return StoreDamagedError(f"{path}: array '{name}', frame {i}: {what}; run `igavox check "
+                             f"{path} --repair` and then the same command again to rewrite it")
+
+
+def spec_diff(stored: Mapping[str, Any], spec: FieldSpec) -> str:
+    new = spec.to_dict()
+    return "; ".join(f"{k}: stored {stored.get(k)!r}, requested {v!r}" for k, v in new.items()
+                     if stored.get(k) != v) or "same"
+
+
+def check_record(path: str, i: int, r) -> None:
+    """A frame record is ``null`` or a dict with dict ``stats`` of dicts (hand edits)."""
+    if r is None:
+        return
+    bad = None
+    if not isinstance(r, dict) or not isinstance(r.get("stats"), dict):
+        bad = "has no 'stats'"
+    elif not all(isinstance(v, dict) and {"min", "max", "inside_voxels"} <= set(v)
+                 for v in r["stats"].values()):
+        bad = "has a field entry without min, max and inside_voxels"
+    elif not isinstance(r.get("timings", {}), dict) or not isinstance(r.get("chunks", {}), dict):
+        bad = "has 'timings' or 'chunks' that are not objects"
+    if bad:
+        raise IgavoxError(f"{path}: the record of frame {i} in attribute '{ATTR_KEY}.frames' "
+                          f"{bad} (edited by hand?); set it to null to have the frame "
+                          "rewritten")
 
 
 @dataclass(frozen=True, kw_only=True)

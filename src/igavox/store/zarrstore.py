@@ -12,45 +12,13 @@ import zarr
 
 from ..errors import IgavoxError
 from .cast import cast_with_stats
-from .create import StoreAppeared, build_store, io_errors as _io, new_field_array, remove_stale
+from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
+from .integrity import StoreDamagedError, check_record as _check_record, damaged as _damaged
 from .lock import StoreLock
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _jsonable, \
     _ranges
 
 __all__ = ["VoxelStore", "StoreDamagedError"]
-
-
-class StoreDamagedError(IgavoxError):
-    """A done frame's chunk is missing or fails its checksum."""
-
-
-def _damaged(path: str, name: str, i: int, what: str) -> StoreDamagedError:
-    return StoreDamagedError(f"{path}: array '{name}', frame {i}: {what}; run `igavox check "
-                             f"{path} --repair` and then the same command again to rewrite it")
-
-
-def _spec_diff(stored: Mapping[str, Any], spec: FieldSpec) -> str:
-    new = spec.to_dict()
-    return "; ".join(f"{k}: stored {stored.get(k)!r}, requested {v!r}" for k, v in new.items()
-                     if stored.get(k) != v) or "same"
-
-
-def _check_record(path: str, i: int, r) -> None:
-    """A frame record is ``null`` or a dict with dict ``stats`` of dicts (hand edits)."""
-    if r is None:
-        return
-    bad = None
-    if not isinstance(r, dict) or not isinstance(r.get("stats"), dict):
-        bad = "has no 'stats'"
-    elif not all(isinstance(v, dict) and {"min", "max", "inside_voxels"} <= set(v)
-                 for v in r["stats"].values()):
-        bad = "has a field entry without min, max and inside_voxels"
-    elif not isinstance(r.get("timings", {}), dict) or not isinstance(r.get("chunks", {}), dict):
-        bad = "has 'timings' or 'chunks' that are not objects"
-    if bad:
-        raise IgavoxError(f"{path}: the record of frame {i} in attribute '{ATTR_KEY}.frames' "
-                          f"{bad} (edited by hand?); set it to null to have the frame "
-                          "rewritten")
 
 
 # ----------------------------------------------------------------- store
@@ -588,53 +556,8 @@ class VoxelStore:
             Frames are still pending, the name is taken (by a voxelized field,
             or an added one with other settings), or values are bad.
         """
-        self._need_writable()
-        loc, m = f"{self.path}: field {spec.name!r}", self._meta
-        pend = self.pending()
-        if pend:
-            raise IgavoxError(f"{self.path}: frames {_ranges(pend)} are not voxelized yet; "
-                              "finish voxelizing (run it again to resume) before adding fields")
-        if spec.name in {f.name for f in self.spec.fields}:
-            raise IgavoxError(f"{loc}: voxelized with the store; choose another name")
-        added = {d["name"]: d for d in m["added_fields"]}
-        adding = {d["name"]: d for d in m["adding"]}
-        if spec.name in added and added[spec.name] == spec.to_dict() and not overwrite:
-            return False
-        if (spec.name in added or (spec.name in adding and adding[spec.name]
-                                   != spec.to_dict())) and not overwrite:
-            how = " (half added)" if spec.name in adding else ""
-            raise IgavoxError(f"{loc}: exists{how} with other settings "
-                              f"({_spec_diff(added.get(spec.name) or adding[spec.name], spec)}); "
-                              "use --overwrite to replace it")
-        if spec.name in added or spec.name not in adding or adding[spec.name] != spec.to_dict():
-            m["added_fields"] = [d for d in m["added_fields"] if d["name"] != spec.name]
-            m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
-            for r in m["frames"]:
-                r["stats"].pop(spec.name, None)
-                r.get("chunks", {}).pop(f"fields/{spec.name}", None)
-            self._save()    # forget the old field before its array is replaced
-            for empty in (False, True):
-                self._arrays.pop((f"fields/{spec.name}", empty), None)
-            with _io(loc, "create the array"):
-                new_field_array(self._group["fields"], spec,
-                                (self.n_frames, *self.spec.grid.array_shape))
-            m["adding"].append(spec.to_dict())
-            self._save()
-        for i, r in enumerate(m["frames"]):
-            if spec.name in r["stats"]:
-                continue
-            floc = f"{self.path}: frame {i}"
-            v, st = self._cast(floc, spec, values(i, self.read_frame(i, fields=())))
-            name = f"fields/{spec.name}"
-            with _io(floc):
-                self._array(name, st["inside_voxels"] == 0)[i] = v
-                r.setdefault("chunks", {})[name] = self.chunk_keys(name, i)
-            r["stats"][spec.name] = st
-            self._save()
-        m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
-        m["added_fields"].append(spec.to_dict())
-        self._save()
-        return True
+        from .addfield import add_field
+        return add_field(self, spec, values, overwrite=overwrite)
 
     def __repr__(self) -> str:
         done = int(self.done_frames().sum())

@@ -1,0 +1,64 @@
+"""Adding a field to a done store frame by frame (``VoxelStore.add_field``)."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from ..errors import IgavoxError
+from .create import io_errors as _io, new_field_array
+from .integrity import spec_diff as _spec_diff
+from .spec import FieldSpec, _ranges
+
+__all__ = ["add_field"]
+
+
+def add_field(store, spec: FieldSpec, values: Callable[[int, dict], Any], *,
+              overwrite: bool = False) -> bool:
+    """See :meth:`igavox.store.VoxelStore.add_field`."""
+    store._need_writable()
+    loc, m = f"{store.path}: field {spec.name!r}", store._meta
+    pend = store.pending()
+    if pend:
+        raise IgavoxError(f"{store.path}: frames {_ranges(pend)} are not voxelized yet; "
+                          "finish voxelizing (run it again to resume) before adding fields")
+    if spec.name in {f.name for f in store.spec.fields}:
+        raise IgavoxError(f"{loc}: voxelized with the store; choose another name")
+    added = {d["name"]: d for d in m["added_fields"]}
+    adding = {d["name"]: d for d in m["adding"]}
+    if spec.name in added and added[spec.name] == spec.to_dict() and not overwrite:
+        return False
+    if (spec.name in added or (spec.name in adding and adding[spec.name]
+                               != spec.to_dict())) and not overwrite:
+        how = " (half added)" if spec.name in adding else ""
+        raise IgavoxError(f"{loc}: exists{how} with other settings "
+                          f"({_spec_diff(added.get(spec.name) or adding[spec.name], spec)}); "
+                          "use --overwrite to replace it")
+    if spec.name in added or spec.name not in adding or adding[spec.name] != spec.to_dict():
+        m["added_fields"] = [d for d in m["added_fields"] if d["name"] != spec.name]
+        m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
+        for r in m["frames"]:
+            r["stats"].pop(spec.name, None)
+            r.get("chunks", {}).pop(f"fields/{spec.name}", None)
+        store._save()    # forget the old field before its array is replaced
+        for empty in (False, True):
+            store._arrays.pop((f"fields/{spec.name}", empty), None)
+        with _io(loc, "create the array"):
+            new_field_array(store._group["fields"], spec,
+                            (store.n_frames, *store.spec.grid.array_shape))
+        m["adding"].append(spec.to_dict())
+        store._save()
+    for i, r in enumerate(m["frames"]):
+        if spec.name in r["stats"]:
+            continue
+        floc = f"{store.path}: frame {i}"
+        v, st = store._cast(floc, spec, values(i, store.read_frame(i, fields=())))
+        name = f"fields/{spec.name}"
+        with _io(floc):
+            store._array(name, st["inside_voxels"] == 0)[i] = v
+            r.setdefault("chunks", {})[name] = store.chunk_keys(name, i)
+        r["stats"][spec.name] = st
+        store._save()
+    m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
+    m["added_fields"].append(spec.to_dict())
+    store._save()
+    return True
