@@ -69,7 +69,7 @@ export async function startViewer(el, api, options = {}) {
   function setSpec(next, { tables = true } = {}) {
     spec = clone(next);
     st.frame = spec.frame;
-    ui.sync(spec, st);
+    ui.sync(spec, st, true);      // a new spec overwrites what the text boxes hold
     if (tables) refreshTF();
     st.dirty = true;
     for (const f of listeners) f(spec);
@@ -123,9 +123,9 @@ export async function startViewer(el, api, options = {}) {
       uDims: g.shape, uOccBlock: meta.occupancy_block, uStep: spec.step,
       uGlobal: global, uRange: range, uQScale: st.bits === 8 ? 255 / 254 : 1,
       uMode: spec.mode === "labels" ? 1 : 0, uVolumeOn: spec.volume === false ? 0 : 1,
-      uHasVolume: 1, uHasLabels: 1, uBackground: spec.background, uTerminate: 0.99,
+      uHasVolume: 1, uHasLabels: 1, uAnyHidden: (spec.labels.hidden || []).length ? 1 : 0, uBackground: spec.background, uTerminate: 0.99,
       uNPlanes: planes.length, uPlaneN: pn, uPlaneP: pp, uPlaneMode: pm, uPlaneOpacity: po,
-      uShading: sh.enabled && spec.mode !== "labels" ? 1 : 0,
+      uShading: sh.enabled ? 1 : 0,
       uShade: [sh.ambient ?? 0.35, sh.diffuse ?? 0.65, sh.specular ?? 0.2, sh.shininess ?? 16],
     };
   }

@@ -37,6 +37,7 @@ uniform vec2 uRange;             // the view's range
 uniform int uMode;               // 0 field, 1 labels
 uniform int uVolumeOn;
 uniform int uHasVolume, uHasLabels;
+uniform int uAnyHidden;          // some patch hidden: field samples need a drawn nearest label
 uniform vec3 uBackground;
 uniform float uTerminate;
 uniform int uNPlanes;
@@ -94,8 +95,47 @@ float viewU(float x) {    // global-normalized value -> position in the view's r
   return (v - uRange.x) / (uRange.y - uRange.x);
 }
 
-// an empty neighbour takes the centre's value (docs/view.md rule 9)
-float fieldOr(vec3 x, float c) { float f = fieldAt(x); return f < 0.0 ? c : f; }
+// the shading value (docs/view.md rule 9): the field, an empty or hidden
+// neighbour taking the centre's value; in the label view the trilinear mask
+// of the drawn patches
+float maskAt(vec3 x) {
+  vec3 u = (x - uOrigin) / uH - 0.5;
+  vec3 f = floor(u), a = u - f;
+  float acc = 0.0;
+  for (int d = 0; d < 8; d++) {
+    vec3 o = vec3(float(d & 1), float((d >> 1) & 1), float((d >> 2) & 1));
+    vec3 v = f + o;
+    if (any(lessThan(v, vec3(0.0))) || any(greaterThanEqual(v, uDims))) continue;
+    uint lab = texelFetch(uLabels, ivec3(v), 0).r;
+    if (lab == 0u || !visible(lab)) continue;
+    vec3 w = mix(1.0 - a, a, o);
+    acc += w.x * w.y * w.z;
+  }
+  return acc;
+}
+
+// the same masked trilinear sample with exact weights (texelFetch): gradients
+// amplify the fixed-point weights of hardware filtering
+float fieldExact(vec3 x) {
+  vec3 u = (x - uOrigin) / uH + 0.5;          // padded voxel coordinates
+  vec3 f = floor(u), a = u - f;
+  ivec3 n = textureSize(uVolume, 0) - 1;
+  vec2 acc = vec2(0.0);
+  for (int d = 0; d < 8; d++) {
+    vec3 o = vec3(float(d & 1), float((d >> 1) & 1), float((d >> 2) & 1));
+    ivec3 v = clamp(ivec3(f + o), ivec3(0), n);
+    vec3 w = mix(1.0 - a, a, o);
+    acc += w.x * w.y * w.z * texelFetch(uVolume, v, 0).rg;
+  }
+  return acc.y < 0.5 ? -1.0 : acc.x / acc.y * uQScale;
+}
+
+float fieldOr(vec3 x, float c) {
+  if (uMode == 1) return maskAt(x);
+  float f = fieldExact(x);
+  if (f < 0.0) return c;
+  return (uAnyHidden == 1 && !visible(labelAt(x))) ? c : f;
+}
 
 vec3 shade(vec3 rgb, vec3 x, vec3 dir, float c) {
   float e = uH;
@@ -116,11 +156,14 @@ vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
     if (lab == 0u) return vec4(0.0);
     vec4 ps = patchStyle(lab);
     if (slice) return vec4(ps.rgb, sliceOpacity);
-    return vec4(ps.rgb, 1.0 - pow(1.0 - ps.a, stepVox));
+    float a = 1.0 - pow(1.0 - ps.a, stepVox);
+    return vec4((uShading == 1 && a > 0.0) ? shade(ps.rgb, x, dir, 0.0) : ps.rgb, a);
   }
   if (uHasVolume == 0) return vec4(0.0);
   float f = fieldAt(x);
   if (f < 0.0) return vec4(0.0);
+  // as the offline renderer: with patches hidden, label 0 (outside) counts as not drawn
+  if (uAnyHidden == 1 && lab == 0u) return vec4(0.0);
   vec4 c = tf(viewU(f));
   if (slice) return vec4(c.rgb, sliceOpacity);
   float a = 1.0 - pow(1.0 - c.a, stepVox);

@@ -103,7 +103,7 @@ export function buildUI(el, meta, opts) {
   let viewer = null;
   const off = [];
 
-  function sync(spec, st) {
+  function sync(spec, st, force) {
     q.play.textContent = st.playing ? "pause" : "play";
     q.frame.value = spec.frame;
     q.fps.value = spec.fps; q.stride.value = spec.frames.stride; q.loop.checked = spec.loop;
@@ -117,8 +117,8 @@ export function buildUI(el, meta, opts) {
     q.step.value = spec.step; q.shading.checked = spec.shading.enabled; q.volume.checked = spec.volume;
     q.background.value = "#" + spec.background.map((c) => Math.round(c * 255).toString(16).padStart(2, "0")).join("");
     q.labelOpacity.value = spec.labels.opacity;
-    if (document.activeElement !== q.hidden) q.hidden.value = spec.labels.hidden.join(", ");
-    if (document.activeElement !== q.highlight) q.highlight.value = spec.labels.highlight.join(", ");
+    if (force || document.activeElement !== q.hidden) q.hidden.value = spec.labels.hidden.join(", ");
+    if (force || document.activeElement !== q.highlight) q.highlight.value = spec.labels.highlight.join(", ");
     q.projection.value = spec.camera.projection;
     const g = meta.grid, hw = g.shape.map((n) => n * g.spacing / 2);
     const c = g.origin.map((o, i) => o + hw[i]);
