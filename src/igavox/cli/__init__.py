@@ -28,6 +28,7 @@ COMMANDS = {
     "export-mesh": ".export_mesh",
     "check": ".check",
     "view": ".view",
+    "render": ".render",
 }
 
 

@@ -33,7 +33,8 @@ COLORMAP_PRESETS = {"viridis": "bids:viridis", "magma": "bids:magma",
                     "turbo": "google:turbo", "gray": "matlab:gray"}
 
 #: opacity preset -> control points ``(x, weight)``, x over the value range in [0, 1]
-OPACITY_PRESETS = {"ramp": ((0.0, 0.0), (1.0, 1.0)),
+OPACITY_PRESETS = {"soft_ramp": ((0.0, 0.1), (1.0, 1.0)),
+                   "ramp": ((0.0, 0.0), (1.0, 1.0)),
                    "ramp_down": ((0.0, 1.0), (1.0, 0.0)),
                    "flat": ((0.0, 1.0), (1.0, 1.0)),
                    "tent": ((0.0, 0.0), (0.5, 1.0), (1.0, 0.0)),
@@ -429,7 +430,9 @@ class ViewSpec(_Node):
         range of the field over all frames.
     opacity : str or tuple of (x, weight)
         Opacity weight over the range (x in [0, 1]): a preset
-        (:data:`OPACITY_PRESETS`) or control points, linear between them.
+        (:data:`OPACITY_PRESETS`; default ``soft_ramp``, 0.1 at the low end to 1,
+        so that the model shows where the field is low) or control points,
+        linear between them.
     density : float or None
         Extinction per voxel at weight 1: a voxel of weight ``w`` has opacity
         ``1 - exp(-density * w)``.  ``None``: ``2 / mean chord`` of the model
@@ -462,7 +465,7 @@ class ViewSpec(_Node):
     field: str | None = None
     colormap: Any = "viridis"
     range: tuple[float, float] | None = None
-    opacity: Any = "ramp"
+    opacity: Any = "soft_ramp"
     density: float | None = None
     step: float = 1.0
     volume: bool = True

@@ -1,0 +1,220 @@
+"""``igavox render STORE [--view view.json] [--frames a:b:s] [--size WxH] -o OUT``.
+
+OUT is a ``.png`` (one frame), a movie (``.mp4`` through imageio-ffmpeg, ``.gif``)
+or a folder (one PNG per frame, resumable: finished frames are skipped).
+Every file is written under a temporary name in its folder and renamed.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import time
+
+from ..errors import IgavoxError
+
+MOVIES = (".mp4", ".gif")
+VIEW_FILE = "view.json"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "render", help="render a voxel store to PNG frames or a movie (offline ray caster)",
+        description="Ray cast the frames of a voxel store with a view spec (docs/view.md) "
+        "into a PNG, a movie (.mp4, .gif) or a folder of PNGs. Writing a folder resumes: "
+        "frames already there are skipped.")
+    p.add_argument("store", metavar="STORE", help="voxel store (.zarr)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="out.png (one frame), out.mp4, out.gif, or DIR/ (a PNG per frame)")
+    p.add_argument("--view", default=None, metavar="VIEW.json",
+                   help="view spec (default: the store's default view)")
+    p.add_argument("--frames", default=None, metavar="START:STOP:STEP",
+                   help="stored frames (default: the view's frames; for a .png its frame)")
+    p.add_argument("--size", default=None, metavar="WxH",
+                   help="image size (default: the view's size, else 1920x1080)")
+    p.add_argument("--field", default=None, help="field shown (overrides the view's)")
+    p.add_argument("--fps", type=float, default=None, help="movie frame rate (default: the "
+                   "view's fps)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a folder's frames rendered with another view")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def parse_size(text: str | None):
+    if text is None:
+        return None
+    w, sep, h = text.lower().partition("x")
+    try:
+        size = (int(w), int(h))
+    except ValueError:
+        size = None
+    if not sep or size is None or not (1 <= size[0] <= 16384 and 1 <= size[1] <= 16384):
+        raise IgavoxError(f"--size {text!r}: expected WIDTHxHEIGHT such as 1920x1080 "
+                          "(1 to 16384 each)")
+    return size
+
+
+def parse_frames(text: str, n: int) -> list[int]:
+    """``a:b:s`` (Python slice, parts optional) or one index, over the store's ``n`` frames."""
+    parts = text.split(":")
+    try:
+        vals = [int(x) if x.strip() else None for x in parts]
+    except ValueError:
+        vals = None
+    if not vals or len(vals) > 3:
+        raise IgavoxError(f"--frames {text!r}: expected START:STOP:STEP")
+    if len(vals) == 1:
+        if vals[0] is None:
+            raise IgavoxError(f"--frames {text!r}: expected START:STOP:STEP")
+        vals = [vals[0], vals[0] + 1 if vals[0] != -1 else None]
+    for what, v in zip(("start", "stop"), vals):
+        if v is not None and not -n <= v <= n:
+            raise IgavoxError(f"--frames {text!r}: {what} {v} is past the store's {n} frames "
+                              f"(0..{n - 1})")
+    if len(vals) == 3 and vals[2] is not None and vals[2] <= 0:
+        raise IgavoxError(f"--frames {text!r}: the step must be positive")
+    frames = list(range(n))[slice(*vals)]
+    if not frames:
+        raise IgavoxError(f"--frames {text!r} selects no frame of the store's {n} "
+                          f"(0..{n - 1})")
+    return frames
+
+
+def _atomic_png(img, path: str) -> None:
+    from PIL import Image
+    d, base = os.path.split(path)
+    tmp = os.path.join(d or ".", f".{base}.tmp-{os.getpid()}.png")
+    try:
+        Image.fromarray(img).save(tmp, format="PNG")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+class _Movie:
+    """A movie written to a temporary name beside the target, renamed when closed."""
+
+    def __init__(self, path: str, fps: float):
+        import imageio.v2 as iio
+        d, base = os.path.split(path)
+        ext = os.path.splitext(base)[1].lower()
+        self.path = path
+        self.tmp = os.path.join(d or ".", f".{base}.tmp-{os.getpid()}{ext}")
+        try:
+            if ext == ".mp4":
+                self.w = iio.get_writer(self.tmp, fps=fps, codec="libx264", quality=8,
+                                        pixelformat="yuv420p", macro_block_size=2,
+                                        ffmpeg_log_level="error")
+            else:
+                self.w = iio.get_writer(self.tmp, mode="I", duration=1000.0 / fps, loop=0)
+        except Exception as exc:
+            raise IgavoxError(f"{path}: cannot write the movie ({type(exc).__name__}: "
+                              f"{exc})") from None
+
+    def add(self, img) -> None:
+        self.w.append_data(img)
+
+    def close(self, ok: bool) -> None:
+        try:
+            self.w.close()
+        finally:
+            if ok:
+                os.replace(self.tmp, self.path)
+            elif os.path.exists(self.tmp):
+                os.remove(self.tmp)
+
+
+def _check_folder(out: str, view_text: str, overwrite: bool) -> None:
+    """A folder of frames resumes only with the same view; --overwrite starts it again."""
+    os.makedirs(out, exist_ok=True)
+    vf = os.path.join(out, VIEW_FILE)
+    if os.path.exists(vf):
+        with open(vf, encoding="utf-8") as fh:
+            same = fh.read() == view_text
+        if not same and not overwrite:
+            raise IgavoxError(f"{out}: holds frames rendered with another view or size "
+                              f"({VIEW_FILE} differs); use a new folder or --overwrite")
+        if not same:
+            for f in glob.glob(os.path.join(glob.escape(out), "frame_*.png")):
+                os.remove(f)
+    elif glob.glob(os.path.join(glob.escape(out), "frame_*.png")) and not overwrite:
+        raise IgavoxError(f"{out}: holds frame_*.png files without {VIEW_FILE}; use a new "
+                          "folder or --overwrite")
+    tmp = f"{vf}.tmp-{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(view_text)
+    os.replace(tmp, vf)
+
+
+def run(args) -> int:
+    from ..render import Renderer
+    from ..store import VoxelStore
+    from ..view import ViewSpec
+    from .voxelize import Progress
+    out = args.output
+    ext = os.path.splitext(out.rstrip("/"))[1].lower()
+    is_dir = out.endswith(("/", os.sep)) or os.path.isdir(out) or not ext
+    if not is_dir and ext not in (".png",) + MOVIES:
+        raise IgavoxError(f"-o {out!r}: expected a .png, .mp4, .gif or a folder (DIR/)")
+    if args.fps is not None and not 0 < args.fps <= 1000:
+        raise IgavoxError(f"--fps {args.fps}: expected a rate in (0, 1000]")
+    store = VoxelStore.open(args.store)
+    spec = ViewSpec.from_json(args.view) if args.view else ViewSpec()
+    if args.field is not None:
+        spec = spec.replace(field=args.field)
+    size = parse_size(args.size)
+    n = store.n_frames
+    if args.frames is not None:
+        frames = parse_frames(args.frames, n)
+    elif ext == ".png" and not is_dir:
+        frames = [spec.frame]
+    else:
+        frames = spec.frames.indices(n)
+        if not frames:
+            raise IgavoxError(f"{args.view or 'view'}: frames select no frame of the store's "
+                              f"{n}")
+    if ext == ".png" and not is_dir and len(frames) != 1:
+        raise IgavoxError(f"-o {out!r}: a .png holds one frame, --frames selects "
+                          f"{len(frames)}; write a folder (DIR/) or a movie")
+    if frames[0] >= n:
+        raise IgavoxError(f"{store.path}: frame {frames[0]} out of range ({n} frames)")
+    done = store.done_frames()
+    missing = [i for i in frames if not done[i]]
+    if missing:
+        raise IgavoxError(f"{store.path}: frames {missing[:10]} are not written yet "
+                          "(finish voxelizing first)")
+    renderer = Renderer(store, spec.replace(frame=frames[0]), size=size)
+    fps = args.fps or renderer.spec.fps
+    progress = Progress(args.quiet)
+    todo = frames
+    if is_dir:
+        view_text = renderer.spec.replace(size=list(renderer.size)).to_json()
+        _check_folder(out, view_text, args.overwrite)
+        todo = [i for i in frames if not os.path.exists(os.path.join(out,
+                                                                      f"frame_{i:05d}.png"))]
+    movie = _Movie(out, fps) if ext in MOVIES and not is_dir else None
+    ok = False
+    t_start = time.perf_counter()
+    try:
+        for c, i in enumerate(todo):
+            img = renderer.image(i)
+            if movie is not None:
+                movie.add(img)
+            elif is_dir:
+                _atomic_png(img, os.path.join(out, f"frame_{i:05d}.png"))
+            else:
+                _atomic_png(img, out)
+            progress(c + 1, len(todo), (time.perf_counter() - t_start) / (c + 1))
+        ok = True
+    finally:
+        if movie is not None:
+            movie.close(ok)
+    w, h = renderer.size
+    skipped = len(frames) - len(todo)
+    print(f"{out}: {len(todo)} frame{'s' if len(todo) != 1 else ''} of {w}x{h} rendered"
+          + (f" ({skipped} already there)" if skipped else "")
+          + (f" in {time.perf_counter() - t_start:.1f} s" if todo else ""))
+    return 0

@@ -1,0 +1,189 @@
+"""The offline ray caster: a resolved view of one frame to an image (docs/view.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import IgavoxError
+from ..view.defaults import DEFAULT_SIZE, camera_basis, resolve
+from ..view.spec import ViewSpec
+from ..view.tables import label_table, transfer_function, visible_patches
+
+__all__ = ["raycast", "to_rgb8", "Renderer", "render_frame", "EARLY_STOP"]
+
+#: a ray stops once its opacity reaches this (docs/view.md rule 10)
+EARLY_STOP = 0.99
+
+
+def _params(spec: ViewSpec, grid, size, vrange) -> np.ndarray:
+    cam = spec.camera
+    f, r, u = camera_basis(cam)
+    w, h = size
+    P = np.zeros(35, np.float64)
+    P[0:3], P[3:6], P[6:9], P[9:12] = cam.position, f, r, u
+    P[12] = np.tan(np.radians(cam.fov) / 2)
+    P[13] = w / h
+    P[14] = cam.ortho_scale
+    P[15] = cam.projection == "orthographic"
+    P[16:19], P[19], P[20] = grid.origin, grid.spacing, spec.step
+    P[21], P[22] = vrange
+    P[23] = spec.mode == "labels"
+    P[24] = spec.volume
+    P[25] = bool(spec.labels.hidden)
+    sh = spec.shading
+    P[26:31] = sh.enabled, sh.ambient, sh.diffuse, sh.specular, sh.shininess
+    P[31] = EARLY_STOP
+    P[32:35] = grid.shape
+    return P
+
+
+def _planes(spec: ViewSpec) -> np.ndarray:
+    rows = [(*p.normal, *p.point, float(p.mode == "slice"), p.opacity)
+            for p in spec.planes if p.enabled]
+    return np.ascontiguousarray(np.array(rows, np.float64).reshape(len(rows), 8))
+
+
+def _row_order(H: int) -> np.ndarray:
+    """Rows interleaved so that prange's contiguous blocks each get rows from everywhere."""
+    from numba import get_num_threads
+    n = max(4 * get_num_threads(), 1)
+    return np.concatenate([np.arange(s, H, n) for s in range(min(n, H))]).astype(np.int64)
+
+
+def _padded(buffers, key, shape, dtype, fill, interior):
+    """A (Z+2, Y+2, X+2) array with ``interior`` inside and ``fill`` around (reused)."""
+    buf = None if buffers is None else buffers.get(key)
+    if buf is None or buf.shape != shape or buf.dtype != dtype:
+        buf = np.full(shape, fill, dtype)
+        if buffers is not None:
+            buffers[key] = buf
+    buf[1:-1, 1:-1, 1:-1] = interior       # the border is never written: stays ``fill``
+    return buf
+
+
+def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
+            buffers: dict | None = None) -> np.ndarray:
+    """Ray cast one frame's arrays with a resolved view.
+
+    Parameters
+    ----------
+    spec : ViewSpec
+        Resolved (:func:`igavox.view.resolve`: camera, range and density set).
+    grid : VoxelGrid
+        The store's grid.
+    field : (Z, Y, X) float, optional
+        The field shown (NaN outside); required in the field view.
+    labels : (Z, Y, X) int, optional
+        Patch + 1 (0 outside); required in the label view and for hidden patches.
+    size : (2,) int, optional
+        ``(width, height)``; default ``spec.size`` or 1920x1080.
+    buffers : dict, optional
+        Keeps the padded volumes between calls (frames of one animation).
+
+    Returns
+    -------
+    (H, W, 4) float64
+        Premultiplied RGB and opacity ``A`` of every pixel (before the background).
+    """
+    from .kernels import BLOCK, block_occupancy, render_image
+    W, H = size or spec.size or DEFAULT_SIZE
+    shape = grid.array_shape
+    padded = tuple(n + 2 for n in shape)
+    labels_view = spec.mode == "labels"
+    need_labels = labels_view or bool(spec.labels.hidden)
+    if spec.camera.position is None or spec.range is None and not labels_view:
+        raise IgavoxError("render: the view is not resolved (camera or range missing); "
+                          "use igavox.view.resolve(spec, store)")
+    if need_labels:
+        if labels is None:
+            raise IgavoxError("render: the label view and hidden patches need the labels")
+        labels = np.asarray(labels)
+        if labels.shape != shape:
+            raise IgavoxError(f"render: labels are {labels.shape}, the grid is {shape}")
+        lab = _padded(buffers, "labels", padded, np.uint32, 0, labels)
+        n_patches = int(labels.max()) if labels.size else 0
+    else:
+        lab, n_patches = np.zeros((1, 1, 1), np.uint32), 0
+    vis = np.ascontiguousarray(visible_patches(spec, n_patches))
+    ltab = np.ascontiguousarray(label_table(spec, n_patches), dtype=np.float32)
+    if labels_view:
+        vol = np.zeros((1, 1, 1), np.float32)
+        tf = np.zeros((256, 4), np.float32)
+        vrange = (0.0, 1.0)
+    else:
+        if field is None:
+            raise IgavoxError("render: the field view needs the field's values")
+        field = np.asarray(field)
+        if field.shape != shape:
+            raise IgavoxError(f"render: field is {field.shape}, the grid is {shape}")
+        vol = _padded(buffers, "field", padded, np.float32, np.nan, field)
+        t = transfer_function(spec)
+        tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
+    occ = np.zeros(tuple(-(-n // BLOCK) for n in padded), np.uint8)
+    block_occupancy(vol, lab, vis, labels_view, tf, float(vrange[0]), float(vrange[1]), occ)
+    img = np.zeros((H, W, 4), np.float64)
+    render_image(vol, lab, vis, occ, tf, ltab, _params(spec, grid, (W, H), vrange),
+                 _planes(spec), _row_order(H), img)
+    return img
+
+
+def to_rgb8(img: np.ndarray, background) -> np.ndarray:
+    """(H, W, 3) uint8 of a premultiplied image over ``background`` (rule 13 of docs/view.md)."""
+    bg = np.asarray(background, np.float64)
+    rgb = img[..., :3] + (1.0 - img[..., 3:4]) * bg
+    return np.floor(np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+class Renderer:
+    """Renders frames of one store with one view (resolved once).
+
+    Parameters
+    ----------
+    store : VoxelStore
+    spec : ViewSpec, optional
+        Default: the store's default view.
+    size : (2,) int, optional
+        ``(width, height)``; default ``spec.size`` or 1920x1080.
+    """
+
+    def __init__(self, store, spec: ViewSpec | None = None, *, size=None):
+        spec = spec or ViewSpec()
+        self.size = tuple(size or spec.size or DEFAULT_SIZE)
+        self.store = store
+        self.spec = resolve(spec, store, size=self.size)
+        self._buffers: dict = {}
+
+    def rgba(self, frame: int) -> np.ndarray:
+        """(H, W, 4) float64 premultiplied RGB and opacity of stored frame ``frame``."""
+        s = self.spec
+        need_labels = s.mode == "labels" or bool(s.labels.hidden)
+        fields = () if s.mode == "labels" else (s.field,)
+        data = self.store.read_frame(frame, fields=fields)
+        return raycast(s, self.store.spec.grid, size=self.size,
+                       field=data["fields"].get(s.field) if fields else None,
+                       labels=data["labels"] if need_labels else None,
+                       buffers=self._buffers)
+
+    def image(self, frame: int) -> np.ndarray:
+        """(H, W, 3) uint8 of stored frame ``frame`` with the colour bar and time label."""
+        from .overlay import draw_overlays
+        img = to_rgb8(self.rgba(frame), self.spec.background)
+        return draw_overlays(img, self.spec, self.store, frame)
+
+
+def render_frame(store, spec: ViewSpec | None = None, *, frame: int | None = None,
+                 size=None) -> np.ndarray:
+    """Render one frame of a store: ``(H, W, 3)`` uint8.
+
+    Parameters
+    ----------
+    store : VoxelStore
+    spec : ViewSpec, optional
+        The view (default: the store's default view).
+    frame : int, optional
+        Stored frame (default ``spec.frame``).
+    size : (2,) int, optional
+        ``(width, height)`` (default ``spec.size`` or 1920x1080).
+    """
+    r = Renderer(store, spec, size=size)
+    return r.image(r.spec.frame if frame is None else frame)
