@@ -26,8 +26,11 @@ _MARGIN = 1.05
 def mean_chord(labels) -> float:
     """Mean chord length of the labelled region, in voxels (Cauchy: 4 V / S).
 
-    ``V`` counts the voxels with a label, ``S`` the voxel faces between a
-    labelled voxel and an unlabelled one (or the array's edge).  For a convex
+    ``V`` counts the voxels with a label, ``S`` is the area of the boundary:
+    the voxel faces between a labelled voxel and an unlabelled one (or the
+    array's edge) over-count a smooth surface's area by 3/2 on average
+    (the mean of ``|n_x| + |n_y| + |n_z|`` over directions), so ``S`` is
+    that count times 2/3.  For a convex
     body this is the mean length of a random line's chord; for a shell (the
     heart) it is about the wall thickness along a ray.
 
@@ -43,7 +46,7 @@ def mean_chord(labels) -> float:
     for ax in range(3):
         a = np.moveaxis(m, ax, 0)
         s += int(np.count_nonzero(a[1:] != a[:-1])) + int(a[0].sum()) + int(a[-1].sum())
-    return 4.0 * v / s
+    return 4.0 * v / (s * 2.0 / 3.0)
 
 
 def camera_basis(cam: Camera):
