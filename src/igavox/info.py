@@ -132,6 +132,10 @@ def _column_ranges(v, lo, hi, mag):
     mag[1] = max(mag[1], part[:, 2 * C + 1].max())
 
 
+#: Field frames up to this many rows are reduced with NumPy instead of _column_ranges
+_SMALL_FIELD = 1 << 16
+
+
 class _FieldRange:
     """Running range of one field (and its derived quantities) over frames."""
 
@@ -145,7 +149,18 @@ class _FieldRange:
     def add(self, t: int) -> None:
         v = np.ascontiguousarray(self.f.frame(t).reshape(-1, self.f.n_components))
         mag = np.array([np.inf, -np.inf])
-        _column_ranges(v, self.lo, self.hi, mag)
+        if len(v) <= _SMALL_FIELD:
+            # small frames: NumPy, no thread launch (on a loaded 2-core machine a
+            # parallel launch costs tens of ms, the heart's fields took 15 s)
+            np.minimum(self.lo, v.min(axis=0), out=self.lo)
+            np.maximum(self.hi, v.max(axis=0), out=self.hi)
+            sq = v * v
+            if v.shape[1] == 6:
+                sq[:, 3:] *= 2.0
+            m = np.sqrt(sq.sum(axis=1))
+            mag[:] = m.min(), m.max()
+        else:
+            _column_ranges(v, self.lo, self.hi, mag)
         for q, r in self.derived.items():
             if q == "magnitude":
                 r[0], r[1] = min(r[0], float(mag[0])), max(r[1], float(mag[1]))
