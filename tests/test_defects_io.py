@@ -80,6 +80,10 @@ def test_fold_between_samples_is_found_and_info_agrees_with_voxelize(capsys):
     for t in range(3):
         check = jacobian_sign_ranges(mesh, mesh.extract(model.check_frame(t)), n_patches=1)
         assert check.folded == s.folded_frames.get(t, [])
+    # and end to end: what voxelize prints as FOLDED
+    for t in (0, 1):
+        vf = igavox.voxelize(model, t, resolution=12)
+        assert list(vf.stats["folded_patches"]) == s.folded_frames.get(t, [])
     # the plain samples info took before the fix do miss it: that is the point
     assert summarize(model, certify="first").folded_frames == {}
     text = format_summary(s)
@@ -110,6 +114,20 @@ def test_certified_frame_choice():
     assert certified_frames(CERTIFY_BUDGET * 3, 161, "all") == list(range(161))
     with pytest.raises(igavox.IgavoxError):
         certified_frames(1, 1, "sometimes")
+
+
+def test_field_ranges_are_the_ranges_over_all_frames():
+    from igavox.demos import build
+    m = build("cube")
+    s = summarize(m)
+    for f in s.fields:
+        fld = m.fields[f.name]
+        v = np.stack([fld.frame(t).reshape(-1, fld.n_components) for t in range(m.n_frames)])
+        assert np.array_equal(f.minimum, v.min(axis=(0, 1)))
+        assert np.array_equal(f.maximum, v.max(axis=(0, 1)))
+        if "magnitude" in f.derived:
+            mag = np.linalg.norm(v, axis=2)
+            assert np.allclose(f.derived["magnitude"], [mag.min(), mag.max()], rtol=1e-15)
 
 
 # ------------------------------------------------------------------ item 2
