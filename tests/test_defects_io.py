@@ -6,15 +6,12 @@ the file system, the model's own arrays) and failed on the code before the fix.
 
 from __future__ import annotations
 
-import contextlib
-import errno
 import json
 import os
 import re
 import shutil
 import subprocess
 import sys
-import uuid
 
 import numpy as np
 import pytest

@@ -39,6 +39,7 @@ import numpy as np
 from ..builder import bezier_knots, from_arrays
 from ..errors import FormatError
 from . import cmiss_convert as cc
+from .cmiss_series import check_series as _check_series
 
 __all__ = ["read", "sniff", "INSTALL_HINT"]
 
@@ -485,42 +486,6 @@ def _frames(z, fm, fe, geo, dfield, names, file_times, times, reference):
         frames = [(t, dfield) for t in eval_times]
     timed = None not in eval_times and len(frames) == len(eval_times)
     return frames, ([t for t, _ in frames] if timed else list(range(len(frames))))
-
-
-def _check_series(S, fields, files, file_times) -> None:
-    """Every node file of a series defines every node and field the mesh uses.
-
-    Zinc merges the files into one time sequence per node: a node missing from
-    one file is silently interpolated from the neighbouring times, which
-    changes that frame without a word.  Each used node's time sequence of
-    each field must hold every file's time.
-    """
-    z, nodeset = S.z, S.fm.findNodesetByFieldDomainType(S.z.Field.DOMAIN_TYPE_NODES)
-    tmpl = nodeset.createNodetemplate()
-    for f in fields:
-        used: dict[int, object] = {}
-        for e in S.elements:
-            for c in range(1, f.getNumberOfComponents() + 1):
-                eft = e.getElementfieldtemplate(f, c)
-                if not eft.isValid():
-                    continue
-                for j in range(1, eft.getNumberOfLocalNodes() + 1):
-                    n = e.getNode(eft, j)
-                    if n.isValid():
-                        used.setdefault(n.getIdentifier(), n)
-        for nid in sorted(used):
-            ok = tmpl.defineFieldFromNode(f, used[nid]) == z.OK
-            ts = tmpl.getTimesequence(f) if ok else None
-            have = set()
-            if ts is not None and ts.isValid():
-                have = {ts.getTime(i) for i in range(1, ts.getNumberOfTimes() + 1)}
-            elif ok:
-                continue          # not time-varying: one value serves every frame
-            for k, (path, t) in enumerate(zip(files, file_times)):
-                if t not in have:
-                    raise FormatError(f"{path}: frame {k}: node {nid} is missing or does not "
-                                      f"define field {f.getName()!r}, which the mesh uses "
-                                      "(every file of a series must define every node)")
 
 
 def _degenerate(S, geo, ctrl0, p, s) -> dict:
