@@ -122,6 +122,13 @@ def _nearest(n, u):
 
 
 @njit(cache=True, fastmath=_FM)
+def _is_hidden(lab, vis, X, Y, Z, ux, uy, uz):
+    """Field view: the nearest voxel belongs to a hidden patch (not: is outside)."""
+    L = lab[_nearest(Z, uz), _nearest(Y, uy), _nearest(X, ux)]
+    return L != 0 and vis[L] == 0
+
+
+@njit(cache=True, fastmath=_FM)
 def _value_safe(vol, lab, vis, labels_view, hidden, ux, uy, uz, centre):
     """The shading value at u (any u): the field (empty -> ``centre``) or the label mask."""
     Z, Y, X = lab.shape[0] - 2, lab.shape[1] - 2, lab.shape[2] - 2
@@ -152,7 +159,7 @@ def _value_safe(vol, lab, vis, labels_view, hidden, ux, uy, uz, centre):
     v, w = _trilinear(vol.reshape(-1), vol.shape[1], vol.shape[2], ip, jp, kp, ax, ay, az)
     if w < 0.5:
         return centre
-    if hidden and vis[lab[_nearest(Z, uz), _nearest(Y, uy), _nearest(X, ux)]] == 0:
+    if hidden and _is_hidden(lab, vis, X, Y, Z, ux, uy, uz):
         return centre
     return v
 
@@ -203,8 +210,7 @@ def _sample_at(vol, lab, vis, tf, ltab, P, ux, uy, uz, rgba):
     jp, ay = _corner(Y, uy)
     kp, az = _corner(Z, uz)
     v, w = _trilinear(vol.reshape(-1), vol.shape[1], vol.shape[2], ip, jp, kp, ax, ay, az)
-    if w < 0.5 or (P[25] > 0.5 and
-                   vis[lab[_nearest(Z, uz), _nearest(Y, uy), _nearest(X, ux)]] == 0):
+    if w < 0.5 or (P[25] > 0.5 and _is_hidden(lab, vis, X, Y, Z, ux, uy, uz)):
         rgba[3] = -1.0
         return 0.0
     _lookup(tf, (v - P[21]) / (P[22] - P[21]), rgba)
@@ -362,7 +368,7 @@ def _cast(vol, volf, lab, vis, occ, occf, tf, tff, ltab, P, PL, ox, oy, oz, dx, 
             v, w = _trilinear(volf, Yp, Xp, ip, jp, kp, qx - ip, qy - jp, qz - kp)
             if w < 0.5:
                 continue
-            if hidden and vis[lab[_nearest(Z, uz), _nearest(Y, uy), _nearest(X, ux)]] == 0:
+            if hidden and _is_hidden(lab, vis, X, Y, Z, ux, uy, uz):
                 continue
             s = 255.0 * min(max((v - vmin) * inv, 0.0), 1.0)
             i = _imin(int(s), 254)
