@@ -100,19 +100,26 @@ def occupancy(labels: np.ndarray, block: int = BLOCK) -> np.ndarray:
     A block is 1 when it, grown by one voxel on every side, holds an inside
     voxel: trilinear samples reach one voxel centre beyond the block.
     """
-    inside = np.asarray(labels) > 0
-    grown = inside.copy()
+    grown = np.asarray(labels) > 0
     for ax in range(3):          # dilation by one voxel, axis by axis (a 3x3x3 box)
-        a = np.swapaxes(grown, 0, ax)
-        b = a.copy()
-        b[1:] |= a[:-1]
-        b[:-1] |= a[1:]
-        grown = np.swapaxes(b, 0, ax)
-    Z, Y, X = inside.shape
-    nz, ny, nx = (math.ceil(n / block) for n in (Z, Y, X))
-    pad = np.zeros((nz * block, ny * block, nx * block), bool)
-    pad[:Z, :Y, :X] = grown
-    return pad.reshape(nz, block, ny, block, nx, block).any(axis=(1, 3, 5)).astype(np.uint8)
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
+        b = grown.copy()
+        b[tuple(hi)] |= grown[tuple(lo)]
+        b[tuple(lo)] |= grown[tuple(hi)]
+        grown = b
+    out = grown
+    for ax in (2, 1, 0):         # any over blocks, one axis at a time (contiguous reductions)
+        n = out.shape[ax]
+        nb = -(-n // block)
+        if nb * block != n:
+            pad = [(0, 0)] * 3
+            pad[ax] = (0, nb * block - n)
+            out = np.pad(out, pad)
+        shape = out.shape[:ax] + (nb, block) + out.shape[ax + 1:]
+        out = out.reshape(shape).any(axis=ax + 1)
+    return out.astype(np.uint8)
 
 
 def _inside(root: str, path: str) -> bool:

@@ -150,7 +150,8 @@ vec3 shade(vec3 rgb, vec3 x, vec3 dir, float c) {
 
 // one sample (volume or slice): rgb and opacity (already for its step)
 vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
-  uint lab = uHasLabels == 1 ? labelAt(x) : 0u;
+  // the label is needed by the label view and by hidden patches only
+  uint lab = (uMode == 1 || uAnyHidden == 1) ? labelAt(x) : 0u;
   if (lab > 0u && !visible(lab)) return vec4(0.0);        // hidden patch
   if (uMode == 1) {
     if (lab == 0u) return vec4(0.0);
