@@ -60,6 +60,7 @@ export async function startViewer(el, api, options = {}) {
     try {
       const r = await tf.update(spec);
       if (!r) return;
+      if (!st.presets) { ui.presets(r.presets); st.presets = true; ui.sync(spec, st, true); }
       tf.drawColorbar(ui.colorbar, spec.mode === "field" && spec.colorbar !== false ? r : null);
       st.tfReady = true; st.error = null;
     } catch (e) { st.error = e.message; ui.status(e.message); }

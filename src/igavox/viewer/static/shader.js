@@ -134,7 +134,9 @@ float fieldOr(vec3 x, float c) {
   if (uMode == 1) return maskAt(x);
   float f = fieldExact(x);
   if (f < 0.0) return c;
-  return (uAnyHidden == 1 && !visible(labelAt(x))) ? c : f;
+  if (uAnyHidden == 0) return f;
+  uint lab = labelAt(x);
+  return (lab > 0u && !visible(lab)) ? c : f;
 }
 
 vec3 shade(vec3 rgb, vec3 x, vec3 dir, float c) {
@@ -163,8 +165,6 @@ vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
   if (uHasVolume == 0) return vec4(0.0);
   float f = fieldAt(x);
   if (f < 0.0) return vec4(0.0);
-  // as the offline renderer: with patches hidden, label 0 (outside) counts as not drawn
-  if (uAnyHidden == 1 && lab == 0u) return vec4(0.0);
   vec4 c = tf(viewU(f));
   if (slice) return vec4(c.rgb, sliceOpacity);
   float a = 1.0 - pow(1.0 - c.a, stepVox);

@@ -244,8 +244,17 @@ export function buildUI(el, meta, opts) {
     off.push(() => target.removeEventListener("keydown", key));
   }
 
+  // the server's preset names (igavox.view.spec), so the menus follow the Python side
+  function presets(p) {
+    for (const [k, names] of [["colormap", p.colormaps], ["opacity", p.opacity]]) {
+      const cur = q[k].value;
+      q[k].replaceChildren(...names.map((o) => h("option", { value: o }, o)));
+      q[k].value = cur;
+    }
+  }
+
   return {
-    canvas, colorbar, sync, readout, bind,
+    canvas, colorbar, sync, readout, bind, presets,
     status: (m) => { status.textContent = m; },
     destroy: () => { off.forEach((f) => f()); root.remove(); },
   };
