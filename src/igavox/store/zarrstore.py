@@ -4,19 +4,17 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import zarr
 
 from ..errors import IgavoxError
-from .cast import cast_with_stats
+from . import frames as _frames
 from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
 from .integrity import StoreDamagedError, check_record as _check_record, damaged as _damaged
 from .lock import StoreLock
-from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _jsonable, \
-    _ranges
+from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _ranges
 
 __all__ = ["VoxelStore", "StoreDamagedError"]
 
@@ -35,6 +33,7 @@ class VoxelStore:
         self.spec = StoreSpec.from_dict(meta["spec"])
         self._arrays: dict[str, Any] = {}
         self._lock: StoreLock | None = None
+        self._chunk_writer = False      # mode "chunks": writes chunks, never metadata
         #: how :meth:`create_or_resume` got it: "created", "resumed", "replaced", or
         #: "kept" (``overwrite`` asked for, but the settings are the same: resumed)
         self.how = "opened"
@@ -43,13 +42,15 @@ class VoxelStore:
     @classmethod
     def open(cls, path, *, mode: str = "r", wait: bool | float = False,
              _lock: StoreLock | None = None) -> "VoxelStore":
-        """Open an existing store, ``mode`` ``"r"`` (read only) or ``"r+"``.
+        """Open an existing store, ``mode`` ``"r"`` (read only), ``"r+"`` or ``"chunks"``.
 
         Parameters
         ----------
         path : str or path-like
-        mode : {"r", "r+"}
-            ``"r+"`` takes the store's writer lock first.
+        mode : {"r", "r+", "chunks"}
+            ``"r+"`` takes the store's writer lock first.  ``"chunks"`` takes
+            no lock and allows only :meth:`write_frame_chunks` (a worker of a
+            run whose driver holds the lock and commits the records).
         wait : bool or float
             With ``"r+"``: wait for another writer to finish (``True``, or
             seconds) instead of failing at once.
@@ -62,8 +63,8 @@ class VoxelStore:
             (``"r+"``) another process holds the writer lock.
         """
         path = os.fspath(path)
-        if mode not in ("r", "r+"):
-            raise IgavoxError(f"{path}: mode must be 'r' or 'r+', not {mode!r}")
+        if mode not in ("r", "r+", "chunks"):
+            raise IgavoxError(f"{path}: mode must be 'r', 'r+' or 'chunks', not {mode!r}")
         if not os.path.isdir(path):
             raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                               else f"{path}: is a file, not a voxel store (a directory)")
@@ -84,7 +85,7 @@ class VoxelStore:
     def _open_locked(cls, path: str, mode: str) -> "VoxelStore":
         try:
             group = zarr.open_group(zarr.storage.LocalStore(path, read_only=mode == "r"),
-                                    mode=mode, zarr_format=3)
+                                    mode="r" if mode == "r" else "r+", zarr_format=3)
             attrs = group.attrs.asdict()
         except Exception as exc:   # zarr raises many kinds for a foreign directory
             raise IgavoxError(f"{path}: not a Zarr v3 group ({type(exc).__name__}: "
@@ -101,6 +102,7 @@ class VoxelStore:
             store = cls(path, group, meta, mode == "r+")
         except IgavoxError as exc:
             raise IgavoxError(f"{path}: {exc}") from None
+        store._chunk_writer = mode == "chunks"
         store._check()
         return store
 
@@ -309,41 +311,14 @@ class VoxelStore:
         with _io(self.path, "update the store's attributes"):
             self._group.update_attributes({ATTR_KEY: m})
 
-    def _cast(self, loc: str, f: FieldSpec, values) -> np.ndarray:
-        """The stored array of a field and its min, max (of the stored values) and count.
-
-        Min and max are taken on the float32 source in the same pass as the cast,
-        which is the same: rounding to ``dtype`` is monotonic.
-        """
-        v = np.asarray(values)
-        want = self.spec.grid.array_shape
-        if v.shape != want or v.dtype.kind not in "fiu":
-            raise IgavoxError(f"{loc}: field {f.name!r} is {v.dtype} {v.shape}, expected "
-                              f"numbers of shape {want}")
-        if v.dtype == np.float32:
-            out, st = cast_with_stats(v, f.dtype)
-        else:  # other inputs: NumPy casts directly (no double rounding through float32)
-            with np.errstate(over="ignore", invalid="ignore"):
-                out = v.astype(f.dtype)
-            st = cast_with_stats(out.astype(np.float32), "float32")[1]
-            if st["inf"] and not (v.dtype.kind == "f" and np.isinf(v).any()):
-                st["inf"], st["overflow"] = False, True
-                st["min"], st["max"] = float(np.nanmin(v)), float(np.nanmax(v))
-        if st["inf"]:
-            raise IgavoxError(f"{loc}: field {f.name!r} contains inf")
-        if st["overflow"]:
-            raise IgavoxError(f"{loc}: field {f.name!r} overflows {f.dtype} (|value| up to "
-                              f"{max(abs(st['min']), abs(st['max'])):.4g}); use float32 or "
-                              "other units")
-        if not st["count"]:
-            return out, {"min": None, "max": None, "inside_voxels": 0}
-        lo, hi = np.array([st["min"], st["max"]], np.float32).astype(f.dtype)
-        return out, {"min": float(lo), "max": float(hi), "inside_voxels": st["count"]}
+    def _cast(self, loc: str, f: FieldSpec, values) -> tuple[np.ndarray, dict]:
+        """The stored array of a field and its stats (see :func:`.frames.cast_field`)."""
+        return _frames.cast_field(self, loc, f, values)
 
     # -- frames
     def write_frame(self, i: int, labels, fields: Mapping[str, Any], *, xi=None, flags=None,
                     timings: Mapping[str, float] | None = None,
-                    stats: Mapping[str, Any] | None = None) -> None:
+                    stats: Mapping[str, Any] | None = None) -> float:
         """Write stored frame ``i`` (an index into ``spec.frame_indices``).
 
         Parameters
@@ -362,79 +337,81 @@ class VoxelStore:
         stats : dict, optional
             Any JSON diagnostics of this frame (kept in its record).
 
-        Notes
-        -----
-        The chunks are written first; the frame is then marked done in the
-        single metadata write that also updates the totals; its record lists
-        the chunk keys written.  A done frame is marked not done before it is
-        overwritten.  ``timings["store_write"]`` defaults to the seconds this
-        call took before that final write (validation, cast, compression,
-        chunk writes).
-
         Returns
         -------
         float
             The ``store_write`` seconds recorded.
+
+        Notes
+        -----
+        :meth:`write_frame_chunks` then :meth:`commit_frames`: the chunks are
+        written first; the frame is then marked done in the single metadata
+        write that also updates the totals; its record lists the chunk keys
+        written.  A done frame is marked not done before it is overwritten.
+        ``timings["store_write"]`` defaults to the seconds this call took
+        before that final write (validation, cast, compression, chunk writes).
         """
-        t_start = time.perf_counter()
         self._need_writable()
         i = self._index(i)
-        loc, s = f"{self.path}: frame {i}", self.spec
-        shape = s.grid.array_shape
-        lab = np.asarray(labels)
-        if lab.shape != shape or lab.dtype.kind not in "iu":
-            raise IgavoxError(f"{loc}: labels are {lab.dtype} {lab.shape}, expected integers "
-                              f"of shape {shape}")
-        top = np.iinfo(s.labels_dtype).max
-        if lab.size and lab.dtype != s.labels_dtype and (lab.min() < 0 or lab.max() > top):
-            raise IgavoxError(f"{loc}: labels outside 0..{top} ({s.labels_dtype})")
-        names = [f.name for f in s.fields]
-        if set(fields) != set(names):
-            raise IgavoxError(f"{loc}: got fields {sorted(fields)}, the store has {names}")
-        cast = {f.name: self._cast(loc, f, fields[f.name]) for f in s.fields}
-        values = {n: c[0] for n, c in cast.items()}
-        if s.store_xi:
-            x = None if xi is None else np.asarray(xi)
-            if x is None or x.shape != shape + (3,) or x.dtype.kind != "f":
-                got = "none" if x is None else f"{x.dtype} {x.shape}"
-                raise IgavoxError(f"{loc}: xi is {got}, expected float {shape + (3,)}")
-            x = x.astype(np.float32, copy=False)
-            fl = None if flags is None else np.asarray(flags)
-            if fl is None or fl.shape != shape or fl.dtype != np.uint8:
-                got = "none" if fl is None else f"{fl.dtype} {fl.shape}"
-                raise IgavoxError(f"{loc}: flags are {got}, expected uint8 {shape}")
-        elif xi is not None or flags is not None:
-            raise IgavoxError(f"{loc}: the store keeps no xi or flags (created without "
-                              "store_xi)")
-        if (self._meta.get("added_fields") or self._meta.get("adding")) \
-                and self._meta["frames"][i] is not None:
-            # a frame marked not done by `igavox check --repair` may be rewritten: its
-            # added fields lost their values there and `fields add` recomputes them
-            raise IgavoxError(f"{loc}: fields were added to this store; done frames can no "
-                              "longer be rewritten")
-        record = {"stats": {n: c[1] for n, c in cast.items()},
-                  "timings": {str(k): float(t) for k, t in (timings or {}).items()},
-                  "frame": _jsonable(dict(stats or {}), f"{loc}: the frame stats")}
+
+        def unmark():
+            if self._meta["frames"][i] is not None:
+                self._meta["frames"][i] = None
+                self._save()
+
+        record = _frames.write_chunks(self, i, labels, fields, xi=xi, flags=flags,
+                                      timings=timings, stats=stats, before_write=unmark)
+        _frames.commit(self, {i: record})
+        return float(record["timings"]["store_write"])
+
+    def write_frame_chunks(self, i: int, labels, fields: Mapping[str, Any], *, xi=None,
+                           flags=None, timings: Mapping[str, float] | None = None,
+                           stats: Mapping[str, Any] | None = None) -> dict:
+        """Write the chunks of a frame that is not done, without marking it done.
+
+        For several processes writing one store (``igavox voxelize --dask``):
+        each opens it with ``mode="chunks"`` (no lock) and writes its own
+        frames; the one process holding the writer lock commits the returned
+        records with :meth:`commit_frames`.  Same parameters and checks as
+        :meth:`write_frame`.
+
+        Returns
+        -------
+        dict
+            The frame record (JSON): ``stats``, ``timings`` (``store_write``
+            included), ``frame`` (the diagnostics), ``chunks`` (keys written).
+
+        Raises
+        ------
+        IgavoxError
+            Bad arrays (as :meth:`write_frame`), a read-only store, or a frame
+            that is done (``write_frame`` rewrites done frames; it holds the
+            lock that marking one not done needs).
+        """
+        if not (self._writable or self._chunk_writer):
+            self._need_writable()
+        i = self._index(i)
         if self._meta["frames"][i] is not None:
-            self._meta["frames"][i] = None
-            self._save()
-        empty = {n: c[1]["inside_voxels"] == 0 for n, c in cast.items()}
-        # labels are non-zero wherever a field has a value
-        labels_empty = all(empty.values()) and not lab.any()
-        with _io(loc):
-            self._array(LABELS_PATH, labels_empty)[i] = lab.astype(s.labels_dtype, copy=False)
-            for n, v in values.items():
-                self._array(f"fields/{n}", empty[n])[i] = v
-            if s.store_xi:
-                self._array("xi", labels_empty)[i] = x
-                self._array("flags", not fl.any())[i] = fl
-            record["chunks"] = {n: self.chunk_keys(n, i) for n in self._paths()
-                                if not n.startswith("fields/") or n[7:] in values}
-        seconds = float(record["timings"].setdefault("store_write",
-                                                     time.perf_counter() - t_start))
-        self._meta["frames"][i] = record
-        self._save()
-        return seconds
+            raise IgavoxError(f"{self.path}: frame {i} is done; only the writer (write_frame) "
+                              "rewrites a done frame")
+        return _frames.write_chunks(self, i, labels, fields, xi=xi, flags=flags,
+                                    timings=timings, stats=stats)
+
+    def commit_frames(self, records: Mapping[int, dict]) -> None:
+        """Mark frames done with the records :meth:`write_frame_chunks` returned.
+
+        One metadata write for all of ``records`` (stored frame index ->
+        record); needs the writer lock (``mode="r+"``).  Each record is
+        checked (its fields, and that its chunks are in the store) before any
+        is committed.
+
+        Raises
+        ------
+        IgavoxError
+            A read-only store, a malformed record, or one naming a chunk that
+            is not in the store.
+        """
+        _frames.commit(self, records)
 
     def chunk_keys(self, name: str, i: int) -> list[str]:
         """Keys (``c/<i>/...``) of the files stored for frame ``i`` of array ``name``."""

@@ -1,0 +1,171 @@
+"""Writing frames: the chunks of a frame (any process) and the commit of its record (the writer).
+
+A frame is written in two steps so that several processes can write the
+frames of one store at once (``igavox voxelize --dask``):
+
+1. :func:`write_chunks` validates and casts the frame, writes its chunks and
+   returns its *record* (stats, timings, chunk keys).  It touches no
+   metadata and needs no lock: any process may call it on a store opened
+   with ``mode="chunks"``, each on its own frames.
+2. :func:`commit` puts records into the frame list and writes the group
+   metadata once.  Only the holder of the writer lock does this, so records
+   are merged by one process without a race.
+
+A frame whose chunks are written but whose record is never committed (the
+writer was killed in between) stays "not done" and is written again by the
+next run.  :meth:`VoxelStore.write_frame` is the two steps in one process.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import IgavoxError
+from .cast import cast_with_stats
+from .create import io_errors as _io
+from .integrity import check_record
+from .spec import LABELS_PATH, FieldSpec, _jsonable
+
+__all__ = ["cast_field", "write_chunks", "commit"]
+
+
+def cast_field(store, loc: str, f: FieldSpec, values) -> tuple[np.ndarray, dict[str, Any]]:
+    """The stored array of a field and its min, max (of the stored values) and count.
+
+    Min and max are taken on the float32 source in the same pass as the cast,
+    which is the same: rounding to ``dtype`` is monotonic.
+    """
+    v = np.asarray(values)
+    want = store.spec.grid.array_shape
+    if v.shape != want or v.dtype.kind not in "fiu":
+        raise IgavoxError(f"{loc}: field {f.name!r} is {v.dtype} {v.shape}, expected "
+                          f"numbers of shape {want}")
+    if v.dtype == np.float32:
+        out, st = cast_with_stats(v, f.dtype)
+    else:  # other inputs: NumPy casts directly (no double rounding through float32)
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = v.astype(f.dtype)
+        st = cast_with_stats(out.astype(np.float32), "float32")[1]
+        if st["inf"] and not (v.dtype.kind == "f" and np.isinf(v).any()):
+            st["inf"], st["overflow"] = False, True
+            st["min"], st["max"] = float(np.nanmin(v)), float(np.nanmax(v))
+    if st["inf"]:
+        raise IgavoxError(f"{loc}: field {f.name!r} contains inf")
+    if st["overflow"]:
+        raise IgavoxError(f"{loc}: field {f.name!r} overflows {f.dtype} (|value| up to "
+                          f"{max(abs(st['min']), abs(st['max'])):.4g}); use float32 or "
+                          "other units")
+    if not st["count"]:
+        return out, {"min": None, "max": None, "inside_voxels": 0}
+    lo, hi = np.array([st["min"], st["max"]], np.float32).astype(f.dtype)
+    return out, {"min": float(lo), "max": float(hi), "inside_voxels": st["count"]}
+
+
+def _validate(store, i, loc, labels, fields, xi, flags):
+    """Checked and cast arrays of one frame: labels, ``{name: (array, stats)}``, xi, flags."""
+    s = store.spec
+    shape = s.grid.array_shape
+    lab = np.asarray(labels)
+    if lab.shape != shape or lab.dtype.kind not in "iu":
+        raise IgavoxError(f"{loc}: labels are {lab.dtype} {lab.shape}, expected integers "
+                          f"of shape {shape}")
+    top = np.iinfo(s.labels_dtype).max
+    if lab.size and lab.dtype != s.labels_dtype and (lab.min() < 0 or lab.max() > top):
+        raise IgavoxError(f"{loc}: labels outside 0..{top} ({s.labels_dtype})")
+    names = [f.name for f in s.fields]
+    if set(fields) != set(names):
+        raise IgavoxError(f"{loc}: got fields {sorted(fields)}, the store has {names}")
+    cast = {f.name: cast_field(store, loc, f, fields[f.name]) for f in s.fields}
+    x = fl = None
+    if s.store_xi:
+        x = None if xi is None else np.asarray(xi)
+        if x is None or x.shape != shape + (3,) or x.dtype.kind != "f":
+            got = "none" if x is None else f"{x.dtype} {x.shape}"
+            raise IgavoxError(f"{loc}: xi is {got}, expected float {shape + (3,)}")
+        x = x.astype(np.float32, copy=False)
+        fl = None if flags is None else np.asarray(flags)
+        if fl is None or fl.shape != shape or fl.dtype != np.uint8:
+            got = "none" if fl is None else f"{fl.dtype} {fl.shape}"
+            raise IgavoxError(f"{loc}: flags are {got}, expected uint8 {shape}")
+    elif xi is not None or flags is not None:
+        raise IgavoxError(f"{loc}: the store keeps no xi or flags (created without "
+                          "store_xi)")
+    return lab, cast, x, fl
+
+
+def _refuse_added(store, i, loc) -> None:
+    m = store._meta
+    if (m.get("added_fields") or m.get("adding")) and m["frames"][i] is not None:
+        # a frame marked not done by `igavox check --repair` may be rewritten: its
+        # added fields lost their values there and `fields add` recomputes them
+        raise IgavoxError(f"{loc}: fields were added to this store; done frames can no "
+                          "longer be rewritten")
+
+
+def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, flags=None,
+                 timings: Mapping[str, float] | None = None,
+                 stats: Mapping[str, Any] | None = None, before_write=None) -> dict:
+    """See :meth:`igavox.store.VoxelStore.write_frame_chunks`; returns the frame record.
+
+    ``before_write()`` is called after validation, before the first chunk is
+    written (``write_frame`` marks a done frame not done there).
+    """
+    t_start = time.perf_counter()
+    i = store._index(i)
+    loc, s = f"{store.path}: frame {i}", store.spec
+    lab, cast, x, fl = _validate(store, i, loc, labels, fields, xi, flags)
+    _refuse_added(store, i, loc)
+    values = {n: c[0] for n, c in cast.items()}
+    record = {"stats": {n: c[1] for n, c in cast.items()},
+              "timings": {str(k): float(t) for k, t in (timings or {}).items()},
+              "frame": _jsonable(dict(stats or {}), f"{loc}: the frame stats")}
+    if before_write is not None:
+        before_write()
+    empty = {n: c[1]["inside_voxels"] == 0 for n, c in cast.items()}
+    # labels are non-zero wherever a field has a value
+    labels_empty = all(empty.values()) and not lab.any()
+    with _io(loc):
+        store._array(LABELS_PATH, labels_empty)[i] = lab.astype(s.labels_dtype, copy=False)
+        for n, v in values.items():
+            store._array(f"fields/{n}", empty[n])[i] = v
+        if s.store_xi:
+            store._array("xi", labels_empty)[i] = x
+            store._array("flags", not fl.any())[i] = fl
+        record["chunks"] = {n: store.chunk_keys(n, i) for n in store._paths()
+                            if not n.startswith("fields/") or n[7:] in values}
+    record["timings"].setdefault("store_write", time.perf_counter() - t_start)
+    return record
+
+
+def commit(store, records: Mapping[int, dict]) -> None:
+    """See :meth:`igavox.store.VoxelStore.commit_frames`."""
+    store._need_writable()
+    names = {f.name for f in store.spec.fields}
+    checked = {}
+    for i, rec in records.items():
+        i = store._index(i)
+        loc = f"{store.path}: frame {i}"
+        if rec is None:
+            raise IgavoxError(f"{loc}: no record to commit")
+        check_record(store.path, i, rec)
+        if set(rec["stats"]) != names:
+            raise IgavoxError(f"{loc}: the record has fields {sorted(rec['stats'])}, the "
+                              f"store has {sorted(names)}")
+        _refuse_added(store, i, loc)
+        # a record is committed only over chunks that are really there (written by
+        # another process, possibly on another machine, into the same folder)
+        for name, keys in rec.get("chunks", {}).items():
+            top = os.path.join(store.path, *name.split("/"))
+            for k in keys:
+                if not os.path.isfile(os.path.join(top, *k.split("/"))):
+                    raise IgavoxError(f"{loc}: chunk {k} of array '{name}' named by the "
+                                      "record is not in the store (written elsewhere?)")
+        checked[i] = rec
+    for i, rec in checked.items():
+        store._meta["frames"][i] = rec
+    if checked:
+        store._save()
