@@ -93,8 +93,8 @@ def resolved(store, d) -> ViewSpec:
     return resolve(ViewSpec.from_dict(d), VoxelStore.open(store), size=(W, H))
 
 
-def reference(store, spec: ViewSpec) -> np.ndarray:
-    """The offline renderer's picture of the same spec from the same 8-bit quantized field."""
+def reference(store, spec: ViewSpec, bits: int = 8) -> np.ndarray:
+    """The offline renderer's picture of the same spec from the same quantized field."""
     from igavox.render import raycast, to_rgb8
     from igavox.view.quantize import dequantize, quantize
     vs = VoxelStore.open(store)
@@ -103,7 +103,8 @@ def reference(store, spec: ViewSpec) -> np.ndarray:
     if spec.mode == "field":
         st = vs.field_stats[spec.field]
         lo, hi = st["min"], st["max"]
-        field = dequantize(quantize(fr["fields"][spec.field], lo, hi, bits=8), lo, hi, bits=8)
+        field = dequantize(quantize(fr["fields"][spec.field], lo, hi, bits=bits), lo, hi,
+                           bits=bits)
     return to_rgb8(raycast(spec, vs.spec.grid, field=field, labels=fr["labels"], size=(W, H)),
                    spec.background)
 
@@ -260,6 +261,19 @@ def test_viewer_matches_the_offline_renderer(page, store, name, d):
             > 10).mean() > 0.02, "the reference is not empty"
     assert diff.mean() <= 2.0, (name, diff.mean())
     assert (diff.max(-1) <= 8).mean() >= 0.99, (name, (diff.max(-1) <= 8).mean())
+
+
+def test_16_bit_frames_match_the_offline_renderer(page, store):
+    spec = resolved(store, {"frame": 3, "colormap": "turbo", "step": 0.7,
+                            "planes": [{"normal": "z", "point": [0, 0, -0.3], "mode": "slice"}]})
+    page.select_option("[data-k=bits]", "16")
+    try:
+        set_spec(page, spec.to_dict())
+        got = pixels(page)
+    finally:
+        page.select_option("[data-k=bits]", "8")
+    diff = np.abs(got.astype(int) - reference(store, spec, bits=16).astype(int))
+    assert diff.mean() <= 2.0 and (diff.max(-1) <= 8).mean() >= 0.99, diff.mean()
 
 
 def test_png_screenshot_and_save_view(page, store, default):
