@@ -9,10 +9,7 @@ Small canvases (256 x 192) and a small store keep SwiftShader fast enough.
 from __future__ import annotations
 
 import base64
-import io
-import json
 import os
-import shutil
 
 import numpy as np
 import pytest

@@ -28,7 +28,6 @@ Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
 
 from __future__ import annotations
 
-import math
 import os
 import threading
 import time

@@ -20,7 +20,7 @@ from ..errors import IgavoxError
 from . import views
 from .data import StoreSource
 
-__all__ = ["view", "ViewerWidget", "bundle_esm"]
+__all__ = ["view", "bundle_esm"]   # and ViewerWidget (built on first use: anywidget is optional)
 
 _IMPORT = re.compile(r'^import\s*\{([^}]*)\}\s*from\s*"\./([\w-]+)\.js";\s*$', re.M)
 _EXPORT = re.compile(r"^export\s+(?:async\s+)?(?:function\*?|const|let|class)\s+([A-Za-z_$][\w$]*)",
