@@ -7,7 +7,7 @@ the defaults that depend on a store, :func:`transfer_function` and
 ray caster (``igavox.render``) and the WebGL viewer use.
 
 ``igavox.view(store)`` (calling the package) opens the interactive viewer
-(``igavox.view.widget.view``) where that is installed.
+(``igavox.viewer.widget.view``) where that is installed.
 """
 
 import sys
@@ -30,9 +30,9 @@ class _CallableModule(types.ModuleType):
     # ``igavox.view(store)`` is the issue's Jupyter entry point; the widget
     # lives in its own module (the viewer's), loaded only when called
     def __call__(self, store, **options):
-        """Show the interactive viewer of ``store``; see ``igavox.view.widget.view``."""
+        """Show the interactive viewer of ``store``; see ``igavox.viewer.widget.view``."""
         try:
-            from .widget import view
+            from ..viewer.widget import view
         except ImportError as exc:
             from ..errors import IgavoxError
             raise IgavoxError(f"the interactive viewer is not available ({exc})") from None
