@@ -49,6 +49,10 @@ def add_parser(sub) -> None:
     p.add_argument("--wait", action="store_true",
                    help="wait for another process writing the same store to finish "
                    "(default: fail at once, naming its pid)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS|local:N",
+                   help="spread the frames over a Dask cluster: a scheduler address "
+                   "(tcp://host:8786) or local:N worker processes; workers write into the "
+                   "same store, which every worker must see (needs igavox[dask])")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_load_options(p)
     p.set_defaults(run=run)
@@ -101,6 +105,25 @@ def format_table(report) -> str:
     return "\n".join(f"{a:<{w}}  {b:>10}  {c:>10}" for a, b, c in rows)
 
 
+def _loader(src, args):
+    """A picklable callable that loads the model on a Dask worker (absolute paths)."""
+    import argparse
+    import functools
+    import os
+
+    def absolute(p):
+        return p if str(p).startswith("demo:") else os.path.abspath(p)
+
+    src = absolute(src) if isinstance(src, str) else [absolute(p) for p in src]
+    files = []
+    for spec in args.field_files:
+        name, sep, pattern = spec.partition("=")
+        files.append(f"{name}={os.path.abspath(pattern)}" if sep and pattern else spec)
+    opts = argparse.Namespace(format=args.format, field_files=files,
+                              reader_options=list(args.reader_options))
+    return functools.partial(load_model, src, opts)
+
+
 def run(args) -> int:
     from ..voxelize.pipeline import VoxelizeOptions
     from ..voxelize.run import parse_frames, run_voxelize
@@ -117,7 +140,8 @@ def run(args) -> int:
     report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,
                           memory_limit=parse_bytes(args.memory_limit), dtype=args.dtype,
                           overwrite=args.overwrite, wait=args.wait,
-                          progress=Progress(args.quiet))
+                          progress=Progress(args.quiet), dask=args.dask,
+                          loader=_loader(src, args) if args.dask else None)
     g = report.grid
     if report.how == "kept":
         print(f"{report.store}: --overwrite: the store has the same settings, so it is "
@@ -149,6 +173,12 @@ def run(args) -> int:
               "two labels")
     if len(s["overlapping_patches"]) > 12:
         print(f"... and {len(s['overlapping_patches']) - 12} more overlapping patch pairs")
+    if report.dask:
+        d = report.dask
+        setup = d["setup_seconds"].values()
+        print(f"dask ({d['cluster']}, {d['address']}): {len(d['workers'])} workers wrote "
+              f"frames ({', '.join(f'{w} {n}' for w, n in sorted(d['workers'].items()))}); "
+              f"setup once per worker {min(setup, default=0):.2f}-{max(setup, default=0):.2f} s")
     if report.frames_written:
         print(format_table(report))
     return 0

@@ -112,6 +112,9 @@ class RunReport:
     grid: dict
     how: str = "created"
     memory: dict | None = None
+    #: with ``dask``: the scheduler ``address``, ``cluster``, ``workers`` (worker -> frames
+    #: written), ``setup_seconds`` (worker -> its one-time setup), ``model`` (how it got there)
+    dask: dict | None = None
 
 
 def _refusal(path, est, avail, limit_name, *, options, mode, store_xi, n_fields) -> str:
@@ -181,7 +184,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                  mode: str = "sequential", memory_limit: float = 2.0e9,
                  dtype: str = "float32", overwrite: bool = False, wait: bool = False,
                  check_memory: bool = True,
-                 progress: Callable[[int, int, float], None] | None = None) -> RunReport:
+                 progress: Callable[[int, int, float], None] | None = None,
+                 dask=None, loader: Callable[[], object] | None = None) -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
     Parameters
@@ -206,6 +210,18 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         exceeds what the process may allocate.
     progress : callable, optional
         ``progress(done, total, seconds_per_frame)`` after each frame.
+    dask : str or distributed.Client, optional
+        Spread the frames over a Dask cluster: ``"local:N"`` (a LocalCluster
+        of N worker processes, one thread each), a scheduler address
+        (``"tcp://host:8786"``), or a connected ``distributed.Client``.
+        Workers write their frames straight into the store (a path every
+        worker sees); this process holds the writer lock and commits the
+        frame records.  Bit-identical to a run without it.  See
+        :mod:`igavox.voxelize.distributed`.
+    loader : callable, optional
+        With ``dask``: a picklable callable that rebuilds ``model`` on a
+        worker (``igavox voxelize`` passes the file names); default: the
+        model is pickled and sent to every worker.
 
     Returns
     -------
@@ -223,6 +239,12 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                          frame_bytes)
     if mode not in ("sequential", "batch"):
         raise IgavoxError(f"--mode must be sequential or batch, not {mode!r}")
+    if dask is not None:
+        from .distributed import parse_dask_address
+        parse_dask_address(dask)        # a bad address is refused before any work
+        if mode == "batch":
+            raise IgavoxError("--mode batch does not apply to --dask (each worker writes "
+                              "one frame at a time; use more workers)")
     # the grid covers every frame of the model, not only the selected ones, so that
     # stores of different frame ranges of one animation line up voxel for voxel
     vox = Voxelizer(model, options, reuse_outputs=(mode == "sequential"))
@@ -250,10 +272,16 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         pending = store.pending()
         resumed = spec.n_frames - len(pending)
         totals = dict.fromkeys(PHASES + ("store_write",), 0.0)
-        done = _run_frames(vox, store, frames, pending, mode=mode, totals=totals,
-                           progress=progress, resumed=resumed,
-                           depth=batch_depth(frame_bytes(vox.grid, len(vox.plans),
-                                                         options.store_xi), memory_limit))
+        dask_info = None
+        if dask is not None:
+            done, dask_info = _run_frames_dask(vox, store, frames, pending, dask=dask,
+                                               loader=loader, totals=totals,
+                                               progress=progress, resumed=resumed)
+        else:
+            done = _run_frames(vox, store, frames, pending, mode=mode, totals=totals,
+                               progress=progress, resumed=resumed,
+                               depth=batch_depth(frame_bytes(vox.grid, len(vox.plans),
+                                                             options.store_xi), memory_limit))
         if not store.pending():
             store.finalize()
     except MemoryError:
@@ -270,7 +298,29 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     return RunReport(store=os.fspath(path), frames_total=spec.n_frames, frames_written=done,
                      frames_resumed=resumed, seconds_per_phase=totals,
                      stats=store_totals(store), grid=vox.grid.to_dict(), how=store.how,
-                     memory={**est.to_dict(), "available": avail, "limit": limit_name})
+                     memory={**est.to_dict(), "available": avail, "limit": limit_name},
+                     dask=dask_info)
+
+
+def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progress,
+                     resumed) -> tuple[int, dict | None]:
+    """The ``pending`` frames on a Dask cluster; returns (frames written, cluster info)."""
+    from .distributed import run_frames_dask
+    if not pending:
+        return 0, None             # nothing to do: no cluster is started
+    done = 0
+    t_start = time.perf_counter()
+
+    def tick():
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(resumed + done, store.n_frames,
+                     (time.perf_counter() - t_start) / max(done, 1))
+
+    info = run_frames_dask(vox, store, frames, pending, dask=dask, loader=loader,
+                           totals=totals, tick=tick)
+    return done, info
 
 
 def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed, depth) -> int:

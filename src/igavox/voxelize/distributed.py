@@ -1,0 +1,264 @@
+"""Frames over a Dask cluster (``igavox voxelize --dask ADDRESS|local:N``).
+
+The driver (the process that runs :func:`~igavox.voxelize.run.run_voxelize`)
+holds the store's writer lock for the whole run.  Each frame is one Dask task:
+the worker voxelizes it, writes its chunks straight into the store
+(``VoxelStore.write_frame_chunks``: no lock, no metadata) and returns the
+frame record; the driver commits records as tasks finish
+(``VoxelStore.commit_frames``), so only one process ever writes the frame
+list and there is no race.  A worker that dies loses only records the driver
+has not committed: Dask runs those tasks again elsewhere, and the frames are
+rewritten from scratch.  A run interrupted altogether leaves the uncommitted
+frames "not done"; the same command resumes them.
+
+The per-topology setup (Bézier extraction operators, element and face
+tables, field tables) is built once per worker process and kept in a cache
+keyed by the run (input checksum, options, grid), not once per frame.  The
+driver sends the grid and the patch orientations, so every worker voxelizes
+exactly as a single process would: the stores are bit-identical.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import pickle
+import socket
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import IgavoxError
+
+__all__ = ["parse_dask_address", "run_frames_dask", "worker_cache_info"]
+
+# worker side: run key -> {"vox", "lock", "setup_seconds", "frames"}; one run kept
+_CACHE: dict[str, dict[str, Any]] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def parse_dask_address(spec) -> tuple[str, Any]:
+    """``"local:N"`` -> ``("local", N)``; an address -> ``("address", text)``; a Client.
+
+    Raises
+    ------
+    IgavoxError
+        ``local:`` without a positive worker count, or an empty address.
+    """
+    if not isinstance(spec, str):
+        return "client", spec
+    text = spec.strip()
+    if text.startswith("local"):
+        n = text.partition(":")[2]
+        if not n.isdigit() or int(n) < 1:
+            raise IgavoxError(f"--dask {spec!r}: expected local:N with N >= 1 worker "
+                              "processes, e.g. local:4")
+        return "local", int(n)
+    if not text:
+        raise IgavoxError("--dask: expected a scheduler address (tcp://host:8786) or local:N")
+    return "address", text
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise IgavoxError("--dask needs Dask's distributed scheduler: pip install "
+                          "'igavox[dask]'") from None
+    return distributed
+
+
+@contextlib.contextmanager
+def _client(spec):
+    """A distributed Client for ``spec`` (closed afterwards unless it was given)."""
+    distributed = _import_distributed()
+    kind, value = parse_dask_address(spec)
+    if kind == "client":
+        yield value, {"address": value.scheduler.address, "cluster": "given"}
+        return
+    if kind == "local":
+        try:
+            cluster = distributed.LocalCluster(
+                n_workers=value, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, silence_logs=logging.ERROR)
+        except Exception as exc:  # noqa: BLE001 - any start failure is one user-facing line
+            raise IgavoxError(f"--dask local:{value}: cannot start a local cluster "
+                              f"({type(exc).__name__}: {exc})") from None
+        try:
+            with distributed.Client(cluster) as client:
+                yield client, {"address": cluster.scheduler_address,
+                               "cluster": f"local:{value}"}
+        finally:
+            cluster.close()
+        return
+    try:
+        client = distributed.Client(value, timeout="20s")
+    except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError ...
+        raise IgavoxError(f"--dask {value}: cannot connect to the Dask scheduler "
+                          f"({type(exc).__name__}: {exc})") from None
+    with client:
+        yield client, {"address": value, "cluster": "scheduler"}
+
+
+def _run_key(checksum: str, options: dict, grid, frames) -> str:
+    h = hashlib.sha256()
+    h.update(checksum.encode())
+    h.update(json.dumps(options, sort_keys=True, default=repr).encode())
+    h.update(pickle.dumps(grid))
+    h.update(np.asarray(frames, np.int64).tobytes())
+    return h.hexdigest()[:24]
+
+
+def _worker_state(setup: dict, model_ref):
+    """The cached per-topology voxelizer of this run on this worker (built on first use)."""
+    from .pipeline import Voxelizer, VoxelizeOptions
+    from .run import model_checksum
+    key = setup["key"]
+    with _CACHE_LOCK:
+        entry = _CACHE.get(key)
+        if entry is not None:
+            return entry, False
+        t0 = time.perf_counter()
+        if setup.get("numba_threads"):
+            import numba
+            numba.set_num_threads(min(int(setup["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
+        model = model_ref if model_ref is not None else setup["loader"]()
+        got = model_checksum(model)
+        if got != setup["checksum"]:
+            # another machine may see other files at the same path
+            raise IgavoxError(f"{model.source}: on worker {socket.gethostname()} the input has "
+                              f"checksum {got}, the driver's has {setup['checksum']} (not the "
+                              "same files on every machine?)")
+        vox = Voxelizer(model, VoxelizeOptions.from_dict(setup["options"]), grid=setup["grid"],
+                        reuse_outputs=True)
+        # as in one process: the handedness of the patches from the run's first frame
+        vox._orientation = np.asarray(setup["orientation"], np.float64)
+        entry = {"vox": vox, "lock": threading.Lock(), "frames": 0,
+                 "setup_seconds": time.perf_counter() - t0}
+        _CACHE.clear()          # one run's topology per worker: memory stays bounded
+        _CACHE[key] = entry
+        return entry, True
+
+
+def _frame_task(setup: dict, model_ref, i: int, t: int) -> dict:
+    """Worker: voxelize model frame ``t`` into stored frame ``i``; returns its record."""
+    from ..store import VoxelStore
+    entry, new = _worker_state(setup, model_ref)
+    out = {"i": i, "worker": f"{socket.gethostname()}:{os.getpid()}",
+           "setup_seconds": entry["setup_seconds"] if new else 0.0}
+    store = VoxelStore.open(setup["path"], mode="chunks")
+    if store.spec.to_dict() != setup["spec"]:
+        # a task left running by an interrupted run must not write into the store
+        # that a later run (other settings, --overwrite) put at the same path
+        raise IgavoxError(f"{setup['path']}: frame {i}: the store now has other settings "
+                          "than the run this task belongs to; not written")
+    if store.done_frames()[i]:
+        # a rerun of a task whose record the driver already committed
+        out["record"] = None
+        return out
+    with entry["lock"]:       # the voxelizer's buffers serve one frame at a time
+        fr = entry["vox"].frame(t)
+        fr.stats["frame"] = t
+        out["record"] = store.write_frame_chunks(
+            i, fr.labels, fr.fields, xi=fr.xi, flags=fr.flags if fr.xi is not None else None,
+            timings={k: v for k, v in fr.timings.items() if k != "store_write"},
+            stats={k: v for k, v in fr.stats.items() if k != "intersect"})
+        entry["frames"] += 1
+    return out
+
+
+def worker_cache_info() -> dict[str, int]:
+    """Worker side: run key -> frames voxelized with that cached setup (for tests)."""
+    with _CACHE_LOCK:
+        return {k: v["frames"] for k, v in _CACHE.items()}
+
+
+def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
+                    loader: Callable[[], Any] | None, totals: dict,
+                    tick: Callable[[], None]) -> dict:
+    """Driver: voxelize the ``pending`` stored frames on a Dask cluster into ``store``.
+
+    Parameters
+    ----------
+    vox : Voxelizer
+        The driver's (grid, options, model); it voxelizes nothing itself.
+    store : VoxelStore
+        Open for writing (the driver holds the lock).
+    frames, pending : list of int
+        Model frame of each stored frame; stored frames to write.
+    dask : str or distributed.Client
+        ``"local:N"``, a scheduler address, or a connected Client.
+    loader : callable, optional
+        Picklable; rebuilds the model on a worker (e.g. reads its files there).
+        Default: the model is pickled and sent to every worker.
+    totals : dict
+        Seconds per phase, incremented from each committed record.
+    tick : callable
+        Called after each committed frame.
+
+    Returns
+    -------
+    dict
+        ``address``, ``cluster``, ``workers`` (worker -> frames),
+        ``setup_seconds`` (worker -> seconds of its one-time setup),
+        ``model`` (``"loader"`` or ``"scattered"``).
+    """
+    distributed = _import_distributed()
+    model = vox.model
+    first = frames[pending[0]]
+    bez = vox.mesh.extract(model.check_frame(first))
+    setup = {"path": os.path.abspath(store.path), "spec": store.spec.to_dict(),
+             "checksum": store.spec.input_checksum,
+             "options": vox.options.to_dict(), "grid": vox.grid, "loader": loader,
+             "orientation": vox.orientation(bez.faces).tolist(),
+             "key": _run_key(store.spec.input_checksum, vox.options.to_dict(), vox.grid,
+                             frames)}
+    kind, n_local = parse_dask_address(dask)
+    if kind == "local":
+        # N processes share this machine's cores: numba's threads split between them
+        setup["numba_threads"] = max(1, (os.cpu_count() or 1) // n_local)
+    info: dict[str, Any] = {"workers": {}, "setup_seconds": {},
+                            "model": "loader" if loader is not None else "scattered"}
+    with _client(dask) as (client, where):
+        info.update(where)
+        model_ref = None
+        if loader is None:
+            model_ref = client.scatter(model, broadcast=True, hash=False)
+        token = f"{setup['key'][:12]}-{os.getpid()}-{time.time_ns()}"
+        futs = {client.submit(_frame_task, setup, model_ref, i, frames[i], pure=False,
+                              key=f"igavox-frame-{i}-{token}"): i for i in pending}
+        try:
+            for batch in distributed.as_completed(list(futs)).batches():
+                records = {}
+                for f in batch:
+                    i = futs.pop(f)
+                    try:
+                        out = f.result()
+                    except distributed.KilledWorker:
+                        raise IgavoxError(
+                            f"{store.path}: frame {i}: the workers running it died repeatedly "
+                            "(Dask's distributed.scheduler.allowed-failures); the frames "
+                            "committed so far are kept, run the same command to resume"
+                        ) from None
+                    f.release()    # a finished task is not recomputed if its worker dies
+                    info["workers"][out["worker"]] = info["workers"].get(out["worker"], 0) + 1
+                    if out["setup_seconds"]:
+                        info["setup_seconds"][out["worker"]] = out["setup_seconds"]
+                    if out["record"] is not None:
+                        records[i] = out["record"]
+                store.commit_frames(records)
+                for rec in records.values():
+                    for k, v in rec["timings"].items():
+                        totals[k] = totals.get(k, 0.0) + v
+                    tick()
+        finally:
+            if futs:
+                client.cancel(list(futs))
+            if model_ref is not None:
+                model_ref.release()
+    return info
