@@ -9,8 +9,12 @@ replicates them.  Inputs are normalized by :mod:`igavox.render.raycast`
 The volumes are **padded** by one voxel on every side (NaN for the field, 0
 for the labels): padded index = voxel index + 1, so the 8 neighbours of any
 sample inside the box are in the array and the hot loop has no bounds
-checks.  Empty-space skipping uses blocks of 8^3 padded voxels
-(:func:`block_occupancy`).
+checks.  Empty-space skipping uses blocks of ``BLOCK``^3 padded voxels
+(:func:`block_occupancy`): a ray finds the block of its next sample, the
+sample index where it leaves that block, and either jumps there (empty
+block) or runs a tight loop over the block's samples with no bookkeeping.
+Blocks where every voxel is finite are marked so (code 2) and sampled by
+plain trilinear interpolation, without the NaN-aware fallback.
 
 Parameter vector ``P`` (float64), filled by ``raycast._params``:
   0-2 camera position, 3-5 forward, 6-8 right, 9-11 up, 12 tan(fov/2),
@@ -29,10 +33,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["render_image", "block_occupancy", "BLOCK"]
+__all__ = ["render_image", "BLOCK"]
 
-#: edge of an empty-space-skipping block, in (padded) voxels
+#: edge of an empty-space-skipping block, in (padded) voxels (VTK's space leaping uses 4)
 BLOCK = 8
+_SHIFT = 3           # log2(BLOCK)
 _CLIP_TOL = 1e-4     # slices on a clip plane stay visible (in voxels)
 _FM = {"contract"}   # fused multiply-add only: no reassociation, NaN tests stay exact
 
@@ -48,29 +53,8 @@ def _imax(a, b):
 
 
 @njit(cache=True, fastmath=_FM)
-def _trilinear(flat, Yp, Xp, ip, jp, kp, ax, ay, az):
-    """NaN-aware trilinear at padded lower corner (ip, jp, kp) of the flattened padded
-    volume (rows of ``Xp``, planes of ``Yp`` rows); returns (value, weight sum)."""
-    # unsigned offsets: no negative-index wraparound code on the 8 loads
-    b = np.uint64((kp * Yp + jp) * Xp + ip)
-    one, sy, sz = np.uint64(1), np.uint64(Xp), np.uint64(Xp * Yp)
-    v000 = flat[b]
-    v001 = flat[b + one]
-    v010 = flat[b + sy]
-    v011 = flat[b + sy + one]
-    v100 = flat[b + sz]
-    v101 = flat[b + sz + one]
-    v110 = flat[b + sz + sy]
-    v111 = flat[b + sz + sy + one]
-    s = v000 + v001 + v010 + v011 + v100 + v101 + v110 + v111
-    if s == s:                              # all 8 finite: plain trilinear
-        c00 = v000 + ax * (v001 - v000)
-        c01 = v010 + ax * (v011 - v010)
-        c10 = v100 + ax * (v101 - v100)
-        c11 = v110 + ax * (v111 - v110)
-        c0 = c00 + ay * (c01 - c00)
-        c1 = c10 + ay * (c11 - c10)
-        return c0 + az * (c1 - c0), 1.0
+def _nan_trilinear(v000, v001, v010, v011, v100, v101, v110, v111, ax, ay, az):
+    """Rule 5 when a corner is NaN: (sum of w v over the finite corners / sum of w, sum of w)."""
     bx, by, bz = 1.0 - ax, 1.0 - ay, 1.0 - az
     acc = 0.0
     w = 0.0
@@ -101,6 +85,33 @@ def _trilinear(flat, Yp, Xp, ip, jp, kp, ax, ay, az):
     if w > 0.0:
         return acc / w, w
     return 0.0, 0.0
+
+
+@njit(cache=True, fastmath=_FM)
+def _trilinear(flat, Yp, Xp, ip, jp, kp, ax, ay, az):
+    """NaN-aware trilinear at padded lower corner (ip, jp, kp) of the flattened padded
+    volume (rows of ``Xp``, planes of ``Yp`` rows); returns (value, weight sum)."""
+    # unsigned offsets: no negative-index wraparound code on the 8 loads
+    b = np.uint64((kp * Yp + jp) * Xp + ip)
+    one, sy, sz = np.uint64(1), np.uint64(Xp), np.uint64(Xp * Yp)
+    v000 = flat[b]
+    v001 = flat[b + one]
+    v010 = flat[b + sy]
+    v011 = flat[b + sy + one]
+    v100 = flat[b + sz]
+    v101 = flat[b + sz + one]
+    v110 = flat[b + sz + sy]
+    v111 = flat[b + sz + sy + one]
+    s = v000 + v001 + v010 + v011 + v100 + v101 + v110 + v111
+    if s == s:                              # all 8 finite: plain trilinear
+        c00 = v000 + ax * (v001 - v000)
+        c01 = v010 + ax * (v011 - v010)
+        c10 = v100 + ax * (v101 - v100)
+        c11 = v110 + ax * (v111 - v110)
+        c0 = c00 + ay * (c01 - c00)
+        c1 = c10 + ay * (c11 - c10)
+        return c0 + az * (c1 - c0), 1.0
+    return _nan_trilinear(v000, v001, v010, v011, v100, v101, v110, v111, ax, ay, az)
 
 
 @njit(cache=True, fastmath=_FM)
@@ -218,49 +229,21 @@ def _sample_at(vol, lab, vis, tf, ltab, P, ux, uy, uz, rgba):
 
 
 @njit(cache=True, fastmath=_FM)
-def _interval(P, PL, ox, oy, oz, dx, dy, dz, ts, so):
-    """Box interval (t0, t1), clipped interval (ca, cb) and the slices (sorted into ts, so)."""
-    o, h = P[16:19], P[19]
-    t0, t1 = -1e300, 1e300
-    for a in range(3):
-        oa = ox if a == 0 else (oy if a == 1 else oz)
-        da = dx if a == 0 else (dy if a == 1 else dz)
-        lo, hi = o[a], o[a] + P[32 + a] * h
-        if da == 0.0:
-            if oa < lo or oa > hi:
-                return 0.0, -1.0, 0.0, -1.0, 0
-            continue
-        ta, tb = (lo - oa) / da, (hi - oa) / da
-        if ta > tb:
-            ta, tb = tb, ta
-        t0, t1 = max(t0, ta), min(t1, tb)
-    if P[15] < 0.5:
-        t0 = max(t0, 0.0)
-    ca, cb = t0, t1
-    ns = 0
-    for p in range(PL.shape[0]):
-        n0, n1, n2 = PL[p, 0], PL[p, 1], PL[p, 2]
-        num = (ox - PL[p, 3]) * n0 + (oy - PL[p, 4]) * n1 + (oz - PL[p, 5]) * n2
-        den = dx * n0 + dy * n1 + dz * n2
-        if PL[p, 6] < 0.5:                       # clip: keep num + t den >= 0
-            if abs(den) < 1e-12:
-                if num < 0.0:
-                    cb = -1e300
-            elif den > 0.0:
-                ca = max(ca, -num / den)
-            else:
-                cb = min(cb, -num / den)
-        elif abs(den) >= 1e-12:
-            tsl = -num / den
-            if t0 <= tsl <= t1:
-                ts[ns], so[ns] = tsl, PL[p, 7]
-                ns += 1
-    for a in range(ns):                          # sort the (at most 3) slices by t
-        for b in range(a + 1, ns):
-            if ts[b] < ts[a]:
-                ts[a], ts[b] = ts[b], ts[a]
-                so[a], so[b] = so[b], so[a]
-    return t0, t1, ca, cb, ns
+def _first_at(t0, dt, x, strict):
+    """Smallest k >= 0 with t_k = t0 + (k + 0.5) dt >= x (> x when ``strict``), exactly."""
+    r = (x - t0) / dt - 0.5
+    if not r > 0.0:
+        k = 0
+    elif r > 4e18:
+        return 1 << 62
+    else:
+        k = int(math.ceil(r))
+    # the estimate can be one off by rounding: settle it on the sample positions themselves
+    while k > 0 and (t0 + (k - 0.5) * dt > x if strict else t0 + (k - 0.5) * dt >= x):
+        k -= 1
+    while t0 + (k + 0.5) * dt < x or (strict and t0 + (k + 0.5) * dt == x):
+        k += 1
+    return k
 
 
 @njit(cache=True, fastmath=_FM)
@@ -280,197 +263,276 @@ def _slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, tsl, rgb
 
 
 @njit(cache=True, fastmath=_FM)
-def _cast(vol, volf, lab, vis, occ, occf, tf, tff, ltab, P, PL, ox, oy, oz, dx, dy, dz, out,
-          ts, so, rgba):
-    """Composite one ray into out[0:4] (premultiplied RGB, opacity); ts, so, rgba: scratch."""
-    t0, t1, ca, cb, ns = _interval(P, PL, ox, oy, oz, dx, dy, dz, ts, so)
-    out[0] = out[1] = out[2] = out[3] = 0.0
-    if not t0 < t1:
-        return
-    h, step = P[19], P[20]
-    dt = step * h
-    # voxel coordinates of the ray: u(t) = U + t D
-    Ux, Uy, Uz = (ox - P[16]) / h - 0.5, (oy - P[17]) / h - 0.5, (oz - P[18]) / h - 0.5
-    Dx, Dy, Dz = dx / h, dy / h, dz / h
-    Qx, Qy, Qz = Ux + 1.0, Uy + 1.0, Uz + 1.0
-    iDx = 1.0 / Dx if Dx != 0.0 else 0.0
-    iDy = 1.0 / Dy if Dy != 0.0 else 0.0
-    iDz = 1.0 / Dz if Dz != 0.0 else 0.0
-    block_end = -1e300
-    X, Y, Z = int(P[32]), int(P[33]), int(P[34])
-    labels_view, hidden, shading = P[23] > 0.5, P[25] > 0.5, P[26] > 0.5
-    vmin, inv = P[21], 1.0 / (P[22] - P[21])
-    stop = P[31]
-    Yp, Xp = vol.shape[1], vol.shape[2]
-    BY, BX = occ.shape[1], occ.shape[2]
-    one, two, three, four = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
-    five, six, seven = np.uint64(5), np.uint64(6), np.uint64(7)
-    C0 = C1 = C2 = A = 0.0
-    k = 0
-    if ca > t0:
-        k = _imax(int(math.ceil((ca - t0) / dt - 0.5)), 0)
-    si = 0
-    tnext = ts[0] if ns > 0 else 1e300
-    volume = P[24] > 0.5 and ca < cb
-    while True:
-        t = t0 + (k + 0.5) * dt
-        if not volume or t > cb:
-            t = 1e300
-        while tnext < t:                         # slices in front of this sample
-            _slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, tnext, rgba)
-            if rgba[3] >= 0.0:
-                a = so[si] * (1.0 - A)
-                C0 += a * rgba[0]
-                C1 += a * rgba[1]
-                C2 += a * rgba[2]
-                A += a
-            si += 1
-            tnext = ts[si] if si < ns else 1e300
-        if t >= 1e300 or A >= stop:
-            break
-        # padded coordinates q = u + 1 >= 0 inside the box: int() is floor
-        qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
-        ip = _imin(_imax(int(qx), 0), X)
-        jp = _imin(_imax(int(qy), 0), Y)
-        kp = _imin(_imax(int(qz), 0), Z)
-        if t > block_end:                       # entered a new block: where does it end?
-            bi, bj, bk = ip >> 3, jp >> 3, kp >> 3
-            te = 1e300
-            if Dx > 0.0:
-                te = min(te, (bi * 8 + 8 - Qx) * iDx)
-            elif Dx < 0.0:
-                te = min(te, (bi * 8 - Qx) * iDx)
-            if Dy > 0.0:
-                te = min(te, (bj * 8 + 8 - Qy) * iDy)
-            elif Dy < 0.0:
-                te = min(te, (bj * 8 - Qy) * iDy)
-            if Dz > 0.0:
-                te = min(te, (bk * 8 + 8 - Qz) * iDz)
-            elif Dz < 0.0:
-                te = min(te, (bk * 8 - Qz) * iDz)
-            if occf[np.uint64((bk * BY + bj) * BX + bi)] == 0:   # empty: jump past it
-                k = _imax(k + 1, int(math.ceil((te - t0) / dt - 0.5)))
-                continue
-            block_end = te
-        k += 1
-        ux, uy, uz = qx - 1.0, qy - 1.0, qz - 1.0
-        if labels_view:
-            L = lab[_nearest(Z, uz), _nearest(Y, uy), _nearest(X, ux)]
-            if vis[L] == 0:
-                continue
-            a = ltab[L, 3]
-            if a <= 0.0:
-                continue
-            for m in range(3):
-                rgba[m] = ltab[L, m]
-            v = 0.0
-        else:
-            v, w = _trilinear(volf, Yp, Xp, ip, jp, kp, qx - ip, qy - jp, qz - kp)
-            if w < 0.5:
-                continue
-            if hidden and _is_hidden(lab, vis, X, Y, Z, ux, uy, uz):
-                continue
-            s = 255.0 * min(max((v - vmin) * inv, 0.0), 1.0)
-            i = _imin(int(s), 254)
-            f = s - i
-            r0 = np.uint64(4 * i)
-            a = tff[r0 + three] + f * (tff[r0 + seven] - tff[r0 + three])
-            if a <= 0.0:
-                continue
-            rgba[0] = tff[r0] + f * (tff[r0 + four] - tff[r0])
-            rgba[1] = tff[r0 + one] + f * (tff[r0 + five] - tff[r0 + one])
-            rgba[2] = tff[r0 + two] + f * (tff[r0 + six] - tff[r0 + two])
-        if step != 1.0:
-            a = 1.0 - (1.0 - a) ** step
-        if shading:
-            _shade(vol, lab, vis, P, ux, uy, uz, v, dx, dy, dz, rgba)
-        w = a * (1.0 - A)
-        C0 += w * rgba[0]
-        C1 += w * rgba[1]
-        C2 += w * rgba[2]
-        A += w
-    out[0], out[1], out[2], out[3] = C0, C1, C2, A
+def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
+    """Pixels [j0, j1) x [i0, i1) of the image (row 0 at the top): the hot path in one function.
 
-
-@njit(cache=True, fastmath=_FM)
-def _render_row(j, vol, lab, vis, occ, tf, ltab, P, PL, img):
-    """All pixels of image row ``j`` (0 at the top)."""
+    Everything a pixel does per sample is written out here rather than in
+    helpers: a numba call that passes arrays costs two atomic reference-count
+    updates per array (and the threads fight over those cache lines), which
+    was most of the time per sample.  Helpers taking arrays are only called
+    on the rare paths (slices, shading).
+    """
     H, W = img.shape[0], img.shape[1]
     th, aspect, scale = P[12], P[13], P[14]
-    sy = 1.0 - 2.0 * (j + 0.5) / H
+    ortho = P[15] > 0.5
+    h, step, stop = P[19], P[20], P[31]
+    dt = step * h
+    ox0, oy0, oz0 = P[16], P[17], P[18]
+    X, Y, Z = int(P[32]), int(P[33]), int(P[34])
+    hx, hy, hz = ox0 + X * h, oy0 + Y * h, oz0 + Z * h
+    labels_view, hidden, shading = P[23] > 0.5, P[25] > 0.5, P[26] > 0.5
+    fast = not (labels_view or hidden or shading)
+    volume = P[24] > 0.5
+    vmin, s255 = P[21], 255.0 / (P[22] - P[21])
     ts = np.empty(3)
     so = np.empty(3)
     rgba = np.empty(4)
-    volf, occf, tff = vol.reshape(-1), occ.reshape(-1), tf.reshape(-1)
-    for i in range(W):
-        sx = (2.0 * (i + 0.5) / W - 1.0) * aspect
-        if P[15] > 0.5:
-            ox = P[0] + scale * (sx * P[6] + sy * P[9])
-            oy = P[1] + scale * (sx * P[7] + sy * P[10])
-            oz = P[2] + scale * (sx * P[8] + sy * P[11])
-            dx, dy, dz = P[3], P[4], P[5]
-        else:
-            ox, oy, oz = P[0], P[1], P[2]
-            dx = P[3] + th * (sx * P[6] + sy * P[9])
-            dy = P[4] + th * (sx * P[7] + sy * P[10])
-            dz = P[5] + th * (sx * P[8] + sy * P[11])
-            n = math.sqrt(dx * dx + dy * dy + dz * dz)
-            dx, dy, dz = dx / n, dy / n, dz / n
-        _cast(vol, volf, lab, vis, occ, occf, tf, tff, ltab, P, PL, ox, oy, oz, dx, dy, dz,
-              img[j, i], ts, so, rgba)
+    volf, labf, occf, tff = vol.reshape(-1), lab.reshape(-1), occ.reshape(-1), tf.reshape(-1)
+    Yp, Xp = vol.shape[1], vol.shape[2]              # field (a 1^3 dummy in the label view)
+    LYp, LXp = lab.shape[1], lab.shape[2]
+    BY, BX = occ.shape[1], occ.shape[2]
+    one, sY, sZ = np.uint64(1), np.uint64(Xp), np.uint64(Xp * Yp)
+    two, three, four = np.uint64(2), np.uint64(3), np.uint64(4)
+    B = BLOCK
+    idt = 1.0 / dt
+    npl = PL.shape[0]
+    for j in range(j0, j1):
+        sy = 1.0 - 2.0 * (j + 0.5) / H
+        for i in range(i0, i1):
+            # -- the pixel's ray (rule 2)
+            sx = (2.0 * (i + 0.5) / W - 1.0) * aspect
+            if ortho:
+                ox = P[0] + scale * (sx * P[6] + sy * P[9])
+                oy = P[1] + scale * (sx * P[7] + sy * P[10])
+                oz = P[2] + scale * (sx * P[8] + sy * P[11])
+                dx, dy, dz = P[3], P[4], P[5]
+            else:
+                ox, oy, oz = P[0], P[1], P[2]
+                dx = P[3] + th * (sx * P[6] + sy * P[9])
+                dy = P[4] + th * (sx * P[7] + sy * P[10])
+                dz = P[5] + th * (sx * P[8] + sy * P[11])
+                n = math.sqrt(dx * dx + dy * dy + dz * dz)
+                dx, dy, dz = dx / n, dy / n, dz / n
+            img[j, i, 0] = img[j, i, 1] = img[j, i, 2] = img[j, i, 3] = 0.0
+            # -- box interval by slabs (rule 3)
+            t0, t1 = -1e300, 1e300
+            miss = False
+            for a in range(3):
+                oa = ox if a == 0 else (oy if a == 1 else oz)
+                da = dx if a == 0 else (dy if a == 1 else dz)
+                lo = ox0 if a == 0 else (oy0 if a == 1 else oz0)
+                hi = hx if a == 0 else (hy if a == 1 else hz)
+                if da == 0.0:
+                    if oa < lo or oa > hi:
+                        miss = True
+                    continue
+                ta, tb = (lo - oa) / da, (hi - oa) / da
+                if ta > tb:
+                    ta, tb = tb, ta
+                t0, t1 = max(t0, ta), min(t1, tb)
+            if not ortho:
+                t0 = max(t0, 0.0)
+            if miss or not t0 < t1:
+                continue
+            # -- clip planes cut [ca, cb]; slices inside the box, sorted by t (rules 3, 11)
+            ca, cb = t0, t1
+            ns = 0
+            for p in range(npl):
+                n0, n1, n2 = PL[p, 0], PL[p, 1], PL[p, 2]
+                num = (ox - PL[p, 3]) * n0 + (oy - PL[p, 4]) * n1 + (oz - PL[p, 5]) * n2
+                den = dx * n0 + dy * n1 + dz * n2
+                if PL[p, 6] < 0.5:                       # clip: keep num + t den >= 0
+                    if abs(den) < 1e-12:
+                        if num < 0.0:
+                            cb = -1e300
+                    elif den > 0.0:
+                        ca = max(ca, -num / den)
+                    else:
+                        cb = min(cb, -num / den)
+                elif abs(den) >= 1e-12:
+                    tsl = -num / den
+                    if t0 <= tsl <= t1:
+                        ts[ns], so[ns] = tsl, PL[p, 7]
+                        ns += 1
+            for a in range(ns):
+                for b in range(a + 1, ns):
+                    if ts[b] < ts[a]:
+                        ts[a], ts[b] = ts[b], ts[a]
+                        so[a], so[b] = so[b], so[a]
+            # -- samples t_k = t0 + (k + 0.5) dt in [ca, cb] (rule 4)
+            if volume and ca <= cb:
+                k = _first_at(t0, dt, ca, False)
+                kend = _first_at(t0, dt, cb, True)
+            else:
+                k = kend = 0
+            # padded voxel coordinates along the ray: q(t) = Q + t D (= u + 1, >= 0 in the box)
+            Qx, Qy, Qz = (ox - ox0) / h + 0.5, (oy - oy0) / h + 0.5, (oz - oz0) / h + 0.5
+            Dx, Dy, Dz = dx / h, dy / h, dz / h
+            iDx = 1.0 / Dx if Dx != 0.0 else 0.0
+            iDy = 1.0 / Dy if Dy != 0.0 else 0.0
+            iDz = 1.0 / Dz if Dz != 0.0 else 0.0
+            # block faces the ray leaves through: the far face along each axis
+            fx = B if Dx > 0.0 else 0
+            fy = B if Dy > 0.0 else 0
+            fz = B if Dz > 0.0 else 0
+            C0 = C1 = C2 = A = 0.0
+            for si in range(ns + 1):
+                # the samples in front of the next slice, then the slice (rule 11)
+                klim = kend if si == ns else max(min(_first_at(t0, dt, ts[si], False), kend), k)
+                while k < klim and A < stop:
+                    # -- the block of sample k, and the first sample past its exit
+                    t = t0 + (k + 0.5) * dt
+                    ip = min(max(int(Qx + t * Dx), 0), X)
+                    jp = min(max(int(Qy + t * Dy), 0), Y)
+                    kp = min(max(int(Qz + t * Dz), 0), Z)
+                    bi, bj, bk = ip >> _SHIFT, jp >> _SHIFT, kp >> _SHIFT
+                    te = 1e300
+                    if Dx != 0.0:
+                        te = min(te, ((bi << _SHIFT) + fx - Qx) * iDx)
+                    if Dy != 0.0:
+                        te = min(te, ((bj << _SHIFT) + fy - Qy) * iDy)
+                    if Dz != 0.0:
+                        te = min(te, ((bk << _SHIFT) + fz - Qz) * iDz)
+                    # blocks are dilated, so an off-by-one from rounding here is harmless
+                    r = (te - t0) * idt - 0.5
+                    kb = klim if r >= klim else min(max(int(math.ceil(r)), k + 1), klim)
+                    o = occf[np.uint64((bk * BY + bj) * BX + bi)]
+                    if o == 0:                           # empty: jump past it (rule 12)
+                        k = kb
+                        continue
+                    if o == 2 and fast:
+                        # -- the hot loop: every voxel of the block finite, plain field view
+                        for kk in range(k, kb):
+                            t = t0 + (kk + 0.5) * dt
+                            qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
+                            ip = min(max(int(qx), 0), X)
+                            jp = min(max(int(qy), 0), Y)
+                            kp = min(max(int(qz), 0), Z)
+                            ax, ay, az = qx - ip, qy - jp, qz - kp
+                            bb = np.uint64((kp * Yp + jp) * Xp + ip)
+                            v000 = volf[bb]
+                            v001 = volf[bb + one]
+                            v010 = volf[bb + sY]
+                            v011 = volf[bb + sY + one]
+                            v100 = volf[bb + sZ]
+                            v101 = volf[bb + sZ + one]
+                            v110 = volf[bb + sZ + sY]
+                            v111 = volf[bb + sZ + sY + one]
+                            c00 = v000 + ax * (v001 - v000)
+                            c01 = v010 + ax * (v011 - v010)
+                            c10 = v100 + ax * (v101 - v100)
+                            c11 = v110 + ax * (v111 - v110)
+                            c0 = c00 + ay * (c01 - c00)
+                            c1 = c10 + ay * (c11 - c10)
+                            v = c0 + az * (c1 - c0)
+                            s = min(max((v - vmin) * s255, 0.0), 255.0)
+                            ti = min(int(s), 254)
+                            f = s - ti
+                            r0 = np.uint64(4 * ti)
+                            a = tff[r0 + three] + f * (tff[r0 + three + four] - tff[r0 + three])
+                            if a <= 0.0:
+                                continue
+                            if step != 1.0:
+                                a = 1.0 - (1.0 - a) ** step
+                            w = a * (1.0 - A)
+                            C0 += w * (tff[r0] + f * (tff[r0 + four] - tff[r0]))
+                            C1 += w * (tff[r0 + one] + f * (tff[r0 + one + four] - tff[r0 + one]))
+                            C2 += w * (tff[r0 + two] + f * (tff[r0 + two + four] - tff[r0 + two]))
+                            A += w
+                            if A >= stop:
+                                break
+                        k = kb
+                        continue
+                    # -- any other block: NaNs, hidden patches, shading, the label view
+                    for kk in range(k, kb):
+                        t = t0 + (kk + 0.5) * dt
+                        qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
+                        v = 0.0
+                        if labels_view or hidden:
+                            # nearest voxel: floor(u + 0.5) + 1 = floor(q + 0.5) (rules 5, 7)
+                            L = labf[np.uint64((min(max(int(qz + 0.5), 0), Z + 1) * LYp +
+                                                min(max(int(qy + 0.5), 0), Y + 1)) * LXp +
+                                               min(max(int(qx + 0.5), 0), X + 1))]
+                            if labels_view:
+                                a = ltab[L, 3]
+                                if vis[L] == 0 or a <= 0.0:
+                                    continue
+                                rgba[0], rgba[1], rgba[2] = ltab[L, 0], ltab[L, 1], ltab[L, 2]
+                            elif L != 0 and vis[L] == 0:
+                                continue
+                        if not labels_view:
+                            ip = min(max(int(qx), 0), X)
+                            jp = min(max(int(qy), 0), Y)
+                            kp = min(max(int(qz), 0), Z)
+                            ax, ay, az = qx - ip, qy - jp, qz - kp
+                            bb = np.uint64((kp * Yp + jp) * Xp + ip)
+                            v000 = volf[bb]
+                            v001 = volf[bb + one]
+                            v010 = volf[bb + sY]
+                            v011 = volf[bb + sY + one]
+                            v100 = volf[bb + sZ]
+                            v101 = volf[bb + sZ + one]
+                            v110 = volf[bb + sZ + sY]
+                            v111 = volf[bb + sZ + sY + one]
+                            s8 = v000 + v001 + v010 + v011 + v100 + v101 + v110 + v111
+                            if s8 == s8:                 # all 8 finite: plain trilinear
+                                c00 = v000 + ax * (v001 - v000)
+                                c01 = v010 + ax * (v011 - v010)
+                                c10 = v100 + ax * (v101 - v100)
+                                c11 = v110 + ax * (v111 - v110)
+                                c0 = c00 + ay * (c01 - c00)
+                                c1 = c10 + ay * (c11 - c10)
+                                v = c0 + az * (c1 - c0)
+                            else:
+                                v, wsum = _nan_trilinear(v000, v001, v010, v011, v100, v101,
+                                                         v110, v111, ax, ay, az)
+                                if wsum < 0.5:
+                                    continue
+                            s = min(max((v - vmin) * s255, 0.0), 255.0)
+                            ti = min(int(s), 254)
+                            f = s - ti
+                            r0 = np.uint64(4 * ti)
+                            a = tff[r0 + three] + f * (tff[r0 + three + four] - tff[r0 + three])
+                            if a <= 0.0:
+                                continue
+                            rgba[0] = tff[r0] + f * (tff[r0 + four] - tff[r0])
+                            rgba[1] = tff[r0 + one] + f * (tff[r0 + one + four] - tff[r0 + one])
+                            rgba[2] = tff[r0 + two] + f * (tff[r0 + two + four] - tff[r0 + two])
+                        if step != 1.0:
+                            a = 1.0 - (1.0 - a) ** step
+                        if shading:
+                            _shade(vol, lab, vis, P, qx - 1.0, qy - 1.0, qz - 1.0, v, dx, dy, dz,
+                                   rgba)
+                        w = a * (1.0 - A)
+                        C0 += w * rgba[0]
+                        C1 += w * rgba[1]
+                        C2 += w * rgba[2]
+                        A += w
+                        if A >= stop:
+                            break
+                    k = kb
+                if A >= stop or si == ns:
+                    break
+                _slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, ts[si], rgba)
+                if rgba[3] >= 0.0:
+                    a = so[si] * (1.0 - A)
+                    C0 += a * rgba[0]
+                    C1 += a * rgba[1]
+                    C2 += a * rgba[2]
+                    A += a
+            img[j, i, 0], img[j, i, 1], img[j, i, 2], img[j, i, 3] = C0, C1, C2, A
 
 
 @njit(cache=True, parallel=True)
-def render_image(vol, lab, vis, occ, tf, ltab, P, PL, rows, img):
+def render_image(vol, lab, vis, occ, tf, ltab, P, PL, tiles, img):
     """Ray cast ``img`` (H, W, 4) float64: premultiplied RGB and opacity per pixel.
 
     ``vol`` (Z+2, Y+2, X+2) float32 and ``lab`` (Z+2, Y+2, X+2) uint32 are
-    padded; ``rows`` is a permutation of the image rows that spreads the
-    costly middle rows over all threads (prange splits its range into blocks).
+    padded; ``occ`` is :func:`igavox.render.occupancy.block_occupancy`'s.
+    ``tiles`` (n, 4) int64 are the image tiles ``j0, j1, i0, i1``: the rays
+    of a small tile share their voxels in the caches, and many tiles keep
+    the threads balanced (with a small parallel chunk size set by the caller).
     """
-    for jj in prange(img.shape[0]):
-        _render_row(rows[jj], vol, lab, vis, occ, tf, ltab, P, PL, img)
-
-
-@njit(cache=True)
-def _occ_slab(vol, lab, vis, labels_view, tf, vmin, inv, out, bz):
-    BZ, BY, BX = out.shape
-    Zp, Yp, Xp = (lab.shape if labels_view else vol.shape)
-    for bj in range(BY):
-        for bi in range(BX):
-            lo, hi, hit = 1e300, -1e300, 0
-            for k in range(bz * 8, _imin(bz * 8 + 9, Zp)):
-                for jv in range(bj * 8, _imin(bj * 8 + 9, Yp)):
-                    for iv in range(bi * 8, _imin(bi * 8 + 9, Xp)):
-                        if labels_view:
-                            if vis[lab[k, jv, iv]]:
-                                hit = 1
-                        else:
-                            v = vol[k, jv, iv]
-                            if v == v:
-                                lo, hi = min(lo, v), max(hi, v)
-            if not labels_view and hi >= lo:
-                # drawn only if the table has opacity somewhere over [lo, hi]
-                i0 = _imin(int(255.0 * min(max((lo - vmin) * inv, 0.0), 1.0)), 254)
-                i1 = _imin(int(math.ceil(255.0 * min(max((hi - vmin) * inv, 0.0), 1.0))),
-                           255)
-                for i in range(i0, _imax(i1, i0 + 1) + 1):
-                    if tf[i, 3] > 0.0:
-                        hit = 1
-                        break
-            out[bz, bj, bi] = hit
-
-
-@njit(cache=True, parallel=True)
-def block_occupancy(vol, lab, vis, labels_view, tf, vmin, vmax, out):
-    """Mark the 8^3 blocks (of the padded arrays) where a sample can have opacity.
-
-    Block ``b`` holds the samples whose padded lower corner lies in
-    ``[8b, 8b + 8)``; their neighbours lie in ``[8b, 8b + 8]``.  It is
-    occupied when a drawn label is there (label view), or, for a field, when
-    the table's opacity is not zero somewhere over the range of the finite
-    values there (a sample's value is a convex combination of them).
-    """
-    inv = 1.0 / (vmax - vmin)
-    for bz in prange(out.shape[0]):
-        _occ_slab(vol, lab, vis, labels_view, tf, vmin, inv, out, bz)
+    for t in prange(tiles.shape[0]):
+        _render_tile(tiles[t, 0], tiles[t, 1], tiles[t, 2], tiles[t, 3], vol, lab, vis, occ,
+                     tf, ltab, P, PL, img)

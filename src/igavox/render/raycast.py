@@ -43,11 +43,16 @@ def _planes(spec: ViewSpec) -> np.ndarray:
     return np.ascontiguousarray(np.array(rows, np.float64).reshape(len(rows), 8))
 
 
-def _row_order(H: int) -> np.ndarray:
-    """Rows interleaved so that prange's contiguous blocks each get rows from everywhere."""
-    from numba import get_num_threads
-    n = max(4 * get_num_threads(), 1)
-    return np.concatenate([np.arange(s, H, n) for s in range(min(n, H))]).astype(np.int64)
+#: edge of an image tile in pixels: a tile's rays share their voxels in the CPU caches
+TILE = 16
+
+
+def _tiles(W: int, H: int, tile: int = TILE) -> np.ndarray:
+    """(n, 4) int64 tiles ``j0, j1, i0, i1`` covering the image, row-major."""
+    js, is_ = np.arange(0, H, tile), np.arange(0, W, tile)
+    j0, i0 = (a.ravel() for a in np.meshgrid(js, is_, indexing="ij"))
+    return np.ascontiguousarray(np.stack([j0, np.minimum(j0 + tile, H), i0,
+                                          np.minimum(i0 + tile, W)], axis=1), np.int64)
 
 
 def _padded(buffers, key, shape, dtype, fill, interior):
@@ -85,7 +90,8 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
     (H, W, 4) float64
         Premultiplied RGB and opacity ``A`` of every pixel (before the background).
     """
-    from .kernels import BLOCK, block_occupancy, render_image
+    from .kernels import render_image
+    from .occupancy import BLOCK, block_occupancy
     W, H = size or spec.size or DEFAULT_SIZE
     shape = grid.array_shape
     padded = tuple(n + 2 for n in shape)
@@ -121,9 +127,11 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
     occ = np.zeros(tuple(-(-n // BLOCK) for n in padded), np.uint8)
     block_occupancy(vol, lab, vis, labels_view, tf, float(vrange[0]), float(vrange[1]), occ)
-    img = np.zeros((H, W, 4), np.float64)
-    render_image(vol, lab, vis, occ, tf, ltab, _params(spec, grid, (W, H), vrange),
-                 _planes(spec), _row_order(H), img)
+    img = np.empty((H, W, 4), np.float64)              # every pixel is written
+    from numba import parallel_chunksize
+    with parallel_chunksize(1):        # threads take tiles one by one: balanced
+        render_image(vol, lab, vis, occ, tf, ltab, _params(spec, grid, (W, H), vrange),
+                     _planes(spec), _tiles(W, H), img)
     return img
 
 
