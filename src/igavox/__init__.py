@@ -2,14 +2,19 @@
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from .errors import FormatError, IgavoxError, ModelError
-from .model import Field, Model, Patch
-from . import voxelize  # a callable subpackage: igavox.voxelize(model, frame, ...)
-
 try:
     __version__ = _version("igavox")
 except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+src"
+
+# before anything imports numba: one kernel cache per user, igavox and Python version
+from .jit import configure_cache as _configure_cache  # noqa: E402
+
+_configure_cache()
+
+from .errors import FormatError, IgavoxError, ModelError  # noqa: E402
+from .model import Field, Model, Patch  # noqa: E402
+from . import voxelize  # noqa: E402  (a callable subpackage: igavox.voxelize(model, ...))
 
 __all__ = ["Model", "Patch", "Field", "IgavoxError", "ModelError", "FormatError",
            "load", "save", "from_arrays", "voxelize", "__version__"]

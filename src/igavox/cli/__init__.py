@@ -29,6 +29,7 @@ COMMANDS = {
     "check": ".check",
     "view": ".view",
     "render": ".render",
+    "warmup": ".warmup",
 }
 
 
@@ -54,7 +55,11 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.run(args) or 0)
+        if args.command == "warmup":
+            return int(args.run(args) or 0)
+        from ..jit import compile_notice
+        with compile_notice():  # a first run on this machine compiles the kernels: say so
+            return int(args.run(args) or 0)
     except IgavoxError as exc:
         print(f"igavox {args.command}: error: {exc}", file=sys.stderr)
         return 2

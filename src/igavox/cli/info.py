@@ -9,7 +9,7 @@ from ._common import add_load_options, load_model
 
 
 def add_parser(sub) -> None:
-    from ..info import CERTIFY_BUDGET, CERTIFY_CHOICES
+    from ..info_options import CERTIFY_BUDGET, CERTIFY_CHOICES
     p = sub.add_parser("info", help="summarize models: patches, elements, frames, fields, "
                        "bounding box, volumes, folds",
                        description="Summarize one or more models. Several paths, or a glob "

@@ -1,0 +1,118 @@
+"""Benchmark: the first run on a fresh machine (numba compile) against a warm start.
+
+Every command runs in its own child process, as a user would run it, with
+``NUMBA_CACHE_DIR`` pointing at an empty folder (cold) or at the one a
+previous command filled (warm).  Prints one JSON document: wall seconds and
+peak RSS per command, the per-kernel compile seconds of the cold warmup, what
+it ran on and the calibration kernel (benchmarks/_machine.py).
+
+    python benchmarks/coldstart.py
+
+Targets (issue 14, 2-core machine, measured alone): cold compile of everything
+``voxelize`` needs <= 60 s; warm ``igavox voxelize demo:heart -r 32 --frames
+0:1`` <= 2 s; ``igavox --help`` <= 0.5 s; ``igavox info`` of a small file < 2 s.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(__file__))
+from _machine import describe  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL_FILE = os.path.join(ROOT, "..", "shared", "data", "gismo", "hist2014", "horseshoe.xml")
+IGAVOX = [sys.executable, "-m", "igavox"]
+
+
+def timed(args, cache, cwd) -> dict:
+    """Run ``igavox ARGS`` with numba's cache in ``cache``: wall s, peak RSS MB, exit code."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(IGAVOX + args, cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    out, err = proc.communicate()
+    wall = time.perf_counter() - t0
+    # the child's own peak RSS (os.wait4 is gone after communicate: read /proc is too late),
+    # so the children's maximum is taken from getrusage deltas per run below
+    return {"cmd": "igavox " + " ".join(args), "wall_s": round(wall, 3), "rc": proc.returncode,
+            "stdout": out, "stderr_tail": err[-400:]}
+
+
+def run_rss(args, cache, cwd) -> dict:
+    """:func:`timed` plus the child's peak RSS (MB), from ``os.wait4``."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(IGAVOX + args, cwd=cwd, env=env, stdout=out, stderr=err,
+                                text=True)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        out.seek(0)
+        err.seek(0)
+        text, etext = out.read(), err.read()
+    rc = os.waitstatus_to_exitcode(status)
+    return {"cmd": "igavox " + " ".join(args), "wall_s": round(wall, 3), "rc": rc,
+            "peak_rss_mb": round(usage.ru_maxrss / 1024, 1), "stdout": text,
+            "stderr_tail": etext[-400:]}
+
+
+def main() -> None:
+    work = tempfile.mkdtemp(prefix="igavox-coldstart-")
+    try:
+        cache_a = os.path.join(work, "cache-warmup")
+        cache_b = os.path.join(work, "cache-voxelize")
+        res = {}
+        res["warmup_cold"] = run_rss(["warmup", "--json", "--quiet"], cache_a, work)
+        res["warmup_warm"] = run_rss(["warmup", "--json", "--quiet"], cache_a, work)
+        vox96 = ["voxelize", "demo:heart", "-r", "96", "--frames", "0:1", "--quiet", "-o"]
+        res["voxelize96_cold"] = run_rss(vox96 + ["cold.zarr"], cache_b, work)
+        res["voxelize96_warm"] = run_rss(vox96 + ["warm.zarr"], cache_b, work)
+        res["voxelize32_warm"] = run_rss(["voxelize", "demo:heart", "-r", "32", "--frames",
+                                          "0:1", "--quiet", "-o", "w32.zarr"], cache_b, work)
+        helps = [run_rss(["--help"], cache_b, work) for _ in range(3)]
+        res["help"] = min(helps, key=lambda r: r["wall_s"])
+        if os.path.exists(SMALL_FILE):
+            infos = [run_rss(["info", SMALL_FILE], cache_a, work) for _ in range(2)]
+            res["info_small_warm"] = min(infos, key=lambda r: r["wall_s"])
+        cold = json.loads(res["warmup_cold"]["stdout"] or "{}")
+        warm = json.loads(res["warmup_warm"]["stdout"] or "{}")
+        for r in res.values():
+            r.pop("stdout", None)
+        summary = {
+            "warmup_cold_wall_s": res["warmup_cold"]["wall_s"],
+            "warmup_cold_compile_s": cold.get("compile_s"),
+            "warmup_cold_peak_rss_mb": res["warmup_cold"]["peak_rss_mb"],
+            "warmup_warm_wall_s": res["warmup_warm"]["wall_s"],
+            "voxelize96_cold_wall_s": res["voxelize96_cold"]["wall_s"],
+            "voxelize96_cold_peak_rss_mb": res["voxelize96_cold"]["peak_rss_mb"],
+            "voxelize96_warm_wall_s": res["voxelize96_warm"]["wall_s"],
+            "voxelize32_warm_wall_s": res["voxelize32_warm"]["wall_s"],
+            "help_wall_s": res["help"]["wall_s"],
+            "info_small_warm_wall_s": res.get("info_small_warm", {}).get("wall_s"),
+            "cold_over_warm_voxelize96": round(res["voxelize96_cold"]["wall_s"]
+                                               / res["voxelize96_warm"]["wall_s"], 1),
+        }
+        targets = {"cold compile <= 60 s": (cold.get("compile_s") or 1e9) <= 60,
+                   "warm voxelize -r 32 <= 2 s": summary["voxelize32_warm_wall_s"] <= 2,
+                   "--help <= 0.5 s": summary["help_wall_s"] <= 0.5,
+                   "info small file < 2 s": (summary["info_small_warm_wall_s"] or 1e9) < 2,
+                   "peak RSS while compiling < 1 GB":
+                       summary["voxelize96_cold_peak_rss_mb"] < 1024}
+        print(json.dumps({"benchmark": "coldstart", **describe(), "summary": summary,
+                          "targets_met": targets, "runs": res,
+                          "compile_s_by_kernel_cold": cold.get("compile_s_by_kernel"),
+                          "warmup_steps_cold": cold.get("steps"),
+                          "warmup_steps_warm": warm.get("steps")}, indent=1))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+"""``igavox warmup``: compile every kernel ahead of time (once per machine and Python)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "warmup", help="compile igavox's numba kernels now (once per machine and Python)",
+        description="Compile (or load from the cache) every numba kernel that igavox's "
+        "commands run, on tiny built-in inputs, so that the first real run starts at once. "
+        "The cache folder is printed; NUMBA_CACHE_DIR overrides it.")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    import time
+
+    from ..jit import COMPILE_ESTIMATE, cache_dir, compile_seconds
+    from ..warmup import warmup
+    t0 = time.perf_counter()
+
+    def progress(label, i, n):
+        if not args.quiet:
+            print(f"[{i + 1}/{n}] {label} ({time.perf_counter() - t0:.0f} s, compile "
+                  f"{compile_seconds():.0f} s)", file=sys.stderr, flush=True)
+
+    if not args.quiet:
+        print(f"igavox warmup: compiling the numba kernels into {cache_dir()} ({COMPILE_ESTIMATE} "
+              "on 2 cores when the cache is empty, a few seconds when it is warm)",
+              file=sys.stderr, flush=True)
+    report = warmup(progress=progress)
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        print(f"warmup: {len(report['kernels'])} kernels ready in {report['wall_s']:.1f} s "
+              f"({report['compile_s']:.1f} s compiling or loading), cache {report['cache']}")
+    return 0
