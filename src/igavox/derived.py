@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .jit import HOT_EXACT
+
 from .errors import ModelError
 from .model import TENSOR_COMPONENTS, VECTOR_COMPONENTS
 
@@ -151,7 +153,7 @@ def quantity_code(kind: str, quantity: str) -> tuple[int, int]:
     return CODE_COMPONENT, names.index(quantity)
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def derive_point(v, n, code, comp):
     """One derived scalar of the ``n`` values ``v[:n]`` of one point (the twin of
     :func:`derive` for the kernels that evaluate, derive and store in one pass)."""

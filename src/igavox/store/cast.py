@@ -12,12 +12,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..jit import HOT_EXACT
+
 __all__ = ["cast_with_stats"]
 
 _CHUNK = 1 << 16
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def _half_bits(x):
     """Bits of the float16 nearest to the float32 with bits ``x`` (uint32)."""
     sign = (x >> 16) & 0x8000

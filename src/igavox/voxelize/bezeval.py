@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, uint64
 
+from ..jit import CONTRACT, HOT
+
 __all__ = ["ElementTable", "eval_bezier_point", "eval_bezier_value", "locate", "MAX_P1",
            "CONTRACT"]
 
@@ -23,7 +25,6 @@ MAX_P1 = 11
 #: LLVM flags of the voxel kernels: fuse a * b + c into one FMA (one rounding
 #: instead of two: as accurate or better, and half the instructions of the
 #: contractions).  No reassociation: results do not depend on vector widths.
-CONTRACT = {"contract"}
 
 
 class ElementTable:
@@ -89,7 +90,7 @@ class ElementTable:
         return flat, ptr
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def locate(breaks, b0, n, x):
     """Element ``a`` in ``0..n-1`` with ``breaks[b0+a] <= x < breaks[b0+a+1]`` (clamped)."""
     lo, hi = 0, n
@@ -102,7 +103,7 @@ def locate(breaks, b0, n, x):
     return lo
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _bernstein_step(B, row, k, s, t):
     """Degree k - 1 to k in place: one step of the Bernstein recursion at t (s = 1 - t)."""
     saved = 0.0
@@ -113,7 +114,7 @@ def _bernstein_step(B, row, k, s, t):
     B[row, k] = saved
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _bernstein_value(p, t, B, row):
     """Bernstein values of degree p at t into row (no derivatives)."""
     s = 1.0 - t
@@ -135,7 +136,7 @@ def _bernstein_value(p, t, B, row):
             _bernstein_step(B, row, k, s, t)
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _bernstein(p, t, B, dB, row, scale):
     """Bernstein values and derivatives (times ``scale``) of degree p at t into row."""
     s = 1.0 - t
@@ -166,7 +167,7 @@ def _bernstein(p, t, B, dB, row, scale):
         _bernstein_step(B, row, p, s, t)
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _add_fields(nets, base, wab, B, R1, C, out_f):
     """Homogeneous field columns of one (a, b) row of a net, weighted, into out_f."""
     for c in range(R1):
@@ -175,7 +176,7 @@ def _add_fields(nets, base, wab, B, R1, C, out_f):
             out_f[k] += wv * nets[base + c, 4 + k]
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f, rat):
     """Sum-factorized value, Jacobian (quotient rule) and fields of one net.
 
@@ -261,7 +262,7 @@ def _contract(nets, r0, B, dB, P1, Q1, R1, out_x, out_J, out_f, rat):
         out_f[k] *= iw
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p, u,
                       out_x, out_J, out_f, B, dB, rational):
     """Point, Jacobian d x / d u (patch parameters) and fields of patch ``p`` at ``u``.
@@ -305,7 +306,7 @@ def eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
     return e
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f, rat):
     """Sum-factorized value and fields of one net (40 % of :func:`_contract`'s work)."""
     K = nets.shape[1]
@@ -344,7 +345,7 @@ def _contract_value(nets, r0, B, P1, Q1, R1, out_x, out_f, rat):
         out_f[k] *= iw
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def eval_bezier_value(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p, u,
                       out_x, out_f, B, rational):
     """Point and fields of patch ``p`` at ``u`` without the Jacobian.

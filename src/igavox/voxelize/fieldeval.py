@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..jit import HOT
+
 from ..derived import derive_point, quantity_code
 from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, locate
 
@@ -22,7 +24,7 @@ __all__ = ["gauss_lagrange", "support_points", "eval_at", "derive_codes",
            "scatter_fields", "gauss_fields", "point_fields", "lagrange_denominators"]
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _element_local(p, u0, u1, u2, elem_shape, elem_off, breaks, break_ptr, xi):
     """Global element of patch ``p`` containing ``u`` and element-local ``xi``."""
     e = 0
@@ -35,7 +37,7 @@ def _element_local(p, u0, u1, u2, elem_shape, elem_off, breaks, break_ptr, xi):
     return elem_off[p] + e
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _lagrange(g, inv_den, x, out):
     # inv_den[a] = 1 / prod_{b != a} (g[a] - g[b]): no division per voxel
     n = g.shape[0]
@@ -60,7 +62,7 @@ def lagrange_denominators(g: np.ndarray) -> np.ndarray:
                      for a in range(len(g))])
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc):
     """Tensor Lagrange interpolant of element ``e``'s Gauss values at ``xi`` into acc.
 
@@ -86,7 +88,7 @@ def _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc):
     _weighted_rows(wts, q, values, e, C, acc)
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _sum_factorized_27(values, e, Lu, Lv, Lw, C, acc):
     """The 3x3x3 rule by sum factorization: contract w, then v, then u.
 
@@ -106,7 +108,7 @@ def _sum_factorized_27(values, e, Lu, Lv, Lw, C, acc):
         acc[c] = r
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _weighted_rows(wts, q, values, e, C, acc):
     """``acc[:C] = sum_j wts[j] values[e, j, :C]``, accumulated in registers.
 
@@ -177,7 +179,7 @@ def _gauss_lagrange(out_elem, out_xi, gu, gv, gw, du, dv, dw, values, out):
 # ``codes`` (n, 3) int64 rows are (output row in ``dense``, quantity code, component);
 # see :func:`igavox.derived.quantity_code`.  ``dense`` is (n_outputs, Z*Y*X) float32.
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _store(acc, C, codes, dense, v):
     for j in range(codes.shape[0]):
         dense[codes[j, 0], v] = derive_point(acc, C, codes[j, 1], codes[j, 2])

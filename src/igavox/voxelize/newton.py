@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..jit import HOT_EXACT
+
 __all__ = ["bernstein_d", "eval_face", "uniform2", "tri_hit", "newton_solve",
            "newton_count", "newton_fill", "N_COUNTERS"]
 
@@ -33,7 +35,7 @@ _CHUNK = 64
 _SAME_UV = 1e-6
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def bernstein_d(n, x, B, dB):
     """Bernstein polynomials of degree ``n`` and their derivatives at ``x``.
 
@@ -68,7 +70,7 @@ def bernstein_d(n, x, B, dB):
     B[n] = saved
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def eval_face(nets, f, s, t, Bs, dBs, Bt, dBt, out):
     """Homogeneous point and first derivatives of face ``f`` at ``(s, t)``.
 
@@ -128,14 +130,14 @@ def eval_face(nets, f, s, t, Bs, dBs, Bt, dBt, out):
         out[11] += a * d3
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def _mix64(z):
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def uniform2(seed, ray, face, k):
     """Two uniforms in [0, 1) from a splitmix64 hash of ``(seed, ray, face, k)``.
 
@@ -151,13 +153,13 @@ def uniform2(seed, ray, face, k):
     return float(z >> np.uint64(11)) * scale, float(z2 >> np.uint64(11)) * scale
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def _det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
     return (a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
             + a02 * (a10 * a21 - a11 * a20))
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     """Cramer's rule; returns ``(ok, x0, x1, x2)``."""
     d = _det3(a00, a01, a02, a10, a11, a12, a20, a21, a22)
@@ -169,7 +171,7 @@ def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     return True, x0, x1, x2
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def tri_hit(P, f, i0, j0, i1, j1, i2, j2, pc, qc):
     """Paper Eq. 2: the ray ``(pc, qc, t)`` against a control-net triangle.
 
@@ -286,7 +288,7 @@ def _ray_range(lo, hi, o, h, n):
     return i0, i1
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT_EXACT)
 def _box(P, f, dil):
     A = P.shape[1]
     B = P.shape[2]

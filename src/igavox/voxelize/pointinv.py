@@ -1,6 +1,6 @@
 """Newton inversion of the trivariate map at one point, and what to do when it fails.
 
-The kernels here are inlined into :func:`igavox.voxelize.fill.invert`, which
+The kernels here are inlined (by LLVM) into :func:`igavox.voxelize.fill.invert`, which
 continues the solution from voxel to voxel along each ray.  A voxel whose
 Newton fails goes through :func:`_recover`: a lattice restart, then a Newton
 free to leave the domain a little (seams and boundaries of closed patches,
@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from ..jit import HOT
 
 from .bezeval import eval_bezier_point, eval_bezier_value
 
@@ -26,7 +28,7 @@ STATUS_EXTENDED = 4       # the centre lies just outside its patch: solved on th
 FAILED_STATUSES = (STATUS_MAXITER, STATUS_SINGULAR, STATUS_OUTSIDE)
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _inverse3(J, out):
     """``out = J^-1`` (3x3, adjugate); False when J is singular."""
     det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
@@ -47,7 +49,7 @@ def _inverse3(J, out):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _newton_step(J, f0, f1, f2):
     """Cramer's rule for ``J du = -f``: (solvable, du0, du1, du2)."""
     det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
@@ -68,7 +70,7 @@ def _newton_step(J, f0, f1, f2):
     return True, d0, d1, d2
 
 
-@njit(cache=True, inline="always")
+@njit(**HOT)
 def _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
             u, xc, x, J, fv, B, dB, tol, accept, max_iter, cheap_first):
     """Newton on x(u) = xc inside patch ``p``'s domain; returns (status, evaluations).
