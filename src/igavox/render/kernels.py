@@ -263,7 +263,7 @@ def _slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, tsl, rgb
 
 
 @njit(cache=True, fastmath=_FM)
-def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
+def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, tab, ltab, P, PL, img):
     """Pixels [j0, j1) x [i0, i1) of the image (row 0 at the top): the hot path in one function.
 
     Everything a pixel does per sample is written out here rather than in
@@ -287,12 +287,13 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
     ts = np.empty(3)
     so = np.empty(3)
     rgba = np.empty(4)
-    volf, labf, occf, tff = vol.reshape(-1), lab.reshape(-1), occ.reshape(-1), tf.reshape(-1)
+    volf, labf, occf, tff = vol.reshape(-1), lab.reshape(-1), occ.reshape(-1), tab.reshape(-1)
     Yp, Xp = vol.shape[1], vol.shape[2]              # field (a 1^3 dummy in the label view)
     LYp, LXp = lab.shape[1], lab.shape[2]
     BY, BX = occ.shape[1], occ.shape[2]
     one, sY, sZ = np.uint64(1), np.uint64(Xp), np.uint64(Xp * Yp)
     two, three, four = np.uint64(2), np.uint64(3), np.uint64(4)
+    five, six, seven = np.uint64(5), np.uint64(6), np.uint64(7)
     B = BLOCK
     idt = 1.0 / dt
     npl = PL.shape[0]
@@ -371,44 +372,61 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
             iDx = 1.0 / Dx if Dx != 0.0 else 0.0
             iDy = 1.0 / Dy if Dy != 0.0 else 0.0
             iDz = 1.0 / Dz if Dz != 0.0 else 0.0
-            # block faces the ray leaves through: the far face along each axis
-            fx = B if Dx > 0.0 else 0
-            fy = B if Dy > 0.0 else 0
-            fz = B if Dz > 0.0 else 0
+            Sx, Sy, Sz = dt * Dx, dt * Dy, dt * Dz         # one step, in padded voxels
             C0 = C1 = C2 = A = 0.0
             for si in range(ns + 1):
                 # the samples in front of the next slice, then the slice (rule 11)
                 klim = kend if si == ns else max(min(_first_at(t0, dt, ts[si], False), kend), k)
                 while k < klim and A < stop:
-                    # -- the block of sample k, and the first sample past its exit
+                    # -- the block of sample k (the block of its padded lower corner)
                     t = t0 + (k + 0.5) * dt
                     ip = min(max(int(Qx + t * Dx), 0), X)
                     jp = min(max(int(Qy + t * Dy), 0), Y)
                     kp = min(max(int(Qz + t * Dz), 0), Z)
                     bi, bj, bk = ip >> _SHIFT, jp >> _SHIFT, kp >> _SHIFT
-                    te = 1e300
-                    if Dx != 0.0:
-                        te = min(te, ((bi << _SHIFT) + fx - Qx) * iDx)
-                    if Dy != 0.0:
-                        te = min(te, ((bj << _SHIFT) + fy - Qy) * iDy)
-                    if Dz != 0.0:
-                        te = min(te, ((bk << _SHIFT) + fz - Qz) * iDz)
-                    # blocks are dilated, so an off-by-one from rounding here is harmless
-                    r = (te - t0) * idt - 0.5
-                    kb = klim if r >= klim else min(max(int(math.ceil(r)), k + 1), klim)
                     o = occf[np.uint64((bk * BY + bj) * BX + bi)]
-                    if o == 0:                           # empty: jump past it (rule 12)
-                        k = kb
+                    if o >= 2:
+                        # empty, and so is the cube of blocks within hw = o - 2 of it: jump
+                        # to the first sample past the cube (rule 12; blocks are dilated by
+                        # a voxel, so an off-by-one here from rounding is harmless)
+                        hw = o - 2
+                        te = 1e300
+                        if Dx > 0.0:
+                            te = min(te, ((bi + hw + 1) * B - Qx) * iDx)
+                        elif Dx < 0.0:
+                            te = min(te, ((bi - hw) * B - Qx) * iDx)
+                        if Dy > 0.0:
+                            te = min(te, ((bj + hw + 1) * B - Qy) * iDy)
+                        elif Dy < 0.0:
+                            te = min(te, ((bj - hw) * B - Qy) * iDy)
+                        if Dz > 0.0:
+                            te = min(te, ((bk + hw + 1) * B - Qz) * iDz)
+                        elif Dz < 0.0:
+                            te = min(te, ((bk - hw) * B - Qz) * iDz)
+                        r = (te - t0) * idt - 0.5
+                        k = klim if r >= klim else min(max(int(math.ceil(r)), k + 1), klim)
                         continue
-                    if o == 2 and fast:
-                        # -- the hot loop: every voxel of the block finite, plain field view
-                        for kk in range(k, kb):
-                            t = t0 + (kk + 0.5) * dt
-                            qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
+                    # the sample loops look up each sample's block themselves and stop
+                    # only where the kind of block changes, not at every block face
+                    if o == 1 and fast:
+                        # -- the hot loop: blocks whose voxels are all finite, plain field view.
+                        # Positions step incrementally (the drift over a ray is ~1e-12 voxel);
+                        # the trilinear weights and lerps are float32 like the volume (float
+                        # conversions were the bottleneck), the table lookup float64.
+                        t = t0 + (k + 0.5) * dt
+                        qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
+                        while k < klim:
                             ip = min(max(int(qx), 0), X)
                             jp = min(max(int(qy), 0), Y)
                             kp = min(max(int(qz), 0), Z)
-                            ax, ay, az = qx - ip, qy - jp, qz - kp
+                            if occf[np.uint64(((kp >> _SHIFT) * BY + (jp >> _SHIFT)) * BX +
+                                              (ip >> _SHIFT))] != 1:
+                                break
+                            k += 1
+                            ax = np.float32(qx - ip)
+                            ay = np.float32(qy - jp)
+                            az = np.float32(qz - kp)
+                            qx, qy, qz = qx + Sx, qy + Sy, qz + Sz
                             bb = np.uint64((kp * Yp + jp) * Xp + ip)
                             v000 = volf[bb]
                             v001 = volf[bb + one]
@@ -424,29 +442,36 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
                             c11 = v110 + ax * (v111 - v110)
                             c0 = c00 + ay * (c01 - c00)
                             c1 = c10 + ay * (c11 - c10)
-                            v = c0 + az * (c1 - c0)
+                            v = np.float64(c0 + az * (c1 - c0))
                             s = min(max((v - vmin) * s255, 0.0), 255.0)
                             ti = min(int(s), 254)
                             f = s - ti
-                            r0 = np.uint64(4 * ti)
-                            a = tff[r0 + three] + f * (tff[r0 + three + four] - tff[r0 + three])
+                            r0 = np.uint64(8 * ti)           # row: rgba, then rgba of next - this
+                            a = tff[r0 + three] + f * tff[r0 + seven]
                             if a <= 0.0:
                                 continue
                             if step != 1.0:
                                 a = 1.0 - (1.0 - a) ** step
                             w = a * (1.0 - A)
-                            C0 += w * (tff[r0] + f * (tff[r0 + four] - tff[r0]))
-                            C1 += w * (tff[r0 + one] + f * (tff[r0 + one + four] - tff[r0 + one]))
-                            C2 += w * (tff[r0 + two] + f * (tff[r0 + two + four] - tff[r0 + two]))
+                            C0 += w * (tff[r0] + f * tff[r0 + four])
+                            C1 += w * (tff[r0 + one] + f * tff[r0 + five])
+                            C2 += w * (tff[r0 + two] + f * tff[r0 + six])
                             A += w
                             if A >= stop:
                                 break
-                        k = kb
                         continue
-                    # -- any other block: NaNs, hidden patches, shading, the label view
-                    for kk in range(k, kb):
-                        t = t0 + (kk + 0.5) * dt
+                    # -- drawn blocks of any other kind: NaNs, hidden patches, shading, labels
+                    while k < klim:
+                        t = t0 + (k + 0.5) * dt
                         qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
+                        ip = min(max(int(qx), 0), X)
+                        jp = min(max(int(qy), 0), Y)
+                        kp = min(max(int(qz), 0), Z)
+                        o = occf[np.uint64(((kp >> _SHIFT) * BY + (jp >> _SHIFT)) * BX +
+                                           (ip >> _SHIFT))]
+                        if o >= 2 or (o == 1 and fast):
+                            break
+                        k += 1
                         v = 0.0
                         if labels_view or hidden:
                             # nearest voxel: floor(u + 0.5) + 1 = floor(q + 0.5) (rules 5, 7)
@@ -461,10 +486,9 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
                             elif L != 0 and vis[L] == 0:
                                 continue
                         if not labels_view:
-                            ip = min(max(int(qx), 0), X)
-                            jp = min(max(int(qy), 0), Y)
-                            kp = min(max(int(qz), 0), Z)
-                            ax, ay, az = qx - ip, qy - jp, qz - kp
+                            ax = np.float32(qx - ip)
+                            ay = np.float32(qy - jp)
+                            az = np.float32(qz - kp)
                             bb = np.uint64((kp * Yp + jp) * Xp + ip)
                             v000 = volf[bb]
                             v001 = volf[bb + one]
@@ -482,7 +506,7 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
                                 c11 = v110 + ax * (v111 - v110)
                                 c0 = c00 + ay * (c01 - c00)
                                 c1 = c10 + ay * (c11 - c10)
-                                v = c0 + az * (c1 - c0)
+                                v = np.float64(c0 + az * (c1 - c0))
                             else:
                                 v, wsum = _nan_trilinear(v000, v001, v010, v011, v100, v101,
                                                          v110, v111, ax, ay, az)
@@ -491,18 +515,18 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
                             s = min(max((v - vmin) * s255, 0.0), 255.0)
                             ti = min(int(s), 254)
                             f = s - ti
-                            r0 = np.uint64(4 * ti)
-                            a = tff[r0 + three] + f * (tff[r0 + three + four] - tff[r0 + three])
+                            r0 = np.uint64(8 * ti)
+                            a = tff[r0 + three] + f * tff[r0 + seven]
                             if a <= 0.0:
                                 continue
-                            rgba[0] = tff[r0] + f * (tff[r0 + four] - tff[r0])
-                            rgba[1] = tff[r0 + one] + f * (tff[r0 + one + four] - tff[r0 + one])
-                            rgba[2] = tff[r0 + two] + f * (tff[r0 + two + four] - tff[r0 + two])
+                            rgba[0] = tff[r0] + f * tff[r0 + four]
+                            rgba[1] = tff[r0 + one] + f * tff[r0 + five]
+                            rgba[2] = tff[r0 + two] + f * tff[r0 + six]
                         if step != 1.0:
                             a = 1.0 - (1.0 - a) ** step
                         if shading:
-                            _shade(vol, lab, vis, P, qx - 1.0, qy - 1.0, qz - 1.0, v, dx, dy, dz,
-                                   rgba)
+                            _shade(vol, lab, vis, P, qx - 1.0, qy - 1.0, qz - 1.0, v, dx, dy,
+                                   dz, rgba)
                         w = a * (1.0 - A)
                         C0 += w * rgba[0]
                         C1 += w * rgba[1]
@@ -510,7 +534,6 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
                         A += w
                         if A >= stop:
                             break
-                    k = kb
                 if A >= stop or si == ns:
                     break
                 _slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, ts[si], rgba)
@@ -524,15 +547,18 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, ltab, P, PL, img):
 
 
 @njit(cache=True, parallel=True)
-def render_image(vol, lab, vis, occ, tf, ltab, P, PL, tiles, img):
+def render_image(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, img):
     """Ray cast ``img`` (H, W, 4) float64: premultiplied RGB and opacity per pixel.
 
     ``vol`` (Z+2, Y+2, X+2) float32 and ``lab`` (Z+2, Y+2, X+2) uint32 are
-    padded; ``occ`` is :func:`igavox.render.occupancy.block_occupancy`'s.
+    padded; ``occ`` is :func:`igavox.render.occupancy.block_occupancy`'s;
+    ``tf`` (256, 4) float32 is the transfer function's table and ``tab``
+    (256, 8) float64 the same rows followed by the difference to the next
+    row (the lerp of rule 6 as one multiply-add).
     ``tiles`` (n, 4) int64 are the image tiles ``j0, j1, i0, i1``: the rays
     of a small tile share their voxels in the caches, and many tiles keep
     the threads balanced (with a small parallel chunk size set by the caller).
     """
     for t in prange(tiles.shape[0]):
         _render_tile(tiles[t, 0], tiles[t, 1], tiles[t, 2], tiles[t, 3], vol, lab, vis, occ,
-                     tf, ltab, P, PL, img)
+                     tf, tab, ltab, P, PL, img)

@@ -14,15 +14,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .kernels import BLOCK, _imax, _imin
+from .kernels import BLOCK, _imax, _imin   # BLOCK: what raycast passes as ``B``
 
 __all__ = ["block_occupancy", "BLOCK"]
 
 
 @njit(cache=True)
-def _occ_plane(vol, lab, vis, labels_view, k, lo, hi, nan):
+def _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan):
     """Window reductions over x and y of padded plane ``k``: lo, hi, nan[k] (BY, BX)."""
-    B = BLOCK
     if labels_view:
         Yp, Xp = lab.shape[1], lab.shape[2]
     else:
@@ -59,9 +58,8 @@ def _occ_plane(vol, lab, vis, labels_view, k, lo, hi, nan):
 
 
 @njit(cache=True)
-def _occ_slab(lo, hi, nan, labels_view, tf, vmin, inv, out, bz):
+def _occ_slab(lo, hi, nan, labels_view, B, tf, vmin, inv, out, bz):
     """Reduce planes [B bz - 1, B bz + B + 1] and classify the blocks of slab ``bz``."""
-    B = BLOCK
     Zp = lo.shape[0]
     BY, BX = out.shape[1], out.shape[2]
     a, e = _imax(bz * B - 1, 0), _imin(bz * B + B + 2, Zp)
@@ -87,13 +85,58 @@ def _occ_slab(lo, hi, nan, labels_view, tf, vmin, inv, out, bz):
             out[bz, by, bi] = 2 if hit and nn == 0 and not labels_view else hit
 
 
-@njit(cache=True, parallel=True)
-def block_occupancy(vol, lab, vis, labels_view, tf, vmin, vmax, out):
-    """Classify the ``BLOCK``^3 blocks of the padded arrays for empty-space skipping.
+@njit(cache=True)
+def _skip_codes(occ):
+    """Occupancy codes (0 empty, 1 drawn, 2 drawn and finite) -> the ray caster's codes.
 
-    ``out`` (ceil(Zp/B), ceil(Yp/B), ceil(Xp/B)) uint8 gets 0 where no
-    sample of the block can have opacity, 1 where one can, 2 where one can
-    and every voxel of the block's window is finite (field view).  A field
+    Drawn blocks become 0 (NaN-aware sampling) or 1 (all finite); an empty
+    block becomes ``1 + d`` with ``d`` its chessboard distance (in blocks, at
+    most 254) to the nearest drawn block, by the two-pass chamfer transform
+    with the 26-neighbourhood (exact for the chessboard metric).
+    """
+    BZ, BY, BX = occ.shape
+    for k in range(BZ):
+        for j in range(BY):
+            for i in range(BX):
+                occ[k, j, i] = occ[k, j, i] - 1 if occ[k, j, i] else 255
+    for sweep in range(2):                          # forward, then backward raster order
+        sg = 1 if sweep == 0 else -1
+        for kk in range(BZ):
+            k = kk if sweep == 0 else BZ - 1 - kk
+            for jj in range(BY):
+                j = jj if sweep == 0 else BY - 1 - jj
+                for ii in range(BX):
+                    i = ii if sweep == 0 else BX - 1 - ii
+                    d = occ[k, j, i]
+                    if d <= 1:
+                        continue
+                    # the 13 neighbours already visited in this sweep's order
+                    for dk in range(-1, 1):
+                        for dj in range(-1, 2):
+                            for di in range(-1, 2):
+                                if dk == 0 and (dj > 0 or (dj == 0 and di >= 0)):
+                                    continue
+                                n, m, q = k + sg * dk, j + sg * dj, i + sg * di
+                                if 0 <= n < BZ and 0 <= m < BY and 0 <= q < BX:
+                                    e = occ[n, m, q]
+                                    c = 2 if e <= 1 else _imin(e + 1, 255)
+                                    if c < d:
+                                        d = c
+                    occ[k, j, i] = d
+
+
+@njit(cache=True, parallel=True)
+def block_occupancy(vol, lab, vis, labels_view, B, tf, vmin, vmax, out):
+    """The ray caster's table of the ``B``^3 blocks of the padded arrays (empty-space skipping).
+
+    ``B`` is the ray caster's :data:`igavox.render.kernels.BLOCK` (an
+    argument, not a global here: numba's cache would not see a change of a
+    global imported from another module).  ``out`` (ceil(Zp/B), ceil(Yp/B),
+    ceil(Xp/B)) uint8 gets, per block: 0 where a sample can have opacity,
+    1 where one can and every voxel of the block's window is finite (field
+    view: plain trilinear there), ``1 + d`` where none can, ``d`` the
+    chessboard distance in blocks to the nearest drawn one (so a ray can
+    jump out of the cube of ``2 d - 1`` blocks a side around it).  A field
     block is drawn when the table's opacity is not zero somewhere over the
     range of the finite values of its window (a sample's value is a convex
     combination of them); a label block when a drawn patch is in its window.
@@ -104,7 +147,8 @@ def block_occupancy(vol, lab, vis, labels_view, tf, vmin, vmax, out):
     hi = np.empty((Zp, BY, BX), np.float32)
     nan = np.empty((Zp, BY, BX), np.uint8)
     for k in prange(Zp):
-        _occ_plane(vol, lab, vis, labels_view, k, lo, hi, nan)
+        _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan)
     inv = 1.0 / (vmax - vmin)
     for bz in prange(out.shape[0]):
-        _occ_slab(lo, hi, nan, labels_view, tf, vmin, inv, out, bz)
+        _occ_slab(lo, hi, nan, labels_view, B, tf, vmin, inv, out, bz)
+    _skip_codes(out)

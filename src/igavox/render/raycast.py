@@ -126,11 +126,15 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         t = transfer_function(spec)
         tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
     occ = np.zeros(tuple(-(-n // BLOCK) for n in padded), np.uint8)
-    block_occupancy(vol, lab, vis, labels_view, tf, float(vrange[0]), float(vrange[1]), occ)
+    block_occupancy(vol, lab, vis, labels_view, BLOCK, tf, float(vrange[0]), float(vrange[1]),
+                    occ)
     img = np.empty((H, W, 4), np.float64)              # every pixel is written
     from numba import parallel_chunksize
+    tab = np.zeros((256, 8), np.float64)
+    tab[:, :4] = tf
+    tab[:-1, 4:] = tab[1:, :4] - tab[:-1, :4]
     with parallel_chunksize(1):        # threads take tiles one by one: balanced
-        render_image(vol, lab, vis, occ, tf, ltab, _params(spec, grid, (W, H), vrange),
+        render_image(vol, lab, vis, occ, tf, tab, ltab, _params(spec, grid, (W, H), vrange),
                      _planes(spec), _tiles(W, H), img)
     return img
 
