@@ -36,8 +36,8 @@ from numba import njit, prange
 __all__ = ["render_image", "BLOCK"]
 
 #: edge of an empty-space-skipping block, in (padded) voxels (VTK's space leaping uses 4)
-BLOCK = 8
-_SHIFT = 3           # log2(BLOCK)
+BLOCK = 4
+_SHIFT = 2           # log2(BLOCK)
 _CLIP_TOL = 1e-4     # slices on a clip plane stay visible (in voxels)
 _FM = {"contract"}   # fused multiply-add only: no reassociation, NaN tests stay exact
 
@@ -294,6 +294,7 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, tab, ltab, P, PL, img):
     one, sY, sZ = np.uint64(1), np.uint64(Xp), np.uint64(Xp * Yp)
     two, three, four = np.uint64(2), np.uint64(3), np.uint64(4)
     five, six, seven = np.uint64(5), np.uint64(6), np.uint64(7)
+    z32, o32 = np.float32(0.0), np.float32(1.0)
     B = BLOCK
     idt = 1.0 / dt
     npl = PL.shape[0]
@@ -387,8 +388,8 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, tab, ltab, P, PL, img):
                     o = occf[np.uint64((bk * BY + bj) * BX + bi)]
                     if o >= 2:
                         # empty, and so is the cube of blocks within hw = o - 2 of it: jump
-                        # to the first sample past the cube (rule 12; blocks are dilated by
-                        # a voxel, so an off-by-one here from rounding is harmless)
+                        # to the first sample past the cube (rule 12; see igavox.render.
+                        # occupancy on rounding at the exit face)
                         hw = o - 2
                         te = 1e300
                         if Dx > 0.0:
@@ -508,10 +509,40 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, tab, ltab, P, PL, img):
                                 c1 = c10 + ay * (c11 - c10)
                                 v = np.float64(c0 + az * (c1 - c0))
                             else:
-                                v, wsum = _nan_trilinear(v000, v001, v010, v011, v100, v101,
-                                                         v110, v111, ax, ay, az)
+                                # rule 5 without branches: trilinear(v m) / trilinear(m), m
+                                # the inside mask (NaN corners get weight 0)
+                                m000 = o32 if v000 == v000 else z32
+                                m001 = o32 if v001 == v001 else z32
+                                m010 = o32 if v010 == v010 else z32
+                                m011 = o32 if v011 == v011 else z32
+                                m100 = o32 if v100 == v100 else z32
+                                m101 = o32 if v101 == v101 else z32
+                                m110 = o32 if v110 == v110 else z32
+                                m111 = o32 if v111 == v111 else z32
+                                c00 = m000 + ax * (m001 - m000)
+                                c01 = m010 + ax * (m011 - m010)
+                                c10 = m100 + ax * (m101 - m100)
+                                c11 = m110 + ax * (m111 - m110)
+                                c0 = c00 + ay * (c01 - c00)
+                                c1 = c10 + ay * (c11 - c10)
+                                wsum = c0 + az * (c1 - c0)
                                 if wsum < 0.5:
                                     continue
+                                v000 = v000 if v000 == v000 else z32
+                                v001 = v001 if v001 == v001 else z32
+                                v010 = v010 if v010 == v010 else z32
+                                v011 = v011 if v011 == v011 else z32
+                                v100 = v100 if v100 == v100 else z32
+                                v101 = v101 if v101 == v101 else z32
+                                v110 = v110 if v110 == v110 else z32
+                                v111 = v111 if v111 == v111 else z32
+                                c00 = v000 + ax * (v001 - v000)
+                                c01 = v010 + ax * (v011 - v010)
+                                c10 = v100 + ax * (v101 - v100)
+                                c11 = v110 + ax * (v111 - v110)
+                                c0 = c00 + ay * (c01 - c00)
+                                c1 = c10 + ay * (c11 - c10)
+                                v = np.float64(c0 + az * (c1 - c0)) / np.float64(wsum)
                             s = min(max((v - vmin) * s255, 0.0), 255.0)
                             ti = min(int(s), 254)
                             f = s - ti

@@ -1,10 +1,16 @@
 """Block occupancy for empty-space skipping (numba), one classification per frame and view.
 
-Block b holds the samples whose padded lower corner lies in [B b, B b + B); they read
-voxels [B b, B b + B].  The block's window is one voxel wider on each side,
-[B b - 1, B b + B + 1], so that a sample assigned to a neighbouring block by rounding
-at a block face is still covered.  The window is reduced axis by axis (x, then y per
-z plane, then z), so each voxel is read about (B + 3) / B times, not ((B + 3) / B)^3.
+Block b holds the samples whose padded lower corner lies in [B b, B b + B) along each
+axis; they read voxels [B b, B b + B], the block's window.  The window is reduced
+axis by axis (x, then y per z plane, then z), so each voxel is read about (B + 1) / B
+times, not ((B + 1) / B)^3.
+
+The ray caster finds a sample's block from the sample's own corner, so the
+classification is exact there.  Where it jumps over empty blocks, a sample on
+the far side of the jump's exit face can be misplaced by rounding (~1e-10
+voxel); such a sample's trilinear weights on voxels outside the empty
+windows are that small too, so it is empty all the same (weight < 0.5) or
+its opacity is off by that much: nothing a picture shows.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ def _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan):
     rnan = np.empty((Yp, BX), np.uint8)
     for j in range(Yp):
         for bx in range(BX):
-            a, e = _imax(bx * B - 1, 0), _imin(bx * B + B + 2, Xp)
+            a, e = bx * B, _imin(bx * B + B + 1, Xp)
             mn, mx, nn = np.float32(np.inf), np.float32(-np.inf), 0
             for i in range(a, e):
                 if labels_view:
@@ -48,7 +54,7 @@ def _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan):
                         nn = 1
             rlo[j, bx], rhi[j, bx], rnan[j, bx] = mn, mx, nn
     for by in range(BY):
-        a, e = _imax(by * B - 1, 0), _imin(by * B + B + 2, Yp)
+        a, e = by * B, _imin(by * B + B + 1, Yp)
         for bx in range(BX):
             mn, mx, nn = np.float32(np.inf), np.float32(-np.inf), 0
             for j in range(a, e):
@@ -62,7 +68,7 @@ def _occ_slab(lo, hi, nan, labels_view, B, tf, vmin, inv, out, bz):
     """Reduce planes [B bz - 1, B bz + B + 1] and classify the blocks of slab ``bz``."""
     Zp = lo.shape[0]
     BY, BX = out.shape[1], out.shape[2]
-    a, e = _imax(bz * B - 1, 0), _imin(bz * B + B + 2, Zp)
+    a, e = bz * B, _imin(bz * B + B + 1, Zp)
     for by in range(BY):
         for bi in range(BX):
             mn, mx, nn = np.inf, -np.inf, 0
