@@ -267,10 +267,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
     C = nets.shape[1] - 4
     # fields evaluated along need a final evaluation at the converged point
     accept = 0.0 if C > 0 else np.sqrt(tol * h)
-    # rays in chunks: the scratch arrays are allocated once per chunk, not per ray.  The
-    # chunk's work is one function that LLVM inlines here (HOT): the parfor passes see a
-    # small body (they copy and re-simplify whatever numba inlines, which took minutes
-    # to compile), and the work keeps the gufunc's no-alias arguments
+    # rays in chunks: the scratch arrays are allocated once per chunk, not per ray
     n_chunks = (n_rays + _RAY_CHUNK - 1) // _RAY_CHUNK
     for chunk in prange(n_chunks):
         x = np.empty(3)
@@ -284,138 +281,121 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         hist = np.empty((3, 3))  # the last three converged parameters before u
         Jinv = np.empty((3, 3))
         ucorr = np.empty(3)
-        _invert_rays(chunk * _RAY_CHUNK, min(n_rays, chunk * _RAY_CHUNK + _RAY_CHUNK),
-                     ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
-                     stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets, face_axis, face_end,
-                     face_dom, nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                     rational, dom, tol, max_iter, do_invert, out_voxel, out_patch, out_u,
-                     out_status, out_f, out_iters, out_flags, C, accept,
-                     x, J, fv, u, B, dB, xc, u_start, hist, Jinv, ucorr)
-
-
-@njit(**HOT)
-def _invert_rays(r_start, r_stop, ray_ptr, patch, face, uv, interval_k0, interval_k1, labels,
-                 n_b, stride_a, stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets, face_axis, face_end,
-                 face_dom, nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                 rational, dom, tol, max_iter, do_invert, out_voxel, out_patch, out_u,
-                 out_status, out_f, out_iters, out_flags, C, accept,
-                 x, J, fv, u, B, dB, xc, u_start, hist, Jinv, ucorr):
-    """Pass 2 over the rays ``r_start .. r_stop - 1`` (one chunk of :func:`invert`)."""
-    for r in range(r_start, r_stop):
-        base = _ray_base(r, n_b, stride_a, stride_b)
-        pos = offsets[r]
-        iters = 0
-        for c in range(ray_ptr[r], ray_ptr[r + 1]):
-            k0, k1 = interval_k0[c], interval_k1[c]
-            if k1 <= k0:
-                continue
-            p = patch[c]
-            lab = p + 1
-            if do_invert:
-                _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
-                             dom, p, u)
-            xc[cross[0]] = ray_xy[r, 0]
-            xc[cross[1]] = ray_xy[r, 1]
-            n_hist = 0
-            last_k = -10
-            cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
-            have_jinv = False
-            for k in range(k0, k1):
-                v = base + k * stride_k
-                if labels[v] != lab:
+        for r in range(chunk * _RAY_CHUNK, min(n_rays, chunk * _RAY_CHUNK + _RAY_CHUNK)):
+            base = _ray_base(r, n_b, stride_a, stride_b)
+            pos = offsets[r]
+            iters = 0
+            for c in range(ray_ptr[r], ray_ptr[r + 1]):
+                k0, k1 = interval_k0[c], interval_k1[c]
+                if k1 <= k0:
                     continue
-                out_voxel[pos] = v
-                out_patch[pos] = p
-                if not do_invert:
-                    pos += 1
-                    continue
-                xc[axis] = t0 + (k + 0.5) * h
-                for d in range(3):
-                    u_start[d] = u[d]
-                status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
-                                     break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB, tol,
-                                     accept, max_iter, cheap)
-                iters += it
-                # a cubic prediction accepted by the value-only check: its residual f
-                # (<= tol) times the inverse Jacobian of the last full evaluation in this
-                # interval corrects the history, so that the extrapolation (which
-                # amplifies history errors 15-fold) keeps passing the check
-                corrected = cheap and it == 1 and status == STATUS_OK and have_jinv
-                if corrected:
-                    f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+                p = patch[c]
+                lab = p + 1
+                if do_invert:
+                    _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
+                                 dom, p, u)
+                xc[cross[0]] = ray_xy[r, 0]
+                xc[cross[1]] = ray_xy[r, 1]
+                n_hist = 0
+                last_k = -10
+                cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
+                have_jinv = False
+                for k in range(k0, k1):
+                    v = base + k * stride_k
+                    if labels[v] != lab:
+                        continue
+                    out_voxel[pos] = v
+                    out_patch[pos] = p
+                    if not do_invert:
+                        pos += 1
+                        continue
+                    xc[axis] = t0 + (k + 0.5) * h
                     for d in range(3):
-                        ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
-                                           + Jinv[d, 2] * f2)
-                fresh = False  # Jinv is the inverse Jacobian at this voxel's solution
-                if status == STATUS_OK and not (cheap and it == 1):
-                    have_jinv = _inverse3(J, Jinv)
-                    fresh = have_jinv
-                if status != STATUS_OK:
-                    status, it = _recover(nets, net_ptr, degrees, elem_shape, elem_off,
-                                          breaks, break_ptr, rational, dom, p, u, xc, x, J,
-                                          fv, B, dB, tol, accept, max_iter, h, u_start,
-                                          ucorr, status)
+                        u_start[d] = u[d]
+                    status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                         break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB, tol,
+                                         accept, max_iter, cheap)
                     iters += it
-                    if status == STATUS_OK:
+                    # a cubic prediction accepted by the value-only check: its residual f
+                    # (<= tol) times the inverse Jacobian of the last full evaluation in this
+                    # interval corrects the history, so that the extrapolation (which
+                    # amplifies history errors 15-fold) keeps passing the check
+                    corrected = cheap and it == 1 and status == STATUS_OK and have_jinv
+                    if corrected:
+                        f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
+                        for d in range(3):
+                            ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
+                                               + Jinv[d, 2] * f2)
+                    fresh = False  # Jinv is the inverse Jacobian at this voxel's solution
+                    if status == STATUS_OK and not (cheap and it == 1):
                         have_jinv = _inverse3(J, Jinv)
                         fresh = have_jinv
-                if status != STATUS_OK:
-                    # fields at the best iterate, flagged by the status
-                    eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
-                                      break_ptr, p, u, x, J, fv, B, dB, rational)
-                for d in range(3):
-                    out_u[pos, d] = u[d]
-                    if corrected:
-                        u[d] = ucorr[d]
-                for q in range(C):
-                    out_f[pos, q] = fv[q]
-                out_status[pos] = status
-                out_flags[v] = status
-                # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
-                # extrapolation from the last converged voxels of this interval, else one
-                # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
-                # evaluation.  A cubic prediction is checked with a value-only evaluation.
-                if status == STATUS_OK and k + 1 < k1:
-                    if last_k != k - 1:
-                        n_hist = 0
-                    if n_hist >= 2:
-                        for d in range(3):
-                            if n_hist >= 3:
-                                pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
-                                        - hist[2, d])
-                            elif fresh:  # cubic Hermite: the last three and the slope
-                                pred = (-1.5 * u[d] + 3.0 * hist[0, d] - 0.5 * hist[1, d]
-                                        + 3.0 * h * Jinv[d, axis])
-                            else:
-                                pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
-                            hist[2, d] = hist[1, d]
-                            hist[1, d] = hist[0, d]
-                            hist[0, d] = u[d]
-                            u[d] = pred
-                        _clamp_inside(u, dom, p, hist[0])
-                        cheap = n_hist >= 3 or fresh
-                        n_hist = min(n_hist + 1, 3)
-                    elif n_hist == 1 and fresh:
-                        # the slope and the previous voxel: u(k+1) = u(k-1) + 2 h u'(k)
-                        cheap = False
-                        for d in range(3):
-                            pred = hist[0, d] + 2.0 * h * Jinv[d, axis]
-                            hist[1, d] = hist[0, d]
-                            hist[0, d] = u[d]
-                            u[d] = pred
-                        _clamp_inside(u, dom, p, hist[0])
-                        n_hist = 2
+                    if status != STATUS_OK:
+                        status, it = _recover(nets, net_ptr, degrees, elem_shape, elem_off,
+                                              breaks, break_ptr, rational, dom, p, u, xc, x, J,
+                                              fv, B, dB, tol, accept, max_iter, h, u_start,
+                                              ucorr, status)
+                        iters += it
+                        if status == STATUS_OK:
+                            have_jinv = _inverse3(J, Jinv)
+                            fresh = have_jinv
+                    if status != STATUS_OK:
+                        # fields at the best iterate, flagged by the status
+                        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                          break_ptr, p, u, x, J, fv, B, dB, rational)
+                    for d in range(3):
+                        out_u[pos, d] = u[d]
+                        if corrected:
+                            u[d] = ucorr[d]
+                    for q in range(C):
+                        out_f[pos, q] = fv[q]
+                    out_status[pos] = status
+                    out_flags[v] = status
+                    # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
+                    # extrapolation from the last converged voxels of this interval, else one
+                    # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
+                    # evaluation.  A cubic prediction is checked with a value-only evaluation.
+                    if status == STATUS_OK and k + 1 < k1:
+                        if last_k != k - 1:
+                            n_hist = 0
+                        if n_hist >= 2:
+                            for d in range(3):
+                                if n_hist >= 3:
+                                    pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
+                                            - hist[2, d])
+                                elif fresh:  # cubic Hermite: the last three and the slope
+                                    pred = (-1.5 * u[d] + 3.0 * hist[0, d] - 0.5 * hist[1, d]
+                                            + 3.0 * h * Jinv[d, axis])
+                                else:
+                                    pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
+                                hist[2, d] = hist[1, d]
+                                hist[1, d] = hist[0, d]
+                                hist[0, d] = u[d]
+                                u[d] = pred
+                            _clamp_inside(u, dom, p, hist[0])
+                            cheap = n_hist >= 3 or fresh
+                            n_hist = min(n_hist + 1, 3)
+                        elif n_hist == 1 and fresh:
+                            # the slope and the previous voxel: u(k+1) = u(k-1) + 2 h u'(k)
+                            cheap = False
+                            for d in range(3):
+                                pred = hist[0, d] + 2.0 * h * Jinv[d, axis]
+                                hist[1, d] = hist[0, d]
+                                hist[0, d] = u[d]
+                                u[d] = pred
+                            _clamp_inside(u, dom, p, hist[0])
+                            n_hist = 2
+                        else:
+                            cheap = False
+                            for d in range(3):
+                                hist[1, d] = hist[0, d]
+                                hist[0, d] = u[d]
+                            n_hist += 1
+                            _predict(J, axis, h, u, dom, p)
+                        last_k = k
                     else:
+                        n_hist = 0
+                        last_k = -10
                         cheap = False
-                        for d in range(3):
-                            hist[1, d] = hist[0, d]
-                            hist[0, d] = u[d]
-                        n_hist += 1
-                        _predict(J, axis, h, u, dom, p)
-                    last_k = k
-                else:
-                    n_hist = 0
-                    last_k = -10
-                    cheap = False
-                pos += 1
-        out_iters[r] = iters
+                    pos += 1
+            out_iters[r] = iters
