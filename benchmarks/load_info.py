@@ -19,6 +19,9 @@ import resource
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _machine import describe  # noqa: E402  (what it ran on, the calibration kernel)
+
 import numpy as np
 
 
@@ -104,7 +107,7 @@ def main(argv=None) -> int:
     T = model.n_frames
     per = {k: v / T for k, v in summary.timings.items() if k not in ("topology", "fields")}
     out = {
-        "benchmark": "load_info",
+        "benchmark": "load_info", **describe(),
         "demo": args.demo,
         "machine": {"cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(),
                     "python": platform.python_version(), "numpy": np.__version__},

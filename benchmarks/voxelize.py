@@ -25,6 +25,9 @@ import sys
 import tempfile
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _machine import describe  # noqa: E402  (what it ran on, the calibration kernel)
+
 
 def _dir_bytes(path: str, sub: str | None = None) -> int:
     root = os.path.join(path, sub) if sub else path
@@ -63,7 +66,8 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
         frame_recs = [r for r in VoxelStore.open(path).attrs["frames"] if r]
         recs = [r["timings"] for r in frame_recs]
         median = {k: statistics.median(r.get(k, 0.0) for r in recs) for k in recs[0]}
-        compute = [sum(v for k, v in r.items() if k != "store_write") for r in recs]
+        compute = [sum(v for k, v in r.items() if k not in ("store_write", "compile"))
+                   for r in recs]
         # once per run, not per frame: the grid over every frame of the animation, the
         # input checksum, the per-topology tables and the store's creation; the first
         # frame is done (computed and written) at the first progress tick
@@ -137,7 +141,7 @@ def main(argv=None) -> int:
                                  / a["phase_s_per_frame"]["intersection"],
                                  "parity_defects_newton": b["parity_defects"],
                                  "parity_defects_watertight": a["parity_defects"]})
-    json.dump({"benchmark": "voxelize", "cpus": os.cpu_count(), "results": results,
+    json.dump({"benchmark": "voxelize", **describe(), "cpus": os.cpu_count(), "results": results,
                "ratios": ratios,
                "targets_256R": {"heart_nearest_s_per_frame": 0.45, "heart_exact_s_per_frame": 1.0,
                                 "aorta_s_per_frame": 0.9, "sequential_peak_rss_mb": 1024,

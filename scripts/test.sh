@@ -1,19 +1,35 @@
 #!/usr/bin/env bash
-# Installs everything the test suite needs (Python test extras, headless Chromium for the
-# browser-viewer tests) and runs the whole suite. `.ci/run` runs exactly this script.
+# Installs everything the test suite needs (Python test extras; headless Chromium for the
+# browser-viewer tests; Xvfb for the napari test) and runs the whole suite, after
+# `igavox warmup` has compiled the numba kernels (once per machine and Python: the same
+# per-user cache as the quick start's commands). `.ci/run` runs exactly this script.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if ! command -v chromium >/dev/null 2>&1; then
+apt_pkgs=()
+command -v chromium >/dev/null 2>&1 || apt_pkgs+=(chromium)
+command -v Xvfb >/dev/null 2>&1 || apt_pkgs+=(xvfb libgl1-mesa-dri libglx-mesa0 libxkbcommon-x11-0
+  libxcb-icccm4 libxcb-image0 libxcb-keysyms1 libxcb-randr0 libxcb-render-util0 libxcb-xinerama0
+  libxcb-xfixes0 libxcb-shape0 libxcb-cursor0 libdbus-1-3)
+if [ ${#apt_pkgs[@]} -gt 0 ]; then
   if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
     apt-get update -qq >/dev/null
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${apt_pkgs[@]}" >/dev/null
   else
-    echo "scripts/test.sh: chromium is missing and cannot be installed here (need root + apt-get)" >&2
+    echo "scripts/test.sh: ${apt_pkgs[*]} missing and cannot be installed here (need root + apt-get)" >&2
   fi
 fi
 
-python3 -m pip install -q --disable-pip-version-check -e ".[test]"
-# numba compiles the kernels once; keep its cache inside the checkout
-export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"
-python3 -m pytest -q "$@"
+# Reinstalling igavox gives its files new times, which makes numba recompile every kernel:
+# when the installed igavox is this checkout's code (the quick start's `pip install .`),
+# only the test requirements are installed.
+if python3 scripts/installed_is_checkout.py; then
+  python3 scripts/installed_is_checkout.py --requirements test > .test-requirements.txt
+  python3 -m pip install -q --disable-pip-version-check -r .test-requirements.txt
+  rm -f .test-requirements.txt
+else
+  python3 -m pip install -q --disable-pip-version-check ".[test]"
+fi
+# the test suite runs the installed igavox, not src/ (one install, one kernel cache)
+python3 -m igavox warmup
+python3 -m pytest -q -p no:cacheprovider "$@"

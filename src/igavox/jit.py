@@ -193,3 +193,4 @@ CONTRACT = {"contract"}
 HOT = dict(cache=True, forceinline=True, _nrt=False, fastmath=CONTRACT, error_model="numpy")
 #: :data:`HOT` without the FMA contraction, for kernels compiled without it.
 HOT_EXACT = dict(cache=True, forceinline=True, _nrt=False, error_model="numpy")
+

@@ -8,6 +8,7 @@ Every file is written under a temporary name in its folder and renamed.
 from __future__ import annotations
 
 import glob
+import shlex
 import os
 import time
 
@@ -217,4 +218,6 @@ def run(args) -> int:
     print(f"{out}: {len(todo)} frame{'s' if len(todo) != 1 else ''} of {w}x{h} rendered"
           + (f" ({skipped} already there)" if skipped else "")
           + (f" in {time.perf_counter() - t_start:.1f} s" if todo else ""))
+    # the next step: the same store, interactive (rotate, slice, recolour while it plays)
+    print(f"open it in the viewer: igavox view {shlex.quote(args.store)} --open")
     return 0

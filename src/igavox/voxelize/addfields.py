@@ -59,7 +59,8 @@ def _add(store, path, model, specs, dtype, overwrite):
             t = spec.frame_indices[i]
             labels = np.asarray(frame["labels"]).reshape(-1)
             inside = np.flatnonzero(labels)
-            patch = (labels[inside].astype(np.int64) - 1)
+            # int32 owners, as the inversion writes them (one compiled field kernel)
+            patch = (labels[inside].astype(np.int32) - np.int32(1))
             u = np.asarray(frame["xi"], np.float64).reshape(-1, 3)[inside]
             dense = np.full((1, labels.size), np.nan, np.float32)
             codes = derive_codes([(0, plan.quantity)], plan.kind)

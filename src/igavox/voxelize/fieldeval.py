@@ -407,7 +407,8 @@ def eval_at(patch, u, nets, net_ptr, degrees, elem_shape, elem_off, breaks, brea
         for i in range(chunk * 1024, min(n, chunk * 1024 + 1024)):
             for d in range(3):
                 uu[d] = u[i, d]
+            # int64 patch as in the inversion: one compiled evaluator for both callers
             eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                              patch[i], uu, x, J, fv, B, dB, rational)
+                              np.int64(patch[i]), uu, x, J, fv, B, dB, rational)
             for c in range(C):
                 out[i, c] = fv[c]

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..derived import QUANTITIES, derive
 from ..errors import IgavoxError
+from ..jit import compile_seconds, work_clock
 from ..spline.extraction import SIDES, BezierMesh, faces_bounds
 from ..spline.folds import jacobian_sign_ranges
 from ..spline.quadrature import face_signed_volumes
@@ -266,7 +267,11 @@ class Voxelizer:
         from .intersect import find_crossings
         o, g, m = self.options, self.grid, self.model
         timings = dict.fromkeys(PHASES, 0.0)
-        c0 = time.perf_counter()
+        # phases on a clock that stops while numba compiles: a first run's compile is
+        # booked as "compile", not as inversion
+        clock = work_clock
+        compile0 = compile_seconds()
+        c0 = clock()
         pts = m.check_frame(t)
         exact_cp = o.interp == "exact" and self.n_cp_columns > 0
         F = None
@@ -283,17 +288,17 @@ class Voxelizer:
         # certified check (Bernstein bounds of det J), so a fold between samples counts
         folds = jacobian_sign_ranges(self.mesh, bez, n_patches=m.n_patches)
         folded = list(folds.folded)
-        c1 = time.perf_counter()
+        c1 = clock()
         Z, Y, X = g.array_shape
         if self._labels is None:
             self._labels = np.zeros(Z * Y * X, self.labels_dtype)
         else:
             self._labels[:] = 0
         labels = self._labels
-        c2 = time.perf_counter()
+        c2 = clock()
         cr = find_crossings(self.mesh, bez, g, method=o.intersect, orientation=orient,
                             tolerance=o.tolerance, seed=o.seed)
-        c3 = time.perf_counter()
+        c3 = clock()
         strides = {0: 1, 1: X, 2: X * Y}  # flat strides of world axes x, y, z
         a, b = g.cross_axes
         n_b = g.shape[b]
@@ -306,7 +311,7 @@ class Voxelizer:
         counters = np.zeros((g.n_rays, 3), np.int64)
         infill(cr.ray_ptr, cr.t, cr.patch, cr.entering, n_b, strides[a], strides[b],
                strides[g.axis], n_k, t0, g.spacing, labels, k0, k1, n_owned, counters)
-        c4 = time.perf_counter()
+        c4 = clock()
         offsets = np.r_[0, np.cumsum(n_owned)].astype(np.int64)
         V = int(offsets[-1])
         need_u = (o.interp == "exact" or o.store_xi or not self.single_element)
@@ -327,7 +332,7 @@ class Voxelizer:
                nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
                et.break_ptr, et.rational, et.domain, tol, o.max_iter, need_u,
                out_voxel, out_patch, out_u, out_status, out_f, iters, flags)
-        c5 = time.perf_counter()
+        c5 = clock()
         N = Z * Y * X
         dense = self._output("fields", (len(self.plans), N), np.float32, np.nan)
         self._fill_fields(t, pts, bez, out_voxel, out_patch, out_u, out_f, need_u, dense)
@@ -337,9 +342,10 @@ class Voxelizer:
             xi = self._output("xi", (Z * Y * X, 3), np.float32, np.nan)
             xi[out_voxel] = out_u
             xi = xi.reshape(Z, Y, X, 3)
-        c6 = time.perf_counter()
+        c6 = clock()
         timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
-                       infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5)
+                       infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5,
+                       compile=compile_seconds() - compile0)
         failed = int(np.isin(out_status, FAILED_STATUSES).sum()) if need_u else 0
         extended = int((out_status == STATUS_EXTENDED).sum()) if need_u else 0
         stats = {"inside_voxels": V, "crossings": cr.n_crossings, "folded_patches": folded,
@@ -372,7 +378,8 @@ class Voxelizer:
         tables = (et.element_shape, et.element_offset, et.breaks, et.break_ptr)
         if o.interp == "exact":
             for s in self.cp_sources:
-                scatter_fields(out_voxel, out_f[:, self.cp_columns[s]], self._codes(s), dense)
+                scatter_fields(out_voxel, np.ascontiguousarray(out_f[:, self.cp_columns[s]]),
+                               self._codes(s), dense)
             for s in self.gauss_sources:
                 f = m.fields[s]
                 g = [np.asarray(x, np.float64) for x in f.gauss_points]
@@ -401,8 +408,11 @@ class Voxelizer:
                                  for r in codes[:, 0]], axis=1)
                 codes = np.stack([codes[:, 0], np.zeros_like(codes[:, 0]),
                                   np.arange(len(codes))], axis=1)
-            point_fields(*owner, *grid_args, ptr, idx, np.ascontiguousarray(points, np.float64),
-                         np.ascontiguousarray(vals, np.float64), o.shepard_power, nearest,
+            # C-contiguous, writable float64 (a model's frames may be read-only views): one
+            # signature whatever the input
+            point_fields(*owner, *grid_args, ptr, idx,
+                         np.require(points, np.float64, ("C", "W")),
+                         np.require(vals, np.float64, ("C", "W")), o.shepard_power, nearest,
                          codes, dense)
 
     def _voxel_xyz(self, voxels):

@@ -161,12 +161,13 @@ def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
              u, xc, x, J, fv, B, dB, tol, accept, max_iter):
     """Newton from a 3x3x3 lattice of seeds in the patch domain; (status, evaluations)."""
     spent = 0
+    cold = max_iter < 0   # False, as a runtime bool: a literal False compiles _newton twice
     for seed in range(27):
         for d in range(3):
             frac = (((seed // (9 if d == 0 else (3 if d == 1 else 1))) % 3) + 0.5) / 3.0
             u[d] = dom[p, d, 0] + frac * (dom[p, d, 1] - dom[p, d, 0])
         st, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                         rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter, False)
+                         rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter, cold)
         spent += it
         if st == STATUS_OK:
             return STATUS_OK, spent
@@ -227,3 +228,4 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
     for d in range(3):
         u[d] = u_start[d] if ok else u_best[d]
     return (STATUS_EXTENDED if ok else status), spent
+

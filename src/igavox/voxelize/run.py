@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import IgavoxError
+from ..jit import compile_seconds, work_clock
 from .pipeline import PHASES, Voxelizer, VoxelizeOptions
 
 __all__ = ["parse_frames", "model_checksum", "run_voxelize", "RunReport"]
@@ -245,6 +246,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         if mode == "batch":
             raise IgavoxError("--mode batch does not apply to --dask (each worker writes "
                               "one frame at a time; use more workers)")
+    compile_start = compile_seconds()   # numba compiles (a first run) book apart
     # the grid covers every frame of the model, not only the selected ones, so that
     # stores of different frame ranges of one animation line up voxel for voxel
     vox = Voxelizer(model, options, reuse_outputs=(mode == "sequential"))
@@ -284,6 +286,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                                                              options.store_xi), memory_limit))
         if not store.pending():
             store.finalize()
+        # the setup's compiles too (grid, tables), not only those inside the frames
+        totals["compile"] = compile_seconds() - compile_start
     except MemoryError:
         _remove_new_store(store)
         raise IgavoxError(f"{path}: out of memory while voxelizing (estimated peak "
@@ -326,7 +330,7 @@ def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progr
 def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed, depth) -> int:
     """Voxelize and write the ``pending`` stored frames; returns how many were written."""
     done = 0
-    t_start = time.perf_counter()
+    t_start = work_clock()   # the ETA counts frame time, not a first run's compile
     n_total = store.n_frames
 
     def write(i, fr):
@@ -345,7 +349,7 @@ def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed,
         nonlocal done
         done += 1
         if progress is not None:
-            progress(resumed + done, n_total, (time.perf_counter() - t_start) / max(done, 1))
+            progress(resumed + done, n_total, (work_clock() - t_start) / max(done, 1))
 
     if mode == "sequential" or len(pending) < 2:
         for i in pending:
