@@ -2,6 +2,7 @@
 
     igavox voxelize demo:heart -r 256 --frames 0:2 -o /tmp/heart256.zarr   # once
     python benchmarks/render.py [--store /tmp/heart256.zarr] [--frame 1] [--repeat 3]
+                                [--threads N] [--sizes 1920x1080,800x600]
 
 Both render the same volume (the default view's field of the frame), image
 size, camera, sample distance (the view's step in voxels times the voxel
@@ -12,6 +13,10 @@ as JSON: milliseconds per frame (median of ``--repeat``), for igavox with the
 frame's preparation (occupancy blocks) and for VTK with new data each frame
 (its conversion to 16 bit included) and re-rendering unchanged data; the
 ratio; the mean absolute difference of the two images; what it ran on.
+The renderers take turns in each repeat (igavox, VTK new data, VTK same
+data), so that on a shared machine both see the same load; each time also
+has the process CPU time (all threads), and ``--threads 1`` gives both
+renderers one thread (CPU cost per frame, less sensitive to other jobs).
 """
 
 from __future__ import annotations
@@ -23,6 +28,9 @@ import platform
 import statistics
 import sys
 import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _machine import describe  # noqa: E402  (what it ran on, the calibration kernel)
 
 import numpy as np
 
@@ -107,48 +115,68 @@ def vtk_setup(field, grid, spec, tf, size):
     return rw, img, arr, grab
 
 
+def _timed(fn):
+    """(wall ms, process CPU ms) of one call: CPU over all threads of this process."""
+    c, t = time.process_time(), time.perf_counter()
+    fn()
+    return (time.perf_counter() - t) * 1e3, (time.process_time() - c) * 1e3
+
+
 def bench_size(store, spec, frame, size, repeat):
     from igavox.render import Renderer, to_rgb8
-    buffers = {}
+    from igavox.render.raycast import raycast
     from igavox.view import transfer_function
+    buffers = {}
     r = Renderer(store, spec, size=size)
     s = r.spec
     t = time.perf_counter()
     data = store.read_frame(frame, fields=(s.field,))
     read_ms = (time.perf_counter() - t) * 1e3
     field = data["fields"][s.field]
-    from igavox.render.raycast import raycast
-    raycast(s, store.spec.grid, field=field, size=size, buffers=buffers)          # warm (compile)
-    ours = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        img = raycast(s, store.spec.grid, field=field, size=size, buffers=buffers)
-        ours.append((time.perf_counter() - t) * 1e3)
-    ours_rgb = to_rgb8(img, s.background)
+    grid = store.spec.grid
+    out = {}
+
+    def ours():
+        out["img"] = raycast(s, grid, field=field, size=size, buffers=buffers)
+
+    ours()                                                    # warm (compile, buffers)
     tf = transfer_function(s)
-    rw, vimg, arr, grab = vtk_setup(field, store.spec.grid, s, tf, size)
+    rw, vimg, arr, grab = vtk_setup(field, grid, s, tf, size)
     rw.Render()
-    fresh, steady = [], []
-    for _ in range(repeat):
+
+    def vtk_new():
         arr.Modified()
         vimg.Modified()
-        t = time.perf_counter()
         rw.Render()
-        fresh.append((time.perf_counter() - t) * 1e3)
+
+    # interleaved, so that both renderers see the same load on a shared machine
+    mine, fresh, steady = [], [], []
     for _ in range(repeat):
-        t = time.perf_counter()
-        rw.Render()
-        steady.append((time.perf_counter() - t) * 1e3)
+        mine.append(_timed(ours))
+        fresh.append(_timed(vtk_new))
+        steady.append(_timed(rw.Render))
+    ours_rgb = to_rgb8(out["img"], s.background)
     vtk_rgb = grab()
     diff = np.abs(ours_rgb.astype(float) - vtk_rgb.astype(float))
     med = statistics.median
-    return {"size": f"{size[0]}x{size[1]}", "igavox_ms": round(med(ours), 1),
-            "igavox_ms_all": [round(x, 1) for x in ours], "read_frame_ms": round(read_ms, 1),
-            "vtk_new_data_ms": round(med(fresh), 1),
-            "vtk_new_data_ms_all": [round(x, 1) for x in fresh],
-            "vtk_same_data_ms": round(med(steady), 1),
-            "speedup_vs_vtk_new_data": round(med(fresh) / med(ours), 2),
-            "speedup_vs_vtk_same_data": round(med(steady) / med(ours), 2),
+
+    def wall(x):
+        return med(w for w, _ in x)
+
+    def cpu(x):
+        return med(c for _, c in x)
+
+    return {"size": f"{size[0]}x{size[1]}", "igavox_ms": round(wall(mine), 1),
+            "igavox_ms_all": [round(w, 1) for w, _ in mine],
+            "igavox_cpu_ms": round(cpu(mine), 1), "read_frame_ms": round(read_ms, 1),
+            "vtk_new_data_ms": round(wall(fresh), 1),
+            "vtk_new_data_ms_all": [round(w, 1) for w, _ in fresh],
+            "vtk_new_data_cpu_ms": round(cpu(fresh), 1),
+            "vtk_same_data_ms": round(wall(steady), 1),
+            "vtk_same_data_cpu_ms": round(cpu(steady), 1),
+            "speedup_vs_vtk_new_data": round(wall(fresh) / wall(mine), 2),
+            "speedup_vs_vtk_same_data": round(wall(steady) / wall(mine), 2),
+            "cpu_ratio_vtk_new_data": round(cpu(fresh) / cpu(mine), 2),
             "mean_abs_diff_vs_vtk_255": round(float(diff.mean()), 2),
             "pixels_within_8_255": round(float((diff.max(axis=2) <= 8).mean()), 3)}, \
         ours_rgb, vtk_rgb
@@ -161,17 +189,28 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--view", default=None, help="view spec JSON (default: the default view)")
     ap.add_argument("--save", default=None, help="folder for the two images of each size")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="threads for both renderers (default: numba's and VTK's defaults)")
+    ap.add_argument("--sizes", default="1920x1080,800x600")
     args = ap.parse_args(argv)
     import vtk
+    if args.threads:
+        import numba
+        numba.set_num_threads(args.threads)
+        vtk.vtkMultiThreader.SetGlobalMaximumNumberOfThreads(args.threads)
     from igavox.store import VoxelStore
     from igavox.view import ViewSpec
     store = VoxelStore.open(args.store)
     spec = ViewSpec.from_json(args.view) if args.view else ViewSpec()
     spec = spec.replace(frame=args.frame)
-    out = {"benchmark": "render", "store": args.store, "grid": list(store.spec.grid.shape),
+    out = {"benchmark": "render", **describe(), "store": args.store, "grid": list(store.spec.grid.shape),
            "frame": args.frame, "machine": machine(), "vtk": vtk.vtkVersion.GetVTKVersion(),
            "results": []}
-    for size in ((1920, 1080), (800, 600)):
+    sizes = [tuple(int(v) for v in x.split("x")) for x in args.sizes.split(",")]
+    out["threads"] = {"numba": __import__("numba").get_num_threads(),
+                      "vtk": vtk.vtkMultiThreader.GetGlobalMaximumNumberOfThreads() or
+                      vtk.vtkMultiThreader.GetGlobalDefaultNumberOfThreads()}
+    for size in sizes:
         res, a, b = bench_size(store, spec, args.frame, size, args.repeat)
         out["results"].append(res)
         if args.save:

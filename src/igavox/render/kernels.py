@@ -40,6 +40,7 @@ BLOCK = 4
 _SHIFT = 2           # log2(BLOCK)
 _CLIP_TOL = 1e-4     # slices on a clip plane stay visible (in voxels)
 _FM = {"contract"}   # fused multiply-add only: no reassociation, NaN tests stay exact
+FIX = 4294967296.0   # 2^32: fixed-point scale of sample positions in the hot loop
 
 
 @njit(cache=True, inline="always")
@@ -295,6 +296,7 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, tab, ltab, P, PL, img):
     two, three, four = np.uint64(2), np.uint64(3), np.uint64(4)
     five, six, seven = np.uint64(5), np.uint64(6), np.uint64(7)
     z32, o32 = np.float32(0.0), np.float32(1.0)
+    LOW, IFIX = np.int64(0xFFFFFFFF), np.float32(1.0 / FIX)
     B = BLOCK
     idt = 1.0 / dt
     npl = PL.shape[0]
@@ -373,7 +375,10 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, tab, ltab, P, PL, img):
             iDx = 1.0 / Dx if Dx != 0.0 else 0.0
             iDy = 1.0 / Dy if Dy != 0.0 else 0.0
             iDz = 1.0 / Dz if Dz != 0.0 else 0.0
-            Sx, Sy, Sz = dt * Dx, dt * Dy, dt * Dz         # one step, in padded voxels
+            # one step in fixed point (rounded: the drift is then < 1e-7 voxel per 1000 steps)
+            FSx = np.int64(math.floor(dt * Dx * FIX + 0.5))
+            FSy = np.int64(math.floor(dt * Dy * FIX + 0.5))
+            FSz = np.int64(math.floor(dt * Dz * FIX + 0.5))
             C0 = C1 = C2 = A = 0.0
             for si in range(ns + 1):
                 # the samples in front of the next slice, then the slice (rule 11)
@@ -411,23 +416,27 @@ def _render_tile(j0, j1, i0, i1, vol, lab, vis, occ, tf, tab, ltab, P, PL, img):
                     # only where the kind of block changes, not at every block face
                     if o == 1 and fast:
                         # -- the hot loop: blocks whose voxels are all finite, plain field view.
-                        # Positions step incrementally (the drift over a ray is ~1e-12 voxel);
-                        # the trilinear weights and lerps are float32 like the volume (float
-                        # conversions were the bottleneck), the table lookup float64.
+                        # Positions in fixed point, 32 fraction bits (q > 0 in the box): the
+                        # voxel is a shift, the weight a mask, and a step three integer adds
+                        # (drift over a ray < 1e-7 voxel).  Float<->int conversions were the
+                        # bottleneck; for that reason too the lerps are float32 like the
+                        # volume (weights to 6e-8), the table lookup float64.
                         t = t0 + (k + 0.5) * dt
-                        qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
+                        px = np.int64((Qx + t * Dx) * FIX)
+                        py = np.int64((Qy + t * Dy) * FIX)
+                        pz = np.int64((Qz + t * Dz) * FIX)
                         while k < klim:
-                            ip = min(max(int(qx), 0), X)
-                            jp = min(max(int(qy), 0), Y)
-                            kp = min(max(int(qz), 0), Z)
+                            ip = min(px >> 32, X)
+                            jp = min(py >> 32, Y)
+                            kp = min(pz >> 32, Z)
                             if occf[np.uint64(((kp >> _SHIFT) * BY + (jp >> _SHIFT)) * BX +
                                               (ip >> _SHIFT))] != 1:
                                 break
                             k += 1
-                            ax = np.float32(qx - ip)
-                            ay = np.float32(qy - jp)
-                            az = np.float32(qz - kp)
-                            qx, qy, qz = qx + Sx, qy + Sy, qz + Sz
+                            ax = np.float32(px & LOW) * IFIX
+                            ay = np.float32(py & LOW) * IFIX
+                            az = np.float32(pz & LOW) * IFIX
+                            px, py, pz = px + FSx, py + FSy, pz + FSz
                             bb = np.uint64((kp * Yp + jp) * Xp + ip)
                             v000 = volf[bb]
                             v001 = volf[bb + one]
