@@ -132,7 +132,7 @@ def _skip_codes(occ):
 
 
 @njit(cache=True, parallel=True)
-def block_occupancy(vol, lab, vis, labels_view, B, tf, vmin, vmax, out):
+def block_occupancy(vol, lab, vis, labels_view, B, tf, vmin, vmax, lo, hi, nan, out):
     """The ray caster's table of the ``B``^3 blocks of the padded arrays (empty-space skipping).
 
     ``B`` is the ray caster's :data:`igavox.render.kernels.BLOCK` (an
@@ -146,12 +146,10 @@ def block_occupancy(vol, lab, vis, labels_view, B, tf, vmin, vmax, out):
     block is drawn when the table's opacity is not zero somewhere over the
     range of the finite values of its window (a sample's value is a convex
     combination of them); a label block when a drawn patch is in its window.
+    ``lo``, ``hi`` float32 and ``nan`` uint8, (Zp, ceil(Yp/B), ceil(Xp/B)),
+    are scratch (the per-plane reductions), passed in to be reused.
     """
     Zp = lab.shape[0] if labels_view else vol.shape[0]
-    BY, BX = out.shape[1], out.shape[2]
-    lo = np.empty((Zp, BY, BX), np.float32)
-    hi = np.empty((Zp, BY, BX), np.float32)
-    nan = np.empty((Zp, BY, BX), np.uint8)
     for k in prange(Zp):
         _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan)
     inv = 1.0 / (vmax - vmin)

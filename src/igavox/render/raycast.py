@@ -66,6 +66,17 @@ def _padded(buffers, key, shape, dtype, fill, interior):
     return buf
 
 
+def _scratch(buffers, key, shape, dtype) -> np.ndarray:
+    """An uninitialized array kept in ``buffers`` between calls (fresh pages cost a page
+    fault and a zeroed page each: a tenth of a 1080p frame)."""
+    buf = None if buffers is None else buffers.get(key)
+    if buf is None or buf.shape != shape or buf.dtype != dtype:
+        buf = np.empty(shape, dtype)
+        if buffers is not None:
+            buffers[key] = buf
+    return buf
+
+
 def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
             buffers: dict | None = None) -> np.ndarray:
     """Ray cast one frame's arrays with a resolved view.
@@ -83,7 +94,9 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
     size : (2,) int, optional
         ``(width, height)``; default ``spec.size`` or 1920x1080.
     buffers : dict, optional
-        Keeps the padded volumes between calls (frames of one animation).
+        Keeps the padded volumes, scratch arrays and the output image between
+        calls (frames of one animation): the image returned is then
+        overwritten by the next call with the same dict.
 
     Returns
     -------
@@ -125,10 +138,14 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         vol = _padded(buffers, "field", padded, np.float32, np.nan, field)
         t = transfer_function(spec)
         tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
-    occ = np.zeros(tuple(-(-n // BLOCK) for n in padded), np.uint8)
+    blocks = tuple(-(-n // BLOCK) for n in (lab if labels_view else vol).shape)
+    occ = _scratch(buffers, "blocks", blocks, np.uint8)
+    planes = ((lab if labels_view else vol).shape[0],) + blocks[1:]
     block_occupancy(vol, lab, vis, labels_view, BLOCK, tf, float(vrange[0]), float(vrange[1]),
-                    occ)
-    img = np.empty((H, W, 4), np.float64)              # every pixel is written
+                    _scratch(buffers, "lo", planes, np.float32),
+                    _scratch(buffers, "hi", planes, np.float32),
+                    _scratch(buffers, "nan", planes, np.uint8), occ)
+    img = _scratch(buffers, "image", (H, W, 4), np.float64)     # every pixel is written
     from numba import parallel_chunksize
     tab = np.zeros((256, 8), np.float64)
     tab[:, :4] = tf
@@ -166,7 +183,10 @@ class Renderer:
         self._buffers: dict = {}
 
     def rgba(self, frame: int) -> np.ndarray:
-        """(H, W, 4) float64 premultiplied RGB and opacity of stored frame ``frame``."""
+        """(H, W, 4) float64 premultiplied RGB and opacity of stored frame ``frame``.
+
+        The array is reused by the next call (``.copy()`` it to keep it).
+        """
         s = self.spec
         need_labels = s.mode == "labels" or bool(s.labels.hidden)
         fields = () if s.mode == "labels" else (s.field,)
