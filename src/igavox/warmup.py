@@ -44,9 +44,15 @@ def igavox_dispatchers() -> dict:
 
 
 def signatures() -> dict[str, list[str]]:
-    """The signatures each loaded kernel holds now, as strings (sorted)."""
+    """The signatures each loaded kernel holds now, as strings (sorted).
+
+    Helpers that LLVM inlines into their callers (``forceinline``, see
+    :data:`igavox.jit.HOT`) are left out: they are never called from Python, and
+    they hold signatures only when a caller was compiled, not loaded, here.
+    """
     return {k: sorted(str(s) for s in d.signatures)
-            for k, d in sorted(igavox_dispatchers().items()) if d.signatures}
+            for k, d in sorted(igavox_dispatchers().items())
+            if d.signatures and not d.targetoptions.get("forceinline")}
 
 
 def _uint32_twins() -> None:
@@ -74,8 +80,8 @@ def _steps(tmp: str):
     models = {}
 
     def model(name):
-        if name not in models:
-            models[name] = build(name)
+        if name not in models:  # the heart's 200 frames only slow its info step down
+            models[name] = build(name, **({"n_frames": 3} if name == "heart" else {}))
         return models[name]
 
     def vox(demo, store_dtype, **opts):
