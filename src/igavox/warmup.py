@@ -126,7 +126,7 @@ def warmup(*, progress: Callable[[str, int, int], None] | None = None) -> dict:
     Returns
     -------
     dict
-        ``wall_s``, ``compile_s`` (numba's share), ``steps`` (label -> seconds),
+        ``wall_s``, ``compile_s`` (numba compiling; loads from the cache are not counted), ``steps`` (label -> seconds),
         ``kernels`` (``"module.function"`` -> number of signatures), ``cache`` and
         ``compile_s_by_kernel`` (seconds per top-level kernel, nested ones inside).
     """

@@ -38,5 +38,5 @@ def run(args) -> int:
         print(json.dumps(report, indent=1))
     else:
         print(f"warmup: {len(report['kernels'])} kernels ready in {report['wall_s']:.1f} s "
-              f"({report['compile_s']:.1f} s compiling or loading), cache {report['cache']}")
+              f"({report['compile_s']:.1f} s of it compiling), cache {report['cache']}")
     return 0
