@@ -35,9 +35,11 @@ from typing import Any
 
 import numpy as np
 
+from numba import njit, prange
+
 from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore
-from ..view.quantize import quantize as _quantize
+from ..view.quantize import quantize_padded
 
 __all__ = ["StoreSource", "BLOCK", "quantize", "occupancy", "UnsafePath", "NotFound",
            "BadRequest"]
@@ -62,6 +64,38 @@ class NotReady(IgavoxError):
     """A frame not written yet (HTTP 409)."""
 
 
+@njit(cache=True)
+def _pack_plane(codes, lut, one, out, k):
+    for j in range(codes.shape[1]):
+        for i in range(codes.shape[2]):
+            q = codes[k, j, i]
+            out[k, j, i, 0] = lut[q]
+            out[k, j, i, 1] = one if q else 0
+
+
+@njit(cache=True, parallel=True)
+def _pack(codes, lut, one, out):
+    """out[..., 0] = lut[codes], out[..., 1] = one where codes > 0 (uint16, any bit pattern)."""
+    for k in prange(codes.shape[0]):
+        _pack_plane(codes, lut, one, out, k)
+
+
+_LUTS: dict[int, np.ndarray] = {}
+
+
+def _lut(bits: int) -> np.ndarray:
+    """Channel 0 of each code: ``q - 1`` (8 bit), or the float16 bits of ``(q - 1) / 65534``."""
+    if bits not in _LUTS:
+        q = np.arange(1 << bits, dtype=np.float64)
+        if bits == 8:
+            lut = np.maximum(q - 1, 0).astype(np.uint16)
+        else:
+            lut = ((q - 1) / 65534.0).astype(np.float16).view(np.uint16)
+        lut[0] = 0
+        _LUTS[bits] = np.ascontiguousarray(lut, np.uint16)
+    return _LUTS[bits]
+
+
 def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
     """Quantize a field frame over ``[lo, hi]`` with its inside mask, padded by one voxel.
 
@@ -79,18 +113,10 @@ def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
         Channel 0 the masked code - 1 (or its place in the range), channel 1
         the mask; an empty border (see module doc).
     """
-    q = _quantize(values, lo, hi, bits=bits).astype(np.int64)
-    inside = q > 0
-    Z, Y, X = q.shape
-    out = np.zeros((Z + 2, Y + 2, X + 2, 2), np.uint8 if bits == 8 else np.float16)
-    core = out[1:-1, 1:-1, 1:-1]
-    if bits == 8:
-        core[..., 0] = np.where(inside, q - 1, 0)
-        core[..., 1] = np.where(inside, 255, 0)
-    else:
-        core[..., 0] = np.where(inside, (q - 1) / 65534.0, 0.0)
-        core[..., 1] = inside
-    return out
+    codes = quantize_padded(values, lo, hi, bits=bits, pad=1)
+    out = np.empty(codes.shape + (2,), np.uint16)
+    _pack(codes, _lut(bits), np.uint16(255 if bits == 8 else 0x3C00), out)   # 0x3C00: 1.0
+    return out.astype(np.uint8) if bits == 8 else out.view(np.float16)
 
 
 def occupancy(labels: np.ndarray, block: int = BLOCK) -> np.ndarray:
