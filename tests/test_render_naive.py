@@ -240,3 +240,88 @@ def test_matches_naive_reference(name):
     assert ref[..., 3].max() > 0.3                       # a real picture
     assert (ref[..., 3] == 0).any() or name == "inside"
     np.testing.assert_allclose(ours, ref, atol=2e-6)
+
+
+def _far_scene():
+    """A 44^3 grid, mostly empty: a small ball and a thin slab far apart, a NaN hole in
+    the ball; rays cross long empty stretches (jumps over cubes of empty blocks), graze
+    the objects and pass through partly filled and all-finite blocks."""
+    n = 44
+    grid = VoxelGrid(origin=(0.0, 0.0, 0.0), spacing=1.0 / n, shape=(n, n, n))
+    k, j, i = np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij")
+    x, y, z = (i + 0.5) / n, (j + 0.5) / n, (k + 0.5) / n
+    field = (np.cos(4 * x) + y * z).astype(np.float32)
+    ball = (x - 0.75) ** 2 + (y - 0.7) ** 2 + (z - 0.3) ** 2 < 0.16 ** 2
+    slab = (np.abs(z - 0.8) < 0.04) & (x < 0.5) & (y < 0.6)
+    keep = (ball | slab) & ~((np.abs(x - 0.75) < 0.03) & (y > 0.7))
+    field[~keep] = np.nan
+    labels = np.where(keep, 1 + ball, 0).astype(np.uint16)
+    return grid, field, labels
+
+
+@pytest.mark.parametrize("name", ["perspective", "orthographic", "labels"])
+def test_matches_naive_reference_across_empty_space(name):
+    grid, field, labels = _far_scene()
+    cams = {"perspective": {"position": [2.3, -1.4, 1.9], "focal_point": [0.5, 0.5, 0.5]},
+            "orthographic": {"projection": "orthographic", "position": [0.45, 0.5, -2.5],
+                             "focal_point": [0.55, 0.5, 0.5], "up": "y", "ortho_scale": 0.6},
+            "labels": {"position": [-1.5, 2.5, 1.2], "focal_point": [0.5, 0.5, 0.5]}}
+    spec = ViewSpec.from_dict({"camera": cams[name], "range": [-0.8, 2.0], "density": 0.5,
+                               "colormap": "magma", "opacity": [[0, 0.2], [1, 1]],
+                               "step": 0.9 if name == "perspective" else 1.0,
+                               "mode": "labels" if name == "labels" else "field",
+                               "labels": {"opacity": 0.2}})
+    W, H = 24, 18
+    ours = raycast(spec, grid, field=field, labels=labels, size=(W, H))
+    ref = naive(spec, grid, field, labels, W, H)
+    assert ref[..., 3].max() > 0.3 and (ref[..., 3] == 0).mean() > 0.2
+    np.testing.assert_allclose(ours, ref, atol=2e-6)
+
+
+def test_block_table_against_brute_force():
+    """Block codes: 0 drawn (a NaN in the window), 1 drawn and finite, 1 + d empty with d
+    the chessboard distance to the nearest drawn block; windows [B b, B b + B]."""
+    from igavox.render.occupancy import BLOCK as B, block_occupancy
+    from igavox.render.raycast import _padded
+    grid, field, labels = _far_scene()
+    field[5:9, 30:33, 2:4] = -5.0                     # below the range, opacity 0 there
+    field[20:31, 3:15, 4:16] = 1.3                    # a solid box: all-finite blocks
+    spec = ViewSpec.from_dict({"range": [-0.8, 2.0], "opacity": [[0, 0], [0.1, 0], [0.2, 1]],
+                               "density": 1.0})
+    tf = transfer_function(spec)
+    vol = _padded(None, "f", tuple(n + 2 for n in field.shape), np.float32, np.nan, field)
+    nb = tuple(-(-n // B) for n in vol.shape)
+    planes = (vol.shape[0],) + nb[1:]
+    out = np.zeros(nb, np.uint8)
+    lab = np.zeros((1, 1, 1), np.uint32)
+    block_occupancy(vol, lab, np.ones(1, np.uint8), False, B, np.ascontiguousarray(tf.table),
+                    float(tf.vmin), float(tf.vmax), np.empty(planes, np.float32),
+                    np.empty(planes, np.float32), np.empty(planes, np.uint8), out)
+    drawn = np.zeros(nb, bool)          # exact: opacity somewhere over the window's range
+    rows = np.zeros(nb, bool)           # the kernel's rule: a table row around it has opacity
+    finite = np.zeros(nb, bool)
+    xs = np.linspace(0, 1, 4001)
+    alpha = tf.table[:, 3]
+    for b in np.ndindex(*nb):
+        w = vol[tuple(slice(B * c, B * c + B + 1) for c in b)]
+        v = w[np.isfinite(w)]
+        finite[b] = np.isfinite(w).all()
+        if not v.size:
+            continue
+        x0, x1 = np.clip((np.array([v.min(), v.max()]) - tf.vmin) / (tf.vmax - tf.vmin), 0, 1)
+        sel = np.concatenate([[x0], xs[(xs > x0) & (xs < x1)], [x1]])
+        drawn[b] = (np.interp(sel, np.arange(256) / 255, alpha) > 0).any()
+        i0 = min(int(255 * x0), 254)
+        i1 = min(int(np.ceil(255 * x1)), 255)
+        rows[b] = (alpha[i0:max(i1, i0 + 1) + 1] > 0).any()
+    # never skips a block that can show something, and skips all the rule allows
+    ours = out <= 1
+    assert not (drawn & ~ours).any()
+    np.testing.assert_array_equal(ours, rows)
+    assert (drawn != rows).sum() <= 0.02 * drawn.size       # the rule is tight
+    np.testing.assert_array_equal(out[ours], np.where(finite[ours], 1, 0))
+    idx = np.argwhere(ours)
+    for b in zip(*np.nonzero(~ours)):
+        d = np.abs(idx - np.array(b)).max(axis=1).min()
+        assert out[b] == min(1 + d, 255), (b, out[b], d)
+    assert (out > 3).any() and (out == 1).any() and (out == 0).any()
