@@ -103,4 +103,4 @@ def test_label_kernels_are_listed_for_uint16_and_uint32(listed):
     from igavox.warmup import LABEL_KERNELS
     for name in LABEL_KERNELS:
         sigs = " ".join(listed[name])
-        assert "array(uint16" in sigs and "array(uint32" in sigs, name
+        assert "Array(uint16" in sigs and "Array(uint32" in sigs, name

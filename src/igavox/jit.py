@@ -25,8 +25,8 @@ import time
 __all__ = ["cache_dir", "configure_cache", "compile_seconds", "work_clock", "compile_notice", "HOT", "HOT_EXACT", "CONTRACT",
            "compiled_kernels", "COMPILE_ESTIMATE"]
 
-#: What a cold compile of everything ``voxelize`` needs takes on a 2-core machine (s).
-COMPILE_ESTIMATE = "about a minute"
+#: What a cold compile takes on a 2-core machine (a heart voxelize ~100 s, igavox warmup ~3 min).
+COMPILE_ESTIMATE = "one to three minutes"
 
 
 def cache_dir() -> str:
