@@ -291,12 +291,10 @@ def test_block_table_against_brute_force():
     tf = transfer_function(spec)
     vol = _padded(None, "f", tuple(n + 2 for n in field.shape), np.float32, np.nan, field)
     nb = tuple(-(-n // B) for n in vol.shape)
-    planes = (vol.shape[0],) + nb[1:]
     out = np.zeros(nb, np.uint8)
     lab = np.zeros((1, 1, 1), np.uint32)
     block_occupancy(vol, lab, np.ones(1, np.uint8), False, B, np.ascontiguousarray(tf.table),
-                    float(tf.vmin), float(tf.vmax), np.empty(planes, np.float32),
-                    np.empty(planes, np.float32), np.empty(planes, np.uint8), out)
+                    float(tf.vmin), float(tf.vmax), out)
     drawn = np.zeros(nb, bool)          # exact: opacity somewhere over the window's range
     rows = np.zeros(nb, bool)           # the kernel's rule: a table row around it has opacity
     finite = np.zeros(nb, bool)

@@ -18,16 +18,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .kernels import BLOCK, _imax, _imin   # BLOCK: what raycast passes as ``B``
 
 __all__ = ["block_occupancy", "BLOCK"]
 
 
-@njit(cache=True)
-def _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan):
-    """Window reductions over x and y of padded plane ``k``: lo, hi, nan[k] (BY, BX)."""
+@njit(cache=True, error_model="numpy")
+def _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan, kk):
+    """Window reductions over x and y of padded plane ``k`` into lo, hi, nan[kk] (BY, BX)."""
     if labels_view:
         Yp, Xp = lab.shape[1], lab.shape[2]
     else:
@@ -60,19 +60,26 @@ def _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan):
             for j in range(a, e):
                 mn, mx = min(mn, rlo[j, bx]), max(mx, rhi[j, bx])
                 nn |= rnan[j, bx]
-            lo[k, by, bx], hi[k, by, bx], nan[k, by, bx] = mn, mx, nn
+            lo[kk, by, bx], hi[kk, by, bx], nan[kk, by, bx] = mn, mx, nn
 
 
-@njit(cache=True)
-def _occ_slab(lo, hi, nan, labels_view, B, tf, vmin, inv, out, bz):
-    """Reduce planes [B bz - 1, B bz + B + 1] and classify the blocks of slab ``bz``."""
-    Zp = lo.shape[0]
+@njit(cache=True, error_model="numpy")
+def _occ_slab(vol, lab, vis, labels_view, B, tf, vmin, inv, out, bz):
+    """Reduce planes [B bz, B bz + B] (x and y, then z) and classify the blocks of slab
+    ``bz`` (the last plane is also the next slab's first: done twice, 1 / B more work,
+    for one parallel loop instead of two)."""
+    Zp = lab.shape[0] if labels_view else vol.shape[0]
     BY, BX = out.shape[1], out.shape[2]
     a, e = bz * B, _imin(bz * B + B + 1, Zp)
+    lo = np.empty((e - a, BY, BX), np.float32)
+    hi = np.empty((e - a, BY, BX), np.float32)
+    nan = np.empty((e - a, BY, BX), np.uint8)
+    for k in range(a, e):
+        _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan, k - a)
     for by in range(BY):
         for bi in range(BX):
             mn, mx, nn = np.inf, -np.inf, 0
-            for k in range(a, e):
+            for k in range(e - a):
                 mn, mx = min(mn, lo[k, by, bi]), max(mx, hi[k, by, bi])
                 nn |= nan[k, by, bi]
             hit = 0
@@ -91,7 +98,7 @@ def _occ_slab(lo, hi, nan, labels_view, B, tf, vmin, inv, out, bz):
             out[bz, by, bi] = 2 if hit and nn == 0 and not labels_view else hit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _skip_codes(occ):
     """Occupancy codes (0 empty, 1 drawn, 2 drawn and finite) -> the ray caster's codes.
 
@@ -131,8 +138,14 @@ def _skip_codes(occ):
                     occ[k, j, i] = d
 
 
-@njit(cache=True, parallel=True)
-def block_occupancy(vol, lab, vis, labels_view, B, tf, vmin, vmax, lo, hi, nan, out):
+@njit(cache=True, nogil=True, error_model="numpy")
+def _occ_slabs(vol, lab, vis, labels_view, B, tf, vmin, inv, out, bz0, bz1):
+    """Slabs ``bz0 .. bz1 - 1`` (the GIL released: threads run disjoint ranges)."""
+    for bz in range(bz0, bz1):
+        _occ_slab(vol, lab, vis, labels_view, B, tf, vmin, inv, out, bz)
+
+
+def block_occupancy(vol, lab, vis, labels_view, B, tf, vmin, vmax, out):
     """The ray caster's table of the ``B``^3 blocks of the padded arrays (empty-space skipping).
 
     ``B`` is the ray caster's :data:`igavox.render.kernels.BLOCK` (an
@@ -146,13 +159,9 @@ def block_occupancy(vol, lab, vis, labels_view, B, tf, vmin, vmax, lo, hi, nan, 
     block is drawn when the table's opacity is not zero somewhere over the
     range of the finite values of its window (a sample's value is a convex
     combination of them); a label block when a drawn patch is in its window.
-    ``lo``, ``hi`` float32 and ``nan`` uint8, (Zp, ceil(Yp/B), ceil(Xp/B)),
-    are scratch (the per-plane reductions), passed in to be reused.
     """
-    Zp = lab.shape[0] if labels_view else vol.shape[0]
-    for k in prange(Zp):
-        _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan)
+    from .parallel import run_chunks
     inv = 1.0 / (vmax - vmin)
-    for bz in prange(out.shape[0]):
-        _occ_slab(lo, hi, nan, labels_view, B, tf, vmin, inv, out, bz)
+    run_chunks(lambda a, b: _occ_slabs(vol, lab, vis, labels_view, B, tf, vmin, inv, out, a, b),
+               out.shape[0], 2)
     _skip_codes(out)

@@ -103,7 +103,8 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
     (H, W, 4) float64
         Premultiplied RGB and opacity ``A`` of every pixel (before the background).
     """
-    from .kernels import render_image
+    from .kernels import render_tiles
+    from .parallel import run_chunks
     from .occupancy import BLOCK, block_occupancy
     W, H = size or spec.size or DEFAULT_SIZE
     shape = grid.array_shape
@@ -140,19 +141,16 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
     blocks = tuple(-(-n // BLOCK) for n in (lab if labels_view else vol).shape)
     occ = _scratch(buffers, "blocks", blocks, np.uint8)
-    planes = ((lab if labels_view else vol).shape[0],) + blocks[1:]
     block_occupancy(vol, lab, vis, labels_view, BLOCK, tf, float(vrange[0]), float(vrange[1]),
-                    _scratch(buffers, "lo", planes, np.float32),
-                    _scratch(buffers, "hi", planes, np.float32),
-                    _scratch(buffers, "nan", planes, np.uint8), occ)
+                    occ)
     img = _scratch(buffers, "image", (H, W, 4), np.float64)     # every pixel is written
-    from numba import parallel_chunksize
     tab = np.zeros((256, 8), np.float64)
     tab[:, :4] = tf
     tab[:-1, 4:] = tab[1:, :4] - tab[:-1, :4]
-    with parallel_chunksize(1):        # threads take tiles one by one: balanced
-        render_image(vol, lab, vis, occ, tf, tab, ltab, _params(spec, grid, (W, H), vrange),
-                     _planes(spec), _tiles(W, H), img)
+    P, PL, tiles = _params(spec, grid, (W, H), vrange), _planes(spec), _tiles(W, H)
+    # threads take a few tiles at a time (tiles over the model cost far more than others)
+    run_chunks(lambda a, b: render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, a, b,
+                                         img), len(tiles), 8)
     return img
 
 

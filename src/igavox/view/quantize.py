@@ -4,7 +4,7 @@ Code 0 means "no value" (NaN: outside the model); codes 1 .. 2^bits - 1 map
 linearly onto ``[vmin, vmax]`` (the store's global range of the field, so a
 frame's codes do not change when the view's range does).  docs/view.md.
 
-float32 frames (what stores hold) go through a parallel numba kernel that
+float32 frames (what stores hold) go through a numba kernel that
 does the float64 arithmetic of the NumPy definition operation by operation
 (no fused multiply-add), so its codes are the same bit for bit; other dtypes
 use NumPy.  The NumPy route took 0.6-1 s of a 16.7 M-voxel frame in float64
@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..errors import IgavoxError
 
@@ -43,10 +43,14 @@ def _codes_plane(v, lo, hi, L, pad, out, k):
                                                                       0.5) + 1.0)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _codes(v, lo, hi, L, pad, out):
-    """Codes of float32 ``v`` (Z, Y, X) into uint16 ``out`` offset by ``pad`` per axis."""
-    for k in prange(v.shape[0]):
+    """Codes of float32 ``v`` (Z, Y, X) into uint16 ``out`` offset by ``pad`` per axis.
+
+    One thread, the GIL released (the viewer's server quantizes frames on
+    worker threads); no ``parallel=True``, whose compile time is seconds.
+    """
+    for k in range(v.shape[0]):
         _codes_plane(v, lo, hi, L, pad, out, k)
 
 

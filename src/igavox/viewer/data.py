@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from numba import njit, prange
+from numba import njit
 
 from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore
@@ -73,10 +73,10 @@ def _pack_plane(codes, lut, one, out, k):
             out[k, j, i, 1] = one if q else 0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _pack(codes, lut, one, out):
     """out[..., 0] = lut[codes], out[..., 1] = one where codes > 0 (uint16, any bit pattern)."""
-    for k in prange(codes.shape[0]):
+    for k in range(codes.shape[0]):
         _pack_plane(codes, lut, one, out, k)
 
 
