@@ -104,7 +104,7 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         Premultiplied RGB and opacity ``A`` of every pixel (before the background).
     """
     from .kernels import render_tiles
-    from .parallel import run_chunks
+    from .parallel import n_threads, run_chunks
     from .occupancy import BLOCK, block_occupancy
     W, H = size or spec.size or DEFAULT_SIZE
     shape = grid.array_shape
@@ -148,9 +148,11 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
     tab[:, :4] = tf
     tab[:-1, 4:] = tab[1:, :4] - tab[:-1, :4]
     P, PL, tiles = _params(spec, grid, (W, H), vrange), _planes(spec), _tiles(W, H)
-    # threads take a few tiles at a time (tiles over the model cost far more than others)
+    # threads take chunks of tiles from a queue (tiles over the model cost far more than
+    # others); 16 chunks a thread balance them, and keep the calls' own cost (~30 us of
+    # argument checks each) out of the way
     run_chunks(lambda a, b: render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, a, b,
-                                         img), len(tiles), 8)
+                                         img), len(tiles), -(-len(tiles) // (16 * n_threads())))
     return img
 
 
