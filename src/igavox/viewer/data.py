@@ -28,6 +28,7 @@ Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
 
 from __future__ import annotations
 
+import collections
 import os
 import threading
 import time
@@ -46,6 +47,7 @@ __all__ = ["StoreSource", "BLOCK", "quantize", "occupancy", "UnsafePath", "NotFo
 
 BLOCK = 8                 # occupancy block edge in voxels
 _META_TTL = 1.0           # seconds between re-reads of the store's attributes
+_LABELS_KEPT = 3          # decoded label frames kept (a few tabs or prefetches in flight)
 
 
 class BadRequest(IgavoxError):
@@ -174,6 +176,9 @@ class StoreSource:
         self._store = VoxelStore.open(self.root)
         self._loaded = time.monotonic()
         self._label_max: int | None = None
+        # the labels of the last frames read: a frame's field, labels and occupancy
+        # requests then decode them once, not three times (read_frame always reads them)
+        self._labels: collections.OrderedDict = collections.OrderedDict()
 
     # -- metadata
     def store(self) -> VoxelStore:
@@ -274,12 +279,27 @@ class StoreSource:
         if field is not None:
             self._check_arrays(f"fields/{field}", i)
         try:
-            return s.read_frame(i, fields=() if field is None else (field,), xi=False)
+            data = s.read_frame(i, fields=() if field is None else (field,), xi=False)
         except IgavoxError:
             raise
         except Exception as exc:   # a chunk replaced by garbage, a vanished file
             raise IgavoxError(f"{self.name}: frame {i}: cannot read ({type(exc).__name__}: "
                               f"{exc})") from None
+        with self._lock:
+            self._labels[i] = data["labels"]
+            self._labels.move_to_end(i)
+            while len(self._labels) > _LABELS_KEPT:
+                self._labels.popitem(last=False)
+        return data
+
+    def _frame_labels(self, s: VoxelStore, i: int) -> np.ndarray:
+        with self._lock:
+            lab = self._labels.get(i)
+        if lab is None:
+            lab = self._read(s, i, None)["labels"]
+        else:
+            self._check_arrays(LABELS_PATH, i)      # the same checks as a fresh read
+        return lab
 
     def field_frame(self, name: str, t, bits: int) -> tuple[np.ndarray, dict[str, Any]]:
         """Quantized field frame (see module doc) and its description."""
@@ -299,7 +319,7 @@ class StoreSource:
         """Labels of a frame, uint8 when they fit, else uint16."""
         i = self.frame_index(t)
         s = self.store()
-        lab = self._read(s, i, None)["labels"]
+        lab = self._frame_labels(s, i)
         m = int(lab.max()) if lab.size else 0
         lab = lab.astype(np.uint8 if m < 256 else np.uint16, copy=False)
         return np.ascontiguousarray(lab), {"kind": "labels", "frame": i,
@@ -309,7 +329,7 @@ class StoreSource:
     def occupancy_frame(self, t) -> tuple[np.ndarray, dict[str, Any]]:
         """Coarse occupancy of a frame (see :func:`occupancy`)."""
         i = self.frame_index(t)
-        occ = occupancy(self._read(self.store(), i, None)["labels"])
+        occ = occupancy(self._frame_labels(self.store(), i))
         return occ, {"kind": "occupancy", "frame": i, "dtype": "uint8",
                      "shape": list(occ.shape), "block": BLOCK}
 
