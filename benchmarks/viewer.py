@@ -4,7 +4,8 @@ Prints one JSON document:
 
 * ``server``: per payload kind (field 8 bit, field 16 bit, labels, occupancy)
   the seconds to read, quantize and gzip one frame (cold cache, median over
-  the frames), the bytes sent (gzip) and raw, and bytes per voxel;
+  the frames), the bytes sent (gzip) and raw, and bytes per voxel; and the
+  seconds for the three payloads of one frame that the first picture needs;
 * ``first_frame``: seconds from opening the page to the first drawn picture
   (page load, metadata, view, tables, the first frame's three volumes, one
   ray cast), as the browser measures it and as the test harness does;
@@ -42,16 +43,28 @@ def server_figures(path: str) -> dict:
     field = meta["fields"][0]["name"] if meta["fields"] else None
     frames = [i for i, d in enumerate(meta["done"]) if d]
     Z, Y, X = meta["array_shape"]
-    kinds = {"labels": lambda i: src.labels_frame(i), "occupancy": lambda i: src.occupancy_frame(i)}
+    kinds = {"labels": lambda s, i: s.labels_frame(i),
+             "occupancy": lambda s, i: s.occupancy_frame(i)}
     if field:
-        kinds = {"field_8bit": lambda i: src.field_frame(field, i, 8),
-                 "field_16bit": lambda i: src.field_frame(field, i, 16), **kinds}
+        kinds = {"field_8bit": lambda s, i: s.field_frame(field, i, 8),
+                 "field_16bit": lambda s, i: s.field_frame(field, i, 16), **kinds}
+        src.field_frame(field, frames[0], 8)          # numba kernels loaded (not timed)
     out = {"store": path, "field": field, "array_shape": [Z, Y, X], "frames": len(frames)}
+    if field:
+        # what the first picture needs from the server: field (8 bit), labels, occupancy
+        # of one frame, in one source (the labels are decoded once for all three)
+        first = StoreSource(path)
+        t = time.perf_counter()
+        for i in frames[-1:]:
+            for k in ("field_8bit", "labels", "occupancy"):
+                zlib.compress(kinds[k](first, i)[0].tobytes(), 1, wbits=31)
+        out["first_frame_payloads_s"] = time.perf_counter() - t
     for name, make in kinds.items():
         secs, gz, raw = [], [], []
         for i in frames:
+            s = StoreSource(path)                  # cold: nothing decoded yet
             t = time.perf_counter()
-            arr, _ = make(i)
+            arr, _ = make(s, i)
             data = arr.tobytes()
             z = zlib.compress(data, 1, wbits=31)     # what the server sends
             secs.append(time.perf_counter() - t)
