@@ -36,22 +36,26 @@ def _occ_plane(vol, lab, vis, labels_view, B, k, lo, hi, nan, kk):
     rlo = np.empty((Yp, BX), np.float32)
     rhi = np.empty((Yp, BX), np.float32)
     rnan = np.empty((Yp, BX), np.uint8)
+    inf, ninf = np.float32(np.inf), np.float32(-np.inf)
     for j in range(Yp):
         for bx in range(BX):
             a, e = bx * B, _imin(bx * B + B + 1, Xp)
-            mn, mx, nn = np.float32(np.inf), np.float32(-np.inf), 0
-            for i in range(a, e):
-                if labels_view:
+            mn, mx, nn = inf, ninf, 0
+            if labels_view:
+                for i in range(a, e):
                     if vis[lab[k, j, i]]:
                         mn, mx = np.float32(0.0), np.float32(0.0)
                     else:
                         nn = 1
-                else:
+            else:
+                for i in range(a, e):
+                    # selects, not branches: NaN voxels at the model's surface are frequent
+                    # and unpredictable
                     v = vol[k, j, i]
-                    if v == v:
-                        mn, mx = min(mn, v), max(mx, v)
-                    else:
-                        nn = 1
+                    fin = v == v
+                    mn = min(mn, v if fin else inf)
+                    mx = max(mx, v if fin else ninf)
+                    nn |= not fin
             rlo[j, bx], rhi[j, bx], rnan[j, bx] = mn, mx, nn
     for by in range(BY):
         a, e = by * B, _imin(by * B + B + 1, Yp)
