@@ -427,8 +427,9 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                           continue
                       # the sample loops look up each sample's block themselves and stop
                       # only where the kind of block changes, not at every block face
-                      if o == 1 and fast:
-                          # -- the hot loop: blocks whose voxels are all finite, plain field view.
+                      if fast:
+                          # -- the hot loop: drawn blocks, plain field view (the NaN-aware
+                          # trilinear only in blocks with a NaN in their window).
                           # Positions in fixed point, 32 fraction bits (q > 0 in the box): the
                           # voxel is a shift, the weight a mask, and a step three integer adds
                           # (drift over a ray < 1e-7 voxel).  Float<->int conversions were the
@@ -442,8 +443,9 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               ip = min(px >> 32, X)
                               jp = min(py >> 32, Y)
                               kp = min(pz >> 32, Z)
-                              if occf[np.uint64(((kp >> _SHIFT) * BY + (jp >> _SHIFT)) * BX +
-                                                (ip >> _SHIFT))] != 1:
+                              ob = occf[np.uint64(((kp >> _SHIFT) * BY + (jp >> _SHIFT)) * BX +
+                                                  (ip >> _SHIFT))]
+                              if ob >= 2:
                                   break
                               k += 1
                               ax = np.float32(px & LOW) * IFIX
@@ -459,6 +461,37 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               v101 = volf[bb + sZ + one]
                               v110 = volf[bb + sZ + sY]
                               v111 = volf[bb + sZ + sY + one]
+                              wsum = o32
+                              if ob == 0:
+                                  s8 = v000 + v001 + v010 + v011 + v100 + v101 + v110 + v111
+                                  if s8 != s8:
+                                      # rule 5 without branches: trilinear(v m) /
+                                      # trilinear(m), m the inside mask
+                                      m000 = o32 if v000 == v000 else z32
+                                      m001 = o32 if v001 == v001 else z32
+                                      m010 = o32 if v010 == v010 else z32
+                                      m011 = o32 if v011 == v011 else z32
+                                      m100 = o32 if v100 == v100 else z32
+                                      m101 = o32 if v101 == v101 else z32
+                                      m110 = o32 if v110 == v110 else z32
+                                      m111 = o32 if v111 == v111 else z32
+                                      c00 = m000 + ax * (m001 - m000)
+                                      c01 = m010 + ax * (m011 - m010)
+                                      c10 = m100 + ax * (m101 - m100)
+                                      c11 = m110 + ax * (m111 - m110)
+                                      c0 = c00 + ay * (c01 - c00)
+                                      c1 = c10 + ay * (c11 - c10)
+                                      wsum = c0 + az * (c1 - c0)
+                                      if wsum < 0.5:
+                                          continue
+                                      v000 = v000 if v000 == v000 else z32
+                                      v001 = v001 if v001 == v001 else z32
+                                      v010 = v010 if v010 == v010 else z32
+                                      v011 = v011 if v011 == v011 else z32
+                                      v100 = v100 if v100 == v100 else z32
+                                      v101 = v101 if v101 == v101 else z32
+                                      v110 = v110 if v110 == v110 else z32
+                                      v111 = v111 if v111 == v111 else z32
                               c00 = v000 + ax * (v001 - v000)
                               c01 = v010 + ax * (v011 - v010)
                               c10 = v100 + ax * (v101 - v100)
@@ -466,6 +499,8 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               c0 = c00 + ay * (c01 - c00)
                               c1 = c10 + ay * (c11 - c10)
                               v = np.float64(c0 + az * (c1 - c0))
+                              if wsum != o32:
+                                  v /= np.float64(wsum)
                               s = min(max((v - vmin) * s255, 0.0), 255.0)
                               ti = min(int(s), 254)
                               f = s - ti
@@ -483,7 +518,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               if A >= stop:
                                   break
                           continue
-                      # -- drawn blocks of any other kind: NaNs, hidden patches, shading, labels
+                      # -- drawn blocks in any other view: hidden patches, shading, labels
                       while k < klim:
                           t = t0 + (k + 0.5) * dt
                           qx, qy, qz = Qx + t * Dx, Qy + t * Dy, Qz + t * Dz
@@ -492,7 +527,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                           kp = min(max(int(qz), 0), Z)
                           o = occf[np.uint64(((kp >> _SHIFT) * BY + (jp >> _SHIFT)) * BX +
                                              (ip >> _SHIFT))]
-                          if o >= 2 or (o == 1 and fast):
+                          if o >= 2:
                               break
                           k += 1
                           v = 0.0
