@@ -340,7 +340,8 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                             have_jinv = _inverse3(J, Jinv)
                             fresh = have_jinv
                     if status != STATUS_OK:
-                        # fields at the best iterate, flagged by the status
+                        # fields on the extension (STATUS_EXTENDED) or at a failure's best
+                        # iterate (the pipeline replaces those by NaN), flagged by the status
                         eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
                                           break_ptr, p, u, x, J, fv, B, dB, rational)
                     for d in range(3):

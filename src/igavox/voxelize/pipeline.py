@@ -147,8 +147,9 @@ class VoxelFrame:
     fields: dict[str, np.ndarray]
     xi: np.ndarray | None
     #: (Z, Y, X) uint8: 0 where inversion converged (or was not needed), else the
-    #: ``STATUS_*`` code of :mod:`igavox.voxelize.fill` (max iterations, singular,
-    #: outside the patch by less than the crossing tolerance)
+    #: ``STATUS_*`` code of :mod:`igavox.voxelize.pointinv` (failed: 1 max iterations,
+    #: 2 singular, 3 kept leaving the domain, with NaN fields and xi; 4 solved on the
+    #: extension just outside the patch, counted as ``extended_voxels``)
     flags: np.ndarray | None = None
     stats: dict[str, Any] = dc_field(default_factory=dict)
     timings: dict[str, float] = dc_field(default_factory=dict)
@@ -336,17 +337,24 @@ class Voxelizer:
         N = Z * Y * X
         dense = self._output("fields", (len(self.plans), N), np.float32, np.nan)
         self._fill_fields(t, pts, bez, out_voxel, out_patch, out_u, out_f, need_u, dense)
+        # a voxel whose inversion failed has no trustworthy parameters: NaN fields (and xi),
+        # not the best iterate's values; its status stays in flags
+        failed_at = (out_voxel[np.isin(out_status, FAILED_STATUSES)] if need_u
+                     else out_voxel[:0])
+        if len(failed_at):
+            dense[:, failed_at] = np.nan
         fields = {plan.name: dense[j].reshape(Z, Y, X) for j, plan in enumerate(self.plans)}
         xi = None
         if o.store_xi:
             xi = self._output("xi", (Z * Y * X, 3), np.float32, np.nan)
             xi[out_voxel] = out_u
+            xi[failed_at] = np.nan
             xi = xi.reshape(Z, Y, X, 3)
         c6 = clock()
         timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
                        infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5,
                        compile=compile_seconds() - compile0)
-        failed = int(np.isin(out_status, FAILED_STATUSES).sum()) if need_u else 0
+        failed = len(failed_at)
         extended = int((out_status == STATUS_EXTENDED).sum()) if need_u else 0
         stats = {"inside_voxels": V, "crossings": cr.n_crossings, "folded_patches": folded,
                  "fold_uncertain_patches": list(folds.uncertain),

@@ -157,10 +157,51 @@ def _newton_free(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr
 
 
 @njit(cache=True)
+def _free_clamped(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational,
+                  dom, p, u, xc, x, J, fv, B, dB, tol, max_iter, u_ext):
+    """:func:`_newton_free` from ``u``, then the clamp test; (outcome, evaluations).
+
+    Outcome 1: solved, ``u`` in the domain (converged inside, or converged
+    just outside and the point clamped into the domain is a solution too: a
+    centre on a boundary or on the seam between two patches, which the
+    halfway steps approach but never reach), ``x``, ``J``, ``fv`` at ``u``.
+    Outcome 2: converged outside only, the extension's solution in ``u_ext``.
+    Outcome 0: not converged.
+    """
+    ok, spent = _newton_free(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+                             rational, dom, p, u, xc, x, J, fv, B, dB, tol, max_iter)
+    if not ok:
+        return 0, spent
+    inside = True
+    for d in range(3):
+        inside = inside and dom[p, d, 0] <= u[d] <= dom[p, d, 1]
+    if inside:
+        return 1, spent
+    for d in range(3):
+        u_ext[d] = u[d]
+        u[d] = min(max(u[d], dom[p, d, 0]), dom[p, d, 1])
+    eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
+                      u, x, J, fv, B, dB, rational)
+    spent += 1
+    if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
+        return 1, spent
+    return 2, spent
+
+
+@njit(cache=True)
 def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
              u, xc, x, J, fv, B, dB, tol, accept, max_iter):
-    """Newton from a 3x3x3 lattice of seeds in the patch domain; (status, evaluations)."""
+    """Newton from a 3x3x3 lattice of seeds in the patch domain; (solved, evaluations).
+
+    A seed whose Newton kept leaving the domain goes on with
+    :func:`_free_clamped` from its last iterate: a centre exactly on a seam
+    (the aorta's rays in the plane between two sectors, through the collapsed
+    centre line) is approached by the halfway steps but never reached.  Only
+    solutions in the domain count: one on the extension, found from a seed far
+    off, may be a mirror image across a collapsed face.
+    """
     spent = 0
+    u_ext = np.empty(3)
     cold = max_iter < 0   # False, as a runtime bool: a literal False compiles _newton twice
     for seed in range(27):
         for d in range(3):
@@ -170,8 +211,15 @@ def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
                          rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter, cold)
         spent += it
         if st == STATUS_OK:
-            return STATUS_OK, spent
-    return STATUS_OUTSIDE, spent
+            return True, spent
+        if st == STATUS_OUTSIDE:
+            outcome, it = _free_clamped(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                        break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB,
+                                        tol, max_iter, u_ext)
+            spent += it
+            if outcome == 1:
+                return True, spent
+    return False, spent
 
 
 @njit(cache=True)  # a rare path: compiled once, called, not inlined
@@ -185,9 +233,12 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
        Converged inside: OK.  Converged outside, but the clamped point is a
        solution too: OK (the centre lies on a boundary or on a seam of a
        closed patch, which the halfway steps never reach).
-    2. A lattice restart: the continuation jumped (a solution across a
-       collapsed axis), or Newton stalls on a collapsed face or finds the
-       mirror image beyond it.
+    2. A lattice restart (:func:`_restart`): the continuation jumped (a
+       solution across a collapsed axis), or Newton stalls on a collapsed
+       face or finds the mirror image beyond it.  A seed whose Newton kept
+       leaving the domain goes on as in 1: a centre exactly on a seam, seeded
+       on a collapsed face (where the entry crossing's other parameters mean
+       nothing), is reached from the seed next to the seam.
     3. Still unsolved but the free Newton converged outside: a centre just
        outside the patch, owned within the crossing tolerance: STATUS_EXTENDED
        with ``u`` there, so the fields take their natural extension.  Else the
@@ -201,31 +252,24 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
             u[d] = u_start[d]
     for d in range(3):
         u_best[d] = u[d]
-    ok, it = _newton_free(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                          rational, dom, p, u, xc, x, J, fv, B, dB, tol, max_iter)
+    # u_start receives the extension's solution (it is free now)
+    outcome, it = _free_clamped(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB, tol,
+                                max_iter, u_start)
     spent += it
-    if ok:
-        inside = True
-        for d in range(3):
-            inside = inside and dom[p, d, 0] <= u[d] <= dom[p, d, 1]
-        if inside:
-            return STATUS_OK, spent
-        for d in range(3):
-            u_start[d] = u[d]       # the extension's solution (u_start is free now)
-            u[d] = min(max(u[d], dom[p, d, 0]), dom[p, d, 1])
-        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, p,
-                          u, x, J, fv, B, dB, rational)
-        spent += 1
-        if max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2])) <= tol:
-            return STATUS_OK, spent
+    if outcome == 1:
+        return STATUS_OK, spent
     # the continuation jumped (a solution across a collapsed axis), or Newton stalls on a
     # collapsed face or finds the mirror image beyond it: the lattice finds the one inside
-    st, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
+    ok, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
                       rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter)
     spent += it
-    if st == STATUS_OK:
-        return st, spent
+    if ok:
+        return STATUS_OK, spent
+    if outcome == 2:
+        for d in range(3):
+            u[d] = u_start[d]
+        return STATUS_EXTENDED, spent
     for d in range(3):
-        u[d] = u_start[d] if ok else u_best[d]
-    return (STATUS_EXTENDED if ok else status), spent
-
+        u[d] = u_best[d]
+    return status, spent
