@@ -25,8 +25,8 @@ from numba import njit, prange
 from ..jit import HOT
 
 from .bezeval import CONTRACT, MAX_P1, eval_bezier_point
-from .pointinv import (STATUS_MAXITER, STATUS_OK, STATUS_OUTSIDE, STATUS_SINGULAR, _inverse3,
-                       _newton, _recover)
+from .pointinv import (STATUS_EXTENDED, STATUS_MAXITER, STATUS_OK, STATUS_OUTSIDE,
+                       STATUS_SINGULAR, _inverse3, _newton, _recover)
 
 __all__ = ["infill", "invert", "overlap_pairs", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
            "STATUS_OUTSIDE"]
@@ -350,8 +350,17 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                             u[d] = ucorr[d]
                     for q in range(C):
                         out_f[pos, q] = fv[q]
-                    out_status[pos] = status
-                    out_flags[v] = status
+                    flag = status
+                    if status == STATUS_OK:
+                        # the continuation can carry a solution just outside the domain
+                        # (a prediction clamped towards an outside history, accepted by the
+                        # value-only check): a centre on the extension, flagged as such; the
+                        # continuation goes on as for any solved voxel
+                        for d in range(3):
+                            if out_u[pos, d] < dom[p, d, 0] or out_u[pos, d] > dom[p, d, 1]:
+                                flag = STATUS_EXTENDED
+                    out_status[pos] = flag
+                    out_flags[v] = flag
                     # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
                     # extrapolation from the last converged voxels of this interval, else one
                     # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
