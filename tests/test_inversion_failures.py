@@ -79,3 +79,34 @@ def test_failed_voxels_carry_nan_fields_and_xi(name, interp):
     assert fr2.stats["inversion_failures"] == 0
     for a in fr2.fields.values():
         assert np.isfinite(a.reshape(-1)[failed]).all()
+
+
+def test_heart_values_beyond_range_are_extension_values_and_counted():
+    # the heart's transmural depth is linear through the wall in [0, 1] and the fibre
+    # angle -60..60 (cubic Hermite exactly reproducing the linear profile): no overshoot
+    # inside an element.  Values beyond come from centres outside their patch solved on
+    # the extension; every such voxel is flagged 4 and counted, also when the continuation
+    # (not the recovery) carried it there (66 of 268 at 64R were flagged 0 before)
+    m = build("heart")
+    vox = Voxelizer(m, VoxelizeOptions(resolution=64, store_xi=True,
+                                       fields=("transmural", "fiber_angle")))
+    fr = vox.frame(0)
+    lab = fr.labels.reshape(-1)
+    ins = np.flatnonzero(lab)
+    flags = fr.flags.reshape(-1)[ins]
+    u = fr.xi.reshape(-1, 3)[ins].astype(np.float64)
+    dom = np.array([[[k[d], k[-d - 1]] for k, d in zip(p.knots, p.degrees)]
+                    for p in m.patches])[lab[ins] - 1]
+    # xi is float32: a parameter within 1e-6 of the boundary may round across it
+    outside = np.any((u < dom[:, :, 0] - 1e-6) | (u > dom[:, :, 1] + 1e-6), axis=1)
+    assert outside.sum() > 20
+    assert np.all(flags[outside] == 4)
+    assert fr.stats["extended_voxels"] == int((flags == 4).sum())
+    tm = fr.fields["transmural"].reshape(-1)[ins]
+    fa = fr.fields["fiber_angle"].reshape(-1)[ins]
+    beyond = (tm < -1e-5) | (tm > 1 + 1e-5) | (np.abs(fa) > 60 + 1e-3)
+    assert beyond.sum() > 10 and np.all(flags[beyond] == 4)
+    # and inside the domain the values stay in range (no Hermite overshoot)
+    solved = flags == 0
+    assert tm[solved].min() >= -1e-5 and tm[solved].max() <= 1 + 1e-5
+    assert np.abs(fa[solved]).max() <= 60 + 1e-3
