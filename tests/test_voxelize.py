@@ -7,7 +7,7 @@ from igavox.demos import build
 from igavox.io import gismo
 from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions, model_bounds, voxelize
 
-from _naive import classify, distance_to_boundary
+from _naive import Boundary, classify, distance_to_boundary
 
 
 def _check_against_naive(model, vox, fr, rng, n=150, tol_boundary=None):
@@ -119,8 +119,12 @@ def test_exact_reproduces_affine_field_and_reports_other_modes(name, resolution,
             assert fr.stats["extended_voxels"] == int((flags == 4).sum())
             flagged = ins[flags != 0]  # a sample of them: the naive distance is slow
             pick = np.random.default_rng(3).choice(flagged, min(3, len(flagged)), replace=False)
+            # the exact nearest boundary point (a 60x60 sampling of a side is coarser than
+            # 0.27 voxel at 64R: on the cylinder shell it measured 0.32 voxel for a centre
+            # 0.0035 of the wall thickness outside)
+            boundary = Boundary(m, 0)
             for x in vox._voxel_xyz(pick):
-                assert distance_to_boundary(m, 0, x, n=60) <= 0.27 * vox.grid.spacing
+                assert boundary.nearest(x)["distance"] <= 0.27 * vox.grid.spacing
             n_flagged = int((flags != 0).sum())
     with capsys.disabled():
         print(f"\n  {name} {resolution}R affine field, max relative error over all "
