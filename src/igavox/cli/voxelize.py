@@ -157,8 +157,8 @@ def run(args) -> int:
     print(f"store totals over {s['frames']} frames: "
           f"inside voxels {s['inside_voxels']}, parity defects {s['parity_defects']}, "
           f"overlapping voxels {s['overlap_voxels']}, inversion failures "
-          f"{s['inversion_failures']} (and {s['extended_voxels']} centres just outside "
-          "their patch, on its extension)")
+          f"{s['inversion_failures']} (NaN in the fields, status in flags; and "
+          f"{s['extended_voxels']} centres just outside their patch, on its extension)")
     if s["folded_frames"]:
         frames = sorted(s["folded_frames"])
         patches = sorted({p for v in s["folded_frames"].values() for p in v})
