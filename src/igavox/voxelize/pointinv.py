@@ -193,15 +193,19 @@ def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
              u, xc, x, J, fv, B, dB, tol, accept, max_iter):
     """Newton from a 3x3x3 lattice of seeds in the patch domain; (solved, evaluations).
 
-    A seed whose Newton kept leaving the domain goes on with
-    :func:`_free_clamped` from its last iterate: a centre exactly on a seam
-    (the aorta's rays in the plane between two sectors, through the collapsed
-    centre line) is approached by the halfway steps but never reached.  Only
-    solutions in the domain count: one on the extension, found from a seed far
-    off, may be a mirror image across a collapsed face.
+    When no seed converges, the seed whose Newton kept leaving the domain
+    closest to the centre goes on with :func:`_free_clamped` from its last
+    iterate: a centre exactly on a seam (the aorta's rays in the plane between
+    two sectors, through the collapsed centre line) is approached by the
+    halfway steps but never reached.  Once, not per seed: a centre truly
+    outside (an extension voxel) pays one free Newton, not 27.  Only solutions
+    in the domain count: one on the extension, found from a seed far off, may
+    be a mirror image across a collapsed face.
     """
     spent = 0
     u_ext = np.empty(3)
+    u_near = np.empty(3)
+    r_near = np.inf
     cold = max_iter < 0   # False, as a runtime bool: a literal False compiles _newton twice
     for seed in range(27):
         for d in range(3):
@@ -213,12 +217,21 @@ def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
         if st == STATUS_OK:
             return True, spent
         if st == STATUS_OUTSIDE:
-            outcome, it = _free_clamped(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
-                                        break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB,
-                                        tol, max_iter, u_ext)
-            spent += it
-            if outcome == 1:
-                return True, spent
+            # x is at the iterate before the last (shortened) step: near enough to rank
+            r = max(abs(x[0] - xc[0]), abs(x[1] - xc[1]), abs(x[2] - xc[2]))
+            if r < r_near:
+                r_near = r
+                for d in range(3):
+                    u_near[d] = u[d]
+    if r_near < np.inf:
+        for d in range(3):
+            u[d] = u_near[d]
+        outcome, it = _free_clamped(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                    break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB,
+                                    tol, max_iter, u_ext)
+        spent += it
+        if outcome == 1:
+            return True, spent
     return False, spent
 
 
@@ -236,9 +249,10 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
     2. A lattice restart (:func:`_restart`): the continuation jumped (a
        solution across a collapsed axis), or Newton stalls on a collapsed
        face or finds the mirror image beyond it.  A seed whose Newton kept
-       leaving the domain goes on as in 1: a centre exactly on a seam, seeded
-       on a collapsed face (where the entry crossing's other parameters mean
-       nothing), is reached from the seed next to the seam.
+       leaving the domain closest to the centre goes on as in 1: a centre
+       exactly on a seam, seeded on a collapsed face (where the entry
+       crossing's other parameters mean nothing), is reached from the seed
+       next to the seam.
     3. Still unsolved but the free Newton converged outside: a centre just
        outside the patch, owned within the crossing tolerance: STATUS_EXTENDED
        with ``u`` there, so the fields take their natural extension.  Else the
