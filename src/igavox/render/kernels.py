@@ -404,7 +404,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                       kp = min(max(int(Qz + t * Dz), 0), Z)
                       bi, bj, bk = ip >> _SHIFT, jp >> _SHIFT, kp >> _SHIFT
                       o = occf[np.uint64((bk * BY + bj) * BX + bi)]
-                      if o >= 2:
+                      if o > 2 or (o == 2 and not fast):
                           # empty, and so is the cube of blocks within hw = o - 2 of it: jump
                           # to the first sample past the cube (rule 12; see igavox.render.
                           # occupancy on rounding at the exit face)
@@ -435,6 +435,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                           # (drift over a ray < 1e-7 voxel).  Float<->int conversions were the
                           # bottleneck; for that reason too the lerps are float32 like the
                           # volume (weights to 6e-8), the table lookup float64.
+                          kin = k
                           t = t0 + (k + 0.5) * dt
                           px = np.int64((Qx + t * Dx) * FIX)
                           py = np.int64((Qy + t * Dy) * FIX)
@@ -446,7 +447,13 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               ob = occf[np.uint64(((kp >> _SHIFT) * BY + (jp >> _SHIFT)) * BX +
                                                   (ip >> _SHIFT))]
                               if ob >= 2:
-                                  break
+                                  if ob > 2:
+                                      break          # far from anything drawn: jump
+                                  # an empty block next to a drawn one: stepping through it
+                                  # costs less than leaving the loop for a jump of <= 4 voxels
+                                  k += 1
+                                  px, py, pz = px + FSx, py + FSy, pz + FSz
+                                  continue
                               k += 1
                               ax = np.float32(px & LOW) * IFIX
                               ay = np.float32(py & LOW) * IFIX
@@ -517,6 +524,11 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               A += w
                               if A >= stop:
                                   break
+                          if k == kin:
+                              # the fixed-point position put sample k in a far empty block
+                              # (rounding at a face): it is empty there, skip it, so that
+                              # the loop always moves on
+                              k += 1
                           continue
                       # -- drawn blocks in any other view: hidden patches, shading, labels
                       while k < klim:
