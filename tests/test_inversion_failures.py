@@ -110,3 +110,27 @@ def test_heart_values_beyond_range_are_extension_values_and_counted():
     solved = flags == 0
     assert tm[solved].min() >= -1e-5 and tm[solved].max() <= 1 + 1e-5
     assert np.abs(fa[solved]).max() <= 60 + 1e-3
+
+
+def test_store_keeps_flags_without_store_xi(tmp_path):
+    # the store records every voxel's inversion status even without --store-xi, so a
+    # failed voxel (NaN fields) can be told from one outside the model (NaN too)
+    from igavox.voxelize.run import run_voxelize
+    m = build("twisted_bar")
+    opts = VoxelizeOptions(resolution=20, max_iter=1)
+    path = tmp_path / "s.zarr"
+    rep = run_voxelize(m, str(path), options=opts, frames=[0], check_memory=False)
+    from igavox.store import VoxelStore
+    store = VoxelStore.open(str(path))
+    assert "flags" in store._paths() and "xi" not in store._paths()
+    fr = store.read_frame(0)
+    store.close()
+    flags, lab = fr["flags"].reshape(-1), fr["labels"].reshape(-1)
+    failed = np.isin(flags, (1, 2, 3))
+    assert failed.sum() > 20 and not failed[lab == 0].any()
+    assert rep.stats["inversion_failures"] == int(failed.sum())
+    ref = Voxelizer(m, opts).frame(0)
+    assert np.array_equal(flags, ref.flags.reshape(-1))
+    for name, a in fr["fields"].items():
+        a = a.reshape(-1)
+        assert np.isnan(a[failed]).all() and np.isfinite(a[(lab > 0) & ~failed]).all(), name

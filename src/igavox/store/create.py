@@ -88,6 +88,7 @@ def _skeleton(tmp: str, spec: StoreSpec) -> None:
                           fill_value=np.nan, dimension_names=DIMS + ("c",),
                           attributes={"long_name": "patch parameters (u, v, w)"},
                           **codec_args((T, *shape, 3), "float32"))
+    if spec.store_flags:
         root.create_array("flags", shape=(T, *shape), dtype="uint8", fill_value=0,
                           dimension_names=DIMS,
                           attributes={"long_name": "inversion status (0 solved, "

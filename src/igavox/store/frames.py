@@ -87,13 +87,15 @@ def _validate(store, i, loc, labels, fields, xi, flags):
             got = "none" if x is None else f"{x.dtype} {x.shape}"
             raise IgavoxError(f"{loc}: xi is {got}, expected float {shape + (3,)}")
         x = x.astype(np.float32, copy=False)
+    elif xi is not None:
+        raise IgavoxError(f"{loc}: the store keeps no xi (created without store_xi)")
+    if s.store_flags:
         fl = None if flags is None else np.asarray(flags)
         if fl is None or fl.shape != shape or fl.dtype != np.uint8:
             got = "none" if fl is None else f"{fl.dtype} {fl.shape}"
             raise IgavoxError(f"{loc}: flags are {got}, expected uint8 {shape}")
-    elif xi is not None or flags is not None:
-        raise IgavoxError(f"{loc}: the store keeps no xi or flags (created without "
-                          "store_xi)")
+    elif flags is not None:
+        raise IgavoxError(f"{loc}: the store keeps no flags (created without them)")
     return lab, cast, x, fl
 
 
@@ -134,6 +136,7 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
             store._array(f"fields/{n}", empty[n])[i] = v
         if s.store_xi:
             store._array("xi", labels_empty)[i] = x
+        if s.store_flags:
             store._array("flags", not fl.any())[i] = fl
         record["chunks"] = {n: store.chunk_keys(n, i) for n in store._paths()
                             if not n.startswith("fields/") or n[7:] in values}

@@ -118,6 +118,9 @@ class StoreSpec:
         See :func:`labels_dtype_for`.
     store_xi : bool
         Keep the ``(Z, Y, X, 3)`` parametric coordinates of every frame.
+    store_flags : bool
+        Keep the ``(Z, Y, X)`` uint8 inversion status of every frame (``voxelize``
+        always does; stores written before it did keep them only with ``store_xi``).
     parameters : dict
         Every voxelization parameter (JSON; compared on resume).
     input_checksum : str
@@ -133,6 +136,7 @@ class StoreSpec:
     fields: tuple[FieldSpec, ...] = ()
     labels_dtype: str = "uint16"
     store_xi: bool = False
+    store_flags: bool = False
     parameters: Mapping[str, Any] = dc_field(default_factory=dict, hash=False)
     input_checksum: str = ""
     igavox_version: str = ""
@@ -169,6 +173,7 @@ class StoreSpec:
             raise IgavoxError(f"labels dtype must be one of {', '.join(LABEL_DTYPES)}, "
                               f"not {self.labels_dtype!r}")
         put("store_xi", bool(self.store_xi))
+        put("store_flags", bool(self.store_flags or self.store_xi))
 
     @property
     def n_frames(self) -> int:
@@ -178,6 +183,7 @@ class StoreSpec:
         return {"grid": self.grid.to_dict(), "frame_indices": list(self.frame_indices),
                 "times": list(self.times), "fields": [f.to_dict() for f in self.fields],
                 "labels_dtype": self.labels_dtype, "store_xi": self.store_xi,
+                "store_flags": self.store_flags,
                 "parameters": dict(self.parameters), "input_checksum": self.input_checksum,
                 "igavox_version": self.igavox_version, "length_unit": self.length_unit,
                 "time_unit": self.time_unit}
@@ -190,6 +196,7 @@ class StoreSpec:
                        fields=tuple(FieldSpec.from_dict(f) for f in d.get("fields", ())),
                        labels_dtype=str(d.get("labels_dtype", "uint16")),
                        store_xi=bool(d.get("store_xi", False)),
+                       store_flags=bool(d.get("store_flags", d.get("store_xi", False))),
                        parameters=dict(d.get("parameters", {})),
                        input_checksum=str(d.get("input_checksum", "")),
                        igavox_version=str(d.get("igavox_version", "")),

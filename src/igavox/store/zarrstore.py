@@ -131,6 +131,7 @@ class VoxelStore:
                     for f in self.fields + (self._adding() if adding else ())})
         if s.store_xi:
             out["xi"] = (shape + (3,), "float32")
+        if s.store_flags:
             out["flags"] = (shape, "uint8")
         return out
 
@@ -478,7 +479,8 @@ class VoxelStore:
         out = {"labels": self._read(LABELS_PATH, i),
                "fields": {n: self._read(f"fields/{n}", i) for n in names},
                "xi": self._read("xi", i) if with_xi else None,
-               "flags": self._read("flags", i) if with_xi else None}
+               "flags": (self._read("flags", i) if self.spec.store_flags and xi is not False
+                         else None)}
         out.update(time=self.spec.times[i], frame_index=self.spec.frame_indices[i])
         return out
 

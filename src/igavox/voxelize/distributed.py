@@ -165,7 +165,8 @@ def _frame_task(setup: dict, model_ref, i: int, t: int) -> dict:
         fr = entry["vox"].frame(t)
         fr.stats["frame"] = t
         out["record"] = store.write_frame_chunks(
-            i, fr.labels, fr.fields, xi=fr.xi, flags=fr.flags if fr.xi is not None else None,
+            i, fr.labels, fr.fields, xi=fr.xi,
+            flags=fr.flags if store.spec.store_flags else None,
             timings={k: v for k, v in fr.timings.items() if k != "store_write"},
             stats={k: v for k, v in fr.stats.items() if k != "intersect"})
         entry["frames"] += 1

@@ -257,6 +257,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                                source_field=p.source, quantity=p.quantity)
                      for p in vox.plans),
         labels_dtype=labels_dtype_for(model.n_patches), store_xi=options.store_xi,
+        store_flags=True,   # every voxel's inversion status, failures included
         parameters={**options.to_dict(), "dtype": dtype, "grid": vox.grid.to_dict()},
         input_checksum=model_checksum(model), igavox_version=__version__,
         length_unit=str(model.metadata.get("length_unit", "")),
@@ -338,7 +339,8 @@ def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed,
         # the store times its own write (validation, cast, compression, chunks) and
         # books it in the frame record: the table and the store show the same figure
         seconds = store.write_frame(
-            i, fr.labels, fr.fields, xi=fr.xi, flags=fr.flags if fr.xi is not None else None,
+            i, fr.labels, fr.fields, xi=fr.xi,
+            flags=fr.flags if store.spec.store_flags else None,
             timings={k: v for k, v in fr.timings.items() if k != "store_write"},
             stats={k: v for k, v in fr.stats.items() if k != "intersect"})
         for k, v in fr.timings.items():
