@@ -556,62 +556,13 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               elif L != 0 and vis[L] == 0:
                                   continue
                           if not labels_view:
-                              ax = np.float32(qx - ip)
-                              ay = np.float32(qy - jp)
-                              az = np.float32(qz - kp)
-                              bb = np.uint64((kp * Yp + jp) * Xp + ip)
-                              v000 = volf[bb]
-                              v001 = volf[bb + one]
-                              v010 = volf[bb + sY]
-                              v011 = volf[bb + sY + one]
-                              v100 = volf[bb + sZ]
-                              v101 = volf[bb + sZ + one]
-                              v110 = volf[bb + sZ + sY]
-                              v111 = volf[bb + sZ + sY + one]
-                              s8 = v000 + v001 + v010 + v011 + v100 + v101 + v110 + v111
-                              if s8 == s8:                 # all 8 finite: plain trilinear
-                                  c00 = v000 + ax * (v001 - v000)
-                                  c01 = v010 + ax * (v011 - v010)
-                                  c10 = v100 + ax * (v101 - v100)
-                                  c11 = v110 + ax * (v111 - v110)
-                                  c0 = c00 + ay * (c01 - c00)
-                                  c1 = c10 + ay * (c11 - c10)
-                                  v = np.float64(c0 + az * (c1 - c0))
-                              else:
-                                  # rule 5 without branches: trilinear(v m) / trilinear(m), m
-                                  # the inside mask (NaN corners get weight 0)
-                                  m000 = o32 if v000 == v000 else z32
-                                  m001 = o32 if v001 == v001 else z32
-                                  m010 = o32 if v010 == v010 else z32
-                                  m011 = o32 if v011 == v011 else z32
-                                  m100 = o32 if v100 == v100 else z32
-                                  m101 = o32 if v101 == v101 else z32
-                                  m110 = o32 if v110 == v110 else z32
-                                  m111 = o32 if v111 == v111 else z32
-                                  c00 = m000 + ax * (m001 - m000)
-                                  c01 = m010 + ax * (m011 - m010)
-                                  c10 = m100 + ax * (m101 - m100)
-                                  c11 = m110 + ax * (m111 - m110)
-                                  c0 = c00 + ay * (c01 - c00)
-                                  c1 = c10 + ay * (c11 - c10)
-                                  wsum = c0 + az * (c1 - c0)
-                                  if wsum < 0.5:
-                                      continue
-                                  v000 = v000 if v000 == v000 else z32
-                                  v001 = v001 if v001 == v001 else z32
-                                  v010 = v010 if v010 == v010 else z32
-                                  v011 = v011 if v011 == v011 else z32
-                                  v100 = v100 if v100 == v100 else z32
-                                  v101 = v101 if v101 == v101 else z32
-                                  v110 = v110 if v110 == v110 else z32
-                                  v111 = v111 if v111 == v111 else z32
-                                  c00 = v000 + ax * (v001 - v000)
-                                  c01 = v010 + ax * (v011 - v010)
-                                  c10 = v100 + ax * (v101 - v100)
-                                  c11 = v110 + ax * (v111 - v110)
-                                  c0 = c00 + ay * (c01 - c00)
-                                  c1 = c10 + ay * (c11 - c10)
-                                  v = np.float64(c0 + az * (c1 - c0)) / np.float64(wsum)
+                              # (a call, so array reference counts: this path also shades or
+                              # looks labels up per sample, and one copy of the loop body
+                              # keeps compile time down)
+                              v, wsum = _trilinear(volf, Yp, Xp, ip, jp, kp, qx - ip, qy - jp,
+                                                   qz - kp)
+                              if wsum < 0.5:
+                                  continue
                               s = min(max((v - vmin) * s255, 0.0), 255.0)
                               ti = min(int(s), 254)
                               f = s - ti
