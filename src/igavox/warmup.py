@@ -112,8 +112,17 @@ def _steps(tmp: str):
         store = VoxelStore.open(holder["xi"])
         render_frame(store, frame=0, size=(32, 24))
 
+    def viewer():  # the server's frame payloads (quantization to 8 and 16 bits)
+        from .viewer.data import StoreSource
+        data = StoreSource(holder["xi"])
+        name = data.metadata()["fields"][0]["name"]
+        for bits in (8, 16):
+            data.field_frame(name, 0, bits)
+        data.labels_frame(0)
+        data.occupancy_frame(0)
+
     steps += [("voxelize --store-xi, float16", xi_store), ("fields add", add),
-              ("render", render)]
+              ("render", render), ("viewer payloads", viewer)]
     for demo in ("cube", "cylinder_shell", "heart"):
         steps.append((f"info {demo}", lambda d=demo: summarize(model(d))))
     steps.append(("uint32 labels", _uint32_twins))
