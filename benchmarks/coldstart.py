@@ -31,22 +31,9 @@ SMALL_FILE = os.path.join(ROOT, "..", "shared", "data", "gismo", "hist2014", "ho
 IGAVOX = [sys.executable, "-m", "igavox"]
 
 
-def timed(args, cache, cwd) -> dict:
-    """Run ``igavox ARGS`` with numba's cache in ``cache``: wall s, peak RSS MB, exit code."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(IGAVOX + args, cwd=cwd, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    out, err = proc.communicate()
-    wall = time.perf_counter() - t0
-    # the child's own peak RSS (os.wait4 is gone after communicate: read /proc is too late),
-    # so the children's maximum is taken from getrusage deltas per run below
-    return {"cmd": "igavox " + " ".join(args), "wall_s": round(wall, 3), "rc": proc.returncode,
-            "stdout": out, "stderr_tail": err[-400:]}
-
-
 def run_rss(args, cache, cwd) -> dict:
-    """:func:`timed` plus the child's peak RSS (MB), from ``os.wait4``."""
+    """Run ``igavox ARGS`` with numba's cache in ``cache``: wall s, exit code, and the
+    child's own peak RSS (MB, from ``os.wait4``)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache)
     t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:

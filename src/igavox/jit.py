@@ -5,9 +5,9 @@
   when set), so the quick start, the test suite and later runs share one
   compile instead of one per install location.  ``igavox/__init__`` calls it
   before anything imports numba.
-* :func:`compile_seconds` is the time spent so far in numba's compiler (and
-  in loading cached kernels), measured through numba's ``numba:compile``
-  events; :func:`work_clock` is the wall clock less that time, so that phase
+* :func:`compile_seconds` is the time spent so far in numba's compiler,
+  measured through numba's ``numba:compile`` events (a load from the cache
+  fires none); :func:`work_clock` is the wall clock less that time, so that phase
   timings and ETAs do not book a one-off compile as frame time.
 * :func:`compile_notice` prints one line before a long compile (what, that it
   happens once per machine and Python, the rough time) and then a progress
@@ -117,13 +117,13 @@ _MONITOR = _Monitor()
 
 
 def compile_seconds() -> float:
-    """Seconds spent in numba's compiler (and cache loads) in this process so far."""
+    """Seconds spent in numba's compiler in this process so far (cache loads fire no event)."""
     _MONITOR.install()
     return _MONITOR.seconds()
 
 
 def compiled_kernels() -> dict[str, float]:
-    """Seconds per top-level kernel compiled (or loaded from the cache) in this process."""
+    """Seconds per top-level kernel compiled in this process (not those loaded from the cache)."""
     _MONITOR.install()
     with _MONITOR.lock:
         return dict(_MONITOR.per_kernel)
