@@ -22,6 +22,8 @@ Quantity names, as used on the command line (``--field stress:von_mises``):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -163,7 +165,7 @@ def derive_point(v, n, code, comp):
         s = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
         if n == 6:
             s += 2.0 * (v[3] * v[3] + v[4] * v[4] + v[5] * v[5])
-        return np.sqrt(s)
+        return math.sqrt(s)
     if code == CODE_TRACE:
         return v[0] + v[1] + v[2]
     xx, yy, zz, yz, xz, xy = v[0], v[1], v[2], v[3], v[4], v[5]
@@ -172,7 +174,7 @@ def derive_point(v, n, code, comp):
     if code == CODE_I3:
         return (xx * yy * zz + 2.0 * yz * xz * xy - xx * yz * yz - yy * xz * xz
                 - zz * xy * xy)
-    return np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
+    return math.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2)
                    + 3.0 * (yz * yz + xz * xz + xy * xy))
 
 

@@ -53,6 +53,9 @@ def add_parser(sub) -> None:
                    help="spread the frames over a Dask cluster: a scheduler address "
                    "(tcp://host:8786) or local:N worker processes; workers write into the "
                    "same store, which every worker must see (needs igavox[dask])")
+    p.add_argument("--backend", choices=("cpu", "cuda", "auto"), default="cpu",
+                   help="where infill, inversion and fields run: cpu, cuda (an NVIDIA GPU, "
+                   "needs igavox[cuda]) or auto (the GPU when one is usable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_load_options(p)
     p.set_defaults(run=run)
@@ -141,7 +144,8 @@ def run(args) -> int:
                           memory_limit=parse_bytes(args.memory_limit), dtype=args.dtype,
                           overwrite=args.overwrite, wait=args.wait,
                           progress=Progress(args.quiet), dask=args.dask,
-                          loader=_loader(src, args) if args.dask else None)
+                          loader=_loader(src, args) if args.dask else None,
+                          backend=args.backend)
     g = report.grid
     if report.how == "kept":
         print(f"{report.store}: --overwrite: the store has the same settings, so it is "
@@ -180,5 +184,6 @@ def run(args) -> int:
               f"frames ({', '.join(f'{w} {n}' for w, n in sorted(d['workers'].items()))}); "
               f"setup once per worker {min(setup, default=0):.2f}-{max(setup, default=0):.2f} s")
     if report.frames_written:
+        print(f"backend: {report.backend}")
         print(format_table(report))
     return 0

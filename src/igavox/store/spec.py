@@ -239,8 +239,8 @@ class StoreSpec:
             if a != b:
                 out.append(f"a different {what} (stored {a!r}, requested {b!r})")
         pa, pb = self.parameters, other.parameters
-        keys = [k for k in sorted(set(pa) | set(pb))
-                if pa.get(k, "<absent>") != pb.get(k, "<absent>")]
+        keys = [k for k in sorted(set(pa) | set(pb)) if k not in RESUME_NEUTRAL_PARAMETERS
+                and pa.get(k, "<absent>") != pb.get(k, "<absent>")]
         if keys:
             out.append("different parameters (" + "; ".join(
                 pair(k, json.dumps(pa.get(k, "<absent>")), json.dumps(pb.get(k, "<absent>")))
@@ -249,6 +249,11 @@ class StoreSpec:
             out.append(f"a different input (checksum: stored {self.input_checksum!r}, "
                        f"requested {other.input_checksum!r})")
         return out
+
+
+#: parameters that may differ when a store is resumed: the backend changes no value
+#: beyond float rounding (a run started on a GPU may finish on the CPU)
+RESUME_NEUTRAL_PARAMETERS = ("backend",)
 
 
 # ---------------------------------------------------------------- layout

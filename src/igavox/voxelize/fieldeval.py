@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -203,10 +205,19 @@ def scatter_fields(voxels, values, codes, dense):
     n_chunks = (n + 4095) // 4096
     for chunk in prange(n_chunks):
         acc = np.empty(max(C, 6))
-        for i in range(chunk * 4096, min(n, chunk * 4096 + 4096)):
-            for c in range(C):
-                acc[c] = values[i, c]
-            _store(acc, C, codes, dense, voxels[i])
+        scatter_range(chunk * 4096, min(n, chunk * 4096 + 4096), voxels, values, codes, dense,
+                      acc)
+
+
+@njit(**HOT)
+def scatter_range(i0, i1, voxels, values, codes, dense, acc):
+    """:func:`scatter_fields` of voxels ``i0 .. i1 - 1`` (shared with the CUDA kernels);
+    ``acc`` : (max(C, 6),) scratch."""
+    C = values.shape[1]
+    for i in range(i0, i1):
+        for c in range(C):
+            acc[c] = values[i, c]
+        _store(acc, C, codes, dense, voxels[i])
 
 
 @njit(parallel=True, cache=True, fastmath=CONTRACT)
@@ -228,21 +239,37 @@ def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
         wts = np.empty(values.shape[1])
         xi = np.empty(3)
         acc = np.empty(max(C, 6))
-        for i in range(chunk * 2048, min(n, chunk * 2048 + 2048)):
-            e = _element_local(patch[i], u[i, 0], u[i, 1], u[i, 2], elem_shape, elem_off,
-                               breaks, break_ptr, xi)
-            _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc)
-            _store(acc, C, codes, dense, voxels[i])
+        gauss_range(chunk * 2048, min(n, chunk * 2048 + 2048), voxels, patch, u, elem_shape,
+                    elem_off, breaks, break_ptr, gu, gv, gw, du, dv, dw, values, codes, dense,
+                    Lu, Lv, Lw, wts, xi, acc)
+
+
+@njit(**HOT)
+def gauss_range(i0, i1, voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
+                gu, gv, gw, du, dv, dw, values, codes, dense, Lu, Lv, Lw, wts, xi, acc):
+    """:func:`gauss_fields` of voxels ``i0 .. i1 - 1`` (shared with the CUDA kernels).
+
+    Scratch: ``Lu``, ``Lv``, ``Lw`` as long as ``gu``, ``gv``, ``gw``; ``wts``
+    (G,); ``xi`` (3,); ``acc`` (max(C, 6),).
+    """
+    C = values.shape[2]
+    for i in range(i0, i1):
+        e = _element_local(patch[i], u[i, 0], u[i, 1], u[i, 2], elem_shape, elem_off,
+                           breaks, break_ptr, xi)
+        _gauss_point(values, e, xi, gu, gv, gw, du, dv, dw, Lu, Lv, Lw, wts, acc)
+        _store(acc, C, codes, dense, voxels[i])
 
 
 @njit(parallel=True, cache=True, fastmath=CONTRACT)
-def point_fields(voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
+def point_fields(offsets, voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
                  nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes,
                  dense):
     """``shepard`` (paper Eq. 5) or ``nearest`` over the owner element's points.
 
     Parameters
     ----------
+    offsets : (n_rays + 1,) int64
+        Start of each ray's voxels in ``voxels`` (as written by :func:`invert`).
     voxels : (V,) int64
         Flat indices into the ``(Z, Y, X)`` grid, in ray order; centres are
         computed here.
@@ -268,86 +295,107 @@ def point_fields(voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_pt
     scan (the first point wins) because the scan repeats at ``s*``.
     """
     C = vals.shape[1]
-    n = voxels.shape[0]
-    nxy = nx * ny
-    stride = 1 if axis == 0 else (nx if axis == 1 else nxy)
-    n_chunks = (n + 2047) // 2048
+    n_rays = offsets.shape[0] - 1
+    n_chunks = (n_rays + POINT_RAY_CHUNK - 1) // POINT_RAY_CHUNK
     for chunk in prange(n_chunks):
         acc = np.empty(max(C, 6))
         xi = np.empty(3)
         c = np.empty(3)
-        prev_e = -1
-        prev_v = -2 * nxy - 2  # no voxel is a neighbour of this
-        best_j = 0
-        travel = 0.0  # distance along the ray since the last scan
-        keep = -1.0   # the winner is unchanged while travel < keep
-        for i in range(chunk * 2048, min(n, chunk * 2048 + 2048)):
-            v = voxels[i]
-            along = v - prev_v == stride
-            if along:  # the next voxel on the ray: one addition, no integer division
-                c[axis] += h
-            else:
-                iz = v // nxy
-                rem = v - iz * nxy
-                iy = rem // nx
-                c[0] = origin[0] + (rem - iy * nx + 0.5) * h
-                c[1] = origin[1] + (iy + 0.5) * h
-                c[2] = origin[2] + (iz + 0.5) * h
-            prev_v = v
-            p = patch[i]
-            if use_u:
-                e = _element_local(p, u[i, 0], u[i, 1], u[i, 2], elem_shape, elem_off,
-                                   breaks, break_ptr, xi)
-            else:
-                e = elem_off[p]
-            a, b = pts_ptr[e], pts_ptr[e + 1]
-            if nearest:
-                travel += h
-                if not (along and e == prev_e and travel < keep):
-                    b1 = np.inf
-                    best_j = pts_idx[a]
-                    for jj in range(a, b):
-                        j = pts_idx[jj]
-                        d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
-                              + (c[2] - pts[j, 2]) ** 2)
-                        if d2 < b1:
-                            b1 = d2
-                            best_j = j
-                    keep = np.inf
-                    for jj in range(a, b):
-                        j = pts_idx[jj]
-                        rate = 2.0 * (pts[j, axis] - pts[best_j, axis])  # -dD_j/ds
-                        if rate > 0.0:
-                            d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
-                                  + (c[2] - pts[j, 2]) ** 2)
-                            keep = min(keep, (d2 - b1) / rate)
-                    travel = 0.0
-                    for q in range(C):
-                        acc[q] = vals[best_j, q]
-                prev_e = e
-            else:
-                wsum = 0.0
-                exact = -1
-                for q in range(C):
-                    acc[q] = 0.0
+        for r in range(chunk * POINT_RAY_CHUNK,
+                       min(n_rays, chunk * POINT_RAY_CHUNK + POINT_RAY_CHUNK)):
+            point_ray(offsets[r], offsets[r + 1], voxels, patch, u, use_u, elem_shape,
+                      elem_off, breaks, break_ptr, nx, ny, origin, h, axis, pts_ptr, pts_idx,
+                      pts, vals, power, nearest, codes, dense, acc, xi, c)
+
+
+POINT_RAY_CHUNK = 32
+
+
+@njit(**HOT)
+def point_ray(i0, i1, voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
+              nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes,
+              dense, acc, xi, c):
+    """:func:`point_fields` of one ray's voxels ``i0 .. i1 - 1`` (shared with the CUDA kernels).
+
+    A function of the ray alone (the ray-following ``nearest`` starts afresh at
+    every ray), so any split of the rays among threads gives the same values.
+    Scratch: ``acc`` (max(C, 6),), ``xi`` and ``c`` (3,).
+    """
+    C = vals.shape[1]
+    nxy = nx * ny
+    stride = 1 if axis == 0 else (nx if axis == 1 else nxy)
+    prev_e = -1
+    prev_v = -2 * nxy - 2  # no voxel is a neighbour of this
+    best_j = 0
+    travel = 0.0  # distance along the ray since the last scan
+    keep = -1.0   # the winner is unchanged while travel < keep
+    for i in range(i0, i1):
+        v = voxels[i]
+        along = v - prev_v == stride
+        if along:  # the next voxel on the ray: one addition, no integer division
+            c[axis] += h
+        else:
+            iz = v // nxy
+            rem = v - iz * nxy
+            iy = rem // nx
+            c[0] = origin[0] + (rem - iy * nx + 0.5) * h
+            c[1] = origin[1] + (iy + 0.5) * h
+            c[2] = origin[2] + (iz + 0.5) * h
+        prev_v = v
+        p = patch[i]
+        if use_u:
+            e = _element_local(p, u[i, 0], u[i, 1], u[i, 2], elem_shape, elem_off,
+                               breaks, break_ptr, xi)
+        else:
+            e = elem_off[p]
+        a, b = pts_ptr[e], pts_ptr[e + 1]
+        if nearest:
+            travel += h
+            if not (along and e == prev_e and travel < keep):
+                b1 = math.inf
+                best_j = pts_idx[a]
                 for jj in range(a, b):
                     j = pts_idx[jj]
                     d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
                           + (c[2] - pts[j, 2]) ** 2)
-                    if d2 == 0.0:
-                        exact = j
-                        break
-                    w = d2 ** (-0.5 * power)
-                    wsum += w
-                    for q in range(C):
-                        acc[q] += w * vals[j, q]
-                if exact >= 0:
-                    for q in range(C):
-                        acc[q] = vals[exact, q]
-                else:
-                    for q in range(C):
-                        acc[q] /= wsum
-            _store(acc, C, codes, dense, v)
+                    if d2 < b1:
+                        b1 = d2
+                        best_j = j
+                keep = math.inf
+                for jj in range(a, b):
+                    j = pts_idx[jj]
+                    rate = 2.0 * (pts[j, axis] - pts[best_j, axis])  # -dD_j/ds
+                    if rate > 0.0:
+                        d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
+                              + (c[2] - pts[j, 2]) ** 2)
+                        keep = min(keep, (d2 - b1) / rate)
+                travel = 0.0
+                for q in range(C):
+                    acc[q] = vals[best_j, q]
+            prev_e = e
+        else:
+            wsum = 0.0
+            exact = -1
+            for q in range(C):
+                acc[q] = 0.0
+            for jj in range(a, b):
+                j = pts_idx[jj]
+                d2 = ((c[0] - pts[j, 0]) ** 2 + (c[1] - pts[j, 1]) ** 2
+                      + (c[2] - pts[j, 2]) ** 2)
+                if d2 == 0.0:
+                    exact = j
+                    break
+                w = d2 ** (-0.5 * power)
+                wsum += w
+                for q in range(C):
+                    acc[q] += w * vals[j, q]
+            if exact >= 0:
+                for q in range(C):
+                    acc[q] = vals[exact, q]
+            else:
+                for q in range(C):
+                    acc[q] /= wsum
+        _store(acc, C, codes, dense, v)
 
 
 def support_points(model) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,8 @@ Voxels are written to compact arrays (ray by ray, in ray order).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -31,7 +33,7 @@ from .pointinv import (STATUS_EXTENDED, STATUS_MAXITER, STATUS_OK, STATUS_OUTSID
 __all__ = ["infill", "invert", "overlap_pairs", "STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR",
            "STATUS_OUTSIDE"]
 
-_MAX_OPEN = 64
+MAX_OPEN = 64
 
 
 @njit(**HOT)
@@ -66,60 +68,78 @@ def infill(ray_ptr, t, patch, entering, n_b, stride_a, stride_b, stride_k, n_k,
         Output per ray: parity defects, overlapping voxels, open intervals at the end.
     """
     n_rays = ray_ptr.shape[0] - 1
-    for r in prange(n_rays):
-        base = _ray_base(r, n_b, stride_a, stride_b)
-        open_patch = np.empty(_MAX_OPEN, np.int64)
-        open_idx = np.empty(_MAX_OPEN, np.int64)
-        n_open = 0
-        defects = 0
-        overlaps = 0
-        owned = 0
-        for c in range(ray_ptr[r], ray_ptr[r + 1]):
-            interval_k0[c] = 0
-            interval_k1[c] = 0
-            p = patch[c]
-            slot = -1
-            for s in range(n_open):
-                if open_patch[s] == p:
-                    slot = s
-                    break
-            if entering[c]:
-                if slot >= 0 or n_open == _MAX_OPEN:
-                    defects += 1
-                    continue
-                open_patch[n_open] = p
-                open_idx[n_open] = c
-                n_open += 1
-            else:
-                if slot < 0:
-                    defects += 1
-                    continue
-                ce = open_idx[slot]
-                # remove the slot
-                n_open -= 1
-                open_patch[slot] = open_patch[n_open]
-                open_idx[slot] = open_idx[n_open]
-                # voxel centres t0 + (k + 0.5) h in [t_in, t_out)
-                k0 = int(np.ceil((t[ce] - t0) / h - 0.5))
-                k1 = int(np.ceil((t[c] - t0) / h - 0.5))
-                if k0 < 0:
-                    k0 = 0
-                if k1 > n_k:
-                    k1 = n_k
-                interval_k0[ce] = k0
-                interval_k1[ce] = k1
-                lab = p + 1
-                for k in range(k0, k1):
-                    v = base + k * stride_k
-                    if labels[v] == 0:
-                        labels[v] = lab
-                        owned += 1
-                    elif labels[v] != lab:
-                        overlaps += 1
-        counters[r, 0] = defects + n_open
-        counters[r, 1] = overlaps
-        counters[r, 2] = n_open
-        n_owned[r] = owned
+    n_chunks = (n_rays + _INFILL_CHUNK - 1) // _INFILL_CHUNK
+    for chunk in prange(n_chunks):   # scratch once per chunk of rays
+        open_patch = np.empty(MAX_OPEN, np.int64)
+        open_idx = np.empty(MAX_OPEN, np.int64)
+        for r in range(chunk * _INFILL_CHUNK, min(n_rays, (chunk + 1) * _INFILL_CHUNK)):
+            infill_ray(r, ray_ptr, t, patch, entering, n_b, stride_a, stride_b, stride_k, n_k,
+                       t0, h, labels, interval_k0, interval_k1, n_owned, counters, open_patch,
+                       open_idx)
+
+
+_INFILL_CHUNK = 64
+
+
+@njit(**HOT)
+def infill_ray(r, ray_ptr, t, patch, entering, n_b, stride_a, stride_b, stride_k, n_k, t0, h,
+               labels, interval_k0, interval_k1, n_owned, counters, open_patch, open_idx):
+    """:func:`infill` of ray ``r``: the body that the CPU and CUDA kernels share.
+
+    ``open_patch``, ``open_idx`` : (MAX_OPEN,) int64 scratch of the caller's thread.
+    """
+    base = _ray_base(r, n_b, stride_a, stride_b)
+    n_open = 0
+    defects = 0
+    overlaps = 0
+    owned = 0
+    for c in range(ray_ptr[r], ray_ptr[r + 1]):
+        interval_k0[c] = 0
+        interval_k1[c] = 0
+        p = patch[c]
+        slot = -1
+        for s in range(n_open):
+            if open_patch[s] == p:
+                slot = s
+                break
+        if entering[c]:
+            if slot >= 0 or n_open == MAX_OPEN:
+                defects += 1
+                continue
+            open_patch[n_open] = p
+            open_idx[n_open] = c
+            n_open += 1
+        else:
+            if slot < 0:
+                defects += 1
+                continue
+            ce = open_idx[slot]
+            # remove the slot
+            n_open -= 1
+            open_patch[slot] = open_patch[n_open]
+            open_idx[slot] = open_idx[n_open]
+            # voxel centres t0 + (k + 0.5) h in [t_in, t_out)
+            k0 = int(math.ceil((t[ce] - t0) / h - 0.5))
+            k1 = int(math.ceil((t[c] - t0) / h - 0.5))
+            if k0 < 0:
+                k0 = 0
+            if k1 > n_k:
+                k1 = n_k
+            interval_k0[ce] = k0
+            interval_k1[ce] = k1
+            lab = p + 1
+            for k in range(k0, k1):
+                v = base + k * stride_k
+                if labels[v] == 0:
+                    labels[v] = lab
+                    owned += 1
+                elif labels[v] != lab:
+                    overlaps += 1
+    counters[r, 0] = defects + n_open
+    counters[r, 1] = overlaps
+    counters[r, 2] = n_open
+    n_owned[r] = owned
+
 
 
 def overlap_pairs(ray_ptr, patch, interval_k0, interval_k1, counters) -> np.ndarray:
@@ -208,7 +228,7 @@ def _predict(J, axis, h, u, dom, p):
     det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
            - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
            + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-    if det == 0.0 or not np.isfinite(det):
+    if det == 0.0 or not math.isfinite(det):
         return
     # column `axis` of J^{-1} times h: cofactors of row `axis` of J
     a, b = (1, 2) if axis == 0 else ((0, 2) if axis == 1 else (0, 1))
@@ -225,6 +245,16 @@ def _predict(J, axis, h, u, dom, p):
 
 
 _RAY_CHUNK = 32
+
+
+@njit(**HOT)
+def accept_radius(C, tol, h):
+    """Radius within which a value-only evaluation accepts a prediction.
+
+    Zero when ``C`` control-point field columns ride along: their values need a
+    final evaluation at the converged point.
+    """
+    return 0.0 if C > 0 else math.sqrt(tol * h)
 
 
 @njit(parallel=True, cache=True, fastmath=CONTRACT)
@@ -265,8 +295,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
     """
     n_rays = ray_ptr.shape[0] - 1
     C = nets.shape[1] - 4
-    # fields evaluated along need a final evaluation at the converged point
-    accept = 0.0 if C > 0 else np.sqrt(tol * h)
+    accept = accept_radius(C, tol, h)
     # rays in chunks: the scratch arrays are allocated once per chunk, not per ray
     n_chunks = (n_rays + _RAY_CHUNK - 1) // _RAY_CHUNK
     for chunk in prange(n_chunks):
@@ -281,131 +310,159 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
         hist = np.empty((3, 3))  # the last three converged parameters before u
         Jinv = np.empty((3, 3))
         ucorr = np.empty(3)
-        for r in range(chunk * _RAY_CHUNK, min(n_rays, chunk * _RAY_CHUNK + _RAY_CHUNK)):
-            base = _ray_base(r, n_b, stride_a, stride_b)
-            pos = offsets[r]
-            iters = 0
-            for c in range(ray_ptr[r], ray_ptr[r + 1]):
-                k0, k1 = interval_k0[c], interval_k1[c]
-                if k1 <= k0:
+        u_lat = np.empty(3)
+        u_near = np.empty(3)
+        invert_rays(chunk * _RAY_CHUNK, min(n_rays, chunk * _RAY_CHUNK + _RAY_CHUNK),
+                    ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
+                    stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
+                    face_axis, face_end, face_dom,
+                    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational,
+                    dom, tol, accept, max_iter, do_invert,
+                    out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags,
+                    x, J, fv, u, B, dB, xc, u_start, hist, Jinv, ucorr, u_lat, u_near)
+
+
+@njit(**HOT)
+def invert_rays(r0, r1, ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b,
+                stride_a, stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
+                face_axis, face_end, face_dom,
+                nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
+                tol, accept, max_iter, do_invert,
+                out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags,
+                x, J, fv, u, B, dB, xc, u_start, hist, Jinv, ucorr, u_lat, u_near):
+    """:func:`invert` of rays ``r0 .. r1 - 1``: the body that the CPU and CUDA kernels share.
+
+    ``accept`` is the value-only acceptance radius (0 when fields ride along);
+    the last thirteen arguments are the calling thread's scratch: ``x``, ``u``,
+    ``xc``, ``u_start``, ``ucorr``, ``u_lat``, ``u_near`` (3,); ``J``, ``hist``,
+    ``Jinv`` (3, 3); ``fv`` (C,) or longer; ``B``, ``dB`` (3, MAX_P1).
+    """
+    C = nets.shape[1] - 4
+    for r in range(r0, r1):
+        base = _ray_base(r, n_b, stride_a, stride_b)
+        pos = offsets[r]
+        iters = 0
+        for c in range(ray_ptr[r], ray_ptr[r + 1]):
+            k0, k1 = interval_k0[c], interval_k1[c]
+            if k1 <= k0:
+                continue
+            p = patch[c]
+            lab = p + 1
+            if do_invert:
+                _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
+                             dom, p, u)
+            xc[cross[0]] = ray_xy[r, 0]
+            xc[cross[1]] = ray_xy[r, 1]
+            n_hist = 0
+            last_k = -10
+            cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
+            have_jinv = False
+            for k in range(k0, k1):
+                v = base + k * stride_k
+                if labels[v] != lab:
                     continue
-                p = patch[c]
-                lab = p + 1
-                if do_invert:
-                    _entry_param(face[c], uv[c, 0], uv[c, 1], face_axis, face_end, face_dom,
-                                 dom, p, u)
-                xc[cross[0]] = ray_xy[r, 0]
-                xc[cross[1]] = ray_xy[r, 1]
-                n_hist = 0
-                last_k = -10
-                cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
-                have_jinv = False
-                for k in range(k0, k1):
-                    v = base + k * stride_k
-                    if labels[v] != lab:
-                        continue
-                    out_voxel[pos] = v
-                    out_patch[pos] = p
-                    if not do_invert:
-                        pos += 1
-                        continue
-                    xc[axis] = t0 + (k + 0.5) * h
+                out_voxel[pos] = v
+                out_patch[pos] = p
+                if not do_invert:
+                    pos += 1
+                    continue
+                xc[axis] = t0 + (k + 0.5) * h
+                for d in range(3):
+                    u_start[d] = u[d]
+                status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                     break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB, tol,
+                                     accept, max_iter, cheap)
+                iters += it
+                # a cubic prediction accepted by the value-only check: its residual f
+                # (<= tol) times the inverse Jacobian of the last full evaluation in this
+                # interval corrects the history, so that the extrapolation (which
+                # amplifies history errors 15-fold) keeps passing the check
+                corrected = cheap and it == 1 and status == STATUS_OK and have_jinv
+                if corrected:
+                    f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
                     for d in range(3):
-                        u_start[d] = u[d]
-                    status, it = _newton(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
-                                         break_ptr, rational, dom, p, u, xc, x, J, fv, B, dB, tol,
-                                         accept, max_iter, cheap)
+                        ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
+                                           + Jinv[d, 2] * f2)
+                fresh = False  # Jinv is the inverse Jacobian at this voxel's solution
+                if status == STATUS_OK and not (cheap and it == 1):
+                    have_jinv = _inverse3(J, Jinv)
+                    fresh = have_jinv
+                if status != STATUS_OK:
+                    status, it = _recover(nets, net_ptr, degrees, elem_shape, elem_off,
+                                          breaks, break_ptr, rational, dom, p, u, xc, x, J,
+                                          fv, B, dB, tol, accept, max_iter, h, u_start,
+                                          ucorr, u_lat, u_near, status)
                     iters += it
-                    # a cubic prediction accepted by the value-only check: its residual f
-                    # (<= tol) times the inverse Jacobian of the last full evaluation in this
-                    # interval corrects the history, so that the extrapolation (which
-                    # amplifies history errors 15-fold) keeps passing the check
-                    corrected = cheap and it == 1 and status == STATUS_OK and have_jinv
-                    if corrected:
-                        f0, f1, f2 = x[0] - xc[0], x[1] - xc[1], x[2] - xc[2]
-                        for d in range(3):
-                            ucorr[d] = u[d] - (Jinv[d, 0] * f0 + Jinv[d, 1] * f1
-                                               + Jinv[d, 2] * f2)
-                    fresh = False  # Jinv is the inverse Jacobian at this voxel's solution
-                    if status == STATUS_OK and not (cheap and it == 1):
+                    if status == STATUS_OK:
                         have_jinv = _inverse3(J, Jinv)
                         fresh = have_jinv
-                    if status != STATUS_OK:
-                        status, it = _recover(nets, net_ptr, degrees, elem_shape, elem_off,
-                                              breaks, break_ptr, rational, dom, p, u, xc, x, J,
-                                              fv, B, dB, tol, accept, max_iter, h, u_start,
-                                              ucorr, status)
-                        iters += it
-                        if status == STATUS_OK:
-                            have_jinv = _inverse3(J, Jinv)
-                            fresh = have_jinv
-                    if status != STATUS_OK:
-                        # fields on the extension (STATUS_EXTENDED) or at a failure's best
-                        # iterate (the pipeline replaces those by NaN), flagged by the status
-                        eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
-                                          break_ptr, p, u, x, J, fv, B, dB, rational)
+                if status != STATUS_OK:
+                    # fields on the extension (STATUS_EXTENDED) or at a failure's best
+                    # iterate (the pipeline replaces those by NaN), flagged by the status
+                    eval_bezier_point(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
+                                      break_ptr, p, u, x, J, fv, B, dB, rational)
+                for d in range(3):
+                    out_u[pos, d] = u[d]
+                    if corrected:
+                        u[d] = ucorr[d]
+                for q in range(C):
+                    out_f[pos, q] = fv[q]
+                flag = status
+                if status == STATUS_OK:
+                    # the continuation can carry a solution just outside the domain
+                    # (a prediction clamped towards an outside history, accepted by the
+                    # value-only check): a centre on the extension, flagged as such; the
+                    # continuation goes on as for any solved voxel
                     for d in range(3):
-                        out_u[pos, d] = u[d]
-                        if corrected:
-                            u[d] = ucorr[d]
-                    for q in range(C):
-                        out_f[pos, q] = fv[q]
-                    flag = status
-                    if status == STATUS_OK:
-                        # the continuation can carry a solution just outside the domain
-                        # (a prediction clamped towards an outside history, accepted by the
-                        # value-only check): a centre on the extension, flagged as such; the
-                        # continuation goes on as for any solved voxel
-                        for d in range(3):
-                            if out_u[pos, d] < dom[p, d, 0] or out_u[pos, d] > dom[p, d, 1]:
-                                flag = STATUS_EXTENDED
-                    out_status[pos] = flag
-                    out_flags[v] = flag
-                    # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
-                    # extrapolation from the last converged voxels of this interval, else one
-                    # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
-                    # evaluation.  A cubic prediction is checked with a value-only evaluation.
-                    if status == STATUS_OK and k + 1 < k1:
-                        if last_k != k - 1:
-                            n_hist = 0
-                        if n_hist >= 2:
-                            for d in range(3):
-                                if n_hist >= 3:
-                                    pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
-                                            - hist[2, d])
-                                elif fresh:  # cubic Hermite: the last three and the slope
-                                    pred = (-1.5 * u[d] + 3.0 * hist[0, d] - 0.5 * hist[1, d]
-                                            + 3.0 * h * Jinv[d, axis])
-                                else:
-                                    pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
-                                hist[2, d] = hist[1, d]
-                                hist[1, d] = hist[0, d]
-                                hist[0, d] = u[d]
-                                u[d] = pred
-                            _clamp_inside(u, dom, p, hist[0])
-                            cheap = n_hist >= 3 or fresh
-                            n_hist = min(n_hist + 1, 3)
-                        elif n_hist == 1 and fresh:
-                            # the slope and the previous voxel: u(k+1) = u(k-1) + 2 h u'(k)
-                            cheap = False
-                            for d in range(3):
-                                pred = hist[0, d] + 2.0 * h * Jinv[d, axis]
-                                hist[1, d] = hist[0, d]
-                                hist[0, d] = u[d]
-                                u[d] = pred
-                            _clamp_inside(u, dom, p, hist[0])
-                            n_hist = 2
-                        else:
-                            cheap = False
-                            for d in range(3):
-                                hist[1, d] = hist[0, d]
-                                hist[0, d] = u[d]
-                            n_hist += 1
-                            _predict(J, axis, h, u, dom, p)
-                        last_k = k
-                    else:
+                        if out_u[pos, d] < dom[p, d, 0] or out_u[pos, d] > dom[p, d, 1]:
+                            flag = STATUS_EXTENDED
+                out_status[pos] = flag
+                out_flags[v] = flag
+                # predictor for the next voxel: cubic (error O(h^4)) or quadratic (O(h^3))
+                # extrapolation from the last converged voxels of this interval, else one
+                # free Newton step J^-1 (h e_ray) with the Jacobian of the converged
+                # evaluation.  A cubic prediction is checked with a value-only evaluation.
+                if status == STATUS_OK and k + 1 < k1:
+                    if last_k != k - 1:
                         n_hist = 0
-                        last_k = -10
+                    if n_hist >= 2:
+                        for d in range(3):
+                            if n_hist >= 3:
+                                pred = (4.0 * u[d] - 6.0 * hist[0, d] + 4.0 * hist[1, d]
+                                        - hist[2, d])
+                            elif fresh:  # cubic Hermite: the last three and the slope
+                                pred = (-1.5 * u[d] + 3.0 * hist[0, d] - 0.5 * hist[1, d]
+                                        + 3.0 * h * Jinv[d, axis])
+                            else:
+                                pred = 3.0 * u[d] - 3.0 * hist[0, d] + hist[1, d]
+                            hist[2, d] = hist[1, d]
+                            hist[1, d] = hist[0, d]
+                            hist[0, d] = u[d]
+                            u[d] = pred
+                        _clamp_inside(u, dom, p, hist[0])
+                        cheap = n_hist >= 3 or fresh
+                        n_hist = min(n_hist + 1, 3)
+                    elif n_hist == 1 and fresh:
+                        # the slope and the previous voxel: u(k+1) = u(k-1) + 2 h u'(k)
                         cheap = False
-                    pos += 1
-            out_iters[r] = iters
+                        for d in range(3):
+                            pred = hist[0, d] + 2.0 * h * Jinv[d, axis]
+                            hist[1, d] = hist[0, d]
+                            hist[0, d] = u[d]
+                            u[d] = pred
+                        _clamp_inside(u, dom, p, hist[0])
+                        n_hist = 2
+                    else:
+                        cheap = False
+                        for d in range(3):
+                            hist[1, d] = hist[0, d]
+                            hist[0, d] = u[d]
+                        n_hist += 1
+                        _predict(J, axis, h, u, dom, p)
+                    last_k = k
+                else:
+                    n_hist = 0
+                    last_k = -10
+                    cheap = False
+                pos += 1
+        out_iters[r] = iters

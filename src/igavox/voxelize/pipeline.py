@@ -153,6 +153,48 @@ class VoxelFrame:
     flags: np.ndarray | None = None
     stats: dict[str, Any] = dc_field(default_factory=dict)
     timings: dict[str, float] = dc_field(default_factory=dict)
+    _finish: Any = dc_field(default=None, repr=False)
+
+    def ready(self) -> "VoxelFrame":
+        """Wait for a frame still in flight on the GPU (batch mode); returns ``self``."""
+        finish, self._finish = self._finish, None
+        if finish is not None:
+            finish()
+        return self
+
+
+@dataclass(kw_only=True, eq=False)
+class RayOutputs:
+    """What the ray stages (infill, inversion, fields) of one frame give, on any backend.
+
+    ``labels`` (Z*Y*X,), ``dense`` (n_fields, Z*Y*X) float32, ``xi`` (Z*Y*X, 3) or
+    None, ``flags`` (Z*Y*X,) uint8; ``counters`` (n_rays, 3), ``k0``, ``k1`` (H,),
+    ``iters`` (n_rays,) as the kernels of :mod:`igavox.voxelize.fill` define them.
+    """
+
+    labels: Any = None
+    dense: Any = None
+    xi: Any = None
+    flags: Any = None
+    V: int = 0
+    counters: Any = None
+    k0: Any = None
+    k1: Any = None
+    iters: Any = None
+    need_u: bool = True
+    n_failed: int = 0
+    n_extended: int = 0
+    seconds: dict[str, float] = dc_field(default_factory=dict)
+    #: arrays are the backend's own fresh copies (no copy needed without reuse_outputs)
+    fresh: bool = False
+    #: copies to the host still running (a GPU frame in batch mode): call :meth:`wait`
+    in_flight: bool = False
+    _wait: Any = dc_field(default=None, repr=False)
+
+    def wait(self) -> None:
+        w, self._wait = self._wait, None
+        if w is not None:
+            w(self)
 
 
 def model_bounds(model, mesh: BezierMesh, frames: Sequence[int]) -> np.ndarray:
@@ -177,11 +219,24 @@ class Voxelizer:
         Return the same output arrays from every call (overwritten by the next
         frame): saves the page faults of fresh 100 MB arrays per frame when the
         caller is done with a frame before asking for the next (sequential mode).
+    backend : {"cpu", "cuda", "auto"}
+        Where the ray stages run (:mod:`igavox.voxelize.cuda`); ``auto`` takes a
+        usable GPU, else the CPU.  The values agree to float rounding.
+    defer : bool
+        GPU batch mode: :meth:`frame` returns while the frame's copies to the
+        host are still running; :meth:`VoxelFrame.ready` completes it.
     """
 
     def __init__(self, model, options: VoxelizeOptions | None = None, *,
                  grid: VoxelGrid | None = None, frames: Sequence[int] | None = None,
-                 reuse_outputs: bool = False):
+                 reuse_outputs: bool = False, backend: str = "cpu", defer: bool = False,
+                 in_flight: int = 1):
+        from .cuda import resolve_backend
+        self.backend, self.backend_name = resolve_backend(backend)
+        self.defer = defer and self.backend == "cuda"
+        #: frames whose outputs the GPU keeps at once (batch mode: the queue depth + 2)
+        self.in_flight = max(1, int(in_flight)) if self.defer else 1
+        self._cuda = None
         self.model = model
         self.options = options or VoxelizeOptions()
         o = self.options
@@ -291,15 +346,69 @@ class Voxelizer:
         folded = list(folds.folded)
         c1 = clock()
         Z, Y, X = g.array_shape
-        if self._labels is None:
-            self._labels = np.zeros(Z * Y * X, self.labels_dtype)
-        else:
-            self._labels[:] = 0
-        labels = self._labels
+        if self.backend == "cpu":   # zeroed here: its page faults are the allocation phase
+            if self._labels is None:
+                self._labels = np.zeros(Z * Y * X, self.labels_dtype)
+            else:
+                self._labels[:] = 0
         c2 = clock()
         cr = find_crossings(self.mesh, bez, g, method=o.intersect, orientation=orient,
                             tolerance=o.tolerance, seed=o.seed)
         c3 = clock()
+        if self.backend == "cuda":
+            rays = self._cuda_rays().run(t, pts, bez, nets, net_ptr, cr, clock)
+        else:
+            rays = self._rays_cpu(t, pts, bez, nets, net_ptr, cr, clock)
+        timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2)
+        frame = VoxelFrame(labels=None, fields={}, xi=None, flags=None, stats={},
+                           timings=timings)
+
+        def finish():
+            rays.wait()   # a GPU frame in flight: its copies to the host are done
+            self._assemble(frame, rays, cr, folds)
+            timings["compile"] = compile_seconds() - compile0
+        if self.defer and rays.in_flight:
+            frame._finish = finish   # completed by VoxelFrame.ready() (the store writer)
+        else:
+            finish()
+        return frame
+
+    def _assemble(self, frame, rays, cr, folds) -> None:
+        """The frame's arrays, statistics and ray-stage timings from ``rays``."""
+        Z, Y, X = self.grid.array_shape
+        V, counters, k0, k1, iters = rays.V, rays.counters, rays.k0, rays.k1, rays.iters
+        frame.fields = {plan.name: rays.dense[j].reshape(Z, Y, X)
+                        for j, plan in enumerate(self.plans)}
+        frame.xi = None if rays.xi is None else rays.xi.reshape(Z, Y, X, 3)
+        frame.timings.update(rays.seconds)
+        frame.stats = {
+            "inside_voxels": V, "crossings": cr.n_crossings,
+            "folded_patches": list(folds.folded),
+            "fold_uncertain_patches": list(folds.uncertain),
+            "parity_defects": int(counters[:, 0].sum()),
+            "defect_rays": int((counters[:, 0] > 0).sum()),
+            "overlap_voxels": int(counters[:, 1].sum()),
+            "overlapping_patches": overlap_pairs(cr.ray_ptr, cr.patch, k0, k1,
+                                                 counters).tolist(),
+            "inversion_failures": rays.n_failed,
+            "extended_voxels": rays.n_extended,
+            "newton_iterations_per_voxel": (float(iters.sum() / V) if V and rays.need_u
+                                            else 0.0),
+            "backend": self.backend_name,
+            "intersect": dict(cr.stats)}
+        # with reuse_outputs the internal buffer, overwritten by the next frame
+        labels = rays.labels.reshape(Z, Y, X)
+        if not self.reuse_outputs and not rays.fresh:
+            labels = labels.copy()
+        frame.labels = labels
+        frame.flags = rays.flags.reshape(Z, Y, X)
+
+    def _rays_cpu(self, t, pts, bez, nets, net_ptr, cr, clock) -> "RayOutputs":
+        """Infill, inversion and fields of one frame on the CPU kernels."""
+        o, g = self.options, self.grid
+        Z, Y, X = g.array_shape
+        c3 = clock()
+        labels = self._labels
         strides = {0: 1, 1: X, 2: X * Y}  # flat strides of world axes x, y, z
         a, b = g.cross_axes
         n_b = g.shape[b]
@@ -315,7 +424,7 @@ class Voxelizer:
         c4 = clock()
         offsets = np.r_[0, np.cumsum(n_owned)].astype(np.int64)
         V = int(offsets[-1])
-        need_u = (o.interp == "exact" or o.store_xi or not self.single_element)
+        need_u = self.need_u
         out_voxel = self._scratch("voxel", V, (), np.int64)
         out_patch = self._scratch("patch", V, (), np.int32)
         out_u = self._scratch("u", V, (3,))
@@ -336,43 +445,38 @@ class Voxelizer:
         c5 = clock()
         N = Z * Y * X
         dense = self._output("fields", (len(self.plans), N), np.float32, np.nan)
-        self._fill_fields(t, pts, bez, out_voxel, out_patch, out_u, out_f, need_u, dense)
+        self._fill_fields(t, pts, bez, offsets, out_voxel, out_patch, out_u, out_f, need_u,
+                          dense)
         # a voxel whose inversion failed has no trustworthy parameters: NaN fields (and xi),
         # not the best iterate's values; its status stays in flags
         failed_at = (out_voxel[np.isin(out_status, FAILED_STATUSES)] if need_u
                      else out_voxel[:0])
         if len(failed_at):
             dense[:, failed_at] = np.nan
-        fields = {plan.name: dense[j].reshape(Z, Y, X) for j, plan in enumerate(self.plans)}
         xi = None
         if o.store_xi:
             xi = self._output("xi", (Z * Y * X, 3), np.float32, np.nan)
             xi[out_voxel] = out_u
             xi[failed_at] = np.nan
-            xi = xi.reshape(Z, Y, X, 3)
         c6 = clock()
-        timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2,
-                       infill=c4 - c3, inversion=c5 - c4, fields=c6 - c5,
-                       compile=compile_seconds() - compile0)
-        failed = len(failed_at)
         extended = int((out_status == STATUS_EXTENDED).sum()) if need_u else 0
-        stats = {"inside_voxels": V, "crossings": cr.n_crossings, "folded_patches": folded,
-                 "fold_uncertain_patches": list(folds.uncertain),
-                 "parity_defects": int(counters[:, 0].sum()),
-                 "defect_rays": int((counters[:, 0] > 0).sum()),
-                 "overlap_voxels": int(counters[:, 1].sum()),
-                 "overlapping_patches": overlap_pairs(cr.ray_ptr, cr.patch, k0, k1,
-                                                      counters).tolist(),
-                 "inversion_failures": failed,
-                 "extended_voxels": extended,
-                 "newton_iterations_per_voxel": float(iters.sum() / V) if V and need_u else 0.0,
-                 "intersect": dict(cr.stats)}
-        # with reuse_outputs the internal buffer, overwritten by the next frame
-        out_labels = labels.reshape(Z, Y, X)
-        if not self.reuse_outputs:
-            out_labels = out_labels.copy()
-        return VoxelFrame(labels=out_labels, fields=fields, xi=xi,
-                          flags=flags.reshape(Z, Y, X), stats=stats, timings=timings)
+        return RayOutputs(labels=labels, dense=dense, xi=xi, flags=flags, V=V,
+                          counters=counters, k0=k0, k1=k1, iters=iters, need_u=need_u,
+                          n_failed=len(failed_at), n_extended=extended,
+                          seconds={"infill": c4 - c3, "inversion": c5 - c4,
+                                   "fields": c6 - c5})
+
+    @property
+    def need_u(self) -> bool:
+        """Whether the inversion must compute parametric coordinates (not only owners)."""
+        o = self.options
+        return o.interp == "exact" or o.store_xi or not self.single_element
+
+    def _cuda_rays(self):
+        if self._cuda is None:
+            from .cuda.frames import CudaRays
+            self._cuda = CudaRays(self)
+        return self._cuda
 
     def _codes(self, source):
         """Derive-code table of the plans of one source field (rows into ``dense``)."""
@@ -380,48 +484,61 @@ class Voxelizer:
         return derive_codes([(j, p.quantity) for j, p in enumerate(self.plans)
                              if p.source == source], kind)
 
-    def _fill_fields(self, t, pts, bez, out_voxel, out_patch, out_u, out_f, need_u, dense):
+    def _fill_fields(self, t, pts, bez, offsets, out_voxel, out_patch, out_u, out_f, need_u,
+                     dense):
         """Evaluate, derive and store every planned field into ``dense`` (n, Z*Y*X)."""
-        m, o, et = self.model, self.options, self.elements
+        o, et = self.options, self.elements
         tables = (et.element_shape, et.element_offset, et.breaks, et.break_ptr)
         if o.interp == "exact":
             for s in self.cp_sources:
                 scatter_fields(out_voxel, np.ascontiguousarray(out_f[:, self.cp_columns[s]]),
                                self._codes(s), dense)
             for s in self.gauss_sources:
-                f = m.fields[s]
-                g = [np.asarray(x, np.float64) for x in f.gauss_points]
-                gauss_fields(out_voxel, out_patch, out_u, *tables, *g,
-                             *(lagrange_denominators(x) for x in g),
-                             np.ascontiguousarray(f.frame(t)), self._codes(s), dense)
+                gauss_fields(out_voxel, out_patch, out_u, *tables, *self._gauss_tables(s),
+                             *self._gauss_values(s, t), self._codes(s), dense)
             return
-        g = self.grid
-        grid_args = (g.shape[0], g.shape[1], np.asarray(g.origin, np.float64), g.spacing,
-                     g.axis)
         owner = (out_voxel, out_patch, out_u, bool(need_u), *tables)
-        nearest = o.interp == "nearest"
         for s in self.cp_sources + self.gauss_sources:
-            f = m.fields[s]
-            if f.location == "control_points":
-                ptr, idx, points, vals = self.support_ptr, self.support_idx, pts, f.frame(t)
-            else:
-                gp = self._gauss_positions(bez, f)
-                ptr = np.arange(0, m.n_elements * gp.shape[1] + 1, gp.shape[1], dtype=np.int64)
-                idx = np.arange(ptr[-1], dtype=np.int64)
-                points, vals = gp.reshape(-1, 3), f.frame(t).reshape(-1, f.n_components)
-            codes = self._codes(s)
-            if nearest:
-                # the nearest point's scalar is the scalar of its value: derive per point
-                vals = np.stack([derive(vals, f.kind, self.plans[r].quantity)
-                                 for r in codes[:, 0]], axis=1)
-                codes = np.stack([codes[:, 0], np.zeros_like(codes[:, 0]),
-                                  np.arange(len(codes))], axis=1)
-            # C-contiguous, writable float64 (a model's frames may be read-only views): one
-            # signature whatever the input
-            point_fields(*owner, *grid_args, ptr, idx,
-                         np.require(points, np.float64, ("C", "W")),
-                         np.require(vals, np.float64, ("C", "W")), o.shepard_power, nearest,
-                         codes, dense)
+            ptr, idx, points, vals, codes = self._point_inputs(s, t, pts, bez)
+            point_fields(offsets, *owner, *self._grid_args(), ptr, idx, points, vals,
+                         o.shepard_power, o.interp == "nearest", codes, dense)
+
+    def _gauss_tables(self, source) -> tuple[np.ndarray, ...]:
+        """Gauss positions ``gu, gv, gw`` of a Gauss-point field and their Lagrange
+        denominators ``du, dv, dw``."""
+        g = [np.asarray(x, np.float64) for x in self.model.fields[source].gauss_points]
+        return (*g, *(lagrange_denominators(x) for x in g))
+
+    def _gauss_values(self, source, t) -> tuple[np.ndarray]:
+        return (np.ascontiguousarray(self.model.fields[source].frame(t), np.float64),)
+
+    def _grid_args(self) -> tuple:
+        """``nx, ny, origin, h, axis`` of :func:`point_fields`."""
+        g = self.grid
+        return (g.shape[0], g.shape[1], np.asarray(g.origin, np.float64), g.spacing, g.axis)
+
+    def _point_inputs(self, source, t, pts, bez) -> tuple[np.ndarray, ...]:
+        """``ptr, idx, points, vals, codes`` of :func:`point_fields` for one source field."""
+        m = self.model
+        f = m.fields[source]
+        if f.location == "control_points":
+            ptr, idx, points, vals = self.support_ptr, self.support_idx, pts, f.frame(t)
+        else:
+            gp = self._gauss_positions(bez, f)
+            ptr = np.arange(0, m.n_elements * gp.shape[1] + 1, gp.shape[1], dtype=np.int64)
+            idx = np.arange(ptr[-1], dtype=np.int64)
+            points, vals = gp.reshape(-1, 3), f.frame(t).reshape(-1, f.n_components)
+        codes = self._codes(source)
+        if self.options.interp == "nearest":
+            # the nearest point's scalar is the scalar of its value: derive per point
+            vals = np.stack([derive(vals, f.kind, self.plans[r].quantity)
+                             for r in codes[:, 0]], axis=1)
+            codes = np.stack([codes[:, 0], np.zeros_like(codes[:, 0]),
+                              np.arange(len(codes))], axis=1)
+        # C-contiguous, writable float64 (a model's frames may be read-only views): one
+        # signature whatever the input
+        return (ptr, idx, np.require(points, np.float64, ("C", "W")),
+                np.require(vals, np.float64, ("C", "W")), codes)
 
     def _voxel_xyz(self, voxels):
         g = self.grid
@@ -448,8 +565,8 @@ class Voxelizer:
         return out
 
 
-def voxelize(model, frame: int = 0, *, grid: VoxelGrid | None = None, **options
-             ) -> VoxelFrame:
+def voxelize(model, frame: int = 0, *, grid: VoxelGrid | None = None, backend: str = "cpu",
+             **options) -> VoxelFrame:
     """Voxelize one frame of a model.
 
     Parameters
@@ -458,6 +575,8 @@ def voxelize(model, frame: int = 0, *, grid: VoxelGrid | None = None, **options
     frame : int
     grid : VoxelGrid, optional
         Default: from the bounding box over all frames and ``resolution``.
+    backend : {"cpu", "cuda", "auto"}
+        Where the ray stages run (see :class:`Voxelizer`).
     **options
         Fields of :class:`VoxelizeOptions` (``resolution=256``,
         ``intersect="watertight"``, ``interp="exact"``, ``fields=None``, ...).
@@ -471,4 +590,5 @@ def voxelize(model, frame: int = 0, *, grid: VoxelGrid | None = None, **options
     """
     if "fields" in options and options["fields"] is not None:
         options["fields"] = tuple(options["fields"])
-    return Voxelizer(model, VoxelizeOptions(**options), grid=grid).frame(frame)
+    return Voxelizer(model, VoxelizeOptions(**options), grid=grid,
+                     backend=backend).frame(frame)

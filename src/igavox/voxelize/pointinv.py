@@ -10,7 +10,8 @@ The status codes end up in the per-voxel flags (docs/voxelize.md).
 
 from __future__ import annotations
 
-import numpy as np
+import math
+
 from numba import njit
 
 from ..jit import HOT
@@ -34,7 +35,7 @@ def _inverse3(J, out):
     det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
            - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
            + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-    if det == 0.0 or not np.isfinite(det):
+    if det == 0.0 or not math.isfinite(det):
         return False
     i = 1.0 / det
     out[0, 0] = (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1]) * i
@@ -55,7 +56,7 @@ def _newton_step(J, f0, f1, f2):
     det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
            - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
            + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-    if det == 0.0 or not np.isfinite(det):
+    if det == 0.0 or not math.isfinite(det):
         return False, 0.0, 0.0, 0.0
     idet = 1.0 / det
     d0 = -idet * (f0 * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
@@ -190,7 +191,7 @@ def _free_clamped(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_pt
 
 @njit(cache=True)
 def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
-             u, xc, x, J, fv, B, dB, tol, accept, max_iter):
+             u, xc, x, J, fv, B, dB, tol, accept, max_iter, u_ext, u_near):
     """Newton from a 3x3x3 lattice of seeds in the patch domain; (solved, evaluations).
 
     When no seed converges, the seed whose Newton kept leaving the domain
@@ -203,9 +204,7 @@ def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
     be a mirror image across a collapsed face.
     """
     spent = 0
-    u_ext = np.empty(3)
-    u_near = np.empty(3)
-    r_near = np.inf
+    r_near = math.inf
     cold = max_iter < 0   # False, as a runtime bool: a literal False compiles _newton twice
     for seed in range(27):
         for d in range(3):
@@ -223,7 +222,7 @@ def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
                 r_near = r
                 for d in range(3):
                     u_near[d] = u[d]
-    if r_near < np.inf:
+    if r_near < math.inf:
         for d in range(3):
             u[d] = u_near[d]
         outcome, it = _free_clamped(nets, net_ptr, degrees, elem_shape, elem_off, breaks,
@@ -237,7 +236,8 @@ def _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
 
 @njit(cache=True)  # a rare path: compiled once, called, not inlined
 def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom, p,
-             u, xc, x, J, fv, B, dB, tol, accept, max_iter, h, u_start, u_best, status):
+             u, xc, x, J, fv, B, dB, tol, accept, max_iter, h, u_start, u_best, u_lat, u_near,
+             status):
     """After the continuation's Newton failed at a voxel: (status, evaluations).
 
     1. Newton free to leave the domain by half a boundary element
@@ -258,6 +258,8 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
        with ``u`` there, so the fields take their natural extension.  Else the
        first failure's status, at its best iterate.
     On return ``x``, ``J``, ``fv`` are at ``u`` when the status is OK.
+    ``u_best``, ``u_lat``, ``u_near`` are (3,) scratch of the caller's thread (no
+    allocation here: the same code runs as a CUDA device function).
     """
     spent = 0
     if status != STATUS_OUTSIDE or max(abs(x[0] - xc[0]), abs(x[1] - xc[1]),
@@ -276,7 +278,8 @@ def _recover(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, ra
     # the continuation jumped (a solution across a collapsed axis), or Newton stalls on a
     # collapsed face or finds the mirror image beyond it: the lattice finds the one inside
     ok, it = _restart(nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr,
-                      rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter)
+                      rational, dom, p, u, xc, x, J, fv, B, dB, tol, accept, max_iter, u_lat,
+                      u_near)
     spent += it
     if ok:
         return STATUS_OK, spent

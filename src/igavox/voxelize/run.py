@@ -116,6 +116,8 @@ class RunReport:
     #: with ``dask``: the scheduler ``address``, ``cluster``, ``workers`` (worker -> frames
     #: written), ``setup_seconds`` (worker -> its one-time setup), ``model`` (how it got there)
     dask: dict | None = None
+    #: where the ray stages ran ("cpu", or "cuda: <GPU name>")
+    backend: str = "cpu"
 
 
 def _refusal(path, est, avail, limit_name, *, options, mode, store_xi, n_fields) -> str:
@@ -186,7 +188,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                  dtype: str = "float32", overwrite: bool = False, wait: bool = False,
                  check_memory: bool = True,
                  progress: Callable[[int, int, float], None] | None = None,
-                 dask=None, loader: Callable[[], object] | None = None) -> RunReport:
+                 dask=None, loader: Callable[[], object] | None = None,
+                 backend: str = "cpu") -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
     Parameters
@@ -223,6 +226,10 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         With ``dask``: a picklable callable that rebuilds ``model`` on a
         worker (``igavox voxelize`` passes the file names); default: the
         model is pickled and sent to every worker.
+    backend : {"cpu", "cuda", "auto"}
+        Where the ray stages run (:mod:`igavox.voxelize.cuda`).  Recorded in the
+        store's parameters and in every frame record; a store may be resumed on
+        another backend (the values agree to float rounding).
 
     Returns
     -------
@@ -246,10 +253,14 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         if mode == "batch":
             raise IgavoxError("--mode batch does not apply to --dask (each worker writes "
                               "one frame at a time; use more workers)")
+        if backend != "cpu":
+            raise IgavoxError("--backend cuda|auto does not apply to --dask (the workers "
+                              "run the CPU kernels)")
     compile_start = compile_seconds()   # numba compiles (a first run) book apart
     # the grid covers every frame of the model, not only the selected ones, so that
     # stores of different frame ranges of one animation line up voxel for voxel
-    vox = Voxelizer(model, options, reuse_outputs=(mode == "sequential"))
+    vox = Voxelizer(model, options, reuse_outputs=(mode == "sequential"), backend=backend,
+                    defer=(mode == "batch"))
     spec = StoreSpec(
         grid=vox.grid, frame_indices=tuple(frames),
         times=tuple(float(model.times[t]) for t in frames),
@@ -258,7 +269,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                      for p in vox.plans),
         labels_dtype=labels_dtype_for(model.n_patches), store_xi=options.store_xi,
         store_flags=True,   # every voxel's inversion status, failures included
-        parameters={**options.to_dict(), "dtype": dtype, "grid": vox.grid.to_dict()},
+        parameters={**options.to_dict(), "dtype": dtype, "grid": vox.grid.to_dict(),
+                    "backend": vox.backend_name},
         input_checksum=model_checksum(model), igavox_version=__version__,
         length_unit=str(model.metadata.get("length_unit", "")),
         time_unit=str(model.metadata.get("time_unit", "")))
@@ -281,10 +293,12 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                                                loader=loader, totals=totals,
                                                progress=progress, resumed=resumed)
         else:
+            depth = batch_depth(frame_bytes(vox.grid, len(vox.plans), options.store_xi),
+                                memory_limit)
+            # GPU output slots: the frames queued, the one being written, the one computed
+            vox.in_flight = depth + 2 if vox.defer else 1
             done = _run_frames(vox, store, frames, pending, mode=mode, totals=totals,
-                               progress=progress, resumed=resumed,
-                               depth=batch_depth(frame_bytes(vox.grid, len(vox.plans),
-                                                             options.store_xi), memory_limit))
+                               progress=progress, resumed=resumed, depth=depth)
         if not store.pending():
             store.finalize()
         # the setup's compiles too (grid, tables), not only those inside the frames
@@ -304,7 +318,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                      frames_resumed=resumed, seconds_per_phase=totals,
                      stats=store_totals(store), grid=vox.grid.to_dict(), how=store.how,
                      memory={**est.to_dict(), "available": avail, "limit": limit_name},
-                     dask=dask_info)
+                     dask=dask_info, backend=vox.backend_name)
 
 
 def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progress,
@@ -335,6 +349,7 @@ def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed,
     n_total = store.n_frames
 
     def write(i, fr):
+        fr.ready()   # a GPU frame in flight: its copies to the host are done
         fr.stats["frame"] = frames[i]
         # the store times its own write (validation, cast, compression, chunks) and
         # books it in the frame record: the table and the store show the same figure

@@ -1,0 +1,83 @@
+"""Helper of tests/test_cuda.py: every CUDA kernel compiles to PTX, without a GPU.
+
+    NUMBA_ENABLE_CUDASIM=1 python tests/_cuda_ptx.py record SIGS.pkl
+    python tests/_cuda_ptx.py compile SIGS.pkl
+
+``record`` runs the CUDA backend under numba's simulator on small models
+(every interp mode, Gauss-point and control-point fields, --store-xi) and
+keeps the numba types of every kernel launch's arguments; ``compile`` (a
+separate process, the real numba-cuda target) compiles each kernel for those
+types to PTX for compute capability 9.0 with NVVM, which needs no driver:
+only the device query for the compute capability is answered here.  The
+simulator alone would not catch code that the CUDA target rejects (a NumPy
+ufunc on scalars, an allocation, an unsupported call), because under it the
+kernels call the compiled CPU functions.
+"""
+
+from __future__ import annotations
+
+import pickle
+import sys
+
+KERNELS = ("infill_kernel", "invert_kernel", "scatter_kernel", "gauss_kernel", "point_kernel",
+           "xi_kernel", "failed_kernel", "fill_kernel", "status_count_kernel")
+
+
+def record(path):
+    import numba
+    import numpy as np
+    from igavox.demos import build
+    from igavox.voxelize.cuda import kernels as K
+    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+    sigs: dict[str, set] = {k: set() for k in KERNELS}
+
+    class Recorder:
+        def __init__(self, name, kernel):
+            self.name, self.kernel = name, kernel
+
+        def __getitem__(self, config):
+            launch = self.kernel[config]
+
+            def call(*args):
+                sigs[self.name].add(tuple(numba.typeof(K._plain(a)) for a in args))
+                return launch(*args)
+            return call
+
+    for name in KERNELS:
+        setattr(K, name, Recorder(name, getattr(K, name)))
+    runs = [("heart", dict(interp="exact", store_xi=True)),
+            ("heart", dict(interp="nearest")), ("heart", dict(interp="shepard")),
+            ("twisted_bar", dict(interp="exact")), ("cube", dict(interp="nearest"))]
+    for demo, opts in runs:   # the heart: Gauss-point strain and control-point scalars
+        Voxelizer(build(demo), VoxelizeOptions(resolution=8, **opts),
+                  backend="cuda").frame(0)
+    missing = [k for k, v in sigs.items() if not v]
+    if missing:
+        raise SystemExit(f"kernels never launched: {missing}")
+    with open(path, "wb") as fh:
+        pickle.dump({k: sorted(v, key=str) for k, v in sigs.items()}, fh)
+    print(sum(len(v) for v in sigs.values()), "signatures")
+
+
+def compile_all(path):
+    import time
+    import numba.cuda.dispatcher as dispatcher
+    from numba import cuda
+
+    class _Device:   # what a device query would answer on an H100
+        compute_capability = (9, 0)
+    dispatcher.get_current_device = lambda: _Device()
+    from igavox.voxelize.cuda import kernels as K
+    with open(path, "rb") as fh:
+        sigs = pickle.load(fh)
+    for name, variants in sigs.items():
+        fn = getattr(K, name).py_func
+        for sig in variants:
+            t0 = time.perf_counter()
+            ptx, _ = cuda.compile_ptx(fn, sig, cc=(9, 0))
+            assert ".entry" in ptx, name
+            print(f"{name}: {len(ptx)} bytes of PTX in {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    {"record": record, "compile": compile_all}[sys.argv[1]](sys.argv[2])

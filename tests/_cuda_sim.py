@@ -1,0 +1,128 @@
+"""Helper of tests/test_cuda.py, run under ``NUMBA_ENABLE_CUDASIM=1``.
+
+    python tests/_cuda_sim.py frames | stores DIR
+
+``frames``: the CPU and CUDA backends on a cube, the twisted bar and the heart
+at 16R, every interp mode, --store-xi: labels, flags and statistics must be
+identical, fields and xi equal within float tolerance, NaN in the same voxels.
+``stores DIR``: ``run_voxelize`` with the CUDA backend in sequential and batch
+mode (frames in flight through the output slots), a store resumed across
+backends, each compared with a CPU store.  Prints one JSON line of what was
+compared; any mismatch raises (exit code 1).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+
+assert os.environ.get("NUMBA_ENABLE_CUDASIM") == "1"
+
+CASES = [("cube", 8, "exact"), ("twisted_bar", 12, "exact"), ("heart", 16, "exact"),
+         ("heart", 16, "nearest"), ("heart", 16, "shepard")]
+
+
+def compare_frames(a, b, what):
+    assert np.array_equal(a.labels, b.labels), f"{what}: labels differ"
+    assert np.array_equal(a.flags, b.flags), f"{what}: flags differ"
+    worst = 0.0
+    for k in a.fields:
+        x, y = a.fields[k], b.fields[k]
+        assert np.array_equal(np.isnan(x), np.isnan(y)), f"{what}: NaN of {k} differ"
+        m = ~np.isnan(x)
+        scale = max(1.0, float(np.abs(x[m]).max(initial=0.0)))
+        err = float(np.abs(x[m] - y[m]).max(initial=0.0)) / scale
+        assert err <= 1e-6, f"{what}: {k} differs by {err:.3g} (relative)"
+        worst = max(worst, err)
+    if a.xi is not None:
+        assert np.array_equal(np.isnan(a.xi), np.isnan(b.xi)), f"{what}: NaN of xi differ"
+        worst = max(worst, float(np.nanmax(np.abs(a.xi - b.xi), initial=0.0)))
+    sa = {k: v for k, v in a.stats.items() if k not in ("backend", "intersect")}
+    sb = {k: v for k, v in b.stats.items() if k not in ("backend", "intersect")}
+    assert sa == sb, f"{what}: statistics differ: {sa} vs {sb}"
+    assert b.stats["backend"].startswith("cuda"), b.stats["backend"]
+    return worst
+
+
+def frames():
+    from igavox.demos import build
+    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+    out = []
+    for demo, res, interp in CASES:
+        m = build(demo)
+        o = VoxelizeOptions(resolution=res, interp=interp, store_xi=interp == "exact")
+        cpu, gpu = Voxelizer(m, o), Voxelizer(m, o, backend="cuda")
+        for t in (0, m.n_frames // 2):
+            a, b = cpu.frame(t), gpu.frame(t)
+            err = compare_frames(a, b, f"{demo} {res}R {interp} frame {t}")
+            out.append({"case": f"{demo}:{res}:{interp}:{t}", "inside": int(a.stats[
+                "inside_voxels"]), "max_abs_diff": err})
+    assert sum(c["inside"] for c in out) > 0
+    print(json.dumps({"frames": out}))
+
+
+def stores(tmp):
+    from igavox.demos import build
+    from igavox.store import VoxelStore
+    from igavox.voxelize.pipeline import VoxelizeOptions
+    from igavox.voxelize.run import run_voxelize
+    m = build("heart", n_frames=6)
+    o = VoxelizeOptions(resolution=16)
+    frames = list(range(6))
+    ref = os.path.join(tmp, "cpu.zarr")
+    run_voxelize(m, ref, options=o, frames=frames)
+    made = {}
+    for mode in ("sequential", "batch"):
+        p = os.path.join(tmp, f"cuda-{mode}.zarr")
+        # batch: 1 MB of frames in flight -> a queue of 2, so the slots are reused
+        rep = run_voxelize(m, p, options=o, frames=frames, mode=mode, backend="cuda",
+                           memory_limit=1e6)
+        assert rep.backend.startswith("cuda") and rep.frames_written == 6, rep
+        made[mode] = p
+    # resumed across backends: interrupted after 3 frames on the CPU, finished on the GPU
+    mixed = os.path.join(tmp, "mixed.zarr")
+    try:
+        run_voxelize(m, mixed, options=o, frames=frames, progress=_stop_after(3))
+    except _Stop:
+        pass
+    rep = run_voxelize(m, mixed, options=o, frames=frames, backend="cuda")
+    assert rep.frames_resumed == 3 and rep.frames_written == 3, rep
+    made["resumed"] = mixed
+    a = VoxelStore.open(ref)
+    for what, p in made.items():
+        b = VoxelStore.open(p)
+        assert b.spec.parameters["backend"].startswith("cuda" if what != "resumed" else "cpu")
+        for i in frames:
+            fa, fb = a.read_frame(i), b.read_frame(i)
+            assert np.array_equal(fa["labels"], fb["labels"]), f"{what}: labels of frame {i}"
+            for name, x in fa["fields"].items():
+                y = fb["fields"][name]
+                assert np.array_equal(np.isnan(x), np.isnan(y)), f"{what} {name} {i}: NaN"
+                assert np.allclose(x, y, equal_nan=True, rtol=1e-6, atol=1e-6), (what, name, i)
+            ra, rb = a.attrs["frames"][i]["frame"], b.attrs["frames"][i]["frame"]
+            assert ra["inside_voxels"] == rb["inside_voxels"] > 0, (what, i)
+        backends = {b.attrs["frames"][i]["frame"]["backend"].split(":")[0] for i in frames}
+        assert backends == ({"cpu", "cuda"} if what == "resumed" else {"cuda"}), backends
+    print(json.dumps({"stores": sorted(made), "frames": len(frames)}))
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_after(n):
+    """A progress callback that interrupts the run after ``n`` frames (as Ctrl-C would)."""
+    def progress(done, total, per_frame):
+        if done >= n:
+            raise _Stop
+    return progress
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "frames":
+        frames()
+    else:
+        stores(sys.argv[2])

@@ -1,0 +1,96 @@
+"""The CUDA backend without a GPU: numba's simulator, PTX compilation, the errors.
+
+The simulator runs the kernels as Python that calls the compiled CPU
+functions, so it checks the backend's plumbing (uploads, output slots,
+offsets, field columns, NaN of failed voxels, batch frames in flight, resume
+across backends) against the CPU path; ``test_kernels_compile_to_ptx`` checks
+that the CUDA target itself accepts every kernel and everything it calls,
+for the argument types the simulator runs recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).parent
+
+
+def _env(**extra):
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    env.update(extra)
+    return env
+
+
+def _run(args, *, sim: bool, timeout=900, cwd=None):
+    env = _env(NUMBA_ENABLE_CUDASIM="1") if sim else _env()
+    return subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd)
+
+
+def _last_json(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_simulator_frames_match_cpu():
+    r = _run([str(HERE / "_cuda_sim.py"), "frames"], sim=True)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    res = _last_json(r.stdout)["frames"]
+    cases = {c["case"].rsplit(":", 1)[0] for c in res}
+    assert {"cube:8:exact", "twisted_bar:12:exact", "heart:16:exact", "heart:16:nearest",
+            "heart:16:shepard"} <= cases
+    assert all(c["inside"] > 0 and c["max_abs_diff"] <= 1e-6 for c in res), res
+
+
+def test_simulator_stores_sequential_batch_and_resume(tmp_path):
+    r = _run([str(HERE / "_cuda_sim.py"), "stores", str(tmp_path)], sim=True)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    assert _last_json(r.stdout)["stores"] == ["batch", "resumed", "sequential"]
+
+
+def test_kernels_compile_to_ptx(tmp_path):
+    pytest.importorskip("numba_cuda", reason="numba-cuda is in the test extra")
+    sigs = tmp_path / "sigs.pkl"
+    r = _run([str(HERE / "_cuda_ptx.py"), "record", str(sigs)], sim=True)
+    assert r.returncode == 0, r.stderr[-4000:]
+    r = _run([str(HERE / "_cuda_ptx.py"), "compile", str(sigs)], sim=False)
+    assert r.returncode == 0, r.stderr[-4000:]
+    compiled = {line.split(":")[0] for line in r.stdout.splitlines() if "bytes of PTX" in line}
+    assert {"infill_kernel", "invert_kernel", "scatter_kernel", "gauss_kernel",
+            "point_kernel", "xi_kernel", "failed_kernel"} <= compiled, r.stdout
+
+
+def test_backend_cuda_without_gpu_is_one_line(tmp_path):
+    out = tmp_path / "c.zarr"
+    r = _run(["-m", "igavox", "voxelize", "demo:cube", "-r", "8", "--backend", "cuda",
+              "-o", str(out)], sim=False, timeout=300)
+    assert r.returncode != 0
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "--backend cuda:" in err[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_backend_auto_without_gpu_runs_on_cpu(tmp_path):
+    out = tmp_path / "a.zarr"
+    r = _run(["-m", "igavox", "voxelize", "demo:cube", "-r", "8", "--backend", "auto",
+              "--frames", "0:2", "-o", str(out)], sim=False, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "backend: cpu (auto: " in r.stdout
+    from igavox.store import VoxelStore
+    s = VoxelStore.open(str(out))
+    assert s.spec.parameters["backend"].startswith("cpu (auto")
+    assert s.attrs["frames"][0]["frame"]["backend"].startswith("cpu")
+
+
+def test_backend_name_is_checked():
+    from igavox.errors import IgavoxError
+    from igavox.voxelize.cuda import resolve_backend
+    with pytest.raises(IgavoxError, match="--backend must be one of cpu, cuda, auto"):
+        resolve_backend("gpu")
+    assert resolve_backend("cpu") == ("cpu", "cpu")
