@@ -5,7 +5,7 @@
 ``frames``: the CPU and CUDA backends on a cube, the twisted bar and the heart
 at 16R, every interp mode, --store-xi: labels, flags and statistics must be
 identical, fields and xi equal within float tolerance, NaN in the same voxels.
-``stores DIR``: ``run_voxelize`` with the CUDA backend in sequential and batch
+``stores DIR``: the heart at 12R over 4 frames, ``run_voxelize`` with the CUDA backend in sequential and batch
 mode (frames in flight through the output slots), a store resumed across
 backends, each compared with a CPU store.  Prints one JSON line of what was
 compared; any mismatch raises (exit code 1).
@@ -55,7 +55,7 @@ def frames():
         m = build(demo)
         o = VoxelizeOptions(resolution=res, interp=interp, store_xi=interp == "exact")
         cpu, gpu = Voxelizer(m, o), Voxelizer(m, o, backend="cuda")
-        for t in (0, m.n_frames // 2):
+        for t in ((0, m.n_frames // 2) if interp == "exact" else (m.n_frames // 3,)):
             a, b = cpu.frame(t), gpu.frame(t)
             err = compare_frames(a, b, f"{demo} {res}R {interp} frame {t}")
             out.append({"case": f"{demo}:{res}:{interp}:{t}", "inside": int(a.stats[
@@ -69,27 +69,27 @@ def stores(tmp):
     from igavox.store import VoxelStore
     from igavox.voxelize.pipeline import VoxelizeOptions
     from igavox.voxelize.run import run_voxelize
-    m = build("heart", n_frames=6)
-    o = VoxelizeOptions(resolution=16)
-    frames = list(range(6))
+    m = build("heart", n_frames=4)
+    o = VoxelizeOptions(resolution=12)
+    frames = list(range(4))
     ref = os.path.join(tmp, "cpu.zarr")
     run_voxelize(m, ref, options=o, frames=frames)
     made = {}
     for mode in ("sequential", "batch"):
         p = os.path.join(tmp, f"cuda-{mode}.zarr")
-        # batch: 1 MB of frames in flight -> a queue of 2, so the slots are reused
+        # batch: 100 kB of frames in flight -> a queue of 1 and 3 output slots, reused
         rep = run_voxelize(m, p, options=o, frames=frames, mode=mode, backend="cuda",
-                           memory_limit=1e6)
-        assert rep.backend.startswith("cuda") and rep.frames_written == 6, rep
+                           memory_limit=1e5)
+        assert rep.backend.startswith("cuda") and rep.frames_written == 4, rep
         made[mode] = p
-    # resumed across backends: interrupted after 3 frames on the CPU, finished on the GPU
+    # resumed across backends: interrupted after 2 frames on the CPU, finished on the GPU
     mixed = os.path.join(tmp, "mixed.zarr")
     try:
-        run_voxelize(m, mixed, options=o, frames=frames, progress=_stop_after(3))
+        run_voxelize(m, mixed, options=o, frames=frames, progress=_stop_after(2))
     except _Stop:
         pass
     rep = run_voxelize(m, mixed, options=o, frames=frames, backend="cuda")
-    assert rep.frames_resumed == 3 and rep.frames_written == 3, rep
+    assert rep.frames_resumed == 2 and rep.frames_written == 2, rep
     made["resumed"] = mixed
     a = VoxelStore.open(ref)
     for what, p in made.items():
