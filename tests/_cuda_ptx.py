@@ -1,12 +1,12 @@
 """Helper of tests/test_cuda.py: every CUDA kernel compiles to PTX, without a GPU.
 
-    NUMBA_ENABLE_CUDASIM=1 python tests/_cuda_ptx.py record SIGS.pkl
+    NUMBA_ENABLE_CUDASIM=1 python tests/_cuda_sim.py frames SIGS.pkl
     python tests/_cuda_ptx.py compile SIGS.pkl
 
-``record`` runs the CUDA backend under numba's simulator on small models
-(every interp mode, Gauss-point and control-point fields, --store-xi) and
-keeps the numba types of every kernel launch's arguments; ``compile`` (a
-separate process, the real numba-cuda target) compiles each kernel for those
+The simulator run (every interp mode, Gauss-point and control-point fields,
+--store-xi) keeps the numba types of every kernel launch's arguments
+(:func:`install_recorder`); ``compile`` (a separate process, the real
+numba-cuda target) compiles each kernel for those
 types to PTX for compute capability 9.0 with NVVM, which needs no driver:
 only the device query for the compute capability is answered here.  The
 simulator alone would not catch code that the CUDA target rejects (a NumPy
@@ -19,16 +19,15 @@ from __future__ import annotations
 import pickle
 import sys
 
-KERNELS = ("infill_kernel", "invert_kernel", "scatter_kernel", "gauss_kernel", "point_kernel",
-           "xi_kernel", "failed_kernel", "fill_kernel", "status_count_kernel")
+KERNELS = ("raster_count_kernel", "raster_fill_kernel", "infill_kernel", "invert_kernel",
+           "scatter_kernel", "gauss_kernel", "point_kernel", "xi_kernel", "failed_kernel",
+           "fill_kernel", "status_count_kernel")
 
 
-def record(path):
+def install_recorder() -> dict:
+    """Wrap every kernel so that each launch records its argument types; returns the record."""
     import numba
-    import numpy as np
-    from igavox.demos import build
     from igavox.voxelize.cuda import kernels as K
-    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
     sigs: dict[str, set] = {k: set() for k in KERNELS}
 
     class Recorder:
@@ -45,18 +44,16 @@ def record(path):
 
     for name in KERNELS:
         setattr(K, name, Recorder(name, getattr(K, name)))
-    runs = [("heart", dict(interp="exact", store_xi=True)),
-            ("heart", dict(interp="nearest")), ("heart", dict(interp="shepard")),
-            ("twisted_bar", dict(interp="exact")), ("cube", dict(interp="nearest"))]
-    for demo, opts in runs:   # the heart: Gauss-point strain and control-point scalars
-        Voxelizer(build(demo), VoxelizeOptions(resolution=8, **opts),
-                  backend="cuda").frame(0)
+    return sigs
+
+
+def save(sigs, path) -> int:
     missing = [k for k, v in sigs.items() if not v]
     if missing:
         raise SystemExit(f"kernels never launched: {missing}")
     with open(path, "wb") as fh:
         pickle.dump({k: sorted(v, key=str) for k, v in sigs.items()}, fh)
-    print(sum(len(v) for v in sigs.values()), "signatures")
+    return sum(len(v) for v in sigs.values())
 
 
 def compile_all(path):
@@ -80,4 +77,4 @@ def compile_all(path):
 
 
 if __name__ == "__main__":
-    {"record": record, "compile": compile_all}[sys.argv[1]](sys.argv[2])
+    {"compile": compile_all}[sys.argv[1]](sys.argv[2])

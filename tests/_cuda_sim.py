@@ -1,10 +1,11 @@
 """Helper of tests/test_cuda.py, run under ``NUMBA_ENABLE_CUDASIM=1``.
 
-    python tests/_cuda_sim.py frames | stores DIR
+    python tests/_cuda_sim.py frames [SIGS.pkl] | stores DIR
 
 ``frames``: the CPU and CUDA backends on a cube, the twisted bar and the heart
 at 16R, every interp mode, --store-xi: labels, flags and statistics must be
-identical, fields and xi equal within float tolerance, NaN in the same voxels.
+identical, fields and xi equal within float tolerance, NaN in the same voxels; with ``SIGS.pkl`` the argument types of every
+kernel launch are saved for ``tests/_cuda_ptx.py compile``.
 ``stores DIR``: the heart at 12R over 4 frames, ``run_voxelize`` with the CUDA backend in sequential and batch
 mode (frames in flight through the output slots), a store resumed across
 backends, each compared with a CPU store.  Prints one JSON line of what was
@@ -47,7 +48,12 @@ def compare_frames(a, b, what):
     return worst
 
 
-def frames():
+def frames(sigs_path=None):
+    sigs = None
+    if sigs_path:
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from _cuda_ptx import install_recorder, save
+        sigs = install_recorder()
     from igavox.demos import build
     from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
     out = []
@@ -61,7 +67,8 @@ def frames():
             out.append({"case": f"{demo}:{res}:{interp}:{t}", "inside": int(a.stats[
                 "inside_voxels"]), "max_abs_diff": err})
     assert sum(c["inside"] for c in out) > 0
-    print(json.dumps({"frames": out}))
+    n_sigs = save(sigs, sigs_path) if sigs is not None else 0
+    print(json.dumps({"frames": out, "signatures": n_sigs}))
 
 
 def stores(tmp):
@@ -123,6 +130,6 @@ def _stop_after(n):
 
 if __name__ == "__main__":
     if sys.argv[1] == "frames":
-        frames()
+        frames(sys.argv[2] if len(sys.argv) > 2 else None)
     else:
         stores(sys.argv[2])

@@ -37,8 +37,16 @@ def _last_json(out: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def test_simulator_frames_match_cpu():
-    r = _run([str(HERE / "_cuda_sim.py"), "frames"], sim=True)
+@pytest.fixture(scope="module")
+def sim_frames(tmp_path_factory):
+    """One simulator run: CPU vs CUDA frames, recording every kernel launch's types."""
+    sigs = tmp_path_factory.mktemp("cuda") / "sigs.pkl"
+    r = _run([str(HERE / "_cuda_sim.py"), "frames", str(sigs)], sim=True)
+    return r, sigs
+
+
+def test_simulator_frames_match_cpu(sim_frames):
+    r, _ = sim_frames
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     res = _last_json(r.stdout)["frames"]
     cases = {c["case"].rsplit(":", 1)[0] for c in res}
@@ -53,16 +61,16 @@ def test_simulator_stores_sequential_batch_and_resume(tmp_path):
     assert _last_json(r.stdout)["stores"] == ["batch", "resumed", "sequential"]
 
 
-def test_kernels_compile_to_ptx(tmp_path):
+def test_kernels_compile_to_ptx(sim_frames):
     pytest.importorskip("numba_cuda", reason="numba-cuda is in the test extra")
-    sigs = tmp_path / "sigs.pkl"
-    r = _run([str(HERE / "_cuda_ptx.py"), "record", str(sigs)], sim=True)
-    assert r.returncode == 0, r.stderr[-4000:]
+    r, sigs = sim_frames
+    assert r.returncode == 0 and _last_json(r.stdout)["signatures"] >= 11, r.stderr[-4000:]
     r = _run([str(HERE / "_cuda_ptx.py"), "compile", str(sigs)], sim=False)
     assert r.returncode == 0, r.stderr[-4000:]
     compiled = {line.split(":")[0] for line in r.stdout.splitlines() if "bytes of PTX" in line}
-    assert {"infill_kernel", "invert_kernel", "scatter_kernel", "gauss_kernel",
-            "point_kernel", "xi_kernel", "failed_kernel"} <= compiled, r.stdout
+    assert {"raster_count_kernel", "raster_fill_kernel", "infill_kernel", "invert_kernel",
+            "scatter_kernel", "gauss_kernel", "point_kernel", "xi_kernel",
+            "failed_kernel"} <= compiled, r.stdout
 
 
 def test_backend_cuda_without_gpu_is_one_line(tmp_path):

@@ -54,7 +54,7 @@ _REFINE_ITER = 8
 
 def find_crossings(mesh, frame, grid, *, method: str = DEFAULT_METHOD, orientation,
                    tolerance: float = 1e-6, seed: int = 0, max_reinit: int = 8,
-                   max_iter: int = 20) -> Crossings:
+                   max_iter: int = 20, raster=None) -> Crossings:
     """Crossings of every ray of ``grid`` with the boundary faces of one frame.
 
     Parameters
@@ -74,6 +74,10 @@ def find_crossings(mesh, frame, grid, *, method: str = DEFAULT_METHOD, orientati
         Seed of the ``newton`` re-initialisations (hashed per ray and face).
     max_reinit, max_iter : int
         ``newton``: re-initialisations and iterations per seed.
+    raster : object, optional
+        ``watertight``: where the rasterization runs, an object with the
+        ``raster_count`` and ``raster_fill`` of :mod:`igavox.voxelize.watertight`'s
+        signatures (the CUDA backend's); default those CPU kernels.
 
     Returns
     -------
@@ -112,7 +116,8 @@ def find_crossings(mesh, frame, grid, *, method: str = DEFAULT_METHOD, orientati
         hits = _run_newton(prep, classes, orientation, eps, int(seed), int(max_reinit),
                            int(max_iter), stats)
     else:
-        hits = _run_watertight(prep, classes, orientation, eps, stats, cache)
+        hits = _run_watertight(prep, classes, orientation, eps, stats, cache,
+                               _wt if raster is None else raster)
     t2 = time.perf_counter()
     rows = _expand(hits, prep, classes, orientation)
     eps_tie = 1e-6 * grid.spacing
@@ -300,7 +305,7 @@ def _tessellate(prep, classes, cache, all_faces=False):
     return blocks, info
 
 
-def _run_watertight(prep, classes, orientation, eps, stats, cache):
+def _run_watertight(prep, classes, orientation, eps, stats, cache, raster):
     oa, ob, h, na, nb = prep["oa"], prep["ob"], prep["h"], prep["na"], prep["nb"]
     blocks, info = _tessellate(prep, classes, cache)
     out = []
@@ -309,13 +314,13 @@ def _run_watertight(prep, classes, orientation, eps, stats, cache):
         k, local, tptr = b["k"], b["local"], b["tptr"]
         n = len(local)
         cnt = np.empty(n, np.int64)
-        _wt.raster_count(tptr, b["TRI"], b["VX"], b["VY"], na, nb, cnt)
+        raster.raster_count(tptr, b["TRI"], b["VX"], b["VY"], na, nb, cnt)
         off = np.r_[0, np.cumsum(cnt)].astype(np.int64)
         C = int(off[-1])
         o_ray, o_t, o_tt = np.empty(C, np.int64), np.empty(C), np.empty(C)
         o_uv, o_ent, o_flag = np.empty((C, 2)), np.empty(C, bool), np.empty(C, np.uint8)
         ctr = np.zeros((n, _wt.W_COUNTERS), np.int64)
-        _wt.raster_fill(prep["H"][k], local, tptr, b["TRI"], b["VX"], b["VY"], b["VZ"],
+        raster.raster_fill(prep["H"][k], local, tptr, b["TRI"], b["VX"], b["VY"], b["VZ"],
                         b["VS"], b["VT"], off[:-1], _factor(prep, k, local, orientation),
                         oa, ob, h, na, nb, eps, _REFINE_ITER, o_ray, o_t, o_tt, o_uv, o_ent,
                         o_flag, ctr)

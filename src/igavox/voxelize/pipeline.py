@@ -353,7 +353,8 @@ class Voxelizer:
                 self._labels[:] = 0
         c2 = clock()
         cr = find_crossings(self.mesh, bez, g, method=o.intersect, orientation=orient,
-                            tolerance=o.tolerance, seed=o.seed)
+                            tolerance=o.tolerance, seed=o.seed,
+                            raster=self._cuda_rays().raster if self.backend == "cuda" else None)
         c3 = clock()
         if self.backend == "cuda":
             rays = self._cuda_rays().run(t, pts, bez, nets, net_ptr, cr, clock)

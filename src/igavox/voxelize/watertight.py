@@ -25,11 +25,13 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ..jit import HOT_EXACT
 from .crossings import FLAG_UNCONVERGED
 from .newton import eval_face
 from .tessellate import FIX
 
-__all__ = ["FIX", "raster_count", "raster_fill", "W_COUNTERS"]
+__all__ = ["FIX", "raster_count", "raster_fill", "raster_count_face", "raster_fill_face",
+           "W_COUNTERS"]
 
 #: Columns of the per-face counters of :func:`raster_fill`: hits, surface
 #: evaluations, unconverged hits.
@@ -104,20 +106,26 @@ def raster_count(tptr, TRI, VX, VY, na, nb, counts):
         Output.
     """
     for x in prange(tptr.shape[0] - 1):
-        cnt = 0
-        for c in range(tptr[x], tptr[x + 1]):
-            a, b, d, area, sgn, ia0, ia1, ib0, ib1 = _tri_setup(TRI, c, VX, VY, na, nb)
-            if area == 0:
-                continue
-            for ia in range(ia0, ia1 + 1):
-                px = FIX * ia + FIX // 2
-                for ib in range(ib0, ib1 + 1):
-                    py = FIX * ib + FIX // 2
-                    hit, _w0, _w1, _w2 = _covers(VX[a], VY[a], VX[b], VY[b], VX[d], VY[d],
-                                                 px, py)
-                    if hit:
-                        cnt += 1
-        counts[x] = cnt
+        counts[x] = raster_count_face(x, tptr, TRI, VX, VY, na, nb)
+
+
+@njit(**HOT_EXACT)
+def raster_count_face(x, tptr, TRI, VX, VY, na, nb):
+    """Covered ray centres of face ``x`` (shared by the CPU and CUDA kernels)."""
+    cnt = 0
+    for c in range(tptr[x], tptr[x + 1]):
+        a, b, d, area, sgn, ia0, ia1, ib0, ib1 = _tri_setup(TRI, c, VX, VY, na, nb)
+        if area == 0:
+            continue
+        for ia in range(ia0, ia1 + 1):
+            px = FIX * ia + FIX // 2
+            for ib in range(ib0, ib1 + 1):
+                py = FIX * ib + FIX // 2
+                hit, _w0, _w1, _w2 = _covers(VX[a], VY[a], VX[b], VY[b], VX[d], VY[d],
+                                             px, py)
+                if hit:
+                    cnt += 1
+    return cnt
 
 
 @njit(parallel=True, cache=True)
@@ -158,85 +166,99 @@ def raster_fill(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa,
         dBt = np.empty(B)
         ev = np.empty(12)
         for x in range(chunk * _CHUNK, min(n_items, (chunk + 1) * _CHUNK)):
-            f = faces[x]
-            w = offsets[x]
-            n_ev = 0
-            n_bad = 0
-            for c in range(tptr[x], tptr[x + 1]):
-                a, b, d, area, sgn, ia0, ia1, ib0, ib1 = _tri_setup(TRI, c, VX, VY, na, nb)
-                if area == 0:
+            raster_fill_face(x, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor,
+                             oa, ob, h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent,
+                             o_flag, counters, Bs, dBs, Bt, dBt, ev)
+
+
+@njit(**HOT_EXACT)  # no FMA contraction: the crossings stay bit for bit
+def raster_fill_face(x, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h,
+                     na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters,
+                     Bs, dBs, Bt, dBt, ev):
+    """:func:`raster_fill` of face ``x`` (shared by the CPU and CUDA kernels).
+
+    Scratch: ``Bs``, ``dBs`` (A,), ``Bt``, ``dBt`` (B,) for the face's degrees + 1,
+    ``ev`` (12,).
+    """
+    f = faces[x]
+    w = offsets[x]
+    n_ev = 0
+    n_bad = 0
+    for c in range(tptr[x], tptr[x + 1]):
+        a, b, d, area, sgn, ia0, ia1, ib0, ib1 = _tri_setup(TRI, c, VX, VY, na, nb)
+        if area == 0:
+            continue
+        ent = factor[x] * sgn < 0.0
+        smin = min(VS[a], min(VS[b], VS[d]))
+        smax = max(VS[a], max(VS[b], VS[d]))
+        tmin = min(VT[a], min(VT[b], VT[d]))
+        tmax = max(VT[a], max(VT[b], VT[d]))
+        dil = max(smax - smin, tmax - tmin)
+        inv = 1.0 / area
+        for ia in range(ia0, ia1 + 1):
+            px = FIX * ia + FIX // 2
+            pc = oa + (ia + 0.5) * h
+            for ib in range(ib0, ib1 + 1):
+                py = FIX * ib + FIX // 2
+                hit, w0, w1, w2 = _covers(VX[a], VY[a], VX[b], VY[b], VX[d], VY[d],
+                                          px, py)
+                if not hit:
                     continue
-                ent = factor[x] * sgn < 0.0
-                smin = min(VS[a], min(VS[b], VS[d]))
-                smax = max(VS[a], max(VS[b], VS[d]))
-                tmin = min(VT[a], min(VT[b], VT[d]))
-                tmax = max(VT[a], max(VT[b], VT[d]))
-                dil = max(smax - smin, tmax - tmin)
-                inv = 1.0 / area
-                for ia in range(ia0, ia1 + 1):
-                    px = FIX * ia + FIX // 2
-                    pc = oa + (ia + 0.5) * h
-                    for ib in range(ib0, ib1 + 1):
-                        py = FIX * ib + FIX // 2
-                        hit, w0, w1, w2 = _covers(VX[a], VY[a], VX[b], VY[b], VX[d], VY[d],
-                                                  px, py)
-                        if not hit:
-                            continue
-                        qc = ob + (ib + 0.5) * h
-                        l0 = w0 * inv
-                        l1 = w1 * inv
-                        l2 = 1.0 - l0 - l1
-                        zt = l0 * VZ[a] + l1 * VZ[b] + l2 * VZ[d]
-                        s = l0 * VS[a] + l1 * VS[b] + l2 * VS[d]
-                        t = l0 * VT[a] + l1 * VT[b] + l2 * VT[d]
-                        s0 = s
-                        t0 = t
-                        ok = False
-                        z = zt
-                        for _it in range(max_iter + 1):
-                            eval_face(nets, f, s, t, Bs, dBs, Bt, dBt, ev)
-                            n_ev += 1
-                            W = ev[3]
-                            if not W > 0.0:
-                                break
-                            F1 = ev[0] - pc * W
-                            F2 = ev[1] - qc * W
-                            if math.sqrt(F1 * F1 + F2 * F2) <= eps * W:
-                                # a root of the face's extension beyond [0, 1]^2 is not a
-                                # crossing of this face (near folds its depth is far off)
-                                ok = -_UV_MARGIN <= s <= 1.0 + _UV_MARGIN and \
-                                    -_UV_MARGIN <= t <= 1.0 + _UV_MARGIN
-                                z = ev[2] / W
-                                break
-                            if _it == max_iter:
-                                break
-                            J11 = ev[4] - pc * ev[7]
-                            J12 = ev[8] - pc * ev[11]
-                            J21 = ev[5] - qc * ev[7]
-                            J22 = ev[9] - qc * ev[11]
-                            det = J11 * J22 - J12 * J21
-                            if det == 0.0 or not np.isfinite(det):
-                                break
-                            s -= (F1 * J22 - F2 * J12) / det
-                            t -= (J11 * F2 - J21 * F1) / det
-                            if not (smin - dil <= s <= smax + dil
-                                    and tmin - dil <= t <= tmax + dil):
-                                break
-                        o_ray[w] = ia * nb + ib
-                        o_ttri[w] = zt
-                        o_ent[w] = ent
-                        if ok:
-                            o_t[w] = z
-                            o_uv[w, 0] = min(max(s, 0.0), 1.0)
-                            o_uv[w, 1] = min(max(t, 0.0), 1.0)
-                            o_flag[w] = 0
-                        else:
-                            o_t[w] = zt
-                            o_uv[w, 0] = min(max(s0, 0.0), 1.0)
-                            o_uv[w, 1] = min(max(t0, 0.0), 1.0)
-                            o_flag[w] = FLAG_UNCONVERGED
-                            n_bad += 1
-                        w += 1
-            counters[x, 0] = w - offsets[x]
-            counters[x, 1] = n_ev
-            counters[x, 2] = n_bad
+                qc = ob + (ib + 0.5) * h
+                l0 = w0 * inv
+                l1 = w1 * inv
+                l2 = 1.0 - l0 - l1
+                zt = l0 * VZ[a] + l1 * VZ[b] + l2 * VZ[d]
+                s = l0 * VS[a] + l1 * VS[b] + l2 * VS[d]
+                t = l0 * VT[a] + l1 * VT[b] + l2 * VT[d]
+                s0 = s
+                t0 = t
+                ok = False
+                z = zt
+                for _it in range(max_iter + 1):
+                    eval_face(nets, f, s, t, Bs, dBs, Bt, dBt, ev)
+                    n_ev += 1
+                    W = ev[3]
+                    if not W > 0.0:
+                        break
+                    F1 = ev[0] - pc * W
+                    F2 = ev[1] - qc * W
+                    if math.sqrt(F1 * F1 + F2 * F2) <= eps * W:
+                        # a root of the face's extension beyond [0, 1]^2 is not a
+                        # crossing of this face (near folds its depth is far off)
+                        ok = -_UV_MARGIN <= s <= 1.0 + _UV_MARGIN and \
+                            -_UV_MARGIN <= t <= 1.0 + _UV_MARGIN
+                        z = ev[2] / W
+                        break
+                    if _it == max_iter:
+                        break
+                    J11 = ev[4] - pc * ev[7]
+                    J12 = ev[8] - pc * ev[11]
+                    J21 = ev[5] - qc * ev[7]
+                    J22 = ev[9] - qc * ev[11]
+                    det = J11 * J22 - J12 * J21
+                    if det == 0.0 or not math.isfinite(det):
+                        break
+                    s -= (F1 * J22 - F2 * J12) / det
+                    t -= (J11 * F2 - J21 * F1) / det
+                    if not (smin - dil <= s <= smax + dil
+                            and tmin - dil <= t <= tmax + dil):
+                        break
+                o_ray[w] = ia * nb + ib
+                o_ttri[w] = zt
+                o_ent[w] = ent
+                if ok:
+                    o_t[w] = z
+                    o_uv[w, 0] = min(max(s, 0.0), 1.0)
+                    o_uv[w, 1] = min(max(t, 0.0), 1.0)
+                    o_flag[w] = 0
+                else:
+                    o_t[w] = zt
+                    o_uv[w, 0] = min(max(s0, 0.0), 1.0)
+                    o_uv[w, 1] = min(max(t0, 0.0), 1.0)
+                    o_flag[w] = FLAG_UNCONVERGED
+                    n_bad += 1
+                w += 1
+    counters[x, 0] = w - offsets[x]
+    counters[x, 1] = n_ev
+    counters[x, 2] = n_bad

@@ -1,5 +1,8 @@
 """One frame's ray stages on the GPU: the device side of :class:`~..pipeline.Voxelizer`.
 
+The watertight rasterization (:class:`_Raster`) runs here too, between the
+host's tessellation and its ordering of the crossings along the rays.
+
 Per topology (once): the element and face tables, the ray origins, the field
 support tables.  Per frame: the Bézier nets and the crossings go up; infill,
 inversion (with the exact control-point fields), Gauss-point, Shepard or
@@ -51,6 +54,44 @@ class _Slot:
         return tuple(a[:H] for a in self.k)
 
 
+class _Raster:
+    """The watertight rasterization on the GPU, with the CPU kernels' signatures.
+
+    Host arrays in and out: the tessellation is built on the host, the hits go
+    back to it for the ordering along the rays.
+    """
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def raster_count(self, tptr, TRI, VX, VY, na, nb, counts):
+        st, up = self.stream, cuda.to_device
+        n = counts.shape[0]
+        d = cuda.device_array(n, np.int64, stream=st)
+        if n:
+            K.raster_count_kernel[_blocks(n), _THREADS, st](
+                up(tptr, stream=st), up(TRI, stream=st), up(VX, stream=st), up(VY, stream=st),
+                na, nb, d)
+        d.copy_to_host(counts, stream=st)
+        st.synchronize()
+
+    def raster_fill(self, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob,
+                    h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag,
+                    counters):
+        st, up = self.stream, cuda.to_device
+        outs = (o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters)
+        dev = [cuda.device_array(a.shape, a.dtype, stream=st) for a in outs]
+        if faces.shape[0] and o_ray.shape[0]:
+            K.raster_fill_kernel[_blocks(faces.shape[0]), _THREADS, st](
+                *(up(np.ascontiguousarray(a), stream=st)
+                  for a in (nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor)),
+                float(oa), float(ob), float(h), na, nb, float(eps), max_iter, *dev)
+        for a, d in zip(outs, dev):
+            if a.size:
+                d.copy_to_host(a, stream=st)
+        st.synchronize()
+
+
 class CudaRays:
     """The ray stages of :class:`~..pipeline.Voxelizer` frames on the GPU."""
 
@@ -69,6 +110,7 @@ class CudaRays:
                                   "--backend cpu")
         self.vox = vox
         self.stream = cuda.stream()
+        self.raster = _Raster(self.stream)
         g, et = vox.grid, vox.elements
         up = cuda.to_device
         a, b = g.cross_axes

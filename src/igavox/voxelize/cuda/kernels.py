@@ -28,6 +28,7 @@ from numba import cuda, float64, int64
 from ..bezeval import MAX_P1
 from ..fieldeval import gauss_range, point_ray, scatter_range
 from ..fill import MAX_OPEN, accept_radius, infill_ray, invert_rays
+from ..watertight import raster_count_face, raster_fill_face
 
 #: control-point field columns the inversion kernel carries (its ``fv`` scratch)
 MAX_FIELD_COLUMNS = 32
@@ -65,6 +66,32 @@ _scatter_range = _shared(scatter_range)
 _gauss_range = _shared(gauss_range)
 _point_ray = _shared(point_ray)
 _accept_radius = _shared(accept_radius)
+_raster_count_face = _shared(raster_count_face)
+_raster_fill_face = _shared(raster_fill_face)
+
+
+@cuda.jit(cache=not SIMULATOR)
+def raster_count_kernel(tptr, TRI, VX, VY, na, nb, counts):
+    """One thread per face: :func:`~igavox.voxelize.watertight.raster_count`."""
+    x = cuda.grid(1)
+    if x < tptr.shape[0] - 1:
+        counts[x] = _raster_count_face(x, tptr, TRI, VX, VY, na, nb)
+
+
+@cuda.jit(cache=not SIMULATOR)
+def raster_fill_kernel(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h,
+                       na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters):
+    """One thread per face: :func:`~igavox.voxelize.watertight.raster_fill`."""
+    x = cuda.grid(1)
+    if x < faces.shape[0]:
+        Bs = cuda.local.array(MAX_P1, float64)
+        dBs = cuda.local.array(MAX_P1, float64)
+        Bt = cuda.local.array(MAX_P1, float64)
+        dBt = cuda.local.array(MAX_P1, float64)
+        ev = cuda.local.array(12, float64)
+        _raster_fill_face(x, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor,
+                          oa, ob, h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent,
+                          o_flag, counters, Bs, dBs, Bt, dBt, ev)
 
 
 @cuda.jit(cache=not SIMULATOR)
