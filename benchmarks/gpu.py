@@ -131,14 +131,16 @@ def all_frames(model, res, deadline) -> dict:
 
 
 def table(rows) -> str:
-    head = ("| demo | R | interp | mode | CPU s/frame | GPU s/frame | speedup | GPU phases "
-            "(inversion, fields, transfer) | labels equal |\n|---|---|---|---|---|---|---|---|---|")
+    head = ("| demo | R | interp | mode | CPU s/frame | GPU s/frame | speedup | GPU run's phases "
+            "(extraction, intersection, inversion, fields, transfer) | labels equal |\n"
+            "|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         p = r["cuda_phases"]
         lines.append(f"| {r['demo']} | {r['resolution']} | {r['interp']} | {r['mode']} | "
                      f"{r['cpu_s_per_frame']:.4f} | {r['cuda_s_per_frame']:.4f} | "
-                     f"{r['speedup']:.1f}x | {p.get('inversion', 0):.4f}, "
+                     f"{r['speedup']:.1f}x | {p.get('extraction', 0):.4f}, "
+                     f"{p.get('intersection', 0):.4f}, {p.get('inversion', 0):.4f}, "
                      f"{p.get('fields', 0):.4f}, {p.get('transfer', 0):.4f} | "
                      f"{r['labels_equal_fraction']:.6f} |")
     return "\n".join(lines)
