@@ -142,3 +142,21 @@ def test_extract_reuses_buffers_without_aliasing_results():
     second = mesh.extract(m.control_points(1), out=first)
     assert second.elements[0] is not None
     assert np.allclose(second.elements[0][..., :3], 2 * kept[..., :3])
+
+
+@pytest.mark.parametrize("demo", ["heart", "torus_section", "twisted_bar"])
+def test_model_bounds_is_the_box_of_every_frames_face_nets(demo):
+    """The fused kernel (no nets) against extract_faces + faces_bounds, to the last bit."""
+    from igavox.demos import build
+    from igavox.spline.extraction import BezierMesh, faces_bounds
+    from igavox.voxelize.pipeline import model_bounds
+    m = build(demo, n_frames=5) if demo == "heart" else build(demo)
+    mesh = BezierMesh(m)
+    frames = list(range(m.n_frames))
+    boxes = np.stack([faces_bounds(mesh.extract_faces(m.control_points(t))) for t in frames])
+    naive = np.stack([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
+    got = model_bounds(m, mesh, frames)
+    assert np.array_equal(got, naive)
+    # and a subset of frames is a subset's box
+    sub = model_bounds(m, mesh, frames[1:2])
+    assert np.array_equal(sub, faces_bounds(mesh.extract_faces(m.control_points(1))))

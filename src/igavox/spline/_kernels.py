@@ -510,3 +510,44 @@ def gather_rows4(src, rows, out):
         out[i, 1] = src[r, 1]
         out[i, 2] = src[r, 2]
         out[i, 3] = src[r, 3]
+
+
+@njit(parallel=True, cache=True)
+def frames_net_box(indptr, indices, data, points, w, out):
+    """Box of the Euclidean nets ``op @ homogeneous(points[t])`` of every frame ``t``.
+
+    The fused twin of :func:`csr_matmul` (geometry columns) followed by
+    :func:`net_boxes` over all rows, without the nets: the same products and
+    sums in the same order, so the same box to the last bit.
+
+    Parameters
+    ----------
+    indptr, indices, data : CSR operator (rows = control points of the nets)
+    points : (T, N, 3) float64
+        Control points of T frames.
+    w : (N,) float64
+        Weights.
+    out : (T, 2, 3) float64
+        Output: per frame the minimum and maximum corner.
+    """
+    for t in prange(points.shape[0]):
+        for c in range(3):
+            out[t, 0, c] = np.inf
+            out[t, 1, c] = -np.inf
+        for r in range(indptr.shape[0] - 1):
+            a0 = a1 = a2 = a3 = 0.0
+            for j in range(indptr[r], indptr[r + 1]):
+                v = data[j]
+                c = indices[j]
+                wc = w[c]
+                a0 += v * (points[t, c, 0] * wc)
+                a1 += v * (points[t, c, 1] * wc)
+                a2 += v * (points[t, c, 2] * wc)
+                a3 += v * wc
+            iw = 1.0 / a3
+            for c, a in ((0, a0), (1, a1), (2, a2)):
+                x = a * iw
+                if x < out[t, 0, c]:
+                    out[t, 0, c] = x
+                if x > out[t, 1, c]:
+                    out[t, 1, c] = x

@@ -371,20 +371,22 @@ class BezierMesh:
             faces.append(H)
         return BezierFrame(elements=elements, faces=faces)
 
+    def face_operators(self) -> list:
+        """CSR operators (one per face block) from control points to face net points."""
+        if not hasattr(self, "_face_ops"):
+            self._face_ops = [self.blocks[fb.block].operator[fb.rows.reshape(-1)].tocsr()
+                              for fb in self.face_blocks]
+        return self._face_ops
+
     def extract_faces(self, points: np.ndarray) -> list:
         """Only the boundary faces of one frame: list of (F_k, a+1, b+1, 4) float64.
 
         Cheaper than :meth:`extract` when the interior is not needed: only the
         operator rows that form faces are applied.
         """
-        if not hasattr(self, "_face_ops"):
-            self._face_ops = []
-            for fb in self.face_blocks:
-                op = self.blocks[fb.block].operator[fb.rows.reshape(-1)]
-                self._face_ops.append(op.tocsr())
         X = self.homogeneous_input(points)
         out = []
-        for fb, op in zip(self.face_blocks, self._face_ops):
+        for fb, op in zip(self.face_blocks, self.face_operators()):
             Y = csr_matmul(op.indptr, op.indices, op.data, X)
             out.append(Y.reshape(*fb.rows.shape, 4))
         return out

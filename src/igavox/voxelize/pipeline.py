@@ -18,7 +18,7 @@ import numpy as np
 from ..derived import QUANTITIES, derive
 from ..errors import IgavoxError
 from ..jit import compile_seconds, work_clock
-from ..spline.extraction import SIDES, BezierMesh, faces_bounds
+from ..spline.extraction import SIDES, BezierMesh
 from ..spline.folds import jacobian_sign_ranges
 from ..spline.quadrature import face_signed_volumes
 from .fieldeval import (derive_codes, gauss_fields, lagrange_denominators, point_fields,
@@ -198,10 +198,28 @@ class RayOutputs:
 
 
 def model_bounds(model, mesh: BezierMesh, frames: Sequence[int]) -> np.ndarray:
-    """``(2, 3)`` box of the boundary face nets over ``frames`` (contains the model)."""
-    boxes = np.stack([faces_bounds(mesh.extract_faces(model.control_points(t)))
-                      for t in frames])
-    return np.stack([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
+    """``(2, 3)`` box of the boundary face nets over ``frames`` (contains the model).
+
+    The boxes of the nets without the nets (:func:`frames_net_box`), frames in
+    batches of about 64 MB, in parallel over frames.
+    """
+    from ..spline._kernels import frames_net_box
+    frames = list(frames)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    w = np.ascontiguousarray(mesh.weights, np.float64)
+    ops = [op for op in mesh.face_operators() if op.shape[0]]
+    batch = max(1, int(64e6 // max(24 * model.n_control_points, 1)))
+    for k in range(0, len(frames), batch):
+        pts = np.stack([model.control_points(t) for t in frames[k:k + batch]])
+        if not np.isfinite(pts.sum()):   # NaN or inf in a frame: as the nets would
+            return np.full((2, 3), np.nan)
+        for op in ops:
+            box = np.empty((len(pts), 2, 3))
+            frames_net_box(op.indptr.astype(np.int64), op.indices.astype(np.int64),
+                           op.data, pts, w, box)
+            lo = np.minimum(lo, box[:, 0].min(axis=0))
+            hi = np.maximum(hi, box[:, 1].max(axis=0))
+    return np.stack([lo, hi])
 
 
 class Voxelizer:
