@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 
-__all__ = ["cache_dir", "configure_cache", "compile_seconds", "work_clock", "compile_notice", "HOT", "HOT_EXACT", "CONTRACT",
+__all__ = ["cache_dir", "configure_cache", "compile_seconds", "work_clock", "compile_notice", "HOT", "HOT_EXACT", "BODY", "CONTRACT",
            "compiled_kernels", "COMPILE_ESTIMATE"]
 
 #: What a cold compile takes on a 2-core machine (a heart voxelize ~100 s, igavox warmup ~3 min).
@@ -193,4 +193,9 @@ CONTRACT = {"contract"}
 HOT = dict(cache=True, forceinline=True, _nrt=False, fastmath=CONTRACT, error_model="numpy")
 #: :data:`HOT` without the FMA contraction, for kernels compiled without it.
 HOT_EXACT = dict(cache=True, forceinline=True, _nrt=False, error_model="numpy")
+#: :data:`HOT` without ``forceinline``, for a large per-ray body that a CPU kernel calls
+#: once per chunk of rays and the CUDA kernel once per thread: compiled once, called.
+#: Inlined, LLVM optimized the whole body again inside the parfor (the inversion's
+#: cold compile went from 34 s to 105 s).
+BODY = dict(cache=True, _nrt=False, fastmath=CONTRACT, error_model="numpy")
 

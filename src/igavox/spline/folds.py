@@ -126,12 +126,27 @@ def _det_numerator(net, rational):
                 H[3, i, j, k] = w
                 for c in range(3):  # translate to the first control point: less cancellation
                     H[c, i, j, k] = net[i, j, k, c] - net[0, 0, 0, c] / w0 * w
-    Hu = P * (H[:, 1:] - H[:, :-1])
-    Hv = Q * (H[:, :, 1:] - H[:, :, :-1])
-    Hw = R * (H[:, :, :, 1:] - H[:, :, :, :-1])
-    for G in (H, Hu, Hv, Hw):
-        for c in range(4):
-            _scale3(G[c], False)
+    # loops, not array expressions: numba's code for those is large, and every caller
+    # (this is linked into three) optimizes and compiles it again (12 s of cold compile)
+    Hu = np.empty((4, P, Q + 1, R + 1))
+    Hv = np.empty((4, P + 1, Q, R + 1))
+    Hw = np.empty((4, P + 1, Q + 1, R))
+    for c in range(4):
+        for i in range(P + 1):
+            for j in range(Q + 1):
+                for k in range(R + 1):
+                    h = H[c, i, j, k]
+                    if i < P:
+                        Hu[c, i, j, k] = P * (H[c, i + 1, j, k] - h)
+                    if j < Q:
+                        Hv[c, i, j, k] = Q * (H[c, i, j + 1, k] - h)
+                    if k < R:
+                        Hw[c, i, j, k] = R * (H[c, i, j, k + 1] - h)
+    for c in range(4):
+        _scale3(H[c], False)
+        _scale3(Hu[c], False)
+        _scale3(Hv[c], False)
+        _scale3(Hw[c], False)
     ncol = 4 if rational else 3
     M = np.zeros((4, 4, 2 * P + 1, 2 * Q, 2 * R))   # 2x2 minors of the rows H_v, H_w
     for a in range(ncol):
@@ -144,7 +159,12 @@ def _det_numerator(net, rational):
         _conv(Hu[1], M[0, 2], -1.0, D)
         _conv(Hu[2], M[0, 1], 1.0, D)
         _scale3(D, True)
-        return D / w0 ** 3
+        s = w0 ** 3
+        for i in range(D.shape[0]):
+            for j in range(D.shape[1]):
+                for k in range(D.shape[2]):
+                    D[i, j, k] = D[i, j, k] / s
+        return D
     N = np.zeros((4 * P, 4 * Q, 4 * R))
     for c in range(4):  # expansion along the row H; N = -det4 = w^4 det J
         a0, a1, a2 = (1, 2, 3) if c == 0 else ((0, 2, 3) if c == 1 else

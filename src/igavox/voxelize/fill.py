@@ -24,7 +24,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..jit import HOT
+from ..jit import BODY, HOT
 
 from .bezeval import CONTRACT, MAX_P1, eval_bezier_point
 from .pointinv import (STATUS_EXTENDED, STATUS_MAXITER, STATUS_OK, STATUS_OUTSIDE,
@@ -322,7 +322,7 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
                     x, J, fv, u, B, dB, xc, u_start, hist, Jinv, ucorr, u_lat, u_near)
 
 
-@njit(**HOT)
+@njit(**BODY)
 def invert_rays(r0, r1, ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b,
                 stride_a, stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
                 face_axis, face_end, face_dom,
