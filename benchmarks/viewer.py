@@ -94,8 +94,11 @@ def browser_figures(path: str, sizes, redraws: int) -> dict:
             page.evaluate("window.igavoxViewer.whenDrawn()")
             wall = time.perf_counter() - t
             if k == 0:
-                out["first_frame"] = {"size": [w, h], "s_wall": wall, "s_in_page":
-                                      page.evaluate("window.igavoxViewer.state.firstFrameMs") / 1000,
+                st = page.evaluate("({f: window.igavoxViewer.state.firstFrameMs, "
+                                   "p: window.igavoxViewer.state.firstPreviewMs})")
+                out["first_frame"] = {"size": [w, h], "s_wall": wall, "s_in_page": st["f"] / 1000,
+                                      "preview_s_in_page": (None if st["p"] is None
+                                                            else st["p"] / 1000),
                                       "note": "cold server cache, page load included"}
             ms = page.evaluate("""async (n) => { const v = window.igavoxViewer, out = [];
                 for (let i = 0; i < n; i++) { v.redraw(); await v.whenDrawn();

@@ -128,7 +128,11 @@ def test_draws_a_non_empty_image(page, default):
     bg = np.round(np.asarray(default.background) * 255)
     lit = (np.abs(img - bg).max(-1) > 10).mean()
     assert 0.02 < lit < 0.9, lit
-    assert page.evaluate("window.igavoxViewer.state.firstFrameMs") < 60000
+    first = page.evaluate("window.igavoxViewer.state.firstFrameMs")
+    preview = page.evaluate("window.igavoxViewer.state.firstPreviewMs")
+    assert first < 60000
+    # the quarter-resolution preview came first; what is read now is the full picture
+    assert preview is not None and preview <= first, (preview, first)
 
 
 def test_frame_change_by_keyboard(page, default):

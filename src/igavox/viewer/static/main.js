@@ -46,7 +46,7 @@ export async function startViewer(el, api, options = {}) {
   const st = {
     playing: false, speed: 1, bits: opts.bits, frame: spec.frame, lastAdvance: 0,
     drawn: null, drawCount: 0, drawMs: [], fps: 0, frameTimes: [], stalls: 0,
-    firstFrameMs: null, t0: performance.now(), dirty: true, tfReady: false, error: null,
+    firstFrameMs: null, firstPreviewMs: null, t0: performance.now(), dirty: true, tfReady: false, error: null,
   };
 
   const reqs = (frame) => {
@@ -103,9 +103,8 @@ export async function startViewer(el, api, options = {}) {
     cache.prefetch(want);
   }
 
-  function uniforms() {
+  function uniforms(W, H) {
     const g = meta.grid, cam = spec.camera, b = basis(cam);
-    const [W, H] = size();
     const planes = (spec.planes || []).filter((p) => p.enabled).slice(0, 3);
     const f = meta.fields.find((x) => x.name === spec.field);
     const range = spec.range || (f ? [f.min, f.max] : [0, 1]);
@@ -131,15 +130,48 @@ export async function startViewer(el, api, options = {}) {
     };
   }
 
+  // the first picture comes first at a quarter of the resolution (1/16 of the rays),
+  // scaled up, then at full resolution: on a software rasterizer the full picture
+  // takes seconds, the preview a fraction of that
+  let preview = null;
+  function drawPreview(textures) {
+    const [W, H] = size();
+    const w = Math.max(1, W >> 2), h = Math.max(1, H >> 2);
+    if (!preview) {
+      const fbo = gl.createFramebuffer(), rb = gl.createRenderbuffer();
+      gl.bindRenderbuffer(gl.RENDERBUFFER, rb);
+      gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, w, h);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
+      gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, rb);
+      preview = { fbo, rb };
+    }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
+    gl.viewport(0, 0, w, h);
+    rc.draw(uniforms(w, h), textures);
+    gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
+    gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+    gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.deleteRenderbuffer(preview.rb); gl.deleteFramebuffer(preview.fbo);
+    const px = new Uint8Array(4);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // the preview is on screen
+    st.firstPreviewMs = performance.now() - st.t0;
+  }
+
   function draw() {
     if (!st.tfReady) return false;
     const r = reqs(st.frame);
     const tex = r.map((q) => cache.get(q));
     if (tex.some((t) => !t)) return false;
-    const t0 = performance.now();
+    const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume };
     const [W, H] = size();
+    if (st.firstPreviewMs === null && W * H >= 128 * 96) {
+      drawPreview(textures);
+      return false;    // still dirty: the full picture on the next tick
+    }
+    const t0 = performance.now();
     gl.viewport(0, 0, W, H);
-    rc.draw(uniforms(), { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume });
+    rc.draw(uniforms(W, H), textures);
     const px = new Uint8Array(4);
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // waits for the GPU: honest timing
     const ms = performance.now() - t0;
