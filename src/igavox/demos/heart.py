@@ -346,7 +346,7 @@ def build(**options):
                                    "collapsed_elements": collapsed_elements(**options)
                                    .tolist()})
     E = model.n_patches
-    strain = StrainFrames(np.asarray(model.frames).reshape(T, E, 64, 3), gp)
+    strain = _strain(np.asarray(model.frames).reshape(T, E, 64, 3), gp)
     fields = [Field(name="strain", kind="tensor", location="gauss_points", values=strain,
                     units="1", gauss_points=(gp, gp, gp))]
     for name, units in (("transmural", "1"), ("fiber_angle", "deg")):
@@ -354,43 +354,6 @@ def build(**options):
         fields.append(Field(name=name, kind="scalar", location="control_points",
                             values=np.broadcast_to(bez, (T, E * 64, 1)), units=units))
     return model.with_fields(fields)
-
-
-class StrainFrames:
-    """The heart's strain as a frame source: frame ``t`` is computed when first read.
-
-    A run that reads a few frames does not pay for all 200 (0.3 s); the
-    reference Jacobians (frame 0) are checked at construction.
-    """
-
-    def __init__(self, ctrl: np.ndarray, gp: np.ndarray):
-        self.ctrl, self.gp = ctrl, gp
-        _strain(ctrl[:1], gp)    # a singular or inverted reference fails here, at build
-        T, E = ctrl.shape[:2]
-        self.shape = (T, E, len(gp) ** 3, 6)
-        self.dtype = np.dtype(np.float64)
-        self._cache: dict[int, np.ndarray] = {}
-
-    def __len__(self) -> int:
-        return self.shape[0]
-
-    def __getitem__(self, t):
-        if isinstance(t, slice) or not np.isscalar(t):
-            idx = np.arange(self.shape[0])[t]
-            return np.stack([self[int(i)] for i in np.atleast_1d(idx)])
-        t = int(t)
-        if t < 0:
-            t += self.shape[0]
-        if not 0 <= t < self.shape[0]:
-            raise IndexError(f"frame {t} out of range")
-        a = self._cache.get(t)
-        if a is None:
-            a = self._cache[t] = _strain(self.ctrl[[0, t]], self.gp)[1]
-        return a
-
-    def __array__(self, dtype=None, copy=None):
-        a = self[:]
-        return a if dtype is None else a.astype(dtype)
 
 
 def _strain(ctrl: np.ndarray, gp: np.ndarray) -> np.ndarray:
