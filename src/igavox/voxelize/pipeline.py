@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field as dc_field
+from dataclasses import asdict, dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -27,6 +27,7 @@ from .fill import infill, invert, overlap_pairs
 from .pointinv import FAILED_STATUSES, STATUS_EXTENDED
 from .grid import VoxelGrid, make_grid
 from .bezeval import ElementTable
+from .outputs import RayOutputs, VoxelFrame, model_bounds
 
 __all__ = ["VoxelizeOptions", "FieldPlan", "VoxelFrame", "Voxelizer", "voxelize",
            "model_bounds", "INTERP_MODES", "INTERSECT_METHODS"]
@@ -137,89 +138,6 @@ def plan_fields(model, specs: Sequence[str] | None) -> list[FieldPlan]:
     if len({p.name for p in plans}) != len(plans):
         raise IgavoxError("a field is requested twice")
     return plans
-
-
-@dataclass(kw_only=True, eq=False)
-class VoxelFrame:
-    """Voxel arrays of one frame (shapes ``(Z, Y, X)``)."""
-
-    labels: np.ndarray
-    fields: dict[str, np.ndarray]
-    xi: np.ndarray | None
-    #: (Z, Y, X) uint8: 0 where inversion converged (or was not needed), else the
-    #: ``STATUS_*`` code of :mod:`igavox.voxelize.pointinv` (failed: 1 max iterations,
-    #: 2 singular, 3 kept leaving the domain, with NaN fields and xi; 4 solved on the
-    #: extension just outside the patch, counted as ``extended_voxels``)
-    flags: np.ndarray | None = None
-    stats: dict[str, Any] = dc_field(default_factory=dict)
-    timings: dict[str, float] = dc_field(default_factory=dict)
-    _finish: Any = dc_field(default=None, repr=False)
-
-    def ready(self) -> "VoxelFrame":
-        """Wait for a frame still in flight on the GPU (batch mode); returns ``self``."""
-        finish, self._finish = self._finish, None
-        if finish is not None:
-            finish()
-        return self
-
-
-@dataclass(kw_only=True, eq=False)
-class RayOutputs:
-    """What the ray stages (infill, inversion, fields) of one frame give, on any backend.
-
-    ``labels`` (Z*Y*X,), ``dense`` (n_fields, Z*Y*X) float32, ``xi`` (Z*Y*X, 3) or
-    None, ``flags`` (Z*Y*X,) uint8; ``counters`` (n_rays, 3), ``k0``, ``k1`` (H,),
-    ``iters`` (n_rays,) as the kernels of :mod:`igavox.voxelize.fill` define them.
-    """
-
-    labels: Any = None
-    dense: Any = None
-    xi: Any = None
-    flags: Any = None
-    V: int = 0
-    counters: Any = None
-    k0: Any = None
-    k1: Any = None
-    iters: Any = None
-    need_u: bool = True
-    n_failed: int = 0
-    n_extended: int = 0
-    seconds: dict[str, float] = dc_field(default_factory=dict)
-    #: arrays are the backend's own fresh copies (no copy needed without reuse_outputs)
-    fresh: bool = False
-    #: copies to the host still running (a GPU frame in batch mode): call :meth:`wait`
-    in_flight: bool = False
-    _wait: Any = dc_field(default=None, repr=False)
-
-    def wait(self) -> None:
-        w, self._wait = self._wait, None
-        if w is not None:
-            w(self)
-
-
-def model_bounds(model, mesh: BezierMesh, frames: Sequence[int]) -> np.ndarray:
-    """``(2, 3)`` box of the boundary face nets over ``frames`` (contains the model).
-
-    The boxes of the nets without the nets (:func:`frames_net_box`), frames in
-    batches of about 64 MB, in parallel over frames.
-    """
-    from ..spline._kernels import frames_net_box
-    frames = list(frames)
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    w = np.ascontiguousarray(mesh.weights, np.float64)
-    ops = [op for op in mesh.face_operators() if op.shape[0]]
-    batch = max(1, int(64e6 // max(24 * model.n_control_points, 1)))
-    for k in range(0, len(frames), batch):
-        pts = np.stack([model.control_points(t) for t in frames[k:k + batch]])
-        if not np.isfinite(pts.sum()):   # NaN or inf in a frame: as the nets would
-            return np.full((2, 3), np.nan)
-        for op in ops:
-            box = np.empty((len(pts), 2, 3))
-            frames_net_box(op.indptr.astype(np.int64), op.indices.astype(np.int64),
-                           op.data, pts, w, box)
-            lo = np.minimum(lo, box[:, 0].min(axis=0))
-            hi = np.maximum(hi, box[:, 1].max(axis=0))
-    return np.stack([lo, hi])
 
 
 class Voxelizer:
@@ -361,7 +279,6 @@ class Voxelizer:
         # folded patches (det J changes sign) are reported, not silently filled: a
         # certified check (Bernstein bounds of det J), so a fold between samples counts
         folds = jacobian_sign_ranges(self.mesh, bez, n_patches=m.n_patches)
-        folded = list(folds.folded)
         c1 = clock()
         Z, Y, X = g.array_shape
         if self.backend == "cpu":   # zeroed here: its page faults are the allocation phase

@@ -154,7 +154,7 @@ class CudaRays:
     # ----------------------------------------------------------------- frame
     def run(self, t, pts, bez, nets, net_ptr, cr, clock):
         """Infill, inversion and fields of frame ``t`` (see :meth:`Voxelizer._rays_cpu`)."""
-        from ..pipeline import RayOutputs
+        from ..outputs import RayOutputs
         vox, o, g = self.vox, self.vox.options, self.vox.grid
         T, st = self.topo, self.stream
         Z, Y, X = g.array_shape
