@@ -61,9 +61,12 @@ class RayOutputs:
     seconds: dict[str, float] = dc_field(default_factory=dict)
     #: arrays are the backend's own fresh copies (no copy needed without reuse_outputs)
     fresh: bool = False
-    #: copies to the host still running (a GPU frame in batch mode): call :meth:`wait`
-    in_flight: bool = False
     _wait: Any = dc_field(default=None, repr=False)
+
+    @property
+    def in_flight(self) -> bool:
+        """Copies to the host still running (a GPU frame in batch mode): call :meth:`wait`."""
+        return self._wait is not None
 
     def wait(self) -> None:
         w, self._wait = self._wait, None

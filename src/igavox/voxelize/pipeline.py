@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -138,6 +138,31 @@ def plan_fields(model, specs: Sequence[str] | None) -> list[FieldPlan]:
     if len({p.name for p in plans}) != len(plans):
         raise IgavoxError("a field is requested twice")
     return plans
+
+
+class RayLayout(NamedTuple):
+    """The ray grid as the ray kernels (infill, inversion) take it, on either backend."""
+
+    n_b: int          # rays along the second cross axis (ray r = ia * n_b + ib)
+    stride_a: int     # flat strides of the two cross axes and of the ray axis
+    stride_b: int
+    stride_k: int
+    n_k: int          # voxels along a ray
+    t0: float         # the grid's lower face along the ray axis
+    h: float          # voxel size
+    axis: int         # the ray axis
+    cross: np.ndarray  # (2,) int64: the cross axes
+    tol: float        # inversion tolerance, world units
+
+    @classmethod
+    def of(cls, g: VoxelGrid, options: VoxelizeOptions) -> "RayLayout":
+        Z, Y, X = g.array_shape
+        strides = {0: 1, 1: X, 2: X * Y}  # flat strides of world axes x, y, z
+        a, b = g.cross_axes
+        return cls(n_b=g.shape[b], stride_a=strides[a], stride_b=strides[b],
+                   stride_k=strides[g.axis], n_k=g.shape[g.axis], t0=float(g.origin[g.axis]),
+                   h=g.spacing, axis=g.axis, cross=np.array([a, b], np.int64),
+                   tol=options.inversion_tolerance * g.spacing * max(g.shape))
 
 
 class Voxelizer:
@@ -345,18 +370,14 @@ class Voxelizer:
         Z, Y, X = g.array_shape
         c3 = clock()
         labels = self._labels
-        strides = {0: 1, 1: X, 2: X * Y}  # flat strides of world axes x, y, z
-        a, b = g.cross_axes
-        n_b = g.shape[b]
-        n_k = g.shape[g.axis]
-        t0 = g.origin[g.axis]
+        L = RayLayout.of(g, o)
         H_ = cr.n_crossings
         k0 = np.empty(H_, np.int64)
         k1 = np.empty(H_, np.int64)
         n_owned = np.empty(g.n_rays, np.int64)
         counters = np.zeros((g.n_rays, 3), np.int64)
-        infill(cr.ray_ptr, cr.t, cr.patch, cr.entering, n_b, strides[a], strides[b],
-               strides[g.axis], n_k, t0, g.spacing, labels, k0, k1, n_owned, counters)
+        infill(cr.ray_ptr, cr.t, cr.patch, cr.entering, L.n_b, L.stride_a, L.stride_b,
+               L.stride_k, L.n_k, L.t0, L.h, labels, k0, k1, n_owned, counters)
         c4 = clock()
         offsets = np.r_[0, np.cumsum(n_owned)].astype(np.int64)
         V = int(offsets[-1])
@@ -370,13 +391,11 @@ class Voxelizer:
         iters = np.zeros(g.n_rays, np.int64)
         flags = self._output("flags", (Z * Y * X,), np.uint8, 0)  # written by invert
         et = self.elements
-        tol = o.inversion_tolerance * g.spacing * max(g.shape)
-        invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, n_b, strides[a],
-               strides[b], strides[g.axis], t0, g.spacing, g.axis, np.array([a, b], np.int64),
-               g.ray_origins(), offsets,
+        invert(cr.ray_ptr, cr.patch, cr.face, cr.uv, k0, k1, labels, L.n_b, L.stride_a,
+               L.stride_b, L.stride_k, L.t0, L.h, L.axis, L.cross, g.ray_origins(), offsets,
                self.face_axis, self.face_end, self.face_dom,
                nets, net_ptr, et.degrees, et.element_shape, et.element_offset, et.breaks,
-               et.break_ptr, et.rational, et.domain, tol, o.max_iter, need_u,
+               et.break_ptr, et.rational, et.domain, L.tol, o.max_iter, need_u,
                out_voxel, out_patch, out_u, out_status, out_f, iters, flags)
         c5 = clock()
         N = Z * Y * X

@@ -155,6 +155,7 @@ class CudaRays:
     def run(self, t, pts, bez, nets, net_ptr, cr, clock):
         """Infill, inversion and fields of frame ``t`` (see :meth:`Voxelizer._rays_cpu`)."""
         from ..outputs import RayOutputs
+        from ..pipeline import RayLayout
         vox, o, g = self.vox, self.vox.options, self.vox.grid
         T, st = self.topo, self.stream
         Z, Y, X = g.array_shape
@@ -169,12 +170,10 @@ class CudaRays:
         K.fill_kernel[_blocks(N), _THREADS, st](d["labels"], 0)
         K.fill_kernel[_blocks(N), _THREADS, st](d["flags"], 0)
         n_owned = cuda.device_array(g.n_rays, np.int64, stream=st)
-        strides = {0: 1, 1: X, 2: X * Y}
-        a, b = g.cross_axes
-        n_b, n_k, t0 = g.shape[b], g.shape[g.axis], float(g.origin[g.axis])
+        L = RayLayout.of(g, o)
         K.infill_kernel[_blocks(g.n_rays), _THREADS, st](
-            ray_ptr, ct, cpatch, entering, n_b, strides[a], strides[b], strides[g.axis], n_k,
-            t0, g.spacing, d["labels"], k0, k1, n_owned, d["counters"])
+            ray_ptr, ct, cpatch, entering, L.n_b, L.stride_a, L.stride_b, L.stride_k, L.n_k,
+            L.t0, L.h, d["labels"], k0, k1, n_owned, d["counters"])
         # the compact outputs are sized by the owned voxels: the one sync of a frame
         owned = n_owned.copy_to_host(stream=st)
         st.synchronize()
@@ -191,15 +190,14 @@ class CudaRays:
             K.fill_kernel[_blocks(V), _THREADS, st](out_status, 0)
         out_f = self._compact("f", V, (nets.shape[1] - 4,))
         d_nets, d_net_ptr = up(nets, stream=st), up(net_ptr, stream=st)
-        tol = o.inversion_tolerance * g.spacing * max(g.shape)
         ev = [cuda.event() for _ in range(3)]
         ev[0].record(st)
         K.invert_kernel[_blocks(g.n_rays), _THREADS, st](
             ray_ptr, cpatch, up(cr.face, stream=st), up(cr.uv, stream=st), k0, k1, d["labels"],
-            n_b, strides[a], strides[b], strides[g.axis], t0, g.spacing, g.axis, T["cross"],
+            L.n_b, L.stride_a, L.stride_b, L.stride_k, L.t0, L.h, L.axis, T["cross"],
             T["ray_xy"], d_offsets, T["face_axis"], T["face_end"], T["face_dom"],
             d_nets, d_net_ptr, T["degrees"], T["elem_shape"], T["elem_off"], T["breaks"],
-            T["break_ptr"], T["rational"], T["dom"], tol, o.max_iter, need_u,
+            T["break_ptr"], T["rational"], T["dom"], L.tol, o.max_iter, need_u,
             out_voxel, out_patch, out_u, out_status, out_f, d["iters"], d["flags"])
         ev[1].record(st)
         self._fields(t, pts, bez, d_offsets, out_voxel, out_patch, out_u, out_f, out_status,
@@ -235,10 +233,9 @@ class CudaRays:
                             "inversion": ev[0].elapsed_time(ev[1]) / 1e3 if V else 0.0,
                             "fields": ev[1].elapsed_time(ev[2]) / 1e3 if V else 0.0,
                             "transfer": c5 - c4}
-        rays = RayOutputs(V=V, need_u=need_u, in_flight=True, _wait=wait)
+        rays = RayOutputs(V=V, need_u=need_u, _wait=wait)
         if not vox.defer:
             rays.wait()
-            rays.in_flight = False
         return rays
 
     def _fields(self, t, pts, bez, offsets, out_voxel, out_patch, out_u, out_f, out_status,
