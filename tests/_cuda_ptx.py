@@ -21,7 +21,8 @@ import sys
 
 KERNELS = ("raster_count_kernel", "raster_fill_kernel", "infill_kernel", "invert_kernel",
            "scatter_kernel", "gauss_kernel", "point_kernel", "xi_kernel", "failed_kernel",
-           "fill_kernel", "status_count_kernel")
+           "fill_kernel", "status_count_kernel", "extract_kernel", "fold_screen_kernel",
+           "fold_exact_kernel")
 
 
 def install_recorder() -> dict:

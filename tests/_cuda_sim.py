@@ -23,7 +23,29 @@ import numpy as np
 assert os.environ.get("NUMBA_ENABLE_CUDASIM") == "1"
 
 CASES = [("cube", 8, "exact"), ("twisted_bar", 12, "exact"), ("heart", 16, "exact"),
-         ("heart", 16, "nearest"), ("heart", 16, "shepard")]
+         ("heart", 16, "nearest"), ("heart", 16, "shepard"),
+         # rational, and folded: the fold check's subdivision of doubtful elements
+         # fetches their nets from the device
+         ("gismo:hist2014/tensorBSpline.xml", 10, "exact")]
+SHARED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data")
+
+
+def _model(name):
+    from igavox.demos import build
+    if not name.startswith("gismo:"):
+        return build(name)
+    from igavox.io import gismo
+    return gismo.read(os.path.join(SHARED, "gismo", name.split(":", 1)[1]))
+
+
+def compare_geometry(cpu, gpu, what):
+    """The device's element nets and fold-check bounds against the CPU's, per element."""
+    from igavox.spline.folds import element_bounds
+    geo = gpu._cuda_rays().geometry
+    nets, _ = cpu.elements.flat_nets(cpu._bez)
+    assert np.array_equal(geo.nets.copy_to_host(), nets), f"{what}: extracted nets differ"
+    ref = np.stack(element_bounds(cpu.mesh, cpu._bez))
+    assert np.allclose(geo.h_bounds, ref, rtol=1e-12, atol=0), f"{what}: fold bounds differ"
 
 
 def compare_frames(a, b, what):
@@ -54,19 +76,22 @@ def frames(sigs_path=None):
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
         from _cuda_ptx import install_recorder, save
         sigs = install_recorder()
-    from igavox.demos import build
     from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
     out = []
+    folded = []
     for demo, res, interp in CASES:
-        m = build(demo)
+        m = _model(demo)
         o = VoxelizeOptions(resolution=res, interp=interp, store_xi=interp == "exact")
         cpu, gpu = Voxelizer(m, o), Voxelizer(m, o, backend="cuda")
-        for t in ((0, m.n_frames // 2) if interp == "exact" else (m.n_frames // 3,)):
+        for t in (sorted({0, m.n_frames // 2}) if interp == "exact" else (m.n_frames // 3,)):
             a, b = cpu.frame(t), gpu.frame(t)
             err = compare_frames(a, b, f"{demo} {res}R {interp} frame {t}")
+            compare_geometry(cpu, gpu, f"{demo} {res}R {interp} frame {t}")
+            folded += b.stats["folded_patches"]
             out.append({"case": f"{demo}:{res}:{interp}:{t}", "inside": int(a.stats[
                 "inside_voxels"]), "max_abs_diff": err})
     assert sum(c["inside"] for c in out) > 0
+    assert folded == [0], folded   # tensorBSpline.xml's patch 0 folds (tests/test_folds.py)
     n_sigs = save(sigs, sigs_path) if sigs is not None else 0
     print(json.dumps({"frames": out, "signatures": n_sigs}))
 

@@ -51,7 +51,7 @@ def test_simulator_frames_match_cpu(sim_frames):
     res = _last_json(r.stdout)["frames"]
     cases = {c["case"].rsplit(":", 1)[0] for c in res}
     assert {"cube:8:exact", "twisted_bar:12:exact", "heart:16:exact", "heart:16:nearest",
-            "heart:16:shepard"} <= cases
+            "heart:16:shepard", "gismo:hist2014/tensorBSpline.xml:10:exact"} <= cases
     assert all(c["inside"] > 0 and c["max_abs_diff"] <= 1e-6 for c in res), res
 
 
@@ -64,13 +64,14 @@ def test_simulator_stores_sequential_batch_and_resume(tmp_path):
 def test_kernels_compile_to_ptx(sim_frames):
     pytest.importorskip("numba_cuda", reason="numba-cuda is in the test extra")
     r, sigs = sim_frames
-    assert r.returncode == 0 and _last_json(r.stdout)["signatures"] >= 11, r.stderr[-4000:]
+    assert r.returncode == 0 and _last_json(r.stdout)["signatures"] >= 14, r.stderr[-4000:]
     r = _run([str(HERE / "_cuda_ptx.py"), "compile", str(sigs)], sim=False)
     assert r.returncode == 0, r.stderr[-4000:]
     compiled = {line.split(":")[0] for line in r.stdout.splitlines() if "bytes of PTX" in line}
     assert {"raster_count_kernel", "raster_fill_kernel", "infill_kernel", "invert_kernel",
             "scatter_kernel", "gauss_kernel", "point_kernel", "xi_kernel",
-            "failed_kernel"} <= compiled, r.stdout
+            "failed_kernel", "extract_kernel", "fold_screen_kernel",
+            "fold_exact_kernel"} <= compiled, r.stdout
 
 
 def test_backend_cuda_without_gpu_is_one_line(tmp_path):

@@ -11,7 +11,7 @@ from scipy.special import comb
 import igavox
 from igavox.builder import bezier_knots
 from igavox.io import gismo
-from igavox.spline import folds
+from igavox.spline import detj, folds
 from igavox.spline import quadrature as quad
 from igavox.spline.basis import bernstein
 from igavox.spline.extraction import BezierMesh
@@ -255,7 +255,7 @@ def test_perron_bound_and_refinement_kernel():
     rng = np.random.default_rng(4)
     for _ in range(50):
         B = rng.random((3, 3)) * (rng.random((3, 3)) < 0.7)
-        rho = folds._perron_bound(B, np.empty(3))
+        rho = detj._perron_bound(B, np.empty(3))
         assert np.abs(np.linalg.eigvals(B)).max() <= rho * (1 + 1e-12) + 1e-300
         assert rho <= np.abs(B).sum(1).max() * (1 + 1e-12)
     net = np.concatenate([_cubic_in_u(1.0, -0.42, 0.16), np.ones((4, 2, 2, 1))], -1)

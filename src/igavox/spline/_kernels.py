@@ -8,50 +8,47 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["csr_matmul"]
+from ..jit import HOT_EXACT
+
+__all__ = ["csr_matmul", "csr_row_into"]
+
+
+@njit(**HOT_EXACT)
+def csr_row_into(indptr, indices, data, X, out, r, c0, n):
+    """``out[r, c0:c0+n] = (A @ X)[r, c0:c0+n]`` for CSR ``A``, ``n <= 4`` columns at a
+    time accumulated in registers (writing partial sums to ``out`` column by column is
+    several times slower).  Shared by the CPU kernels and the CUDA extraction kernel."""
+    a0 = a1 = a2 = a3 = 0.0
+    for j in range(indptr[r], indptr[r + 1]):
+        v = data[j]
+        c = indices[j]
+        a0 += v * X[c, c0]
+        if n > 1:
+            a1 += v * X[c, c0 + 1]
+        if n > 2:
+            a2 += v * X[c, c0 + 2]
+        if n > 3:
+            a3 += v * X[c, c0 + 3]
+    out[r, c0] = a0
+    if n > 1:
+        out[r, c0 + 1] = a1
+    if n > 2:
+        out[r, c0 + 2] = a2
+    if n > 3:
+        out[r, c0 + 3] = a3
 
 
 @njit(parallel=True, cache=True)
 def _csr_matmul4(indptr, indices, data, X, out):
-    # the geometry case (w x, w y, w z, w): four accumulators in registers
+    # the geometry case (w x, w y, w z, w): one pass, four accumulators
     for r in prange(indptr.shape[0] - 1):
-        a0 = a1 = a2 = a3 = 0.0
-        for j in range(indptr[r], indptr[r + 1]):
-            v = data[j]
-            c = indices[j]
-            a0 += v * X[c, 0]
-            a1 += v * X[c, 1]
-            a2 += v * X[c, 2]
-            a3 += v * X[c, 3]
-        out[r, 0] = a0
-        out[r, 1] = a1
-        out[r, 2] = a2
-        out[r, 3] = a3
+        csr_row_into(indptr, indices, data, X, out, r, 0, 4)
 
 
 @njit(parallel=True, cache=True)
 def _csr_matmul_cols(indptr, indices, data, X, out, c0, n):
-    # up to four columns c0 .. c0+n-1 at a time, accumulated in registers: writing
-    # partial sums to ``out`` column by column is several times slower
     for r in prange(indptr.shape[0] - 1):
-        a0 = a1 = a2 = a3 = 0.0
-        for j in range(indptr[r], indptr[r + 1]):
-            v = data[j]
-            c = indices[j]
-            a0 += v * X[c, c0]
-            if n > 1:
-                a1 += v * X[c, c0 + 1]
-            if n > 2:
-                a2 += v * X[c, c0 + 2]
-            if n > 3:
-                a3 += v * X[c, c0 + 3]
-        out[r, c0] = a0
-        if n > 1:
-            out[r, c0 + 1] = a1
-        if n > 2:
-            out[r, c0 + 2] = a2
-        if n > 3:
-            out[r, c0 + 3] = a3
+        csr_row_into(indptr, indices, data, X, out, r, c0, n)
 
 
 def csr_matmul(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,

@@ -18,7 +18,7 @@ import numpy as np
 from ..derived import QUANTITIES, derive
 from ..errors import IgavoxError
 from ..jit import compile_seconds, work_clock
-from ..spline.extraction import SIDES, BezierMesh
+from ..spline.extraction import SIDES, BezierFrame, BezierMesh
 from ..spline.folds import jacobian_sign_ranges
 from ..spline.quadrature import face_signed_volumes
 from .fieldeval import (derive_codes, gauss_fields, lagrange_denominators, point_fields,
@@ -296,14 +296,23 @@ class Voxelizer:
             F = np.empty((len(pts), self.n_cp_columns))
             for s in self.cp_sources:
                 F[:, self.cp_columns[s]] = m.fields[s].frame(t)
-        # nets are internal to this call: reuse the buffers of the previous frame
-        bez = self.mesh.extract(pts, fields=F, out=getattr(self, '_bez', None))
-        self._bez = bez
-        nets, net_ptr = self.elements.flat_nets(bez)
+        folds = None
+        if self.backend == "cuda":
+            # extraction and fold check on the device (the nets stay there); the host
+            # extracts the boundary faces its tessellation needs
+            geo = self._cuda_rays().geometry
+            nets, net_ptr = geo.extract(self.mesh.homogeneous_input(pts, F)), geo.d_net_ptr
+            bez = (self.mesh.extract(pts) if o.interp != "exact" and self.gauss_sources
+                   else BezierFrame(elements=None, faces=self.mesh.extract_faces(pts)))
+        else:
+            # nets are internal to this call: reuse the buffers of the previous frame
+            bez = self.mesh.extract(pts, fields=F, out=getattr(self, '_bez', None))
+            self._bez = bez
+            nets, net_ptr = self.elements.flat_nets(bez)
+            # folded patches (det J changes sign) are reported, not silently filled: a
+            # certified check (Bernstein bounds of det J), so a fold between samples counts
+            folds = jacobian_sign_ranges(self.mesh, bez, n_patches=m.n_patches)
         orient = self.orientation(bez.faces)
-        # folded patches (det J changes sign) are reported, not silently filled: a
-        # certified check (Bernstein bounds of det J), so a fold between samples counts
-        folds = jacobian_sign_ranges(self.mesh, bez, n_patches=m.n_patches)
         c1 = clock()
         Z, Y, X = g.array_shape
         if self.backend == "cpu":   # zeroed here: its page faults are the allocation phase
@@ -315,12 +324,18 @@ class Voxelizer:
         cr = find_crossings(self.mesh, bez, g, method=o.intersect, orientation=orient,
                             tolerance=o.tolerance, seed=o.seed,
                             raster=self._cuda_rays().raster if self.backend == "cuda" else None)
+        fold_s = 0.0   # the wait for the GPU's fold check, booked as extraction (as on the CPU)
+        if folds is None:   # it ran while the host found the crossings
+            f0 = clock()
+            folds = self._cuda_rays().geometry.folds(m.n_patches)
+            fold_s = clock() - f0
         c3 = clock()
         if self.backend == "cuda":
             rays = self._cuda_rays().run(t, pts, bez, nets, net_ptr, cr, clock)
         else:
             rays = self._rays_cpu(t, pts, bez, nets, net_ptr, cr, clock)
-        timings.update(extraction=c1 - c0, allocation=c2 - c1, intersection=c3 - c2)
+        timings.update(extraction=c1 - c0 + fold_s, allocation=c2 - c1,
+                       intersection=c3 - c2 - fold_s)
         frame = VoxelFrame(labels=None, fields={}, xi=None, flags=None, stats={},
                            timings=timings)
 

@@ -21,6 +21,7 @@ from numba import cuda
 from ...errors import IgavoxError
 from ..pointinv import FAILED_STATUSES, STATUS_EXTENDED
 from . import kernels as K
+from .geometry import CudaGeometry
 
 _THREADS = 128
 
@@ -111,6 +112,7 @@ class CudaRays:
         self.vox = vox
         self.stream = cuda.stream()
         self.raster = _Raster(self.stream)
+        self.geometry = CudaGeometry(vox.mesh, self.stream)
         g, et = vox.grid, vox.elements
         up = cuda.to_device
         a, b = g.cross_axes
@@ -153,7 +155,8 @@ class CudaRays:
 
     # ----------------------------------------------------------------- frame
     def run(self, t, pts, bez, nets, net_ptr, cr, clock):
-        """Infill, inversion and fields of frame ``t`` (see :meth:`Voxelizer._rays_cpu`)."""
+        """Infill, inversion and fields of frame ``t`` (see :meth:`Voxelizer._rays_cpu`);
+        ``nets`` and ``net_ptr`` are device arrays (:meth:`CudaGeometry.extract`)."""
         from ..outputs import RayOutputs
         from ..pipeline import RayLayout
         vox, o, g = self.vox, self.vox.options, self.vox.grid
@@ -189,7 +192,7 @@ class CudaRays:
         if V:
             K.fill_kernel[_blocks(V), _THREADS, st](out_status, 0)
         out_f = self._compact("f", V, (nets.shape[1] - 4,))
-        d_nets, d_net_ptr = up(nets, stream=st), up(net_ptr, stream=st)
+        d_nets, d_net_ptr = nets, net_ptr   # on the device already (CudaGeometry.extract)
         ev = [cuda.event() for _ in range(3)]
         ev[0].record(st)
         K.invert_kernel[_blocks(g.n_rays), _THREADS, st](

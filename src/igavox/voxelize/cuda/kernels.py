@@ -25,6 +25,8 @@ import os
 
 from numba import cuda, float64, int64
 
+from ...spline._kernels import csr_row_into
+from ...spline.detj import exact_element, screen_element
 from ..bezeval import MAX_P1
 from ..fieldeval import gauss_range, point_ray, scatter_range
 from ..fill import MAX_OPEN, accept_radius, infill_ray, invert_rays
@@ -68,6 +70,57 @@ _point_ray = _shared(point_ray)
 _accept_radius = _shared(accept_radius)
 _raster_count_face = _shared(raster_count_face)
 _raster_fill_face = _shared(raster_fill_face)
+_csr_row_into = _shared(csr_row_into)
+_screen_element = _shared(screen_element)
+_exact_element = _shared(exact_element)
+
+
+@cuda.jit(cache=not SIMULATOR)
+def extract_kernel(indptr, indices, data, X, out):
+    """One thread per net row: the Bézier extraction ``out = A @ X`` (the CPU's
+    :func:`~igavox.spline._kernels.csr_matmul`), four columns at a time."""
+    r = cuda.grid(1)
+    if r < indptr.shape[0] - 1:
+        for c0 in range(0, X.shape[1], 4):
+            _csr_row_into(indptr, indices, data, X, out, r, c0, min(4, X.shape[1] - c0))
+
+
+@cuda.jit(cache=not SIMULATOR)
+def fold_screen_kernel(nets, tu, tv, tw, lo, hi, smin, smax, doubtful, n_doubtful):
+    """One thread per element: the fold check's screen
+    (:func:`~igavox.spline.detj.screen_element`); the elements it cannot certify are
+    appended to ``doubtful`` for :func:`fold_exact_kernel`."""
+    e = cuda.grid(1)
+    if e < nets.shape[0]:
+        h = cuda.local.array((4, 4), float64)
+        dlo = cuda.local.array((3, 4), float64)
+        dhi = cuda.local.array((3, 4), float64)
+        J = cuda.local.array((3, 3), float64)
+        A = cuda.local.array((3, 3), float64)
+        E = cuda.local.array((3, 3), float64)
+        blo = cuda.local.array(3, float64)
+        bhi = cuda.local.array(3, float64)
+        ok, lo[e], hi[e], centre = _screen_element(nets[e], tu, tv, tw, h, dlo, dhi, J, A, E,
+                                                   blo, bhi)
+        smin[e] = centre
+        smax[e] = centre
+        if not ok:
+            doubtful[cuda.atomic.add(n_doubtful, 0, 1)] = e
+
+
+@cuda.jit(cache=not SIMULATOR)
+def fold_exact_kernel(nets, doubtful, n_doubtful, H, Hu, Hv, Hw, M, D, N, tabs,
+                      lo, hi, smin, smax):
+    """Worker ``w`` of ``H.shape[0]``: the exact Bernstein step
+    (:func:`~igavox.spline.detj.exact_element`) on doubtful elements ``w, w + W, ...``,
+    with its own slice of the scratch arrays (sized per block on the host)."""
+    w = cuda.grid(1)
+    W = H.shape[0]
+    if w < W:
+        for m in range(w, n_doubtful[0], W):
+            e = doubtful[m]
+            lo[e], hi[e], smin[e], smax[e] = _exact_element(nets[e], H[w], Hu[w], Hv[w], Hw[w],
+                                                            M[w], D[w], N[w], tabs[w])
 
 
 @cuda.jit(cache=not SIMULATOR)
