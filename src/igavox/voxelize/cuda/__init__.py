@@ -1,12 +1,15 @@
 """The CUDA backend of the voxelizer (``--backend cuda|auto``).
 
-The host keeps what is per topology or per frame and cheap or branchy
-(extraction, fold check, tessellation and ray-face crossings); the GPU runs
-the ray stages, which are most of a frame's time on the CPU: infill,
-continuation inversion with the exact fields, the Shepard and nearest modes,
-the Gauss-point fields and the derived quantities.  Its kernels call the CPU
-kernels' own per-ray and per-voxel functions (see :mod:`.kernels`), so both
-backends compute the same numbers from one source.
+The GPU runs the extraction of the element nets and the certified fold check
+(:mod:`.geometry`), the watertight rasterization and the ray stages, which are
+most of a frame's time on the CPU: infill, continuation inversion with the
+exact fields, the Shepard and nearest modes, the Gauss-point fields and the
+derived quantities.  The host keeps what is branchy and per face: the boundary
+faces' extraction, the tessellation, the Newton intersection method and the
+order of the crossings along each ray, and it classifies the patches from the
+fold check's per-element bounds.  The kernels call the CPU kernels' own
+per-row, per-element, per-ray and per-voxel functions (see :mod:`.kernels`),
+so both backends compute the same numbers from one source.
 
 Needs the extra ``igavox[cuda]`` (numba-cuda with its CUDA 12 runtime wheels)
 and an NVIDIA driver; ``NUMBA_ENABLE_CUDASIM=1`` runs the same kernels in

@@ -4,12 +4,13 @@ The watertight rasterization (:class:`_Raster`) runs here too, between the
 host's tessellation and its ordering of the crossings along the rays.
 
 Per topology (once): the element and face tables, the ray origins, the field
-support tables.  Per frame: the Bézier nets and the crossings go up; infill,
+support tables.  Per frame: the Bézier nets are on the device already
+(:class:`~.geometry.CudaGeometry`) and the crossings go up; infill,
 inversion (with the exact control-point fields), Gauss-point, Shepard or
 nearest fields, the NaN of failed voxels and ``xi`` run on the compute
 stream; the outputs (labels, fields, flags, ``xi``, counters) come back on a
 copy stream into pinned host buffers.  A frame has one of ``in_flight`` output
-slots: in batch mode the host goes on with the next frame's extraction and
+slots: in batch mode the host goes on with the next frame's faces and
 crossings, and the GPU with its kernels, while the copies run.
 """
 
