@@ -33,6 +33,10 @@ COMMANDS = {
 }
 
 
+#: commands whose kernels a cold cache compiles in parallel before they run
+_PRECOMPILED = {"voxelize": "voxelize"}
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2: argparse's own convention
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -57,6 +61,9 @@ def main(argv=None) -> int:
     try:
         if args.command == "warmup":
             return int(args.run(args) or 0)
+        if args.command in _PRECOMPILED:   # a cold cache: compile in parallel first
+            from ._common import precompile
+            precompile(_PRECOMPILED[args.command])
         from ..jit import compile_notice
         with compile_notice():  # a first run on this machine compiles the kernels: say so
             return int(args.run(args) or 0)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import sys
+import time
 
 from ..errors import IgavoxError
 
@@ -104,3 +106,38 @@ def check_output(path: str, inputs, *, overwrite: bool) -> None:
                           "replace it (remove it yourself or choose another name)")
     if not overwrite:
         raise IgavoxError(f"{path}: exists; pass --overwrite to replace it")
+
+
+def precompile(group: str, *, stream=None) -> dict | None:
+    """Compile a command group's cold kernels in parallel first, saying so on ``stream``.
+
+    One line before (what, that it happens once, where the cache is), then a line per
+    finished kernel and at least every 10 s (on a terminal, one updating line).
+    """
+    from ..jit import cache_dir
+    from ..precompile import ensure_compiled
+    stream = stream or sys.stderr
+    tty = stream.isatty()
+    t0 = time.perf_counter()
+    state = {"last": 0.0, "done": -1}
+
+    def notice(n, jobs):
+        print(f"igavox: compiling {n} numba kernels in {jobs} processes (once per machine "
+              f"and Python version, about a minute on 2 cores; `igavox warmup` does it "
+              f"ahead); cached in {cache_dir()}", file=stream, flush=True)
+
+    def progress(done, total, running):
+        now = time.perf_counter() - t0
+        what = ", ".join(r.rsplit(".", 2)[-2] + "." + r.rsplit(".", 1)[-1] for r in running)
+        if tty:
+            print(f"\rcompiling: {done}/{total} kernels, {now:4.0f} s  {what:<50.50}", end="",
+                  file=stream, flush=True)
+        elif done != state["done"] or now - state["last"] >= 10:
+            state["done"], state["last"] = done, now
+            print(f"compiling: {done}/{total} kernels, {now:.0f} s ({what or 'done'})",
+                  file=stream, flush=True)
+
+    report = ensure_compiled(group, notice=notice, progress=progress)
+    if report is not None and tty:
+        print("", file=stream, flush=True)
+    return report

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 
@@ -33,7 +34,12 @@ def run(args) -> int:
         print(f"igavox warmup: compiling the numba kernels into {cache_dir()} ({COMPILE_ESTIMATE} "
               "on 2 cores when the cache is empty, a few seconds when it is warm)",
               file=sys.stderr, flush=True)
+    from ._common import precompile
+    parallel = precompile("all", stream=open(os.devnull, "w") if args.quiet else None)
     report = warmup(progress=progress)
+    if parallel is not None:   # the workers' compile (the steps above then load)
+        report["parallel"] = parallel
+        report["wall_s"] = round(time.perf_counter() - t0, 3)
     if args.json:
         print(json.dumps(report, indent=1))
     else:

@@ -380,12 +380,21 @@ def _strain(ctrl: np.ndarray, gp: np.ndarray) -> np.ndarray:
     dB = np.concatenate(dB, axis=0)                              # (3G, 64)
     G = len(gp) ** 3
     J = dB @ np.moveaxis(ctrl, 2, 0).reshape(64, -1)             # (3G, T*E*3)
-    J = J.reshape(3, G, T, E, 3).transpose(2, 3, 1, 4, 0)        # (T, E, G, c, d)
-    det0 = np.linalg.det(J[0])
+    # the entries J[c, d] as contiguous (T, E, G) arrays: the 3x3 products below are
+    # elementwise over all Gauss points at once (NumPy's batched matmul of 875k 3x3
+    # matrices took 0.3 s here, most of a warm `voxelize demo:heart` start)
+    J = np.ascontiguousarray(J.reshape(3, G, T, E, 3).transpose(4, 0, 2, 3, 1))
+    J0 = J[:, :, 0].transpose(2, 3, 0, 1)                        # (E, G, c, d)
+    det0 = np.linalg.det(J0)
     if not np.all(det0 > 0):
         e = int(np.argmin(det0.min(axis=1)))
         raise ModelError(f"demo:heart: element {e}: reference Jacobian is singular or "
                          f"inverted at a Gauss point (det {det0.min():.3g})")
-    F = J @ np.linalg.inv(J[0])[None]
-    C = np.swapaxes(F, -1, -2) @ F
-    return _voigt(0.5 * (C - np.eye(3)))
+    Ji = np.linalg.inv(J0).transpose(2, 3, 0, 1)                 # (d, k, E, G)
+    F = [[J[c, 0] * Ji[0, k] + J[c, 1] * Ji[1, k] + J[c, 2] * Ji[2, k] for k in range(3)]
+         for c in range(3)]
+    out = np.empty((T, E, G, 6))
+    for v, (a, b) in enumerate(((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))):
+        C = F[0][a] * F[0][b] + F[1][a] * F[1][b] + F[2][a] * F[2][b]
+        out[..., v] = 0.5 * (C - 1.0) if a == b else 0.5 * C
+    return out
