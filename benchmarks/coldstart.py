@@ -9,7 +9,8 @@ it ran on and the calibration kernel (benchmarks/_machine.py).
     python benchmarks/coldstart.py
 
 Targets (issue 14, 2-core machine, measured alone): cold compile of everything
-``voxelize`` needs <= 60 s; warm ``igavox voxelize demo:heart -r 32 --frames
+``voxelize`` needs <= 60 s (wall: the cold voxelize less the warm one; the
+kernels compile in parallel worker processes, igavox.precompile); warm ``igavox voxelize demo:heart -r 32 --frames
 0:1`` <= 2 s; ``igavox --help`` <= 0.5 s; ``igavox info`` of a small file < 2 s.
 """
 
@@ -31,23 +32,59 @@ SMALL_FILE = os.path.join(ROOT, "..", "shared", "data", "gismo", "hist2014", "ho
 IGAVOX = [sys.executable, "-m", "igavox"]
 
 
+def _tree_rss_kb(pid: int) -> int:
+    """Resident set size of a process and all its descendants (kB, from /proc)."""
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{d}/statm") as fh:
+                rss[int(d)] = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(d))
+    total, stack = 0, [pid]
+    while stack:
+        p = stack.pop()
+        total += rss.get(p, 0)
+        stack += children.get(p, [])
+    return total
+
+
 def run_rss(args, cache, cwd) -> dict:
-    """Run ``igavox ARGS`` with numba's cache in ``cache``: wall s, exit code, and the
-    child's own peak RSS (MB, from ``os.wait4``)."""
+    """Run ``igavox ARGS`` with numba's cache in ``cache``: wall s, exit code, the
+    child's own peak RSS (MB, from ``os.wait4``) and the peak of the sum over it and
+    its worker processes (sampled every 0.1 s)."""
+    import threading
     env = dict(os.environ, NUMBA_CACHE_DIR=cache)
     t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(IGAVOX + args, cwd=cwd, env=env, stdout=out, stderr=err,
                                 text=True)
+        peak = [0]
+        stop = threading.Event()
+
+        def sample():
+            while not stop.wait(0.1):
+                peak[0] = max(peak[0], _tree_rss_kb(proc.pid))
+        th = threading.Thread(target=sample, daemon=True)
+        th.start()
         _, status, usage = os.wait4(proc.pid, 0)
+        stop.set()
+        th.join()
         wall = time.perf_counter() - t0
         out.seek(0)
         err.seek(0)
         text, etext = out.read(), err.read()
     rc = os.waitstatus_to_exitcode(status)
     return {"cmd": "igavox " + " ".join(args), "wall_s": round(wall, 3), "rc": rc,
-            "peak_rss_mb": round(usage.ru_maxrss / 1024, 1), "stdout": text,
-            "stderr_tail": etext[-400:]}
+            "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),
+            "peak_tree_rss_mb": round(max(peak[0], usage.ru_maxrss) / 1024, 1),
+            "stdout": text, "stderr_tail": etext[-400:]}
 
 
 def main() -> None:
@@ -72,13 +109,19 @@ def main() -> None:
         warm = json.loads(res["warmup_warm"]["stdout"] or "{}")
         for r in res.values():
             r.pop("stdout", None)
+        par = cold.get("parallel") or {}
         summary = {
             "warmup_cold_wall_s": res["warmup_cold"]["wall_s"],
-            "warmup_cold_compile_s": cold.get("compile_s"),
+            "warmup_cold_parallel_compile_wall_s": par.get("wall_s"),
+            "warmup_cold_parallel_jobs": par.get("jobs"),
+            "warmup_cold_compile_cpu_s": round(sum((par.get("kernels") or {}).values())
+                                               + (cold.get("compile_s") or 0), 1),
             "warmup_cold_peak_rss_mb": res["warmup_cold"]["peak_rss_mb"],
+            "warmup_cold_peak_tree_rss_mb": res["warmup_cold"]["peak_tree_rss_mb"],
             "warmup_warm_wall_s": res["warmup_warm"]["wall_s"],
             "voxelize96_cold_wall_s": res["voxelize96_cold"]["wall_s"],
             "voxelize96_cold_peak_rss_mb": res["voxelize96_cold"]["peak_rss_mb"],
+            "voxelize96_cold_peak_tree_rss_mb": res["voxelize96_cold"]["peak_tree_rss_mb"],
             "voxelize96_warm_wall_s": res["voxelize96_warm"]["wall_s"],
             "voxelize32_warm_wall_s": res["voxelize32_warm"]["wall_s"],
             "help_wall_s": res["help"]["wall_s"],
@@ -86,15 +129,21 @@ def main() -> None:
             "cold_over_warm_voxelize96": round(res["voxelize96_cold"]["wall_s"]
                                                / res["voxelize96_warm"]["wall_s"], 1),
         }
-        targets = {"cold compile <= 60 s": (cold.get("compile_s") or 1e9) <= 60,
+        # the compile's wall time: the cold voxelize less its warm run
+        summary["voxelize96_cold_compile_wall_s"] = round(
+            res["voxelize96_cold"]["wall_s"] - res["voxelize96_warm"]["wall_s"], 1)
+        targets = {"cold compile of what voxelize needs <= 60 s (wall)":
+                       summary["voxelize96_cold_compile_wall_s"] <= 60,
                    "warm voxelize -r 32 <= 2 s": summary["voxelize32_warm_wall_s"] <= 2,
                    "--help <= 0.5 s": summary["help_wall_s"] <= 0.5,
                    "info small file < 2 s": (summary["info_small_warm_wall_s"] or 1e9) < 2,
-                   "peak RSS while compiling < 1 GB":
-                       summary["voxelize96_cold_peak_rss_mb"] < 1024}
+                   "peak RSS while compiling < 1 GB (all processes)":
+                       summary["voxelize96_cold_peak_tree_rss_mb"] < 1024}
         print(json.dumps({"benchmark": "coldstart", **describe(), "summary": summary,
                           "targets_met": targets, "runs": res,
-                          "compile_s_by_kernel_cold": cold.get("compile_s_by_kernel"),
+                          "compile_s_by_kernel_cold": {
+                              **(par.get("kernels") or {}),
+                              **(cold.get("compile_s_by_kernel") or {})},
                           "warmup_steps_cold": cold.get("steps"),
                           "warmup_steps_warm": warm.get("steps")}, indent=1))
     finally:

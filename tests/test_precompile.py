@@ -21,8 +21,38 @@ def test_every_recorded_signature_parses_back():
     assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.fill.invert"
     assert not any("uint32" in s for n, s in precompile.planned("voxelize")
                    if n in precompile._LABEL_KERNELS)
-    assert all(n.startswith(precompile.GROUPS["voxelize"]) for n, _ in
-               precompile.planned("voxelize"))
+    vox = [n for n, _ in precompile.planned("voxelize")]
+    assert all(n.startswith(precompile.GROUPS["voxelize"]) for n in vox)
+    assert "igavox.voxelize.fill.infill" in vox and "igavox.voxelize.newton.newton_fill" not in vox
+
+
+_RUNS = """
+import json, os, sys
+from igavox.demos import build
+from igavox.voxelize.pipeline import VoxelizeOptions
+from igavox.voxelize.run import run_voxelize
+from igavox.warmup import signatures
+m = build("heart", n_frames=3)
+for interp in ("exact", "nearest", "shepard"):
+    run_voxelize(m, os.path.join(sys.argv[1], interp + ".zarr"), frames=[0],
+                 check_memory=False, options=VoxelizeOptions(resolution=12, interp=interp))
+print(json.dumps(signatures()))
+"""
+
+
+def test_voxelize_group_holds_every_kernel_a_voxelize_run_loads(tmp_path):
+    # what a run of each interp mode loads (in a fresh process) must be in the group,
+    # or a cold first voxelize would still compile in-process
+    r = subprocess.run([sys.executable, "-c", _RUNS, str(tmp_path)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    loaded = json.loads(r.stdout.strip().splitlines()[-1])
+    planned = set(precompile.planned("voxelize"))
+    assert len(loaded) > 20
+    for name, sigs in loaded.items():
+        if name.startswith(precompile.GROUPS["voxelize"]):
+            for s in sigs:
+                assert (name, s) in planned, (name, s)
 
 
 _CHILD = """

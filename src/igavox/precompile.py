@@ -35,6 +35,12 @@ GROUPS = {
     "voxelize": ("igavox.spline.", "igavox.voxelize.", "igavox.derived.", "igavox.store."),
     "all": ("igavox.",),
 }
+#: kernels of those modules that ``voxelize`` runs only on request: ``--intersect newton``
+#: (11 s of compile), ``igavox fields add`` (10 s) and ``info``'s checks; they compile
+#: on first use (with the in-process notice), not on every cold voxelize
+EXCLUDED = {"voxelize": ("igavox.voxelize.newton.", "igavox.voxelize.fieldeval.eval_at",
+                         "igavox.spline._kernels.element_summary",
+                         "igavox.spline._kernels.net_boxes")}
 
 #: cold-compile seconds of the heaviest kernels on one core of the 2-core development
 #: machine (``igavox warmup --json``'s ``compile_s_by_kernel``): started first, so that
@@ -68,8 +74,9 @@ def planned(group: str = "voxelize", *, uint32: bool = False) -> list[tuple[str,
     """
     with open(_signatures_file()) as fh:
         sigs = json.load(fh)
-    prefixes = GROUPS[group]
-    out = [(name, s) for name, ss in sigs.items() if name.startswith(prefixes) for s in ss
+    prefixes, skip = GROUPS[group], EXCLUDED.get(group, ())
+    out = [(name, s) for name, ss in sigs.items()
+           if name.startswith(prefixes) and not name.startswith(skip) for s in ss
            if uint32 or name not in _LABEL_KERNELS or "uint32" not in s]
     return sorted(out, key=lambda item: -COSTS.get(item[0], 1.0))
 
