@@ -18,7 +18,7 @@ def test_every_recorded_signature_parses_back():
     for name, sig in items:
         assert str(precompile._parse(sig)) == sig, name
     # the heaviest kernel first; uint32 label twins only when asked for
-    assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.fill.invert"
+    assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.fill.invert_task"
     assert not any("uint32" in s for n, s in precompile.planned("voxelize")
                    if n in precompile._LABEL_KERNELS)
     vox = [n for n, _ in precompile.planned("voxelize")]

@@ -46,7 +46,7 @@ EXCLUDED = {"voxelize": ("igavox.voxelize.newton.", "igavox.voxelize.fieldeval.e
 #: machine (``igavox warmup --json``'s ``compile_s_by_kernel``): started first, so that
 #: the longest one does not start last
 COSTS = {
-    "igavox.voxelize.fill.invert": 45.0,
+    "igavox.voxelize.fill.invert_task": 45.0,
     "igavox.voxelize.tessellate.face_plan": 12.0,
     "igavox.voxelize.fieldeval.eval_at": 10.0,
     "igavox.spline.folds._exact_block": 8.0,
@@ -58,7 +58,7 @@ COSTS = {
     "igavox.voxelize.fill.infill": 2.1,
 }
 
-_LABEL_KERNELS = ("igavox.voxelize.fill.infill", "igavox.voxelize.fill.invert")
+_LABEL_KERNELS = ("igavox.voxelize.fill.infill", "igavox.voxelize.fill.invert_task")
 
 
 def _signatures_file() -> str:

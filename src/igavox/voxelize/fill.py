@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..jit import BODY, HOT
+from ..threads import run_chunks
 
 from .bezeval import CONTRACT, MAX_P1, eval_bezier_point
 from .pointinv import (STATUS_EXTENDED, STATUS_MAXITER, STATUS_OK, STATUS_OUTSIDE,
@@ -257,7 +258,11 @@ def accept_radius(C, tol, h):
     return 0.0 if C > 0 else math.sqrt(tol * h)
 
 
-@njit(parallel=True, cache=True, fastmath=CONTRACT)
+#: rays per call of the inversion kernel per thread: large enough that the call (37
+#: arguments unboxed) costs nothing, small enough that the threads stay balanced
+_RAYS_PER_TASK = 2048
+
+
 def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
            stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
            face_axis, face_end, face_dom,
@@ -293,26 +298,43 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
     out_flags : (Z*Y*X,) uint8
         Dense status per voxel (zero on entry; written where inversion ran).
     """
-    n_rays = ray_ptr.shape[0] - 1
+    args = (ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
+            stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
+            face_axis, face_end, face_dom,
+            nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
+            tol, max_iter, do_invert,
+            out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags)
+    # threads over tasks of rays, each a nogil call (a parfor here took half a minute
+    # more to compile cold, its gufunc linking and optimizing the whole body again)
+    run_chunks(lambda r0, r1: invert_task(r0, r1, *args), ray_ptr.shape[0] - 1,
+               _RAYS_PER_TASK)
+
+
+@njit(nogil=True, cache=True, fastmath=CONTRACT, error_model="numpy")
+def invert_task(r0, r1, ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b,
+                stride_a, stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
+                face_axis, face_end, face_dom,
+                nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
+                tol, max_iter, do_invert,
+                out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags):
+    """:func:`invert` of rays ``r0 .. r1 - 1`` (one thread's task)."""
     C = nets.shape[1] - 4
     accept = accept_radius(C, tol, h)
-    # rays in chunks: the scratch arrays are allocated once per chunk, not per ray
-    n_chunks = (n_rays + _RAY_CHUNK - 1) // _RAY_CHUNK
-    for chunk in prange(n_chunks):
-        x = np.empty(3)
-        J = np.empty((3, 3))
-        fv = np.empty(C)
-        u = np.empty(3)
-        B = np.empty((3, MAX_P1))
-        dB = np.empty((3, MAX_P1))
-        xc = np.empty(3)
-        u_start = np.empty(3)
-        hist = np.empty((3, 3))  # the last three converged parameters before u
-        Jinv = np.empty((3, 3))
-        ucorr = np.empty(3)
-        u_lat = np.empty(3)
-        u_near = np.empty(3)
-        invert_rays(chunk * _RAY_CHUNK, min(n_rays, chunk * _RAY_CHUNK + _RAY_CHUNK),
+    x = np.empty(3)
+    J = np.empty((3, 3))
+    fv = np.empty(C)
+    u = np.empty(3)
+    B = np.empty((3, MAX_P1))
+    dB = np.empty((3, MAX_P1))
+    xc = np.empty(3)
+    u_start = np.empty(3)
+    hist = np.empty((3, 3))  # the last three converged parameters before u
+    Jinv = np.empty((3, 3))
+    ucorr = np.empty(3)
+    u_lat = np.empty(3)
+    u_near = np.empty(3)
+    for c0 in range(r0, r1, _RAY_CHUNK):
+        invert_rays(c0, min(r1, c0 + _RAY_CHUNK),
                     ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
                     stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
                     face_axis, face_end, face_dom,

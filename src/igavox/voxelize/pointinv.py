@@ -1,6 +1,6 @@
 """Newton inversion of the trivariate map at one point, and what to do when it fails.
 
-The kernels here are inlined (by LLVM) into :func:`igavox.voxelize.fill.invert`, which
+The kernels here are inlined (by LLVM) into :func:`igavox.voxelize.fill.invert_rays`, which
 continues the solution from voxel to voxel along each ray.  A voxel whose
 Newton fails goes through :func:`_recover`: a lattice restart, then a Newton
 free to leave the domain a little (seams and boundaries of closed patches,

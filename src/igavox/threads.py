@@ -1,0 +1,62 @@
+"""Work split over threads for nogil numba kernels (the renderer, the inversion), no ``prange``.
+
+The kernels release the GIL, so plain Python threads run them in parallel;
+numba's ``parallel=True`` would do the same but costs compile time per kernel
+(the parfor machinery: seconds for the render kernels, half a minute for the
+inversion, whose gufunc links and optimizes its whole per-ray body again).  Threads take chunks of work one at
+a time from a shared queue, which keeps them balanced when chunks cost
+different amounts (image tiles over the model or over the background).
+The thread count is numba's (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+__all__ = ["run_chunks", "n_threads"]
+
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+_lock = threading.Lock()
+
+
+def n_threads() -> int:
+    from numba import get_num_threads
+    return max(1, int(get_num_threads()))
+
+
+def _executor(n: int) -> ThreadPoolExecutor:
+    global _pool, _pool_size
+    with _lock:
+        if _pool is None or _pool_size != n:
+            if _pool is not None:
+                _pool.shutdown(wait=False)
+            _pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="igavox")
+            _pool_size = n
+        return _pool
+
+
+def run_chunks(fn, n_items: int, chunk: int) -> None:
+    """Call ``fn(start, stop)`` over ``range(n_items)`` in chunks of ``chunk``, all threads.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(start, stop)``, a nogil kernel call; it writes its results itself.
+    n_items, chunk : int
+    """
+    starts = iter(range(0, n_items, max(1, chunk)))
+    step = max(1, chunk)
+
+    def work():
+        for s in starts:          # next() of a shared range iterator is atomic under the GIL
+            fn(s, min(s + step, n_items))
+
+    n = min(n_threads(), -(-n_items // step))
+    if n <= 1:
+        work()
+        return
+    futures = [_executor(n_threads()).submit(work) for _ in range(n)]
+    for f in futures:
+        f.result()
