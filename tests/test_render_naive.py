@@ -289,12 +289,15 @@ def test_block_table_against_brute_force():
     spec = ViewSpec.from_dict({"range": [-0.8, 2.0], "opacity": [[0, 0], [0.1, 0], [0.2, 1]],
                                "density": 1.0})
     tf = transfer_function(spec)
-    vol = _padded(None, "f", tuple(n + 2 for n in field.shape), np.float32, np.nan, field)
+    # the padded copy is written by the same pass (its border stays NaN)
+    vol = _padded(None, "f", tuple(n + 2 for n in field.shape), np.float32, np.nan)
     nb = tuple(-(-n // B) for n in vol.shape)
     out = np.zeros(nb, np.uint8)
     lab = np.zeros((1, 1, 1), np.uint32)
-    block_occupancy(vol, lab, np.ones(1, np.uint8), False, B, np.ascontiguousarray(tf.table),
-                    float(tf.vmin), float(tf.vmax), out)
+    block_occupancy(np.ascontiguousarray(field, np.float32), lab, np.ones(1, np.uint8), False,
+                    vol, B, np.ascontiguousarray(tf.table), float(tf.vmin), float(tf.vmax), out)
+    np.testing.assert_array_equal(vol, np.pad(field.astype(np.float32), 1,
+                                              constant_values=np.nan))
     drawn = np.zeros(nb, bool)          # exact: opacity somewhere over the window's range
     rows = np.zeros(nb, bool)           # the kernel's rule: a table row around it has opacity
     finite = np.zeros(nb, bool)

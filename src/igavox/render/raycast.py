@@ -55,14 +55,16 @@ def _tiles(W: int, H: int, tile: int = TILE) -> np.ndarray:
                                           np.minimum(i0 + tile, W)], axis=1), np.int64)
 
 
-def _padded(buffers, key, shape, dtype, fill, interior):
-    """A (Z+2, Y+2, X+2) array with ``interior`` inside and ``fill`` around (reused)."""
+def _padded(buffers, key, shape, dtype, fill, interior=None):
+    """A (Z+2, Y+2, X+2) array with ``fill`` around and ``interior`` inside (reused); with
+    no ``interior``, the caller writes the inside itself."""
     buf = None if buffers is None else buffers.get(key)
     if buf is None or buf.shape != shape or buf.dtype != dtype:
         buf = np.full(shape, fill, dtype)
         if buffers is not None:
             buffers[key] = buf
-    buf[1:-1, 1:-1, 1:-1] = interior       # the border is never written: stays ``fill``
+    if interior is not None:
+        buf[1:-1, 1:-1, 1:-1] = interior   # the border is never written: stays ``fill``
     return buf
 
 
@@ -127,7 +129,7 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
     vis = np.ascontiguousarray(visible_patches(spec, n_patches))
     ltab = np.ascontiguousarray(label_table(spec, n_patches), dtype=np.float32)
     if labels_view:
-        vol = np.zeros((1, 1, 1), np.float32)
+        vol = src = np.zeros((1, 1, 1), np.float32)
         tf = np.zeros((256, 4), np.float32)
         vrange = (0.0, 1.0)
     else:
@@ -136,13 +138,15 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         field = np.asarray(field)
         if field.shape != shape:
             raise IgavoxError(f"render: field is {field.shape}, the grid is {shape}")
-        vol = _padded(buffers, "field", padded, np.float32, np.nan, field)
+        # the padded copy is written by block_occupancy, in its pass over the field
+        vol = _padded(buffers, "field", padded, np.float32, np.nan)
+        src = np.ascontiguousarray(field, np.float32)
         t = transfer_function(spec)
         tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
     blocks = tuple(-(-n // BLOCK) for n in (lab if labels_view else vol).shape)
     occ = _scratch(buffers, "blocks", blocks, np.uint8)
-    block_occupancy(vol, lab, vis, labels_view, BLOCK, tf, float(vrange[0]), float(vrange[1]),
-                    occ)
+    block_occupancy(src, lab, vis, labels_view, vol, BLOCK, tf, float(vrange[0]),
+                    float(vrange[1]), occ)
     img = _scratch(buffers, "image", (H, W, 4), np.float64)     # every pixel is written
     tab = np.zeros((256, 8), np.float64)
     tab[:, :4] = tf
