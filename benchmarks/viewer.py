@@ -6,9 +6,14 @@ Prints one JSON document:
   the seconds to read, quantize and gzip one frame (cold cache, median over
   the frames), the bytes sent (gzip) and raw, and bytes per voxel; and the
   seconds for the three payloads of one frame that the first picture needs;
-* ``first_frame``: seconds from opening the page to the first drawn picture
-  (page load, metadata, view, tables, the first frame's three volumes, one
-  ray cast), as the browser measures it and as the test harness does;
+* ``first_frame``: seconds from opening the page to the first picture on
+  screen (the preview: a quarter of the resolution, twice the step) and to the
+  full picture, as the page measures them (``performance.now()``, from the
+  navigation) and as the test harness does (wall, from ``page.goto``), with the
+  page's marks (metadata, view, WebGL context, tables) and the first loads'
+  times; each of ``--first-runs`` fresh browsers, the server started
+  ``--server-lead`` seconds before (it prepares the first frame meanwhile;
+  ``--cold`` turns that off);
 * ``viewer``: milliseconds per drawn frame (median of redraws, the GPU
   waited for) at each canvas size, and playback frames per second once cached.
 
@@ -76,6 +81,46 @@ def server_figures(path: str) -> dict:
     return out
 
 
+def first_frames(path: str, size, runs: int, lead: float, warm: bool) -> dict:
+    """The first picture of ``runs`` page loads, each in a fresh browser (its GPU side
+    starts with the page, as for a user opening the printed URL in a new browser)."""
+    from playwright.sync_api import sync_playwright
+    from igavox.viewer.server import ViewerServer
+    w, h = size
+    loads = []
+    with sync_playwright() as p:
+        for _ in range(runs):
+            with ViewerServer(path, warm=warm) as srv:
+                time.sleep(lead)
+                b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+                page = b.new_page(viewport={"width": w + 300, "height": h + 40})
+                t = time.perf_counter()
+                page.goto(f"{srv.url}?width={w}&height={h}")
+                page.wait_for_function("window.igavoxError || (window.igavoxViewer && "
+                                       "window.igavoxViewer.state.firstPreviewMs !== null)",
+                                       timeout=300000)
+                err = page.evaluate("window.igavoxError || null")
+                if err:
+                    raise SystemExit(f"viewer failed: {err}")
+                wall_preview = time.perf_counter() - t
+                page.evaluate("window.igavoxViewer.whenDrawn()")
+                wall = time.perf_counter() - t
+                st = page.evaluate("""() => { const v = window.igavoxViewer;
+                    return { marks: v.state.marks, loads: v.cache.stats.timeline.slice(0, 4) }; }""")
+                m = {k: round(v) for k, v in st["marks"].items()}
+                loads.append({"preview_s": m["preview"] / 1000, "full_s": m["full"] / 1000,
+                              "preview_s_wall": wall_preview, "full_s_wall": wall, "marks_ms": m,
+                              "loads_ms": [{k: (round(v) if k != "key" else v)
+                                            for k, v in e.items()} for e in st["loads"]]})
+                b.close()
+    pv = [x["preview_s"] for x in loads]
+    return {"size": [w, h], "runs": loads, "preview_s_median": statistics.median(pv),
+            "preview_s_max": max(pv),
+            "full_s_median": statistics.median(x["full_s"] for x in loads),
+            "server_lead_s": lead, "server_warm": warm,
+            "note": "in-page times from the navigation (performance.now), a fresh browser each"}
+
+
 def browser_figures(path: str, sizes, redraws: int) -> dict:
     from playwright.sync_api import sync_playwright
     from igavox.viewer.server import ViewerServer
@@ -85,21 +130,12 @@ def browser_figures(path: str, sizes, redraws: int) -> dict:
         out["chromium"] = b.version
         for k, (w, h) in enumerate(sizes):
             page = b.new_page(viewport={"width": w + 300, "height": h + 40})
-            t = time.perf_counter()
             page.goto(f"{srv.url}?width={w}&height={h}")
             page.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=300000)
             err = page.evaluate("window.igavoxError || null")
             if err:
                 raise SystemExit(f"viewer failed: {err}")
             page.evaluate("window.igavoxViewer.whenDrawn()")
-            wall = time.perf_counter() - t
-            if k == 0:
-                st = page.evaluate("({f: window.igavoxViewer.state.firstFrameMs, "
-                                   "p: window.igavoxViewer.state.firstPreviewMs})")
-                out["first_frame"] = {"size": [w, h], "s_wall": wall, "s_in_page": st["f"] / 1000,
-                                      "preview_s_in_page": (None if st["p"] is None
-                                                            else st["p"] / 1000),
-                                      "note": "cold server cache, page load included"}
             ms = page.evaluate("""async (n) => { const v = window.igavoxViewer, out = [];
                 for (let i = 0; i < n; i++) { v.redraw(); await v.whenDrawn();
                   out.push(v.state.drawMs[v.state.drawMs.length - 1]); }
@@ -129,6 +165,13 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="256x192,800x600")
     ap.add_argument("--redraws", type=int, default=5)
     ap.add_argument("--no-browser", action="store_true")
+    ap.add_argument("--first-runs", type=int, default=5, help="page loads timed for the first "
+                    "picture (a fresh browser and server each)")
+    ap.add_argument("--server-lead", type=float, default=2.0,
+                    help="seconds between starting the server and opening the page")
+    ap.add_argument("--cold", action="store_true",
+                    help="the server does not prepare the first frame when it starts")
+    ap.add_argument("--first-only", action="store_true", help="only the first-picture figures")
     a = ap.parse_args(argv)
     if not os.path.isdir(a.store):
         raise SystemExit(f"{a.store}: no store; build it with: igavox voxelize demo:heart -r 256 "
@@ -137,10 +180,16 @@ def main(argv=None) -> int:
     import numba
     res = {"machine": {"cpu": platform.processor() or platform.machine(),
                        "cores": os.cpu_count(), "python": sys.version.split()[0],
-                       "numba": numba.__version__, "webgl": "SwiftShader (CPU) in headless Chromium"},
-           "server": server_figures(a.store)}
+                       "numba": numba.__version__, "webgl": "SwiftShader (CPU) in headless Chromium",
+                       "load_average_before": list(os.getloadavg())}}
+    if not a.first_only:
+        res["server"] = server_figures(a.store)
     if not a.no_browser:
-        res["browser"] = browser_figures(a.store, sizes, a.redraws)
+        res["first_frame"] = first_frames(a.store, sizes[0], a.first_runs, a.server_lead,
+                                          not a.cold)
+        if not a.first_only:
+            res["browser"] = browser_figures(a.store, sizes, a.redraws)
+    res["machine"]["load_average_after"] = list(os.getloadavg())
     print(json.dumps(res, indent=1))
     return 0
 

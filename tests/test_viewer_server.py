@@ -400,3 +400,44 @@ def test_cli_errors_are_one_line(store, tmp_path, args, words):
     assert p.returncode == 2 and p.stdout == ""
     assert len(p.stderr.strip().splitlines()) == 1 and words in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_the_first_frame_is_prepared_when_the_server_starts(store):
+    """The warm-up computes the current view's frame once, under the requests' keys:
+    the page's requests for it then compute nothing (and answer the same bytes)."""
+    import time
+
+    class Counting(StoreSource):
+        calls: list = []
+
+        def field_frame(self, name, t, bits):
+            self.calls.append(("field", int(t), bits))
+            return super().field_frame(name, t, bits)
+
+        def occupancy_frame(self, t):
+            self.calls.append(("occupancy", int(t)))
+            return super().occupancy_frame(t)
+
+    src = Counting(store)
+    field = src.metadata()["fields"][0]["name"]
+    with ViewerServer(src) as srv:
+        for _ in range(200):                  # the warm-up runs in the background
+            if len(src.calls) >= 2:
+                break
+            time.sleep(0.05)
+        time.sleep(0.2)
+        host, port = srv.url.split("//")[1].rstrip("/").split(":")
+        got = {}
+        for path in (f"/api/frame?field={field}&t=0&bits=8", "/api/occupancy?t=0"):
+            c = http.client.HTTPConnection(host, int(port), timeout=30)
+            c.request("GET", path)
+            r = c.getresponse()
+            assert r.status == 200, path
+            got[path] = r.read()
+    assert sorted(src.calls) == [("field", 0, 8), ("occupancy", 0)], src.calls
+    with ViewerServer(store, warm=False) as srv:
+        host, port = srv.url.split("//")[1].rstrip("/").split(":")
+        for path, body in got.items():
+            c = http.client.HTTPConnection(host, int(port), timeout=30)
+            c.request("GET", path)
+            assert c.getresponse().read() == body, path

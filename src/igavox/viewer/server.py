@@ -173,7 +173,7 @@ def _binary(request, gz: bytes, meta: dict) -> web.Response:
     return web.Response(body=body, headers=headers, content_type="application/octet-stream")
 
 
-def make_app(store, *, view=None) -> web.Application:
+def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     """The viewer's aiohttp application for one store.
 
     Parameters
@@ -181,6 +181,11 @@ def make_app(store, *, view=None) -> web.Application:
     store : str, path-like or StoreSource
     view : mapping or ViewSpec, optional
         The initial current view (default: the store's default view).
+    warm : bool
+        When the server starts, prepare the payloads of the current view's
+        frame (field at 8 bits, labels, occupancy) and the metadata in the
+        background, so that a page opened after that gets its first picture's
+        volumes from memory (:func:`_warm`).
 
     Raises
     ------
@@ -190,7 +195,7 @@ def make_app(store, *, view=None) -> web.Application:
     source = store if isinstance(store, StoreSource) else StoreSource(store)
     static = static_files()
     state = {"view": views.parse(view) if view is not None else ViewSpec()}
-    views.resolved(state["view"], source)         # a view that does not fit fails here
+    first = views.resolved(state["view"], source)  # a view that does not fit fails here
     frames = _Frames()
     app = web.Application(middlewares=[_errors], client_max_size=_MAX_BODY)
 
@@ -263,10 +268,46 @@ def make_app(store, *, view=None) -> web.Application:
     app.router.add_get("/api/occupancy", occ)
     app.router.add_get("/store/{tail:.*}", raw)
 
+    warming: list = []
+
+    async def start(app):
+        if warm:
+            warming.append(asyncio.get_running_loop().create_task(_warm(frames, source, first)))
+
     async def close(app):
+        for task in warming:
+            task.cancel()
         frames.pool.shutdown(wait=False, cancel_futures=True)
+    app.on_startup.append(start)
     app.on_cleanup.append(close)
     return app
+
+
+async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
+    """The first picture's payloads into the cache, under the keys the requests use.
+
+    The field first (the largest: 0.3 s at 256R against 0.1-0.2 s for the others),
+    in parallel with the labels; then the occupancy (from the labels just
+    decoded) and the metadata.  A page that asks meanwhile waits for the same
+    computation (one read per key), never for a second one.  Failures are the
+    requests' to report: here they are only logged.
+    """
+    try:
+        i = spec.frame
+        if not source.store().done_frames()[i]:
+            return
+        jobs = []
+        if spec.mode == "field" and spec.field is not None:
+            jobs.append(frames.get(("field", spec.field, i, 8),
+                                   lambda: source.field_frame(spec.field, i, 8)))
+        jobs.append(frames.get(("labels", i), lambda: source.labels_frame(i)))
+        await asyncio.gather(*jobs)
+        await frames.get(("occupancy", i), lambda: source.occupancy_frame(i))
+        await asyncio.get_running_loop().run_in_executor(frames.pool, source.metadata)
+    except asyncio.CancelledError:
+        raise
+    except Exception as exc:      # noqa: BLE001  (a request will say what is wrong)
+        log.debug("viewer warm-up: %s", exc)
 
 
 class ViewerServer:
@@ -280,6 +321,9 @@ class ViewerServer:
     port : int
         0 picks a free port.
     view : mapping or ViewSpec, optional
+    warm : bool
+        Prepare the first picture's payloads when the server starts (see
+        :func:`make_app`).
 
     Examples
     --------
@@ -289,8 +333,9 @@ class ViewerServer:
     >>> srv.stop()                                 # doctest: +SKIP
     """
 
-    def __init__(self, store, *, host: str = "127.0.0.1", port: int = 0, view=None):
-        self.app = make_app(store, view=view)
+    def __init__(self, store, *, host: str = "127.0.0.1", port: int = 0, view=None,
+                 warm: bool = True):
+        self.app = make_app(store, view=view, warm=warm)
         self.host, self.port = host, int(port)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None

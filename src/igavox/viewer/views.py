@@ -9,6 +9,8 @@ the same numbers.  Everything here returns plain JSON.
 from __future__ import annotations
 
 import math
+import threading
+import weakref
 from typing import Any, Mapping
 
 import numpy as np
@@ -51,8 +53,17 @@ def _size(size) -> tuple[int, int] | None:
     return (int(w), int(h))
 
 
+#: default densities already computed: source -> {frame: density}
+_DENSITY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_DENSITY_LOCK = threading.Lock()
+
+
 def resolved(view, source, *, size=None) -> ViewSpec:
     """``view`` with every store-dependent default filled in for ``source``'s store.
+
+    The default density (from the mean chord of the frame's labels: a frame
+    read, 0.06-0.2 s at 256R) is computed once per source and written frame,
+    then passed in: every view request of a page otherwise paid it again.
 
     Raises
     ------
@@ -61,7 +72,17 @@ def resolved(view, source, *, size=None) -> ViewSpec:
     """
     spec = parse(view)
     try:
-        return resolve(spec, source.store(), size=_size(size))
+        store = source.store()
+        if spec.density is None and 0 <= spec.frame < store.n_frames \
+                and store.done_frames()[spec.frame]:
+            with _DENSITY_LOCK:
+                known = _DENSITY.setdefault(source, {}).get(spec.frame)
+            if known is None:
+                known = resolve(spec, store).density
+                with _DENSITY_LOCK:
+                    _DENSITY[source][spec.frame] = known
+            spec = spec.replace(density=known)
+        return resolve(spec, store, size=_size(size))
     except IgavoxError as exc:
         raise BadRequest(f"view spec: {exc}") from None
 

@@ -6,7 +6,7 @@ import { basis } from "./camera.js";
 import { createRaycaster } from "./shader.js";
 import { createTransferFunction } from "./tf.js";
 import { createVolumeCache } from "./volume.js";
-import { buildUI } from "./ui.js";
+import { buildUI, makeCanvas } from "./ui.js";
 
 function dummy3D(gl, integer) {
   const t = gl.createTexture();
@@ -28,38 +28,90 @@ export function frameList(spec, meta) {
   return out;
 }
 
+function dummyVolume(gl) {      // an empty field volume sampled like a real one (RG8, linear)
+  const t = dummy3D(gl, 0);
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MAG_FILTER, gl.LINEAR);
+  return t;
+}
+
 export async function startViewer(el, api, options = {}) {
   const opts = { width: 0, height: 0, bits: 8, budgetMB: 1024, ahead: 8, ...options };
-  const meta = (await api.get("/api/meta")).json;
-  const ui = buildUI(el, meta, opts);
-  const canvas = ui.canvas;
+  // Startup order (the first picture as early as a software rasterizer allows): the
+  // metadata and the view are asked for at once, the tables as soon as the view is
+  // known; then the WebGL context, the first frame's volumes (the preview's only: the
+  // field and the occupancy), the shader, and a one-pixel draw with stand-in volumes
+  // that makes the GPU side build its pipeline while they travel; the controls last.
+  // Prefetching waits for the preview, so that nothing else competes with it.
+  const marks = { start: performance.now() };      // ms since navigation (performance.now)
+  const canvas = makeCanvas(el, opts);
   const size = () => [canvas.width, canvas.height];
-  const gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
-    alpha: false, depth: false, premultipliedAlpha: false });
-  if (!gl) throw new Error("this browser has no WebGL2");
-  let spec = opts.spec || (await api.get("/api/view", { width: canvas.width, height: canvas.height })).json;
-  const rc = createRaycaster(gl);
-  const tf = createTransferFunction(gl, api);
-  const cache = createVolumeCache(gl, api, { budgetMB: opts.budgetMB });
-  const dummies = { uVolume: dummy3D(gl, 0), uLabels: dummy3D(gl, 1), uOcc: dummy3D(gl, 2) };
-  const listeners = [];
+  const metaP = api.get("/api/meta").then((r) => { marks.meta = performance.now(); return r.json; });
+  metaP.catch(() => {});
+  let spec = opts.spec ? clone(opts.spec)
+    : (await api.get("/api/view", { width: canvas.width, height: canvas.height })).json;
+  marks.view = performance.now();
   const st = {
     playing: false, speed: 1, bits: opts.bits, frame: spec.frame, lastAdvance: 0,
     drawn: null, drawCount: 0, drawMs: [], fps: 0, frameTimes: [], stalls: 0,
-    firstFrameMs: null, firstPreviewMs: null, t0: performance.now(), dirty: true, tfReady: false, error: null,
+    firstFrameMs: null, firstPreviewMs: null, t0: marks.start, marks, dirty: true, tfReady: false, error: null,
   };
-
+  const tfAnswer = api.send("/api/tf", spec);
+  tfAnswer.catch(() => {});
+  let gl = null;
+  const cache = createVolumeCache(() => gl, api, { budgetMB: opts.budgetMB });
   const reqs = (frame) => {
     const r = [{ kind: "labels", frame }, { kind: "occupancy", frame }];
     if (spec.mode === "field" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits: st.bits });
     return r;
   };
+  // what a preview needs: the field and the occupancy (3 kB), or the labels too where
+  // the picture shows them
+  const previewReqs = (frame) => {
+    const r = reqs(frame);
+    const labels = spec.mode !== "field" || !spec.field || (spec.labels.hidden || []).length > 0;
+    return labels ? r : r.filter((q) => q.kind !== "labels");
+  };
+  gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
+    alpha: false, depth: false, premultipliedAlpha: false });
+  if (!gl) throw new Error("this browser has no WebGL2");
+  // the first frame's volumes now, the field first; they travel while the shader is
+  // linked and its pipeline built (the context first: a body arrives only as fast as
+  // the page's thread takes it, and the context blocks that thread)
+  for (const q of previewReqs(st.frame)) cache.load(q, true);
+  const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) });
+  const tf = createTransferFunction(gl, api);
+  const tfFirst = tf.update(spec, tfAnswer);
+  tfFirst.catch(() => {});
+  const dummies = { uVolume: dummy3D(gl, 0), uLabels: dummy3D(gl, 1), uOcc: dummy3D(gl, 2) };
+  marks.gl = performance.now();
+  // The preview's framebuffer, and one pixel drawn into it with stand-ins of the
+  // volumes' formats: SwiftShader builds a pipeline (its JIT: 0.3 s for the shader
+  // without shading, 1.5 s with it, on the loaded 2-core machine) at the first draw
+  // into a target, so now, while the volumes travel, instead of after them.  (Not
+  // the canvas as well: that one is built for the full picture, after the preview.)
+  const preview = { w: Math.max(1, canvas.width >> 2), h: Math.max(1, canvas.height >> 2),
+    fbo: gl.createFramebuffer(), rb: gl.createRenderbuffer() };
+  gl.bindRenderbuffer(gl.RENDERBUFFER, preview.rb);
+  gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, preview.w, preview.h);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
+  gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, preview.rb);
+  const standIn = { ...tf.textures(), ...dummies, uVolume: spec.mode === "field" ? dummyVolume(gl) : dummies.uVolume };
+  gl.viewport(0, 0, 1, 1);
+  rc.draw({ uViewport: [1, 1], uBackground: spec.background, uVolumeOn: 0, uHasLabels: 0, uTerminate: 0.99,
+    uShading: spec.shading && spec.shading.enabled ? 1 : 0 }, standIn);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  gl.flush();
+  const meta = await metaP;
+  const ui = buildUI(el, meta, opts, canvas);
+  const listeners = [];
 
-  async function refreshTF() {
+  async function refreshTF(pending) {
     st.tfReady = false;
     try {
-      const r = await tf.update(spec);
+      const r = await (pending || tf.update(spec));
       if (!r) return;
+      marks.tf = marks.tf || performance.now();
       if (!st.presets) { ui.presets(r.presets); st.presets = true; ui.sync(spec, st, true); }
       tf.drawColorbar(ui.colorbar, spec.mode === "field" && spec.colorbar !== false ? r : null);
       st.tfReady = true; st.error = null;
@@ -67,11 +119,11 @@ export async function startViewer(el, api, options = {}) {
     st.dirty = true;
   }
 
-  function setSpec(next, { tables = true } = {}) {
+  function setSpec(next, { tables = true, pending = null } = {}) {
     spec = clone(next);
     st.frame = spec.frame;
     ui.sync(spec, st, true);      // a new spec overwrites what the text boxes hold
-    if (tables) refreshTF();
+    if (tables) refreshTF(pending);
     st.dirty = true;
     for (const f of listeners) f(spec);
   }
@@ -130,24 +182,18 @@ export async function startViewer(el, api, options = {}) {
     };
   }
 
-  // the first picture comes first at a quarter of the resolution (1/16 of the rays),
-  // scaled up, then at full resolution: on a software rasterizer the full picture
-  // takes seconds, the preview a fraction of that
-  let preview = null;
+  // the first picture comes first at a quarter of the resolution (1/16 of the rays)
+  // and twice the step, scaled up, then at full resolution: on a software rasterizer the full picture
+  // takes seconds, the preview a fraction of that.  In the field view it does not
+  // wait for the labels (17 MB; only hidden patches need them).
   function drawPreview(textures) {
     const [W, H] = size();
-    const w = Math.max(1, W >> 2), h = Math.max(1, H >> 2);
-    if (!preview) {
-      const fbo = gl.createFramebuffer(), rb = gl.createRenderbuffer();
-      gl.bindRenderbuffer(gl.RENDERBUFFER, rb);
-      gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, w, h);
-      gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
-      gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, rb);
-      preview = { fbo, rb };
-    }
+    const { w, h } = preview;
     gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
     gl.viewport(0, 0, w, h);
-    rc.draw(uniforms(w, h), textures);
+    marks.previewStart = performance.now();
+    // twice the step: half the samples (opacity corrected for the step as always)
+    rc.draw({ ...uniforms(w, h), uStep: 2 * spec.step }, textures);
     gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
     gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
     gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
@@ -155,20 +201,31 @@ export async function startViewer(el, api, options = {}) {
     gl.deleteRenderbuffer(preview.rb); gl.deleteFramebuffer(preview.fbo);
     const px = new Uint8Array(4);
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // the preview is on screen
-    st.firstPreviewMs = performance.now() - st.t0;
+    marks.preview = performance.now();
+    st.firstPreviewMs = marks.preview - st.t0;
+  }
+
+  function previewable() {
+    const [W, H] = size();
+    return st.firstPreviewMs === null && W * H >= 128 * 96 && preview.w === W >> 2 && preview.h === H >> 2;
   }
 
   function draw() {
     if (!st.tfReady) return false;
+    const [W, H] = size();
+    if (previewable()) {
+      const pr = previewReqs(st.frame);
+      const pt = pr.map((q) => cache.get(q));
+      if (pt.some((t) => !t)) return false;
+      const byKind = Object.fromEntries(pr.map((q, i) => [q.kind, pt[i]]));
+      drawPreview({ ...tf.textures(), uOcc: byKind.occupancy, uLabels: byKind.labels || dummies.uLabels,
+        uVolume: byKind.field || dummies.uVolume });
+      return false;    // still dirty: the full picture on the next tick
+    }
     const r = reqs(st.frame);
     const tex = r.map((q) => cache.get(q));
     if (tex.some((t) => !t)) return false;
     const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume };
-    const [W, H] = size();
-    if (st.firstPreviewMs === null && W * H >= 128 * 96) {
-      drawPreview(textures);
-      return false;    // still dirty: the full picture on the next tick
-    }
     const t0 = performance.now();
     gl.viewport(0, 0, W, H);
     rc.draw(uniforms(W, H), textures);
@@ -177,7 +234,7 @@ export async function startViewer(el, api, options = {}) {
     const ms = performance.now() - t0;
     st.drawMs.push(ms); if (st.drawMs.length > 30) st.drawMs.shift();
     st.drawCount++; st.drawn = st.frame;
-    if (st.firstFrameMs === null) st.firstFrameMs = performance.now() - st.t0;
+    if (st.firstFrameMs === null) { marks.full = performance.now(); st.firstFrameMs = marks.full - st.t0; }
     const now = performance.now();
     st.frameTimes.push(now); while (st.frameTimes.length > 1 && now - st.frameTimes[0] > 2000) st.frameTimes.shift();
     st.fps = st.frameTimes.length > 1 ? 1000 * (st.frameTimes.length - 1) / (now - st.frameTimes[0]) : 0;
@@ -196,7 +253,7 @@ export async function startViewer(el, api, options = {}) {
         else { st.stalls++; reqs(nxt).forEach((q) => cache.load(q, true)); }
       }
     }
-    prefetch();
+    if (!previewable()) prefetch();
     if (st.dirty && draw()) st.dirty = false;
     ui.readout(spec, st, cache);
     raf = requestAnimationFrame(tick);
@@ -250,7 +307,7 @@ export async function startViewer(el, api, options = {}) {
     msPerFrame() { const d = [...st.drawMs].sort((a, b) => a - b); return d.length ? d[d.length >> 1] : null; },
   };
   ui.bind(viewer);
-  setSpec(spec);
+  setSpec(spec, { pending: tfFirst });
   let raf = requestAnimationFrame(tick);
   viewer.destroy = () => { cancelAnimationFrame(raf); cache.clear(); ui.destroy(); };
   return viewer;

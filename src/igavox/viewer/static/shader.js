@@ -160,7 +160,11 @@ vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
     vec4 ps = patchStyle(lab);
     if (slice) return vec4(ps.rgb, sliceOpacity);
     float a = 1.0 - pow(1.0 - ps.a, stepVox);
+#if SHADING
     return vec4((uShading == 1 && a > 0.0) ? shade(ps.rgb, x, dir, 0.0) : ps.rgb, a);
+#else
+    return vec4(ps.rgb, a);
+#endif
   }
   if (uHasVolume == 0) return vec4(0.0);
   float f = fieldAt(x);
@@ -168,7 +172,11 @@ vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
   vec4 c = tf(viewU(f));
   if (slice) return vec4(c.rgb, sliceOpacity);
   float a = 1.0 - pow(1.0 - c.a, stepVox);
+#if SHADING
   vec3 rgb = (uShading == 1 && a > 0.0) ? shade(c.rgb, x, dir, f) : c.rgb;
+#else
+  vec3 rgb = c.rgb;
+#endif
   return vec4(rgb, a);
 }
 
@@ -260,15 +268,19 @@ function compile(gl, type, src) {
   return s;
 }
 
-export function createRaycaster(gl) {
+// One program per variant: SHADING 0 leaves the gradient code (six more masked
+// samples per sample, most of the shader) out, so a view without shading gets a
+// shader that SwiftShader compiles in a fraction of the time (it builds its
+// pipeline at the first draw); a variant is made when a view first needs it.
+function program(gl, shading) {
   const prog = gl.createProgram();
+  const frag = FRAG.replace("#version 300 es\n", `#version 300 es\n#define SHADING ${shading}\n`);
   gl.attachShader(prog, compile(gl, gl.VERTEX_SHADER, VERT));
-  gl.attachShader(prog, compile(gl, gl.FRAGMENT_SHADER, FRAG));
+  gl.attachShader(prog, compile(gl, gl.FRAGMENT_SHADER, frag));
   gl.linkProgram(prog);
   if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) {
     throw new Error("program: " + gl.getProgramInfoLog(prog));
   }
-  const vao = gl.createVertexArray();
   const loc = {};
   const n = gl.getProgramParameter(prog, gl.ACTIVE_UNIFORMS);
   for (let i = 0; i < n; i++) {
@@ -276,8 +288,16 @@ export function createRaycaster(gl) {
     const name = info.name.replace(/\[0\]$/, "");
     loc[name] = { at: gl.getUniformLocation(prog, info.name), type: info.type };
   }
+  return { prog, loc };
+}
+
+export function createRaycaster(gl, { shading = false } = {}) {
+  const variants = {};
+  const variant = (sh) => (variants[sh] = variants[sh] || program(gl, sh));
+  variant(shading ? 1 : 0);
+  const vao = gl.createVertexArray();
   const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4 };
-  function set(name, v) {
+  function set(loc, name, v) {
     const u = loc[name];
     if (!u) return;
     const T = u.type;
@@ -290,6 +310,7 @@ export function createRaycaster(gl) {
   }
   // draw(uniforms, textures): textures {uVolume, uLabels, uOcc, uTF, uPalette} (WebGLTexture)
   function draw(uniforms, textures) {
+    const { prog, loc } = variant(uniforms.uShading ? 1 : 0);
     gl.useProgram(prog);
     gl.bindVertexArray(vao);
     for (const [name, unit] of Object.entries(units)) {
@@ -297,10 +318,10 @@ export function createRaycaster(gl) {
       gl.activeTexture(gl.TEXTURE0 + unit);
       const target = name === "uTF" || name === "uPalette" ? gl.TEXTURE_2D : gl.TEXTURE_3D;
       gl.bindTexture(target, tex || null);
-      set(name, unit);
+      set(loc, name, unit);
     }
-    for (const [k, v] of Object.entries(uniforms)) set(k, v);
+    for (const [k, v] of Object.entries(uniforms)) set(loc, k, v);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
-  return { draw, program: prog };
+  return { draw };
 }

@@ -18,10 +18,11 @@ export function createTransferFunction(gl, api) {
   floatTexture(gl, palTex, 1, 2, new Float32Array(8));
   let seq = 0, current = null;
 
-  // Fetch the tables of a spec (latest request wins); resolves to the answer or null if stale.
-  async function update(spec) {
+  // Fetch the tables of a spec (latest request wins); resolves to the answer or null if
+  // stale.  answer: the request already sent for this spec (startup), if any.
+  async function update(spec, answer) {
     const my = ++seq;
-    const r = (await api.send("/api/tf", spec)).json;
+    const r = (await (answer || api.send("/api/tf", spec))).json;
     if (my !== seq) return null;
     if (r.table) floatTexture(gl, tfTex, 256, 1, new Float32Array(r.table));
     const n = r.n_patches + 1;

@@ -46,11 +46,17 @@ export function parseList(text) {     // "0, 2-4" -> [0, 2, 3, 4]
   return out;
 }
 
-export function buildUI(el, meta, opts) {
+// The viewer's canvas, sized from the options or the room around el: made before the
+// metadata arrives, so that WebGL starts while the first requests are in flight.
+export function makeCanvas(el, opts) {
   const W = opts.width || Math.max(320, (el.clientWidth || window.innerWidth) - 260);
   const H = opts.height || Math.max(240, Math.min(window.innerHeight || 600, 900) - 10);
   const canvas = h("canvas", { class: "igv-view", width: W, height: H });
   canvas.style.width = W + "px"; canvas.style.height = H + "px";
+  return canvas;
+}
+
+export function buildUI(el, meta, opts, canvas) {
   const over = h("div", { class: "igv-over" });
   const colorbar = h("div", { class: "igv-cb" });
   const status = h("div", { class: "igv-status" });

@@ -4,11 +4,14 @@
 // Textures: field RG8 (8 bit) or RG16F (16 bit): masked value and mask, linear
 // filtering; labels R8UI / R16UI and occupancy R8UI, nearest (texelFetch).
 
-export function createVolumeCache(gl, api, { budgetMB = 1024, parallel = 2 } = {}) {
+// gl: the context, or a function returning it (the cache may start fetching before
+// the context exists: uploads happen when the answers arrive)
+export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2 } = {}) {
+  const ctx = typeof glOr === "function" ? glOr : () => glOr;
   const entries = new Map();      // key -> {tex, bytes, used, meta} | {promise}
   const queue = [];
   let used = 0, active = 0, clock = 0;
-  const stats = { loads: 0, bytes: 0, fetchMs: 0, uploadMs: 0, lastMs: 0, errors: 0 };
+  const stats = { loads: 0, bytes: 0, fetchMs: 0, uploadMs: 0, lastMs: 0, errors: 0, timeline: [] };
   let budget = budgetMB * 1048576;
   let protect = new Set();
   let onLoad = () => {};
@@ -16,6 +19,7 @@ export function createVolumeCache(gl, api, { budgetMB = 1024, parallel = 2 } = {
   const keyOf = (r) => r.kind === "field" ? `field/${r.field}/${r.bits}/${r.frame}` : `${r.kind}/${r.frame}`;
 
   function upload(meta, buffer) {
+    const gl = ctx();
     const tex = gl.createTexture();
     gl.bindTexture(gl.TEXTURE_3D, tex);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
@@ -42,6 +46,7 @@ export function createVolumeCache(gl, api, { budgetMB = 1024, parallel = 2 } = {
 
   function evict() {
     if (used <= budget) return;
+    const gl = ctx();
     const done = [...entries.entries()].filter(([k, e]) => e.tex && !protect.has(k));
     done.sort((a, b) => a[1].used - b[1].used);
     for (const [k, e] of done) {
@@ -65,6 +70,8 @@ export function createVolumeCache(gl, api, { budgetMB = 1024, parallel = 2 } = {
         const t2 = performance.now();
         stats.loads++; stats.bytes += buffer.byteLength;
         stats.fetchMs += t1 - t0; stats.uploadMs += t2 - t1; stats.lastMs = t2 - t0;
+        // the first loads' times (ms since navigation): where a first picture's time went
+        if (stats.timeline.length < 16) stats.timeline.push({ key, start: t0, fetched: t1, uploaded: t2 });
         const e = { tex, bytes: buffer.byteLength, used: ++clock, meta };
         entries.set(key, e);
         used += e.bytes;
@@ -115,7 +122,7 @@ export function createVolumeCache(gl, api, { budgetMB = 1024, parallel = 2 } = {
     usage() { return { bytes: used, budget, textures: [...entries.values()].filter((e) => e.tex).length }; },
     onLoad(f) { onLoad = f; },
     clear() {
-      for (const e of entries.values()) if (e.tex) gl.deleteTexture(e.tex);
+      for (const e of entries.values()) if (e.tex) ctx().deleteTexture(e.tex);
       entries.clear(); queue.length = 0; used = 0;
     },
   };
