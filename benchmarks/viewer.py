@@ -90,7 +90,7 @@ def first_frames(path: str, size, runs: int, lead: float, warm: bool) -> dict:
     loads = []
     with sync_playwright() as p:
         for _ in range(runs):
-            with ViewerServer(path, warm=warm) as srv:
+            with ViewerServer(path, **({} if warm else {"warm": False})) as srv:
                 time.sleep(lead)
                 b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
                 page = b.new_page(viewport={"width": w + 300, "height": h + 40})
@@ -106,9 +106,12 @@ def first_frames(path: str, size, runs: int, lead: float, warm: bool) -> dict:
                 page.evaluate("window.igavoxViewer.whenDrawn()")
                 wall = time.perf_counter() - t
                 st = page.evaluate("""() => { const v = window.igavoxViewer;
-                    return { marks: v.state.marks, loads: v.cache.stats.timeline.slice(0, 4) }; }""")
+                    return { marks: v.state.marks || {},
+                             loads: (v.cache.stats.timeline || []).slice(0, 4) }; }""")
                 m = {k: round(v) for k, v in st["marks"].items()}
-                loads.append({"preview_s": m["preview"] / 1000, "full_s": m["full"] / 1000,
+                # (no marks: a viewer before them; its in-page times started later)
+                loads.append({"preview_s": m.get("preview", wall_preview * 1000) / 1000,
+                              "full_s": m.get("full", wall * 1000) / 1000,
                               "preview_s_wall": wall_preview, "full_s_wall": wall, "marks_ms": m,
                               "loads_ms": [{k: (round(v) if k != "key" else v)
                                             for k, v in e.items()} for e in st["loads"]]})
