@@ -410,9 +410,9 @@ def test_the_first_frame_is_prepared_when_the_server_starts(store):
     class Counting(StoreSource):
         calls: list = []
 
-        def field_frame(self, name, t, bits, level=0):
-            self.calls.append(("field", int(t), bits, level))
-            return super().field_frame(name, t, bits, level)
+        def field_frame(self, name, t, bits):
+            self.calls.append(("field", int(t), bits))
+            return super().field_frame(name, t, bits)
 
         def occupancy_frame(self, t):
             self.calls.append(("occupancy", int(t)))
@@ -422,53 +422,22 @@ def test_the_first_frame_is_prepared_when_the_server_starts(store):
     field = src.metadata()["fields"][0]["name"]
     with ViewerServer(src) as srv:
         for _ in range(200):                  # the warm-up runs in the background
-            if len(src.calls) >= 3:
+            if len(src.calls) >= 2:
                 break
             time.sleep(0.05)
         time.sleep(0.2)
         host, port = srv.url.split("//")[1].rstrip("/").split(":")
         got = {}
-        for path in (f"/api/frame?field={field}&t=0&bits=8", "/api/occupancy?t=0",
-                     f"/api/frame?field={field}&t=0&bits=8&level=1"):
+        for path in (f"/api/frame?field={field}&t=0&bits=8", "/api/occupancy?t=0"):
             c = http.client.HTTPConnection(host, int(port), timeout=30)
             c.request("GET", path)
             r = c.getresponse()
             assert r.status == 200, path
             got[path] = r.read()
-    # the preview's coarse field (level 1), the occupancy, the field: each once
-    assert sorted(src.calls) == [("field", 0, 8, 0), ("field", 0, 8, 1), ("occupancy", 0)], \
-        src.calls
+    assert sorted(src.calls) == [("field", 0, 8), ("occupancy", 0)], src.calls
     with ViewerServer(store, warm=False) as srv:
         host, port = srv.url.split("//")[1].rstrip("/").split(":")
         for path, body in got.items():
             c = http.client.HTTPConnection(host, int(port), timeout=30)
             c.request("GET", path)
             assert c.getresponse().read() == body, path
-
-
-def test_coarse_field_for_the_preview(store):
-    """level=1: the field on a grid of twice the voxel size, means of the 2 x 2 x 2 voxels
-    where at least 4 are inside, quantized like level 0; bad levels are 400s."""
-    from igavox.viewer.data import coarsen, quantize
-    src = StoreSource(store)
-    field = src.metadata()["fields"][0]["name"]
-    q, m = src.field_frame(field, 0, 8, 1)
-    Z, Y, X = src.metadata()["array_shape"]
-    assert q.shape == (-(-Z // 2) + 2, -(-Y // 2) + 2, -(-X // 2) + 2, 2) and m["level"] == 1
-    v = src.store().read_frame(0, fields=(field,))["fields"][field]
-    lo, hi = src.field_range(field)
-    np.testing.assert_array_equal(q, quantize(coarsen(v), lo, hi, 8))
-    a = np.full((3, 2, 2), np.nan, np.float32)
-    a[0, 0, :] = [1.0, 2.0]
-    a[1, :, :] = 4.0
-    c = coarsen(a)
-    assert c.shape == (2, 1, 1)
-    assert c[0, 0, 0] == np.float32((1 + 2 + 4 * 4) / 6) and np.isnan(c[1, 0, 0])
-    with ViewerServer(store, warm=False) as srv:
-        host, port = srv.url.split("//")[1].rstrip("/").split(":")
-        for level, status in (("1", 200), ("2", 400), ("x", 400)):
-            c = http.client.HTTPConnection(host, int(port), timeout=30)
-            c.request("GET", f"/api/frame?field={field}&t=0&bits=8&level={level}")
-            r = c.getresponse()
-            r.read()
-            assert r.status == status, level

@@ -16,8 +16,6 @@ Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
   hardware trilinear filtering of both channels gives the renderer's
   NaN-aware sample ``trilinear(v m) / trilinear(m)`` (rule 5 of docs/view.md),
   and the empty border gives voxels outside the array weight 0 as there.
-* field, ``level=1``: the same of the field on a grid of twice the voxel size
-  (:func:`coarsen`), ``(ceil(Z/2) + 2, ceil(Y/2) + 2, ceil(X/2) + 2, 2)``.
 * field, ``bits=16``: the same as ``(Z + 2, Y + 2, X + 2, 2)`` float16, channel 0
   ``(q - 1) / 65534`` (the dequantized value's place in the range) and
   channel 1 ``1`` inside, an RG16F texture.
@@ -44,7 +42,7 @@ from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore
 from ..view.quantize import quantize_padded
 
-__all__ = ["StoreSource", "BLOCK", "quantize", "coarsen", "occupancy", "UnsafePath", "NotFound",
+__all__ = ["StoreSource", "BLOCK", "quantize", "occupancy", "UnsafePath", "NotFound",
            "BadRequest"]
 
 BLOCK = 8                 # occupancy block edge in voxels
@@ -121,28 +119,6 @@ def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
     out = np.empty(codes.shape + (2,), np.uint16)
     _pack(codes, _lut(bits), np.uint16(255 if bits == 8 else 0x3C00), out)   # 0x3C00: 1.0
     return out.astype(np.uint8) if bits == 8 else out.view(np.float16)
-
-
-def coarsen(values: np.ndarray) -> np.ndarray:
-    """The field on a grid of twice the voxel size (the viewer's preview): ``(ceil(Z/2),
-    ceil(Y/2), ceil(X/2))`` float32, each voxel the mean of the finite values of its
-    2 x 2 x 2 voxels where at least 4 of them are inside (the full grid's rule 5 keeps
-    a sample where the inside weighs at least a half), NaN elsewhere.
-
-    Coarse voxel ``c`` covers voxels ``2 c`` and ``2 c + 1``: its centre is at
-    ``origin + (c + 1/2) 2 h``, the grid's origin with twice its spacing.
-    """
-    v = np.asarray(values, np.float32)
-    Z, Y, X = v.shape
-    p = np.full((Z + Z % 2, Y + Y % 2, X + X % 2), np.nan, np.float32)
-    p[:Z, :Y, :X] = v
-    b = p.reshape(p.shape[0] // 2, 2, p.shape[1] // 2, 2, p.shape[2] // 2, 2)
-    inside = b == b
-    n = inside.sum(axis=(1, 3, 5))
-    total = np.where(inside, b, np.float32(0)).sum(axis=(1, 3, 5), dtype=np.float32)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(n >= 4, total / np.maximum(n, 1), np.float32(np.nan))
-    return np.ascontiguousarray(out, np.float32)
 
 
 def occupancy(labels: np.ndarray, block: int = BLOCK) -> np.ndarray:
@@ -325,22 +301,16 @@ class StoreSource:
             self._check_arrays(LABELS_PATH, i)      # the same checks as a fresh read
         return lab
 
-    def field_frame(self, name: str, t, bits: int,
-                    level: int = 0) -> tuple[np.ndarray, dict[str, Any]]:
-        """Quantized field frame (see module doc) and its description; ``level=1``: the
-        field on a grid of twice the voxel size (:func:`coarsen`, 1/8 of the bytes),
-        which the viewer draws its first preview from."""
+    def field_frame(self, name: str, t, bits: int) -> tuple[np.ndarray, dict[str, Any]]:
+        """Quantized field frame (see module doc) and its description."""
         if bits not in (8, 16):
             raise BadRequest(f"bits must be 8 or 16, not {bits!r}")
-        if level not in (0, 1):
-            raise BadRequest(f"level must be 0 or 1, not {level!r}")
         name, i = self.field_name(name), self.frame_index(t)
         s = self.store()
         lo, hi = self.field_range(name)
         v = self._read(s, i, name)["fields"][name]
-        q = quantize(coarsen(v) if level else v, lo, hi, bits)
+        q = quantize(v, lo, hi, bits)
         return q, {"kind": "field", "field": name, "frame": i, "bits": bits, "pad": 1,
-                   "level": level,
                    "scale": 255.0 / 254.0 if bits == 8 else 1.0,
                    "dtype": str(q.dtype), "shape": list(q.shape), "range": [lo, hi],
                    "time": s.spec.times[i]}

@@ -13,7 +13,7 @@ a traceback; see docs/viewer.md):
 ``GET /api/tf``, ``POST /api/tf``
     The transfer function of the current view, or of the posted view spec:
     ``(256, 4)`` RGBA table, range, colour bar ticks and title, label colours.
-``GET /api/frame?field=NAME&t=I&bits=8|16[&level=0|1]``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
+``GET /api/frame?field=NAME&t=I&bits=8|16``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
     Binary volumes (gzip when accepted); their shape and dtype in the
     ``X-Igavox-Meta`` header (JSON).
 ``GET /store/PATH``
@@ -232,10 +232,9 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
 
     async def frame(request):
         name, t, bits = _query(request, "field"), _query(request, "t"), _bits(request)
-        level = _int(request, "level", 0, 1, "0")
         name, i = source.field_name(name), source.frame_index(t)
-        gz, m = await frames.get(_field_key(name, i, bits, level),
-                                 lambda: source.field_frame(name, i, bits, level))
+        gz, m = await frames.get(("field", name, i, bits),
+                                 lambda: source.field_frame(name, i, bits))
         return _binary(request, gz, m)
 
     async def labels(request):
@@ -284,16 +283,12 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     return app
 
 
-def _field_key(name: str, i: int, bits: int, level: int) -> tuple:
-    return ("field", name, i, bits) if level == 0 else ("field", name, i, bits, level)
-
-
 async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
     """The first picture's payloads into the cache, under the keys the requests use.
 
-    The preview's coarse field (:func:`igavox.viewer.data.coarsen`) and the
-    occupancy first, then the field (the largest: 0.3 s at 256R) in parallel
-    with the labels, then the metadata.  A page that asks meanwhile waits for the same
+    The field first (the largest: 0.3 s at 256R against 0.1-0.2 s for the others),
+    in parallel with the labels; then the occupancy (from the labels just
+    decoded) and the metadata.  A page that asks meanwhile waits for the same
     computation (one read per key), never for a second one.  Failures are the
     requests' to report: here they are only logged.
     """
@@ -301,17 +296,13 @@ async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
         i = spec.frame
         if not source.store().done_frames()[i]:
             return
-        field = spec.field if spec.mode == "field" else None
-        first = [frames.get(("occupancy", i), lambda: source.occupancy_frame(i))]
-        if field is not None:
-            first.append(frames.get(_field_key(field, i, 8, 1),
-                                    lambda: source.field_frame(field, i, 8, 1)))
-        await asyncio.gather(*first)
-        jobs = [frames.get(("labels", i), lambda: source.labels_frame(i))]
-        if field is not None:
-            jobs.append(frames.get(_field_key(field, i, 8, 0),
-                                   lambda: source.field_frame(field, i, 8)))
+        jobs = []
+        if spec.mode == "field" and spec.field is not None:
+            jobs.append(frames.get(("field", spec.field, i, 8),
+                                   lambda: source.field_frame(spec.field, i, 8)))
+        jobs.append(frames.get(("labels", i), lambda: source.labels_frame(i)))
         await asyncio.gather(*jobs)
+        await frames.get(("occupancy", i), lambda: source.occupancy_frame(i))
         await asyncio.get_running_loop().run_in_executor(frames.pool, source.metadata)
     except asyncio.CancelledError:
         raise

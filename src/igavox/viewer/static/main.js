@@ -65,12 +65,10 @@ export async function startViewer(el, api, options = {}) {
     if (spec.mode === "field" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits: st.bits });
     return r;
   };
-  // what a preview needs: the field on a grid of twice the voxel size (1/8 of the
-  // bytes: receiving and uploading the full one was the largest part of the first
-  // picture's time) and the occupancy (3 kB), or the labels too where the picture
-  // shows them
+  // what a preview needs: the field and the occupancy (3 kB), or the labels too where
+  // the picture shows them
   const previewReqs = (frame) => {
-    const r = reqs(frame).map((q) => q.kind === "field" ? { ...q, level: 1 } : q);
+    const r = reqs(frame);
     const labels = spec.mode !== "field" || !spec.field || (spec.labels.hidden || []).length > 0;
     return labels ? r : r.filter((q) => q.kind !== "labels");
   };
@@ -174,7 +172,7 @@ export async function startViewer(el, api, options = {}) {
       uViewport: [W, H], uEye: cam.position, uFwd: b.fwd, uRight: b.right, uUp: b.up,
       uTanHalf: Math.tan(cam.fov * Math.PI / 360), uOrthoScale: cam.ortho_scale || 1,
       uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
-      uDims: g.shape, uVolDims: g.shape, uVolH: g.spacing, uOccBlock: meta.occupancy_block, uStep: spec.step,
+      uDims: g.shape, uOccBlock: meta.occupancy_block, uStep: spec.step,
       uGlobal: global, uRange: range, uQScale: st.bits === 8 ? 255 / 254 : 1,
       uMode: spec.mode === "labels" ? 1 : 0, uVolumeOn: spec.volume === false ? 0 : 1,
       uHasVolume: 1, uHasLabels: 1, uAnyHidden: (spec.labels.hidden || []).length ? 1 : 0, uBackground: spec.background, uTerminate: 0.99,
@@ -184,8 +182,8 @@ export async function startViewer(el, api, options = {}) {
     };
   }
 
-  // the first picture comes first at a quarter of the resolution (1/16 of the rays),
-  // twice the step and from the coarse field, scaled up, then at full resolution: on a software rasterizer the full picture
+  // the first picture comes first at a quarter of the resolution (1/16 of the rays)
+  // and twice the step, scaled up, then at full resolution: on a software rasterizer the full picture
   // takes seconds, the preview a fraction of that.  In the field view it does not
   // wait for the labels (17 MB; only hidden patches need them).
   function drawPreview(textures) {
@@ -194,11 +192,8 @@ export async function startViewer(el, api, options = {}) {
     gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
     gl.viewport(0, 0, w, h);
     marks.previewStart = performance.now();
-    // twice the step: half the samples (opacity corrected for the step as always); the
-    // coarse field's grid
-    const g = meta.grid;
-    rc.draw({ ...uniforms(w, h), uStep: 2 * spec.step, uVolDims: g.shape.map((n) => Math.ceil(n / 2)),
-      uVolH: 2 * g.spacing }, textures);
+    // twice the step: half the samples (opacity corrected for the step as always)
+    rc.draw({ ...uniforms(w, h), uStep: 2 * spec.step }, textures);
     gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
     gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
     gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);

@@ -29,8 +29,6 @@ uniform int uOrtho;
 uniform vec3 uOrigin;            // grid lower corner (world)
 uniform float uH;                // voxel size
 uniform vec3 uDims;              // voxels (X, Y, Z)
-uniform vec3 uVolDims;           // the field texture's voxels (the grid's, or a coarse preview's)
-uniform float uVolH;             // and their size
 uniform float uOccBlock;
 uniform float uStep;
 uniform vec2 uGlobal;            // the field's global range (quantization)
@@ -87,7 +85,7 @@ bool clipped(vec3 x, float tol) {
 // masked trilinear field sample: x in [0, 1] of the global range, or -1 outside
 float fieldAt(vec3 x) {
   // the texture has an empty border of one voxel: outside voxels weigh 0
-  vec2 rm = texture(uVolume, ((x - uOrigin) / uVolH + 1.0) / (uVolDims + 2.0)).rg;
+  vec2 rm = texture(uVolume, ((x - uOrigin) / uH + 1.0) / (uDims + 2.0)).rg;
   if (rm.g < 0.5) return -1.0;
   return rm.r / rm.g * uQScale;
 }
@@ -119,7 +117,7 @@ float maskAt(vec3 x) {
 // the same masked trilinear sample with exact weights (texelFetch): gradients
 // amplify the fixed-point weights of hardware filtering
 float fieldExact(vec3 x) {
-  vec3 u = (x - uOrigin) / uVolH + 0.5;       // padded voxel coordinates
+  vec3 u = (x - uOrigin) / uH + 0.5;          // padded voxel coordinates
   vec3 f = floor(u), a = u - f;
   ivec3 n = textureSize(uVolume, 0) - 1;
   vec2 acc = vec2(0.0);
