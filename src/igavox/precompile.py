@@ -228,7 +228,7 @@ def ensure_compiled(group: str = "voxelize", *, jobs: int | None = None,
             os.path.join(cache_dir(), f"igavox-all-{stamp}.ready")):
         return None
     jobs = jobs or default_jobs()
-    todo = cold(planned(group))
+    todo = cold(planned(group, uint32=group == "all"))   # warmup: the uint32 twins too
     report = None
     if todo and jobs > 1:
         if notice is not None:
