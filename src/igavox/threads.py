@@ -60,3 +60,16 @@ def run_chunks(fn, n_items: int, chunk: int) -> None:
     futures = [_executor(n_threads()).submit(work) for _ in range(n)]
     for f in futures:
         f.result()
+
+
+def chunk_tasks(task, n_items: int, chunk: int, *args) -> None:
+    """Run the nogil kernel ``task(c0, c1, *args)`` over the chunks of ``range(n_items)``.
+
+    ``task`` handles chunks ``c0 .. c1 - 1`` of ``chunk`` items each (its scratch
+    allocated once per call); the threads take a few calls each, so that a call's
+    argument unboxing costs nothing and the threads stay balanced.
+    """
+    n_chunks = -(-int(n_items) // chunk)
+    if n_chunks:
+        run_chunks(lambda c0, c1: task(c0, c1, *args), n_chunks,
+                   max(1, n_chunks // (8 * n_threads())))

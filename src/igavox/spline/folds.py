@@ -24,12 +24,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .basis import bernstein
 from .detj import (det_bounds, det_numerator_into, exact_element, exact_scratch_shapes,
                    sample_det, screen_element, weights_range)
 from .quadrature import patch_jacobian_ranges
+from ..threads import chunk_tasks
 
 __all__ = ["FoldCheck", "jacobian_sign_ranges", "element_bounds", "classify_folds",
            "det_bernstein", "screen_tables", "FOLD_RTOL"]
@@ -73,34 +74,40 @@ def det_bernstein(net: np.ndarray) -> tuple[np.ndarray, bool]:
     return _det_numerator(net, rational, *_exact_scratch(*net.shape[:3])), rational
 
 
-@njit(parallel=True, cache=True)
 def _screen_block(nets, tu, tv, tw, ok, lo, hi, centre):
-    """Step 1 on every element of one block."""
+    """Step 1 on every element of one block (threads over nogil calls, not a parfor:
+    a third less cold compile)."""
+    chunk_tasks(_screen_task, nets.shape[0], _CHUNK, nets, tu, tv, tw, ok, lo, hi, centre)
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def _screen_task(c0, c1, nets, tu, tv, tw, ok, lo, hi, centre):
     n = nets.shape[0]
-    for ch in prange((n + _CHUNK - 1) // _CHUNK):
-        h, dlo, dhi = np.empty((4, 4)), np.empty((3, 4)), np.empty((3, 4))
-        J, A, W = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
-        blo, bhi = np.empty(3), np.empty(3)
-        for e in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
-            ok[e], lo[e], hi[e], centre[e] = screen_element(nets[e], tu, tv, tw, h, dlo, dhi,
-                                                            J, A, W, blo, bhi)
+    h, dlo, dhi = np.empty((4, 4)), np.empty((3, 4)), np.empty((3, 4))
+    J, A, W = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    blo, bhi = np.empty(3), np.empty(3)
+    for e in range(c0 * _CHUNK, min(n, c1 * _CHUNK)):
+        ok[e], lo[e], hi[e], centre[e] = screen_element(nets[e], tu, tv, tw, h, dlo, dhi,
+                                                        J, A, W, blo, bhi)
 
 
-@njit(parallel=True, cache=True)
 def _exact_block(nets, idx, lo, hi, smin, smax):
     """Step 2 on elements ``idx``: coefficient bounds and exact samples of det J."""
+    chunk_tasks(_exact_task, idx.shape[0], _EXACT_CHUNK, nets, idx, lo, hi, smin, smax)
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def _exact_task(c0, c1, nets, idx, lo, hi, smin, smax):
     P, Q, R = nets.shape[1] - 1, nets.shape[2] - 1, nets.shape[3] - 1
     n = idx.shape[0]
-    for ch in prange((n + _EXACT_CHUNK - 1) // _EXACT_CHUNK):
-        # the shapes of detj.exact_scratch_shapes
-        H, Hu = np.empty((4, P + 1, Q + 1, R + 1)), np.empty((4, P, Q + 1, R + 1))
-        Hv, Hw = np.empty((4, P + 1, Q, R + 1)), np.empty((4, P + 1, Q + 1, R))
-        M, D = np.empty((6, 2 * P + 1, 2 * Q, 2 * R)), np.empty((3 * P, 3 * Q, 3 * R))
-        N, tabs = np.empty((4 * P, 4 * Q, 4 * R)), np.empty((3, 4 * max(P, max(Q, R)) + 2))
-        for m in range(ch * _EXACT_CHUNK, min(n, (ch + 1) * _EXACT_CHUNK)):
-            e = idx[m]
-            lo[e], hi[e], smin[e], smax[e] = exact_element(nets[e], H, Hu, Hv, Hw, M, D, N,
-                                                           tabs)
+    # the shapes of detj.exact_scratch_shapes
+    H, Hu = np.empty((4, P + 1, Q + 1, R + 1)), np.empty((4, P, Q + 1, R + 1))
+    Hv, Hw = np.empty((4, P + 1, Q, R + 1)), np.empty((4, P + 1, Q + 1, R))
+    M, D = np.empty((6, 2 * P + 1, 2 * Q, 2 * R)), np.empty((3 * P, 3 * Q, 3 * R))
+    N, tabs = np.empty((4 * P, 4 * Q, 4 * R)), np.empty((3, 4 * max(P, max(Q, R)) + 2))
+    for m in range(c0 * _EXACT_CHUNK, min(n, c1 * _EXACT_CHUNK)):
+        e = idx[m]
+        lo[e], hi[e], smin[e], smax[e] = exact_element(nets[e], H, Hu, Hv, Hw, M, D, N, tabs)
 
 
 @njit(cache=True)

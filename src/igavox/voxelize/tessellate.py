@@ -29,6 +29,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ..threads import chunk_tasks
+
 from .bounds import ceil_count, numerators, quick_bounds, scratch, tiled_bounds
 from .newton import bernstein_d, eval_face
 
@@ -118,7 +120,6 @@ def _plan_bound(Ns, Nt, ec, tiles, strips):
     return worst, rs, rt
 
 
-@njit(parallel=True, cache=True)
 def face_plan(nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri, bound):
     """Interior grid per face so that every triangle is within ``tol`` of the face.
 
@@ -149,10 +150,19 @@ def face_plan(nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri,
         Output: the certified chordal bound reached (``> tol`` only when
         ``nmax`` capped the grid).
     """
+    # threads over nogil calls, not a parfor: a third less cold compile (23 s -> 15 s)
+    chunk_tasks(_face_plan_task, faces.shape[0], _CHUNK, nets, faces, ecount, tol, nmax,
+                Ns_out, Nt_out, ecnt, nvert, ntri, bound)
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def _face_plan_task(c0, c1, nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri,
+                    bound):
+    """:func:`face_plan` of chunks ``c0 .. c1 - 1``."""
     n_items = faces.shape[0]
-    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
-        ec = np.empty(4, np.int64)
-        strips = np.empty((4, 3))
+    ec = np.empty(4, np.int64)
+    strips = np.empty((4, 3))
+    for chunk in range(c0, c1):
         for x in range(chunk * _CHUNK, min(n_items, (chunk + 1) * _CHUNK)):
             for side in range(4):
                 ec[side] = ecount[x, side] if ecount[x, side] > 0 else 2
@@ -269,7 +279,6 @@ def _inner_index(side, k, Ns, Nt, R):
     return R + (i - 1) * (Nt - 1) + (j - 1)
 
 
-@njit(parallel=True, cache=True)
 def face_build(nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face_edge,
                face_rev, oa, ob, h, VX, VY, VZ, VS, VT, TRI):
     """Vertices and triangles of every face (boundary ring from the edge table).
@@ -294,10 +303,17 @@ def face_build(nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face
     TRI : (T, 3) int64
         Output: counter-clockwise (in parameter space) vertex triples.
     """
-    A = nets.shape[1]
+    chunk_tasks(_face_build_task, faces.shape[0], _CHUNK, nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face_edge, face_rev, oa, ob, h, VX, VY, VZ, VS, VT, TRI)
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def _face_build_task(c0, c1, nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face_edge,
+               face_rev, oa, ob, h, VX, VY, VZ, VS, VT, TRI):
+    """:func:`face_build` of chunks ``c0 .. c1 - 1`` (threads over nogil calls, not a parfor:
+    a third less cold compile)."""    A = nets.shape[1]
     B = nets.shape[2]
     n_items = faces.shape[0]
-    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
+    for chunk in range(c0, c1):
         Bs = np.empty(A)
         dBs = np.empty(A)
         Bt = np.empty(B)

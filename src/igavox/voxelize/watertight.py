@@ -25,6 +25,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ..threads import chunk_tasks
+
 from ..jit import HOT_EXACT
 from .crossings import FLAG_UNCONVERGED
 from .newton import eval_face
@@ -128,7 +130,6 @@ def raster_count_face(x, tptr, TRI, VX, VY, na, nb):
     return cnt
 
 
-@njit(parallel=True, cache=True)
 def raster_fill(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h,
                 na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters):
     """Hits with Newton refinement on the true face.
@@ -156,10 +157,17 @@ def raster_fill(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa,
     counters : (n, W_COUNTERS) int64
         Output.
     """
-    A = nets.shape[1]
+    chunk_tasks(_raster_fill_task, faces.shape[0], _CHUNK, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters)
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def _raster_fill_task(c0, c1, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h,
+                na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters):
+    """:func:`raster_fill` of chunks ``c0 .. c1 - 1`` (threads over nogil calls, not a parfor:
+    a third less cold compile)."""    A = nets.shape[1]
     B = nets.shape[2]
     n_items = faces.shape[0]
-    for chunk in prange((n_items + _CHUNK - 1) // _CHUNK):
+    for chunk in range(c0, c1):
         Bs = np.empty(A)
         dBs = np.empty(A)
         Bt = np.empty(B)

@@ -34,6 +34,12 @@ def _blocks(n: int) -> int:
     return max(1, (int(n) + _THREADS - 1) // _THREADS)
 
 
+#: thread blocks of the extraction's grid-stride loop: enough to fill a GPU (a
+#: thread per row of the heart, about 20 rows per thread of the aorta); under the
+#: simulator, where every thread is a Python thread, two blocks
+_EXTRACT_BLOCKS = 2 if K.SIMULATOR else 2048
+
+
 def net_layout(mesh) -> tuple[np.ndarray, np.ndarray]:
     """``(row_start, net_ptr)``: first row of each element block in the flat nets and the
     first row of each element (model order), as
@@ -95,7 +101,8 @@ class CudaGeometry:
         lo, hi, smin, smax = (self.bounds[i] for i in range(4))
         for b in self.blocks:
             out = nets[b.row0:b.row0 + b.rows]
-            K.extract_kernel[_blocks(b.rows), _THREADS, st](*b.op, d_X, out)
+            K.extract_kernel[min(_blocks(b.rows), _EXTRACT_BLOCKS), _THREADS, st](*b.op, d_X,
+                                                                                 out)
             E = b.blk.n_elements
             nets5 = out.reshape((E,) + b.blk.net_shape + (X.shape[1],))
             sl = slice(b.e0, b.e0 + E)

@@ -77,10 +77,9 @@ _exact_element = _shared(exact_element)
 
 @cuda.jit(cache=not SIMULATOR)
 def extract_kernel(indptr, indices, data, X, out):
-    """One thread per net row: the Bézier extraction ``out = A @ X`` (the CPU's
+    """Net rows in a grid-stride loop: the Bézier extraction ``out = A @ X`` (the CPU's
     :func:`~igavox.spline._kernels.csr_matmul`), four columns at a time."""
-    r = cuda.grid(1)
-    if r < indptr.shape[0] - 1:
+    for r in range(cuda.grid(1), indptr.shape[0] - 1, cuda.gridsize(1)):
         for c0 in range(0, X.shape[1], 4):
             _csr_row_into(indptr, indices, data, X, out, r, c0, min(4, X.shape[1] - c0))
 
