@@ -103,8 +103,10 @@ def test_warm_cache_writes_the_stamp_and_skips_the_probe(tmp_path, monkeypatch):
     from igavox.jit import cache_dir
     stamp = precompile._stamp()
     marker = os.path.join(cache_dir(), f"igavox-voxelize-{stamp}.ready")
-    if os.path.exists(marker):
-        os.remove(marker)
+    for group in ("voxelize", "all"):   # `igavox warmup` wrote the one of every kernel
+        path = os.path.join(cache_dir(), f"igavox-{group}-{stamp}.ready")
+        if os.path.exists(path):
+            os.remove(path)
     assert precompile.ensure_compiled("voxelize") is None
     assert os.path.exists(marker)
     probed = []

@@ -303,14 +303,17 @@ def face_build(nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face
     TRI : (T, 3) int64
         Output: counter-clockwise (in parameter space) vertex triples.
     """
-    chunk_tasks(_face_build_task, faces.shape[0], _CHUNK, nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face_edge, face_rev, oa, ob, h, VX, VY, VZ, VS, VT, TRI)
+    chunk_tasks(_face_build_task, faces.shape[0], _CHUNK, nets, faces, Ns_a, Nt_a, ecnt, vptr,
+                tptr, EX, EY, EZ, eptr, face_edge, face_rev, oa, ob, h, VX, VY, VZ, VS, VT,
+                TRI)
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def _face_build_task(c0, c1, nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face_edge,
-               face_rev, oa, ob, h, VX, VY, VZ, VS, VT, TRI):
+def _face_build_task(c0, c1, nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr,
+                     face_edge, face_rev, oa, ob, h, VX, VY, VZ, VS, VT, TRI):
     """:func:`face_build` of chunks ``c0 .. c1 - 1`` (threads over nogil calls, not a parfor:
-    a third less cold compile)."""    A = nets.shape[1]
+    a third less cold compile)."""
+    A = nets.shape[1]
     B = nets.shape[2]
     n_items = faces.shape[0]
     for chunk in range(c0, c1):

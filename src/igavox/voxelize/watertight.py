@@ -157,14 +157,18 @@ def raster_fill(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa,
     counters : (n, W_COUNTERS) int64
         Output.
     """
-    chunk_tasks(_raster_fill_task, faces.shape[0], _CHUNK, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters)
+    chunk_tasks(_raster_fill_task, faces.shape[0], _CHUNK, nets, faces, tptr, TRI, VX, VY, VZ,
+                VS, VT, offsets, factor, oa, ob, h, na, nb, eps, max_iter, o_ray, o_t, o_ttri,
+                o_uv, o_ent, o_flag, counters)
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def _raster_fill_task(c0, c1, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h,
-                na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters):
+def _raster_fill_task(c0, c1, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa,
+                      ob, h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag,
+                      counters):
     """:func:`raster_fill` of chunks ``c0 .. c1 - 1`` (threads over nogil calls, not a parfor:
-    a third less cold compile)."""    A = nets.shape[1]
+    a third less cold compile)."""
+    A = nets.shape[1]
     B = nets.shape[2]
     n_items = faces.shape[0]
     for chunk in range(c0, c1):
