@@ -123,7 +123,7 @@ def precompile(group: str, *, stream=None) -> dict | None:
 
     def notice(n, jobs):
         print(f"igavox: compiling {n} numba kernels in {jobs} processes (once per machine "
-              f"and Python version, about a minute on 2 cores; `igavox warmup` does it "
+              f"and Python version, one to three minutes on 2 cores; `igavox warmup` does it "
               f"ahead); cached in {cache_dir()}", file=stream, flush=True)
 
     def progress(done, total, running):

@@ -34,10 +34,12 @@ def _blocks(n: int) -> int:
     return max(1, (int(n) + _THREADS - 1) // _THREADS)
 
 
-#: thread blocks of the extraction's grid-stride loop: enough to fill a GPU (a
-#: thread per row of the heart, about 20 rows per thread of the aorta); under the
+#: thread blocks of the grid-stride loops (extraction, screen): enough to fill a GPU
+#: (a thread per row of the heart, about 20 rows per thread of the aorta); under the
 #: simulator, where every thread is a Python thread, two blocks
-_EXTRACT_BLOCKS = 2 if K.SIMULATOR else 2048
+_GRID_BLOCKS = 2 if K.SIMULATOR else 2048
+#: the exact step's workers under the simulator (on a GPU: as many as the scratch holds)
+_SIM_WORKERS = 64
 
 
 def net_layout(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -64,7 +66,8 @@ class _Block:
         self.tabs = tuple(cuda.to_device(t) for t in screen_tables(blk))
         shapes = exact_scratch_shapes(*blk.net_shape)
         per_worker = sum(int(np.prod(s)) for s in shapes) * 8
-        self.workers = int(max(1, min(blk.n_elements, _EXACT_SCRATCH_BYTES // per_worker)))
+        self.workers = int(max(1, min(blk.n_elements, _EXACT_SCRATCH_BYTES // per_worker,
+                                      _SIM_WORKERS if K.SIMULATOR else blk.n_elements)))
         self.scratch = tuple(cuda.device_array((self.workers,) + s) for s in shapes)
         self.doubtful = cuda.device_array(blk.n_elements, np.int64)
         self.n_doubtful = cuda.device_array(1, np.int64)
@@ -101,13 +104,12 @@ class CudaGeometry:
         lo, hi, smin, smax = (self.bounds[i] for i in range(4))
         for b in self.blocks:
             out = nets[b.row0:b.row0 + b.rows]
-            K.extract_kernel[min(_blocks(b.rows), _EXTRACT_BLOCKS), _THREADS, st](*b.op, d_X,
-                                                                                 out)
+            K.extract_kernel[min(_blocks(b.rows), _GRID_BLOCKS), _THREADS, st](*b.op, d_X, out)
             E = b.blk.n_elements
             nets5 = out.reshape((E,) + b.blk.net_shape + (X.shape[1],))
             sl = slice(b.e0, b.e0 + E)
             K.fill_kernel[1, _THREADS, st](b.n_doubtful, 0)
-            K.fold_screen_kernel[_blocks(E), _THREADS, st](
+            K.fold_screen_kernel[min(_blocks(E), _GRID_BLOCKS), _THREADS, st](
                 nets5, *b.tabs, lo[sl], hi[sl], smin[sl], smax[sl], b.doubtful, b.n_doubtful)
             K.fold_exact_kernel[_blocks(b.workers), _THREADS, st](
                 nets5, b.doubtful, b.n_doubtful, *b.scratch, lo[sl], hi[sl], smin[sl],

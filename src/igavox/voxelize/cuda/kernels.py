@@ -86,11 +86,10 @@ def extract_kernel(indptr, indices, data, X, out):
 
 @cuda.jit(cache=not SIMULATOR)
 def fold_screen_kernel(nets, tu, tv, tw, lo, hi, smin, smax, doubtful, n_doubtful):
-    """One thread per element: the fold check's screen
+    """Elements in a grid-stride loop: the fold check's screen
     (:func:`~igavox.spline.detj.screen_element`); the elements it cannot certify are
     appended to ``doubtful`` for :func:`fold_exact_kernel`."""
-    e = cuda.grid(1)
-    if e < nets.shape[0]:
+    if cuda.grid(1) < nets.shape[0]:
         h = cuda.local.array((4, 4), float64)
         dlo = cuda.local.array((3, 4), float64)
         dhi = cuda.local.array((3, 4), float64)
@@ -99,12 +98,13 @@ def fold_screen_kernel(nets, tu, tv, tw, lo, hi, smin, smax, doubtful, n_doubtfu
         E = cuda.local.array((3, 3), float64)
         blo = cuda.local.array(3, float64)
         bhi = cuda.local.array(3, float64)
-        ok, lo[e], hi[e], centre = _screen_element(nets[e], tu, tv, tw, h, dlo, dhi, J, A, E,
-                                                   blo, bhi)
-        smin[e] = centre
-        smax[e] = centre
-        if not ok:
-            doubtful[cuda.atomic.add(n_doubtful, 0, 1)] = e
+        for e in range(cuda.grid(1), nets.shape[0], cuda.gridsize(1)):
+            ok, lo[e], hi[e], centre = _screen_element(nets[e], tu, tv, tw, h, dlo, dhi, J, A,
+                                                       E, blo, bhi)
+            smin[e] = centre
+            smax[e] = centre
+            if not ok:
+                doubtful[cuda.atomic.add(n_doubtful, 0, 1)] = e
 
 
 @cuda.jit(cache=not SIMULATOR)
