@@ -28,9 +28,33 @@ def _env(**extra):
 
 
 def _run(args, *, sim: bool, timeout=900, cwd=None):
-    env = _env(NUMBA_ENABLE_CUDASIM="1") if sim else _env()
-    return subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd)
+    return _start(args, sim=sim, cwd=cwd).result(timeout)
+
+
+class _Child:
+    """A helper process started now and waited for later (the three long helpers of
+    this module overlap on two cores: 4.5 min one after the other in CI)."""
+
+    def __init__(self, args, *, sim: bool, cwd=None):
+        env = _env(NUMBA_ENABLE_CUDASIM="1") if sim else _env()
+        self.args = [sys.executable, *args]
+        self.proc = subprocess.Popen(self.args, env=env, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, cwd=cwd)
+        self.done = None
+
+    def result(self, timeout=900):
+        if self.done is None:
+            try:
+                out, err = self.proc.communicate(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                out, err = self.proc.communicate()
+            self.done = subprocess.CompletedProcess(self.args, self.proc.returncode, out, err)
+        return self.done
+
+
+def _start(args, *, sim: bool, cwd=None) -> _Child:
+    return _Child(args, sim=sim, cwd=cwd)
 
 
 def _last_json(out: str) -> dict:
@@ -38,15 +62,27 @@ def _last_json(out: str) -> dict:
 
 
 @pytest.fixture(scope="module")
-def sim_frames(tmp_path_factory):
-    """One simulator run: CPU vs CUDA frames, recording every kernel launch's types."""
-    sigs = tmp_path_factory.mktemp("cuda") / "sigs.pkl"
-    r = _run([str(HERE / "_cuda_sim.py"), "frames", str(sigs)], sim=True)
-    return r, sigs
+def children(tmp_path_factory):
+    """The module's long helpers, started together: the simulator's frames (recording
+    every kernel launch's types), its stores, then the PTX compile of those types."""
+    tmp = tmp_path_factory.mktemp("cuda")
+    sigs = tmp / "sigs.pkl"
+    (tmp / "stores").mkdir()
+    frames = _start([str(HERE / "_cuda_sim.py"), "frames", str(sigs)], sim=True)
+    stores = _start([str(HERE / "_cuda_sim.py"), "stores", str(tmp / "stores")], sim=True)
+    out = {"frames": frames.result(), "stores": stores}
+    if out["frames"].returncode == 0:
+        out["ptx"] = _start([str(HERE / "_cuda_ptx.py"), "compile", str(sigs)], sim=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def sim_frames(children):
+    return children["frames"]
 
 
 def test_simulator_frames_match_cpu(sim_frames):
-    r, _ = sim_frames
+    r = sim_frames
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     res = _last_json(r.stdout)["frames"]
     cases = {c["case"].rsplit(":", 1)[0] for c in res}
@@ -55,17 +91,17 @@ def test_simulator_frames_match_cpu(sim_frames):
     assert all(c["inside"] > 0 and c["max_abs_diff"] <= 1e-6 for c in res), res
 
 
-def test_simulator_stores_sequential_batch_and_resume(tmp_path):
-    r = _run([str(HERE / "_cuda_sim.py"), "stores", str(tmp_path)], sim=True)
+def test_simulator_stores_sequential_batch_and_resume(children):
+    r = children["stores"].result()
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     assert _last_json(r.stdout)["stores"] == ["batch", "resumed", "sequential"]
 
 
-def test_kernels_compile_to_ptx(sim_frames):
+def test_kernels_compile_to_ptx(children):
     pytest.importorskip("numba_cuda", reason="numba-cuda is in the test extra")
-    r, sigs = sim_frames
+    r = children["frames"]
     assert r.returncode == 0 and _last_json(r.stdout)["signatures"] >= 14, r.stderr[-4000:]
-    r = _run([str(HERE / "_cuda_ptx.py"), "compile", str(sigs)], sim=False)
+    r = children["ptx"].result()
     assert r.returncode == 0, r.stderr[-4000:]
     compiled = {line.split(":")[0] for line in r.stdout.splitlines() if "bytes of PTX" in line}
     assert {"raster_count_kernel", "raster_fill_kernel", "infill_kernel", "invert_kernel",
