@@ -12,7 +12,7 @@ The thread count is numba's (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
 from __future__ import annotations
 
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
 __all__ = ["run_chunks", "n_threads"]
 
@@ -48,18 +48,38 @@ def run_chunks(fn, n_items: int, chunk: int) -> None:
     """
     starts = iter(range(0, n_items, max(1, chunk)))
     step = max(1, chunk)
+    stop = threading.Event()
 
     def work():
-        for s in starts:          # next() of a shared range iterator is atomic under the GIL
-            fn(s, min(s + step, n_items))
+        try:
+            for s in starts:      # next() of a shared range iterator is atomic under the GIL
+                if stop.is_set():
+                    return
+                fn(s, min(s + step, n_items))
+        except BaseException:
+            stop.set()            # the other threads take no more chunks
+            raise
 
     n = min(n_threads(), -(-n_items // step))
     if n <= 1:
         work()
         return
     futures = [_executor(n_threads()).submit(work) for _ in range(n)]
-    for f in futures:
-        f.result()
+    try:
+        for f in futures:
+            f.result()
+    except BaseException:
+        # Ctrl-C (or an error in one thread) while others still run a kernel that writes
+        # into the caller's arrays: hand out no more chunks and let the running ones end
+        # before the caller unwinds and frees those arrays (else: a segfault at exit)
+        stop.set()
+        while True:
+            try:
+                wait(futures)
+                break
+            except KeyboardInterrupt:
+                continue
+        raise
 
 
 def chunk_tasks(task, n_items: int, chunk: int, *args) -> None:
