@@ -11,6 +11,7 @@ The thread count is numba's (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
 
 from __future__ import annotations
 
+import signal
 import threading
 from concurrent.futures import ThreadPoolExecutor, wait
 
@@ -38,6 +39,27 @@ def _executor(n: int) -> ThreadPoolExecutor:
 
 
 def run_chunks(fn, n_items: int, chunk: int) -> None:
+    """:func:`_run_chunks` with Ctrl-C held until every chunk is done, as it was while
+    the main thread ran a parfor: the threads write into the caller's arrays, which an
+    unwinding caller would free under them."""
+    if threading.current_thread() is not threading.main_thread():
+        return _run_chunks(fn, n_items, chunk)
+    held = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    except ValueError:   # not the main interpreter
+        return _run_chunks(fn, n_items, chunk)
+    try:
+        _run_chunks(fn, n_items, chunk)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        if callable(previous):
+            previous(signal.SIGINT, None)
+        raise KeyboardInterrupt
+
+
+def _run_chunks(fn, n_items: int, chunk: int) -> None:
     """Call ``fn(start, stop)`` over ``range(n_items)`` in chunks of ``chunk``, all threads.
 
     Parameters
