@@ -7,20 +7,20 @@ import os
 import subprocess
 import sys
 
-from igavox import precompile
+from igavox import precompile, warmup
 
 
 def test_every_recorded_signature_parses_back():
     items = precompile.planned("all", uint32=True)
-    with open(precompile._signatures_file()) as fh:
+    with open(warmup.SIGNATURES_FILE) as fh:
         recorded = json.load(fh)
     assert len(items) == sum(len(v) for v in recorded.values())
     for name, sig in items:
         assert str(precompile._parse(sig)) == sig, name
     # the heaviest kernel first; uint32 label twins only when asked for
-    assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.fill.invert_task"
+    assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.fill.invert_rays"
     assert not any("uint32" in s for n, s in precompile.planned("voxelize")
-                   if n in precompile._LABEL_KERNELS)
+                   if n in warmup.LABEL_KERNELS)
     vox = [n for n, _ in precompile.planned("voxelize")]
     assert all(n.startswith(precompile.GROUPS["voxelize"]) for n in vox)
     assert "igavox.voxelize.fill.infill" in vox and "igavox.voxelize.newton.newton_fill" not in vox

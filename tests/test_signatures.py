@@ -89,7 +89,7 @@ def test_no_path_compiles_an_unlisted_signature(listed):
     extra = {k: v for k, v in extra.items() if v}
     assert not extra, f"signatures not in {os.path.basename(SIGNATURES_FILE)}: {extra}"
     # the paths reach the main kernels of every stage
-    for name in ("igavox.voxelize.fill.invert_task", "igavox.voxelize.fill.infill",
+    for name in ("igavox.voxelize.fill.invert_rays", "igavox.voxelize.fill.infill",
                  "igavox.voxelize.watertight._raster_fill_task", "igavox.store.cast._cast_stats"):
         assert name in listed and name in held, name
 

@@ -46,7 +46,7 @@ EXCLUDED = {"voxelize": ("igavox.voxelize.newton.", "igavox.voxelize.fieldeval.e
 #: machine (``igavox warmup --json``'s ``compile_s_by_kernel``): started first, so that
 #: the longest one does not start last
 COSTS = {
-    "igavox.voxelize.fill.invert_task": 45.0,
+    "igavox.voxelize.fill.invert_rays": 45.0,
     "igavox.voxelize.tessellate.face_plan": 12.0,
     "igavox.voxelize.fieldeval.eval_at": 10.0,
     "igavox.spline.folds._exact_block": 8.0,
@@ -58,12 +58,6 @@ COSTS = {
     "igavox.voxelize.fill.infill": 2.1,
 }
 
-_LABEL_KERNELS = ("igavox.voxelize.fill.infill", "igavox.voxelize.fill.invert_task")
-
-
-def _signatures_file() -> str:
-    from .warmup import SIGNATURES_FILE
-    return SIGNATURES_FILE
 
 
 def planned(group: str = "voxelize", *, uint32: bool = False) -> list[tuple[str, str]]:
@@ -72,12 +66,13 @@ def planned(group: str = "voxelize", *, uint32: bool = False) -> list[tuple[str,
     ``uint32``: include the label kernels' uint32 twins (models of 65,535 patches
     or more; otherwise those compile on first use).
     """
-    with open(_signatures_file()) as fh:
+    from .warmup import LABEL_KERNELS as label_kernels, SIGNATURES_FILE
+    with open(SIGNATURES_FILE) as fh:
         sigs = json.load(fh)
     prefixes, skip = GROUPS[group], EXCLUDED.get(group, ())
     out = [(name, s) for name, ss in sigs.items()
            if name.startswith(prefixes) and not name.startswith(skip) for s in ss
-           if uint32 or name not in _LABEL_KERNELS or "uint32" not in s]
+           if uint32 or name not in label_kernels or "uint32" not in s]
     return sorted(out, key=lambda item: -COSTS.get(item[0], 1.0))
 
 

@@ -27,7 +27,7 @@ __all__ = ["warmup", "igavox_dispatchers", "signatures", "SIGNATURES_FILE", "LAB
 SIGNATURES_FILE = os.path.join(os.path.dirname(__file__), "kernel_signatures.json")
 
 #: Kernels whose label arrays are uint16, or uint32 for models of 65,535 patches or more.
-LABEL_KERNELS = ("igavox.voxelize.fill.infill", "igavox.voxelize.fill.invert_task")
+LABEL_KERNELS = ("igavox.voxelize.fill.infill", "igavox.voxelize.fill.invert_rays")
 
 
 def igavox_dispatchers() -> dict:

@@ -245,8 +245,6 @@ def _predict(J, axis, h, u, dom, p):
         u[q] = min(max(v, lo + 0.5 * (u[q] - lo)), hi - 0.5 * (hi - u[q]))
 
 
-_RAY_CHUNK = 32
-
 
 @njit(**HOT)
 def accept_radius(C, tol, h):
@@ -298,53 +296,37 @@ def invert(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stri
     out_flags : (Z*Y*X,) uint8
         Dense status per voxel (zero on entry; written where inversion ran).
     """
+    C = nets.shape[1] - 4
+    accept = accept_radius.py_func(C, tol, h)
     args = (ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
             stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
             face_axis, face_end, face_dom,
             nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
-            tol, max_iter, do_invert,
+            tol, accept, max_iter, do_invert,
             out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags)
-    # threads over tasks of rays, each a nogil call (a parfor here took half a minute
-    # more to compile cold, its gufunc linking and optimizing the whole body again)
-    run_chunks(lambda r0, r1: invert_task(r0, r1, *args), ray_ptr.shape[0] - 1,
-               _RAYS_PER_TASK)
+
+    def task(r0, r1):
+        # the calling thread's scratch, once per task of rays
+        invert_rays(r0, r1, *args, *_scratch(C))
+
+    # threads over tasks of rays, each a nogil call of the per-ray body itself: a parfor
+    # here took half a minute more to compile cold (its gufunc linking and optimizing
+    # the whole body again), and so did a compiled wrapper that allocated the scratch
+    # (numba optimizes a kernel's module again with every callee linked in)
+    run_chunks(task, ray_ptr.shape[0] - 1, _RAYS_PER_TASK)
 
 
-@njit(nogil=True, cache=True, fastmath=CONTRACT, error_model="numpy")
-def invert_task(r0, r1, ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b,
-                stride_a, stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
-                face_axis, face_end, face_dom,
-                nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
-                tol, max_iter, do_invert,
-                out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags):
-    """:func:`invert` of rays ``r0 .. r1 - 1`` (one thread's task)."""
-    C = nets.shape[1] - 4
-    accept = accept_radius(C, tol, h)
-    x = np.empty(3)
-    J = np.empty((3, 3))
-    fv = np.empty(C)
-    u = np.empty(3)
-    B = np.empty((3, MAX_P1))
-    dB = np.empty((3, MAX_P1))
-    xc = np.empty(3)
-    u_start = np.empty(3)
-    hist = np.empty((3, 3))  # the last three converged parameters before u
-    Jinv = np.empty((3, 3))
-    ucorr = np.empty(3)
-    u_lat = np.empty(3)
-    u_near = np.empty(3)
-    for c0 in range(r0, r1, _RAY_CHUNK):
-        invert_rays(c0, min(r1, c0 + _RAY_CHUNK),
-                    ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b, stride_a,
-                    stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
-                    face_axis, face_end, face_dom,
-                    nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational,
-                    dom, tol, accept, max_iter, do_invert,
-                    out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags,
-                    x, J, fv, u, B, dB, xc, u_start, hist, Jinv, ucorr, u_lat, u_near)
+def _scratch(C):
+    """One thread's scratch of :func:`invert_rays` (its last thirteen arguments)."""
+    v3 = [np.empty(3) for _ in range(7)]
+    m3 = [np.empty((3, 3)) for _ in range(3)]
+    x, u, xc, u_start, ucorr, u_lat, u_near = v3
+    J, hist, Jinv = m3
+    return (x, J, np.empty(max(C, 1)), u, np.empty((3, MAX_P1)), np.empty((3, MAX_P1)), xc,
+            u_start, hist, Jinv, ucorr, u_lat, u_near)
 
 
-@njit(**BODY)
+@njit(nogil=True, **BODY)
 def invert_rays(r0, r1, ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_b,
                 stride_a, stride_b, stride_k, t0, h, axis, cross, ray_xy, offsets,
                 face_axis, face_end, face_dom,
