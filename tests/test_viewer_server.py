@@ -125,6 +125,41 @@ def test_field_frame_is_quantized_over_the_global_range(server, bits):
     assert meta["range"] == pytest.approx([lo, hi]) and meta["time"] == TIMES[2]
 
 
+@pytest.mark.parametrize("bits,level", [(8, 1), (16, 1), (8, 2)])
+def test_coarse_field_levels_are_block_means(server, bits, level):
+    """``level=L``: the payload of a grid 2**L coarser per axis, each coarse voxel the
+    mean of both channels over its block (checked against a loop over the blocks of
+    the level-0 payload; missing voxels of the last blocks count as empty)."""
+    dtype = np.uint8 if bits == 8 else np.float16
+    arrays = {}
+    for lev in (0, level):
+        status, h, body = request(server, f"/api/frame?field=temp&t=1&bits={bits}&level={lev}")
+        assert status == 200
+        meta = json.loads(h["X-Igavox-Meta"])
+        arrays[lev] = np.frombuffer(body, dtype).reshape(meta["shape"])
+        assert meta["level"] == lev
+    fine, coarse = arrays[0].astype(np.float64), arrays[level].astype(np.float64)
+    f = 2 ** level
+    n = np.array(fine.shape[:3]) - 2
+    assert coarse.shape == tuple(-(-n // f) + 2) + (2,)
+    border = np.ones(coarse.shape[:3], bool)
+    border[1:-1, 1:-1, 1:-1] = False
+    assert not coarse[border].any()
+    inner = fine[1:-1, 1:-1, 1:-1]
+    for i in range(coarse.shape[0] - 2):
+        for j in range(coarse.shape[1] - 2):
+            for k in range(coarse.shape[2] - 2):
+                block = inner[i * f:(i + 1) * f, j * f:(j + 1) * f, k * f:(k + 1) * f]
+                mean = block.reshape(-1, 2).sum(axis=0) / f ** 3
+                if bits == 8:
+                    np.testing.assert_array_equal(coarse[i + 1, j + 1, k + 1],
+                                                  np.floor(mean + 0.5))
+                else:
+                    np.testing.assert_allclose(coarse[i + 1, j + 1, k + 1], mean,
+                                               rtol=1e-3, atol=1e-4)
+    assert (coarse[1:-1, 1:-1, 1:-1, 1] > 0).any() and (coarse[..., 1] == 0).any()
+
+
 def test_labels_and_occupancy(server):
     status, h, body = request(server, "/api/labels?t=3")     # no gzip asked: plain bytes
     assert status == 200 and "Content-Encoding" not in h
@@ -226,6 +261,7 @@ def test_unknown_field_and_frame_out_of_range(server):
     "field=temp&t=%C2%B3", "field=temp&t=1_0", "field=temp&t=0x1", "field=temp",
     "t=1", "field=temp&t=1&bits=7", "field=temp&t=1&bits=", "field=temp&t=1&t=2",
     "field=temp&t=99999999999999999999", "field=temp&t=%00",
+    "field=temp&t=1&level=3", "field=temp&t=1&level=-1", "field=temp&t=1&level=x",
 ])
 def test_malformed_query_values_are_400(server, query):
     assert_error(server, f"/api/frame?{query}", 400)
@@ -410,9 +446,9 @@ def test_the_first_frame_is_prepared_when_the_server_starts(store):
     class Counting(StoreSource):
         calls: list = []
 
-        def field_frame(self, name, t, bits):
-            self.calls.append(("field", int(t), bits))
-            return super().field_frame(name, t, bits)
+        def field_frame(self, name, t, bits, level=0):
+            self.calls.append(("field", int(t), bits, level))
+            return super().field_frame(name, t, bits, level)
 
         def occupancy_frame(self, t):
             self.calls.append(("occupancy", int(t)))
@@ -422,19 +458,21 @@ def test_the_first_frame_is_prepared_when_the_server_starts(store):
     field = src.metadata()["fields"][0]["name"]
     with ViewerServer(src) as srv:
         for _ in range(200):                  # the warm-up runs in the background
-            if len(src.calls) >= 2:
+            if len(src.calls) >= 3:
                 break
             time.sleep(0.05)
         time.sleep(0.2)
         host, port = srv.url.split("//")[1].rstrip("/").split(":")
         got = {}
-        for path in (f"/api/frame?field={field}&t=0&bits=8", "/api/occupancy?t=0"):
+        for path in (f"/api/frame?field={field}&t=0&bits=8", "/api/occupancy?t=0",
+                     f"/api/frame?field={field}&t=0&bits=8&level=1"):
             c = http.client.HTTPConnection(host, int(port), timeout=30)
             c.request("GET", path)
             r = c.getresponse()
             assert r.status == 200, path
             got[path] = r.read()
-    assert sorted(src.calls) == [("field", 0, 8), ("occupancy", 0)], src.calls
+    assert sorted(src.calls) == [("field", 0, 8, 0), ("field", 0, 8, 1),
+                                 ("occupancy", 0)], src.calls
     with ViewerServer(store, warm=False) as srv:
         host, port = srv.url.split("//")[1].rstrip("/").split(":")
         for path, body in got.items():

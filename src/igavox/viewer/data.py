@@ -19,6 +19,13 @@ Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
 * field, ``bits=16``: the same as ``(Z + 2, Y + 2, X + 2, 2)`` float16, channel 0
   ``(q - 1) / 65534`` (the dequantized value's place in the range) and
   channel 1 ``1`` inside, an RG16F texture.
+* field, ``level=L`` (1 or 2; 0 is the above): the same payload of a grid
+  coarser by ``f = 2**L`` on every axis, ``(ceil(Z/f) + 2, ...)``, each coarse
+  voxel the mean of both channels over its ``f**3`` voxels (rounded; missing
+  voxels of the last blocks count as outside).  The ratio of the means is the
+  mask-weighted mean value, what the texture filter computes too; the
+  viewer's first picture uses level 1, an eighth of the bytes, while the full
+  frame travels.
 * labels: ``(Z, Y, X)`` uint8 when every label fits (``labels_dtype`` max
   < 256 seen), else uint16: patch + 1, 0 outside.
 * occupancy: ``(ceil(Z/B), ceil(Y/B), ceil(X/B))`` uint8, 1 where a block of
@@ -42,7 +49,7 @@ from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore
 from ..view.quantize import quantize_padded
 
-__all__ = ["StoreSource", "BLOCK", "quantize", "occupancy", "UnsafePath", "NotFound",
+__all__ = ["StoreSource", "BLOCK", "quantize", "coarsen", "occupancy", "UnsafePath", "NotFound",
            "BadRequest"]
 
 BLOCK = 8                 # occupancy block edge in voxels
@@ -121,6 +128,44 @@ def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
     return out.astype(np.uint8) if bits == 8 else out.view(np.float16)
 
 
+MAX_LEVEL = 2             # coarsest field level: 4x fewer voxels per axis
+
+
+def coarsen(payload: np.ndarray, level: int) -> np.ndarray:
+    """A field payload (see module doc) of a grid coarser by ``2**level`` per axis.
+
+    Parameters
+    ----------
+    payload : (Z + 2, Y + 2, X + 2, 2) uint8 or float16
+        The level-0 payload, with its empty border.
+    level : int
+        0 returns ``payload`` itself.
+
+    Returns
+    -------
+    (ceil(Z/f) + 2, ceil(Y/f) + 2, ceil(X/f) + 2, 2), same dtype
+        Block means of both channels, ``f = 2**level``, with an empty border.
+    """
+    if level == 0:
+        return payload
+    f = 1 << level
+    inner = payload[1:-1, 1:-1, 1:-1]
+    n = inner.shape[:3]
+    shape = tuple(-(-k // f) for k in n)
+    acc = np.zeros(shape + (2,), np.uint32 if payload.dtype == np.uint8 else np.float32)
+    for a in range(f):          # the f**3 strided sub-grids: one pass each, no copies
+        for b in range(f):
+            for c in range(f):
+                part = inner[a::f, b::f, c::f]
+                acc[:part.shape[0], :part.shape[1], :part.shape[2]] += part
+    out = np.zeros((shape[0] + 2, shape[1] + 2, shape[2] + 2, 2), payload.dtype)
+    if payload.dtype == np.uint8:
+        out[1:-1, 1:-1, 1:-1] = (acc + (f ** 3 // 2)) // (f ** 3)   # rounded mean
+    else:
+        out[1:-1, 1:-1, 1:-1] = acc / np.float32(f ** 3)
+    return out
+
+
 def occupancy(labels: np.ndarray, block: int = BLOCK) -> np.ndarray:
     """Coarse occupancy of a labels frame: ``(ceil(Z/b), ceil(Y/b), ceil(X/b))`` uint8.
 
@@ -179,6 +224,7 @@ class StoreSource:
         # the labels of the last frames read: a frame's field, labels and occupancy
         # requests then decode them once, not three times (read_frame always reads them)
         self._labels: collections.OrderedDict = collections.OrderedDict()
+        self._quantized: tuple = (None, None)   # the last field frame quantized
 
     # -- metadata
     def store(self) -> VoxelStore:
@@ -301,16 +347,26 @@ class StoreSource:
             self._check_arrays(LABELS_PATH, i)      # the same checks as a fresh read
         return lab
 
-    def field_frame(self, name: str, t, bits: int) -> tuple[np.ndarray, dict[str, Any]]:
-        """Quantized field frame (see module doc) and its description."""
+    def field_frame(self, name: str, t, bits: int, level: int = 0
+                    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Quantized field frame (see module doc) at ``level`` and its description."""
         if bits not in (8, 16):
             raise BadRequest(f"bits must be 8 or 16, not {bits!r}")
+        if not (isinstance(level, int) and 0 <= level <= MAX_LEVEL):
+            raise BadRequest(f"level must be an integer in 0..{MAX_LEVEL}, not {level!r}")
         name, i = self.field_name(name), self.frame_index(t)
         s = self.store()
         lo, hi = self.field_range(name)
-        v = self._read(s, i, name)["fields"][name]
-        q = quantize(v, lo, hi, bits)
+        key = (name, i, bits, lo, hi)
+        with self._lock:
+            q = self._quantized[1] if self._quantized[0] == key else None
+        if q is None:
+            q = quantize(self._read(s, i, name)["fields"][name], lo, hi, bits)
+            with self._lock:   # a frame's preview and full payloads quantize it once
+                self._quantized = (key, q)
+        q = coarsen(q, level)
         return q, {"kind": "field", "field": name, "frame": i, "bits": bits, "pad": 1,
+                   "level": level,
                    "scale": 255.0 / 254.0 if bits == 8 else 1.0,
                    "dtype": str(q.dtype), "shape": list(q.shape), "range": [lo, hi],
                    "time": s.spec.times[i]}

@@ -13,7 +13,7 @@ a traceback; see docs/viewer.md):
 ``GET /api/tf``, ``POST /api/tf``
     The transfer function of the current view, or of the posted view spec:
     ``(256, 4)`` RGBA table, range, colour bar ticks and title, label colours.
-``GET /api/frame?field=NAME&t=I&bits=8|16``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
+``GET /api/frame?field=NAME&t=I&bits=8|16[&level=0|1|2]``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
     Binary volumes (gzip when accepted); their shape and dtype in the
     ``X-Igavox-Meta`` header (JSON).
 ``GET /store/PATH``
@@ -38,7 +38,7 @@ from aiohttp import web
 from ..errors import IgavoxError
 from . import views
 from ..view.spec import ViewSpec
-from .data import BadRequest, NotFound, NotReady, StoreSource, UnsafePath
+from .data import MAX_LEVEL, BadRequest, NotFound, NotReady, StoreSource, UnsafePath
 
 __all__ = ["make_app", "ViewerServer", "STATIC_TYPES"]
 
@@ -232,9 +232,10 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
 
     async def frame(request):
         name, t, bits = _query(request, "field"), _query(request, "t"), _bits(request)
+        level = _int(request, "level", 0, MAX_LEVEL, "0")
         name, i = source.field_name(name), source.frame_index(t)
-        gz, m = await frames.get(("field", name, i, bits),
-                                 lambda: source.field_frame(name, i, bits))
+        gz, m = await frames.get(("field", name, i, bits, level),
+                                 lambda: source.field_frame(name, i, bits, level))
         return _binary(request, gz, m)
 
     async def labels(request):
@@ -298,11 +299,16 @@ async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
             return
         jobs = []
         if spec.mode == "field" and spec.field is not None:
-            jobs.append(frames.get(("field", spec.field, i, 8),
-                                   lambda: source.field_frame(spec.field, i, 8)))
+            # the preview's coarse field first (the page asks for it first), then the
+            # full one from the same quantization
+            jobs.append(frames.get(("field", spec.field, i, 8, 1),
+                                   lambda: source.field_frame(spec.field, i, 8, 1)))
         jobs.append(frames.get(("labels", i), lambda: source.labels_frame(i)))
         await asyncio.gather(*jobs)
         await frames.get(("occupancy", i), lambda: source.occupancy_frame(i))
+        if spec.mode == "field" and spec.field is not None:
+            await frames.get(("field", spec.field, i, 8, 0),
+                             lambda: source.field_frame(spec.field, i, 8, 0))
         await asyncio.get_running_loop().run_in_executor(frames.pool, source.metadata)
     except asyncio.CancelledError:
         raise

@@ -155,7 +155,10 @@ def _answer(w, c: dict[str, Any]):
         bits = str(p.get("bits", "8"))
         if bits not in ("8", "16"):
             raise BadRequest(f"bits must be 8 or 16, not {bits!r}")
-        return "binary", s.field_frame(p.get("field"), str(p.get("t")), int(bits))
+        level = str(p.get("level", "0"))
+        if level not in ("0", "1", "2"):
+            raise BadRequest(f"level must be 0, 1 or 2, not {level!r}")
+        return "binary", s.field_frame(p.get("field"), str(p.get("t")), int(bits), int(level))
     if method == "GET" and path == "/api/labels":
         return "binary", s.labels_frame(str(p.get("t")))
     if method == "GET" and path == "/api/occupancy":

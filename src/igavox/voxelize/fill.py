@@ -359,7 +359,9 @@ def invert_rays(r0, r1, ray_ptr, patch, face, uv, interval_k0, interval_k1, labe
             xc[cross[1]] = ray_xy[r, 1]
             n_hist = 0
             last_k = -10
-            cheap = False  # u holds a cubic extrapolation: check it with a cheap evaluation
+            # u holds a cubic extrapolation: check it with a cheap evaluation.  False, as a
+            # runtime bool (max_iter >= 1): a literal False compiled _newton a second time
+            cheap = max_iter < 0
             have_jinv = False
             for k in range(k0, k1):
                 v = base + k * stride_k

@@ -1,4 +1,5 @@
-// Page entry of `igavox view`: the viewer over HTTP; ?width=&height=&bits=&budget= override defaults.
+// Page entry of `igavox view`: the viewer over HTTP; ?width=&height=&bits=&budget=&preview=
+// override defaults (preview: 1 or 2, the first picture's field grid coarser by that per axis).
 import { httpApi } from "./api.js";
 import { startViewer } from "./main.js";
 
@@ -7,6 +8,7 @@ const num = (k) => (p.has(k) ? Number(p.get(k)) : undefined);
 startViewer(document.getElementById("igavox"), httpApi(""), {
   width: num("width"), height: num("height"), bits: num("bits") || 8,
   budgetMB: num("budget") || 1024, keyboardTarget: "document",
+  previewDiv: num("preview") === 1 || num("preview") === 2 ? num("preview") : undefined,
 }).then((v) => { window.igavoxViewer = v; })
   .catch((e) => {
     document.getElementById("igavox").textContent = "igavox view: " + e.message;

@@ -55,7 +55,14 @@ export async function startViewer(el, api, options = {}) {
     playing: false, speed: 1, bits: opts.bits, frame: spec.frame, lastAdvance: 0,
     drawn: null, drawCount: 0, drawMs: [], fps: 0, frameTimes: [], stalls: 0,
     firstFrameMs: null, firstPreviewMs: null, t0: marks.start, marks, dirty: true, tfReady: false, error: null,
+    previewDiv: 1,
   };
+  // the metadata may come after the view: a coarse preview field only for a grid
+  // large enough that it matters (a 256R frame: 34 MB -> 4 MB)
+  const gridP = metaP.then((m) => {
+    st.previewDiv = opts.previewDiv || (Math.min(...m.grid.shape) >= 64 ? 2 : 1);
+  });
+  gridP.catch(() => {});
   const tfAnswer = api.send("/api/tf", spec);
   tfAnswer.catch(() => {});
   let gl = null;
@@ -65,12 +72,14 @@ export async function startViewer(el, api, options = {}) {
     if (spec.mode === "field" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits: st.bits });
     return r;
   };
-  // what a preview needs: the field and the occupancy (3 kB), or the labels too where
-  // the picture shows them
+  // what a preview needs: the field on the grid coarser by PREVIEW_DIV per axis (an
+  // eighth of the bytes to send and upload) and the occupancy (3 kB), or the labels
+  // too where the picture shows them
   const previewReqs = (frame) => {
     const r = reqs(frame);
     const labels = spec.mode !== "field" || !spec.field || (spec.labels.hidden || []).length > 0;
-    return labels ? r : r.filter((q) => q.kind !== "labels");
+    return (labels ? r : r.filter((q) => q.kind !== "labels"))
+      .map((q) => q.kind === "field" && st.previewDiv > 1 ? { ...q, level: 1 } : q);
   };
   gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
     alpha: false, depth: false, premultipliedAlpha: false });
@@ -78,6 +87,7 @@ export async function startViewer(el, api, options = {}) {
   // the first frame's volumes now, the field first; they travel while the shader is
   // linked and its pipeline built (the context first: a body arrives only as fast as
   // the page's thread takes it, and the context blocks that thread)
+  await gridP.catch(() => {});
   for (const q of previewReqs(st.frame)) cache.load(q, true);
   const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) });
   const tf = createTransferFunction(gl, api);
@@ -98,7 +108,7 @@ export async function startViewer(el, api, options = {}) {
   gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, preview.rb);
   const standIn = { ...tf.textures(), ...dummies, uVolume: spec.mode === "field" ? dummyVolume(gl) : dummies.uVolume };
   gl.viewport(0, 0, 1, 1);
-  rc.draw({ uViewport: [1, 1], uBackground: spec.background, uVolumeOn: 0, uHasLabels: 0, uTerminate: 0.99,
+  rc.draw({ uViewport: [1, 1], uBackground: spec.background, uVolumeOn: 0, uHasLabels: 0, uTerminate: 0.99, uFieldDiv: 1,
     uShading: spec.shading && spec.shading.enabled ? 1 : 0 }, standIn);
   gl.bindFramebuffer(gl.FRAMEBUFFER, null);
   gl.flush();
@@ -172,7 +182,7 @@ export async function startViewer(el, api, options = {}) {
       uViewport: [W, H], uEye: cam.position, uFwd: b.fwd, uRight: b.right, uUp: b.up,
       uTanHalf: Math.tan(cam.fov * Math.PI / 360), uOrthoScale: cam.ortho_scale || 1,
       uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
-      uDims: g.shape, uOccBlock: meta.occupancy_block, uStep: spec.step,
+      uDims: g.shape, uFieldDiv: 1, uOccBlock: meta.occupancy_block, uStep: spec.step,
       uGlobal: global, uRange: range, uQScale: st.bits === 8 ? 255 / 254 : 1,
       uMode: spec.mode === "labels" ? 1 : 0, uVolumeOn: spec.volume === false ? 0 : 1,
       uHasVolume: 1, uHasLabels: 1, uAnyHidden: (spec.labels.hidden || []).length ? 1 : 0, uBackground: spec.background, uTerminate: 0.99,
@@ -193,7 +203,7 @@ export async function startViewer(el, api, options = {}) {
     gl.viewport(0, 0, w, h);
     marks.previewStart = performance.now();
     // twice the step: half the samples (opacity corrected for the step as always)
-    rc.draw({ ...uniforms(w, h), uStep: 2 * spec.step }, textures);
+    rc.draw({ ...uniforms(w, h), uStep: 2 * spec.step, uFieldDiv: st.previewDiv }, textures);
     gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
     gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
     gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);

@@ -29,6 +29,7 @@ uniform int uOrtho;
 uniform vec3 uOrigin;            // grid lower corner (world)
 uniform float uH;                // voxel size
 uniform vec3 uDims;              // voxels (X, Y, Z)
+uniform float uFieldDiv;         // the field texture's voxel edge in voxels (2: a preview's coarse grid)
 uniform float uOccBlock;
 uniform float uStep;
 uniform vec2 uGlobal;            // the field's global range (quantization)
@@ -85,7 +86,7 @@ bool clipped(vec3 x, float tol) {
 // masked trilinear field sample: x in [0, 1] of the global range, or -1 outside
 float fieldAt(vec3 x) {
   // the texture has an empty border of one voxel: outside voxels weigh 0
-  vec2 rm = texture(uVolume, ((x - uOrigin) / uH + 1.0) / (uDims + 2.0)).rg;
+  vec2 rm = texture(uVolume, ((x - uOrigin) / (uH * uFieldDiv) + 1.0) / vec3(textureSize(uVolume, 0))).rg;
   if (rm.g < 0.5) return -1.0;
   return rm.r / rm.g * uQScale;
 }
@@ -117,7 +118,7 @@ float maskAt(vec3 x) {
 // the same masked trilinear sample with exact weights (texelFetch): gradients
 // amplify the fixed-point weights of hardware filtering
 float fieldExact(vec3 x) {
-  vec3 u = (x - uOrigin) / uH + 0.5;          // padded voxel coordinates
+  vec3 u = (x - uOrigin) / (uH * uFieldDiv) + 0.5;   // padded voxel coordinates
   vec3 f = floor(u), a = u - f;
   ivec3 n = textureSize(uVolume, 0) - 1;
   vec2 acc = vec2(0.0);

@@ -16,7 +16,8 @@ export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2 } =
   let protect = new Set();
   let onLoad = () => {};
 
-  const keyOf = (r) => r.kind === "field" ? `field/${r.field}/${r.bits}/${r.frame}` : `${r.kind}/${r.frame}`;
+  const keyOf = (r) => r.kind === "field"
+    ? `field/${r.field}/${r.bits}/${r.frame}${r.level ? "/L" + r.level : ""}` : `${r.kind}/${r.frame}`;
 
   function upload(meta, buffer) {
     const gl = ctx();
@@ -64,6 +65,7 @@ export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2 } =
       const t0 = performance.now();
       const path = req.kind === "field" ? "/api/frame" : "/api/" + req.kind;
       const params = req.kind === "field" ? { field: req.field, t: req.frame, bits: req.bits } : { t: req.frame };
+      if (req.level) params.level = req.level;      // a coarser grid (the first picture's)
       api.getBinary(path, params).then(({ meta, buffer }) => {
         const t1 = performance.now();
         const tex = upload(meta, buffer);
