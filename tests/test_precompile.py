@@ -21,6 +21,8 @@ def test_every_recorded_signature_parses_back():
     assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.fill.invert_rays"
     assert not any("uint32" in s for n, s in precompile.planned("voxelize")
                    if n in warmup.LABEL_KERNELS)
+    # the cost table names recorded kernels (else its order silently decays)
+    assert set(precompile.COSTS) <= set(recorded), set(precompile.COSTS) - set(recorded)
     vox = [n for n, _ in precompile.planned("voxelize")]
     assert all(n.startswith(precompile.GROUPS["voxelize"]) for n in vox)
     assert "igavox.voxelize.fill.infill" in vox and "igavox.voxelize.newton.newton_fill" not in vox

@@ -42,22 +42,27 @@ EXCLUDED = {"voxelize": ("igavox.voxelize.newton.", "igavox.voxelize.fieldeval.e
                          "igavox.spline._kernels.element_summary",
                          "igavox.spline._kernels.net_boxes")}
 
-#: cold-compile seconds of the heaviest kernels on one core of the 2-core development
-#: machine (``igavox warmup --json``'s ``compile_s_by_kernel``): started first, so that
-#: the longest one does not start last
+#: cold-compile seconds of the heaviest kernels, compiled one after the other in one
+#: process on this 2-core machine (nested helpers inside the first kernel that needs
+#: them): started first, so that the longest one does not start last.  A name here
+#: that is not a recorded kernel fails tests/test_precompile.py.
 COSTS = {
-    "igavox.voxelize.fill.invert_rays": 45.0,
-    "igavox.voxelize.tessellate.face_plan": 12.0,
-    "igavox.voxelize.fieldeval.eval_at": 10.0,
-    "igavox.spline.folds._exact_block": 8.0,
-    "igavox.voxelize.newton.newton_fill": 6.5,
-    "igavox.render.kernels.render_tiles": 6.0,
-    "igavox.voxelize.newton.newton_count": 4.4,
-    "igavox.spline._kernels.element_summary": 3.6,
-    "igavox.voxelize.watertight.raster_fill": 3.0,
-    "igavox.voxelize.fill.infill": 2.1,
+    "igavox.voxelize.fill.invert_rays": 35.5,
+    "igavox.voxelize.tessellate._face_plan_task": 17.5,
+    "igavox.render.kernels.render_tiles": 14.0,
+    "igavox.voxelize.newton.newton_fill": 10.5,
+    "igavox.voxelize.fieldeval.eval_at": 9.2,
+    "igavox.spline.folds._exact_task": 7.2,
+    "igavox.voxelize.fieldeval.gauss_fields": 5.8,
+    "igavox.voxelize.order._order_rays": 4.6,
+    "igavox.voxelize.watertight._raster_fill_task": 4.4,
+    "igavox.voxelize.tessellate._face_build_task": 3.8,
+    "igavox.spline._kernels.element_summary": 3.7,
+    "igavox.voxelize.fieldeval.point_fields": 2.6,
+    "igavox.voxelize.watertight.raster_count": 2.3,
+    "igavox.spline.folds._screen_task": 2.2,
+    "igavox.voxelize.fill.infill": 1.9,
 }
-
 
 
 def planned(group: str = "voxelize", *, uint32: bool = False) -> list[tuple[str, str]]:
