@@ -317,6 +317,9 @@ export async function startViewer(el, api, options = {}) {
     msPerFrame() { const d = [...st.drawMs].sort((a, b) => a - b); return d.length ? d[d.length >> 1] : null; },
   };
   ui.bind(viewer);
+  // the preview as soon as its last volume is on the GPU, not at the next animation
+  // frame (which a busy page thread delays)
+  cache.onLoad(() => { if (previewable() && st.dirty) draw(); });
   setSpec(spec, { pending: tfFirst });
   let raf = requestAnimationFrame(tick);
   viewer.destroy = () => { cancelAnimationFrame(raf); cache.clear(); ui.destroy(); };
