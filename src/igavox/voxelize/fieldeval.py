@@ -18,9 +18,14 @@ import numpy as np
 from numba import njit, prange
 
 from ..jit import HOT
+from ..threads import chunk_tasks
 
 from ..derived import derive_point, quantity_code
 from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, locate
+
+#: the thread-pool task kernels: the semantics of the parfors they replace (NumPy's
+#: division, FMA contraction), nogil; threads over chunks compile a third faster
+TASK = dict(nogil=True, cache=True, fastmath=CONTRACT, error_model="numpy")
 
 __all__ = ["gauss_lagrange", "support_points", "eval_at", "derive_codes",
            "scatter_fields", "gauss_fields", "point_fields", "lagrange_denominators"]
@@ -193,18 +198,21 @@ def derive_codes(rows_and_quantities, kind: str) -> np.ndarray:
                     np.int64).reshape(-1, 3)
 
 
-@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def scatter_fields(voxels, values, codes, dense):
     """Derived scalars of per-voxel values into the dense outputs.
 
     voxels : (V,) int64 ; values : (V, C) float64 ; codes : (n, 3) int64 ;
     dense : (n_outputs, N) float32
     """
-    C = values.shape[1]
+    chunk_tasks(_scatter_task, voxels.shape[0], 4096, voxels, values, codes, dense)
+
+
+@njit(**TASK)
+def _scatter_task(c0, c1, voxels, values, codes, dense):
+    """:func:`scatter_fields` of chunks ``c0 .. c1 - 1`` of 4096 voxels (one thread's call)."""
     n = voxels.shape[0]
-    n_chunks = (n + 4095) // 4096
-    for chunk in prange(n_chunks):
-        acc = np.empty(max(C, 6))
+    acc = np.empty(max(values.shape[1], 6))
+    for chunk in range(c0, c1):
         scatter_range(chunk * 4096, min(n, chunk * 4096 + 4096), voxels, values, codes, dense,
                       acc)
 
@@ -220,7 +228,6 @@ def scatter_range(i0, i1, voxels, values, codes, dense, acc):
         _store(acc, C, codes, dense, voxels[i])
 
 
-@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
                  gu, gv, gw, du, dv, dw, values, codes, dense):
     """``exact`` for Gauss-point data: Lagrange interpolation at each voxel's ``u``.
@@ -229,16 +236,22 @@ def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
     gu, gv, gw : Gauss positions and du, dv, dw their :func:`lagrange_denominators` ;
     values : (E, G, C) float64 ; codes, dense : see the section comment.
     """
-    C = values.shape[2]
+    chunk_tasks(_gauss_task, voxels.shape[0], 2048, voxels, patch, u, elem_shape, elem_off,
+                breaks, break_ptr, gu, gv, gw, du, dv, dw, values, codes, dense)
+
+
+@njit(**TASK)
+def _gauss_task(c0, c1, voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
+                gu, gv, gw, du, dv, dw, values, codes, dense):
+    """:func:`gauss_fields` of chunks ``c0 .. c1 - 1`` of 2048 voxels (one thread's call)."""
     n = voxels.shape[0]
-    n_chunks = (n + 2047) // 2048
-    for chunk in prange(n_chunks):
-        Lu = np.empty(gu.shape[0])
-        Lv = np.empty(gv.shape[0])
-        Lw = np.empty(gw.shape[0])
-        wts = np.empty(values.shape[1])
-        xi = np.empty(3)
-        acc = np.empty(max(C, 6))
+    Lu = np.empty(gu.shape[0])
+    Lv = np.empty(gv.shape[0])
+    Lw = np.empty(gw.shape[0])
+    wts = np.empty(values.shape[1])
+    xi = np.empty(3)
+    acc = np.empty(max(values.shape[2], 6))
+    for chunk in range(c0, c1):
         gauss_range(chunk * 2048, min(n, chunk * 2048 + 2048), voxels, patch, u, elem_shape,
                     elem_off, breaks, break_ptr, gu, gv, gw, du, dv, dw, values, codes, dense,
                     Lu, Lv, Lw, wts, xi, acc)
@@ -260,7 +273,6 @@ def gauss_range(i0, i1, voxels, patch, u, elem_shape, elem_off, breaks, break_pt
         _store(acc, C, codes, dense, voxels[i])
 
 
-@njit(parallel=True, cache=True, fastmath=CONTRACT)
 def point_fields(offsets, voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
                  nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes,
                  dense):
@@ -294,13 +306,21 @@ def point_fields(offsets, voxels, patch, u, use_u, elem_shape, elem_off, breaks,
     the winner without computing any distance.  Ties resolve as in the full
     scan (the first point wins) because the scan repeats at ``s*``.
     """
-    C = vals.shape[1]
+    chunk_tasks(_point_task, offsets.shape[0] - 1, POINT_RAY_CHUNK, offsets, voxels, patch, u,
+                use_u, elem_shape, elem_off, breaks, break_ptr, nx, ny, origin, h, axis,
+                pts_ptr, pts_idx, pts, vals, power, nearest, codes, dense)
+
+
+@njit(**TASK)
+def _point_task(c0, c1, offsets, voxels, patch, u, use_u, elem_shape, elem_off, breaks,
+                break_ptr, nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest,
+                codes, dense):
+    """:func:`point_fields` of chunks ``c0 .. c1 - 1`` of rays (one thread's call)."""
     n_rays = offsets.shape[0] - 1
-    n_chunks = (n_rays + POINT_RAY_CHUNK - 1) // POINT_RAY_CHUNK
-    for chunk in prange(n_chunks):
-        acc = np.empty(max(C, 6))
-        xi = np.empty(3)
-        c = np.empty(3)
+    acc = np.empty(max(vals.shape[1], 6))
+    xi = np.empty(3)
+    c = np.empty(3)
+    for chunk in range(c0, c1):
         for r in range(chunk * POINT_RAY_CHUNK,
                        min(n_rays, chunk * POINT_RAY_CHUNK + POINT_RAY_CHUNK)):
             point_ray(offsets[r], offsets[r + 1], voxels, patch, u, use_u, elem_shape,

@@ -13,7 +13,9 @@ patch alternate strictly in ``t``.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from ..threads import chunk_tasks
 
 __all__ = ["order_crossings", "slots"]
 
@@ -89,16 +91,26 @@ def _isort(idx, n, major, minor, k2):
         idx[j + 1] = v
 
 
-@njit(parallel=True, cache=True)
+_RAYS_PER_CHUNK = 512
+
+
 def _order_rays(ptr, perm, t, ttri, patch, ent, repair, eps_tie, nk, info):
     """Per ray: (watertight) parity repair per patch, then sort by ``(t, exits first)``.
 
     Kept crossings of ray ``r`` end up first in ``perm[ptr[r]:ptr[r+1]]``,
     ``nk[r]`` of them; ``info[r]`` counts dropped crossings and patch groups
-    left unpaired.
+    left unpaired.  Threads over nogil calls of :func:`_order_task` (a parfor
+    here compiled a third slower).
     """
+    chunk_tasks(_order_task, ptr.shape[0] - 1, _RAYS_PER_CHUNK, ptr, perm, t, ttri, patch,
+                ent, bool(repair), float(eps_tie), nk, info)
+
+
+@njit(nogil=True, cache=True)
+def _order_task(c0, c1, ptr, perm, t, ttri, patch, ent, repair, eps_tie, nk, info):
+    """:func:`_order_rays` of chunks ``c0 .. c1 - 1`` of rays (one thread's call)."""
     n_rays = ptr.shape[0] - 1
-    for r in prange(n_rays):
+    for r in range(c0 * _RAYS_PER_CHUNK, min(n_rays, c1 * _RAYS_PER_CHUNK)):
         a = ptr[r]
         n = ptr[r + 1] - a
         if n == 0:
