@@ -32,4 +32,7 @@ else
 fi
 # the test suite runs the installed igavox, not src/ (one install, one kernel cache)
 python3 -m igavox warmup
-python3 -m pytest -q -p no:cacheprovider "$@"
+# one pytest worker per core (at most 4: each may start a Chromium and its own threads);
+# a test file stays on one worker, so its module fixtures (servers, browsers) are built once
+jobs=$(python3 -c "import os; print(max(1, min(4, len(os.sched_getaffinity(0)))))")
+python3 -m pytest -q -p no:cacheprovider -n "$jobs" --dist loadfile "$@"
