@@ -510,3 +510,46 @@ def test_demo_options_are_validated():
         heart.build(bogus=1)
     with pytest.raises(ValueError):
         heart.build(elements=(2, 1, 1))
+
+
+def test_command_line_demos_are_built_once_then_loaded(tmp_path, monkeypatch):
+    """``demo:NAME`` on the command line: built once, kept in the user's cache, loaded
+    afterwards with the same arrays; other options, a damaged file or a model over the
+    size limit build it anew."""
+    import igavox.demos as demos
+    from igavox.demos import cache
+
+    monkeypatch.setenv("IGAVOX_CACHE_DIR", str(tmp_path))
+    real = demos.build
+    calls = []
+
+    def counting(name, **options):
+        calls.append((name, options))
+        return real(name, **options)
+
+    monkeypatch.setattr(demos, "build", counting)
+    a = cache.build_cached("heart", n_frames=3)
+    b = cache.build_cached("heart", n_frames=3)
+    assert len(calls) == 1
+    files = list((tmp_path).rglob("heart-*.pickle"))
+    assert len(files) == 1 and files[0].parent.name.startswith("demos-")
+    fresh = real("heart", n_frames=3)
+    for m in (a, b):
+        np.testing.assert_array_equal(np.asarray(m.frames), np.asarray(fresh.frames))
+        assert list(m.fields) == list(fresh.fields) and len(fresh.fields) == 3
+        for k in fresh.fields:
+            np.testing.assert_array_equal(np.asarray(m.fields[k].values),
+                                          np.asarray(fresh.fields[k].values))
+        assert m.n_patches == fresh.n_patches and m.metadata == fresh.metadata
+    cache.build_cached("heart", n_frames=4)          # other options: another build
+    assert len(calls) == 2
+    files[0].write_bytes(b"not a pickle")            # damaged: built again, rewritten
+    cache.build_cached("heart", n_frames=3)
+    assert len(calls) == 3
+    cache.build_cached("heart", n_frames=3)
+    assert len(calls) == 3
+    monkeypatch.setattr(cache, "MAX_BYTES", 0)       # too large to keep: never written
+    cache.build_cached("cube")
+    cache.build_cached("cube")
+    assert [c[0] for c in calls[3:]] == ["cube", "cube"]
+    assert not list(tmp_path.rglob("cube-*.pickle"))

@@ -199,6 +199,9 @@ def _stamp(root: str | None = None) -> str:
     import numba
 
     from . import __version__
+    if root is None and _PACKAGE_STAMP:     # a command asks twice (kernels, a demo's key)
+        return _PACKAGE_STAMP[0]
+    package = root is None
     root = root or os.path.dirname(os.path.abspath(__file__))
     h = hashlib.sha1(f"{__version__} {numba.__version__} {sys.version}".encode())
     for base, dirs, files in os.walk(root):
@@ -208,7 +211,12 @@ def _stamp(root: str | None = None) -> str:
                 st = os.stat(os.path.join(base, f))
                 h.update(f"{os.path.relpath(os.path.join(base, f), root)} {st.st_mtime_ns} "
                          f"{st.st_size}\n".encode())
+    if package:
+        _PACKAGE_STAMP.append(h.hexdigest()[:16])
     return h.hexdigest()[:16]
+
+
+_PACKAGE_STAMP: list[str] = []
 
 
 def ensure_compiled(group: str = "voxelize", *, jobs: int | None = None,

@@ -33,7 +33,8 @@ def load_model(path, args):
                                 ("--format", args.format)) if v]
         if given:
             raise IgavoxError(f"{path}: {given[0]} does not apply to a demo (it reads no file)")
-        return demos.build(path[5:])
+        from ..demos.cache import build_cached
+        return build_cached(path[5:])      # built once, then from the user's cache
     options = {}
     fields = {}
     for spec in args.field_files:

@@ -36,13 +36,13 @@ def run(args) -> int:
     import json
     import sys
 
-    from ..demos import build
+    from ..demos.cache import build_cached
     from ..info import format_summary, summarize
     from ..io import save
     from ._common import check_output
     if args.output:   # before building: the aorta takes a while
         check_output(args.output, [], overwrite=args.overwrite)
-    model = build(args.name)
+    model = build_cached(args.name)     # the later `voxelize demo:NAME` loads it
     if args.output:
         save(model, args.output,
              compression=None if args.compression == "none" else args.compression)

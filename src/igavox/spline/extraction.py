@@ -248,18 +248,25 @@ class BezierMesh:
         n_b = int(np.prod([d + 1 for d in degrees]))
         faces: dict[tuple[int, int], list] = {}
         row0 = 0
+        # patches with the same knot vectors share one local operator (a Hermite mesh:
+        # every element; a multipatch model of equal patches): built once
+        local_ops: dict[tuple, tuple] = {}
         for pid in pids:
             p = model.patches[pid]
-            nu, nv, nw = p.shape
-            mats, spans = zip(*(_sparse_1d(k, d, n) for k, d, n in
-                                zip(p.knots, p.degrees, p.shape)))
+            key = tuple((np.asarray(k).tobytes(), int(d), int(n))
+                        for k, d, n in zip(p.knots, p.degrees, p.shape))
+            if key not in local_ops:
+                mats, spans = zip(*(_sparse_1d(k, d, n) for k, d, n in
+                                    zip(p.knots, p.degrees, p.shape)))
+                eu, ev, ew = (len(s) for s in spans)
+                K = sp.kron(mats[0], sp.kron(mats[1], mats[2], format="csr"), format="csr")
+                # rows of K are ((e_u, a), (e_v, b), (e_w, c)); reorder to (e, a, b, c)
+                r = np.arange(K.shape[0]).reshape(eu, degrees[0] + 1, ev, degrees[1] + 1,
+                                                  ew, degrees[2] + 1)
+                order = r.transpose(0, 2, 4, 1, 3, 5).reshape(-1)
+                local_ops[key] = (spans, K[order])
+            spans, K = local_ops[key]
             eu, ev, ew = (len(s) for s in spans)
-            K = sp.kron(mats[0], sp.kron(mats[1], mats[2], format="csr"), format="csr")
-            # rows of K are ((e_u, a), (e_v, b), (e_w, c)); reorder to (e, a, b, c)
-            r = np.arange(K.shape[0]).reshape(eu, degrees[0] + 1, ev, degrees[1] + 1,
-                                              ew, degrees[2] + 1)
-            order = r.transpose(0, 2, 4, 1, 3, 5).reshape(-1)
-            K = K[order]
             off = model.cp_offsets[pid]
             K = sp.csr_matrix((K.data, K.indices + off, K.indptr),
                               shape=(K.shape[0], self.n_control_points))
