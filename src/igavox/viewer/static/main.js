@@ -84,12 +84,14 @@ export async function startViewer(el, api, options = {}) {
   gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
     alpha: false, depth: false, premultipliedAlpha: false });
   if (!gl) throw new Error("this browser has no WebGL2");
+  marks.context = performance.now();
   // the first frame's volumes now, the field first; they travel while the shader is
   // linked and its pipeline built (the context first: a body arrives only as fast as
   // the page's thread takes it, and the context blocks that thread)
   await gridP.catch(() => {});
   for (const q of previewReqs(st.frame)) cache.load(q, true);
   const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) });
+  marks.shader = performance.now();
   const tf = createTransferFunction(gl, api);
   const tfFirst = tf.update(spec, tfAnswer);
   tfFirst.catch(() => {});
@@ -112,6 +114,7 @@ export async function startViewer(el, api, options = {}) {
     uShading: spec.shading && spec.shading.enabled ? 1 : 0 }, standIn);
   gl.bindFramebuffer(gl.FRAMEBUFFER, null);
   gl.flush();
+  marks.standIn = performance.now();
   const meta = await metaP;
   const ui = buildUI(el, meta, opts, canvas);
   const listeners = [];
