@@ -53,18 +53,24 @@ def browser():
         b.close()
 
 
-@pytest.fixture(scope="module")
-def page(browser, server):
+def open_viewer(browser, server, query=""):
+    """A new browser context with the viewer's page loaded; ``page.errors`` collects
+    the page's uncaught errors."""
     ctx = browser.new_context(accept_downloads=True, viewport={"width": 900, "height": 700})
     pg = ctx.new_page()
-    errors = []
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(server.url + f"?width={W}&height={H}")
+    pg.errors = []
+    pg.on("pageerror", lambda e: pg.errors.append(str(e)))
+    pg.goto(server.url + f"?width={W}&height={H}{query}")
     pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=60000)
     assert pg.evaluate("window.igavoxError || null") is None
-    pg.errors = errors
+    return ctx, pg
+
+
+@pytest.fixture(scope="module")
+def page(browser, server):
+    ctx, pg = open_viewer(browser, server)
     yield pg
-    assert not errors, errors
+    assert not pg.errors, pg.errors
     ctx.close()
 
 
@@ -139,14 +145,8 @@ def test_first_picture_from_a_coarse_field_then_the_full_one(browser, server, st
     """``?preview=2``: the first picture samples the field on the grid 2x coarser per
     axis (level 1, an eighth of the bytes); the full picture then uses the full field
     and equals the offline renderer's as in every other view."""
-    ctx = browser.new_context(viewport={"width": 900, "height": 700})
-    pg = ctx.new_page()
-    errors = []
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(server.url + f"?width={W}&height={H}&preview=2")
-    pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=60000)
-    assert pg.evaluate("window.igavoxError || null") is None
-    pg.evaluate("window.igavoxViewer.whenDrawn()")
+    ctx, pg = open_viewer(browser, server, "&preview=2")
+    drawn(pg)
     st = pg.evaluate("({p: window.igavoxViewer.state.firstPreviewMs,"
                      " f: window.igavoxViewer.state.firstFrameMs,"
                      " keys: window.igavoxViewer.cache.stats.timeline.map((t) => t.key)})")
@@ -155,13 +155,9 @@ def test_first_picture_from_a_coarse_field_then_the_full_one(browser, server, st
     full = [k for k in st["keys"] if k.startswith("field/") and not k.endswith("/L1")]
     assert coarse and full and st["keys"].index(coarse[0]) < st["keys"].index(full[0]), st
     spec = resolved(store, pg.evaluate("window.igavoxViewer.spec"))
-    b64 = pg.evaluate("""() => { const p = window.igavoxViewer.pixels(); let s = "";
-        for (let i = 0; i < p.length; i += 8192) s += String.fromCharCode(...p.subarray(i, i + 8192));
-        return btoa(s); }""")
-    img = np.frombuffer(base64.b64decode(b64), np.uint8).reshape(H, W, 4)[..., :3]
-    d = np.abs(img.astype(int) - reference(store, spec).astype(int))
+    d = np.abs(pixels(pg).astype(int) - reference(store, spec).astype(int))
     assert d.mean() <= 2 and (d.max(-1) <= 8).mean() >= 0.99, (d.mean(), (d.max(-1) <= 8).mean())
-    assert not errors, errors
+    assert not pg.errors, pg.errors
     ctx.close()
 
 
