@@ -45,20 +45,23 @@ def _key(name: str, options: dict) -> str:
 
 
 def _nbytes(model) -> int:
+    """Bytes of the arrays a model holds (frames, fields, knots), each array once."""
     import numpy as np
-    seen = 0
-    todo = [model]
-    while todo:     # the arrays the model holds (its frames, fields, patches' knots)
+    total, seen, todo = 0, set(), [model]
+    while todo:
         obj = todo.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
         if isinstance(obj, np.ndarray):
-            seen += obj.nbytes
+            total += obj.nbytes
         elif isinstance(obj, (list, tuple)):
             todo.extend(obj)
         elif isinstance(obj, dict):
             todo.extend(obj.values())
-        elif hasattr(obj, "__dict__") or hasattr(obj, "__slots__"):
-            todo.extend(getattr(obj, "__dict__", {}).values())
-    return seen
+        elif type(obj).__module__.startswith("igavox.") and hasattr(obj, "__dict__"):
+            todo.extend(vars(obj).values())     # igavox's own model objects only
+    return total
 
 
 def build_cached(name: str, **options):
