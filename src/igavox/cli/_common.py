@@ -25,7 +25,6 @@ def add_load_options(p) -> None:
 
 def load_model(path, args):
     """Load ``path`` (``demo:NAME`` builds a demo) with the shared CLI options."""
-    from .. import demos
     from ..io import load
     if isinstance(path, str) and path.startswith("demo:"):
         given = [o for o, v in (("--option", args.reader_options),

@@ -27,7 +27,7 @@ from numba import njit, prange
 from ..jit import BODY, HOT
 from ..threads import run_chunks
 
-from .bezeval import CONTRACT, MAX_P1, eval_bezier_point
+from .bezeval import MAX_P1, eval_bezier_point
 from .pointinv import (STATUS_EXTENDED, STATUS_MAXITER, STATUS_OK, STATUS_OUTSIDE,
                        STATUS_SINGULAR, _inverse3, _newton, _recover)
 
@@ -245,7 +245,6 @@ def _predict(J, axis, h, u, dom, p):
         u[q] = min(max(v, lo + 0.5 * (u[q] - lo)), hi - 0.5 * (hi - u[q]))
 
 
-
 @njit(**HOT)
 def accept_radius(C, tol, h):
     """Radius within which a value-only evaluation accepts a prediction.
@@ -256,7 +255,7 @@ def accept_radius(C, tol, h):
     return 0.0 if C > 0 else math.sqrt(tol * h)
 
 
-#: rays per call of the inversion kernel per thread: large enough that the call (37
+#: rays per call of the inversion kernel per thread: large enough that the call (53
 #: arguments unboxed) costs nothing, small enough that the threads stay balanced
 _RAYS_PER_TASK = 2048
 
