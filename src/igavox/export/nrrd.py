@@ -11,6 +11,7 @@ NaN outside is kept; the labels (0 outside) are the mask.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import time
@@ -57,12 +58,27 @@ def _header(job: ExportJob, a, frames: list[int]) -> dict:
     return hdr
 
 
+class _WithoutTimestamp(io.BufferedWriter):
+    """A file that leaves out the header line ``# on <UTC time>(GMT).`` which pynrrd
+    writes (in one call) into every file: a file's bytes then depend on its data and
+    header only, so a resumed export equals a fresh one byte for byte."""
+
+    _skipped = False
+
+    def write(self, b):
+        if not self._skipped and bytes(b[:5]) == b"# on " and bytes(b[-7:]) == b"(GMT).\n":
+            self._skipped = True
+            return len(b)
+        return super().write(b)
+
+
 def _save(path: str, data: np.ndarray, header: dict, level: int) -> None:
     nrrd = _nrrd()
     with atomic_file(path, ".nrrd") as tmp:
-        # (.., Z, Y, X) in C order is the file's x-fastest order
-        nrrd.write(tmp, np.ascontiguousarray(data), header, index_order="C",
-                   compression_level=level)
+        with _WithoutTimestamp(io.FileIO(tmp, "wb")) as fh:
+            # (.., Z, Y, X) in C order is the file's x-fastest order
+            nrrd.write(fh, np.ascontiguousarray(data), header, index_order="C",
+                       compression_level=level)
 
 
 def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
