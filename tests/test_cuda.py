@@ -28,7 +28,7 @@ def _env(**extra):
 
 
 def _run(args, *, sim: bool, timeout=900, cwd=None):
-    return _start(args, sim=sim, cwd=cwd).result(timeout)
+    return _Child(args, sim=sim, cwd=cwd).result(timeout)
 
 
 class _Child:
@@ -53,10 +53,6 @@ class _Child:
         return self.done
 
 
-def _start(args, *, sim: bool, cwd=None) -> _Child:
-    return _Child(args, sim=sim, cwd=cwd)
-
-
 def _last_json(out: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
@@ -68,11 +64,11 @@ def children(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cuda")
     sigs = tmp / "sigs.pkl"
     (tmp / "stores").mkdir()
-    frames = _start([str(HERE / "_cuda_sim.py"), "frames", str(sigs)], sim=True)
-    stores = _start([str(HERE / "_cuda_sim.py"), "stores", str(tmp / "stores")], sim=True)
+    frames = _Child([str(HERE / "_cuda_sim.py"), "frames", str(sigs)], sim=True)
+    stores = _Child([str(HERE / "_cuda_sim.py"), "stores", str(tmp / "stores")], sim=True)
     out = {"frames": frames.result(), "stores": stores}
     if out["frames"].returncode == 0:
-        out["ptx"] = _start([str(HERE / "_cuda_ptx.py"), "compile", str(sigs)], sim=False)
+        out["ptx"] = _Child([str(HERE / "_cuda_ptx.py"), "compile", str(sigs)], sim=False)
     return out
 
 

@@ -22,7 +22,8 @@ import sys
 import threading
 import time
 
-__all__ = ["cache_dir", "configure_cache", "compile_seconds", "work_clock", "compile_notice", "HOT", "HOT_EXACT", "BODY", "CONTRACT",
+__all__ = ["cache_dir", "configure_cache", "compile_seconds", "work_clock", "compile_notice", "HOT", "HOT_EXACT", "BODY", "CONTRACT", "TASK",
+           "TASK_CONTRACT",
            "compiled_kernels", "COMPILE_ESTIMATE"]
 
 #: What a cold compile takes on a 2-core machine (a heart voxelize ~100 s, igavox warmup ~3 min).
@@ -193,6 +194,12 @@ CONTRACT = {"contract"}
 HOT = dict(cache=True, forceinline=True, _nrt=False, fastmath=CONTRACT, error_model="numpy")
 #: :data:`HOT` without the FMA contraction, for kernels compiled without it.
 HOT_EXACT = dict(cache=True, forceinline=True, _nrt=False, error_model="numpy")
+#: njit options of the task kernels that :mod:`igavox.threads` runs over chunks of work
+#: in place of parfors: nogil, and the semantics of a parfor body (NumPy's division
+#: rules, no zero check per division).
+TASK = dict(nogil=True, cache=True, error_model="numpy")
+#: :data:`TASK` with the voxel kernels' FMA contraction.
+TASK_CONTRACT = dict(TASK, fastmath=CONTRACT)
 #: :data:`HOT` without ``forceinline``, for a large per-ray body that a CPU kernel calls
 #: once per chunk of rays and the CUDA kernel once per thread: compiled once, called.
 #: Inlined, LLVM optimized the whole body again inside the parfor (the inversion's

@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ..jit import TASK
 from .kernels import BLOCK, _imax, _imin   # BLOCK: what raycast passes as ``B``
 
 __all__ = ["block_occupancy", "BLOCK"]
@@ -46,7 +47,7 @@ def _classify(tf, vmin, inv, labels_view, mn, mx, nn):
     return 255
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**TASK)
 def _prep_slabs(src, lab, vis, labels_view, vol, B, tf, vmin, inv, out, bz0, bz1):
     """Block slabs ``bz0 .. bz1 - 1``: the padded copy of the field and the blocks' codes,
     in one pass over the unpadded volume (the GIL released: threads run disjoint slabs).
@@ -125,6 +126,17 @@ def _prep_slabs(src, lab, vis, labels_view, vol, B, tf, vmin, inv, out, bz0, bz1
                 out[bz, by, bx] = _classify(tf, vmin, inv, labels_view, mn, mx, e)
 
 
+@njit(cache=True, inline="always")
+def _min3(row, i):
+    """Minimum of ``row[i - 1 : i + 2]`` (inside the row)."""
+    m = row[i]
+    if i > 0 and row[i - 1] < m:
+        m = row[i - 1]
+    if i + 1 < row.shape[0] and row[i + 1] < m:
+        m = row[i + 1]
+    return m
+
+
 @njit(cache=True, error_model="numpy")
 def _skip_codes(occ):
     """Distances of the empty blocks, in place: the ray caster's codes.
@@ -160,22 +172,13 @@ def _skip_codes(occ):
                             t[i] = r[i] if r[i] < t[i] else t[i]
                 # the previous plane's 3 x 3 windows (a row of minima over 3 columns) ...
                 for i in range(BX):
-                    m = t[i]
-                    if i > 0 and t[i - 1] < m:
-                        m = t[i - 1]
-                    if i + 1 < BX and t[i + 1] < m:
-                        m = t[i + 1]
-                    pm[i] = m
+                    pm[i] = _min3(t, i)
                 # ... and the previous row's 3 neighbours
                 b = j - sg
                 if 0 <= b < BY:
                     r = occ[k, b]
                     for i in range(BX):
-                        m = r[i]
-                        if i > 0 and r[i - 1] < m:
-                            m = r[i - 1]
-                        if i + 1 < BX and r[i + 1] < m:
-                            m = r[i + 1]
+                        m = _min3(r, i)
                         pm[i] = m if m < pm[i] else pm[i]
                 row = occ[k, j]
                 for ii in range(BX):
@@ -225,7 +228,7 @@ def block_occupancy(src, lab, vis, labels_view, vol, B, tf, vmin, vmax, out):
         values of its window (a sample's value is a convex combination of
         them); a label block when a drawn patch is in its window.
     """
-    from .parallel import run_chunks
+    from ..threads import run_chunks
     inv = 1.0 / (vmax - vmin)
     run_chunks(lambda a, b: _prep_slabs(src, lab, vis, labels_view, vol, B, tf, vmin, inv, out,
                                         a, b), out.shape[0], 2)

@@ -106,7 +106,7 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         Premultiplied RGB and opacity ``A`` of every pixel (before the background).
     """
     from .kernels import render_tiles
-    from .parallel import n_threads, run_chunks
+    from ..threads import n_threads, run_chunks
     from .occupancy import BLOCK, block_occupancy
     W, H = size or spec.size or DEFAULT_SIZE
     shape = grid.array_shape

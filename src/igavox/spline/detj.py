@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 from numba import njit
+from numba.extending import register_jitable
 
 from ..jit import HOT_EXACT
 
@@ -30,13 +31,17 @@ RHO_MAX = 0.9
 _CALLED = dict(cache=True, _nrt=False, error_model="numpy")
 
 
-def exact_scratch_shapes(n0: int, n1: int, n2: int) -> tuple[tuple[int, ...], ...]:
+@register_jitable
+def exact_scratch_shapes(n0, n1, n2):
     """Shapes of the scratch arrays ``H, Hu, Hv, Hw, M, D, N, tabs`` of
-    :func:`exact_element` for nets of shape ``(n0, n1, n2)`` (degrees ``n - 1``)."""
+    :func:`exact_element` for nets of shape ``(n0, n1, n2)`` (degrees ``n - 1``).
+
+    Plain Python where Python calls it (the CUDA backend sizes its device scratch),
+    compiled into the CPU kernels that allocate the scratch themselves."""
     P, Q, R = n0 - 1, n1 - 1, n2 - 1
     return ((4, n0, n1, n2), (4, P, n1, n2), (4, n0, Q, n2), (4, n0, n1, R),
             (6, 2 * P + 1, 2 * Q, 2 * R), (3 * P, 3 * Q, 3 * R), (4 * P, 4 * Q, 4 * R),
-            (3, 4 * max(P, Q, R) + 2))
+            (3, 4 * max(P, max(Q, R)) + 2))
 
 
 @njit(**_CALLED)

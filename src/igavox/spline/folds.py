@@ -25,11 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 from .basis import bernstein
 from .detj import (det_bounds, det_numerator_into, exact_element, exact_scratch_shapes,
                    sample_det, screen_element, weights_range)
 from .quadrature import patch_jacobian_ranges
+from ..jit import TASK
 from ..threads import chunk_tasks
 
 __all__ = ["FoldCheck", "jacobian_sign_ranges", "element_bounds", "classify_folds",
@@ -45,9 +47,13 @@ _CHUNK = 256
 _EXACT_CHUNK = 8
 
 
+@register_jitable
 def _exact_scratch(n0, n1, n2):
-    """The exact step's scratch arrays for nets of shape (n0, n1, n2)."""
-    return tuple(np.empty(shape) for shape in exact_scratch_shapes(n0, n1, n2))
+    """The exact step's scratch arrays ``H, Hu, Hv, Hw, M, D, N, tabs`` for nets of
+    shape (n0, n1, n2) (:func:`~.detj.exact_scratch_shapes`), from Python or a kernel."""
+    s = exact_scratch_shapes(n0, n1, n2)
+    return (np.empty(s[0]), np.empty(s[1]), np.empty(s[2]), np.empty(s[3]), np.empty(s[4]),
+            np.empty(s[5]), np.empty(s[6]), np.empty(s[7]))
 
 
 @njit(cache=True)
@@ -80,7 +86,7 @@ def _screen_block(nets, tu, tv, tw, ok, lo, hi, centre):
     chunk_tasks(_screen_task, nets.shape[0], _CHUNK, nets, tu, tv, tw, ok, lo, hi, centre)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(**TASK)
 def _screen_task(c0, c1, nets, tu, tv, tw, ok, lo, hi, centre):
     n = nets.shape[0]
     h, dlo, dhi = np.empty((4, 4)), np.empty((3, 4)), np.empty((3, 4))
@@ -96,15 +102,10 @@ def _exact_block(nets, idx, lo, hi, smin, smax):
     chunk_tasks(_exact_task, idx.shape[0], _EXACT_CHUNK, nets, idx, lo, hi, smin, smax)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(**TASK)
 def _exact_task(c0, c1, nets, idx, lo, hi, smin, smax):
-    P, Q, R = nets.shape[1] - 1, nets.shape[2] - 1, nets.shape[3] - 1
     n = idx.shape[0]
-    # the shapes of detj.exact_scratch_shapes
-    H, Hu = np.empty((4, P + 1, Q + 1, R + 1)), np.empty((4, P, Q + 1, R + 1))
-    Hv, Hw = np.empty((4, P + 1, Q, R + 1)), np.empty((4, P + 1, Q + 1, R))
-    M, D = np.empty((6, 2 * P + 1, 2 * Q, 2 * R)), np.empty((3 * P, 3 * Q, 3 * R))
-    N, tabs = np.empty((4 * P, 4 * Q, 4 * R)), np.empty((3, 4 * max(P, max(Q, R)) + 2))
+    H, Hu, Hv, Hw, M, D, N, tabs = _exact_scratch(nets.shape[1], nets.shape[2], nets.shape[3])
     for m in range(c0 * _EXACT_CHUNK, min(n, c1 * _EXACT_CHUNK)):
         e = idx[m]
         lo[e], hi[e], smin[e], smax[e] = exact_element(nets[e], H, Hu, Hv, Hw, M, D, N, tabs)
@@ -135,12 +136,8 @@ def _split(c, axis, left, right):
 def _refine_one(net, sigma, t_loc, max_depth):
     """Step 3: (fold found, undecided, lo, hi, smin, smax) of det J (local units)."""
     rational, wmin, wmax = weights_range(net)
-    P, Q, R = net.shape[0] - 1, net.shape[1] - 1, net.shape[2] - 1
-    tabs = np.empty((3, 4 * max(P, max(Q, R)) + 2))
-    C = _det_numerator(net, rational, np.empty((4, P + 1, Q + 1, R + 1)),
-                       np.empty((4, P, Q + 1, R + 1)), np.empty((4, P + 1, Q, R + 1)),
-                       np.empty((4, P + 1, Q + 1, R)), np.empty((6, 2 * P + 1, 2 * Q, 2 * R)),
-                       np.empty((3 * P, 3 * Q, 3 * R)), np.empty((4 * P, 4 * Q, 4 * R)), tabs)
+    H, Hu, Hv, Hw, M, D, N, tabs = _exact_scratch(net.shape[0], net.shape[1], net.shape[2])
+    C = _det_numerator(net, rational, H, Hu, Hv, Hw, M, D, N, tabs)
     tN = t_loc * (wmin ** 4 if rational else 1.0)
     stack = np.empty((max_depth + 2,) + C.shape)
     boxes = np.zeros((max_depth + 2, 3, 2))

@@ -72,22 +72,28 @@ class ElementTable:
                                   for p in model.patches], np.uint8).reshape(P)
         self.mesh = mesh
         self.single_block = len(mesh.blocks) == 1
+        self.net_ptr = net_layout(mesh)[1]    # per topology: the same for every frame
 
     def flat_nets(self, frame):
-        """``(rows, K)`` nets of all elements and ``(E,)`` first row of each element."""
-        mesh = self.mesh
+        """``(rows, K)`` nets of all elements and ``(E,)`` first row of each element
+        (:func:`net_layout`)."""
         if self.single_block:
             nets = frame.elements[0]
-            n_b = int(np.prod(nets.shape[1:4]))
-            flat = nets.reshape(-1, nets.shape[-1])
-            return flat, mesh.element_row * n_b
-        sizes = [int(np.prod(n.shape[1:4])) for n in frame.elements]
-        starts = np.cumsum([0] + [b.n_elements * s for b, s in zip(mesh.blocks, sizes)])
-        flat = np.concatenate([n.reshape(-1, n.shape[-1]) for n in frame.elements])
-        ptr = np.empty(mesh.n_elements, np.int64)
-        for k, (blk, s) in enumerate(zip(mesh.blocks, sizes)):
-            ptr[blk.elements] = starts[k] + np.arange(blk.n_elements) * s
-        return flat, ptr
+            return nets.reshape(-1, nets.shape[-1]), self.net_ptr
+        return (np.concatenate([n.reshape(-1, n.shape[-1]) for n in frame.elements]),
+                self.net_ptr)
+
+
+def net_layout(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """``(row_start, net_ptr)`` of the flat nets: the first row of each element block
+    (and the total, last) and the first row of each element (model order); the blocks'
+    nets one after the other, each element's ``prod(net_shape)`` rows in C order."""
+    sizes = [int(np.prod(b.net_shape)) for b in mesh.blocks]
+    starts = np.cumsum([0] + [b.n_elements * s for b, s in zip(mesh.blocks, sizes)])
+    ptr = np.empty(mesh.n_elements, np.int64)
+    for k, (blk, s) in enumerate(zip(mesh.blocks, sizes)):
+        ptr[blk.elements] = starts[k] + np.arange(blk.n_elements) * s
+    return starts.astype(np.int64), ptr
 
 
 @njit(**HOT)

@@ -17,15 +17,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..jit import HOT
+from ..jit import HOT, TASK_CONTRACT
 from ..threads import chunk_tasks
 
 from ..derived import derive_point, quantity_code
 from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, locate
-
-#: the thread-pool task kernels: the semantics of the parfors they replace (NumPy's
-#: division, FMA contraction), nogil; threads over chunks compile a third faster
-TASK = dict(nogil=True, cache=True, fastmath=CONTRACT, error_model="numpy")
 
 __all__ = ["gauss_lagrange", "support_points", "eval_at", "derive_codes",
            "scatter_fields", "gauss_fields", "point_fields", "lagrange_denominators"]
@@ -207,7 +203,7 @@ def scatter_fields(voxels, values, codes, dense):
     chunk_tasks(_scatter_task, voxels.shape[0], 4096, voxels, values, codes, dense)
 
 
-@njit(**TASK)
+@njit(**TASK_CONTRACT)
 def _scatter_task(c0, c1, voxels, values, codes, dense):
     """:func:`scatter_fields` of chunks ``c0 .. c1 - 1`` of 4096 voxels (one thread's call)."""
     n = voxels.shape[0]
@@ -240,7 +236,7 @@ def gauss_fields(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
                 breaks, break_ptr, gu, gv, gw, du, dv, dw, values, codes, dense)
 
 
-@njit(**TASK)
+@njit(**TASK_CONTRACT)
 def _gauss_task(c0, c1, voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
                 gu, gv, gw, du, dv, dw, values, codes, dense):
     """:func:`gauss_fields` of chunks ``c0 .. c1 - 1`` of 2048 voxels (one thread's call)."""
@@ -311,7 +307,7 @@ def point_fields(offsets, voxels, patch, u, use_u, elem_shape, elem_off, breaks,
                 pts_ptr, pts_idx, pts, vals, power, nearest, codes, dense)
 
 
-@njit(**TASK)
+@njit(**TASK_CONTRACT)
 def _point_task(c0, c1, offsets, voxels, patch, u, use_u, elem_shape, elem_off, breaks,
                 break_ptr, nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest,
                 codes, dense):

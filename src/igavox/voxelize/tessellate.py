@@ -29,6 +29,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ..jit import TASK
 from ..threads import chunk_tasks
 
 from .bounds import ceil_count, numerators, quick_bounds, scratch, tiled_bounds
@@ -155,7 +156,7 @@ def face_plan(nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri,
                 Ns_out, Nt_out, ecnt, nvert, ntri, bound)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(**TASK)
 def _face_plan_task(c0, c1, nets, faces, ecount, tol, nmax, Ns_out, Nt_out, ecnt, nvert, ntri,
                     bound):
     """:func:`face_plan` of chunks ``c0 .. c1 - 1``."""
@@ -308,7 +309,7 @@ def face_build(nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr, face
                 TRI)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(**TASK)
 def _face_build_task(c0, c1, nets, faces, Ns_a, Nt_a, ecnt, vptr, tptr, EX, EY, EZ, eptr,
                      face_edge, face_rev, oa, ob, h, VX, VY, VZ, VS, VT, TRI):
     """:func:`face_build` of chunks ``c0 .. c1 - 1`` (threads over nogil calls, not a parfor:

@@ -27,7 +27,7 @@ from numba import njit, prange
 
 from ..threads import chunk_tasks
 
-from ..jit import HOT_EXACT
+from ..jit import HOT_EXACT, TASK
 from .crossings import FLAG_UNCONVERGED
 from .newton import eval_face
 from .tessellate import FIX
@@ -162,7 +162,7 @@ def raster_fill(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa,
                 o_uv, o_ent, o_flag, counters)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(**TASK)
 def _raster_fill_task(c0, c1, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa,
                       ob, h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag,
                       counters):

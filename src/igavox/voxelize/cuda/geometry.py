@@ -22,6 +22,7 @@ from numba import cuda
 
 from ...spline.detj import exact_scratch_shapes
 from ...spline.folds import classify_folds, screen_tables
+from ..bezeval import net_layout
 from . import kernels as K
 
 _THREADS = 128
@@ -40,18 +41,6 @@ def _blocks(n: int) -> int:
 _GRID_BLOCKS = 2 if K.SIMULATOR else 2048
 #: the exact step's workers under the simulator (on a GPU: as many as the scratch holds)
 _SIM_WORKERS = 64
-
-
-def net_layout(mesh) -> tuple[np.ndarray, np.ndarray]:
-    """``(row_start, net_ptr)``: first row of each element block in the flat nets and the
-    first row of each element (model order), as
-    :meth:`~igavox.voxelize.bezeval.ElementTable.flat_nets` lays them out."""
-    sizes = [int(np.prod(b.net_shape)) for b in mesh.blocks]
-    starts = np.cumsum([0] + [b.n_elements * s for b, s in zip(mesh.blocks, sizes)])
-    ptr = np.empty(mesh.n_elements, np.int64)
-    for k, (blk, s) in enumerate(zip(mesh.blocks, sizes)):
-        ptr[blk.elements] = starts[k] + np.arange(blk.n_elements) * s
-    return starts.astype(np.int64), ptr
 
 
 class _Block:
