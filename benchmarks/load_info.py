@@ -41,7 +41,8 @@ def _baseline(model, n_frames):
     for t in range(n_frames):
         X = mesh.homogeneous_input(model.control_points(t))
         t0 = time.perf_counter()
-        elements = [blk.operator @ X for blk in mesh.blocks]
+        elements = [sp.csr_matrix((blk.operator.data, blk.operator.indices, blk.operator.indptr),
+                                  shape=blk.operator.shape) @ X for blk in mesh.blocks]
         faces = [elements[fb.block][fb.rows.reshape(-1)].reshape(*fb.rows.shape, 4)
                  for fb in mesh.face_blocks]
         t1 = time.perf_counter()

@@ -81,4 +81,11 @@ def main(argv=None) -> int:
 
 
 def _entry() -> None:  # pragma: no cover - console script
-    sys.exit(main())
+    code = main()
+    # The interpreter's shutdown runs full garbage collections over everything the
+    # command imported and built (numba's typing tables, the model): 0.3-0.5 s of a
+    # 2 s warm run.  Every output is written and closed by now, so freeze those
+    # objects and let the process end without traversing them.
+    import gc
+    gc.freeze()
+    sys.exit(code)

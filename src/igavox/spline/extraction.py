@@ -18,8 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
+from . import csr
 from .basis import unique_spans
 from ._kernels import csr_matmul, gather_rows4, net_boxes
 
@@ -95,8 +95,7 @@ def _sparse_1d(knots, degree, n_cp):
     n_e, p1 = C.shape[0], degree + 1
     rows = np.repeat(np.arange(n_e * p1), p1)
     cols = (spans[:, None, None] - degree + np.arange(p1)[None, None, :]).repeat(p1, 1)
-    m = sp.csr_matrix((C.reshape(-1), (rows, cols.reshape(-1))), shape=(n_e * p1, n_cp))
-    m.eliminate_zeros()
+    m = csr.from_triplets(rows, cols, C, (n_e * p1, n_cp))
     return m, spans
 
 
@@ -114,7 +113,7 @@ class ElementBlock:
         Element index inside its patch.
     domain : (E, 3, 2) float64
         Parametric interval of the element in its patch, per direction.
-    operator : scipy.sparse.csr_matrix, (E * n_b, N)
+    operator : igavox.spline.csr.CSR, (E * n_b, N)
         Rows in element order then Bézier point ``(a, b, c)`` C order;
         ``n_b = (p+1)(q+1)(r+1)``.
     """
@@ -124,7 +123,7 @@ class ElementBlock:
     patch: np.ndarray
     ijk: np.ndarray
     domain: np.ndarray
-    operator: sp.csr_matrix
+    operator: csr.CSR
 
     @property
     def n_elements(self) -> int:
@@ -259,17 +258,16 @@ class BezierMesh:
                 mats, spans = zip(*(_sparse_1d(k, d, n) for k, d, n in
                                     zip(p.knots, p.degrees, p.shape)))
                 eu, ev, ew = (len(s) for s in spans)
-                K = sp.kron(mats[0], sp.kron(mats[1], mats[2], format="csr"), format="csr")
+                K = csr.kron(mats[0], csr.kron(mats[1], mats[2]))
                 # rows of K are ((e_u, a), (e_v, b), (e_w, c)); reorder to (e, a, b, c)
                 r = np.arange(K.shape[0]).reshape(eu, degrees[0] + 1, ev, degrees[1] + 1,
                                                   ew, degrees[2] + 1)
                 order = r.transpose(0, 2, 4, 1, 3, 5).reshape(-1)
-                local_ops[key] = (spans, K[order])
+                local_ops[key] = (spans, K.take_rows(order))
             spans, K = local_ops[key]
             eu, ev, ew = (len(s) for s in spans)
             off = model.cp_offsets[pid]
-            K = sp.csr_matrix((K.data, K.indices + off, K.indptr),
-                              shape=(K.shape[0], self.n_control_points))
+            K = K.shift_columns(off, self.n_control_points)
             ops.append(K)
             E = eu * ev * ew
             g = np.stack(np.meshgrid(np.arange(eu), np.arange(ev), np.arange(ew),
@@ -293,7 +291,7 @@ class BezierMesh:
         self.blocks.append(ElementBlock(
             degrees=degrees, elements=elems, patch=np.concatenate(patch),
             ijk=np.concatenate(ijk), domain=np.concatenate(dom),
-            operator=sp.vstack(ops, format="csr")))
+            operator=csr.vstack(ops)))
         for fdeg, parts in faces.items():
             el, pa, si, rows = (np.concatenate(x) for x in zip(*parts))
             self.face_blocks.append(FaceBlock(
@@ -381,7 +379,7 @@ class BezierMesh:
     def face_operators(self) -> list:
         """CSR operators (one per face block) from control points to face net points."""
         if not hasattr(self, "_face_ops"):
-            self._face_ops = [self.blocks[fb.block].operator[fb.rows.reshape(-1)].tocsr()
+            self._face_ops = [self.blocks[fb.block].operator.take_rows(fb.rows.reshape(-1))
                               for fb in self.face_blocks]
         return self._face_ops
 

@@ -3,8 +3,8 @@
 A face shared by two patches is intersected once and reported for both.
 Extraction does not make shared control points bit-identical (different rows
 of the extraction operators round differently), so faces are matched
-geometrically, within ``1e-12`` of the model size, with a k-d tree on
-invariant keys (centroids) and a full comparison of the candidates up to the
+geometrically, within ``1e-12`` of the model size, with a sweep over
+invariant keys (centroids, :func:`_pairs`) and a full comparison of the candidates up to the
 8 symmetries of the parameter square (:func:`sym_net`).  Rational nets match
 when their Euclidean points match and their weights are proportional.  Edges
 and corners are matched the same way in :mod:`igavox.voxelize.edges`.
@@ -15,9 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 from numba import njit, prange
 
 __all__ = ["FaceClasses", "face_classes", "sym_net", "sym_uv_inverse", "sym_det"]
@@ -57,20 +54,65 @@ def sym_det(k: np.ndarray) -> np.ndarray:
 
 
 def _components(n: int, pairs: np.ndarray) -> np.ndarray:
-    """Smallest member of the connected component of every node (``(n,)`` int64)."""
+    """Smallest member of the connected component of every node (``(n,)`` int64).
+
+    Label propagation with pointer jumping: every label is a member of its
+    node's component and only decreases, and a component's smallest member
+    keeps its own label, so the fixed point labels each component by it.
+    """
+    lab = np.arange(n, dtype=np.int64)
     if len(pairs) == 0:
-        return np.arange(n, dtype=np.int64)
-    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, lab = connected_components(g, directed=False)
-    rep = np.full(lab.max() + 1, n, np.int64)
-    np.minimum.at(rep, lab, np.arange(n, dtype=np.int64))
-    return rep[lab]
+        return lab
+    a, b = pairs[:, 0], pairs[:, 1]
+    while True:
+        low = np.minimum(lab[a], lab[b])
+        new = lab.copy()
+        np.minimum.at(new, a, low)
+        np.minimum.at(new, b, low)
+        while True:   # jump to the label's label until every chain is one step
+            nxt = new[new]
+            if np.array_equal(nxt, new):
+                break
+            new = nxt
+        if np.array_equal(new, lab):
+            return lab
+        lab = new
+
+
+#: the sweep's direction: no axis, no lattice diagonal (1, sqrt 2, sqrt 3 are
+#: rationally independent), so distinct points of a grid project apart
+_SWEEP = np.array([1.0, np.sqrt(2.0), np.sqrt(3.0)]) / np.sqrt(6.0)
 
 
 def _pairs(keys: np.ndarray, r: float) -> np.ndarray:
-    if len(keys) < 2:
+    """Pairs ``(i, j)``, ``i < j``, of rows of ``keys`` (``(n, 3)``) within distance ``r``.
+
+    ``(M, 2)`` int64 in lexicographic order, the pairs of
+    ``scipy.spatial.cKDTree.query_pairs``.  Points within ``r`` project within
+    ``r`` onto a unit direction, so a sweep over the sorted projections finds
+    every candidate; the distances then decide.  ``r`` is a rounding tolerance,
+    so a window holds only the coincident points and an occasional near miss.
+    """
+    n = len(keys)
+    if n < 2:
         return np.zeros((0, 2), np.int64)
-    return cKDTree(keys).query_pairs(r, output_type="ndarray").astype(np.int64)
+    keys = np.asarray(keys, np.float64)
+    z = keys @ _SWEEP
+    order = np.flatnonzero(np.isfinite(z))        # a NaN point is near nothing
+    order = order[np.argsort(z[order], kind="stable")]
+    zs = z[order]
+    n = len(order)
+    if n < 2:
+        return np.zeros((0, 2), np.int64)
+    slack = r * (1 + 1e-9) + 8 * np.finfo(float).eps * np.abs(zs).max()
+    count = np.searchsorted(zs, zs + slack, side="right") - np.arange(n) - 1
+    first = np.repeat(np.arange(n), count)
+    second = first + 1 + np.arange(len(first)) - np.repeat(np.cumsum(count) - count, count)
+    i, j = order[first], order[second]
+    d = keys[i] - keys[j]
+    near = np.einsum("ij,ij->i", d, d) <= r * r
+    out = np.sort(np.stack([i[near], j[near]], axis=1), axis=1)
+    return out[np.lexsort((out[:, 1], out[:, 0]))].astype(np.int64)
 
 
 def _weights_normalized(H: np.ndarray) -> np.ndarray:
