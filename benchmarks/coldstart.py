@@ -8,6 +8,10 @@ it ran on and the calibration kernel (benchmarks/_machine.py).
 
     python benchmarks/coldstart.py
 
+Run it with the interpreter whose igavox is measured: for a README user's figures,
+the ``python`` of a virtual environment made by the quick start's ``pip install .``
+(the JSON's ``igavox`` entry says which install ran).
+
 Targets (issue 14, 2-core machine, measured alone): cold compile of everything
 ``voxelize`` needs <= 60 s (wall: the cold voxelize less the warm one; the
 kernels compile in parallel worker processes, igavox.precompile); warm ``igavox voxelize demo:heart -r 32 --frames
@@ -87,6 +91,20 @@ def run_rss(args, cache, cwd) -> dict:
             "stdout": text, "stderr_tail": etext[-400:]}
 
 
+def _installed() -> dict:
+    """Which igavox the commands ran: a README user's ``pip install .`` (site-packages,
+    byte-compiled, no SciPy) or a development checkout (``src/``; a checkout under
+    ``PYTHONDONTWRITEBYTECODE`` compiles every module's source at each start)."""
+    code = ("import importlib.util as u, json, os, sys, igavox; print(json.dumps({"
+            "'path': os.path.dirname(igavox.__file__), 'version': igavox.__version__, "
+            "'scipy_installed': u.find_spec('scipy') is not None, "
+            "'writes_bytecode': not sys.dont_write_bytecode}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    info = json.loads(out.stdout or "{}")
+    info["site_packages"] = "site-packages" in info.get("path", "")
+    return info
+
+
 def main() -> None:
     work = tempfile.mkdtemp(prefix="igavox-coldstart-")
     try:
@@ -98,8 +116,11 @@ def main() -> None:
         vox96 = ["voxelize", "demo:heart", "-r", "96", "--frames", "0:1", "--quiet", "-o"]
         res["voxelize96_cold"] = run_rss(vox96 + ["cold.zarr"], cache_b, work)
         res["voxelize96_warm"] = run_rss(vox96 + ["warm.zarr"], cache_b, work)
-        res["voxelize32_warm"] = run_rss(["voxelize", "demo:heart", "-r", "32", "--frames",
-                                          "0:1", "--quiet", "-o", "w32.zarr"], cache_b, work)
+        # the 2 s target is a single command's wall time: the median of three runs of it
+        w32 = [run_rss(["voxelize", "demo:heart", "-r", "32", "--frames", "0:1", "--quiet",
+                        "-o", f"w32-{k}.zarr"], cache_b, work) for k in range(3)]
+        res["voxelize32_warm"] = sorted(w32, key=lambda r: r["wall_s"])[1]
+        res["voxelize32_warm"]["all_wall_s"] = [r["wall_s"] for r in w32]
         helps = [run_rss(["--help"], cache_b, work) for _ in range(3)]
         res["help"] = min(helps, key=lambda r: r["wall_s"])
         if os.path.exists(SMALL_FILE):
@@ -139,7 +160,8 @@ def main() -> None:
                    "info small file < 2 s": (summary["info_small_warm_wall_s"] or 1e9) < 2,
                    "peak RSS while compiling < 1 GB (all processes)":
                        summary["voxelize96_cold_peak_tree_rss_mb"] < 1024}
-        print(json.dumps({"benchmark": "coldstart", **describe(), "summary": summary,
+        print(json.dumps({"benchmark": "coldstart", **describe(), "igavox": _installed(),
+                          "summary": summary,
                           "targets_met": targets, "runs": res,
                           "compile_s_by_kernel_cold": {
                               **(par.get("kernels") or {}),

@@ -13,7 +13,10 @@ Prints one JSON document:
   page's marks (metadata, view, WebGL context, tables) and the first loads'
   times; each of ``--first-runs`` fresh browsers, the server started
   ``--server-lead`` seconds before (it prepares the first frame meanwhile;
-  ``--cold`` turns that off);
+  ``--cold`` turns that off); and, interleaved with those loads in the same
+  fresh-browser conditions, the browser's own floor: a page that only creates a
+  WebGL2 context and draws one triangle (``browser_floor_s``), so that the
+  viewer's share of the first picture (``preview_over_floor_s``) is known;
 * ``viewer``: milliseconds per drawn frame (median of redraws, the GPU
   waited for) at each canvas size, and playback frames per second once cached.
 
@@ -81,13 +84,47 @@ def server_figures(path: str) -> dict:
     return out
 
 
+#: the browser's own floor: a page that only creates a WebGL2 context and draws one
+#: triangle (a trivial shader), read back; no server, no data
+_FLOOR_PAGE = """<!doctype html><html><body><canvas id="c" width="%d" height="%d"></canvas><script>
+const m = { start: performance.now() };
+const gl = document.getElementById("c").getContext("webgl2");
+m.context = performance.now();
+const prog = gl.createProgram();
+for (const [type, src] of [[gl.VERTEX_SHADER, `#version 300 es
+void main() { vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+  gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0); }`], [gl.FRAGMENT_SHADER, `#version 300 es
+precision highp float; out vec4 o; void main() { o = vec4(gl_FragCoord.xy / 256.0, 0.5, 1.0); }`]]) {
+  const sh = gl.createShader(type); gl.shaderSource(sh, src); gl.compileShader(sh);
+  gl.attachShader(prog, sh);
+}
+gl.linkProgram(prog); gl.useProgram(prog); gl.drawArrays(gl.TRIANGLES, 0, 3);
+gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
+m.drawn = performance.now();
+window.floorMarks = m;
+</script></body></html>"""
+
+
+def _floor(p, size) -> dict:
+    """Marks (ms since the navigation) of the floor page in a fresh browser."""
+    b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    page = b.new_page(viewport={"width": size[0] + 300, "height": size[1] + 40})
+    page.route("http://floor.invalid/", lambda r: r.fulfill(
+        body=_FLOOR_PAGE % size, content_type="text/html"))
+    page.goto("http://floor.invalid/")
+    page.wait_for_function("window.floorMarks", timeout=300000)
+    m = page.evaluate("window.floorMarks")
+    b.close()
+    return {k: round(v) for k, v in m.items()}
+
+
 def first_frames(path: str, size, runs: int, lead: float, warm: bool) -> dict:
     """The first picture of ``runs`` page loads, each in a fresh browser (its GPU side
     starts with the page, as for a user opening the printed URL in a new browser)."""
     from playwright.sync_api import sync_playwright
     from igavox.viewer.server import ViewerServer
     w, h = size
-    loads = []
+    loads, floors = [], []
     with sync_playwright() as p:
         for _ in range(runs):
             with ViewerServer(path, **({} if warm else {"warm": False})) as srv:
@@ -116,10 +153,17 @@ def first_frames(path: str, size, runs: int, lead: float, warm: bool) -> dict:
                               "loads_ms": [{k: (round(v) if k != "key" else v)
                                             for k, v in e.items()} for e in st["loads"]]})
                 b.close()
+            # the browser floor in the same conditions, interleaved with the viewer's loads
+            floors.append(_floor(p, size))
     pv = [x["preview_s"] for x in loads]
+    fl = [f["drawn"] / 1000 for f in floors]
     return {"size": [w, h], "runs": loads, "preview_s_median": statistics.median(pv),
             "preview_s_max": max(pv),
             "full_s_median": statistics.median(x["full_s"] for x in loads),
+            "browser_floor_s_median": statistics.median(fl), "browser_floor_s_max": max(fl),
+            "browser_floor_runs_ms": floors,
+            "preview_over_floor_s_median": round(statistics.median(
+                x["preview_s"] - f for x, f in zip(loads, fl)), 3),
             "server_lead_s": lead, "server_warm": warm,
             "note": "in-page times from the navigation (performance.now), a fresh browser each"}
 
