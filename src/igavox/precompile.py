@@ -36,11 +36,14 @@ GROUPS = {
     "all": ("igavox.",),
 }
 #: kernels of those modules that ``voxelize`` runs only on request: ``--intersect newton``
-#: (11 s of compile), ``igavox fields add`` (10 s) and ``info``'s checks; they compile
-#: on first use (with the in-process notice), not on every cold voxelize
+#: (11 s of compile), ``igavox fields add`` (10 s) and ``info``'s checks, or only on rare
+#: inputs: the fold check's subdivision of elements whose bounds are in doubt (15 s).
+#: ``igavox warmup`` (the quick start's) compiles them; otherwise they compile on first
+#: use (with the in-process notice), not on every cold voxelize
 EXCLUDED = {"voxelize": ("igavox.voxelize.newton.", "igavox.voxelize.fieldeval.eval_at",
                          "igavox.spline._kernels.element_summary",
-                         "igavox.spline._kernels.net_boxes")}
+                         "igavox.spline._kernels.net_boxes",
+                         "igavox.spline.folds._refine_one")}
 
 #: cold-compile seconds of the heaviest kernels, compiled one after the other in one
 #: process on this 2-core machine (nested helpers inside the first kernel that needs
@@ -51,6 +54,7 @@ COSTS = {
     "igavox.voxelize.tessellate._face_plan_task": 17.5,
     "igavox.render.kernels.render_tiles": 14.0,
     "igavox.voxelize.newton.newton_fill": 10.5,
+    "igavox.spline.folds._refine_one": 15.0,
     "igavox.voxelize.fieldeval.eval_at": 9.2,
     "igavox.spline.folds._exact_task": 7.2,
     "igavox.voxelize.fieldeval._gauss_task": 5.8,

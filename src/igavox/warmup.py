@@ -121,7 +121,18 @@ def _steps(tmp: str):
         data.labels_frame(0)
         data.occupancy_frame(0)
 
-    steps += [("voxelize --store-xi, float16", xi_store), ("fields add", add),
+    def fold_subdivision():
+        # the fold check subdivides only elements whose certified bounds are in doubt,
+        # which no demo frame has: compile it here, or such an input compiles mid-run
+        import numpy as np
+        from .spline.extraction import BezierMesh
+        from .spline.folds import _refine_one
+        m = model("cube")
+        net = BezierMesh(m).extract(m.control_points(0)).elements[0][0]
+        _refine_one(np.ascontiguousarray(net), 1.0, 1e-9, 12)
+
+    steps += [("fold check subdivision", fold_subdivision),
+              ("voxelize --store-xi, float16", xi_store), ("fields add", add),
               ("render", render), ("viewer payloads", viewer)]
     for demo in ("cube", "cylinder_shell", "heart"):
         steps.append((f"info {demo}", lambda d=demo: summarize(model(d))))
