@@ -438,10 +438,18 @@ def test_cli_errors_are_one_line(store, tmp_path, args, words):
     assert "Traceback" not in p.stderr
 
 
-def test_the_first_frame_is_prepared_when_the_server_starts(store):
+@pytest.mark.parametrize("min_edge,level", [(None, 0), (16, 1)])
+def test_the_first_frame_is_prepared_when_the_server_starts(store, monkeypatch,
+                                                            min_edge, level):
     """The warm-up computes the current view's frame once, under the requests' keys:
-    the page's requests for it then compute nothing (and answer the same bytes)."""
+    the page's requests for it then compute nothing (and answer the same bytes).
+    The preview's coarse field (``preview_level`` 1) only where the grid is large
+    enough (the test store's 16-24 voxels are not, unless the threshold is lowered)."""
     import time
+
+    from igavox.viewer import data
+    if min_edge is not None:
+        monkeypatch.setattr(data, "PREVIEW_MIN_EDGE", min_edge)
 
     class Counting(StoreSource):
         calls: list = []
@@ -455,24 +463,26 @@ def test_the_first_frame_is_prepared_when_the_server_starts(store):
             return super().occupancy_frame(t)
 
     src = Counting(store)
-    field = src.metadata()["fields"][0]["name"]
+    meta = src.metadata()
+    assert meta["preview_level"] == level
+    field = meta["fields"][0]["name"]
+    prepared = [("field", 0, 8, 0), ("occupancy", 0)] + ([("field", 0, 8, 1)] if level else [])
     with ViewerServer(src) as srv:
         for _ in range(200):                  # the warm-up runs in the background
-            if len(src.calls) >= 3:
+            if len(src.calls) >= len(prepared):
                 break
             time.sleep(0.05)
         time.sleep(0.2)
         host, port = srv.url.split("//")[1].rstrip("/").split(":")
         got = {}
-        for path in (f"/api/frame?field={field}&t=0&bits=8", "/api/occupancy?t=0",
-                     f"/api/frame?field={field}&t=0&bits=8&level=1"):
+        for path in (f"/api/frame?field={field}&t=0&bits=8", "/api/occupancy?t=0") + (
+                (f"/api/frame?field={field}&t=0&bits=8&level=1",) if level else ()):
             c = http.client.HTTPConnection(host, int(port), timeout=30)
             c.request("GET", path)
             r = c.getresponse()
             assert r.status == 200, path
             got[path] = r.read()
-    assert sorted(src.calls) == [("field", 0, 8, 0), ("field", 0, 8, 1),
-                                 ("occupancy", 0)], src.calls
+    assert sorted(src.calls) == sorted(prepared), src.calls
     with ViewerServer(store, warm=False) as srv:
         host, port = srv.url.split("//")[1].rstrip("/").split(":")
         for path, body in got.items():

@@ -24,8 +24,9 @@ Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
   voxel the mean of both channels over its ``f**3`` voxels (rounded; missing
   voxels of the last blocks count as outside).  The ratio of the means is the
   mask-weighted mean value, what the texture filter computes too; the
-  viewer's first picture uses level 1, an eighth of the bytes, while the full
-  frame travels.
+  viewer's first picture uses level ``preview_level`` of the metadata (1, an
+  eighth of the bytes, for grids of at least 64 voxels on every axis; 0 below,
+  where the full frame is small), while the full frame travels.
 * labels: ``(Z, Y, X)`` uint8 when every label fits (``labels_dtype`` max
   < 256 seen), else uint16: patch + 1, 0 outside.
 * occupancy: ``(ceil(Z/B), ceil(Y/B), ceil(X/B))`` uint8, 1 where a block of
@@ -129,6 +130,8 @@ def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
 
 
 MAX_LEVEL = 2             # coarsest field level: 4x fewer voxels per axis
+#: the smallest grid edge (voxels) whose first picture comes from the level-1 field
+PREVIEW_MIN_EDGE = 64
 
 
 def coarsen(payload: np.ndarray, level: int) -> np.ndarray:
@@ -270,7 +273,12 @@ class StoreSource:
                 "times": list(spec.times), "time_unit": spec.time_unit,
                 "length_unit": spec.length_unit, "fields": fields,
                 "labels": {"dtype": spec.labels_dtype, "max_label": self.label_max()},
-                "occupancy_block": BLOCK}
+                "occupancy_block": BLOCK, "preview_level": self.preview_level()}
+
+    def preview_level(self) -> int:
+        """Field level of the viewer's first picture: 1 on a grid of at least
+        :data:`PREVIEW_MIN_EDGE` voxels per axis (a 256R frame: 34 MB -> 4 MB), else 0."""
+        return 1 if min(self.store().spec.grid.array_shape) >= PREVIEW_MIN_EDGE else 0
 
     def label_max(self) -> int:
         """Largest label (patch + 1) of the first written frame, then cached."""

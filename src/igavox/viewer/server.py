@@ -298,11 +298,12 @@ async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
         if not source.store().done_frames()[i]:
             return
         jobs = []
-        if spec.mode == "field" and spec.field is not None:
+        level = source.preview_level()
+        if spec.mode == "field" and spec.field is not None and level:
             # the preview's coarse field first (the page asks for it first), then the
             # full one from the same quantization
-            jobs.append(frames.get(("field", spec.field, i, 8, 1),
-                                   lambda: source.field_frame(spec.field, i, 8, 1)))
+            jobs.append(frames.get(("field", spec.field, i, 8, level),
+                                   lambda: source.field_frame(spec.field, i, 8, level)))
         jobs.append(frames.get(("labels", i), lambda: source.labels_frame(i)))
         await asyncio.gather(*jobs)
         await frames.get(("occupancy", i), lambda: source.occupancy_frame(i))

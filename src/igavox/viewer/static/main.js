@@ -58,9 +58,9 @@ export async function startViewer(el, api, options = {}) {
     previewDiv: 1,
   };
   // the metadata may come after the view: a coarse preview field only for a grid
-  // large enough that it matters (a 256R frame: 34 MB -> 4 MB)
+  // large enough that it matters (the server's preview_level; a 256R frame: 34 MB -> 4 MB)
   const gridP = metaP.then((m) => {
-    st.previewDiv = opts.previewDiv || (Math.min(...m.grid.shape) >= 64 ? 2 : 1);
+    st.previewDiv = opts.previewDiv || (1 << (m.preview_level || 0));
   });
   gridP.catch(() => {});
   const tfAnswer = api.send("/api/tf", spec);

@@ -24,12 +24,6 @@ from ..pointinv import FAILED_STATUSES, STATUS_EXTENDED
 from . import kernels as K
 from .geometry import CudaGeometry
 
-_THREADS = 128
-
-
-def _blocks(n: int) -> int:
-    return max(1, (int(n) + _THREADS - 1) // _THREADS)
-
 
 class _Slot:
     """Device outputs of one frame and the pinned host buffers they are copied into."""
@@ -71,7 +65,7 @@ class _Raster:
         n = counts.shape[0]
         d = cuda.device_array(n, np.int64, stream=st)
         if n:
-            K.raster_count_kernel[_blocks(n), _THREADS, st](
+            K.raster_count_kernel[K.blocks(n), K.THREADS, st](
                 up(tptr, stream=st), up(TRI, stream=st), up(VX, stream=st), up(VY, stream=st),
                 na, nb, d)
         d.copy_to_host(counts, stream=st)
@@ -84,7 +78,7 @@ class _Raster:
         outs = (o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters)
         dev = [cuda.device_array(a.shape, a.dtype, stream=st) for a in outs]
         if faces.shape[0] and o_ray.shape[0]:
-            K.raster_fill_kernel[_blocks(faces.shape[0]), _THREADS, st](
+            K.raster_fill_kernel[K.blocks(faces.shape[0]), K.THREADS, st](
                 *(up(np.ascontiguousarray(a), stream=st)
                   for a in (nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor)),
                 float(oa), float(ob), float(h), na, nb, float(eps), max_iter, *dev)
@@ -171,11 +165,11 @@ class CudaRays:
         ray_ptr, ct, cpatch = up(cr.ray_ptr, stream=st), up(cr.t, stream=st), up(cr.patch, stream=st)
         entering = up(np.ascontiguousarray(cr.entering), stream=st)
         k0, k1 = slot.interval_buffers(cr.n_crossings)
-        K.fill_kernel[_blocks(N), _THREADS, st](d["labels"], 0)
-        K.fill_kernel[_blocks(N), _THREADS, st](d["flags"], 0)
+        K.fill_kernel[K.blocks(N), K.THREADS, st](d["labels"], 0)
+        K.fill_kernel[K.blocks(N), K.THREADS, st](d["flags"], 0)
         n_owned = cuda.device_array(g.n_rays, np.int64, stream=st)
         L = RayLayout.of(g, o)
-        K.infill_kernel[_blocks(g.n_rays), _THREADS, st](
+        K.infill_kernel[K.blocks(g.n_rays), K.THREADS, st](
             ray_ptr, ct, cpatch, entering, L.n_b, L.stride_a, L.stride_b, L.stride_k, L.n_k,
             L.t0, L.h, d["labels"], k0, k1, n_owned, d["counters"])
         # the compact outputs are sized by the owned voxels: the one sync of a frame
@@ -191,12 +185,12 @@ class CudaRays:
         out_u = self._compact("u", V, (3,))
         out_status = self._compact("status", V, (), np.uint8)
         if V:
-            K.fill_kernel[_blocks(V), _THREADS, st](out_status, 0)
+            K.fill_kernel[K.blocks(V), K.THREADS, st](out_status, 0)
         out_f = self._compact("f", V, (nets.shape[1] - 4,))
         d_nets, d_net_ptr = nets, net_ptr   # on the device already (CudaGeometry.extract)
         ev = [cuda.event() for _ in range(3)]
         ev[0].record(st)
-        K.invert_kernel[_blocks(g.n_rays), _THREADS, st](
+        K.invert_kernel[K.blocks(g.n_rays), K.THREADS, st](
             ray_ptr, cpatch, up(cr.face, stream=st), up(cr.uv, stream=st), k0, k1, d["labels"],
             L.n_b, L.stride_a, L.stride_b, L.stride_k, L.t0, L.h, L.axis, T["cross"],
             T["ray_xy"], d_offsets, T["face_axis"], T["face_end"], T["face_dom"],
@@ -249,17 +243,17 @@ class CudaRays:
         up = cuda.to_device
         dense = d["dense"]
         for j in range(dense.shape[0]):
-            K.fill_kernel[_blocks(dense.shape[1]), _THREADS, st](dense[j], np.nan)
+            K.fill_kernel[K.blocks(dense.shape[1]), K.THREADS, st](dense[j], np.nan)
         tables = (T["elem_shape"], T["elem_off"], T["breaks"], T["break_ptr"])
-        nb = _blocks(V)
+        nb = K.blocks(V)
         if V and o.interp == "exact":
             for s in vox.cp_sources:
                 cols = vox.cp_columns[s]
-                K.scatter_kernel[nb, _THREADS, st](out_voxel, out_f[:, cols], self.codes[s],
+                K.scatter_kernel[nb, K.THREADS, st](out_voxel, out_f[:, cols], self.codes[s],
                                                    dense)
             for s in vox.gauss_sources:
                 (vals,) = vox._gauss_values(s, t)
-                K.gauss_kernel[nb, _THREADS, st](out_voxel, out_patch, out_u, *tables,
+                K.gauss_kernel[nb, K.THREADS, st](out_voxel, out_patch, out_u, *tables,
                                                  *self.gauss[s], up(vals, stream=st),
                                                  self.codes[s], dense)
         elif V:
@@ -271,20 +265,20 @@ class CudaRays:
                     ptr, idx = T["support_ptr"], T["support_idx"]
                 else:
                     ptr, idx = up(ptr, stream=st), up(idx, stream=st)
-                K.point_kernel[_blocks(g.n_rays), _THREADS, st](
+                K.point_kernel[K.blocks(g.n_rays), K.THREADS, st](
                     offsets, out_voxel, out_patch, out_u, bool(need_u), *tables, nx, ny,
                     up(origin, stream=st), h, axis, ptr, idx, up(points, stream=st),
                     up(vals, stream=st), float(o.shepard_power), o.interp == "nearest",
                     up(codes, stream=st), dense)
         counts = d["counts"]
-        K.fill_kernel[1, _THREADS, st](counts, 0)
+        K.fill_kernel[1, K.THREADS, st](counts, 0)
         if V and need_u:
-            K.failed_kernel[nb, _THREADS, st](out_voxel, out_status, T["failed"], dense)
-            K.status_count_kernel[nb, _THREADS, st](out_status, np.uint8(STATUS_EXTENDED),
+            K.failed_kernel[nb, K.THREADS, st](out_voxel, out_status, T["failed"], dense)
+            K.status_count_kernel[nb, K.THREADS, st](out_status, np.uint8(STATUS_EXTENDED),
                                                     T["failed"], counts)
         if o.store_xi:
             xi = d["xi"]
             flat = xi.reshape(xi.shape[0] * 3)
-            K.fill_kernel[_blocks(flat.shape[0]), _THREADS, st](flat, np.nan)
+            K.fill_kernel[K.blocks(flat.shape[0]), K.THREADS, st](flat, np.nan)
             if V:
-                K.xi_kernel[nb, _THREADS, st](out_voxel, out_u, out_status, T["failed"], xi)
+                K.xi_kernel[nb, K.THREADS, st](out_voxel, out_u, out_status, T["failed"], xi)

@@ -25,15 +25,9 @@ from ...spline.folds import classify_folds, screen_tables
 from ..bezeval import net_layout
 from . import kernels as K
 
-_THREADS = 128
 #: scratch bytes of the exact step's workers per block (they loop over the doubtful
 #: elements): 64 MB holds ~1,000 tricubic-rational or ~3,500 triquadratic workers
 _EXACT_SCRATCH_BYTES = 64 << 20
-
-
-def _blocks(n: int) -> int:
-    return max(1, (int(n) + _THREADS - 1) // _THREADS)
-
 
 #: thread blocks of the grid-stride loops (extraction, screen): enough to fill a GPU
 #: (a thread per row of the heart, about 20 rows per thread of the aorta); under the
@@ -93,14 +87,14 @@ class CudaGeometry:
         lo, hi, smin, smax = (self.bounds[i] for i in range(4))
         for b in self.blocks:
             out = nets[b.row0:b.row0 + b.rows]
-            K.extract_kernel[min(_blocks(b.rows), _GRID_BLOCKS), _THREADS, st](*b.op, d_X, out)
+            K.extract_kernel[min(K.blocks(b.rows), _GRID_BLOCKS), K.THREADS, st](*b.op, d_X, out)
             E = b.blk.n_elements
             nets5 = out.reshape((E,) + b.blk.net_shape + (X.shape[1],))
             sl = slice(b.e0, b.e0 + E)
-            K.fill_kernel[1, _THREADS, st](b.n_doubtful, 0)
-            K.fold_screen_kernel[min(_blocks(E), _GRID_BLOCKS), _THREADS, st](
+            K.fill_kernel[1, K.THREADS, st](b.n_doubtful, 0)
+            K.fold_screen_kernel[min(K.blocks(E), _GRID_BLOCKS), K.THREADS, st](
                 nets5, *b.tabs, lo[sl], hi[sl], smin[sl], smax[sl], b.doubtful, b.n_doubtful)
-            K.fold_exact_kernel[_blocks(b.workers), _THREADS, st](
+            K.fold_exact_kernel[K.blocks(b.workers), K.THREADS, st](
                 nets5, b.doubtful, b.n_doubtful, *b.scratch, lo[sl], hi[sl], smin[sl],
                 smax[sl])
         self.bounds.copy_to_host(self.h_bounds, stream=st)

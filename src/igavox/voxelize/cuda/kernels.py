@@ -41,6 +41,14 @@ _WTS = MAX_GAUSS_1D ** 3
 
 SIMULATOR = os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1"
 
+#: threads per block of every launch
+THREADS = 128
+
+
+def blocks(n: int) -> int:
+    """Blocks of :data:`THREADS` threads that cover ``n`` items (at least one)."""
+    return max(1, (int(n) + THREADS - 1) // THREADS)
+
 
 def _plain(a):
     """The NumPy array behind a simulator array (anything else unchanged)."""
