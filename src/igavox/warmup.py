@@ -131,7 +131,16 @@ def _steps(tmp: str):
         net = BezierMesh(m).extract(m.control_points(0)).elements[0][0]
         _refine_one(np.ascontiguousarray(net), 1.0, 1e-9, 12)
 
+    def large_field_ranges():
+        # info reduces a field frame of more than 65,536 values (the aorta's) with a
+        # kernel; no demo of the steps below has one
+        import numpy as np
+        from .info import _column_ranges
+        _column_ranges(np.zeros((8, 3)), np.full(3, np.inf), np.full(3, -np.inf),
+                       np.zeros(2))
+
     steps += [("fold check subdivision", fold_subdivision),
+              ("info, a large field", large_field_ranges),
               ("voxelize --store-xi, float16", xi_store), ("fields add", add),
               ("render", render), ("viewer payloads", viewer)]
     for demo in ("cube", "cylinder_shell", "heart"):
