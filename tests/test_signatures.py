@@ -7,7 +7,10 @@ interpolation mode, both intersection methods, float32 and float16 stores,
 through the public API) and reports the signatures each igavox dispatcher then
 holds; each must be one that ``src/igavox/kernel_signatures.json`` lists
 (what ``igavox warmup`` compiles).  After ``igavox.warmup.warmup()`` in a fresh
-process every kernel holds exactly the listed signatures.
+process every kernel holds exactly the listed signatures.  And a static check:
+every kernel that igavox's Python code calls is one the file lists (or one of
+the API-only reference kernels), so that no rare input reaches a kernel that
+``igavox warmup`` never compiled.
 """
 
 from __future__ import annotations
@@ -104,3 +107,60 @@ def test_label_kernels_are_listed_for_uint16_and_uint32(listed):
     for name in LABEL_KERNELS:
         sigs = " ".join(listed[name])
         assert "Array(uint16" in sigs and "Array(uint32" in sigs, name
+
+
+#: kernels that Python code calls but no command runs, so ``igavox warmup`` does not
+#: compile them: the API's reference computations (``quadrature.jacobian_samples``,
+#: ``volume_by_jacobian``, ``folds.det_bernstein``, ``fieldeval.gauss_lagrange``)
+_API_ONLY = {"igavox.spline._kernels.element_checks", "igavox.spline._kernels.tensor_jacobians",
+             "igavox.spline.detj.weights_range", "igavox.spline.folds._det_numerator",
+             "igavox.voxelize.fieldeval._gauss_lagrange"}
+
+
+def _jitted(fn) -> bool:
+    import ast
+    return any(any(w in ast.unparse(d) for w in ("jit", "register_jitable", "cuda"))
+               for d in fn.decorator_list)
+
+
+def test_every_kernel_python_calls_is_recorded():
+    """A kernel called from Python (outside compiled code) is one ``igavox warmup``
+    compiles, so a rare input cannot compile it mid-run (the fold check's
+    subdivision and info's large-field reduction once did)."""
+    import ast
+    import importlib
+    import pkgutil
+
+    import igavox
+    from igavox.warmup import igavox_dispatchers
+    for m in pkgutil.walk_packages(igavox.__path__, "igavox."):
+        if not any(x in m.name for x in (".cuda", "napari", "__main__")):
+            importlib.import_module(m.name)
+    kernels = {k.rsplit(".", 1)[1]: k for k, d in igavox_dispatchers().items()
+               if not d.targetoptions.get("forceinline")}
+    with open(SIGNATURES_FILE) as fh:
+        recorded = set(json.load(fh))
+    called = {}
+    root = os.path.dirname(igavox.__file__)
+    for base, _, files in os.walk(root):
+        if os.sep + "cuda" in base:
+            continue
+        for f in (f for f in files if f.endswith(".py")):
+            path = os.path.join(base, f)
+            with open(path) as fh:
+                tree = ast.parse(fh.read())
+            for fn in ast.walk(tree):
+                if not isinstance(fn, ast.FunctionDef) or _jitted(fn):
+                    continue
+                for c in ast.walk(fn):
+                    if isinstance(c, ast.Call):
+                        name = (c.func.attr if isinstance(c.func, ast.Attribute)
+                                else getattr(c.func, "id", None))
+                        if name in kernels:
+                            called.setdefault(kernels[name], set()).add(
+                                f"{os.path.relpath(path, root)}:{fn.name}")
+    assert called, "the scan found no kernel calls at all"
+    unrecorded = {k: sorted(v) for k, v in called.items()
+                  if k not in recorded and k not in _API_ONLY}
+    assert not unrecorded, f"kernels called from Python that igavox warmup misses: {unrecorded}"
+    assert _API_ONLY <= set(called), _API_ONLY - set(called)   # the list stays current
