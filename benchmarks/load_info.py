@@ -31,6 +31,7 @@ def _rss_mb() -> float:
 
 def _baseline(model, n_frames):
     """SciPy sparse extraction + NumPy face-flux quadrature: the straightforward path."""
+    import scipy.sparse as sp
     from igavox.spline.basis import bernstein, gauss_legendre
     from igavox.spline.extraction import BezierMesh
     from igavox.spline.quadrature import face_quadrature_orders

@@ -61,6 +61,9 @@ def test_csr_operations_equal_scipy(seed):
 def test_csr_rejects_what_it_cannot_hold():
     with pytest.raises(ValueError, match="32-bit"):
         csr.from_triplets([0], [2**31], [1.0], (1, 2**31 + 1))
+    for rows, cols in (([0], [3]), ([2], [0]), ([-1], [0])):
+        with pytest.raises(ValueError, match="outside"):
+            csr.from_triplets(rows, cols, [1.0], (2, 3))
     with pytest.raises(ValueError, match="different numbers of columns"):
         csr.vstack([_ours(sp.eye(2, format="csr")), _ours(sp.eye(3, format="csr"))])
 
@@ -109,6 +112,16 @@ def test_pairs_and_components_equal_kdtree_and_csgraph():
     nan = rng.random((30, 3))
     nan[[3, 7]] = np.nan
     cases.append((nan, 0.2))
+    # far from the origin across the sweep's direction: the projections are small,
+    # their rounding is that of the coordinates (a review found missed pairs here)
+    far = np.array([[0.9350724237877682, 7746.782545968956, -6324.552581836589],
+                    [0.9350724237885031, 7746.782545968957, -6324.552581836588]])
+    u = np.array([1.0, np.sqrt(2.0), np.sqrt(3.0)]) / np.sqrt(6.0)
+    side = np.cross(u, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    base = 1e4 * side + rng.normal(0, 1.0, (200, 3))
+    cases += [(far, 2e-12), (np.concatenate([base, base + rng.normal(0, 5e-13, base.shape)]),
+                             2e-12)]
     for pts, r in cases:
         finite = np.flatnonzero(np.isfinite(pts).all(1))
         ref = finite[cKDTree(pts[finite]).query_pairs(r, output_type="ndarray")]
@@ -127,3 +140,16 @@ def test_pairs_and_components_equal_kdtree_and_csgraph():
         np.minimum.at(smallest, lab, np.arange(n))
         np.testing.assert_array_equal(_components(n, ref), smallest[lab])
     assert (_components(4, np.zeros((0, 2), np.int64)) == np.arange(4)).all()
+
+
+def test_components_of_long_chains_equal_csgraph():
+    """Chains in random order (labels must travel far: hooking, not one link per round)."""
+    rng = np.random.default_rng(3)
+    for n in (2, 1000, 20000):
+        perm = rng.permutation(n)
+        pairs = np.stack([perm[:-1], perm[1:]], axis=1)
+        g = sp.coo_matrix((np.ones(n - 1), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        _, lab = connected_components(g, directed=False)
+        smallest = np.full(lab.max() + 1, n)
+        np.minimum.at(smallest, lab, np.arange(n))
+        np.testing.assert_array_equal(_components(n, pairs), smallest[lab])

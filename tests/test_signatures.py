@@ -136,8 +136,10 @@ def test_every_kernel_python_calls_is_recorded():
     for m in pkgutil.walk_packages(igavox.__path__, "igavox."):
         if not any(x in m.name for x in (".cuda", "napari", "__main__")):
             importlib.import_module(m.name)
-    kernels = {k.rsplit(".", 1)[1]: k for k, d in igavox_dispatchers().items()
-               if not d.targetoptions.get("forceinline")}
+    kernels = {}     # short name -> full names (a name two modules share counts for both)
+    for k, d in igavox_dispatchers().items():
+        if not d.targetoptions.get("forceinline"):
+            kernels.setdefault(k.rsplit(".", 1)[1], set()).add(k)
     with open(SIGNATURES_FILE) as fh:
         recorded = set(json.load(fh))
     called = {}
@@ -153,11 +155,14 @@ def test_every_kernel_python_calls_is_recorded():
                 if not isinstance(fn, ast.FunctionDef) or _jitted(fn):
                     continue
                 for c in ast.walk(fn):
-                    if isinstance(c, ast.Call):
-                        name = (c.func.attr if isinstance(c.func, ast.Attribute)
-                                else getattr(c.func, "id", None))
-                        if name in kernels:
-                            called.setdefault(kernels[name], set()).add(
+                    if not isinstance(c, ast.Call):
+                        continue
+                    # the called function, and kernels passed on (chunk_tasks(kernel, ...))
+                    for node in [c.func] + list(c.args) + [k.value for k in c.keywords]:
+                        name = (node.attr if isinstance(node, ast.Attribute)
+                                else getattr(node, "id", None))
+                        for full in kernels.get(name, ()):
+                            called.setdefault(full, set()).add(
                                 f"{os.path.relpath(path, root)}:{fn.name}")
     assert called, "the scan found no kernel calls at all"
     unrecorded = {k: sorted(v) for k, v in called.items()

@@ -85,7 +85,9 @@ def _entry() -> None:  # pragma: no cover - console script
     # The interpreter's shutdown runs full garbage collections over everything the
     # command imported and built (numba's typing tables, the model): 0.3-0.5 s of a
     # 2 s warm run.  Every output is written and closed by now, so freeze those
-    # objects and let the process end without traversing them.
+    # objects and let the process end without traversing them.  (So objects in
+    # reference cycles are not finalized: a writer must close what it writes, as
+    # every igavox writer does, never leave it to the garbage collector.)
     import gc
     gc.freeze()
     sys.exit(code)

@@ -89,6 +89,9 @@ def from_triplets(rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
     rows = np.asarray(rows, np.int64).reshape(-1)
     cols = np.asarray(cols, np.int64).reshape(-1)
     values = np.asarray(values, np.float64).reshape(-1)
+    for idx, n, what in ((rows, shape[0], "row"), (cols, shape[1], "column")):
+        if len(idx) and (idx.min() < 0 or idx.max() >= n):
+            raise ValueError(f"from_triplets: a {what} index outside 0..{n - 1}")
     if drop_zeros:
         keep = values != 0.0
         rows, cols, values = rows[keep], cols[keep], values[keep]

@@ -56,19 +56,22 @@ def sym_det(k: np.ndarray) -> np.ndarray:
 def _components(n: int, pairs: np.ndarray) -> np.ndarray:
     """Smallest member of the connected component of every node (``(n,)`` int64).
 
-    Label propagation with pointer jumping: every label is a member of its
-    node's component and only decreases, and a component's smallest member
-    keeps its own label, so the fixed point labels each component by it.
+    Label propagation with hooking and pointer jumping: every label is a member
+    of its node's component and only decreases, and a component's smallest
+    member keeps its own label, so the fixed point labels each component by it.
+    The labels' own nodes are lowered too (hooking: a tree's root joins the
+    other tree), so a long chain takes a few dozen rounds, not one per link.
     """
     lab = np.arange(n, dtype=np.int64)
     if len(pairs) == 0:
         return lab
     a, b = pairs[:, 0], pairs[:, 1]
     while True:
-        low = np.minimum(lab[a], lab[b])
+        la, lb = lab[a], lab[b]
+        low = np.minimum(la, lb)
         new = lab.copy()
-        np.minimum.at(new, a, low)
-        np.minimum.at(new, b, low)
+        for x in (a, b, la, lb):
+            np.minimum.at(new, x, low)
         while True:   # jump to the label's label until every chain is one step
             nxt = new[new]
             if np.array_equal(nxt, new):
@@ -104,7 +107,10 @@ def _pairs(keys: np.ndarray, r: float) -> np.ndarray:
     n = len(order)
     if n < 2:
         return np.zeros((0, 2), np.int64)
-    slack = r * (1 + 1e-9) + 8 * np.finfo(float).eps * np.abs(zs).max()
+    # the projection's rounding scales with the coordinates, not with the projection
+    # (a model far from the origin, across the sweep's direction, projects near 0)
+    slack = r * (1 + 1e-9) + 8 * np.finfo(float).eps * float(
+        (np.abs(keys[order]) @ np.abs(_SWEEP)).max())
     count = np.searchsorted(zs, zs + slack, side="right") - np.arange(n) - 1
     first = np.repeat(np.arange(n), count)
     second = first + 1 + np.arange(len(first)) - np.repeat(np.cumsum(count) - count, count)

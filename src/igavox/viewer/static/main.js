@@ -79,7 +79,7 @@ export async function startViewer(el, api, options = {}) {
     const r = reqs(frame);
     const labels = spec.mode !== "field" || !spec.field || (spec.labels.hidden || []).length > 0;
     return (labels ? r : r.filter((q) => q.kind !== "labels"))
-      .map((q) => q.kind === "field" && st.previewDiv > 1 ? { ...q, level: 1 } : q);
+      .map((q) => q.kind === "field" && st.previewDiv > 1 ? { ...q, level: Math.log2(st.previewDiv) } : q);
   };
   gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
     alpha: false, depth: false, premultipliedAlpha: false });
