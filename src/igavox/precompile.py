@@ -18,6 +18,7 @@ Library code: nothing printed; progress goes to a callback.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import json
@@ -200,13 +201,19 @@ def compile_parallel(items: list[tuple[str, str]], *, jobs: int | None = None,
 def _stamp(root: str | None = None) -> str:
     """What numba's cache freshness depends on: igavox's sources (the files under
     ``root``, default the package), numba, Python."""
+    return _package_stamp() if root is None else _tree_stamp(root)
+
+
+@functools.cache
+def _package_stamp() -> str:
+    # once per process: a command asks twice (its kernels, a demo's cache key)
+    return _tree_stamp(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _tree_stamp(root: str) -> str:
     import numba
 
     from . import __version__
-    if root is None and _PACKAGE_STAMP:     # a command asks twice (kernels, a demo's key)
-        return _PACKAGE_STAMP[0]
-    package = root is None
-    root = root or os.path.dirname(os.path.abspath(__file__))
     h = hashlib.sha1(f"{__version__} {numba.__version__} {sys.version}".encode())
     for base, dirs, files in os.walk(root):
         dirs.sort()
@@ -215,12 +222,7 @@ def _stamp(root: str | None = None) -> str:
                 st = os.stat(os.path.join(base, f))
                 h.update(f"{os.path.relpath(os.path.join(base, f), root)} {st.st_mtime_ns} "
                          f"{st.st_size}\n".encode())
-    if package:
-        _PACKAGE_STAMP.append(h.hexdigest()[:16])
     return h.hexdigest()[:16]
-
-
-_PACKAGE_STAMP: list[str] = []
 
 
 def ensure_compiled(group: str = "voxelize", *, jobs: int | None = None,

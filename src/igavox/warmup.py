@@ -21,6 +21,8 @@ import tempfile
 import time
 from typing import Callable
 
+import numpy as np
+
 __all__ = ["warmup", "igavox_dispatchers", "signatures", "SIGNATURES_FILE", "LABEL_KERNELS"]
 
 #: Every signature each kernel is compiled for (written by ``python -m igavox.warmup --write``).
@@ -124,7 +126,6 @@ def _steps(tmp: str):
     def fold_subdivision():
         # the fold check subdivides only elements whose certified bounds are in doubt,
         # which no demo frame has: compile it here, or such an input compiles mid-run
-        import numpy as np
         from .spline.extraction import BezierMesh
         from .spline.folds import _refine_one
         m = model("cube")
@@ -134,7 +135,6 @@ def _steps(tmp: str):
     def large_field_ranges():
         # info reduces a field frame of more than 65,536 values (the aorta's) with a
         # kernel; no demo of the steps below has one
-        import numpy as np
         from .info import _column_ranges
         _column_ranges(np.zeros((8, 3)), np.full(3, np.inf), np.full(3, -np.inf),
                        np.zeros(2))

@@ -77,11 +77,8 @@ class ElementTable:
     def flat_nets(self, frame):
         """``(rows, K)`` nets of all elements and ``(E,)`` first row of each element
         (:func:`net_layout`)."""
-        if self.single_block:
-            nets = frame.elements[0]
-            return nets.reshape(-1, nets.shape[-1]), self.net_ptr
-        return (np.concatenate([n.reshape(-1, n.shape[-1]) for n in frame.elements]),
-                self.net_ptr)
+        flat = [n.reshape(-1, n.shape[-1]) for n in frame.elements]
+        return (flat[0] if self.single_block else np.concatenate(flat)), self.net_ptr
 
 
 def net_layout(mesh) -> tuple[np.ndarray, np.ndarray]:

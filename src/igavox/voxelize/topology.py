@@ -96,10 +96,7 @@ def _pairs(keys: np.ndarray, r: float) -> np.ndarray:
     every candidate; the distances then decide.  ``r`` is a rounding tolerance,
     so a window holds only the coincident points and an occasional near miss.
     """
-    n = len(keys)
-    if n < 2:
-        return np.zeros((0, 2), np.int64)
-    keys = np.asarray(keys, np.float64)
+    keys = np.asarray(keys, np.float64).reshape(-1, 3)
     z = keys @ _SWEEP
     order = np.flatnonzero(np.isfinite(z))        # a NaN point is near nothing
     order = order[np.argsort(z[order], kind="stable")]
