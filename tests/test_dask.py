@@ -23,7 +23,7 @@ from igavox.demos import build  # noqa: E402
 from igavox.errors import IgavoxError  # noqa: E402
 from igavox.store import VoxelStore  # noqa: E402
 from igavox.store.integrity import verify  # noqa: E402
-from igavox.voxelize.distributed import worker_cache_info  # noqa: E402
+from igavox.voxelize.distributed import local_cluster, worker_cache_info  # noqa: E402
 from igavox.voxelize.pipeline import VoxelizeOptions  # noqa: E402
 from igavox.voxelize.run import run_voxelize  # noqa: E402
 
@@ -32,12 +32,13 @@ pytestmark = pytest.mark.filterwarnings("ignore:Object at igavox.lock")
 
 FRAMES = list(range(6))
 OPTIONS = VoxelizeOptions(resolution=20, store_xi=True)
+# the driver and the workers load the model with this one function
 LOADER = functools.partial(build, "heart")
 
 
 @pytest.fixture(scope="module")
 def heart():
-    return build("heart")
+    return LOADER()
 
 
 @pytest.fixture(scope="module")
@@ -50,9 +51,7 @@ def reference(heart, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client():
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None,
-                                       silence_logs=50)
+    cluster = local_cluster(2)          # the workers of `voxelize --dask local:2`
     with distributed.Client(cluster) as c:
         yield c
     cluster.close()

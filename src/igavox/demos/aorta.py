@@ -35,6 +35,7 @@ import math
 
 import numpy as np
 
+from .. import linalg
 from ..errors import ModelError
 from ..model import Field, Model, Patch
 from ..spline.basis import basis_functions, gauss_legendre
@@ -206,7 +207,7 @@ def _rows(seg, R):
         M2 = seg["radius"] * np.repeat(_E_N2[None], 3, axis=0)
         T = np.stack([D[:, 2], np.zeros(3), -D[:, 0]], axis=-1)    # D rotated by 90 deg
     h = np.concatenate([om[:, None] * np.concatenate([c, M1, M2, T], axis=1), om[:, None]], 1)
-    h = R @ h
+    h = linalg.matmul(R, h)
     om = h[:, -1]
     c, M1, M2, T = np.split(h[:, :-1] / om[:, None], 4, axis=1)
     if seg["kind"] == "straight":
@@ -256,8 +257,8 @@ def build(**options) -> Model:
     segs = segments(**options)
     ku, Ru = _refine1(eu)
     kv, Rv = _refine1(ev)
-    a = Ru @ np.array([0.0, 0.5, 1.0])                      # linear radial coordinate
-    b = Ru @ np.array([1.0, 1.0, 0.0])                      # 1 - u^2 (blossom values)
+    a = linalg.matvec(Ru, [0.0, 0.5, 1.0])                    # linear radial coordinate
+    b = linalg.matvec(Ru, [1.0, 1.0, 0.0])                    # 1 - u^2 (blossom values)
     patches, blocks = [], []
     for n, seg in enumerate(segs):
         kw, Rw = _refine1(seg["ew"])
@@ -270,7 +271,7 @@ def build(**options) -> Model:
             phi = np.radians(np.mod(120.0 * sector + np.array([0.0, 60.0, 120.0]), 360.0))
             wv0 = np.array([1.0, 0.5, 1.0])
             rad = np.array([1.0, 2.0, 1.0])
-            hv = Rv @ np.stack([wv0 * rad * np.cos(phi), wv0 * rad * np.sin(phi), wv0], -1)
+            hv = linalg.matmul(Rv, np.stack([wv0 * rad * np.cos(phi), wv0 * rad * np.sin(phi), wv0], -1))
             wv = hv[:, 2]
             Cx, Cy = hv[:, 0] / wv, hv[:, 1] / wv
             off = (a[:, None, None, None] * (Cx[None, :, None, None] * M1[None, None]

@@ -33,6 +33,7 @@ import math
 
 import numpy as np
 
+from .. import linalg
 from ..builder import from_hermite
 from ..errors import ModelError
 from ..model import Field
@@ -107,7 +108,7 @@ def affine_strain(A) -> np.ndarray:
     E : (..., 6) float64
     """
     A = np.asarray(A, dtype=np.float64)
-    E = 0.5 * (np.swapaxes(A, -1, -2) @ A - np.eye(3))
+    E = 0.5 * (linalg.matmul(np.swapaxes(A, -1, -2), A) - np.eye(3))
     return _voigt(E)
 
 
@@ -182,7 +183,7 @@ def exact_map(theta, mu, lam, *, frame: int = 0, **options) -> np.ndarray:
     X = np.stack([g.real, g.imag, zz], axis=-1)     # (8, M, 3)
     X = np.moveaxis(X, 0, -2)
     if o["motion"] == "affine":
-        X = X @ affine_matrices(**options)[frame].T
+        X = linalg.matmul(X, affine_matrices(**options)[frame].T)
     return X
 
 
@@ -247,7 +248,7 @@ def exact_volume(*, frame: int = 0, **options) -> float:
     if frame == 0 or o["motion"] == "static":
         return v0
     if o["motion"] == "affine":
-        return v0 * abs(float(np.linalg.det(affine_matrices(**options)[frame])))
+        return v0 * abs(float(linalg.det3(affine_matrices(**options)[frame])))
     g, w = gauss_legendre(48)
     mub = math.radians(o["mu_base"])
     mu, lam = np.meshgrid(g * mub, l0 + g * (l1 - l0), indexing="ij")
@@ -373,24 +374,23 @@ def _strain(ctrl: np.ndarray, gp: np.ndarray) -> np.ndarray:
     """
     T, E = ctrl.shape[:2]
     B = bernstein(3, gp, derivatives=1)                         # (2, G1, 4)
-    dB = []
-    for d in range(3):
-        f = [B[1 if d == k else 0] for k in range(3)]
-        dB.append(np.einsum("ga,hb,ic->ghiabc", *f).reshape(len(gp) ** 3, 64))
-    dB = np.concatenate(dB, axis=0)                              # (3G, 64)
     G = len(gp) ** 3
-    J = dB @ np.moveaxis(ctrl, 2, 0).reshape(64, -1)             # (3G, T*E*3)
+    X = np.asarray(ctrl, np.float64).reshape(T, E, 4, 4, 4, 3)
+    # d x_c / d xi_d by sum factorization, one direction at a time, in fixed-order
+    # sums (a BLAS product's order changes with its thread count)
+    J = np.stack([linalg.tensor_apply([B[1 if d == k else 0] for k in range(3)], X,
+                                      (2, 3, 4)).reshape(T, E, G, 3)
+                  for d in range(3)])                            # (d, T, E, G, c)
     # the entries J[c, d] as contiguous (T, E, G) arrays: the 3x3 products below are
-    # elementwise over all Gauss points at once (NumPy's batched matmul of 875k 3x3
-    # matrices took 0.3 s here, most of a warm `voxelize demo:heart` start)
-    J = np.ascontiguousarray(J.reshape(3, G, T, E, 3).transpose(4, 0, 2, 3, 1))
+    # elementwise over all Gauss points at once
+    J = np.ascontiguousarray(J.transpose(4, 0, 1, 2, 3))        # (c, d, T, E, G)
     J0 = J[:, :, 0].transpose(2, 3, 0, 1)                        # (E, G, c, d)
-    det0 = np.linalg.det(J0)
+    det0 = linalg.det3(J0)
     if not np.all(det0 > 0):
         e = int(np.argmin(det0.min(axis=1)))
         raise ModelError(f"demo:heart: element {e}: reference Jacobian is singular or "
                          f"inverted at a Gauss point (det {det0.min():.3g})")
-    Ji = np.linalg.inv(J0).transpose(2, 3, 0, 1)                 # (d, k, E, G)
+    Ji = linalg.inv3(J0).transpose(2, 3, 0, 1)                 # (d, k, E, G)
     F = [[J[c, 0] * Ji[0, k] + J[c, 1] * Ji[1, k] + J[c, 2] * Ji[2, k] for k in range(3)]
          for c in range(3)]
     out = np.empty((T, E, G, 6))

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from .. import linalg
 from ..errors import ModelError
 from ..model import Field, Model, Patch
 from ..spline.basis import basis_functions, gauss_legendre
@@ -72,14 +73,14 @@ def motion(n_frames: int = 8, *, amplitude: float = 1.0):
     c, sn = np.cos(ang), np.sin(ang)
     R = np.zeros((T, 3, 3))
     R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -sn, sn, c, 1.0
-    A = R @ (np.eye(3)[None] + s[:, None, None] * M[None])
+    A = linalg.matmul(R, np.eye(3)[None] + s[:, None, None] * M[None])
     b = s[:, None] * np.array([0.5, 0.25, 0.1])[None]
     return A, b
 
 
 def _det_motion(n_frames: int, amplitude: float) -> np.ndarray:
     A, _ = motion(n_frames, amplitude=amplitude)
-    return np.abs(np.linalg.det(A))
+    return np.abs(linalg.det3(A))
 
 
 def circle_arcs(angle_deg: float):

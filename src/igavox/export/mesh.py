@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import linalg
 from ..errors import IgavoxError
 
 __all__ = ["MeshFrame", "bezier_frame", "lagrange_to_bezier", "to_vtk", "VTK_BEZIER_HEXAHEDRON"]
@@ -107,7 +108,7 @@ def lagrange_to_bezier(nodes, degree: int) -> np.ndarray:
         raise IgavoxError(f"{len(s)} Gauss points need degree {n} > the element's {degree}")
     A = np.array([[math.comb(n, a) * x ** a * (1 - x) ** (n - a) for a in range(n + 1)]
                   for x in s])
-    return _elevate(n, degree) @ np.linalg.inv(A)
+    return linalg.matmul(_elevate(n, degree), linalg.inv(A))
 
 
 def _columns(f, values) -> np.ndarray:
@@ -156,7 +157,7 @@ def bezier_frame(model, mesh, t: int) -> MeshFrame:
             M = [lagrange_to_bezier(g, d) for g, d in zip(f.gauss_points, blk.degrees)]
             g = [len(x) for x in f.gauss_points]
             v = gauss_vals[f.name][blk.elements].reshape(E, *g, -1)
-            c = np.einsum("ai,bj,ck,eijkx->eabcx", *M, v, optimize=True)
+            c = linalg.tensor_apply(M, v, (1, 2, 3))
             pdata[f.name].append(c.reshape(E, n_b, -1)[:, src].reshape(-1, c.shape[-1]))
     names = {f.name for s in skipped for f in gp if s.startswith(f.name + ":")}
     sizes = np.concatenate([np.full(blk.n_elements, int(np.prod(blk.net_shape)))

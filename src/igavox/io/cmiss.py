@@ -272,7 +272,7 @@ class _Sampler:
         ctrl = cc.interpolate(vals.reshape(len(self.elements), 4, 4, 4, -1), 3)
         ref = self.sample(field, self.check, time, components)
         B = [cc.bernstein_matrix(self.check[:, d]) for d in range(3)]
-        got = np.einsum("ma,mb,mc,eabcx->emx", *B, ctrl, optimize=True)
+        got = np.einsum("ma,mb,mc,eabcx->emx", *B, ctrl, optimize=False)
         scale = np.maximum(np.ptp(vals, axis=1).max(axis=-1), np.abs(vals).max(axis=(1, 2)))
         res = np.abs(got - ref).max(axis=(1, 2))
         bad = res > 1e-9 * np.maximum(scale, 1e-300) + 1e-13

@@ -31,6 +31,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .. import linalg
 from ..spline.basis import basis_functions, bernstein
 
 __all__ = ["NATIVE_DEGREE", "COORDINATE_SYSTEMS", "SHAPES", "lobatto_nodes", "span_knots",
@@ -111,15 +112,12 @@ def collocation(p: int, s: int, params) -> np.ndarray:
 
 @lru_cache(maxsize=64)
 def _interpolation_inverse(p: int, s: int) -> np.ndarray:
-    return np.linalg.inv(collocation(p, s, sample_params(p, s)))
+    return linalg.inv(collocation(p, s, sample_params(p, s)))
 
 
 def _tensor_apply(mats, x: np.ndarray) -> np.ndarray:
     """Apply one matrix per lattice axis (-4, -3, -2) of ``(..., n, n, n, C)`` values."""
-    x = np.asarray(x, dtype=np.float64)
-    for axis, A in zip((-4, -3, -2), mats):
-        x = np.moveaxis(np.tensordot(A, x, axes=([1], [axis])), 0, axis)
-    return x
+    return linalg.tensor_apply(mats, x, (-4, -3, -2))
 
 
 def interpolate(samples: np.ndarray, p: int, s: int = 1) -> np.ndarray:

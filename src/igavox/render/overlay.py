@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from .. import linalg
+
 __all__ = ["draw_overlays", "nice_ticks", "format_tick"]
 
 
@@ -64,7 +66,7 @@ def draw_overlays(img: np.ndarray, spec, store, frame: int) -> np.ndarray:
     pil = Image.fromarray(img)
     draw = ImageDraw.Draw(pil)
     bg = np.asarray(spec.background)
-    ink = (0, 0, 0) if float(bg @ (0.2126, 0.7152, 0.0722)) > 0.5 else (255, 255, 255)
+    ink = (0, 0, 0) if float(linalg.dot(bg, np.array([0.2126, 0.7152, 0.0722]))) > 0.5 else (255, 255, 255)
     px = max(10, round(H / 45))
     font = _font(px)
     pad = max(4, round(H / 60))

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from math import comb
 
+from ..linalg import gauss_legendre as _gauss_legendre
+
 __all__ = ["find_spans", "basis_functions", "bernstein", "gauss_legendre",
            "unique_spans"]
 
@@ -148,7 +150,7 @@ def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     weights : (n,) float64
         Summing to 1.
     """
-    x, w = np.polynomial.legendre.leggauss(n)
+    x, w = _gauss_legendre(n)
     return 0.5 * (x + 1.0), 0.5 * w
 
 

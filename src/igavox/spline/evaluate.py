@@ -97,16 +97,23 @@ def evaluate_volume(knots, degrees, control: np.ndarray, params: np.ndarray, *,
         iv = (sv[:, None] - pv + np.arange(pv + 1))[:, None, :, None]
         iw = (sw[:, None] - pw + np.arange(pw + 1))[:, None, None, :]
         local = h[iu, iv, iw]  # (m, pu+1, pv+1, pw+1, C1)
-        out[s:s + _CHUNK] = np.einsum("ma,mb,mc,mabcx->mx", Nu[0], Nv[0], Nw[0],
-                                      local, optimize=True)
+        out[s:s + _CHUNK] = _at_points(Nu[0], Nv[0], Nw[0], local)
         if derivatives:
-            dout[s:s + _CHUNK, :, 0] = np.einsum("ma,mb,mc,mabcx->mx", Nu[1], Nv[0],
-                                                 Nw[0], local, optimize=True)
-            dout[s:s + _CHUNK, :, 1] = np.einsum("ma,mb,mc,mabcx->mx", Nu[0], Nv[1],
-                                                 Nw[0], local, optimize=True)
-            dout[s:s + _CHUNK, :, 2] = np.einsum("ma,mb,mc,mabcx->mx", Nu[0], Nv[0],
-                                                 Nw[1], local, optimize=True)
+            dout[s:s + _CHUNK, :, 0] = _at_points(Nu[1], Nv[0], Nw[0], local)
+            dout[s:s + _CHUNK, :, 1] = _at_points(Nu[0], Nv[1], Nw[0], local)
+            dout[s:s + _CHUNK, :, 2] = _at_points(Nu[0], Nv[0], Nw[1], local)
     return project(out, dout) if derivatives else project(out)
+
+
+def _at_points(Na, Nb, Nc, local):
+    """``sum_abc Na[m, a] Nb[m, b] Nc[m, c] local[m, a, b, c, :]``: ``(m, C)``.
+
+    One direction at a time (c, then b, then a), in NumPy's own loops: the order
+    of the sums is fixed by the shapes, never by a BLAS library's blocking.
+    """
+    t = np.einsum("mc,mabcx->mabx", Nc, local, optimize=False)
+    t = np.einsum("mb,mabx->max", Nb, t, optimize=False)
+    return np.einsum("ma,max->mx", Na, t, optimize=False)
 
 
 def evaluate_bezier(control_h: np.ndarray, params: np.ndarray, *,
@@ -149,14 +156,10 @@ def evaluate_bezier(control_h: np.ndarray, params: np.ndarray, *,
         Bv = bernstein(q1 - 1, prm[:, 1], derivatives=nd)
         Bw = bernstein(r1 - 1, prm[:, 2], derivatives=nd)
         local = control_h[element[s:s + _CHUNK]]
-        out[s:s + _CHUNK] = np.einsum("ma,mb,mc,mabcx->mx", Bu[0], Bv[0], Bw[0],
-                                      local, optimize=True)
+        out[s:s + _CHUNK] = _at_points(Bu[0], Bv[0], Bw[0], local)
         if derivatives:
-            dout[s:s + _CHUNK, :, 0] = np.einsum("ma,mb,mc,mabcx->mx", Bu[1], Bv[0],
-                                                 Bw[0], local, optimize=True)
-            dout[s:s + _CHUNK, :, 1] = np.einsum("ma,mb,mc,mabcx->mx", Bu[0], Bv[1],
-                                                 Bw[0], local, optimize=True)
-            dout[s:s + _CHUNK, :, 2] = np.einsum("ma,mb,mc,mabcx->mx", Bu[0], Bv[0],
-                                                 Bw[1], local, optimize=True)
+            dout[s:s + _CHUNK, :, 0] = _at_points(Bu[1], Bv[0], Bw[0], local)
+            dout[s:s + _CHUNK, :, 1] = _at_points(Bu[0], Bv[1], Bw[0], local)
+            dout[s:s + _CHUNK, :, 2] = _at_points(Bu[0], Bv[0], Bw[1], local)
     return (project(out, dout, weight_index) if derivatives
             else project(out, weight_index=weight_index))

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import linalg
+
 __all__ = ["HERMITE_TO_BEZIER", "hermite_to_bezier", "hermite_basis",
            "evaluate_hermite"]
 
@@ -86,7 +88,7 @@ def hermite_to_bezier(node_values: np.ndarray, scale_factors: np.ndarray | None 
     if scale_factors is not None:
         s = np.asarray(scale_factors, dtype=np.float64).reshape(-1, 8, 8)
         x = x * s[..., None]
-    out = np.matmul(HERMITE_TO_BEZIER, x.reshape(E, 64, C))
+    out = linalg.matmul(HERMITE_TO_BEZIER, x.reshape(E, 64, C))
     out = out.reshape(E, 4, 4, 4, C)
     return out[0] if single else out
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import linalg
 from ._kernels import element_checks, element_summary, face_flux, tensor_jacobians
 from .basis import bernstein, gauss_legendre
 
@@ -270,8 +271,8 @@ def volume_by_jacobian(model, mesh, frame, *, order: int | None = None
         W = np.einsum("i,j,k->ijk", *wts).reshape(-1)
         d = _gauss_jacobians(nets, pts)
         # det J is taken w.r.t. element-local coordinates: no rescaling needed
-        np.add.at(absolute, blk.patch, np.abs(d) @ W)
-        np.add.at(signed, blk.patch, d @ W)
+        np.add.at(absolute, blk.patch, linalg.matvec(np.abs(d), W))
+        np.add.at(signed, blk.patch, linalg.matvec(d, W))
     return absolute, signed
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import linalg
 from .basis import find_spans
 
 __all__ = ["insert_knot", "refine_knots", "refinement_matrix", "subdivision_knots",
@@ -273,14 +274,14 @@ def refine_patch(patch, control, *, subdivide=1, new_knots=None):
         mats.append(R)
     Ru, Rv, Rw = mats
     if patch.weights is None:
-        out = np.einsum("ai,bj,ck,tijkx->tabcx", Ru, Rv, Rw, c, optimize=True)
+        out = linalg.tensor_apply((Ru, Rv, Rw), c, (1, 2, 3))
         w_new = None
     else:
         w = np.asarray(patch.weights, dtype=np.float64)
         h = np.concatenate([c * w[None, ..., None],
                             np.broadcast_to(w[None, ..., None], c.shape[:4] + (1,))],
                            axis=-1)
-        hh = np.einsum("ai,bj,ck,tijkx->tabcx", Ru, Rv, Rw, h, optimize=True)
+        hh = linalg.tensor_apply((Ru, Rv, Rw), h, (1, 2, 3))
         w_new = hh[0, ..., -1].copy()
         out = hh[..., :-1] / w_new[None, ..., None]
     newp = Patch(degrees=patch.degrees, knots=tuple(kn), weights=w_new, name=patch.name)

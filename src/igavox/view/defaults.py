@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from .. import linalg
 from ..errors import IgavoxError
 from .spec import Camera, ViewSpec
 
@@ -56,13 +57,13 @@ def camera_basis(cam: Camera):
     """
     p = np.asarray(cam.position, float)
     f = np.asarray(cam.focal_point, float) - p
-    if np.linalg.norm(f) < 1e-12:
+    if linalg.norm(f) < 1e-12:
         raise IgavoxError("camera: position and focal_point coincide")
-    f /= np.linalg.norm(f)
+    f /= linalg.norm(f)
     r = np.cross(f, np.asarray(cam.up, float))
-    if np.linalg.norm(r) < 1e-9:
+    if linalg.norm(r) < 1e-9:
         raise IgavoxError("camera.up: parallel to the view direction")
-    r /= np.linalg.norm(r)
+    r /= linalg.norm(r)
     return f, r, np.cross(r, f)
 
 
@@ -79,22 +80,22 @@ def _frame_camera(cam: Camera, grid, aspect: float) -> Camera:
                         for z in (lo[2], hi[2])]) - focal
     if cam.position is None:
         d = np.asarray(DEFAULT_DIRECTION)
-        if abs(np.dot(d, cam.up)) > 0.99:        # an up along the default direction
+        if abs(linalg.dot(d, np.asarray(cam.up, float))) > 0.99:        # an up along the default direction
             d = np.cross(cam.up, (1.0, 0.0, 0.0)) if abs(cam.up[0]) < 0.9 \
                 else np.cross(cam.up, (0.0, 1.0, 0.0))
-            d /= np.linalg.norm(d)
+            d /= linalg.norm(d)
         tmp = Camera(position=tuple(focal + d), focal_point=tuple(focal), up=cam.up)
     else:
         tmp = Camera(position=cam.position, focal_point=tuple(focal), up=cam.up)
     f, r, u = camera_basis(tmp)
-    x, y, z = corners @ r, corners @ u, corners @ f
+    x, y, z = (linalg.matvec(corners, v) for v in (r, u, f))
     out = {"focal_point": tuple(float(c) for c in focal)}
     if cam.position is None:
         if cam.projection == "perspective":
             ty = math.tan(math.radians(cam.fov) / 2)
             dist = max(np.max(np.abs(y) / ty - z), np.max(np.abs(x) / (ty * aspect) - z))
         else:
-            dist = 2.0 * np.max(np.linalg.norm(corners, axis=1))
+            dist = 2.0 * np.max(linalg.norm(corners, axis=1))
         out["position"] = tuple(float(c) for c in focal - f * dist * _MARGIN)
     if cam.ortho_scale is None:
         out["ortho_scale"] = float(max(np.max(np.abs(y)), np.max(np.abs(x)) / aspect)

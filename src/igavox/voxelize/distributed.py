@@ -35,7 +35,7 @@ import numpy as np
 
 from ..errors import IgavoxError
 
-__all__ = ["parse_dask_address", "run_frames_dask", "worker_cache_info"]
+__all__ = ["local_cluster", "parse_dask_address", "run_frames_dask", "worker_cache_info"]
 
 # worker side: run key -> {"vox", "lock", "setup_seconds", "frames"}; one run kept
 _CACHE: dict[str, dict[str, Any]] = {}
@@ -73,6 +73,20 @@ def _import_distributed():
     return distributed
 
 
+def local_cluster(n_workers: int):
+    """The ``--dask local:N`` cluster: N worker processes of one thread each on 127.0.0.1.
+
+    Dask's nanny starts each worker with one BLAS and OpenMP thread
+    (``OMP_NUM_THREADS=1`` ...); igavox's results do not depend on that (see
+    docs/reliability.md), and the tests run their workers through this function
+    so that they see the settings of a real run.
+    """
+    distributed = _import_distributed()
+    return distributed.LocalCluster(
+        n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None, silence_logs=logging.ERROR)
+
+
 @contextlib.contextmanager
 def _client(spec):
     """A distributed Client for ``spec`` (closed afterwards unless it was given)."""
@@ -83,9 +97,7 @@ def _client(spec):
         return
     if kind == "local":
         try:
-            cluster = distributed.LocalCluster(
-                n_workers=value, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, silence_logs=logging.ERROR)
+            cluster = local_cluster(value)
         except Exception as exc:  # noqa: BLE001 - any start failure is one user-facing line
             raise IgavoxError(f"--dask local:{value}: cannot start a local cluster "
                               f"({type(exc).__name__}: {exc})") from None

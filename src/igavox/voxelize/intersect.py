@@ -29,6 +29,7 @@ import weakref
 import numpy as np
 from numba import njit, prange
 
+from .. import linalg
 from ..errors import IgavoxError
 from .crossings import FLAG_DUPLICATE, Crossings
 from . import newton as _nw
@@ -164,7 +165,7 @@ def _prepare(mesh, frame, grid):
         return None
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise IgavoxError("face control points are not finite")
-    size = float(np.linalg.norm(hi - lo)) or 1.0
+    size = float(linalg.norm(hi - lo)) or 1.0
     h = float(grid.spacing)
     oa, ob = float(grid.origin[a]), float(grid.origin[b])
     lim = 2.0 ** 30 / _wt.FIX

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from .. import linalg
+
 __all__ = ["FaceClasses", "face_classes", "sym_net", "sym_uv_inverse", "sym_det"]
 
 
@@ -97,7 +99,7 @@ def _pairs(keys: np.ndarray, r: float) -> np.ndarray:
     so a window holds only the coincident points and an occasional near miss.
     """
     keys = np.asarray(keys, np.float64).reshape(-1, 3)
-    z = keys @ _SWEEP
+    z = linalg.matvec(keys, _SWEEP)
     order = np.flatnonzero(np.isfinite(z))        # a NaN point is near nothing
     order = order[np.argsort(z[order], kind="stable")]
     zs = z[order]
@@ -107,7 +109,7 @@ def _pairs(keys: np.ndarray, r: float) -> np.ndarray:
     # the projection's rounding scales with the coordinates, not with the projection
     # (a model far from the origin, across the sweep's direction, projects near 0)
     slack = r * (1 + 1e-9) + 8 * np.finfo(float).eps * float(
-        (np.abs(keys[order]) @ np.abs(_SWEEP)).max())
+        linalg.matvec(np.abs(keys[order]), np.abs(_SWEEP)).max())
     count = np.searchsorted(zs, zs + slack, side="right") - np.arange(n) - 1
     first = np.repeat(np.arange(n), count)
     second = first + 1 + np.arange(len(first)) - np.repeat(np.cumsum(count) - count, count)
