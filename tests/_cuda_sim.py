@@ -22,16 +22,34 @@ import numpy as np
 
 assert os.environ.get("NUMBA_ENABLE_CUDASIM") == "1"
 
+SHARED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data")
 CASES = [("cube", 8, "exact"), ("twisted_bar", 12, "exact"), ("heart", 16, "exact"),
          ("heart", 16, "nearest"), ("heart", 16, "shepard"),
          # rational, and folded: the fold check's subdivision of doubtful elements
          # fetches their nets from the device
-         ("gismo:hist2014/tensorBSpline.xml", 10, "exact")]
-SHARED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data")
+         ("folded_cube", 10, "exact")]
+if os.path.isdir(SHARED):      # a real folded NURBS volume, where the data are present
+    CASES.append(("gismo:hist2014/tensorBSpline.xml", 10, "exact"))
+
+
+def folded_cube():
+    """A rational triquadratic cube whose centre control point lies past the face
+    x = 1: det J changes sign inside the patch (patch 0 folds)."""
+    import igavox
+    k = np.array([0, 0, 0, 1, 1, 1.0])
+    g = np.stack(np.meshgrid([0, .5, 1.], [0, .5, 1.], [0, .5, 1.], indexing="ij"), -1)
+    g = g.reshape(-1, 3).copy()
+    g[13] = [3.0, 0.5, 0.5]
+    w = np.ones((3, 3, 3))
+    w[1, 1, 1] = 1.5
+    return igavox.Model(patches=[igavox.Patch(degrees=(2, 2, 2), knots=(k, k, k), weights=w)],
+                        control_points=g[None], source="folded cube")
 
 
 def _model(name):
     from igavox.demos import build
+    if name == "folded_cube":
+        return folded_cube()
     if not name.startswith("gismo:"):
         return build(name)
     from igavox.io import gismo
@@ -91,7 +109,9 @@ def frames(sigs_path=None):
             out.append({"case": f"{demo}:{res}:{interp}:{t}", "inside": int(a.stats[
                 "inside_voxels"]), "max_abs_diff": err})
     assert sum(c["inside"] for c in out) > 0
-    assert folded == [0], folded   # tensorBSpline.xml's patch 0 folds (tests/test_folds.py)
+    # the folded cube's patch 0 folds, and tensorBSpline.xml's (tests/test_folds.py)
+    assert folded == [0] * sum(c[0] in ("folded_cube", "gismo:hist2014/tensorBSpline.xml")
+                               for c in CASES), folded
     n_sigs = save(sigs, sigs_path) if sigs is not None else 0
     print(json.dumps({"frames": out, "signatures": n_sigs}))
 

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import HAVE_SHARED
+
 HERE = Path(__file__).parent
 
 
@@ -82,8 +84,11 @@ def test_simulator_frames_match_cpu(sim_frames):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     res = _last_json(r.stdout)["frames"]
     cases = {c["case"].rsplit(":", 1)[0] for c in res}
-    assert {"cube:8:exact", "twisted_bar:12:exact", "heart:16:exact", "heart:16:nearest",
-            "heart:16:shepard", "gismo:hist2014/tensorBSpline.xml:10:exact"} <= cases
+    want = {"cube:8:exact", "twisted_bar:12:exact", "heart:16:exact", "heart:16:nearest",
+            "heart:16:shepard", "folded_cube:10:exact"}
+    if HAVE_SHARED:
+        want.add("gismo:hist2014/tensorBSpline.xml:10:exact")
+    assert want <= cases, cases
     assert all(c["inside"] > 0 and c["max_abs_diff"] <= 1e-6 for c in res), res
 
 

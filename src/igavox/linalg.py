@@ -125,8 +125,18 @@ def tensor_apply(mats, x, axes) -> np.ndarray:
     """
     y = np.asarray(x, dtype=np.float64)
     for M, axis in zip(mats, axes):
-        y = np.moveaxis(np.einsum("ai,...i->...a", np.asarray(M, np.float64),
-                                  np.moveaxis(y, axis, -1), optimize=False), -1, axis)
+        M = np.asarray(M, np.float64)
+        # the contracted axis first and contiguous: whole contiguous slices at a time
+        ys = np.ascontiguousarray(np.moveaxis(y, axis, 0))
+        if M.ndim != 2 or M.shape[1] != ys.shape[0]:
+            raise ValueError(f"matrix of shape {M.shape} does not apply to an axis of "
+                             f"length {ys.shape[0]}")
+        out = np.empty((M.shape[0],) + ys.shape[1:])
+        for a in range(M.shape[0]):          # terms added in the order i = 0, 1, ...
+            np.multiply(ys[0], M[a, 0], out=out[a])
+            for i in range(1, M.shape[1]):
+                out[a] += M[a, i] * ys[i]
+        y = np.moveaxis(out, 0, axis)
     return y
 
 

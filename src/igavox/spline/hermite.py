@@ -58,6 +58,7 @@ def _operator_3d() -> np.ndarray:
 #: ``(64, 64)``: Bézier point ``a*16 + b*4 + c`` from Hermite value ``node*8 + der``.
 HERMITE_TO_BEZIER = _operator_3d()
 HERMITE_TO_BEZIER.setflags(write=False)
+_H1 = _operator_1d()
 
 
 def hermite_to_bezier(node_values: np.ndarray, scale_factors: np.ndarray | None = None
@@ -88,8 +89,12 @@ def hermite_to_bezier(node_values: np.ndarray, scale_factors: np.ndarray | None 
     if scale_factors is not None:
         s = np.asarray(scale_factors, dtype=np.float64).reshape(-1, 8, 8)
         x = x * s[..., None]
-    out = linalg.matmul(HERMITE_TO_BEZIER, x.reshape(E, 64, C))
-    out = out.reshape(E, 4, 4, 4, C)
+    # HERMITE_TO_BEZIER is the tensor product of the 1D map: apply it one direction
+    # at a time (16x fewer operations than the 64x64 product), in fixed-order sums.
+    # Axes of x: (E, k, j, i, d3, d2, d1, C) for node i + 2j + 4k, value d1 + 2 d2 + 4 d3;
+    # direction 1 pairs (i, d1) as the 1D map's column 2 i + d1.
+    y = x.reshape(E, 2, 2, 2, 2, 2, 2, C).transpose(0, 3, 6, 2, 5, 1, 4, 7)
+    out = linalg.tensor_apply([_H1] * 3, y.reshape(E, 4, 4, 4, C), (1, 2, 3))
     return out[0] if single else out
 
 
