@@ -46,13 +46,15 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(requires_shared)
 
 
-def _skip_without_shared():
-    pytest.skip(SHARED_REASON)
+def skip_without_shared():
+    """Skip the calling test (with :data:`SHARED_REASON`) when the data are absent."""
+    if not HAVE_SHARED:
+        pytest.skip(SHARED_REASON)
 
 
 def pytest_runtest_setup(item):
-    if not HAVE_SHARED and item.get_closest_marker("shared_data") is not None:
-        _skip_without_shared()
+    if item.get_closest_marker("shared_data") is not None:
+        skip_without_shared()
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -67,6 +69,5 @@ def pytest_terminal_summary(terminalreporter):
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    if not HAVE_SHARED:
-        _skip_without_shared()
+    skip_without_shared()
     return SHARED

@@ -40,7 +40,7 @@ from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
 
 from _naive import Boundary, classify, classify_dense
 from _refdata import gismo_volumes
-from conftest import SHARED
+from conftest import SHARED, shared_params, skip_without_shared
 
 METHODS = ("watertight", "newton")
 
@@ -65,6 +65,7 @@ def _model(key):
     if key.startswith("demo:"):
         from igavox.demos import build
         return build(key[5:])
+    skip_without_shared()
     if key == "LV242":
         pytest.importorskip("cmlibs.zinc")
         from igavox.io import cmiss
@@ -368,12 +369,12 @@ def _check_classification(key, method, *, n_random=50, n_boundary=120, n_disagre
     return failures, fr
 
 
-CLASSIFY_MODELS = ["demo:heart", "demo:aorta", "LV242", "CAP"] + GISMO_UNFOLDED
+CLASSIFY_MODELS = ["demo:heart", "demo:aorta", "LV242", "CAP"] + shared_params(GISMO_UNFOLDED)
 
 
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("key", CLASSIFY_MODELS)
-def test_classification_against_naive_inversion(shared_data, key, method):
+def test_classification_against_naive_inversion(key, method):
     small = key not in _RES
     failures, fr = _check_classification(
         key, method, **(dict(n_random=25, n_boundary=75, n_disagree=75) if small else {}))

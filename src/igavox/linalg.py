@@ -94,9 +94,9 @@ def inv(a) -> np.ndarray:
         ``a`` is not square or is singular to working precision.
     """
     a = np.array(a, dtype=np.float64)
-    n = a.shape[0]
-    if a.ndim != 2 or a.shape[1] != n:
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
         raise ValueError(f"inv needs a square matrix, got shape {a.shape}")
+    n = a.shape[0]
     m = np.concatenate([a, np.eye(n)], axis=1)
     scale = float(np.abs(a).max(initial=0.0))
     for k in range(n):

@@ -271,7 +271,8 @@ def build(**options) -> Model:
             phi = np.radians(np.mod(120.0 * sector + np.array([0.0, 60.0, 120.0]), 360.0))
             wv0 = np.array([1.0, 0.5, 1.0])
             rad = np.array([1.0, 2.0, 1.0])
-            hv = linalg.matmul(Rv, np.stack([wv0 * rad * np.cos(phi), wv0 * rad * np.sin(phi), wv0], -1))
+            hv = linalg.matmul(Rv, np.stack([wv0 * rad * np.cos(phi),
+                                             wv0 * rad * np.sin(phi), wv0], -1))
             wv = hv[:, 2]
             Cx, Cy = hv[:, 0] / wv, hv[:, 1] / wv
             off = (a[:, None, None, None] * (Cx[None, :, None, None] * M1[None, None]
