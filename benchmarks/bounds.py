@@ -24,7 +24,7 @@ from _machine import describe  # noqa: E402
 def main(argv) -> None:
     from igavox.demos import build
     from igavox.spline.extraction import BezierMesh, faces_bounds
-    from igavox.voxelize.pipeline import model_bounds
+    from igavox.grid import model_bounds
     out = {}
     for demo in (argv[0].split(",") if argv else ["heart", "aorta"]):
         m = build(demo)

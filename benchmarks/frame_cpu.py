@@ -23,7 +23,8 @@ from _machine import describe  # noqa: E402
 
 def main(argv) -> None:
     from igavox.demos import build
-    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+    from igavox.voxelize.voxelizer import Voxelizer
+    from igavox.voxelize.options import VoxelizeOptions
     demo = argv[0] if argv else "heart"
     res = int(argv[1]) if len(argv) > 1 else 256
     interps = argv[2].split(",") if len(argv) > 2 else ["exact", "nearest"]

@@ -78,7 +78,8 @@ def _time_frames(vox, frames, batch) -> tuple[list[float], dict]:
 
 
 def run_config(model, demo, res, interp, mode, n_frames) -> dict:
-    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+    from igavox.voxelize.voxelizer import Voxelizer
+    from igavox.voxelize.options import VoxelizeOptions
     o = VoxelizeOptions(resolution=res, interp=interp, fields=FIELDS.get(demo))
     frames = [1 + (k * 7) % (model.n_frames - 1) for k in range(n_frames)]
     batch = mode == "batch"
@@ -108,7 +109,8 @@ def run_config(model, demo, res, interp, mode, n_frames) -> dict:
 
 def all_frames(model, res, deadline) -> dict:
     """Every frame of ``model`` at ``res`` in GPU batch mode (stops at ``deadline``)."""
-    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+    from igavox.voxelize.voxelizer import Voxelizer
+    from igavox.voxelize.options import VoxelizeOptions
     vox = Voxelizer(model, VoxelizeOptions(resolution=res, fields=FIELDS["heart"]),
                     backend="cuda", defer=True, in_flight=4)
     vox.frame(0).ready()

@@ -210,7 +210,8 @@ def run_route(route, model, mesh, t, vox, vf, *, m, budget, fields, field_map):
 
 
 def igavox_frame(model, t, resolution, fields, repeat):
-    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+    from igavox.voxelize.voxelizer import Voxelizer
+    from igavox.voxelize.options import VoxelizeOptions
     t0 = time.perf_counter()
     vox = Voxelizer(model, VoxelizeOptions(resolution=resolution, fields=fields),
                     frames=[t])

@@ -40,8 +40,8 @@ def _dir_bytes(path: str, sub: str | None = None) -> int:
 def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
     """Run one configuration in this process and return its figures."""
     from igavox.demos import build
-    from igavox.voxelize.pipeline import VoxelizeOptions
-    from igavox.voxelize.run import run_voxelize
+    from igavox.voxelize.options import VoxelizeOptions
+    from igavox.voxelize.jobs.run import run_voxelize
     t0 = time.perf_counter()
     model = build(demo)
     t_build = time.perf_counter() - t0

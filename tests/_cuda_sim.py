@@ -59,10 +59,10 @@ def _model(name):
 def compare_geometry(cpu, gpu, what):
     """The device's element nets and fold-check bounds against the CPU's, per element."""
     from igavox.spline.folds import element_bounds
-    geo = gpu._cuda_rays().geometry
-    nets, _ = cpu.elements.flat_nets(cpu._bez)
+    geo = gpu.rays.geometry
+    nets, _ = cpu.elements.flat_nets(cpu.rays.bez)
     assert np.array_equal(geo.nets.copy_to_host(), nets), f"{what}: extracted nets differ"
-    ref = np.stack(element_bounds(cpu.mesh, cpu._bez))
+    ref = np.stack(element_bounds(cpu.mesh, cpu.rays.bez))
     assert np.allclose(geo.h_bounds, ref, rtol=1e-12, atol=0), f"{what}: fold bounds differ"
 
 
@@ -94,7 +94,8 @@ def frames(sigs_path=None):
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
         from _cuda_ptx import install_recorder, save
         sigs = install_recorder()
-    from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+    from igavox.voxelize.voxelizer import Voxelizer
+    from igavox.voxelize.options import VoxelizeOptions
     out = []
     folded = []
     for demo, res, interp in CASES:
@@ -119,8 +120,8 @@ def frames(sigs_path=None):
 def stores(tmp):
     from igavox.demos import build
     from igavox.store import VoxelStore
-    from igavox.voxelize.pipeline import VoxelizeOptions
-    from igavox.voxelize.run import run_voxelize
+    from igavox.voxelize.options import VoxelizeOptions
+    from igavox.voxelize.jobs.run import run_voxelize
     m = build("heart", n_frames=4)
     o = VoxelizeOptions(resolution=12)
     frames = list(range(4))

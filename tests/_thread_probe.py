@@ -64,8 +64,8 @@ def main(argv):
         print(json.dumps(threads()))
         return 0
     if argv[0] == "voxelize":
-        from igavox.voxelize.pipeline import VoxelizeOptions
-        from igavox.voxelize.run import run_voxelize
+        from igavox.voxelize.options import VoxelizeOptions
+        from igavox.voxelize.jobs.run import run_voxelize
         store, name, res, frames, interp = argv[1:6]
         a, b = (int(x) for x in frames.split(":"))
         run_voxelize(_model(name), store, frames=list(range(a, b)),

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from igavox.store import FieldSpec, StoreSpec, VoxelStore
-from igavox.voxelize.grid import VoxelGrid
+from igavox.grid import VoxelGrid
 
 GRID = VoxelGrid(origin=(-6.0, -5.0, -4.0), spacing=0.5, shape=(24, 20, 16))
 TIMES = (0.0, 0.25, 0.5, 0.75)

@@ -35,8 +35,9 @@ import math
 import numpy as np
 import pytest
 
-from igavox.voxelize.intersect import CHORD_FRACTION
-from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+from igavox.voxelize.intersect.faces.faces import CHORD_FRACTION
+from igavox.voxelize.voxelizer import Voxelizer
+from igavox.voxelize.options import VoxelizeOptions
 
 from _naive import Boundary, classify, classify_dense
 from _refdata import gismo_volumes
@@ -108,8 +109,8 @@ def _defect_rays(vox, fr):
     :func:`fill.infill`, whose per-ray counters the frame sums.  The reproduction is
     checked: same labels bit for bit, same defect total.
     """
-    from igavox.voxelize.fill import infill
-    from igavox.voxelize.intersect import find_crossings
+    from igavox.voxelize.rays.infill import infill
+    from igavox.voxelize.intersect.faces.faces import find_crossings
     o, g, m = vox.options, vox.grid, vox.model
     bez = vox.mesh.extract(m.control_points(0))
     cr = find_crossings(vox.mesh, bez, g, method=o.intersect,
@@ -171,7 +172,7 @@ def _sample(key, vox, labels, other, rng, *, n_random, n_boundary, n_disagree):
     dis = np.flatnonzero(flat_in != (other.reshape(-1) > 0))
     B = _boundary(key)
     lo, hi = B.samples.reshape(-1, 3).min(0), B.samples.reshape(-1, 3).max(0)
-    allxyz = vox._voxel_xyz(np.arange(flat_in.size))
+    allxyz = vox.grid.voxel_centres(np.arange(flat_in.size))
     in_box = np.all((allxyz >= lo) & (allxyz <= hi), axis=1)
 
     def some(pool, n):
@@ -193,7 +194,7 @@ def _truth(key, vox, flat):
     cache = _TRUTH.setdefault(key, {})
     new = np.array([f for f in flat if f not in cache], np.int64)
     if len(new):
-        xyz = vox._voxel_xyz(new)
+        xyz = vox.grid.voxel_centres(new)
         t = classify(_model(key), 0, xyz)
         # A converged root inside the parameter domain proves a centre inside; failing
         # to find one proves nothing: centres called outside are searched again from a
@@ -297,7 +298,7 @@ def test_reference_normals_point_outward(shared_data, key):
     B = _boundary(key)
     checked = 0
     for f, t in zip(pick, truth):
-        x = vox._voxel_xyz(np.array([f]))[0]
+        x = vox.grid.voxel_centres(np.array([f]))[0]
         r = B.nearest(x)
         p, n = r["point"], r["near"][0][4]
         if r["distance"] < 1e-3 * vox.grid.spacing or not np.all(np.isfinite(n)):
@@ -341,7 +342,7 @@ def _check_classification(key, method, *, n_random=50, n_boundary=120, n_disagre
     cosines, folds = [], []
     failures = []
     for i in bad:
-        x = vox._voxel_xyz(flat[i:i + 1])[0]
+        x = vox.grid.voxel_centres(flat[i:i + 1])[0]
         r = B.nearest(x, neighbourhood=CHORD_FRACTION * h)
         kind, why = _near_silhouette(r["near"], d, h)
         dist = r["distance"]

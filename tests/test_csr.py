@@ -1,7 +1,7 @@
 """The SciPy-free sparse helpers against SciPy (a peer library used only here).
 
 ``igavox.spline.csr`` stores the extraction operators and
-``igavox.voxelize.topology`` matches coincident faces, edges and corners
+``igavox.voxelize.intersect.topology`` matches coincident faces, edges and corners
 without SciPy; both must give SciPy's results exactly.
 """
 
@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from igavox.demos import build as build_demo
 from igavox.spline import csr
 from igavox.spline.extraction import BezierMesh
-from igavox.voxelize.topology import _components, _pairs
+from igavox.voxelize.intersect.faces.topology import _components, _pairs
 
 
 def _random(rng, shape, density):

@@ -23,9 +23,9 @@ from igavox.demos import build  # noqa: E402
 from igavox.errors import IgavoxError  # noqa: E402
 from igavox.store import VoxelStore  # noqa: E402
 from igavox.store.integrity import verify  # noqa: E402
-from igavox.voxelize.distributed import local_cluster, worker_cache_info  # noqa: E402
-from igavox.voxelize.pipeline import VoxelizeOptions  # noqa: E402
-from igavox.voxelize.run import run_voxelize  # noqa: E402
+from igavox.voxelize.jobs.distributed import local_cluster, worker_cache_info  # noqa: E402
+from igavox.voxelize.options import VoxelizeOptions  # noqa: E402
+from igavox.voxelize.jobs.run import run_voxelize  # noqa: E402
 
 # the store's lock files sit beside the zarr hierarchy; zarr's listing warns about them
 pytestmark = pytest.mark.filterwarnings("ignore:Object at igavox.lock")

@@ -15,7 +15,7 @@ from igavox.cli import main
 from igavox.errors import IgavoxError
 from igavox.export import export_store
 from igavox.store import FieldSpec, StoreSpec, VoxelStore
-from igavox.voxelize.grid import VoxelGrid
+from igavox.grid import VoxelGrid
 
 vtk = pytest.importorskip("vtk", reason="the export extra (vtk) is not installed")
 nrrd = pytest.importorskip("nrrd", reason="the export extra (pynrrd) is not installed")

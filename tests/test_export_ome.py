@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from igavox.store import FieldSpec, StoreSpec, VoxelStore
-from igavox.voxelize.grid import VoxelGrid
+from igavox.grid import VoxelGrid
 
 ts = pytest.importorskip("tensorstore", reason="tensorstore is not installed (test extra)")
 

@@ -149,7 +149,7 @@ def test_model_bounds_is_the_box_of_every_frames_face_nets(demo):
     """The fused kernel (no nets) against extract_faces + faces_bounds, to the last bit."""
     from igavox.demos import build
     from igavox.spline.extraction import BezierMesh, faces_bounds
-    from igavox.voxelize.pipeline import model_bounds
+    from igavox.grid import model_bounds
     m = build(demo, n_frames=5) if demo == "heart" else build(demo)
     mesh = BezierMesh(m)
     frames = list(range(m.n_frames))

@@ -5,9 +5,15 @@ import pytest
 
 from igavox.demos import build
 from igavox.derived import derive
-from igavox.voxelize.fieldeval import (derive_codes, gauss_fields, gauss_lagrange,
-                                       lagrange_denominators, support_points)
-from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+from igavox.voxelize.rays.fields import (
+    derive_codes,
+    gauss_fields,
+    gauss_lagrange,
+    lagrange_denominators,
+    support_points,
+)
+from igavox.voxelize.voxelizer import Voxelizer
+from igavox.voxelize.options import VoxelizeOptions
 
 
 def test_gauss_fields_is_lagrange_then_derive():
@@ -55,7 +61,7 @@ def test_nearest_gauss_points_match_brute_force():
         for k, e in enumerate(blk.elements):
             pos[e] = evaluate_bezier(nets[k:k + 1, ..., :4], gp,
                                      element=np.zeros(len(gp), np.int64))
-    xyz = vox._voxel_xyz(inside)
+    xyz = vox.grid.voxel_centres(inside)
     d2 = ((xyz[:, None, :] - pos[elem]) ** 2).sum(-1)
     best = d2.argmin(axis=1)
     vals = f.frame(3)[elem, best]
@@ -92,7 +98,7 @@ def test_point_modes_on_multielement_patches_match_brute_force(interp, power):
     ptr, idx = support_points(m)
     pts = m.control_points(0)
     vals = m.fields["position"].frame(0)
-    xyz = vox._voxel_xyz(inside)
+    xyz = vox.grid.voxel_centres(inside)
     got_x = fr.fields["position_x"].reshape(-1)[inside]
     got_m = fr.fields["position_magnitude"].reshape(-1)[inside]
     want = np.empty((len(inside), 3))

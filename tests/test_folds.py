@@ -128,7 +128,8 @@ def test_synthetic_folds_and_clean_shapes():
 
 def test_collapsed_apex_is_not_a_fold():
     from igavox.demos import build
-    from igavox.voxelize.pipeline import VoxelizeOptions, Voxelizer
+    from igavox.voxelize.options import VoxelizeOptions
+    from igavox.voxelize.voxelizer import Voxelizer
     m = build("heart")
     vox = Voxelizer(m, VoxelizeOptions(resolution=16, fields=()), frames=[0])
     for t in (0, 57):

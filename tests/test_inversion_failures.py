@@ -1,12 +1,13 @@
 """Inversion failures: centres on a seam reached through a collapsed face, and what a
-voxel that still fails carries (issue 13, items 12 and 13)."""
+voxel that still fails carries."""
 
 import numpy as np
 import pytest
 
 from igavox.demos import build
 from igavox.spline.evaluate import evaluate_volume
-from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions
+from igavox.voxelize.voxelizer import Voxelizer
+from igavox.voxelize.options import VoxelizeOptions
 
 
 def _images(model, frame, patch, u):
@@ -28,7 +29,7 @@ def test_aorta_rays_in_the_seam_plane_through_the_centre_line_invert():
     fr = vox.frame(0)
     lab = fr.labels.reshape(-1)
     ins = np.flatnonzero(lab)
-    xyz = vox._voxel_xyz(ins)
+    xyz = vox.grid.voxel_centres(ins)
     seam = ins[xyz[:, 1] == 0.0]
     arch = {p for s in range(3, 6) for p in (3 * s, 3 * s + 2)}
     assert len(seam) > 50 and set((lab[seam] - 1).tolist()) & arch  # the case is exercised
@@ -46,7 +47,7 @@ def test_aorta_rays_in_the_seam_plane_through_the_centre_line_invert():
         assert np.all((u >= dom[:, 0] - 1e-6) & (u <= dom[:, 1] + 1e-6))
         x = _images(m, 0, int(p), u)
         # xi is stored as float32: 1e-7 relative in u is ~1e-6 of the model size
-        assert np.abs(x - vox._voxel_xyz(sel)).max() <= 1e-5 * size, p
+        assert np.abs(x - vox.grid.voxel_centres(sel)).max() <= 1e-5 * size, p
 
 
 @pytest.mark.parametrize("name, interp", [("twisted_bar", "exact"), ("twisted_bar", "shepard"),
@@ -115,7 +116,7 @@ def test_heart_values_beyond_range_are_extension_values_and_counted():
 def test_store_keeps_flags_without_store_xi(tmp_path):
     # the store records every voxel's inversion status even without --store-xi, so a
     # failed voxel (NaN fields) can be told from one outside the model (NaN too)
-    from igavox.voxelize.run import run_voxelize
+    from igavox.voxelize.jobs.run import run_voxelize
     m = build("twisted_bar")
     opts = VoxelizeOptions(resolution=20, max_iter=1)
     path = tmp_path / "s.zarr"

@@ -18,21 +18,21 @@ def test_every_recorded_signature_parses_back():
     for name, sig in items:
         assert str(precompile._parse(sig)) == sig, name
     # the heaviest kernel first; uint32 label twins only when asked for
-    assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.fill.invert_rays"
+    assert precompile.planned("voxelize")[0][0] == "igavox.voxelize.rays.invert.invert_rays"
     assert not any("uint32" in s for n, s in precompile.planned("voxelize")
                    if n in warmup.LABEL_KERNELS)
     # the cost table names recorded kernels (else its order silently decays)
     assert set(precompile.COSTS) <= set(recorded), set(precompile.COSTS) - set(recorded)
     vox = [n for n, _ in precompile.planned("voxelize")]
     assert all(n.startswith(precompile.GROUPS["voxelize"]) for n in vox)
-    assert "igavox.voxelize.fill.infill" in vox and "igavox.voxelize.newton.newton_fill" not in vox
+    assert "igavox.voxelize.rays.infill.infill" in vox and "igavox.voxelize.intersect.newton.newton_fill" not in vox
 
 
 _RUNS = """
 import json, os, sys
 from igavox.demos import build
-from igavox.voxelize.pipeline import VoxelizeOptions
-from igavox.voxelize.run import run_voxelize
+from igavox.voxelize.voxelizer import VoxelizeOptions
+from igavox.voxelize.jobs.run import run_voxelize
 from igavox.warmup import signatures
 m = build("heart", n_frames=3)
 for interp in ("exact", "nearest", "shepard"):
@@ -61,7 +61,7 @@ _CHILD = """
 import json, sys
 from igavox import precompile as p
 names = ("igavox.derived._von_mises", "igavox.spline._kernels.gather_rows4",
-         "igavox.voxelize.order._bucket")
+         "igavox.voxelize.intersect.order._bucket")
 items = [x for x in p.planned("all") if x[0] in names]
 step = sys.argv[1]
 if step == "compile":

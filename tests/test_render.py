@@ -10,7 +10,7 @@ from igavox.render import Renderer, raycast, render_frame, to_rgb8
 from igavox.render.overlay import nice_ticks
 from igavox.store import FieldSpec, StoreSpec, VoxelStore
 from igavox.view import ViewSpec, colormap_table
-from igavox.voxelize.grid import VoxelGrid
+from igavox.grid import VoxelGrid
 
 N, R = 40, 0.4          # a ball of radius R in the unit cube, N voxels per side
 

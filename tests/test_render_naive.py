@@ -13,7 +13,7 @@ import pytest
 
 from igavox.render import raycast
 from igavox.view import ViewSpec, label_table, transfer_function
-from igavox.voxelize.grid import VoxelGrid
+from igavox.grid import VoxelGrid
 
 STOP = 0.99
 

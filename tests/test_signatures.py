@@ -92,8 +92,8 @@ def test_no_path_compiles_an_unlisted_signature(listed):
     extra = {k: v for k, v in extra.items() if v}
     assert not extra, f"signatures not in {os.path.basename(SIGNATURES_FILE)}: {extra}"
     # the paths reach the main kernels of every stage
-    for name in ("igavox.voxelize.fill.invert_rays", "igavox.voxelize.fill.infill",
-                 "igavox.voxelize.watertight._raster_fill_task", "igavox.store.cast._cast_stats"):
+    for name in ("igavox.voxelize.rays.invert.invert_rays", "igavox.voxelize.rays.infill.infill",
+                 "igavox.voxelize.intersect.watertight._raster_fill_task", "igavox.store.cast._cast_stats"):
         assert name in listed and name in held, name
 
 
@@ -114,7 +114,7 @@ def test_label_kernels_are_listed_for_uint16_and_uint32(listed):
 #: ``volume_by_jacobian``, ``folds.det_bernstein``, ``fieldeval.gauss_lagrange``)
 _API_ONLY = {"igavox.spline._kernels.element_checks", "igavox.spline._kernels.tensor_jacobians",
              "igavox.spline.detj.weights_range", "igavox.spline.folds._det_numerator",
-             "igavox.voxelize.fieldeval._gauss_lagrange"}
+             "igavox.voxelize.rays.fields._gauss_lagrange"}
 
 
 def _jitted(fn) -> bool:

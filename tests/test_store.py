@@ -19,7 +19,7 @@ import igavox
 from igavox.store import layout as store_layout
 from igavox.errors import IgavoxError
 from igavox.store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
-from igavox.voxelize.grid import VoxelGrid
+from igavox.grid import VoxelGrid
 
 GRID = VoxelGrid(origin=(-1.0, 2.0, 0.5), spacing=0.25, shape=(12, 10, 8))   # (X, Y, Z)
 TIMES = (0.0, 0.1, 0.2, 0.3)

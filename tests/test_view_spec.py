@@ -10,7 +10,7 @@ from igavox.store import FieldSpec, StoreSpec, VoxelStore
 from igavox.view import (Camera, Plane, ViewSpec, colormap_table, default_view, label_table,
                          mean_chord, resolve, transfer_function)
 from igavox.view.quantize import dequantize, quantize
-from igavox.voxelize.grid import VoxelGrid
+from igavox.grid import VoxelGrid
 
 FULL = {
     "version": 1,

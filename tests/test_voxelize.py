@@ -5,7 +5,9 @@ import pytest
 
 from igavox.demos import build
 from igavox.io import gismo
-from igavox.voxelize.pipeline import Voxelizer, VoxelizeOptions, model_bounds, voxelize
+from igavox.voxelize.voxelizer import Voxelizer, voxelize
+from igavox.voxelize.options import VoxelizeOptions
+from igavox.grid import model_bounds
 
 from _naive import Boundary, classify, distance_to_boundary
 
@@ -19,11 +21,11 @@ def _check_against_naive(model, vox, fr, rng, n=150, tol_boundary=None):
     # sample inside voxels and outside voxels near the model (inside its box)
     pick_in = rng.choice(inside, size=min(n, len(inside)), replace=False)
     box = model_bounds(model, vox.mesh, [0])
-    xyz_out = vox._voxel_xyz(outside)
+    xyz_out = vox.grid.voxel_centres(outside)
     near = outside[np.all((xyz_out >= box[0]) & (xyz_out <= box[1]), axis=1)]
     pick_out = rng.choice(near, size=min(n, len(near)), replace=False)
     pick = np.r_[pick_in, pick_out]
-    xyz = vox._voxel_xyz(pick)
+    xyz = vox.grid.voxel_centres(pick)
     truth = classify(model, 0, xyz)
     got = labels[pick].astype(np.int64)
     # a voxel may go to either of two patches sharing a face: compare inside/outside
@@ -105,7 +107,7 @@ def test_exact_reproduces_affine_field_and_reports_other_modes(name, resolution,
                                            fields=("position:x", "position:y", "position:z")))
         fr = vox.frame(0)
         ins = np.flatnonzero(fr.labels.reshape(-1))
-        xyz = vox._voxel_xyz(ins)
+        xyz = vox.grid.voxel_centres(ins)
         scale = np.abs(xyz).max()
         # every inside voxel, flagged ones included
         errs[interp] = max(np.abs(fr.fields[f"position_{c}"].reshape(-1)[ins] - xyz[:, i]).max()
@@ -123,7 +125,7 @@ def test_exact_reproduces_affine_field_and_reports_other_modes(name, resolution,
             # 0.27 voxel at 64R: on the cylinder shell it measured 0.32 voxel for a centre
             # 0.0035 of the wall thickness outside)
             boundary = Boundary(m, 0)
-            for x in vox._voxel_xyz(pick):
+            for x in vox.grid.voxel_centres(pick):
                 assert boundary.nearest(x)["distance"] <= 0.27 * vox.grid.spacing
             n_flagged = int((flags != 0).sum())
     with capsys.disabled():
@@ -149,7 +151,7 @@ def test_voxelize_api_returns_one_frame():
 @pytest.mark.parametrize("sizes", [(3, 3, 3), (2, 2, 2), (4, 4, 4), (2, 3, 4)])
 def test_gauss_lagrange_kernel_matches_numpy_twin(sizes):
     # 3x3x3 takes the sum-factorized path, the others the tensor-weight path
-    from igavox.voxelize.fieldeval import gauss_lagrange
+    from igavox.voxelize.rays.fields import gauss_lagrange
     from igavox.spline.basis import gauss_legendre
     rng = np.random.default_rng(4)
     gs = [gauss_legendre(n)[0] for n in sizes]
@@ -233,7 +235,7 @@ def test_overlapping_patches_are_reported(tmp_path, capsys):
     m = _boxes_model(boxes)
     vox = Voxelizer(m, VoxelizeOptions(resolution=37, fields=()))
     fr = vox.frame(0)
-    xyz = vox._voxel_xyz(np.arange(fr.labels.size))
+    xyz = vox.grid.voxel_centres(np.arange(fr.labels.size))
     inside = np.array([np.all((xyz > lo) & (xyz < hi), axis=1) for lo, hi in boxes])
     # no voxel centre on a box face, so the truth is unambiguous
     for lo, hi in boxes:
@@ -305,7 +307,7 @@ def test_input_checksum_sees_every_frame_and_field(tmp_path):
     import hashlib
     from igavox import from_arrays
     from igavox.io import native
-    from igavox.voxelize.run import model_checksum
+    from igavox.model import model_checksum
     k = np.array([0.0, 0.0, 1.0, 1.0])
     g = np.stack(np.meshgrid(*3 * [np.array([0.0, 1.0])], indexing="ij"), -1)
     cps = np.stack([g, 1.1 * g, 1.2 * g, 1.3 * g, 1.4 * g])

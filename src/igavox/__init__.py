@@ -1,11 +1,6 @@
 """igavox: isogeometric analysis time series to voxel frames and animated volumes."""
 
-from importlib.metadata import PackageNotFoundError, version as _version
-
-try:
-    __version__ = _version("igavox")
-except PackageNotFoundError:  # running from a source tree
-    __version__ = "0.0.0+src"
+from .version import __version__
 
 # before anything imports numba: one kernel cache per user, igavox and Python version
 from .jit import configure_cache as _configure_cache  # noqa: E402

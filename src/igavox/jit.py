@@ -34,7 +34,7 @@ def cache_dir() -> str:
     """The per-user numba cache folder of this igavox and Python version."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return os.environ["NUMBA_CACHE_DIR"]
-    from . import __version__
+    from .version import __version__
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     py = f"py{sys.version_info[0]}{sys.version_info[1]}"
     return os.path.join(base, "igavox", f"numba-{__version__}-{py}")

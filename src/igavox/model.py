@@ -16,6 +16,8 @@ C order of the patch's ``(eu, ev, ew)`` element grid.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 from typing import Any, Mapping, Protocol, Sequence
 
@@ -24,7 +26,7 @@ import numpy as np
 from .errors import ModelError, where
 from .spline.basis import unique_spans
 
-__all__ = ["Patch", "Field", "Model", "FrameSource", "FIELD_KINDS",
+__all__ = ["Patch", "Field", "Model", "FrameSource", "model_checksum", "FIELD_KINDS",
            "FIELD_LOCATIONS", "TENSOR_COMPONENTS", "VECTOR_COMPONENTS"]
 
 FIELD_KINDS = {"scalar": 1, "vector": 3, "tensor": 6}
@@ -422,3 +424,40 @@ def _validate_patch(p: Patch, loc: str) -> None:
         if np.any(w <= 0):
             raise ModelError(f"{loc}: weight {w.min():g} is not positive "
                              f"(control point {int(np.argmin(w.reshape(-1)))})")
+
+
+def model_checksum(model) -> str:
+    """SHA-256 of the input: its files when the reader names them, a demo's recipe, else
+    its arrays (every frame)."""
+    h = hashlib.sha256()
+    meta = model.metadata
+    if str(model.source).startswith("demo:") and "demo" in meta:
+        # a built-in demo is a deterministic function of its recipe and the code: hash
+        # those (computing every frame of the aorta just to hash it takes 2 s)
+        from .version import __version__
+        recipe = {"demo": meta["demo"], "options": meta.get("options", {}),
+                  "igavox": __version__}
+        h.update(json.dumps(recipe, sort_keys=True, default=repr).encode())
+        return "sha256:" + h.hexdigest()
+    files = meta.get("files")
+    if files:
+        for f in files:
+            with open(f, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(block)
+        return "sha256:" + h.hexdigest()
+    for p in model.patches:
+        h.update(np.asarray(p.degrees, np.int64).tobytes())
+        for k in p.knots:
+            h.update(np.asarray(k, np.float64).tobytes())
+        if p.weights is not None:
+            h.update(np.asarray(p.weights, np.float64).tobytes())
+    h.update(np.asarray(model.times, np.float64).tobytes())
+    # every frame: a resumed run must not mix frames of two different inputs
+    for t in range(model.n_frames):
+        h.update(np.ascontiguousarray(model.control_points(t)).data)
+    for name, f in sorted(model.fields.items()):
+        h.update(name.encode())
+        for t in range(model.n_frames):
+            h.update(np.ascontiguousarray(f.frame(t)).data)
+    return "sha256:" + h.hexdigest()

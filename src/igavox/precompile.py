@@ -1,7 +1,7 @@
 """A cold first run compiles its numba kernels in parallel worker processes.
 
 numba compiles one kernel at a time in one thread, and a cold ``igavox
-voxelize`` needs about 40 of them (100 s of compile on one core of this
+voxelize`` needs about 40 of them (about 100 s of compile on one core of a
 2-core machine, half of it in the inversion kernel alone).  The kernels are
 independent, so :func:`compile_parallel` hands the cold ones to one worker
 process per core (``python -m igavox.precompile``), heaviest first, from a
@@ -41,32 +41,32 @@ GROUPS = {
 #: inputs: the fold check's subdivision of elements whose bounds are in doubt (15 s).
 #: ``igavox warmup`` (the quick start's) compiles them; otherwise they compile on first
 #: use (with the in-process notice), not on every cold voxelize
-EXCLUDED = {"voxelize": ("igavox.voxelize.newton.", "igavox.voxelize.fieldeval.eval_at",
+EXCLUDED = {"voxelize": ("igavox.voxelize.intersect.newton.", "igavox.voxelize.rays.fields.eval_at",
                          "igavox.spline._kernels.element_summary",
                          "igavox.spline._kernels.net_boxes",
                          "igavox.spline.folds._refine_one")}
 
 #: cold-compile seconds of the heaviest kernels, compiled one after the other in one
-#: process on this 2-core machine (nested helpers inside the first kernel that needs
+#: process on a 2-core machine (nested helpers inside the first kernel that needs
 #: them): started first, so that the longest one does not start last.  A name here
 #: that is not a recorded kernel fails tests/test_precompile.py.
 COSTS = {
-    "igavox.voxelize.fill.invert_rays": 35.5,
-    "igavox.voxelize.tessellate._face_plan_task": 17.5,
+    "igavox.voxelize.rays.invert.invert_rays": 35.5,
+    "igavox.voxelize.intersect.tessellate._face_plan_task": 17.5,
     "igavox.render.kernels.render_tiles": 14.0,
-    "igavox.voxelize.newton.newton_fill": 10.5,
+    "igavox.voxelize.intersect.newton.newton_fill": 10.5,
     "igavox.spline.folds._refine_one": 15.0,
-    "igavox.voxelize.fieldeval.eval_at": 9.2,
+    "igavox.voxelize.rays.fields.eval_at": 9.2,
     "igavox.spline.folds._exact_task": 7.2,
-    "igavox.voxelize.fieldeval._gauss_task": 5.8,
-    "igavox.voxelize.order._order_task": 4.6,
-    "igavox.voxelize.watertight._raster_fill_task": 4.4,
-    "igavox.voxelize.tessellate._face_build_task": 3.8,
+    "igavox.voxelize.rays.fields._gauss_task": 5.8,
+    "igavox.voxelize.intersect.order._order_task": 4.6,
+    "igavox.voxelize.intersect.watertight._raster_fill_task": 4.4,
+    "igavox.voxelize.intersect.tessellate._face_build_task": 3.8,
     "igavox.spline._kernels.element_summary": 3.7,
-    "igavox.voxelize.fieldeval._point_task": 2.6,
-    "igavox.voxelize.watertight.raster_count": 2.3,
+    "igavox.voxelize.rays.fields._point_task": 2.6,
+    "igavox.voxelize.intersect.watertight.raster_count": 2.3,
     "igavox.spline.folds._screen_task": 2.2,
-    "igavox.voxelize.fill.infill": 1.9,
+    "igavox.voxelize.rays.infill.infill": 1.9,
 }
 
 
@@ -213,7 +213,7 @@ def _package_stamp() -> str:
 def _tree_stamp(root: str) -> str:
     import numba
 
-    from . import __version__
+    from .version import __version__
     h = hashlib.sha1(f"{__version__} {numba.__version__} {sys.version}".encode())
     for base, dirs, files in os.walk(root):
         dirs.sort()

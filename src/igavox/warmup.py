@@ -29,7 +29,7 @@ __all__ = ["warmup", "igavox_dispatchers", "signatures", "SIGNATURES_FILE", "LAB
 SIGNATURES_FILE = os.path.join(os.path.dirname(__file__), "kernel_signatures.json")
 
 #: Kernels whose label arrays are uint16, or uint32 for models of 65,535 patches or more.
-LABEL_KERNELS = ("igavox.voxelize.fill.infill", "igavox.voxelize.fill.invert_rays")
+LABEL_KERNELS = ("igavox.voxelize.rays.infill.infill", "igavox.voxelize.rays.invert.invert_rays")
 
 
 def igavox_dispatchers() -> dict:
@@ -76,8 +76,8 @@ def _steps(tmp: str):
     """(label, callable) pairs: the code paths, cheapest first."""
     from .demos import build
     from .info import summarize
-    from .voxelize.pipeline import VoxelizeOptions
-    from .voxelize.run import run_voxelize
+    from .voxelize.options import VoxelizeOptions
+    from .voxelize.jobs.run import run_voxelize
 
     models = {}
 
@@ -105,7 +105,7 @@ def _steps(tmp: str):
         holder["xi"] = vox("heart", "float16", store_xi=True, fields=())
 
     def add():
-        from .voxelize.addfields import add_fields
+        from .voxelize.jobs.add_fields import add_fields
         add_fields(holder["xi"], model("heart"), None)
 
     def render():

@@ -43,7 +43,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .. import __version__
+    from ..version import __version__
     parser = _Parser(prog="igavox", description="Isogeometric analysis results to "
                      "animated voxel volumes.")
     parser.add_argument("--version", action="version", version=f"igavox {__version__}")

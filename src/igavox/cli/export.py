@@ -33,7 +33,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from ..export import export_store
-    from .voxelize import Progress
+    from .progress import Progress
     options = {}
     if args.format in ("vti", "vtkhdf"):
         options["compress"] = args.compress

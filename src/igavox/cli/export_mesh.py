@@ -27,8 +27,8 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from ..export.mesh_write import write_mesh
-    from ..voxelize.run import parse_frames
-    from .voxelize import Progress
+    from ..selection import parse_frames
+    from .progress import Progress
     src = args.models if len(args.models) > 1 else args.models[0]
     model = load_model(src, args)
     frames = parse_frames(args.frames, model.n_frames)

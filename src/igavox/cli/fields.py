@@ -26,7 +26,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..voxelize.addfields import add_fields
+    from ..voxelize.jobs.add_fields import add_fields
     src = args.models if len(args.models) > 1 else args.models[0]
     model = load_model(src, args)
     added, kept = add_fields(args.store, model, args.fields, dtype=args.dtype,

@@ -13,6 +13,7 @@ import os
 import time
 
 from ..errors import IgavoxError
+from ..selection import parse_frames
 
 MOVIES = (".mp4", ".gif")
 VIEW_FILE = "view.json"
@@ -54,32 +55,6 @@ def parse_size(text: str | None):
         raise IgavoxError(f"--size {text!r}: expected WIDTHxHEIGHT such as 1920x1080 "
                           "(1 to 16384 each)")
     return size
-
-
-def parse_frames(text: str, n: int) -> list[int]:
-    """``a:b:s`` (Python slice, parts optional) or one index, over the store's ``n`` frames."""
-    parts = text.split(":")
-    try:
-        vals = [int(x) if x.strip() else None for x in parts]
-    except ValueError:
-        vals = None
-    if not vals or len(vals) > 3:
-        raise IgavoxError(f"--frames {text!r}: expected START:STOP:STEP")
-    if len(vals) == 1:
-        if vals[0] is None:
-            raise IgavoxError(f"--frames {text!r}: expected START:STOP:STEP")
-        vals = [vals[0], vals[0] + 1 if vals[0] != -1 else None]
-    for what, v in zip(("start", "stop"), vals):
-        if v is not None and not -n <= v <= n:
-            raise IgavoxError(f"--frames {text!r}: {what} {v} is past the store's {n} frames "
-                              f"(0..{n - 1})")
-    if len(vals) == 3 and vals[2] is not None and vals[2] <= 0:
-        raise IgavoxError(f"--frames {text!r}: the step must be positive")
-    frames = list(range(n))[slice(*vals)]
-    if not frames:
-        raise IgavoxError(f"--frames {text!r} selects no frame of the store's {n} "
-                          f"(0..{n - 1})")
-    return frames
 
 
 def _atomic_png(img, path: str) -> None:
@@ -154,7 +129,7 @@ def run(args) -> int:
     from ..render import Renderer
     from ..store import VoxelStore
     from ..view import ViewSpec
-    from .voxelize import Progress
+    from .progress import Progress
     out = args.output
     ext = os.path.splitext(out.rstrip("/"))[1].lower()
     is_dir = out.endswith(("/", os.sep)) or os.path.isdir(out) or not ext
@@ -169,7 +144,7 @@ def run(args) -> int:
     size = parse_size(args.size)
     n = store.n_frames
     if args.frames is not None:
-        frames = parse_frames(args.frames, n)
+        frames = parse_frames(args.frames, n, of="store")
     elif ext == ".png" and not is_dir:
         frames = [spec.frame]
     else:

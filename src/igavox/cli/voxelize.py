@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import sys
-import time
-
 from ._common import add_load_options, load_model
+from .progress import Progress
 
 
 def add_parser(sub) -> None:
@@ -73,29 +71,6 @@ def parse_bytes(text: str) -> float:
         raise IgavoxError(f"--memory-limit {text!r}: expected bytes such as 500M or 4G") from None
 
 
-class Progress:
-    """A progress bar with ETA on stderr (one line per tenth when not a terminal)."""
-
-    def __init__(self, quiet: bool):
-        self.quiet = quiet
-        self.tty = sys.stderr.isatty()
-        self.last = -1
-
-    def __call__(self, done: int, total: int, per_frame: float) -> None:
-        if self.quiet:
-            return
-        eta = per_frame * (total - done)
-        width = 30
-        fill = int(width * done / total)
-        line = (f"frame {done}/{total} [{'=' * fill}{' ' * (width - fill)}] "
-                f"{per_frame:.2f} s/frame, ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}")
-        if self.tty:
-            print("\r" + line, end="" if done < total else "\n", file=sys.stderr, flush=True)
-        elif done == total or done * 10 // total != self.last:
-            self.last = done * 10 // total
-            print(line, file=sys.stderr, flush=True)
-
-
 def format_table(report) -> str:
     """Per-phase timing table like the paper's Tables 3 and 4."""
     n = max(report.frames_written, 1)
@@ -128,8 +103,9 @@ def _loader(src, args):
 
 
 def run(args) -> int:
-    from ..voxelize.pipeline import VoxelizeOptions
-    from ..voxelize.run import parse_frames, run_voxelize
+    from ..voxelize.options import VoxelizeOptions
+    from ..selection import parse_frames
+    from ..voxelize.jobs.run import run_voxelize
     src = args.models if len(args.models) > 1 else args.models[0]
     model = load_model(src, args)
     res = 256 if args.resolution is None else args.resolution

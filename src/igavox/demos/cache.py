@@ -28,7 +28,7 @@ MAX_BYTES = 256 * 2 ** 20
 
 def demo_cache_dir() -> str:
     """The folder of the kept demo models of this igavox version."""
-    from .. import __version__
+    from ..version import __version__
     base = os.environ.get("IGAVOX_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
         "igavox")

@@ -160,7 +160,7 @@ def build_job(store, *, fields: Sequence[str] | None = None, labels: bool | None
                           "--labels")
     T = store.n_frames
     if frames is None or isinstance(frames, str):
-        from ..voxelize.run import parse_frames
+        from ..selection import parse_frames
         sel = parse_frames(frames, T)
     else:
         sel = [int(i) for i in frames]

@@ -26,7 +26,7 @@ __all__ = ["write_mesh"]
 
 
 def _key(model, frames, fmt) -> dict:
-    from ..voxelize.run import model_checksum
+    from ..model import model_checksum
     return {"format": fmt, "model": str(model.source), "checksum": model_checksum(model),
             "frames": list(frames)}
 

@@ -446,7 +446,7 @@ def write(model: Model, path, *, compression: str | None = None) -> None:
 
 
 def _write(f, model: Model, path: str, compression, meta_json: str, guard) -> None:
-    from .. import __version__
+    from ..version import __version__
     opts = {"compression": compression, "shuffle": compression is not None,
             "fletcher32": True}
     n_t, n_cp = model.n_frames, model.n_control_points

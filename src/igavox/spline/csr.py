@@ -9,7 +9,7 @@ of ``scipy.sparse.csr_matrix`` with sorted indices; the tests check the
 operators against SciPy's.
 
 Index arrays are int32, as SciPy's for matrices of this size: the kernels that
-read them have one compiled signature (issue 14), whatever the model.
+read them have one compiled signature, whatever the model.
 """
 
 from __future__ import annotations

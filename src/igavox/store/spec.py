@@ -8,10 +8,10 @@ from dataclasses import dataclass, field as dc_field
 from typing import Any, Mapping, Sequence
 
 
-from .. import __version__
+from ..version import __version__
 from .._json import json_default as _json_default
 from ..errors import IgavoxError
-from ..voxelize.grid import VoxelGrid
+from ..grid import VoxelGrid
 
 
 __all__ = ["FieldSpec", "StoreSpec", "LAYOUT_VERSION", "ATTR_KEY", "FIELD_DTYPES",

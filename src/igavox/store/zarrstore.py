@@ -535,7 +535,7 @@ class VoxelStore:
             Frames are still pending, the name is taken (by a voxelized field,
             or an added one with other settings), or values are bad.
         """
-        from .addfield import add_field
+        from .new_field import add_field
         return add_field(self, spec, values, overwrite=overwrite)
 
     def __repr__(self) -> str:

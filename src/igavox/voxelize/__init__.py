@@ -6,7 +6,7 @@ grid -> ray/face crossings (``newton`` or ``watertight``) -> per-patch infill
 
 ``igavox.voxelize`` is both this subpackage and a function: calling it,
 ``igavox.voxelize(model, frame, resolution=128)``, voxelizes one frame (see
-:func:`igavox.voxelize.pipeline.voxelize`), while ``igavox.voxelize.pipeline``
+:func:`igavox.voxelize.voxelizer.voxelize`), while ``igavox.voxelize.voxelizer``
 and the other modules stay importable.  The numba kernels load on first use,
 so ``import igavox`` stays fast.
 """
@@ -16,23 +16,24 @@ import types
 
 __all__ = ["voxelize", "Voxelizer", "VoxelizeOptions", "VoxelGrid", "run_voxelize"]
 
-_LAZY = {"voxelize": "pipeline", "Voxelizer": "pipeline", "VoxelizeOptions": "pipeline",
-         "VoxelFrame": "pipeline", "VoxelGrid": "grid", "run_voxelize": "run"}
+_LAZY = {"voxelize": "voxelize.voxelizer", "Voxelizer": "voxelize.voxelizer",
+         "VoxelizeOptions": "voxelize.options", "VoxelFrame": "voxelize.outputs",
+         "VoxelGrid": "grid", "run_voxelize": "voxelize.jobs.run"}
 
 
 def __getattr__(name):
     if name in _LAZY:
         import importlib
-        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+        return getattr(importlib.import_module(f"igavox.{_LAZY[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class _CallableModule(types.ModuleType):
-    # a module whose call is the one-frame function: the issue's public API is
+    # a module whose call is the one-frame function: the public API is
     # ``igavox.voxelize(model, ...)`` and the pipeline's package is ``voxelize/``
     def __call__(self, model, frame: int = 0, **options):
-        """Voxelize one frame; see :func:`igavox.voxelize.pipeline.voxelize`."""
-        from .pipeline import voxelize
+        """Voxelize one frame; see :func:`igavox.voxelize.voxelizer.voxelize`."""
+        from .voxelizer import voxelize
         return voxelize(model, frame, **options)
 
 

@@ -1,9 +1,9 @@
 """CUDA launch wrappers around the CPU kernels' own per-ray and per-voxel functions.
 
 Every function called here is the ``numba.njit`` function that the CPU kernels
-call (:func:`~igavox.voxelize.fill.infill_ray`,
-:func:`~igavox.voxelize.fill.invert_rays`, the field ranges of
-:mod:`~igavox.voxelize.fieldeval`, and through them the Bézier evaluators,
+call (:func:`~igavox.voxelize.rays.infill.infill_ray`,
+:func:`~igavox.voxelize.rays.invert.invert_rays`, the field ranges of
+:mod:`~igavox.voxelize.rays.fields`, and through them the Bézier evaluators,
 Newton, the recovery and the derived quantities).  numba-cuda compiles a
 ``njit`` function called from a kernel as a device function from the same
 Python source, so the mathematics exists once; what is here is only the
@@ -28,9 +28,10 @@ from numba import cuda, float64, int64
 from ...spline._kernels import csr_row_into
 from ...spline.detj import exact_element, screen_element
 from ..bezeval import MAX_P1
-from ..fieldeval import gauss_range, point_ray, scatter_range
-from ..fill import MAX_OPEN, accept_radius, infill_ray, invert_rays
-from ..watertight import raster_count_face, raster_fill_face
+from ..rays.fields import gauss_range, point_ray, scatter_range
+from ..rays.infill import MAX_OPEN, infill_ray
+from ..rays.invert import accept_radius, invert_rays
+from ..intersect.watertight import raster_count_face, raster_fill_face
 
 #: control-point field columns the inversion kernel carries (its ``fv`` scratch)
 MAX_FIELD_COLUMNS = 32
@@ -132,7 +133,7 @@ def fold_exact_kernel(nets, doubtful, n_doubtful, H, Hu, Hv, Hw, M, D, N, tabs,
 
 @cuda.jit(cache=not SIMULATOR)
 def raster_count_kernel(tptr, TRI, VX, VY, na, nb, counts):
-    """One thread per face: :func:`~igavox.voxelize.watertight.raster_count`."""
+    """One thread per face: :func:`~igavox.voxelize.intersect.watertight.raster_count`."""
     x = cuda.grid(1)
     if x < tptr.shape[0] - 1:
         counts[x] = _raster_count_face(x, tptr, TRI, VX, VY, na, nb)
@@ -141,7 +142,7 @@ def raster_count_kernel(tptr, TRI, VX, VY, na, nb, counts):
 @cuda.jit(cache=not SIMULATOR)
 def raster_fill_kernel(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob, h,
                        na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters):
-    """One thread per face: :func:`~igavox.voxelize.watertight.raster_fill`."""
+    """One thread per face: :func:`~igavox.voxelize.intersect.watertight.raster_fill`."""
     x = cuda.grid(1)
     if x < faces.shape[0]:
         Bs = cuda.local.array(MAX_P1, float64)
@@ -157,7 +158,7 @@ def raster_fill_kernel(nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, fact
 @cuda.jit(cache=not SIMULATOR)
 def infill_kernel(ray_ptr, t, patch, entering, n_b, stride_a, stride_b, stride_k, n_k, t0, h,
                   labels, interval_k0, interval_k1, n_owned, counters):
-    """One thread per ray: :func:`~igavox.voxelize.fill.infill`."""
+    """One thread per ray: :func:`~igavox.voxelize.rays.infill.infill`."""
     r = cuda.grid(1)
     if r < ray_ptr.shape[0] - 1:
         open_patch = cuda.local.array(MAX_OPEN, int64)
@@ -174,7 +175,7 @@ def invert_kernel(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_
                   nets, net_ptr, degrees, elem_shape, elem_off, breaks, break_ptr, rational, dom,
                   tol, max_iter, do_invert,
                   out_voxel, out_patch, out_u, out_status, out_f, out_iters, out_flags):
-    """One thread per ray: :func:`~igavox.voxelize.fill.invert`."""
+    """One thread per ray: :func:`~igavox.voxelize.rays.invert.invert`."""
     r = cuda.grid(1)
     if r < ray_ptr.shape[0] - 1:
         x = cuda.local.array(3, float64)
@@ -202,7 +203,7 @@ def invert_kernel(ray_ptr, patch, face, uv, interval_k0, interval_k1, labels, n_
 
 @cuda.jit(cache=not SIMULATOR)
 def scatter_kernel(voxels, values, codes, dense):
-    """One thread per voxel: :func:`~igavox.voxelize.fieldeval.scatter_fields`."""
+    """One thread per voxel: :func:`~igavox.voxelize.rays.fields.scatter_fields`."""
     i = cuda.grid(1)
     if i < voxels.shape[0]:
         acc = cuda.local.array(_ACC, float64)
@@ -212,7 +213,7 @@ def scatter_kernel(voxels, values, codes, dense):
 @cuda.jit(cache=not SIMULATOR)
 def gauss_kernel(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
                  gu, gv, gw, du, dv, dw, values, codes, dense):
-    """One thread per voxel: :func:`~igavox.voxelize.fieldeval.gauss_fields`."""
+    """One thread per voxel: :func:`~igavox.voxelize.rays.fields.gauss_fields`."""
     i = cuda.grid(1)
     if i < voxels.shape[0]:
         Lu = cuda.local.array(MAX_GAUSS_1D, float64)
@@ -229,7 +230,7 @@ def gauss_kernel(voxels, patch, u, elem_shape, elem_off, breaks, break_ptr,
 def point_kernel(offsets, voxels, patch, u, use_u, elem_shape, elem_off, breaks, break_ptr,
                  nx, ny, origin, h, axis, pts_ptr, pts_idx, pts, vals, power, nearest, codes,
                  dense):
-    """One thread per ray: :func:`~igavox.voxelize.fieldeval.point_fields`."""
+    """One thread per ray: :func:`~igavox.voxelize.rays.fields.point_fields`."""
     r = cuda.grid(1)
     if r < offsets.shape[0] - 1:
         acc = cuda.local.array(_ACC, float64)

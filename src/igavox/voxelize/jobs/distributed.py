@@ -1,6 +1,6 @@
 """Frames over a Dask cluster (``igavox voxelize --dask ADDRESS|local:N``).
 
-The driver (the process that runs :func:`~igavox.voxelize.run.run_voxelize`)
+The driver (the process that runs :func:`~igavox.voxelize.jobs.run.run_voxelize`)
 holds the store's writer lock for the whole run.  Each frame is one Dask task:
 the worker voxelizes it, writes its chunks straight into the store
 (``VoxelStore.write_frame_chunks``: no lock, no metadata) and returns the
@@ -33,7 +33,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..errors import IgavoxError
+from ...errors import IgavoxError
 
 __all__ = ["local_cluster", "parse_dask_address", "run_frames_dask", "worker_cache_info"]
 
@@ -128,8 +128,9 @@ def _run_key(checksum: str, options: dict, grid, frames) -> str:
 
 def _worker_state(setup: dict, model_ref):
     """The cached per-topology voxelizer of this run on this worker (built on first use)."""
-    from .pipeline import Voxelizer, VoxelizeOptions
-    from .run import model_checksum
+    from ..voxelizer import Voxelizer
+    from ..options import VoxelizeOptions
+    from ...model import model_checksum
     key = setup["key"]
     with _CACHE_LOCK:
         entry = _CACHE.get(key)
@@ -146,10 +147,9 @@ def _worker_state(setup: dict, model_ref):
             raise IgavoxError(f"{model.source}: on worker {socket.gethostname()} the input has "
                               f"checksum {got}, the driver's has {setup['checksum']} (not the "
                               "same files on every machine?)")
-        vox = Voxelizer(model, VoxelizeOptions.from_dict(setup["options"]), grid=setup["grid"],
-                        reuse_outputs=True)
         # as in one process: the handedness of the patches from the run's first frame
-        vox._orientation = np.asarray(setup["orientation"], np.float64)
+        vox = Voxelizer(model, VoxelizeOptions.from_dict(setup["options"]), grid=setup["grid"],
+                        reuse_outputs=True, orientation=setup["orientation"])
         entry = {"vox": vox, "lock": threading.Lock(), "frames": 0,
                  "setup_seconds": time.perf_counter() - t0}
         _CACHE.clear()          # one run's topology per worker: memory stays bounded
@@ -159,7 +159,7 @@ def _worker_state(setup: dict, model_ref):
 
 def _frame_task(setup: dict, model_ref, i: int, t: int) -> dict:
     """Worker: voxelize model frame ``t`` into stored frame ``i``; returns its record."""
-    from ..store import VoxelStore
+    from ...store import VoxelStore
     entry, new = _worker_state(setup, model_ref)
     out = {"i": i, "worker": f"{socket.gethostname()}:{os.getpid()}",
            "setup_seconds": entry["setup_seconds"] if new else 0.0}
@@ -176,11 +176,8 @@ def _frame_task(setup: dict, model_ref, i: int, t: int) -> dict:
     with entry["lock"]:       # the voxelizer's buffers serve one frame at a time
         fr = entry["vox"].frame(t)
         fr.stats["frame"] = t
-        out["record"] = store.write_frame_chunks(
-            i, fr.labels, fr.fields, xi=fr.xi,
-            flags=fr.flags if store.spec.store_flags else None,
-            timings={k: v for k, v in fr.timings.items() if k != "store_write"},
-            stats={k: v for k, v in fr.stats.items() if k != "intersect"})
+        args, kwargs = fr.store_arguments(store_flags=store.spec.store_flags)
+        out["record"] = store.write_frame_chunks(i, *args, **kwargs)
         entry["frames"] += 1
     return out
 

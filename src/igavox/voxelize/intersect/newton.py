@@ -9,7 +9,7 @@ ray axis; ray ``(ia, ib)`` is the line ``p = oa + (ia + 0.5) h``,
 own slice of the output (sizes from a counting pass), so there are no races.
 
 The helpers :func:`bernstein_d`, :func:`eval_face` and :func:`uniform2` are
-shared with :mod:`igavox.voxelize.watertight`.
+shared with :mod:`igavox.voxelize.intersect.watertight`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..jit import HOT_EXACT
+from ...jit import HOT_EXACT
 
 __all__ = ["bernstein_d", "eval_face", "uniform2", "tri_hit", "newton_solve",
            "newton_count", "newton_fill", "N_COUNTERS"]

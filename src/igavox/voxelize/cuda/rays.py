@@ -1,7 +1,8 @@
 """One frame's ray stages on the GPU: the device side of :class:`~..pipeline.Voxelizer`.
 
-The watertight rasterization (:class:`_Raster`) runs here too, between the
-host's tessellation and its ordering of the crossings along the rays.
+The watertight rasterization (:class:`~.raster.CudaRaster`) runs on the
+device too, between the host's tessellation and its ordering of the crossings
+along the rays.
 
 Per topology (once): the element and face tables, the ray origins, the field
 support tables.  Per frame: the Bézier nets are on the device already
@@ -20,9 +21,13 @@ import numpy as np
 from numba import cuda
 
 from ...errors import IgavoxError
-from ..pointinv import FAILED_STATUSES, STATUS_EXTENDED
+from ...spline.extraction import BezierFrame
+from ..outputs import RayLayout, RayOutputs
+from ..rays.field_inputs import point_grid_args
+from ..rays.pointinv import FAILED_STATUSES, STATUS_EXTENDED
 from . import kernels as K
 from .geometry import CudaGeometry
+from .raster import CudaRaster
 
 
 class _Slot:
@@ -50,55 +55,21 @@ class _Slot:
         return tuple(a[:H] for a in self.k)
 
 
-class _Raster:
-    """The watertight rasterization on the GPU, with the CPU kernels' signatures.
-
-    Host arrays in and out: the tessellation is built on the host, the hits go
-    back to it for the ordering along the rays.
-    """
-
-    def __init__(self, stream):
-        self.stream = stream
-
-    def raster_count(self, tptr, TRI, VX, VY, na, nb, counts):
-        st, up = self.stream, cuda.to_device
-        n = counts.shape[0]
-        d = cuda.device_array(n, np.int64, stream=st)
-        if n:
-            K.raster_count_kernel[K.blocks(n), K.THREADS, st](
-                up(tptr, stream=st), up(TRI, stream=st), up(VX, stream=st), up(VY, stream=st),
-                na, nb, d)
-        d.copy_to_host(counts, stream=st)
-        st.synchronize()
-
-    def raster_fill(self, nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor, oa, ob,
-                    h, na, nb, eps, max_iter, o_ray, o_t, o_ttri, o_uv, o_ent, o_flag,
-                    counters):
-        st, up = self.stream, cuda.to_device
-        outs = (o_ray, o_t, o_ttri, o_uv, o_ent, o_flag, counters)
-        dev = [cuda.device_array(a.shape, a.dtype, stream=st) for a in outs]
-        if faces.shape[0] and o_ray.shape[0]:
-            K.raster_fill_kernel[K.blocks(faces.shape[0]), K.THREADS, st](
-                *(up(np.ascontiguousarray(a), stream=st)
-                  for a in (nets, faces, tptr, TRI, VX, VY, VZ, VS, VT, offsets, factor)),
-                float(oa), float(ob), float(h), na, nb, float(eps), max_iter, *dev)
-        for a, d in zip(outs, dev):
-            if a.size:
-                d.copy_to_host(a, stream=st)
-        st.synchronize()
-
-
 class CudaRays:
-    """The ray stages of :class:`~..pipeline.Voxelizer` frames on the GPU."""
+    """The ray stages of :class:`~igavox.voxelize.voxelizer.Voxelizer` frames on the GPU
+    (the interface of :class:`~igavox.voxelize.rays.cpu.CpuRays`)."""
+
+    name = "cuda"
 
     def __init__(self, vox):
         o = vox.options
-        if o.interp == "exact" and vox.n_cp_columns > K.MAX_FIELD_COLUMNS:
+        fi = vox.field_inputs
+        if o.interp == "exact" and fi.n_cp_columns > K.MAX_FIELD_COLUMNS:
             raise IgavoxError(f"--backend cuda carries at most {K.MAX_FIELD_COLUMNS} "
                               f"control-point field components in the inversion kernel; "
-                              f"this run asks for {vox.n_cp_columns}: fewer --field, or "
+                              f"this run asks for {fi.n_cp_columns}: fewer --field, or "
                               "--backend cpu")
-        for s in vox.gauss_sources:
+        for s in fi.gauss_sources:
             n = max(len(g) for g in vox.model.fields[s].gauss_points)
             if n > K.MAX_GAUSS_1D:
                 raise IgavoxError(f"--backend cuda: field {s!r} has {n} Gauss points per "
@@ -106,7 +77,7 @@ class CudaRays:
                                   "--backend cpu")
         self.vox = vox
         self.stream = cuda.stream()
-        self.raster = _Raster(self.stream)
+        self.raster = CudaRaster(self.stream)
         self.geometry = CudaGeometry(vox.mesh, self.stream)
         g, et = vox.grid, vox.elements
         up = cuda.to_device
@@ -114,15 +85,16 @@ class CudaRays:
         self.topo = {name: up(np.ascontiguousarray(arr)) for name, arr in {
             "degrees": et.degrees, "elem_shape": et.element_shape,
             "elem_off": et.element_offset, "breaks": et.breaks, "break_ptr": et.break_ptr,
-            "rational": et.rational, "dom": et.domain, "face_axis": vox.face_axis,
-            "face_end": vox.face_end, "face_dom": vox.face_dom,
+            "rational": et.rational, "dom": et.domain, "face_axis": vox.faces.axis,
+            "face_end": vox.faces.end, "face_dom": vox.faces.domain,
             "cross": np.array([a, b], np.int64), "ray_xy": g.ray_origins(),
             "failed": np.array(FAILED_STATUSES, np.uint8)}.items()}
-        if o.interp != "exact" and vox.cp_sources:
-            self.topo["support_ptr"] = up(vox.support_ptr)
-            self.topo["support_idx"] = up(vox.support_idx)
-        self.gauss = {s: tuple(up(x) for x in vox._gauss_tables(s)) for s in vox.gauss_sources}
-        self.codes = {s: up(vox._codes(s)) for s in vox.cp_sources + vox.gauss_sources}
+        if o.interp != "exact" and fi.cp_sources:
+            self.topo["support_ptr"] = up(fi.support_ptr)
+            self.topo["support_idx"] = up(fi.support_idx)
+        self.gauss = {s: tuple(up(x) for x in fi.gauss_tables(s)) for s in fi.gauss_sources}
+        self.codes = {s: up(fi.codes(s)) for s in fi.cp_sources + fi.gauss_sources}
+        self.layout = RayLayout.of(g, o.inversion_tolerance)
         self.slots: list[_Slot] = []
         self.n_frames = 0
         self.compact: dict[str, object] = {}
@@ -149,11 +121,27 @@ class CudaRays:
         return a[:n]
 
     # ----------------------------------------------------------------- frame
+    def extract(self, pts, F):
+        """The element nets on the device (their fold check starts there too); the host
+        extracts the boundary faces its tessellation needs, and the element nets only
+        where Gauss-point positions are needed (``shepard``/``nearest`` modes)."""
+        vox = self.vox
+        nets = self.geometry.extract(vox.mesh.homogeneous_input(pts, F))
+        bez = (vox.mesh.extract(pts)
+               if vox.options.interp != "exact" and vox.field_inputs.gauss_sources
+               else BezierFrame(elements=None, faces=vox.mesh.extract_faces(pts)))
+        return bez, nets, self.geometry.d_net_ptr
+
+    def folds(self):
+        """The fold report of the frame extracted last (waits for the device)."""
+        return self.geometry.folds(self.vox.model.n_patches)
+
+    def allocate(self) -> None:
+        """Nothing: the outputs live in the frame's slot, zeroed by its kernels."""
+
     def run(self, t, pts, bez, nets, net_ptr, cr, clock):
-        """Infill, inversion and fields of frame ``t`` (see :meth:`Voxelizer._rays_cpu`);
+        """Infill, inversion and fields of frame ``t`` (see :meth:`CpuRays.run`);
         ``nets`` and ``net_ptr`` are device arrays (:meth:`CudaGeometry.extract`)."""
-        from ..outputs import RayOutputs
-        from ..pipeline import RayLayout
         vox, o, g = self.vox, self.vox.options, self.vox.grid
         T, st = self.topo, self.stream
         Z, Y, X = g.array_shape
@@ -168,7 +156,7 @@ class CudaRays:
         K.fill_kernel[K.blocks(N), K.THREADS, st](d["labels"], 0)
         K.fill_kernel[K.blocks(N), K.THREADS, st](d["flags"], 0)
         n_owned = cuda.device_array(g.n_rays, np.int64, stream=st)
-        L = RayLayout.of(g, o)
+        L = self.layout
         K.infill_kernel[K.blocks(g.n_rays), K.THREADS, st](
             ray_ptr, ct, cpatch, entering, L.n_b, L.stride_a, L.stride_b, L.stride_k, L.n_k,
             L.t0, L.h, d["labels"], k0, k1, n_owned, d["counters"])
@@ -238,8 +226,9 @@ class CudaRays:
 
     def _fields(self, t, pts, bez, offsets, out_voxel, out_patch, out_u, out_f, out_status,
                 need_u, d, V):
-        """Fields on the compute stream (the twin of :meth:`Voxelizer._fill_fields`)."""
+        """Fields on the compute stream (the twin of :meth:`CpuRays._fields`)."""
         vox, o, T, st = self.vox, self.vox.options, self.topo, self.stream
+        fi = vox.field_inputs
         up = cuda.to_device
         dense = d["dense"]
         for j in range(dense.shape[0]):
@@ -247,20 +236,20 @@ class CudaRays:
         tables = (T["elem_shape"], T["elem_off"], T["breaks"], T["break_ptr"])
         nb = K.blocks(V)
         if V and o.interp == "exact":
-            for s in vox.cp_sources:
-                cols = vox.cp_columns[s]
+            for s in fi.cp_sources:
+                cols = fi.cp_columns[s]
                 K.scatter_kernel[nb, K.THREADS, st](out_voxel, out_f[:, cols], self.codes[s],
                                                    dense)
-            for s in vox.gauss_sources:
-                (vals,) = vox._gauss_values(s, t)
+            for s in fi.gauss_sources:
+                (vals,) = fi.gauss_values(s, t)
                 K.gauss_kernel[nb, K.THREADS, st](out_voxel, out_patch, out_u, *tables,
                                                  *self.gauss[s], up(vals, stream=st),
                                                  self.codes[s], dense)
         elif V:
             g = vox.grid
-            nx, ny, origin, h, axis = vox._grid_args()
-            for s in vox.cp_sources + vox.gauss_sources:
-                ptr, idx, points, vals, codes = vox._point_inputs(s, t, pts, bez)
+            nx, ny, origin, h, axis = point_grid_args(vox.grid)
+            for s in fi.cp_sources + fi.gauss_sources:
+                ptr, idx, points, vals, codes = fi.point_inputs(s, t, pts, bez)
                 if vox.model.fields[s].location == "control_points":
                     ptr, idx = T["support_ptr"], T["support_idx"]
                 else:

@@ -1,9 +1,9 @@
 """Certified tessellation of Bézier faces for the watertight intersection.
 
-Coordinates are *ray coordinates* (see :mod:`igavox.voxelize.newton`): nets
+Coordinates are *ray coordinates* (see :mod:`igavox.voxelize.intersect.newton`): nets
 ``(w p, w q, w z, w)`` with ``p, q`` the cross axes and ``z`` the ray axis.
 
-* **Chordal bounds** (:mod:`igavox.voxelize.bounds`) of ``|S_ss|, |S_st|,
+* **Chordal bounds** (:mod:`igavox.voxelize.intersect.chord_bounds`) of ``|S_ss|, |S_st|,
   |S_tt|`` over parameter rectangles.  For any parameter triangle whose
   vertices span ``(R_s, R_t)`` the linear interpolant of ``S`` at its vertices
   deviates from ``S`` (at equal parameters) by at most
@@ -29,10 +29,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..jit import TASK
-from ..threads import chunk_tasks
+from ...jit import TASK
+from ...threads import chunk_tasks
 
-from .bounds import ceil_count, numerators, quick_bounds, scratch, tiled_bounds
+from .chord_bounds import ceil_count, numerators, quick_bounds, scratch, tiled_bounds
 from .newton import bernstein_d, eval_face
 
 __all__ = ["FIX", "zip_extent", "face_plan", "edge_points", "face_build"]

@@ -7,7 +7,7 @@ geometrically, within ``1e-12`` of the model size, with a sweep over
 invariant keys (centroids, :func:`_pairs`) and a full comparison of the candidates up to the
 8 symmetries of the parameter square (:func:`sym_net`).  Rational nets match
 when their Euclidean points match and their weights are proportional.  Edges
-and corners are matched the same way in :mod:`igavox.voxelize.edges`.
+and corners are matched the same way in :mod:`igavox.voxelize.intersect.edges`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from .. import linalg
+from ... import linalg
 
 __all__ = ["FaceClasses", "face_classes", "sym_net", "sym_uv_inverse", "sym_det"]
 

@@ -17,11 +17,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..jit import HOT, TASK_CONTRACT
-from ..threads import chunk_tasks
+from ...jit import HOT, TASK_CONTRACT
+from ...threads import chunk_tasks
 
-from ..derived import derive_point, quantity_code
-from .bezeval import CONTRACT, MAX_P1, eval_bezier_point, locate
+from ...derived import derive_point, quantity_code
+from ..bezeval import CONTRACT, MAX_P1, eval_bezier_point, locate
 
 __all__ = ["gauss_lagrange", "support_points", "eval_at", "derive_codes",
            "scatter_fields", "gauss_fields", "point_fields", "lagrange_denominators"]

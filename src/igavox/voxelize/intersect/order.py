@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..threads import chunk_tasks
+from ...threads import chunk_tasks
 
 __all__ = ["order_crossings", "slots"]
 

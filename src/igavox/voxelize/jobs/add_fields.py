@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import IgavoxError
-from .fieldeval import (derive_codes, eval_at, gauss_fields, lagrange_denominators,
-                        scatter_fields)
-from ..spline.extraction import BezierMesh
-from .bezeval import ElementTable
-from .pipeline import plan_fields
+from ...errors import IgavoxError
+from ..rays.fields import (
+    derive_codes,
+    eval_at,
+    gauss_fields,
+    lagrange_denominators,
+    scatter_fields,
+)
+from ...spline.extraction import BezierMesh
+from ..bezeval import ElementTable
+from ..options import plan_fields
 
 __all__ = ["add_fields"]
 
@@ -33,14 +38,14 @@ def add_fields(path: str, model, specs, *, dtype: str = "float32",
         The store keeps no ``xi``, was made from another model, or is being
         written by another process.
     """
-    from ..store import VoxelStore
+    from ...store import VoxelStore
     with VoxelStore.open(path, mode="r+", wait=wait) as store:
         return _add(store, path, model, specs, dtype, overwrite)
 
 
 def _add(store, path, model, specs, dtype, overwrite):
-    from ..store import FieldSpec
-    from .run import model_checksum
+    from ...store import FieldSpec
+    from ...model import model_checksum
     spec = store.spec
     if not spec.store_xi:
         raise IgavoxError(f"{path}: the store keeps no parametric coordinates; voxelize "

@@ -2,7 +2,7 @@
 
 :func:`find_crossings` is the one entry point.  Both methods share the same
 preparation (face nets in ray coordinates, faces shared by two patches found
-once by :func:`igavox.voxelize.topology.face_classes` and intersected once,
+once by :func:`igavox.voxelize.intersect.topology.face_classes` and intersected once,
 their crossings reported for both patches with ``FLAG_DUPLICATE``) and the
 same output order (per ray by ``t``, exits before entries on ties).
 
@@ -29,11 +29,11 @@ import weakref
 import numpy as np
 from numba import njit, prange
 
-from .. import linalg
-from ..errors import IgavoxError
+from ... import linalg
+from ...errors import IgavoxError
 from .crossings import FLAG_DUPLICATE, Crossings
 from . import newton as _nw
-from . import bounds as _bd
+from . import chord_bounds as _bd
 from . import tessellate as _ts
 from . import watertight as _wt
 from .order import order_crossings, slots
@@ -77,7 +77,7 @@ def find_crossings(mesh, frame, grid, *, method: str = DEFAULT_METHOD, orientati
         ``newton``: re-initialisations and iterations per seed.
     raster : object, optional
         ``watertight``: where the rasterization runs, an object with the
-        ``raster_count`` and ``raster_fill`` of :mod:`igavox.voxelize.watertight`'s
+        ``raster_count`` and ``raster_fill`` of :mod:`igavox.voxelize.intersect.watertight`'s
         signatures (the CUDA backend's); default those CPU kernels.
 
     Returns

@@ -11,8 +11,6 @@ it finished.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import queue
 import threading
@@ -20,78 +18,13 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
+from ...errors import IgavoxError
+from ...jit import compile_seconds, work_clock
+from ...model import model_checksum
+from ..options import PHASES, VoxelizeOptions
+from ..voxelizer import Voxelizer
 
-from ..errors import IgavoxError
-from ..jit import compile_seconds, work_clock
-from .pipeline import PHASES, Voxelizer, VoxelizeOptions
-
-__all__ = ["parse_frames", "model_checksum", "run_voxelize", "RunReport"]
-
-
-def parse_frames(spec: str | None, n_frames: int) -> list[int]:
-    """``"start:stop:step"`` (Python slice syntax, any part optional) to frame numbers."""
-    if spec is None or spec == "":
-        return list(range(n_frames))
-    parts = spec.split(":")
-    try:
-        if len(parts) == 1:
-            i = int(parts[0])
-            frames = [i if i >= 0 else n_frames + i]
-        elif len(parts) <= 3:
-            vals = [int(p) if p.strip() else None for p in parts]
-            frames = list(range(n_frames))[slice(*vals)]
-        else:
-            raise ValueError
-    except ValueError:
-        raise IgavoxError(f"--frames {spec!r}: expected start:stop:step") from None
-    # Python slices clamp silently: 0:100 of 8 frames would store 8 and look complete
-    for what, v in zip(("start", "stop"), vals if len(parts) > 1 else ()):
-        if v is not None and not -n_frames <= v <= n_frames:
-            raise IgavoxError(f"--frames {spec!r}: {what} {v} is past the model's {n_frames} "
-                              f"frames (0..{n_frames - 1}); use e.g. --frames "
-                              f"0:{n_frames} or leave {what} out")
-    if not frames or min(frames) < 0 or max(frames) >= n_frames:
-        raise IgavoxError(f"--frames {spec!r} selects no frame of the model's "
-                          f"{n_frames} (0..{n_frames - 1})")
-    return frames
-
-
-def model_checksum(model) -> str:
-    """SHA-256 of the input: its files when the reader names them, a demo's recipe, else
-    its arrays (every frame)."""
-    h = hashlib.sha256()
-    meta = model.metadata
-    if str(model.source).startswith("demo:") and "demo" in meta:
-        # a built-in demo is a deterministic function of its recipe and the code: hash
-        # those (computing every frame of the aorta just to hash it takes 2 s)
-        from .. import __version__
-        recipe = {"demo": meta["demo"], "options": meta.get("options", {}),
-                  "igavox": __version__}
-        h.update(json.dumps(recipe, sort_keys=True, default=repr).encode())
-        return "sha256:" + h.hexdigest()
-    files = meta.get("files")
-    if files:
-        for f in files:
-            with open(f, "rb") as fh:
-                for block in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(block)
-        return "sha256:" + h.hexdigest()
-    for p in model.patches:
-        h.update(np.asarray(p.degrees, np.int64).tobytes())
-        for k in p.knots:
-            h.update(np.asarray(k, np.float64).tobytes())
-        if p.weights is not None:
-            h.update(np.asarray(p.weights, np.float64).tobytes())
-    h.update(np.asarray(model.times, np.float64).tobytes())
-    # every frame: a resumed run must not mix frames of two different inputs
-    for t in range(model.n_frames):
-        h.update(np.ascontiguousarray(model.control_points(t)).data)
-    for name, f in sorted(model.fields.items()):
-        h.update(name.encode())
-        for t in range(model.n_frames):
-            h.update(np.ascontiguousarray(f.frame(t)).data)
-    return "sha256:" + h.hexdigest()
+__all__ = ["run_voxelize", "RunReport", "store_totals"]
 
 
 @dataclass(kw_only=True)
@@ -221,7 +154,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         Workers write their frames straight into the store (a path every
         worker sees); this process holds the writer lock and commits the
         frame records.  Bit-identical to a run without it.  See
-        :mod:`igavox.voxelize.distributed`.
+        :mod:`igavox.voxelize.jobs.distributed`.
     loader : callable, optional
         With ``dask``: a picklable callable that rebuilds ``model`` on a
         worker (``igavox voxelize`` passes the file names); default: the
@@ -241,10 +174,15 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         Bad options, a store with other settings or held by another writer,
         not enough memory (by the estimate, or when an allocation fails).
     """
-    from .. import __version__
-    from ..store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
-    from .memory import (available_memory, batch_depth, estimate_run_memory, format_bytes,
-                         frame_bytes)
+    from ...version import __version__
+    from ...store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
+    from .memory import (
+        available_memory,
+        batch_depth,
+        estimate_run_memory,
+        format_bytes,
+        frame_bytes,
+    )
     if mode not in ("sequential", "batch"):
         raise IgavoxError(f"--mode must be sequential or batch, not {mode!r}")
     if dask is not None:
@@ -353,11 +291,8 @@ def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed,
         fr.stats["frame"] = frames[i]
         # the store times its own write (validation, cast, compression, chunks) and
         # books it in the frame record: the table and the store show the same figure
-        seconds = store.write_frame(
-            i, fr.labels, fr.fields, xi=fr.xi,
-            flags=fr.flags if store.spec.store_flags else None,
-            timings={k: v for k, v in fr.timings.items() if k != "store_write"},
-            stats={k: v for k, v in fr.stats.items() if k != "intersect"})
+        args, kwargs = fr.store_arguments(store_flags=store.spec.store_flags)
+        seconds = store.write_frame(i, *args, **kwargs)
         for k, v in fr.timings.items():
             totals[k] = totals.get(k, 0.0) + v
         totals["store_write"] += seconds

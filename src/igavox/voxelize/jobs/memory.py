@@ -149,7 +149,7 @@ class MemoryEstimate:
 def _inside_voxels(vox, frames) -> int:
     """Upper estimate of the inside voxels: the largest model volume over a few
     frames, in voxels, with 25 % for the boundary layer, overlaps and frames between."""
-    from ..spline.quadrature import face_signed_volumes
+    from ...spline.quadrature import face_signed_volumes
     g, m = vox.grid, vox.model
     N = math.prod(g.array_shape)
     pick = sorted({frames[0], frames[len(frames) // 2], frames[-1]})
@@ -198,7 +198,7 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     else:
         in_flight, labels_own = 1, 0
     V = _inside_voxels(vox, frames)
-    nf = vox.n_cp_columns if vox.options.interp == "exact" else 0
+    nf = vox.field_inputs.n_cp_columns if vox.options.interp == "exact" else 0
     # compact per-voxel buffers (voxel, patch, u, status, field columns), grown by 1.25,
     # twice: the field evaluation's temporaries are as large again (measured: without
     # this factor the heart at 128R and the cube at 200R peak 16-30 % above the sum);
@@ -211,7 +211,7 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     write = (P * N * 2 if dtype == "float16" else 0) + 3 * largest
     # Bezier nets of a frame: the extraction, its flat copy and the fold check's work
     coeffs = sum(b.n_elements * math.prod(b.net_shape) for b in vox.mesh.blocks)
-    model = 4 * coeffs * (4 + vox.n_cp_columns) * 8
+    model = 4 * coeffs * (4 + vox.field_inputs.n_cp_columns) * 8
     # the first frame loads the compiled kernels and starts zarr's and numba's threads:
     # 41-47 MB measured at 16R on the cube and the heart, whatever the grid
     return MemoryEstimate(base=current_rss(), fixed=_FIXED, frames_in_flight=in_flight, frame=frame,

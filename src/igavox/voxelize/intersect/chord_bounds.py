@@ -1,7 +1,7 @@
 """Bounds on the second derivatives of (rational) Bézier patches and curves.
 
 They certify the chordal error of the watertight tessellation
-(:mod:`igavox.voxelize.tessellate`): for any parameter triangle whose vertices
+(:mod:`igavox.voxelize.intersect.tessellate`): for any parameter triangle whose vertices
 span ``(R_s, R_t)`` the linear interpolant of ``S`` deviates from ``S`` (at
 equal parameters) by at most ``(M1 R_s^2 + 2 M2 R_s R_t + M3 R_t^2) / 8`` with
 ``M1, M2, M3`` bounds of ``|S_ss|, |S_st|, |S_tt|`` over the triangle.
@@ -443,7 +443,7 @@ def curve_counts(polys, length, edges, tol, nmax, out):
     """Segments of the edges ``edges`` from their own curves: ``M / (8 n^2) <= tol / 4``.
 
     ``M`` is the cheap :func:`quick_curve_bound` (finer edges only help the
-    strips of :func:`igavox.voxelize.tessellate.face_plan`).
+    strips of :func:`igavox.voxelize.intersect.tessellate.face_plan`).
 
     Parameters
     ----------

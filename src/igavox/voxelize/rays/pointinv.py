@@ -1,6 +1,6 @@
 """Newton inversion of the trivariate map at one point, and what to do when it fails.
 
-The kernels here are inlined (by LLVM) into :func:`igavox.voxelize.fill.invert_rays`, which
+The kernels here are inlined (by LLVM) into :func:`igavox.voxelize.rays.invert.invert_rays`, which
 continues the solution from voxel to voxel along each ray.  A voxel whose
 Newton fails goes through :func:`_recover`: a lattice restart, then a Newton
 free to leave the domain a little (seams and boundaries of closed patches,
@@ -14,9 +14,9 @@ import math
 
 from numba import njit
 
-from ..jit import HOT
+from ...jit import HOT
 
-from .bezeval import eval_bezier_point, eval_bezier_value
+from ..bezeval import eval_bezier_point, eval_bezier_value
 
 __all__ = ["STATUS_OK", "STATUS_MAXITER", "STATUS_SINGULAR", "STATUS_OUTSIDE",
            "STATUS_EXTENDED", "FAILED_STATUSES"]

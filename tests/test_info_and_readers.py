@@ -1,7 +1,7 @@
-"""Issue 13, items 1, 2, 4, 5, 6, 8 and 14: info, convert, demo and the readers.
+"""Inputs that once went wrong quietly: info, convert, demo and the readers.
 
 Each test checks against an independent truth (a dense naive det J sampling,
-the file system, the model's own arrays) and failed on the code before the fix.
+the file system, the model's own arrays).
 """
 
 from __future__ import annotations

@@ -12,13 +12,13 @@ ray axis.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..errors import IgavoxError
+from .errors import IgavoxError
 
-__all__ = ["VoxelGrid", "make_grid", "AXES"]
+__all__ = ["VoxelGrid", "make_grid", "model_bounds", "AXES"]
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -82,6 +82,24 @@ class VoxelGrid:
         ca, cb = np.meshgrid(self.centres(a), self.centres(b), indexing="ij")
         return np.stack([ca.reshape(-1), cb.reshape(-1)], axis=1)
 
+    def voxel_centres(self, voxels) -> np.ndarray:
+        """World coordinates of voxel centres given by flat indices into ``(Z, Y, X)``.
+
+        Parameters
+        ----------
+        voxels : (n,) int
+
+        Returns
+        -------
+        (n, 3) float64
+            x, y, z.
+        """
+        Z, Y, X = self.array_shape
+        iz, rem = np.divmod(np.asarray(voxels), X * Y)
+        iy, ix = np.divmod(rem, X)
+        idx = np.stack([ix, iy, iz], axis=1)
+        return np.asarray(self.origin) + (idx + 0.5) * self.spacing
+
     def to_dict(self) -> dict[str, Any]:
         return {"origin": list(map(float, self.origin)), "spacing": float(self.spacing),
                 "shape": list(map(int, self.shape)), "ray_axis": self.ray_axis,
@@ -136,3 +154,28 @@ def make_grid(bounds: np.ndarray, *, resolution: int | None = None,
     origin = centre - 0.5 * n_total * h
     return VoxelGrid(origin=tuple(origin.tolist()), spacing=float(h),
                      shape=tuple(int(v) for v in n_total), ray_axis=ray_axis)
+
+
+def model_bounds(model, mesh, frames: Sequence[int]) -> np.ndarray:
+    """``(2, 3)`` box of the boundary face nets over ``frames`` (contains the model).
+
+    The boxes of the nets without the nets (:func:`frames_net_box`), frames in
+    batches of about 64 MB, in parallel over frames.
+    """
+    from .spline._kernels import frames_net_box
+    frames = list(frames)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    w = np.ascontiguousarray(mesh.weights, np.float64)
+    ops = [op for op in mesh.face_operators() if op.shape[0]]
+    batch = max(1, int(64e6 // max(24 * model.n_control_points, 1)))
+    for k in range(0, len(frames), batch):
+        pts = np.stack([model.control_points(t) for t in frames[k:k + batch]])
+        if not np.isfinite(pts.sum()):   # NaN or inf in a frame: as the nets would
+            return np.full((2, 3), np.nan)
+        for op in ops:
+            box = np.empty((len(pts), 2, 3))
+            frames_net_box(op.indptr.astype(np.int64), op.indices.astype(np.int64),
+                           op.data, pts, w, box)
+            lo = np.minimum(lo, box[:, 0].min(axis=0))
+            hi = np.maximum(hi, box[:, 1].max(axis=0))
+    return np.stack([lo, hi])

@@ -1,6 +1,6 @@
 """Numba kernels of the watertight intersection: rasterize and refine.
 
-The faces are tessellated by :mod:`igavox.voxelize.tessellate`.
+The faces are tessellated by :mod:`igavox.voxelize.intersect.tessellate`.
 
 * **Rasterization.**  Vertices are snapped to a fixed-point grid (``FIX``
   units per voxel, int64, ray centres at ``FIX * i + FIX / 2``) and tested with
@@ -25,9 +25,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..threads import chunk_tasks
+from ...threads import chunk_tasks
 
-from ..jit import HOT_EXACT, TASK
+from ...jit import HOT_EXACT, TASK
 from .crossings import FLAG_UNCONVERGED
 from .newton import eval_face
 from .tessellate import FIX
