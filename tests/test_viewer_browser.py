@@ -161,6 +161,28 @@ def test_first_picture_from_a_coarse_field_then_the_full_one(browser, server, st
     ctx.close()
 
 
+def test_menus_are_pythons_lists(page, default):
+    """The menus list what igavox.view owns, in its order, as the server sends it: a
+    copy in the page's code that drifted from Python fails here."""
+    from igavox.view.quantize import BITS
+    from igavox.view.spec import (AXES, COLORMAP_PRESETS, OPACITY_PRESETS, PLANE_MODES,
+                                  PROJECTIONS)
+
+    def menu(key):
+        return page.evaluate("k => [...document.querySelectorAll(`select[data-k=${k}] option`)]"
+                             ".map((o) => o.value)", key)
+    assert menu("colormap") == list(COLORMAP_PRESETS)
+    assert menu("opacity") == list(OPACITY_PRESETS)
+    assert menu("projection") == list(PROJECTIONS)
+    assert menu("bits") == [str(b) for b in BITS]
+    for i in range(3):
+        assert menu(f"p{i}n") == list(AXES) and menu(f"p{i}m") == list(PLANE_MODES)
+    # the default view's presets are there to be shown
+    shown = page.evaluate("['colormap', 'opacity', 'projection'].map("
+                          "(k) => document.querySelector(`select[data-k=${k}]`).value)")
+    assert shown == [default.colormap, default.opacity, default.camera.projection]
+
+
 def test_frame_change_by_keyboard(page, default):
     a = pixels(page)
     page.locator("canvas.igv-view").click()

@@ -11,10 +11,12 @@ import gzip
 import http.client
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
+from importlib import resources
 
 import numpy as np
 import pytest
@@ -186,15 +188,47 @@ def test_occupancy_never_drops_a_voxel_next_to_a_block():
 def test_page_and_static_modules(server):
     status, h, body = request(server, "/")
     assert status == 200 and h["Content-Type"].startswith("text/html")
-    assert b'src="/static/app.js"' in body
-    for name in ("app.js", "main.js", "shader.js", "camera.js", "volume.js", "tf.js", "ui.js",
-                 "api.js"):
+    page = body.decode()
+    assert '<script type="module" src="/static/main.js">' in page
+    # every module the page's entry imports, directly or not, is served and preloaded
+    seen, todo = set(), ["main.js"]
+    while todo:
+        name = todo.pop()
+        seen.add(name)
         status, h, body = request(server, f"/static/{name}")
         assert status == 200 and h["Content-Type"].startswith("text/javascript"), name
         assert b"http://" not in body and b"https://" not in body, f"{name}: no CDN"
+        todo += [d for d in re.findall(r'from "\./([\w-]+\.js)";', body.decode())
+                 if d not in seen]
+    preloaded = set(re.findall(r'<link rel="modulepreload" href="/static/([\w-]+\.js)">', page))
+    assert preloaded == seen - {"main.js"}, (preloaded, seen)
+    status, h, _ = request(server, "/static/widget.js")
+    assert status == 200 and h["Content-Type"].startswith("text/javascript")
     assert_error(server, "/static/nothing.js", 404)
     assert_error(server, "/nowhere", 404)
     assert_error(server, "/api/meta", 405, method="POST", body={})
+
+
+def test_meta_carries_what_the_controls_offer(server):
+    """The page's menus, fallbacks and bounds come from Python (igavox.view): the
+    metadata carries them, and the static modules hold no copy of a preset name."""
+    from igavox.view import Plane, ViewSpec
+    from igavox.view.quantize import BITS
+    from igavox.view.spec import (AXES, COLORMAP_PRESETS, OPACITY_PRESETS, PLANE_MODES,
+                                  PROJECTIONS, STEP_RANGE)
+    _, m = get_json(server, "/api/meta")
+    assert m["presets"] == {"colormaps": list(COLORMAP_PRESETS),
+                            "opacity": list(OPACITY_PRESETS)}
+    assert m["choices"] == {"projection": list(PROJECTIONS), "plane_mode": list(PLANE_MODES),
+                            "normal": {k: list(v) for k, v in AXES.items()},
+                            "bits": list(BITS), "step": list(STEP_RANGE)}
+    assert m["defaults"] == {"view": ViewSpec().to_dict(), "plane": Plane().to_dict()}
+    root = resources.files("igavox.viewer") / "static"
+    names = "|".join(re.escape(n) for n in [*COLORMAP_PRESETS, *OPACITY_PRESETS])
+    for p in root.iterdir():
+        if p.name.endswith((".js", ".html")):
+            copies = re.findall(rf"""["'`]({names})["'`]""", p.read_text(encoding="utf-8"))
+            assert not copies, f"{p.name} repeats preset names {copies}: take them from meta"
 
 
 # ------------------------------------------------------------------ view specs

@@ -37,8 +37,9 @@ def test_esm_is_the_viewers_own_code_in_one_module(w):
     frag = shader[shader.index("const FRAG"):shader.index("}`;", shader.index("const FRAG"))]
     assert frag in esm, "the same ray-casting shader as the page"
     for name in ("startViewer", "httpApi", "widgetApi", "createRaycaster", "createVolumeCache",
-                 "createTransferFunction", "buildUI", "orbit"):
-        assert name in esm
+                 "createTransferFunction", "createPicture", "createPlayback", "buildPanel",
+                 "createBinding", "bindPointer", "orbit"):
+        assert name in esm, name
     assert "http://" not in esm and "https://" not in esm
 
 

@@ -20,11 +20,14 @@ from numba import njit
 
 from ..errors import IgavoxError
 
-__all__ = ["quantize", "quantize_padded", "dequantize"]
+__all__ = ["quantize", "quantize_padded", "dequantize", "BITS"]
+
+#: the code widths a field may be quantized to
+BITS = (8, 16)
 
 
 def _levels(bits: int) -> int:
-    if bits not in (8, 16):
+    if bits not in BITS:
         raise IgavoxError(f"quantize: bits must be 8 or 16, not {bits!r}")
     return (1 << bits) - 2          # steps between code 1 (vmin) and the top code (vmax)
 

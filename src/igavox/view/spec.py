@@ -21,7 +21,8 @@ from typing import Any, Mapping
 from ..errors import IgavoxError
 
 __all__ = ["ViewSpec", "Camera", "Plane", "Shading", "LabelStyle", "FrameRange",
-           "SPEC_VERSION", "COLORMAP_PRESETS", "OPACITY_PRESETS", "parse_color"]
+           "SPEC_VERSION", "COLORMAP_PRESETS", "OPACITY_PRESETS", "AXES", "PROJECTIONS",
+           "PLANE_MODES", "STEP_RANGE", "parse_color"]
 
 #: version written to (and the highest read from) the ``version`` key
 SPEC_VERSION = 1
@@ -40,8 +41,16 @@ OPACITY_PRESETS = {"soft_ramp": ((0.0, 0.1), (1.0, 1.0)),
                    "tent": ((0.0, 0.0), (0.5, 1.0), (1.0, 0.0)),
                    "valley": ((0.0, 1.0), (0.5, 0.0), (1.0, 1.0))}
 
-_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0),
-         "-x": (-1.0, 0.0, 0.0), "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
+#: axis name -> unit normal (a plane's ``normal`` may be given by name)
+AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0),
+        "-x": (-1.0, 0.0, 0.0), "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
+
+#: camera projections; section plane modes
+PROJECTIONS = ("perspective", "orthographic")
+PLANE_MODES = ("clip", "slice")
+
+#: the smallest and largest sampling ``step`` (voxels)
+STEP_RANGE = (0.01, 64.0)
 
 
 def _err(path: str, msg: str) -> IgavoxError:
@@ -76,8 +85,8 @@ def _choice(v, path, options) -> str:
 
 
 def _vec3(v, path, *, unit=False) -> tuple[float, float, float]:
-    if isinstance(v, str) and unit and v in _AXES:
-        return _AXES[v]
+    if isinstance(v, str) and unit and v in AXES:
+        return AXES[v]
     if not isinstance(v, (list, tuple)) or len(v) != 3:
         extra = " or one of 'x', 'y', 'z', '-x', '-y', '-z'" if unit else ""
         raise _err(path, f"expected 3 numbers [x, y, z]{extra}, got {v!r}")
@@ -193,8 +202,7 @@ class Camera(_Node):
     fov: float = 30.0
     ortho_scale: float | None = None
 
-    _parse_projection = staticmethod(lambda v, p: _choice(v, p, ("perspective",
-                                                                 "orthographic")))
+    _parse_projection = staticmethod(lambda v, p: _choice(v, p, PROJECTIONS))
     _parse_position = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
     _parse_focal_point = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
     _parse_up = staticmethod(lambda v, p: _vec3(v, p, unit=True))
@@ -231,7 +239,7 @@ class Plane(_Node):
     _parse_enabled = staticmethod(_bool)
     _parse_normal = staticmethod(lambda v, p: _vec3(v, p, unit=True))
     _parse_point = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
-    _parse_mode = staticmethod(lambda v, p: _choice(v, p, ("clip", "slice")))
+    _parse_mode = staticmethod(lambda v, p: _choice(v, p, PLANE_MODES))
     _parse_opacity = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
 
 
@@ -496,7 +504,7 @@ class ViewSpec(_Node):
     _parse_range = staticmethod(_parse_range)
     _parse_opacity = staticmethod(_parse_opacity)
     _parse_density = staticmethod(lambda v, p: None if v is None else _number(v, p, lo=0.0))
-    _parse_step = staticmethod(lambda v, p: _number(v, p, lo=0.01, hi=64.0))
+    _parse_step = staticmethod(lambda v, p: _number(v, p, lo=STEP_RANGE[0], hi=STEP_RANGE[1]))
     _parse_volume = staticmethod(_bool)
     _parse_planes = staticmethod(_parse_planes)
     _parse_background = staticmethod(parse_color)

@@ -6,7 +6,8 @@ a traceback; see docs/viewer.md):
 ``GET /`` and ``GET /static/NAME``
     The viewer page and its ES modules (shipped in ``igavox/viewer/static``).
 ``GET /api/meta``
-    Store metadata: grid, frames, times, units, fields with global ranges.
+    Store metadata: grid, frames, times, units, fields with global ranges; and
+    what the controls offer (preset names, choices, defaults: :func:`.views.controls`).
 ``GET /api/view``, ``PUT /api/view``, ``GET /api/view/default``
     The current view spec (``--view`` or the default), replace it (validated,
     returned normalized), the store's default view.
@@ -212,7 +213,7 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
                             headers={"Cache-Control": "no-store"})
 
     async def meta(request):
-        return web.json_response(source.metadata())
+        return web.json_response(views.metadata(source))
 
     async def get_view(request):
         return web.json_response(views.normalize(state["view"], source, size=_size(request)))

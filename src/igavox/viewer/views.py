@@ -8,6 +8,7 @@ the same numbers.  Everything here returns plain JSON.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import weakref
@@ -18,10 +19,13 @@ import numpy as np
 from ..errors import IgavoxError
 from .data import BadRequest
 from ..view.defaults import resolve
-from ..view.spec import COLORMAP_PRESETS, OPACITY_PRESETS, ViewSpec
+from ..view.quantize import BITS
+from ..view.spec import (AXES, COLORMAP_PRESETS, OPACITY_PRESETS, PLANE_MODES, PROJECTIONS,
+                         STEP_RANGE, Plane, ViewSpec)
 from ..view.tables import label_table, transfer_function as _tf, visible_patches
 
-__all__ = ["parse", "resolved", "default_view", "normalize", "transfer_function", "ticks"]
+__all__ = ["parse", "resolved", "default_view", "normalize", "transfer_function", "ticks",
+           "controls", "metadata"]
 
 
 def parse(view) -> ViewSpec:
@@ -44,6 +48,35 @@ def parse(view) -> ViewSpec:
         raise
     except IgavoxError as exc:
         raise BadRequest(f"view spec: {exc}") from None
+
+
+@functools.cache
+def controls() -> dict[str, Any]:
+    """What the viewer's controls offer, from :mod:`igavox.view` (JSON).
+
+    The page keeps no copy of these lists: its menus and fallbacks are built
+    from this answer, so they follow the Python side.
+
+    Returns
+    -------
+    dict
+        ``presets``: ``colormaps`` and ``opacity``, the preset names in order;
+        ``choices``: ``projection``, ``plane_mode``, ``normal`` (axis name ->
+        unit normal), ``bits`` and ``step`` (its lowest and highest value);
+        ``defaults``: ``view``, the spec's defaults, and ``plane``, a plane's.
+        Computed once (a cmap look-up); the same object each call, not to be
+        modified.
+    """
+    return {"presets": {"colormaps": list(COLORMAP_PRESETS), "opacity": list(OPACITY_PRESETS)},
+            "choices": {"projection": list(PROJECTIONS), "plane_mode": list(PLANE_MODES),
+                        "normal": {k: list(v) for k, v in AXES.items()}, "bits": list(BITS),
+                        "step": list(STEP_RANGE)},
+            "defaults": {"view": ViewSpec().to_dict(), "plane": Plane().to_dict()}}
+
+
+def metadata(source) -> dict[str, Any]:
+    """The viewer's ``/api/meta``: the store's metadata and :func:`controls`."""
+    return {**source.metadata(), **controls()}
 
 
 def _size(size) -> tuple[int, int] | None:
@@ -129,17 +162,14 @@ def transfer_function(view, source) -> dict[str, Any]:
         ``table``: 1024 floats, the ``(256, 4)`` RGBA transfer function row by
         row; ``vmin``, ``vmax``; ``labels``: ``(n + 1) * 4`` floats, the label
         table (row ``p + 1`` patch ``p``); ``visible``: ``n + 1`` ints;
-        ``n_patches``; ``ticks``; ``title`` (field name and units);
-        ``presets`` (colormap and opacity names).
+        ``n_patches``; ``ticks``; ``title`` (field name and units).
     """
     spec = resolved(view, source)
     meta = {f.name: f for f in source.store().fields}
     n = max(source.label_max(), 1)
     out: dict[str, Any] = {"view": spec.to_dict(), "n_patches": n,
                            "labels": label_table(spec, n).ravel().tolist(),
-                           "visible": visible_patches(spec, n).tolist(),
-                           "presets": {"colormaps": list(COLORMAP_PRESETS),
-                                       "opacity": list(OPACITY_PRESETS)}}
+                           "visible": visible_patches(spec, n).tolist()}
     if spec.field is not None and spec.range is not None:
         tf = _tf(spec)
         f = meta[spec.field]

@@ -141,7 +141,7 @@ def _answer(w, c: dict[str, Any]):
         raise BadRequest("params must be an object")
     size = (p["width"], p["height"]) if "width" in p and "height" in p else None
     if (method, path) == ("GET", "/api/meta"):
-        return "json", s.metadata()
+        return "json", views.metadata(s)
     if (method, path) == ("GET", "/api/view"):
         return "json", views.normalize(w.spec_json, s, size=size)
     if (method, path) == ("GET", "/api/view/default"):

@@ -1,7 +1,7 @@
 // Jupyter entry (anywidget): the same viewer, its data through widget messages.
 // Python bundles this module with the others into one ES module (widget.py).
 import { widgetApi } from "./api.js";
-import { startViewer } from "./main.js";
+import { startViewer } from "./viewer.js";
 
 export default {
   async render({ model, el }) {

@@ -1,0 +1,185 @@
+// The picture: which volumes a frame needs, the shader's uniforms of a spec, and
+// the drawing itself. The first picture comes first as a preview at a quarter of
+// the resolution (1/16 of the rays) and twice the step, scaled up, then at full
+// resolution: on a software rasterizer the full picture takes seconds, the
+// preview a fraction of that. In the field view the preview does not wait for
+// the labels (17 MB at 256R; only hidden patches need them) and may sample the
+// field on a coarser grid (previewDiv per axis).
+
+import { basis } from "./camera.js";
+
+function dummy3D(gl, integer) {
+  const t = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_3D, t);
+  if (integer) gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8UI, 1, 1, 1, 0, gl.RED_INTEGER, gl.UNSIGNED_BYTE, new Uint8Array([integer === 2 ? 1 : 0]));
+  else gl.texImage3D(gl.TEXTURE_3D, 0, gl.RG8, 1, 1, 1, 0, gl.RG, gl.UNSIGNED_BYTE, new Uint8Array([0, 0]));
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+  return t;
+}
+
+function dummyVolume(gl) {      // an empty field volume sampled like a real one (RG8, linear)
+  const t = dummy3D(gl, 0);
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
+  gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MAG_FILTER, gl.LINEAR);
+  return t;
+}
+
+// the volume cache's requests of a frame: labels, occupancy, and the field in its view
+export function volumeRequests(spec, frame, bits) {
+  const r = [{ kind: "labels", frame }, { kind: "occupancy", frame }];
+  if (spec.mode === "field" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits });
+  return r;
+}
+
+// what a preview needs: the field on the grid coarser by div per axis (an eighth of
+// the bytes to send and upload at div 2) and the occupancy (3 kB), or the labels
+// too where the picture shows them
+export function previewRequests(spec, frame, bits, div) {
+  const r = volumeRequests(spec, frame, bits);
+  const labels = spec.mode !== "field" || !spec.field || (spec.labels.hidden || []).length > 0;
+  return (labels ? r : r.filter((q) => q.kind !== "labels"))
+    .map((q) => q.kind === "field" && div > 1 ? { ...q, level: Math.log2(div) } : q);
+}
+
+// the shader's uniforms of a spec on a W x H target
+export function uniforms(spec, meta, bits, W, H) {
+  const g = meta.grid, cam = spec.camera, b = basis(cam);
+  const planes = (spec.planes || []).filter((p) => p.enabled).slice(0, 3);
+  const f = meta.fields.find((x) => x.name === spec.field);
+  const range = spec.range || (f ? [f.min, f.max] : [0, 1]);
+  const global = f ? (f.max > f.min ? [f.min, f.max] : [f.min - 0.5, f.max + 0.5]) : [0, 1];
+  const sh = spec.shading || {}, dsh = meta.defaults.view.shading;
+  const pn = [], pp = [], pm = [], po = [];
+  for (let i = 0; i < 3; i++) {
+    const p = planes[i];
+    pn.push(...(p ? p.normal : [1, 0, 0])); pp.push(...(p ? p.point : [0, 0, 0]));
+    pm.push(p ? (p.mode === "slice" ? 2 : 1) : 0); po.push(p ? p.opacity : 0);
+  }
+  return {
+    uViewport: [W, H], uEye: cam.position, uFwd: b.fwd, uRight: b.right, uUp: b.up,
+    uTanHalf: Math.tan(cam.fov * Math.PI / 360), uOrthoScale: cam.ortho_scale || 1,
+    uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
+    uDims: g.shape, uFieldDiv: 1, uOccBlock: meta.occupancy_block, uStep: spec.step,
+    uGlobal: global, uRange: range, uQScale: bits === 8 ? 255 / 254 : 1,
+    uMode: spec.mode === "labels" ? 1 : 0, uVolumeOn: spec.volume === false ? 0 : 1,
+    uHasVolume: 1, uHasLabels: 1, uAnyHidden: (spec.labels.hidden || []).length ? 1 : 0, uBackground: spec.background, uTerminate: 0.99,
+    uNPlanes: planes.length, uPlaneN: pn, uPlaneP: pp, uPlaneMode: pm, uPlaneOpacity: po,
+    uShading: sh.enabled ? 1 : 0,
+    uShade: [sh.ambient ?? dsh.ambient, sh.diffuse ?? dsh.diffuse, sh.specular ?? dsh.specular, sh.shininess ?? dsh.shininess],
+  };
+}
+
+// The preview's framebuffer, and one pixel drawn into it with stand-ins of the
+// volumes' formats: SwiftShader builds a pipeline (its JIT: 0.3 s for the shader
+// without shading, 1.5 s with it, on the loaded 2-core machine) at the first draw
+// into a target, so this runs while the first volumes travel, not after them. (Not
+// the canvas as well: that one is built for the full picture, after the preview.)
+// Returns what createPicture takes over: {dummies, preview}.
+export function prepare(gl, canvas, rc, tf, spec, marks) {
+  const dummies = { uVolume: dummy3D(gl, 0), uLabels: dummy3D(gl, 1), uOcc: dummy3D(gl, 2) };
+  marks.gl = performance.now();
+  const preview = { w: Math.max(1, canvas.width >> 2), h: Math.max(1, canvas.height >> 2),
+    fbo: gl.createFramebuffer(), rb: gl.createRenderbuffer() };
+  gl.bindRenderbuffer(gl.RENDERBUFFER, preview.rb);
+  gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, preview.w, preview.h);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
+  gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, preview.rb);
+  const standIn = { ...tf.textures(), ...dummies, uVolume: spec.mode === "field" ? dummyVolume(gl) : dummies.uVolume };
+  gl.viewport(0, 0, 1, 1);
+  rc.draw({ uViewport: [1, 1], uBackground: spec.background, uVolumeOn: 0, uHasLabels: 0, uTerminate: 0.99, uFieldDiv: 1,
+    uShading: spec.shading && spec.shading.enabled ? 1 : 0 }, standIn);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  gl.flush();
+  marks.standIn = performance.now();
+  return { dummies, preview };
+}
+
+// parts: {canvas, rc (the ray caster), tf, cache, meta, marks (startup times, ms since
+// the navigation; marks.start the origin of firstPreviewMs / firstFrameMs),
+// prepared (prepare's answer), previewDiv}
+export function createPicture(gl, parts) {
+  const { canvas, rc, tf, cache, meta, marks, previewDiv } = parts;
+  const { dummies, preview } = parts.prepared;
+  const drawMs = [], frameTimes = [];
+  let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
+  const size = () => [canvas.width, canvas.height];
+
+  function drawPreview(spec, bits, textures) {
+    const [W, H] = size();
+    const { w, h } = preview;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
+    gl.viewport(0, 0, w, h);
+    marks.previewStart = performance.now();
+    // twice the step: half the samples (opacity corrected for the step as always)
+    rc.draw({ ...uniforms(spec, meta, bits, w, h), uStep: 2 * spec.step, uFieldDiv: previewDiv }, textures);
+    gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
+    gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+    gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.deleteRenderbuffer(preview.rb); gl.deleteFramebuffer(preview.fbo);
+    const px = new Uint8Array(4);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // the preview is on screen
+    marks.preview = performance.now();
+    firstPreviewMs = marks.preview - marks.start;
+  }
+
+  // the preview is still to come (the canvas is large enough for one to pay)
+  function previewPending() {
+    const [W, H] = size();
+    return firstPreviewMs === null && W * H >= 128 * 96 && preview.w === W >> 2 && preview.h === H >> 2;
+  }
+
+  function drawFull(spec, bits, frame) {
+    const [W, H] = size();
+    const tex = volumeRequests(spec, frame, bits).map((q) => cache.get(q));
+    if (tex.some((t) => !t)) return false;
+    const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume };
+    const t0 = performance.now();
+    gl.viewport(0, 0, W, H);
+    rc.draw(uniforms(spec, meta, bits, W, H), textures);
+    const px = new Uint8Array(4);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // waits for the GPU: honest timing
+    const ms = performance.now() - t0;
+    drawMs.push(ms); if (drawMs.length > 30) drawMs.shift();
+    drawCount++; drawn = frame;
+    if (firstFrameMs === null) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
+    const now = performance.now();
+    frameTimes.push(now); while (frameTimes.length > 1 && now - frameTimes[0] > 2000) frameTimes.shift();
+    fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
+    return true;
+  }
+
+  // Draw the spec's frame: true once the full picture is on the canvas; false while
+  // a volume is missing (it is requested) or after the preview (the full picture
+  // comes at the next call).
+  function draw(spec, bits) {
+    if (!previewPending()) return drawFull(spec, bits, spec.frame);
+    const pr = previewRequests(spec, spec.frame, bits, previewDiv);
+    const pt = pr.map((q) => cache.get(q));
+    if (pt.some((t) => !t)) return false;
+    const byKind = Object.fromEntries(pr.map((q, i) => [q.kind, pt[i]]));
+    drawPreview(spec, bits, { ...tf.textures(), uOcc: byKind.occupancy, uLabels: byKind.labels || dummies.uLabels,
+      uVolume: byKind.field || dummies.uVolume });
+    return false;
+  }
+
+  return {
+    draw, previewPending,
+    pixels() {         // RGBA rows top to bottom
+      const [W, H] = size();
+      const px = new Uint8Array(W * H * 4);
+      gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
+      const out = new Uint8Array(W * H * 4);
+      for (let j = 0; j < H; j++) out.set(px.subarray((H - 1 - j) * W * 4, (H - j) * W * 4), j * W * 4);
+      return out;
+    },
+    msPerFrame() { const d = [...drawMs].sort((a, b) => a - b); return d.length ? d[d.length >> 1] : null; },
+    get drawn() { return drawn; },
+    get drawCount() { return drawCount; },
+    get drawMs() { return drawMs; },
+    get fps() { return fps; },
+    get firstFrameMs() { return firstFrameMs; },
+    get firstPreviewMs() { return firstPreviewMs; },
+  };
+}

@@ -1,0 +1,30 @@
+// The mouse on the canvas: drag orbits the camera about its focal point, shift or
+// right drag pans, the wheel zooms, ctrl drag moves plane 1 along its normal. The
+// viewer picks nothing under the pointer: every gesture edits the view spec's
+// camera (or a plane) through the viewer, without new tables.
+
+import { orbit, pan, zoom } from "./camera.js";
+
+// movePlane(dy): ctrl drag by dy canvas heights (down positive)
+export function bindPointer(canvas, v, movePlane) {
+  let drag = null;
+  canvas.addEventListener("contextmenu", (e) => e.preventDefault());
+  canvas.addEventListener("pointerdown", (e) => {
+    drag = { x: e.clientX, y: e.clientY, mode: e.ctrlKey ? "plane" : (e.shiftKey || e.button === 2) ? "pan" : "orbit" };
+    canvas.setPointerCapture(e.pointerId);
+  });
+  canvas.addEventListener("pointermove", (e) => {
+    if (!drag) return;
+    const dx = (e.clientX - drag.x) / canvas.height, dy = (e.clientY - drag.y) / canvas.height;
+    drag.x = e.clientX; drag.y = e.clientY;
+    if (drag.mode === "plane") { movePlane(dy); return; }
+    v.edit((s) => {
+      s.camera = drag.mode === "pan" ? pan(s.camera, dx, -dy) : orbit(s.camera, dx * Math.PI, dy * Math.PI);
+    }, { tables: false });
+  });
+  canvas.addEventListener("pointerup", () => { drag = null; });
+  canvas.addEventListener("wheel", (e) => {
+    e.preventDefault();
+    v.edit((s) => { s.camera = zoom(s.camera, Math.pow(1.1, -Math.sign(e.deltaY))); }, { tables: false });
+  }, { passive: false });
+}

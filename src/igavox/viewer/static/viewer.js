@@ -1,0 +1,181 @@
+// The viewer's core: the startup, the view spec and the animation loop. It composes
+// the picture (picture.js), the playback (playback.js), the volume cache (volume.js),
+// the tables (tf.js) and the panel with its bindings (panel.js, bind.js).
+// startViewer(el, api, options) builds it inside el; the same code runs in the page
+// of `igavox view` (main.js, api: HTTP) and in the Jupyter widget (widget.js, api:
+// widget messages).
+
+import { createBinding } from "./bind.js";
+import { buildPanel, makeCanvas } from "./panel.js";
+import { createPicture, prepare, previewRequests, volumeRequests } from "./picture.js";
+import { createPlayback } from "./playback.js";
+import { createRaycaster } from "./shader.js";
+import { createTransferFunction } from "./tf.js";
+import { createVolumeCache } from "./volume.js";
+
+const clone = (o) => JSON.parse(JSON.stringify(o));
+
+export async function startViewer(el, api, options = {}) {
+  const opts = { width: 0, height: 0, bits: 8, budgetMB: 1024, ahead: 8, ...options };
+  // Startup order (the first picture as early as a software rasterizer allows): the
+  // metadata and the view are asked for at once, the tables as soon as the view is
+  // known; then the WebGL context, the first frame's volumes (the preview's only: the
+  // field and the occupancy), the shader, and a one-pixel draw with stand-in volumes
+  // that makes the GPU side build its pipeline while they travel; the controls last.
+  // Prefetching waits for the preview, so that nothing else competes with it.
+  const marks = { start: performance.now() };      // ms since navigation (performance.now)
+  const canvas = makeCanvas(el, opts);
+  const metaP = api.get("/api/meta").then((r) => { marks.meta = performance.now(); return r.json; });
+  metaP.catch(() => {});
+  const spec = opts.spec ? clone(opts.spec)
+    : (await api.get("/api/view", { width: canvas.width, height: canvas.height })).json;
+  marks.view = performance.now();
+  // the metadata may come after the view: a coarse preview field only for a grid
+  // large enough that it matters (the server's preview_level; a 256R frame: 34 MB -> 4 MB)
+  let previewDiv = 1;
+  const gridP = metaP.then((m) => { previewDiv = opts.previewDiv || (1 << (m.preview_level || 0)); });
+  gridP.catch(() => {});
+  const tfAnswer = api.send("/api/tf", spec);
+  tfAnswer.catch(() => {});
+  let gl = null;
+  const cache = createVolumeCache(() => gl, api, { budgetMB: opts.budgetMB });
+  gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
+    alpha: false, depth: false, premultipliedAlpha: false });
+  if (!gl) throw new Error("this browser has no WebGL2");
+  marks.context = performance.now();
+  // the first frame's volumes now, the field first; they travel while the shader is
+  // linked and its pipeline built (the context first: a body arrives only as fast as
+  // the page's thread takes it, and the context blocks that thread)
+  await gridP.catch(() => {});
+  for (const q of previewRequests(spec, spec.frame, opts.bits, previewDiv)) cache.load(q, true);
+  const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) });
+  marks.shader = performance.now();
+  const tf = createTransferFunction(gl, api);
+  const tfFirst = tf.update(spec, tfAnswer);
+  tfFirst.catch(() => {});
+  const prepared = prepare(gl, canvas, rc, tf, spec, marks);
+  const meta = await metaP;
+  const picture = createPicture(gl, { canvas, rc, tf, cache, meta, marks, prepared, previewDiv });
+  return compose(el, api, opts, { spec, tfFirst, meta, canvas, gl, cache, tf, picture, marks, previewDiv });
+}
+
+// The running viewer: the live spec, its edits and listeners, the tables' state, the
+// animation loop, and the calls the controls, the widget and the tests make.
+function compose(el, api, opts, parts) {
+  const { meta, canvas, gl, cache, tf, picture, marks } = parts;
+  let spec = parts.spec, bits = opts.bits, dirty = true, tfReady = false, error = null;
+  const listeners = [];
+  const panel = buildPanel(el, meta, canvas);
+  const playback = createPlayback(meta, {
+    spec: () => spec,
+    show: (frame) => setFrame(frame),
+    ready: (frame) => volumeRequests(spec, frame, bits).every((q) => cache.has(q)),
+    fetch: (frame) => volumeRequests(spec, frame, bits).forEach((q) => cache.load(q, true)),
+    changed: () => ui.sync(spec),
+  });
+
+  async function refreshTF(pending) {
+    tfReady = false;
+    try {
+      const r = await (pending || tf.update(spec));
+      if (!r) return;          // a later request's answer supersedes this one
+      marks.tf = marks.tf || performance.now();
+      tf.drawColorbar(panel.colorbar, spec.mode === "field" && spec.colorbar !== false ? r : null);
+      tfReady = true; error = null;
+    } catch (e) { error = e.message; ui.status(e.message); }
+    dirty = true;
+  }
+
+  function setSpec(next, { tables = true, pending = null } = {}) {
+    spec = clone(next);
+    ui.sync(spec, true);      // a new spec overwrites what the text boxes hold
+    if (tables) refreshTF(pending);
+    dirty = true;
+    for (const f of listeners) f(spec);
+  }
+  // change part of the spec: fn(spec) edits a copy in place
+  function edit(fn, opts2) { const s = clone(spec); fn(s); setSpec(s, opts2); }
+
+  function setFrame(i) {
+    const frame = playback.nearest(i);
+    if (frame === null) return;
+    spec.frame = frame; dirty = true;
+    ui.sync(spec);
+    for (const f of listeners) f(spec);
+  }
+
+  const drawNow = () => tfReady && picture.draw(spec, bits);
+  function tick(now) {
+    playback.tick(now);
+    if (!picture.previewPending()) {
+      cache.prefetch(playback.ahead(opts.ahead).flatMap((frame) => volumeRequests(spec, frame, bits)));
+    }
+    if (dirty && drawNow()) dirty = false;
+    ui.readout(cache);
+    raf = requestAnimationFrame(tick);
+  }
+
+  const state = {          // read only: the parts' state, for the overlay, tests and benchmarks
+    marks, t0: marks.start, previewDiv: parts.previewDiv,
+    get frame() { return spec.frame; },
+    get bits() { return bits; },
+    get dirty() { return dirty; },
+    get tfReady() { return tfReady; },
+    get error() { return error; },
+    get playing() { return playback.playing; },
+    get speed() { return playback.speed; },
+    get stalls() { return playback.stalls; },
+    get drawn() { return picture.drawn; },
+    get drawCount() { return picture.drawCount; },
+    get drawMs() { return picture.drawMs; },
+    get fps() { return picture.fps; },
+    get firstFrameMs() { return picture.firstFrameMs; },
+    get firstPreviewMs() { return picture.firstPreviewMs; },
+  };
+  const viewer = {
+    meta, api, canvas, gl, state, cache,
+    get spec() { return clone(spec); },
+    setSpec, edit, setFrame,
+    step: playback.step, play: playback.play, pause: playback.pause, setSpeed: playback.setSpeed,
+    toggle() { playback.playing ? viewer.pause() : viewer.play(); },
+    setBits(b) { bits = b; dirty = true; },
+    onChange(f) { listeners.push(f); },
+    redraw() { dirty = true; },
+    // resolves once the current state is drawn
+    whenDrawn() {
+      return new Promise((resolve) => {
+        const check = () => (!dirty && picture.drawn === spec.frame) ? resolve(picture.drawCount) : setTimeout(check, 20);
+        check();
+      });
+    },
+    pixels: picture.pixels,
+    screenshot() {
+      const a = document.createElement("a");
+      a.href = canvas.toDataURL("image/png");
+      a.download = `${meta.name.replace(/\.zarr$/, "")}-frame${String(spec.frame).padStart(4, "0")}.png`;
+      a.click();
+    },
+    async saveView() {      // validated and normalized by the server: igavox render --view reads it
+      const s = clone(spec);
+      s.size = [canvas.width, canvas.height];
+      const r = (await api.send("/api/view", s, "PUT")).json;
+      const a = document.createElement("a");
+      a.href = URL.createObjectURL(new Blob([JSON.stringify(r, null, 2) + "\n"], { type: "application/json" }));
+      a.download = "view.json";
+      a.click();
+      return r;
+    },
+    async resetView() {
+      setSpec((await api.get("/api/view/default", { width: canvas.width, height: canvas.height })).json);
+    },
+    msPerFrame: picture.msPerFrame,
+  };
+  const ui = createBinding(panel, viewer, meta, opts);
+  // the preview as soon as its last volume is on the GPU, not at the next animation
+  // frame (which a busy page thread delays)
+  cache.onLoad(() => { if (picture.previewPending() && dirty) drawNow(); });
+  setSpec(spec, { pending: parts.tfFirst });
+  let raf = requestAnimationFrame(tick);
+  viewer.destroy = () => { cancelAnimationFrame(raf); cache.clear(); ui.destroy(); };
+  return viewer;
+}
