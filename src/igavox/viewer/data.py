@@ -50,7 +50,7 @@ from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore
 from ..view.quantize import quantize_padded
 
-__all__ = ["StoreSource", "BLOCK", "quantize", "coarsen", "occupancy", "UnsafePath", "NotFound",
+__all__ = ["StoreSource", "BLOCK", "pack_field", "coarsen", "occupancy", "UnsafePath", "NotFound",
            "BadRequest"]
 
 BLOCK = 8                 # occupancy block edge in voxels
@@ -106,7 +106,7 @@ def _lut(bits: int) -> np.ndarray:
     return _LUTS[bits]
 
 
-def quantize(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
+def pack_field(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarray:
     """Quantize a field frame over ``[lo, hi]`` with its inside mask, padded by one voxel.
 
     Parameters
@@ -369,7 +369,7 @@ class StoreSource:
         with self._lock:
             q = self._quantized[1] if self._quantized[0] == key else None
         if q is None:
-            q = quantize(self._read(s, i, name)["fields"][name], lo, hi, bits)
+            q = pack_field(self._read(s, i, name)["fields"][name], lo, hi, bits)
             with self._lock:   # a frame's preview and full payloads quantize it once
                 self._quantized = (key, q)
         q = coarsen(q, level)
