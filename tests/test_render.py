@@ -135,6 +135,51 @@ def test_nice_ticks():
         assert np.allclose(t / step[0], np.round(t / step[0]))        # multiples of it
 
 
+# ---------------------------------------------------------------- the parameter vector
+def test_parameter_slots_tile_the_vector():
+    """The named slots of ``P`` cover 0 .. N_PARAMS - 1 once each; the plane columns too."""
+    from igavox.render import params
+    taken = sorted(i for start, width in params.SLOTS.values()
+                   for i in range(start, start + width))
+    assert taken == list(range(params.N_PARAMS))
+    for name, (start, _) in params.SLOTS.items():
+        assert getattr(params, name.upper()) == start, name
+    cols = sorted([params.PLANE_NORMAL + i for i in range(3)] +
+                  [params.PLANE_POINT + i for i in range(3)] +
+                  [params.PLANE_KIND, params.PLANE_OPACITY])
+    assert cols == list(range(params.PLANE_WIDTH))
+
+
+def test_pack_params_writes_each_value_to_its_slot():
+    from igavox.render import params
+    values = {name: (np.arange(width) + 10.0 * start if width > 1 else 10.0 * start + 0.5)
+              for name, (start, width) in params.SLOTS.items()}
+    P = params.pack_params(**values)
+    assert P.shape == (params.N_PARAMS,) and P.dtype == np.float64
+    assert P[params.FOV_TAN] == 10.0 * params.FOV_TAN + 0.5
+    np.testing.assert_array_equal(P[params.GRID_SHAPE:params.GRID_SHAPE + 3],
+                                  [10.0 * params.GRID_SHAPE + i for i in range(3)])
+    with pytest.raises(TypeError, match="missing.*'step'"):
+        params.pack_params(**{k: v for k, v in values.items() if k != "step"})
+    with pytest.raises(TypeError, match="unknown.*'fov'"):
+        params.pack_params(fov=1.0, **values)
+
+
+def test_render_modules_index_the_vectors_by_name():
+    """No literal index into ``P`` or ``PL`` in the render modules: they go through
+    the names of :mod:`igavox.render.params`."""
+    import re
+
+    import igavox.render
+    root = os.path.dirname(igavox.render.__file__)
+    bare = re.compile(r"\bP\[\s*\d|\bPL\[[^\],]*,\s*\d")
+    for f in sorted(os.listdir(root)):
+        if f.endswith(".py") and f != "params.py":
+            with open(os.path.join(root, f)) as fh:
+                hits = [n for n, line in enumerate(fh, 1) if bare.search(line)]
+            assert not hits, f"{f}: lines {hits}"
+
+
 # ---------------------------------------------------------------- the CLI
 def _store(path, T=3, n=16):
     grid = VoxelGrid(origin=(0.0, 0.0, 0.0), spacing=1.0 / n, shape=(n, n, n))

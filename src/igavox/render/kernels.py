@@ -1,29 +1,25 @@
-"""The ray-casting kernels (numba): one image of one frame, all cores.
+"""The ray-casting kernel (numba): one image of one frame, all cores.
 
 Every rule (pixel rays, box entry, sample positions, NaN-aware trilinear
 filtering, the table lookup, step correction, shading, compositing, early
 termination, slices) is written down in docs/view.md; the WebGL viewer
 replicates them.  Inputs are normalized by :mod:`igavox.render.raycast`
-(fixed dtypes, C-contiguous) so each kernel compiles one signature.
+(fixed dtypes, C-contiguous) so the kernel compiles one signature.
 
 The volumes are **padded** by one voxel on every side (NaN for the field, 0
 for the labels): padded index = voxel index + 1, so the 8 neighbours of any
 sample inside the box are in the array and the hot loop has no bounds
 checks.  Empty-space skipping uses blocks of ``BLOCK``^3 padded voxels
-(:func:`block_occupancy`): a ray finds the block of its next sample, the
-sample index where it leaves that block, and either jumps there (empty
-block) or runs a tight loop over the block's samples with no bookkeeping.
-Blocks where every voxel is finite are marked so (code 2) and sampled by
-plain trilinear interpolation, without the NaN-aware fallback.
+(:func:`igavox.render.occupancy.block_occupancy`): a ray finds the block of
+its next sample, the sample index where it leaves that block, and either
+jumps there (empty block) or runs a tight loop over the block's samples with
+no bookkeeping.  Blocks where every voxel is finite are marked so (code 1)
+and sampled by plain trilinear interpolation, without the NaN-aware fallback.
 
-Parameter vector ``P`` (float64), filled by ``raycast._params``:
-  0-2 camera position, 3-5 forward, 6-8 right, 9-11 up, 12 tan(fov/2),
-  13 aspect, 14 ortho scale, 15 orthographic (1/0), 16-18 grid origin,
-  19 voxel size h, 20 step (voxels), 21 vmin, 22 vmax, 23 mode (0 field,
-  1 labels), 24 volume on (1/0), 25 hidden patches (1/0), 26 shading on,
-  27 ambient, 28 diffuse, 29 specular, 30 shininess, 31 early-stop opacity,
-  32-34 grid shape (X, Y, Z).
-Planes ``PL`` (n, 8): normal (3), point (3), kind (0 clip, 1 slice), opacity.
+The view comes as the parameter vector ``P`` and the plane rows ``PL``
+(float64), whose slots are named in :mod:`igavox.render.params`; the rare
+paths (slices, shading, the label view's filtering) call the helpers of
+:mod:`igavox.render.sampling`.
 """
 
 from __future__ import annotations
@@ -33,234 +29,20 @@ import math
 import numpy as np
 from numba import njit
 
+from ..jit import CONTRACT
+from .params import (ASPECT, CAM_FWD, CAM_POS, CAM_RIGHT, CAM_UP, FOV_TAN, GRID_ORIGIN,
+                     GRID_SHAPE, HIDDEN_ON, LABELS_VIEW, ORTHO, ORTHO_SCALE, PLANE_KIND,
+                     PLANE_NORMAL, PLANE_OPACITY, PLANE_POINT, SHADE_ON, STEP, STOP_OPACITY,
+                     VMAX, VMIN, VOLUME_ON, VOXEL_SIZE)
+from .sampling import first_at, shade, slice_rgba, trilinear
+
 __all__ = ["render_tiles", "BLOCK"]
 
 #: edge of an empty-space-skipping block, in (padded) voxels (VTK's space leaping uses 4)
 BLOCK = 4
 _SHIFT = 2           # log2(BLOCK)
-_CLIP_TOL = 1e-4     # slices on a clip plane stay visible (in voxels)
-_FM = {"contract"}   # fused multiply-add only: no reassociation, NaN tests stay exact
+_FM = CONTRACT       # fused multiply-add only: no reassociation, NaN tests stay exact
 FIX = 4294967296.0   # 2^32: fixed-point scale of sample positions in the hot loop
-
-
-@njit(cache=True, inline="always")
-def _imin(a, b):
-    return a if a < b else b
-
-
-@njit(cache=True, inline="always")
-def _imax(a, b):
-    return a if a > b else b
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _nan_trilinear(v000, v001, v010, v011, v100, v101, v110, v111, ax, ay, az):
-    """Rule 5 when a corner is NaN: (sum of w v over the finite corners / sum of w, sum of w)."""
-    bx, by, bz = 1.0 - ax, 1.0 - ay, 1.0 - az
-    acc = 0.0
-    w = 0.0
-    if v000 == v000:
-        acc += bz * by * bx * v000
-        w += bz * by * bx
-    if v001 == v001:
-        acc += bz * by * ax * v001
-        w += bz * by * ax
-    if v010 == v010:
-        acc += bz * ay * bx * v010
-        w += bz * ay * bx
-    if v011 == v011:
-        acc += bz * ay * ax * v011
-        w += bz * ay * ax
-    if v100 == v100:
-        acc += az * by * bx * v100
-        w += az * by * bx
-    if v101 == v101:
-        acc += az * by * ax * v101
-        w += az * by * ax
-    if v110 == v110:
-        acc += az * ay * bx * v110
-        w += az * ay * bx
-    if v111 == v111:
-        acc += az * ay * ax * v111
-        w += az * ay * ax
-    if w > 0.0:
-        return acc / w, w
-    return 0.0, 0.0
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _trilinear(flat, Yp, Xp, ip, jp, kp, ax, ay, az):
-    """NaN-aware trilinear at padded lower corner (ip, jp, kp) of the flattened padded
-    volume (rows of ``Xp``, planes of ``Yp`` rows); returns (value, weight sum)."""
-    # unsigned offsets: no negative-index wraparound code on the 8 loads
-    b = np.uint64((kp * Yp + jp) * Xp + ip)
-    one, sy, sz = np.uint64(1), np.uint64(Xp), np.uint64(Xp * Yp)
-    v000 = flat[b]
-    v001 = flat[b + one]
-    v010 = flat[b + sy]
-    v011 = flat[b + sy + one]
-    v100 = flat[b + sz]
-    v101 = flat[b + sz + one]
-    v110 = flat[b + sz + sy]
-    v111 = flat[b + sz + sy + one]
-    s = v000 + v001 + v010 + v011 + v100 + v101 + v110 + v111
-    if s == s:                              # all 8 finite: plain trilinear
-        c00 = v000 + ax * (v001 - v000)
-        c01 = v010 + ax * (v011 - v010)
-        c10 = v100 + ax * (v101 - v100)
-        c11 = v110 + ax * (v111 - v110)
-        c0 = c00 + ay * (c01 - c00)
-        c1 = c10 + ay * (c11 - c10)
-        return c0 + az * (c1 - c0), 1.0
-    return _nan_trilinear(v000, v001, v010, v011, v100, v101, v110, v111, ax, ay, az)
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _corner(n, u):
-    """Padded lower-corner index and fraction of voxel coordinate u (clamped into the array)."""
-    f = math.floor(u)
-    i = int(f) + 1
-    if i < 0:
-        return 0, 0.0
-    if i > n:
-        return n, 1.0
-    return i, u - f
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _nearest(n, u):
-    """Padded index of the nearest voxel, floor(u + 0.5) + 1, clamped into the array."""
-    return _imin(_imax(int(math.floor(u + 0.5)) + 1, 0), n + 1)
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _is_hidden(lab, vis, X, Y, Z, ux, uy, uz):
-    """Field view: the nearest voxel belongs to a hidden patch (not: is outside)."""
-    L = lab[_nearest(Z, uz), _nearest(Y, uy), _nearest(X, ux)]
-    return L != 0 and vis[L] == 0
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _value_safe(vol, lab, vis, labels_view, hidden, ux, uy, uz, centre):
-    """The shading value at u (any u): the field (empty -> ``centre``) or the label mask."""
-    Z, Y, X = lab.shape[0] - 2, lab.shape[1] - 2, lab.shape[2] - 2
-    if labels_view:
-        acc = 0.0
-        fx, fy, fz = math.floor(ux), math.floor(uy), math.floor(uz)
-        for dk in range(2):
-            k = int(fz) + 1 + dk
-            if k < 0 or k > Z + 1:
-                continue
-            wz = (uz - fz) if dk else 1.0 - (uz - fz)
-            for dj in range(2):
-                j = int(fy) + 1 + dj
-                if j < 0 or j > Y + 1:
-                    continue
-                wzy = wz * ((uy - fy) if dj else 1.0 - (uy - fy))
-                for di in range(2):
-                    i = int(fx) + 1 + di
-                    if 0 <= i <= X + 1 and vis[lab[k, j, i]]:
-                        acc += wzy * ((ux - fx) if di else 1.0 - (ux - fx))
-        return acc
-    Z, Y, X = vol.shape[0] - 2, vol.shape[1] - 2, vol.shape[2] - 2
-    if not (-1.0 <= ux < X and -1.0 <= uy < Y and -1.0 <= uz < Z):
-        return centre
-    ip, ax = _corner(X, ux)
-    jp, ay = _corner(Y, uy)
-    kp, az = _corner(Z, uz)
-    v, w = _trilinear(vol.reshape(-1), vol.shape[1], vol.shape[2], ip, jp, kp, ax, ay, az)
-    if w < 0.5:
-        return centre
-    if hidden and _is_hidden(lab, vis, X, Y, Z, ux, uy, uz):
-        return centre
-    return v
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _shade(vol, lab, vis, P, ux, uy, uz, centre, dx, dy, dz, rgba):
-    """Phong with a headlight on ``rgba[:3]`` (in place); gradient by central differences."""
-    lv, hid = P[23] > 0.5, P[25] > 0.5
-    gx = _value_safe(vol, lab, vis, lv, hid, ux + 1.0, uy, uz, centre) - \
-        _value_safe(vol, lab, vis, lv, hid, ux - 1.0, uy, uz, centre)
-    gy = _value_safe(vol, lab, vis, lv, hid, ux, uy + 1.0, uz, centre) - \
-        _value_safe(vol, lab, vis, lv, hid, ux, uy - 1.0, uz, centre)
-    gz = _value_safe(vol, lab, vis, lv, hid, ux, uy, uz + 1.0, centre) - \
-        _value_safe(vol, lab, vis, lv, hid, ux, uy, uz - 1.0, centre)
-    g = math.sqrt(gx * gx + gy * gy + gz * gz)
-    if not g > 0.0:
-        return
-    c = abs(gx * dx + gy * dy + gz * dz) / g
-    lit = P[27] + P[28] * c
-    spec = P[29] * c ** P[30]
-    for m in range(3):
-        rgba[m] = min(rgba[m] * lit + spec, 1.0)
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _lookup(tf, x, rgba):
-    """Linear lookup of the 256-row table at x (clamped to [0, 1]) into rgba."""
-    s = 255.0 * min(max(x, 0.0), 1.0)
-    i = _imin(int(s), 254)
-    f = s - i
-    for m in range(4):
-        rgba[m] = tf[i, m] + f * (tf[i + 1, m] - tf[i, m])
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _sample_at(vol, lab, vis, tf, ltab, P, ux, uy, uz, rgba):
-    """RGBA (one-voxel alpha) and value at voxel coordinates u; rgba[3] = -1 when empty."""
-    X, Y, Z = int(P[32]), int(P[33]), int(P[34])
-    if P[23] > 0.5:
-        L = lab[_nearest(Z, uz), _nearest(Y, uy), _nearest(X, ux)]
-        if vis[L] == 0:
-            rgba[3] = -1.0
-            return 0.0
-        for m in range(4):
-            rgba[m] = ltab[L, m]
-        return 0.0
-    ip, ax = _corner(X, ux)
-    jp, ay = _corner(Y, uy)
-    kp, az = _corner(Z, uz)
-    v, w = _trilinear(vol.reshape(-1), vol.shape[1], vol.shape[2], ip, jp, kp, ax, ay, az)
-    if w < 0.5 or (P[25] > 0.5 and _is_hidden(lab, vis, X, Y, Z, ux, uy, uz)):
-        rgba[3] = -1.0
-        return 0.0
-    _lookup(tf, (v - P[21]) / (P[22] - P[21]), rgba)
-    return v
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _first_at(t0, dt, x, strict):
-    """Smallest k >= 0 with t_k = t0 + (k + 0.5) dt >= x (> x when ``strict``), exactly."""
-    r = (x - t0) / dt - 0.5
-    if not r > 0.0:
-        k = 0
-    elif r > 4e18:
-        return 1 << 62
-    else:
-        k = int(math.ceil(r))
-    # the estimate can be one off by rounding: settle it on the sample positions themselves
-    while k > 0 and (t0 + (k - 0.5) * dt > x if strict else t0 + (k - 0.5) * dt >= x):
-        k -= 1
-    while t0 + (k + 0.5) * dt < x or (strict and t0 + (k + 0.5) * dt == x):
-        k += 1
-    return k
-
-
-@njit(cache=True, fastmath=_FM, error_model="numpy")
-def _slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, tsl, rgba):
-    """The slice's colour at ray parameter tsl (rgba[3] = -1 when not drawn)."""
-    o, h = P[16:19], P[19]
-    px, py, pz = ox + tsl * dx, oy + tsl * dy, oz + tsl * dz
-    for p in range(PL.shape[0]):
-        if PL[p, 6] < 0.5:
-            s = (px - PL[p, 3]) * PL[p, 0] + (py - PL[p, 4]) * PL[p, 1] + \
-                (pz - PL[p, 5]) * PL[p, 2]
-            if s < -_CLIP_TOL * h:
-                rgba[3] = -1.0
-                return
-    _sample_at(vol, lab, vis, tf, ltab, P, (px - o[0]) / h - 0.5, (py - o[1]) / h - 0.5,
-               (pz - o[2]) / h - 0.5, rgba)
 
 
 @njit(cache=True, nogil=True, fastmath=_FM, error_model="numpy")
@@ -274,28 +56,30 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
     (256, 8) float64 the same rows followed by the difference to the next
     row (the lerp of rule 6 as one multiply-add).  ``tiles`` (n, 4) int64
     are image tiles ``j0, j1, i0, i1`` (row 0 at the top): the rays of a
-    small tile share their voxels in the caches.
+    small tile share their voxels in the caches.  ``P`` (N_PARAMS,) and ``PL``
+    (n, PLANE_WIDTH) float64 are the view and its enabled planes, read by the
+    slot names of :mod:`igavox.render.params`.
 
     The whole hot path is in this one function.
 
     Everything a pixel does per sample is written out here rather than in
     helpers: a numba call that passes arrays costs two atomic reference-count
     updates per array (and the threads fight over those cache lines), which
-    was most of the time per sample.  Helpers taking arrays are only called
+    would be most of the time per sample.  Helpers taking arrays are only called
     on the rare paths (slices, shading).
     """
     H, W = img.shape[0], img.shape[1]
-    th, aspect, scale = P[12], P[13], P[14]
-    ortho = P[15] > 0.5
-    h, step, stop = P[19], P[20], P[31]
+    th, aspect, scale = P[FOV_TAN], P[ASPECT], P[ORTHO_SCALE]
+    ortho = P[ORTHO] > 0.5
+    h, step, stop = P[VOXEL_SIZE], P[STEP], P[STOP_OPACITY]
     dt = step * h
-    ox0, oy0, oz0 = P[16], P[17], P[18]
-    X, Y, Z = int(P[32]), int(P[33]), int(P[34])
+    ox0, oy0, oz0 = P[GRID_ORIGIN], P[GRID_ORIGIN + 1], P[GRID_ORIGIN + 2]
+    X, Y, Z = int(P[GRID_SHAPE]), int(P[GRID_SHAPE + 1]), int(P[GRID_SHAPE + 2])
     hx, hy, hz = ox0 + X * h, oy0 + Y * h, oz0 + Z * h
-    labels_view, hidden, shading = P[23] > 0.5, P[25] > 0.5, P[26] > 0.5
+    labels_view, hidden, shading = P[LABELS_VIEW] > 0.5, P[HIDDEN_ON] > 0.5, P[SHADE_ON] > 0.5
     fast = not (labels_view or hidden or shading)
-    volume = P[24] > 0.5
-    vmin, s255 = P[21], 255.0 / (P[22] - P[21])
+    volume = P[VOLUME_ON] > 0.5
+    vmin, s255 = P[VMIN], 255.0 / (P[VMAX] - P[VMIN])
     ts = np.empty(3)
     so = np.empty(3)
     rgba = np.empty(4)
@@ -319,15 +103,15 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
               # -- the pixel's ray (rule 2)
               sx = (2.0 * (i + 0.5) / W - 1.0) * aspect
               if ortho:
-                  ox = P[0] + scale * (sx * P[6] + sy * P[9])
-                  oy = P[1] + scale * (sx * P[7] + sy * P[10])
-                  oz = P[2] + scale * (sx * P[8] + sy * P[11])
-                  dx, dy, dz = P[3], P[4], P[5]
+                  ox = P[CAM_POS] + scale * (sx * P[CAM_RIGHT] + sy * P[CAM_UP])
+                  oy = P[CAM_POS + 1] + scale * (sx * P[CAM_RIGHT + 1] + sy * P[CAM_UP + 1])
+                  oz = P[CAM_POS + 2] + scale * (sx * P[CAM_RIGHT + 2] + sy * P[CAM_UP + 2])
+                  dx, dy, dz = P[CAM_FWD], P[CAM_FWD + 1], P[CAM_FWD + 2]
               else:
-                  ox, oy, oz = P[0], P[1], P[2]
-                  dx = P[3] + th * (sx * P[6] + sy * P[9])
-                  dy = P[4] + th * (sx * P[7] + sy * P[10])
-                  dz = P[5] + th * (sx * P[8] + sy * P[11])
+                  ox, oy, oz = P[CAM_POS], P[CAM_POS + 1], P[CAM_POS + 2]
+                  dx = P[CAM_FWD] + th * (sx * P[CAM_RIGHT] + sy * P[CAM_UP])
+                  dy = P[CAM_FWD + 1] + th * (sx * P[CAM_RIGHT + 1] + sy * P[CAM_UP + 1])
+                  dz = P[CAM_FWD + 2] + th * (sx * P[CAM_RIGHT + 2] + sy * P[CAM_UP + 2])
                   n = math.sqrt(dx * dx + dy * dy + dz * dz)
                   dx, dy, dz = dx / n, dy / n, dz / n
               img[j, i, 0] = img[j, i, 1] = img[j, i, 2] = img[j, i, 3] = 0.0
@@ -355,10 +139,12 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
               ca, cb = t0, t1
               ns = 0
               for p in range(npl):
-                  n0, n1, n2 = PL[p, 0], PL[p, 1], PL[p, 2]
-                  num = (ox - PL[p, 3]) * n0 + (oy - PL[p, 4]) * n1 + (oz - PL[p, 5]) * n2
+                  n0 = PL[p, PLANE_NORMAL]
+                  n1, n2 = PL[p, PLANE_NORMAL + 1], PL[p, PLANE_NORMAL + 2]
+                  num = (ox - PL[p, PLANE_POINT]) * n0 + (oy - PL[p, PLANE_POINT + 1]) * n1 + \
+                      (oz - PL[p, PLANE_POINT + 2]) * n2
                   den = dx * n0 + dy * n1 + dz * n2
-                  if PL[p, 6] < 0.5:                       # clip: keep num + t den >= 0
+                  if PL[p, PLANE_KIND] < 0.5:              # clip: keep num + t den >= 0
                       if abs(den) < 1e-12:
                           if num < 0.0:
                               cb = -1e300
@@ -369,7 +155,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                   elif abs(den) >= 1e-12:
                       tsl = -num / den
                       if t0 <= tsl <= t1:
-                          ts[ns], so[ns] = tsl, PL[p, 7]
+                          ts[ns], so[ns] = tsl, PL[p, PLANE_OPACITY]
                           ns += 1
               for a in range(ns):
                   for b in range(a + 1, ns):
@@ -378,8 +164,8 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                           so[a], so[b] = so[b], so[a]
               # -- samples t_k = t0 + (k + 0.5) dt in [ca, cb] (rule 4)
               if volume and ca <= cb:
-                  k = _first_at(t0, dt, ca, False)
-                  kend = _first_at(t0, dt, cb, True)
+                  k = first_at(t0, dt, ca, False)
+                  kend = first_at(t0, dt, cb, True)
               else:
                   k = kend = 0
               # padded voxel coordinates along the ray: q(t) = Q + t D (= u + 1, >= 0 in the box)
@@ -395,7 +181,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
               C0 = C1 = C2 = A = 0.0
               for si in range(ns + 1):
                   # the samples in front of the next slice, then the slice (rule 11)
-                  klim = kend if si == ns else max(min(_first_at(t0, dt, ts[si], False), kend), k)
+                  klim = kend if si == ns else max(min(first_at(t0, dt, ts[si], False), kend), k)
                   while k < klim and A < stop:
                       # -- the block of sample k (the block of its padded lower corner)
                       t = t0 + (k + 0.5) * dt
@@ -432,9 +218,9 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                           # trilinear only in blocks with a NaN in their window).
                           # Positions in fixed point, 32 fraction bits (q > 0 in the box): the
                           # voxel is a shift, the weight a mask, and a step three integer adds
-                          # (drift over a ray < 1e-7 voxel).  Float<->int conversions were the
-                          # bottleneck; for that reason too the lerps are float32 like the
-                          # volume (weights to 6e-8), the table lookup float64.
+                          # (drift over a ray < 1e-7 voxel): float<->int conversions would
+                          # be the bottleneck, and for that reason too the lerps are float32
+                          # like the volume (weights to 6e-8), the table lookup float64.
                           kin = k
                           t = t0 + (k + 0.5) * dt
                           px = np.int64((Qx + t * Dx) * FIX)
@@ -559,7 +345,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               # (a call, so array reference counts: this path also shades or
                               # looks labels up per sample, and one copy of the loop body
                               # keeps compile time down)
-                              v, wsum = _trilinear(volf, Yp, Xp, ip, jp, kp, qx - ip, qy - jp,
+                              v, wsum = trilinear(volf, Yp, Xp, ip, jp, kp, qx - ip, qy - jp,
                                                    qz - kp)
                               if wsum < 0.5:
                                   continue
@@ -576,7 +362,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                           if step != 1.0:
                               a = 1.0 - (1.0 - a) ** step
                           if shading:
-                              _shade(vol, lab, vis, P, qx - 1.0, qy - 1.0, qz - 1.0, v, dx, dy,
+                              shade(vol, lab, vis, P, qx - 1.0, qy - 1.0, qz - 1.0, v, dx, dy,
                                      dz, rgba)
                           w = a * (1.0 - A)
                           C0 += w * rgba[0]
@@ -587,7 +373,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               break
                   if A >= stop or si == ns:
                       break
-                  _slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, ts[si], rgba)
+                  slice_rgba(vol, lab, vis, tf, ltab, P, PL, ox, oy, oz, dx, dy, dz, ts[si], rgba)
                   if rgba[3] >= 0.0:
                       a = so[si] * (1.0 - A)
                       C0 += a * rgba[0]

@@ -24,7 +24,8 @@ import numpy as np
 from numba import njit
 
 from ..jit import TASK
-from .kernels import BLOCK, _imax, _imin   # BLOCK: what raycast passes as ``B``
+from .kernels import BLOCK   # what raycast passes as ``B``
+from .sampling import imax, imin
 
 __all__ = ["block_occupancy", "BLOCK"]
 
@@ -39,9 +40,9 @@ def _classify(tf, vmin, inv, labels_view, mn, mx, nn):
     if labels_view:
         return 0
     # drawn only if the table has opacity somewhere over [mn, mx]
-    i0 = _imin(int(255.0 * min(max((mn - vmin) * inv, 0.0), 1.0)), 254)
-    i1 = _imin(int(math.ceil(255.0 * min(max((mx - vmin) * inv, 0.0), 1.0))), 255)
-    for i in range(i0, _imax(i1, i0 + 1) + 1):
+    i0 = imin(int(255.0 * min(max((mn - vmin) * inv, 0.0), 1.0)), 254)
+    i1 = imin(int(math.ceil(255.0 * min(max((mx - vmin) * inv, 0.0), 1.0))), 255)
+    for i in range(i0, imax(i1, i0 + 1) + 1):
         if tf[i, 3] > 0.0:
             return 0 if nn else 1
     return 255
@@ -79,7 +80,7 @@ def _prep_slabs(src, lab, vis, labels_view, vol, B, tf, vmin, inv, out, bz0, bz1
         for y in range(Y):
             for x in range(X):
                 lo[y, x], hi[y, x], nn[y, x] = inf, ninf, 0
-        for k in range(_imax(B * bz - p, 0), _imin(B * bz + B - p + 1, Z)):
+        for k in range(imax(B * bz - p, 0), imin(B * bz + B - p + 1, Z)):
             own = k < B * bz + B - p and not labels_view
             for y in range(Y):
                 l, h, n = lo[y], hi[y], nn[y]
@@ -111,7 +112,7 @@ def _prep_slabs(src, lab, vis, labels_view, vol, B, tf, vmin, inv, out, bz0, bz1
             e0 = 1 if ez or B * by - p < 0 or B * by + B - p >= Y else 0
             for x in range(X):
                 rlo[x], rhi[x], rnn[x] = inf, ninf, e0
-            for y in range(_imax(B * by - p, 0), _imin(B * by + B - p + 1, Y)):
+            for y in range(imax(B * by - p, 0), imin(B * by + B - p + 1, Y)):
                 l, h, n = lo[y], hi[y], nn[y]
                 for x in range(X):
                     rlo[x] = l[x] if l[x] < rlo[x] else rlo[x]
@@ -120,7 +121,7 @@ def _prep_slabs(src, lab, vis, labels_view, vol, B, tf, vmin, inv, out, bz0, bz1
             for bx in range(BX):
                 mn, mx = inf, ninf
                 e = B * bx - p < 0 or B * bx + B - p >= X
-                for x in range(_imax(B * bx - p, 0), _imin(B * bx + B - p + 1, X)):
+                for x in range(imax(B * bx - p, 0), imin(B * bx + B - p + 1, X)):
                     mn, mx = min(mn, rlo[x]), max(mx, rhi[x])
                     e |= rnn[x] != 0
                 out[bz, by, bx] = _classify(tf, vmin, inv, labels_view, mn, mx, e)
@@ -166,7 +167,7 @@ def _skip_codes(occ):
                     t[i] = 255
                 a = k - sg
                 if 0 <= a < BZ:
-                    for b in range(_imax(j - 1, 0), _imin(j + 2, BY)):
+                    for b in range(imax(j - 1, 0), imin(j + 2, BY)):
                         r = occ[a, b]
                         for i in range(BX):
                             t[i] = r[i] if r[i] < t[i] else t[i]
@@ -190,7 +191,7 @@ def _skip_codes(occ):
                     q = i - sg
                     if 0 <= q < BX and row[q] < m:
                         m = row[q]
-                    c = 2 if m <= 1 else _imin(m + 1, 255)
+                    c = 2 if m <= 1 else imin(m + 1, 255)
                     if c < d:
                         row[i] = c
 

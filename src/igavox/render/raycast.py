@@ -8,6 +8,8 @@ from ..errors import IgavoxError
 from ..view.defaults import DEFAULT_SIZE, camera_basis, resolve
 from ..view.spec import ViewSpec
 from ..view.tables import label_table, transfer_function, visible_patches
+from .params import (PLANE_KIND, PLANE_NORMAL, PLANE_OPACITY, PLANE_POINT, PLANE_WIDTH,
+                     pack_params)
 
 __all__ = ["raycast", "to_rgb8", "Renderer", "render_frame", "EARLY_STOP"]
 
@@ -16,31 +18,31 @@ EARLY_STOP = 0.99
 
 
 def _params(spec: ViewSpec, grid, size, vrange) -> np.ndarray:
-    cam = spec.camera
+    """The kernel's parameter vector (:mod:`igavox.render.params`) of a resolved view."""
+    cam, sh = spec.camera, spec.shading
     f, r, u = camera_basis(cam)
     w, h = size
-    P = np.zeros(35, np.float64)
-    P[0:3], P[3:6], P[6:9], P[9:12] = cam.position, f, r, u
-    P[12] = np.tan(np.radians(cam.fov) / 2)
-    P[13] = w / h
-    P[14] = cam.ortho_scale
-    P[15] = cam.projection == "orthographic"
-    P[16:19], P[19], P[20] = grid.origin, grid.spacing, spec.step
-    P[21], P[22] = vrange
-    P[23] = spec.mode == "labels"
-    P[24] = spec.volume
-    P[25] = bool(spec.labels.hidden)
-    sh = spec.shading
-    P[26:31] = sh.enabled, sh.ambient, sh.diffuse, sh.specular, sh.shininess
-    P[31] = EARLY_STOP
-    P[32:35] = grid.shape
-    return P
+    return pack_params(
+        cam_pos=cam.position, cam_fwd=f, cam_right=r, cam_up=u,
+        fov_tan=np.tan(np.radians(cam.fov) / 2), aspect=w / h, ortho_scale=cam.ortho_scale,
+        ortho=cam.projection == "orthographic", grid_origin=grid.origin,
+        voxel_size=grid.spacing, step=spec.step, vmin=vrange[0], vmax=vrange[1],
+        labels_view=spec.mode == "labels", volume_on=spec.volume,
+        hidden_on=bool(spec.labels.hidden), shade_on=sh.enabled, ambient=sh.ambient,
+        diffuse=sh.diffuse, specular=sh.specular, shininess=sh.shininess,
+        stop_opacity=EARLY_STOP, grid_shape=grid.shape)
 
 
 def _planes(spec: ViewSpec) -> np.ndarray:
-    rows = [(*p.normal, *p.point, float(p.mode == "slice"), p.opacity)
-            for p in spec.planes if p.enabled]
-    return np.ascontiguousarray(np.array(rows, np.float64).reshape(len(rows), 8))
+    """The kernel's plane rows (:mod:`igavox.render.params`): the enabled planes."""
+    enabled = [p for p in spec.planes if p.enabled]
+    PL = np.zeros((len(enabled), PLANE_WIDTH), np.float64)
+    for row, p in zip(PL, enabled):
+        row[PLANE_NORMAL:PLANE_NORMAL + 3] = p.normal
+        row[PLANE_POINT:PLANE_POINT + 3] = p.point
+        row[PLANE_KIND] = p.mode == "slice"
+        row[PLANE_OPACITY] = p.opacity
+    return PL
 
 
 #: edge of an image tile in pixels: a tile's rays share their voxels in the CPU caches
