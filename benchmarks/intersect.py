@@ -66,7 +66,7 @@ def run(demo: str, resolutions, n_frames: int, skip, repeats: int) -> list:
     from igavox.spline.extraction import BezierMesh
     from igavox.spline.quadrature import face_signed_volumes
     from igavox.grid import make_grid
-    from igavox.voxelize.intersect.faces.faces import find_crossings
+    from igavox.voxelize.intersect.faces import find_crossings
 
     t0 = time.perf_counter()
     model = demos.build(demo)

@@ -35,7 +35,7 @@ import math
 import numpy as np
 import pytest
 
-from igavox.voxelize.intersect.faces.faces import CHORD_FRACTION
+from igavox.voxelize.intersect.faces import CHORD_FRACTION
 from igavox.voxelize.voxelizer import Voxelizer
 from igavox.voxelize.options import VoxelizeOptions
 
@@ -106,11 +106,11 @@ def _defect_rays(vox, fr):
     which rays have them comes from the library's own public pieces, run on the same
     input as :meth:`Voxelizer.frame`: :func:`find_crossings` (deterministic: the newton
     re-initialisations are hashed from the seed, not drawn per thread) and
-    :func:`fill.infill`, whose per-ray counters the frame sums.  The reproduction is
+    :func:`rays.infill.infill`, whose per-ray counters the frame sums.  The reproduction is
     checked: same labels bit for bit, same defect total.
     """
     from igavox.voxelize.rays.infill import infill
-    from igavox.voxelize.intersect.faces.faces import find_crossings
+    from igavox.voxelize.intersect.faces import find_crossings
     o, g, m = vox.options, vox.grid, vox.model
     bez = vox.mesh.extract(m.control_points(0))
     cr = find_crossings(vox.mesh, bez, g, method=o.intersect,

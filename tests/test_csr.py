@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from igavox.demos import build as build_demo
 from igavox.spline import csr
 from igavox.spline.extraction import BezierMesh
-from igavox.voxelize.intersect.faces.topology import _components, _pairs
+from igavox.voxelize.intersect.topology import _components, _pairs
 
 
 def _random(rng, shape, density):

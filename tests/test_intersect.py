@@ -24,11 +24,11 @@ from igavox.io import gismo
 from igavox.spline.basis import bernstein
 from igavox.spline.extraction import BezierMesh
 from igavox.spline.quadrature import face_signed_volumes
-from igavox.voxelize.intersect.faces import chord_bounds as bounds, newton, order, watertight
-from igavox.voxelize.intersect.faces.crossings import FLAG_DUPLICATE, FLAG_UNCONVERGED
+from igavox.voxelize.intersect import chord_bounds as bounds, newton, order, watertight
+from igavox.voxelize.intersect.crossings import FLAG_DUPLICATE, FLAG_UNCONVERGED
 from igavox.grid import AXES, VoxelGrid, make_grid
-from igavox.voxelize.intersect.faces.faces import find_crossings, watertight_mesh
-from igavox.voxelize.intersect.faces.tessellate import FIX
+from igavox.voxelize.intersect.faces import find_crossings, watertight_mesh
+from igavox.voxelize.intersect.tessellate import FIX
 
 METHODS = ("watertight", "newton")
 
@@ -628,9 +628,9 @@ def test_errors_and_stats():
 def test_expand_kernel_matches_numpy_twin():
     """The numba expansion of class hits to every member face = the NumPy formulas."""
     from types import SimpleNamespace
-    from igavox.voxelize.intersect.faces.crossings import FLAG_DUPLICATE
-    from igavox.voxelize.intersect.faces.faces import _expand
-    from igavox.voxelize.intersect.faces.topology import sym_det, sym_uv_inverse
+    from igavox.voxelize.intersect.crossings import FLAG_DUPLICATE
+    from igavox.voxelize.intersect.faces import _expand
+    from igavox.voxelize.intersect.topology import sym_det, sym_uv_inverse
     rng = np.random.default_rng(3)
     nF, H, P = 40, 500, 5
     rep = np.arange(nF)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from igavox.view.quantize import quantize, quantize_padded
-from igavox.viewer.data import quantize as payload
+from igavox.viewer.data import pack_field as payload
 
 
 def _codes(v, lo, hi, bits):

@@ -111,7 +111,7 @@ def test_label_kernels_are_listed_for_uint16_and_uint32(listed):
 
 #: kernels that Python code calls but no command runs, so ``igavox warmup`` does not
 #: compile them: the API's reference computations (``quadrature.jacobian_samples``,
-#: ``volume_by_jacobian``, ``folds.det_bernstein``, ``fieldeval.gauss_lagrange``)
+#: ``volume_by_jacobian``, ``folds.det_bernstein``, ``rays.fields.gauss_lagrange``)
 _API_ONLY = {"igavox.spline._kernels.element_checks", "igavox.spline._kernels.tensor_jacobians",
              "igavox.spline.detj.weights_range", "igavox.spline.folds._det_numerator",
              "igavox.voxelize.rays.fields._gauss_lagrange"}

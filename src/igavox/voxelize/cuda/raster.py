@@ -1,6 +1,6 @@
 """The watertight rasterization on the GPU: the CPU kernels' counting and fill passes
-(:func:`~igavox.voxelize.intersect.faces.watertight.raster_count`,
-:func:`~igavox.voxelize.intersect.faces.watertight.raster_fill`) with their signatures."""
+(:func:`~igavox.voxelize.intersect.watertight.raster_count`,
+:func:`~igavox.voxelize.intersect.watertight.raster_fill`) with their signatures."""
 
 from __future__ import annotations
 

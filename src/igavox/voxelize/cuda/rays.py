@@ -1,4 +1,4 @@
-"""One frame's ray stages on the GPU: the device side of :class:`~..pipeline.Voxelizer`.
+"""One frame's ray stages on the GPU: the device side of :class:`~..voxelizer.Voxelizer`.
 
 The watertight rasterization (:class:`~.raster.CudaRaster`) runs on the
 device too, between the host's tessellation and its ordering of the crossings
