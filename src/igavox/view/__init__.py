@@ -27,7 +27,7 @@ __all__ = ["ViewSpec", "Camera", "Plane", "Shading", "LabelStyle", "FrameRange",
 
 
 class _CallableModule(types.ModuleType):
-    # ``igavox.view(store)`` is the issue's Jupyter entry point; the widget
+    # ``igavox.view(store)`` is the Jupyter entry point; the widget
     # lives in its own module (the viewer's), loaded only when called
     def __call__(self, store, **options):
         """Show the interactive viewer of ``store``; see ``igavox.viewer.widget.view``."""
