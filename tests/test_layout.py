@@ -154,3 +154,17 @@ def test_the_voxelizer_touches_no_other_objects_privates():
                     continue
                 bad.append(f"{p.relative_to(PKG)}:{n.lineno}: {ast.unparse(n)}")
     assert bad == []
+
+
+def test_cpu_and_cuda_ray_stages_share_one_interface():
+    """The Voxelizer calls the same methods, with the same parameters, on either backend."""
+    import inspect
+
+    from igavox.voxelize.cuda.rays import CudaRays
+    from igavox.voxelize.rays.cpu import CpuRays
+
+    def methods(cls):
+        return {n: list(inspect.signature(f).parameters) for n, f in vars(cls).items()
+                if callable(f) and not n.startswith("_")}
+    assert methods(CpuRays) == methods(CudaRays)
+    assert {"extract", "folds", "allocate", "run"} <= set(methods(CpuRays))
