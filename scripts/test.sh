@@ -28,6 +28,9 @@ if python3 scripts/installed_is_checkout.py; then
   python3 -m pip install -q --disable-pip-version-check -r .test-requirements.txt
   rm -f .test-requirements.txt
 else
+  # setuptools copies the package into build/ and never removes what a later checkout
+  # deleted: a stale build/ from an earlier install would put old modules beside the new
+  rm -rf build
   python3 -m pip install -q --disable-pip-version-check ".[test]"
 fi
 # the test suite runs the installed igavox, not src/ (one install, one kernel cache)

@@ -15,7 +15,6 @@ import sys
 
 import numpy as np
 import pytest
-import zarr
 
 distributed = pytest.importorskip("distributed")
 
@@ -26,6 +25,8 @@ from igavox.store.integrity import verify  # noqa: E402
 from igavox.voxelize.jobs.distributed import local_cluster, worker_cache_info  # noqa: E402
 from igavox.voxelize.options import VoxelizeOptions  # noqa: E402
 from igavox.voxelize.jobs.run import run_voxelize  # noqa: E402
+
+from _stores import store_arrays  # noqa: E402
 
 # the store's lock files sit beside the zarr hierarchy; zarr's listing warns about them
 pytestmark = pytest.mark.filterwarnings("ignore:Object at igavox.lock")
@@ -57,22 +58,9 @@ def client():
     cluster.close()
 
 
-def _arrays(path):
-    out = {}
-    root = zarr.open_group(path, mode="r")
-
-    def walk(g, prefix):
-        for name, a in g.arrays():
-            out[prefix + name] = a[...]
-        for name, sub in g.groups():
-            walk(sub, prefix + name + "/")
-    walk(root, "")
-    return out, root.attrs["igavox"]
-
-
 def assert_identical(path, ref):
-    got, meta = _arrays(path)
-    want, ref_meta = _arrays(ref)
+    got, meta = store_arrays(path)
+    want, ref_meta = store_arrays(ref)
     assert sorted(got) == sorted(want)
     assert {"labels/patches/0", "xi", "flags", "fields/strain_von_mises"} <= set(got)
     for name, a in want.items():
@@ -119,8 +107,8 @@ def test_scattered_model_bit_identical(heart, reference, client, tmp_path):
     path = str(tmp_path / "s.zarr")
     rep = run_voxelize(heart, path, options=OPTIONS, frames=FRAMES[:3], dask=client)
     assert rep.dask["model"] == "scattered"
-    got, _ = _arrays(path)
-    want, _ = _arrays(reference)
+    got, _ = store_arrays(path)
+    want, _ = store_arrays(reference)
     for name in want:
         assert np.array_equal(got[name].view(np.uint8), want[name][:3].view(np.uint8)), name
 

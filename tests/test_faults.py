@@ -16,7 +16,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -25,22 +24,14 @@ import pytest
 from igavox.cli import main
 from igavox.store import VoxelStore
 
+from _cli import igavox_command as _cmd, one_line as _one_line
+
 MODEL = "demo:twisted_bar"                     # 8 frames, 2 fields: ~3 s a run
 ARGS = ["-r", "40", "--frames", "0:8", "--quiet", "--store-xi"]
 
 
-def _cmd(*args):
-    return [sys.executable, "-m", "igavox", *args]
-
-
 def _run(*args, **kw):
     return subprocess.run(_cmd(*args), capture_output=True, text=True, timeout=300, **kw)
-
-
-def _one_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    return lines[0]
 
 
 def assert_same_store(a: str, b: str) -> None:

@@ -15,15 +15,7 @@ import pytest
 
 from igavox.cli import main
 
-
-def _cmd(*args):
-    return [sys.executable, "-m", "igavox", *args]
-
-
-def _one_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    return lines[0]
+from _cli import igavox_command as _cmd, one_line as _one_line
 
 
 def test_too_large_a_run_is_refused_by_the_estimate(tmp_path):

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import zarr
 
 from igavox import linalg
 
+from _stores import store_arrays
 from conftest import ROOT, SHARED, requires_shared
 
 SRC = ROOT / "src" / "igavox"
@@ -177,16 +177,8 @@ def test_cap_build_does_not_depend_on_blas_threads():
 
 
 def _arrays(path):
-    out = {}
-
-    def walk(g, prefix):
-        for name, a in g.arrays():
-            out[prefix + name] = np.ascontiguousarray(a[...]).view(np.uint8)
-        for name, sub in g.groups():
-            walk(sub, prefix + name + "/")
-    root = zarr.open_group(path, mode="r")
-    walk(root, "")
-    meta = root.attrs["igavox"]
+    arrays, meta = store_arrays(path)
+    out = {k: np.ascontiguousarray(a).view(np.uint8) for k, a in arrays.items()}
     records = [{k: v for k, v in r.items() if k != "timings"} for r in meta["frames"]]
     return out, records, meta["field_stats"]
 

@@ -161,7 +161,7 @@ def build_job(store, *, fields: Sequence[str] | None = None, labels: bool | None
     T = store.n_frames
     if frames is None or isinstance(frames, str):
         from ..selection import parse_frames
-        sel = parse_frames(frames, T)
+        sel = parse_frames(frames, T, of="store")
     else:
         sel = [int(i) for i in frames]
         if not sel or min(sel) < 0 or max(sel) >= T:
