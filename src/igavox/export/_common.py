@@ -108,8 +108,10 @@ class ExportJob:
     def key(self, fmt: str, **extra) -> dict[str, Any]:
         """What fixes the export's content: compared when an export resumes."""
         s = self.store
-        records = [s.attrs["frames"][i] for i in self.frames]
-        digest = hashlib.sha256(json.dumps([s.spec.to_dict(), records], sort_keys=True,
+        # the frames' content, not their records' timings: a frame that `check --repair`
+        # had rewritten with the same bytes resumes its export
+        frames = [s.frame_identity(i) for i in self.frames]
+        digest = hashlib.sha256(json.dumps([s.spec.to_dict(), frames], sort_keys=True,
                                            default=str).encode()).hexdigest()
         return {"format": fmt, "store": os.path.abspath(s.path), "store_digest": digest,
                 "arrays": [a.to_dict() for a in self.arrays], "frames": list(self.frames),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from typing import Any, Callable, Mapping, Sequence
@@ -263,6 +264,21 @@ class VoxelStore:
     def done_frames(self) -> np.ndarray:
         """``(T,)`` bool: frames whose data are completely written."""
         return np.array([r is not None for r in self._meta["frames"]], dtype=bool)
+
+    def frame_identity(self, i: int) -> str | None:
+        """What frame ``i`` holds, as a digest of its record (``None``: not done).
+
+        The record lists the frame's chunks, their checksums and statistics;
+        its timings are left out, so a frame rewritten with the same content
+        keeps its identity and one rewritten with other content changes it.
+        Caches of decoded frames (the viewer's, an export's resume key) use it.
+        """
+        rec = self._meta["frames"][self._index(i)]
+        if rec is None:
+            return None
+        body = {k: v for k, v in rec.items() if k != "timings"}
+        return hashlib.sha256(json.dumps(body, sort_keys=True, default=str)
+                              .encode()).hexdigest()[:32]
 
     def pending(self) -> list[int]:
         """Indices of the frames still to write, in order."""
