@@ -148,10 +148,9 @@ def test_sigint_and_sigterm_resume_bit_identical(tmp_path, reference, sig):
     outcomes = _kill_at_random(out, sig, [0.3 if sig == signal.SIGINT else 0.5 * wall], mode,
                                after_store=sig == signal.SIGINT)
     (rc, err), = outcomes
-    if sig == signal.SIGINT and rc != 0:       # Ctrl-C: one line, exit 130
-        assert rc == 130 and "run the same command again" in _one_line(err)
-    else:
-        assert rc in (-sig, 0), err
+    if rc != 0:                # Ctrl-C: exit 130, SIGTERM: 143; one line either way
+        assert rc == (130 if sig == signal.SIGINT else 143), err
+        assert "run the same command again" in _one_line(err)
     assert_same_store(out, ref)
     assert leftovers(tmp_path) == []
 

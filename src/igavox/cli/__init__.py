@@ -54,11 +54,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be: every writer cleans up as for Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _say(text: str) -> None:
+    # a name on the line may not be valid in the terminal's encoding (non-UTF-8 file
+    # names under a strict UTF-8 locale): print it escaped rather than fail
+    enc = getattr(sys.stderr, "encoding", None) or "utf-8"
+    print(text.encode(enc, "backslashreplace").decode(enc, "replace"), file=sys.stderr)
+
+
 def main(argv=None) -> int:
-    """Run the command line; returns the exit code (0 ok, 2 user error)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the command line; returns the exit code (0 ok, 2 user error, 130/143 stopped)."""
+    import signal
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if threading_main() else None
     try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv) -> int:
+    command = "igavox"
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        command = f"igavox {args.command}"
         if args.command == "warmup":
             return int(args.run(args) or 0)
         if args.command in _PRECOMPILED:   # a cold cache: compile in parallel first
@@ -68,16 +95,23 @@ def main(argv=None) -> int:
         with compile_notice():  # a first run on this machine compiles the kernels: say so
             return int(args.run(args) or 0)
     except IgavoxError as exc:
-        print(f"igavox {args.command}: error: {exc}", file=sys.stderr)
+        _say(f"{command}: error: {exc}")
         return 2
-    except KeyboardInterrupt:
-        print(f"igavox {args.command}: interrupted; finished frames are kept, run the same "
-              "command again to resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        _say(f"{command}: {what}; finished frames are kept, run the same command again "
+             "to resume")
+        return 143 if isinstance(exc, Terminated) else 130
     except BrokenPipeError:  # e.g. `igavox info ... | head`
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+
+
+def threading_main() -> bool:
+    """Whether this is the main thread (only it may install signal handlers)."""
+    import threading
+    return threading.current_thread() is threading.main_thread()
 
 
 def _entry() -> None:  # pragma: no cover - console script

@@ -84,6 +84,8 @@ def check_output(path: str, inputs, *, overwrite: bool) -> None:
     when it is one of ``inputs`` (e.g. ``convert self.xml -o self.xml``).
     """
     from ..io import native
+    from ..output import prepare_target
+    prepare_target(path, inputs=inputs, what="model")
     for p in inputs:
         with contextlib.suppress(OSError):
             if os.path.exists(path) and os.path.samefile(p, path):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ._common import add_load_options, load_model
+from ._common import add_load_options, input_files, load_model
 
 
 def add_parser(sub) -> None:
@@ -29,11 +29,13 @@ def run(args) -> int:
     from ..export.mesh_write import write_mesh
     from ..selection import parse_frames
     from .progress import Progress
+    from ..output import prepare_target
     src = args.models if len(args.models) > 1 else args.models[0]
+    prepare_target(args.output, inputs=input_files(args.models, args))
     model = load_model(src, args)
     frames = parse_frames(args.frames, model.n_frames)
     rep = write_mesh(model, args.output, frames=frames, overwrite=args.overwrite,
-                     progress=Progress(args.quiet))
+                     progress=Progress(args.quiet), inputs=input_files(args.models, args, model))
     print(f"{rep.path}: {rep.frames_written + rep.frames_skipped} frames "
           f"({rep.frames_skipped} already written, {rep.frames_written} now), "
           f"{model.n_elements} Bézier hexahedra, {rep.seconds:.2f} s")

@@ -7,16 +7,13 @@ Every file is written under a temporary name in its folder and renamed.
 
 from __future__ import annotations
 
-import glob
 import shlex
 import os
 import time
 
 from ..errors import IgavoxError
+from ..render.files import MOVIES, Movie, prepare_folder, write_png
 from ..selection import parse_frames
-
-MOVIES = (".mp4", ".gif")
-VIEW_FILE = "view.json"
 
 
 def add_parser(sub) -> None:
@@ -57,79 +54,8 @@ def parse_size(text: str | None):
     return size
 
 
-def _atomic_png(img, path: str) -> None:
-    from PIL import Image
-    d, base = os.path.split(path)
-    tmp = os.path.join(d or ".", f".{base}.tmp-{os.getpid()}.png")
-    try:
-        Image.fromarray(img).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-class _Movie:
-    """A movie written to a temporary name beside the target, renamed when closed."""
-
-    def __init__(self, path: str, fps: float):
-        import imageio.v2 as iio
-        d, base = os.path.split(path)
-        ext = os.path.splitext(base)[1].lower()
-        self.path = path
-        self.tmp = os.path.join(d or ".", f".{base}.tmp-{os.getpid()}{ext}")
-        try:
-            if ext == ".mp4":
-                self.w = iio.get_writer(self.tmp, fps=fps, codec="libx264", quality=8,
-                                        pixelformat="yuv420p", macro_block_size=2,
-                                        ffmpeg_log_level="error")
-            else:
-                self.w = iio.get_writer(self.tmp, mode="I", duration=1000.0 / fps, loop=0)
-        except Exception as exc:
-            raise IgavoxError(f"{path}: cannot write the movie ({type(exc).__name__}: "
-                              f"{exc})") from None
-
-    def add(self, img) -> None:
-        self.w.append_data(img)
-
-    def close(self, ok: bool) -> None:
-        try:
-            self.w.close()
-        finally:
-            if ok:
-                os.replace(self.tmp, self.path)
-            elif os.path.exists(self.tmp):
-                os.remove(self.tmp)
-
-
-def _check_folder(out: str, view_text: str, overwrite: bool) -> None:
-    """A folder of frames resumes only with the same view; --overwrite starts it again."""
-    os.makedirs(out, exist_ok=True)
-    vf = os.path.join(out, VIEW_FILE)
-    if os.path.exists(vf):
-        with open(vf, encoding="utf-8") as fh:
-            same = fh.read() == view_text
-        if not same and not overwrite:
-            raise IgavoxError(f"{out}: holds frames rendered with another view or size "
-                              f"({VIEW_FILE} differs); use a new folder or --overwrite")
-        if not same:
-            for f in glob.glob(os.path.join(glob.escape(out), "frame_*.png")):
-                os.remove(f)
-    elif glob.glob(os.path.join(glob.escape(out), "frame_*.png")) and not overwrite:
-        raise IgavoxError(f"{out}: holds frame_*.png files without {VIEW_FILE}; use a new "
-                          "folder or --overwrite")
-    tmp = f"{vf}.tmp-{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(view_text)
-    os.replace(tmp, vf)
-
-
 def run(args) -> int:
-    from ..render import Renderer
-    from ..store import VoxelStore
-    from ..view import ViewSpec
-    from .progress import Progress
+    from ..output import prepare_target, target_lock, writing
     out = args.output
     ext = os.path.splitext(out.rstrip("/"))[1].lower()
     is_dir = out.endswith(("/", os.sep)) or os.path.isdir(out) or not ext
@@ -137,6 +63,18 @@ def run(args) -> int:
         raise IgavoxError(f"-o {out!r}: expected a .png, .mp4, .gif or a folder (DIR/)")
     if args.fps is not None and not 0 < args.fps <= 1000:
         raise IgavoxError(f"--fps {args.fps}: expected a rate in (0, 1000]")
+    full = prepare_target(out, inputs=[args.store] + ([args.view] if args.view else []))
+    if not is_dir and os.path.isdir(full):
+        raise IgavoxError(f"-o {out!r}: is a folder; give a file name or end it with /")
+    with target_lock(full), writing(out):
+        return _render(args, out, ext, is_dir)
+
+
+def _render(args, out: str, ext: str, is_dir: bool) -> int:
+    from ..render import Renderer
+    from ..store import VoxelStore
+    from ..view import ViewSpec
+    from .progress import Progress
     store = VoxelStore.open(args.store)
     spec = ViewSpec.from_json(args.view) if args.view else ViewSpec()
     if args.field is not None:
@@ -168,11 +106,10 @@ def run(args) -> int:
     todo = frames
     if is_dir:
         view_text = renderer.spec.replace(size=list(renderer.size)).to_json()
-        _check_folder(out, view_text, args.overwrite)
+        prepare_folder(out, view_text, args.overwrite)
         todo = [i for i in frames if not os.path.exists(os.path.join(out,
                                                                       f"frame_{i:05d}.png"))]
-    movie = _Movie(out, fps) if ext in MOVIES and not is_dir else None
-    ok = False
+    movie = Movie(out, fps) if ext in MOVIES and not is_dir else None
     t_start = time.perf_counter()
     try:
         for c, i in enumerate(todo):
@@ -180,14 +117,16 @@ def run(args) -> int:
             if movie is not None:
                 movie.add(img)
             elif is_dir:
-                _atomic_png(img, os.path.join(out, f"frame_{i:05d}.png"))
+                write_png(img, os.path.join(out, f"frame_{i:05d}.png"))
             else:
-                _atomic_png(img, out)
+                write_png(img, out)
             progress(c + 1, len(todo), (time.perf_counter() - t_start) / (c + 1))
-        ok = True
-    finally:
+    except BaseException as exc:
         if movie is not None:
-            movie.close(ok)
+            movie.abort(exc)
+        raise
+    if movie is not None:
+        movie.finish()
     w, h = renderer.size
     skipped = len(frames) - len(todo)
     print(f"{out}: {len(todo)} frame{'s' if len(todo) != 1 else ''} of {w}x{h} rendered"

@@ -78,16 +78,21 @@ def export_store(store, path, *, format: str, fields: Sequence[str] | None = Non
         raise IgavoxError(f"unknown export format {format!r}; choose one of "
                           f"{', '.join(FORMATS)}")
     from ..store import VoxelStore
+    from ..output import prepare_target, target_lock, write_error
+    path = os.fspath(path)
+    store_path = store.path if isinstance(store, VoxelStore) else os.fspath(store)
+    # refused before the store is opened: an output inside it would change its input
+    full = prepare_target(path, inputs=[store_path])
     if not isinstance(store, VoxelStore):
-        store = VoxelStore.open(os.fspath(store))
+        store = VoxelStore.open(store_path)
     job = build_job(store, fields=fields, labels=labels, frames=frames)
     mod = importlib.import_module(FORMATS[format], __name__)
     try:
-        return mod.write(job, os.fspath(path), overwrite=overwrite, progress=progress,
-                         **options)
+        with target_lock(full):
+            return mod.write(job, path, overwrite=overwrite, progress=progress, **options)
     except TypeError as exc:
         if "unexpected keyword" in str(exc):
             raise IgavoxError(f"export format {format!r}: {exc}") from None
         raise
     except OSError as exc:
-        raise IgavoxError(f"{path}: cannot write ({type(exc).__name__}: {exc})") from None
+        raise write_error(getattr(exc, "filename", None) or path, exc) from None

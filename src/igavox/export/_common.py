@@ -8,6 +8,7 @@ interrupted export run again skips what it finished.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import os
@@ -18,6 +19,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from ..errors import IgavoxError
+from ..output import atomic_output
 
 __all__ = ["ExportArray", "ExportJob", "ExportReport", "Manifest", "atomic_file",
            "build_job", "GHOST_NAME", "HIDDEN_CELL"]
@@ -185,32 +187,77 @@ def build_job(store, *, fields: Sequence[str] | None = None, labels: bool | None
 
 
 @contextlib.contextmanager
-def atomic_file(final: str, suffix: str = "") -> Iterator[str]:
-    """Yield a temporary name beside ``final``; rename it to ``final`` on success.
-
-    ``suffix`` keeps the extension on the temporary (some writers need it).
-    """
-    d, base = os.path.split(os.path.abspath(final))
-    tmp = os.path.join(d, f".{base}.tmp-{os.getpid()}{suffix}")
-    try:
+def atomic_file(final: str, suffix: str = "", check=None) -> Iterator[str]:
+    """:func:`igavox.output.atomic_output` (a checked temporary beside ``final``)."""
+    with atomic_output(final, suffix=suffix, check=check) as tmp:
         yield tmp
-        os.replace(tmp, final)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
+
+
+def _xml_complete(tail: bytes) -> bool:
+    return tail.rstrip().endswith(b"</VTKFile>")
+
+
+def check_vtk_xml(tmp: str) -> None:
+    """Raise unless ``tmp`` ends like a complete VTK XML file (``</VTKFile>``)."""
+    with open(tmp, "rb") as fh:
+        fh.seek(max(0, os.path.getsize(tmp) - 64))
+        if not _xml_complete(fh.read()):
+            raise OSError(errno.EIO, "the file VTK wrote is incomplete")
+
+
+def vtk_write(writer, final: str, suffix: str) -> None:
+    """Run a VTK XML writer into a checked temporary beside ``final``, then rename it.
+
+    VTK reports errors through its output window (printed, not raised) and an
+    error code; an observer keeps them, so a failure is one line naming
+    ``final`` and the file is checked complete before it gets its name.
+    """
+    errors: list[str] = []
+    from vtkmodules.util.misc import calldata_type
+    from vtkmodules.util.vtkConstants import VTK_STRING
+
+    @calldata_type(VTK_STRING)
+    def keep(_obj, _event, message):
+        errors.append(" ".join(str(message).split()))
+
+    from vtkmodules.vtkCommonCore import vtkLogger, vtkObject
+    tags = [writer.AddObserver("ErrorEvent", keep), writer.AddObserver("WarningEvent", keep)]
+    # the pipeline's executive logs its own copy of the failure (many lines on stderr)
+    shown, verbosity = vtkObject.GetGlobalWarningDisplay(), vtkLogger.GetCurrentVerbosityCutoff()
+    vtkObject.GlobalWarningDisplayOff()
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    try:
+        with atomic_file(final, suffix, check=check_vtk_xml) as tmp:
+            writer.SetFileName(tmp)
+            ok = writer.Write()
+            code = writer.GetErrorCode()
+            if not ok or code or errors:
+                from vtkmodules.vtkCommonMisc import vtkErrorCode
+                reason = vtkErrorCode.GetStringFromErrorCode(code) if code else ""
+                if code == vtkErrorCode.OutOfDiskSpaceError:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                raise IgavoxError(f"{final}: VTK could not write the file "
+                                  f"({reason or (errors[-1][-200:] if errors else 'no reason')})"
+                                  "; nothing was left at that name")
+    finally:
+        for t in tags:
+            writer.RemoveObserver(t)
+        vtkObject.SetGlobalWarningDisplay(shown)
+        vtkLogger.SetStderrVerbosity(verbosity)
 
 
 def write_json(path: str, obj) -> None:
     with atomic_file(path) as tmp:
         with open(tmp, "w") as fh:
             json.dump(obj, fh, indent=1, allow_nan=False)
-            fh.flush()
-            os.fsync(fh.fileno())
 
 
 class Manifest:
-    """A JSON record of finished work beside an export (resuming).
+    """A JSON record of an export's finished work and of the files it owns.
+
+    Resuming skips what is done; ``--overwrite`` with other settings removes
+    every file the previous export owned before the new one starts, so no
+    stale file of an earlier export stays beside the new ones.
 
     Parameters
     ----------
@@ -222,41 +269,75 @@ class Manifest:
         Start over when an existing manifest has another key (else refuse).
     target : str
         Named in the error message.
+    root : str, optional
+        Folder the owned file names are relative to (default: the manifest's).
     """
 
-    def __init__(self, path: str, key: dict, *, overwrite: bool, target: str):
+    def __init__(self, path: str, key: dict, *, overwrite: bool, target: str,
+                 root: str | None = None):
         self.path, self.key = path, json.loads(json.dumps(key))
+        self.root = root or os.path.dirname(os.path.abspath(path))
         self.done: set[str] = set()
+        self.files: set[str] = set()
         self.fresh = True
-        if os.path.exists(path):
-            try:
-                with open(path) as fh:
-                    old = json.load(fh)
-            except (OSError, ValueError):
-                old = None
-            if isinstance(old, dict) and old.get("key") == self.key:
-                self.done = set(old.get("done", []))
-                self.fresh = False
-            elif not overwrite:
-                raise IgavoxError(f"{target}: exists from an export with other settings "
-                                  "(store, arrays, frames or options); use a new path or "
-                                  "--overwrite")
+        if not os.path.exists(path):
+            self.save()           # the folder is an export in progress from now on
+            return
+        try:
+            with open(path) as fh:
+                old = json.load(fh)
+        except (OSError, ValueError):
+            old = None
+        if isinstance(old, dict) and old.get("key") == self.key:
+            self.done = {str(x) for x in old.get("done", []) if isinstance(x, (str, int))}
+            self.files = {str(x) for x in old.get("files", []) if isinstance(x, str)}
+            self.fresh = False
+            return
+        if not overwrite:
+            raise IgavoxError(f"{target}: exists from an export with other settings "
+                              "(store, arrays, frames or options); use a new path or "
+                              "--overwrite")
+        self._remove_owned(old if isinstance(old, dict) else {})
+        self.save()
+
+    def _remove_owned(self, old: dict) -> None:
+        """Remove what the previous export made (its listed files, else its done files)."""
+        # manifests before the owned list named the done files, beside the manifest
+        root, names = ((self.root, old["files"]) if isinstance(old.get("files"), list)
+                       else (os.path.dirname(os.path.abspath(self.path)), old.get("done")))
+        for name in names if isinstance(names, list) else []:
+            if not isinstance(name, str) or os.path.isabs(name) or ".." in name.split("/"):
+                continue                      # a hand-edited manifest names nothing outside
+            p = os.path.join(root, name)
+            if os.path.isfile(p) or os.path.islink(p):
+                os.remove(p)
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(self.path)
+
+    def own(self, *paths: str) -> None:
+        """Record files this export writes (removed by a later ``--overwrite``)."""
+        self.files.update(os.path.relpath(os.path.abspath(p), self.root).replace(os.sep, "/")
+                          for p in paths)
 
     def is_done(self, item) -> bool:
         return str(item) in self.done
 
-    def mark(self, item) -> None:
+    def mark(self, item, *paths: str) -> None:
         self.done.add(str(item))
+        self.own(*paths)
         self.save()
 
     def save(self, **extra) -> None:
-        write_json(self.path, {"igavox_export": 1, "key": self.key,
-                               "done": sorted(self.done), **extra})
+        write_json(self.path, {"igavox_export": 2, "key": self.key,
+                               "done": sorted(self.done), "files": sorted(self.files),
+                               **extra})
 
 
 def check_target(path: str, overwrite: bool, manifest_path: str) -> None:
     """Refuse to replace a file or folder that no igavox export made."""
-    if os.path.exists(path) and not os.path.exists(manifest_path) and not overwrite:
+    empty = os.path.isdir(path) and not os.listdir(path)    # e.g. made by a run that failed
+    if (os.path.exists(path) and not empty and not os.path.exists(manifest_path)
+            and not overwrite):
         raise IgavoxError(f"{path}: exists and is not an igavox export in progress; use a "
                           "new path or --overwrite")
 

@@ -19,7 +19,9 @@ import h5py
 import numpy as np
 
 from ..errors import IgavoxError
-from ._common import ExportReport, Manifest, Ticker, atomic_file, check_target
+from ..output import GuardedFile, fsync_path, prepare_target, target_lock, writing
+from ._common import (ExportReport, Manifest, Ticker, atomic_file, check_target, check_vtk_xml,
+                      vtk_write)
 from .mesh import VTK_BEZIER_HEXAHEDRON, bezier_frame, to_vtk
 
 __all__ = ["write_mesh"]
@@ -39,7 +41,8 @@ def _vtu(model, mesh, frames, path, overwrite, progress, units):
     man_path = os.path.join(folder, ".igavox-export.json")
     check_target(folder, overwrite, man_path)
     os.makedirs(folder, exist_ok=True)
-    man = Manifest(man_path, _key(model, frames, "vtu"), overwrite=overwrite, target=pvd)
+    man = Manifest(man_path, _key(model, frames, "vtu"), overwrite=overwrite, target=pvd,
+                   root=os.path.dirname(os.path.abspath(folder)))
     names = [f"{base}_{t:05d}.vtu" for t in frames]
     skipped = sum(man.is_done(n) and os.path.exists(os.path.join(folder, n)) for n in names)
     tick, written, notes = Ticker(progress, len(frames), skipped), 0, ()
@@ -54,11 +57,8 @@ def _vtu(model, mesh, frames, path, overwrite, progress, units):
         w.SetDataModeToAppended()
         w.EncodeAppendedDataOff()
         w.SetCompressorTypeToZLib()
-        with atomic_file(target, ".vtu") as tmp:
-            w.SetFileName(tmp)
-            if not w.Write():
-                raise IgavoxError(f"{target}: vtk could not write the file")
-        man.mark(name)
+        vtk_write(w, target, ".vtu")
+        man.mark(name, target)
         written += 1
         tick()
     root = ET.Element("VTKFile", type="Collection", version="1.0", byte_order="LittleEndian")
@@ -67,8 +67,10 @@ def _vtu(model, mesh, frames, path, overwrite, progress, units):
         ET.SubElement(coll, "DataSet", timestep=repr(float(model.times[t])), group="",
                       part="0", file=f"{base}/{name}")
     ET.indent(root)
-    with atomic_file(pvd) as tmp:
+    with atomic_file(pvd, check=check_vtk_xml) as tmp:
         ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
+    man.own(pvd)
+    man.save(complete=True)
     files = (pvd,) + tuple(os.path.join(folder, n) for n in names)
     return pvd, files, written, skipped, notes
 
@@ -127,28 +129,48 @@ def _hdf_create(f, mf, T, times, key, units):
     ig.attrs["done"] = np.int64(0)
 
 
+def _finished(path: str, key: str, T: int) -> bool:
+    """Whether ``path`` is this export, finished."""
+    try:
+        with h5py.File(path, "r") as f:
+            k = f["igavox"].attrs["key"]
+            return ((k.decode() if isinstance(k, bytes) else str(k)) == key
+                    and int(f["igavox"].attrs["done"]) == T)
+    except (OSError, KeyError):
+        return False
+
+
 def _vtkhdf(model, mesh, frames, path, overwrite, progress, units):
     path = path if path.endswith(".vtkhdf") else path + ".vtkhdf"
-    if os.path.exists(path) and not overwrite:
-        raise IgavoxError(f"{path}: exists; use a new path or --overwrite")
     partial, T = path + ".partial", len(frames)
     key = json.dumps(_key(model, frames, "vtkhdf"), sort_keys=True)
-    f = None
-    if os.path.exists(partial):
+    if os.path.exists(path) and not overwrite:
+        if not _finished(path, key, T):
+            raise IgavoxError(f"{path}: exists from another export; use a new path or "
+                              "--overwrite")
+        return path, (path,), 0, T, ()
+    f = guard = None
+    if os.path.isfile(partial):
         with contextlib.suppress(OSError, KeyError):
-            f = h5py.File(partial, "r+")
+            guard = GuardedFile(partial, "r+b")
+            f = h5py.File(guard, "r+")
             k = f["igavox"].attrs["key"]
             if (k.decode() if isinstance(k, bytes) else str(k)) != key:
-                f.close()
-                f = None
-    first = None
-    if f is None:
+                raise KeyError(key)
+        if f is None or not f.id.valid or "igavox" not in f:
+            f = None
+    if f is None:                      # nothing to resume: start again
+        with contextlib.suppress(Exception):
+            guard.close()
         with contextlib.suppress(FileNotFoundError):
             os.remove(partial)
         first = bezier_frame(model, mesh, frames[0])
-        f = h5py.File(partial, "w-")
+        with writing(path):
+            guard = GuardedFile(partial)
+            f = h5py.File(guard, "w")
         _hdf_create(f, first, T, [float(model.times[t]) for t in frames], key, units)
-        f.flush()
+    else:
+        first = None
     notes = ()
     try:
         done = int(f["igavox"].attrs["done"])
@@ -165,15 +187,30 @@ def _vtkhdf(model, mesh, frames, path, overwrite, progress, units):
                 g[f"PointData/{n}"][sl] = v if v.shape[1] > 1 else v[:, 0]
             f["igavox"].attrs["done"] = np.int64(k + 1)
             f.flush()
+            if guard.error is not None:     # a failed write: stop here
+                break
             tick()
     finally:
-        f.close()
-    os.replace(partial, path)
+        f.close()                      # cannot fail: the guard swallows write errors
+        guard.close()
+    if guard.error is not None:
+        # HDF5 may have lost any block it wrote since the failure (metadata included):
+        # the partial file cannot be trusted, the next run starts it again
+        with contextlib.suppress(OSError):
+            os.remove(partial)
+        guard.check(path)
+    with writing(path):
+        with h5py.File(partial, "r") as check:     # HDF5 can read back what it wrote
+            if int(check["igavox"].attrs["done"]) != T:
+                raise OSError(5, "the file does not hold every frame")
+        fsync_path(partial)
+        os.replace(partial, path)
+        fsync_path(os.path.dirname(os.path.abspath(path)))
     return path, (path,), T - done, done, notes
 
 
-def write_mesh(model, path: str, *, frames=None, overwrite: bool = False, progress=None
-               ) -> ExportReport:
+def write_mesh(model, path: str, *, frames=None, overwrite: bool = False, progress=None,
+               inputs=()) -> ExportReport:
     """Write the model's Bézier cells for ``frames`` (default all) to ``.vtu``+``.pvd`` or
     ``.vtkhdf`` (chosen by the extension of ``path``).
 
@@ -187,6 +224,9 @@ def write_mesh(model, path: str, *, frames=None, overwrite: bool = False, progre
     overwrite : bool
     progress : callable, optional
         ``progress(done, total, seconds_per_frame)``.
+    inputs : sequence of str
+        The files the model was read from: an output that is, or lies inside,
+        one of them is refused.
 
     Returns
     -------
@@ -209,8 +249,10 @@ def write_mesh(model, path: str, *, frames=None, overwrite: bool = False, progre
     fmt = "vtkhdf" if path.endswith(".vtkhdf") else "vtu"
     if fmt == "vtu" and not path.endswith((".vtu", ".pvd")):
         raise IgavoxError(f"{path}: export-mesh writes .vtu (with a .pvd) or .vtkhdf")
-    out, files, written, skipped, notes = (_vtkhdf if fmt == "vtkhdf" else _vtu)(
-        model, mesh, frames, path, overwrite, progress, units)
+    full = prepare_target(path, inputs=inputs)
+    with target_lock(full), writing(path):
+        out, files, written, skipped, notes = (_vtkhdf if fmt == "vtkhdf" else _vtu)(
+            model, mesh, frames, path, overwrite, progress, units)
     rep = ExportReport(path=out, format=fmt, files=files, frames_written=written,
                        frames_skipped=skipped, seconds=time.perf_counter() - t0)
     object.__setattr__(rep, "notes", tuple(notes))

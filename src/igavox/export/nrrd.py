@@ -132,7 +132,7 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
             for a, n in zip(job.arrays, names[k]):
                 _save(os.path.join(path, n), data[a.name], _header(job, a, [k]),
                       compression_level)
-                man.mark(n)
+                man.mark(n, os.path.join(path, n))
             written += 1
             tick()
     else:
@@ -153,6 +153,7 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
             for a, n in todo:
                 _save(os.path.join(path, n), stacks.pop(a.name),
                       _header(job, a, list(range(T))), compression_level)
-                man.mark(n)
+                man.mark(n, os.path.join(path, n))
+    man.save(complete=True)
     return ExportReport(path=path, format="nrrd", files=tuple(files), frames_written=written,
                         frames_skipped=skipped, seconds=time.perf_counter() - t0)

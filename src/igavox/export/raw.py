@@ -88,13 +88,18 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None
     man = Manifest(manifest_path, job.key("raw"), overwrite=overwrite, target=base)
     partial = {n: p + ".partial" for n, p in files.items()}
     T = len(job.frames)
+    owned = [hdr_path, *files.values(), *partial.values()]
     if (not man.fresh and len(man.done) == T and all(map(os.path.exists, files.values()))
             and os.path.exists(hdr_path)):
         return ExportReport(path=hdr_path, format="raw", files=(hdr_path, *files.values()),
                             frames_written=0, frames_skipped=T,
                             seconds=time.perf_counter() - t0)
-    if not all(os.path.exists(p) for p in partial.values()):
+    if man.fresh or not all(os.path.exists(p) for p in partial.values()):
         man.done = set()          # a partial file vanished: its frames are gone too
+        for p in owned:           # what an export with other settings left: none of it stays
+            if os.path.isfile(p):
+                os.remove(p)
+    man.own(*owned)
     skipped = sum(man.is_done(k) for k in range(T))
     tick = Ticker(progress, T, skipped)
     fds = {}
@@ -117,12 +122,17 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None
             man.mark(k)
             written += 1
             tick()
+        for a in job.arrays:       # exactly T frames: nothing after them, whatever was there
+            size = T * int(np.prod(job.shape)) * np.dtype(a.dtype).itemsize
+            os.ftruncate(fds[a.name], size)
+            os.fsync(fds[a.name])
     finally:
         for fd in fds.values():
             os.close(fd)
     for n in files:
         os.replace(partial[n], files[n])
     write_json(hdr_path, header(job, files))
+    man.save(complete=True)
     return ExportReport(path=hdr_path, format="raw", files=(hdr_path, *files.values()),
                         frames_written=written, frames_skipped=skipped,
                         seconds=time.perf_counter() - t0)

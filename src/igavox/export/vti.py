@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import IgavoxError
 from ._common import (GHOST_NAME, HIDDEN_CELL, ExportJob, ExportReport, Manifest, Ticker,
-                      atomic_file, check_target)
+                      atomic_file, check_target, check_vtk_xml, vtk_write)
 
 __all__ = ["write", "EXTENSION", "frame_image"]
 
@@ -88,10 +88,7 @@ def _write_vti(img, path: str, compress: bool) -> None:
         w.SetCompressorTypeToZLib()
     else:
         w.SetCompressorTypeToNone()
-    with atomic_file(path, ".vti") as tmp:
-        w.SetFileName(tmp)
-        if not w.Write():
-            raise IgavoxError(f"{path}: vtk could not write the file")
+    vtk_write(w, path, ".vti")
 
 
 def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
@@ -124,7 +121,7 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
         raise IgavoxError(f"{folder}: is a file; the vti export needs it as its frame folder")
     os.makedirs(folder, exist_ok=True)
     man = Manifest(manifest_path, job.key("vti", compress=compress), overwrite=overwrite,
-                   target=pvd)
+                   target=pvd, root=os.path.dirname(os.path.abspath(folder)))
     names = [f"{base}_{i:05d}.vti" for i in job.frames]
     skipped = sum(man.is_done(n) and os.path.exists(os.path.join(folder, n)) for n in names)
     tick = Ticker(progress, len(names), skipped)
@@ -134,7 +131,7 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
         if man.is_done(name) and os.path.exists(target):
             continue
         _write_vti(frame_image(job, k, job.read(i)), target, compress)
-        man.mark(name)
+        man.mark(name, target)
         written += 1
         tick()
     root = ET.Element("VTKFile", type="Collection", version="1.0", byte_order="LittleEndian")
@@ -144,8 +141,10 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
         ET.SubElement(coll, "DataSet", timestep=repr(float(t)), group="", part="0",
                       file=f"{base}/{name}")
     ET.indent(root)
-    with atomic_file(pvd) as tmp:
+    with atomic_file(pvd, check=check_vtk_xml) as tmp:
         ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
+    man.own(pvd)
+    man.save(complete=True)
     files = (pvd,) + tuple(os.path.join(folder, n) for n in names)
     return ExportReport(path=pvd, format="vti", files=files, frames_written=written,
                         frames_skipped=skipped, seconds=time.perf_counter() - t0)

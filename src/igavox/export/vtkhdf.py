@@ -19,11 +19,13 @@ import contextlib
 import json
 import os
 import time
+import zlib
 
 import h5py
 import numpy as np
 
 from ..errors import IgavoxError
+from ..output import GuardedFile, fsync_path, writing
 from ._common import GHOST_NAME, HIDDEN_CELL, ExportJob, ExportReport, Ticker
 
 __all__ = ["write", "EXTENSION", "VERSION"]
@@ -86,21 +88,73 @@ def _create(f, job: ExportJob, key: str, compress: bool) -> None:
 
 
 def _open_partial(partial: str, key: str):
-    """The (partial) file of the same export, or None (missing, other key, unreadable)."""
-    if not os.path.exists(partial):
+    """The (partial) file of the same export as ``(h5py.File, GuardedFile)``, or None
+    (missing, another key, unreadable)."""
+    if not os.path.isfile(partial):
         return None
+    guard = None
     try:
-        f = h5py.File(partial, "r+")
+        guard = GuardedFile(partial, "r+b")
+        f = h5py.File(guard, "r+")
     except OSError:        # killed while HDF5 wrote its metadata: start again
+        if guard is not None:
+            guard.close()
         return None
     try:
         k = f["igavox"].attrs["key"]
         if (k.decode() if isinstance(k, bytes) else str(k)) == key:
-            return f
+            return f, guard
     except KeyError:
         pass
     f.close()
+    guard.close()
     return None
+
+
+def _digest(a: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(a).view(np.uint8).reshape(-1))
+
+
+def _frame_arrays(job: ExportJob, k: int) -> dict[str, np.ndarray]:
+    data = job.read(job.frames[k])
+    out = {a.name: np.asarray(data[a.name], dtype=a.dtype) for a in job.arrays}
+    out[GHOST_NAME] = np.where(data["outside"], HIDDEN_CELL, 0).astype(np.uint8)
+    return out
+
+
+def _finished(path: str, key: str, T: int) -> bool:
+    """Whether ``path`` is this export, finished (every frame recorded)."""
+    got = _open_partial(path, key)
+    if got is None:
+        return False
+    f, guard = got
+    try:
+        return int(f["igavox"].attrs["done"]) == T
+    finally:
+        f.close()
+        guard.close()
+
+
+def _verify(tmp: str, path: str, names: list[str], T: int) -> None:
+    """Read every frame back and compare its crc32 with the one taken when it was written.
+
+    HDF5 caches chunks and metadata: a write that failed (a full disk) may
+    surface only at the flush or not at all; this catches a file that does not
+    hold what was written before it gets the final name.
+    """
+    try:
+        with h5py.File(tmp, "r") as f:
+            sums = f["igavox/crc32"][...]
+            cd = f["VTKHDF/CellData"]
+            for k in range(T):
+                for j, n in enumerate(names):
+                    if _digest(cd[n][k]) != int(sums[k, j]):
+                        raise IgavoxError(f"{path}: frame {k} of '{n}' does not read back "
+                                          "as written (a failing disk?); nothing was left "
+                                          "at that name, run the same command again")
+    except (OSError, KeyError) as exc:
+        raise IgavoxError(f"{path}: the written file cannot be read back ({exc}); nothing "
+                          "was left at that name, run the same command again") from None
 
 
 def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
@@ -125,42 +179,61 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
     ExportReport
     """
     t0 = time.perf_counter()
-    path = path if path.endswith(EXTENSION) else path + EXTENSION
+    path = os.path.abspath(path if path.endswith(EXTENSION) else path + EXTENSION)
     partial = path + ".partial"
     key = json.dumps(job.key("vtkhdf", compress=compress), sort_keys=True)
+    T = len(job.frames)
+    names = [a.name for a in job.arrays] + [GHOST_NAME]
     if os.path.exists(path) and not overwrite:
-        done = _open_partial(path, key)         # the same export, finished: nothing to do
-        if done is None:
+        if not _finished(path, key, T):
             raise IgavoxError(f"{path}: exists from another export; use a new path or "
                               "--overwrite")
-        done.close()
         return ExportReport(path=path, format="vtkhdf", files=(path,), frames_written=0,
-                            frames_skipped=len(job.frames), seconds=time.perf_counter() - t0)
-    f = _open_partial(partial, key)
-    if f is None:
+                            frames_skipped=T, seconds=time.perf_counter() - t0)
+    got = _open_partial(partial, key)
+    if got is None:
         with contextlib.suppress(FileNotFoundError):
             os.remove(partial)
-        try:
-            f = h5py.File(partial, "w-")
-        except OSError as exc:
-            raise IgavoxError(f"{path}: cannot create ({exc})") from None
+        with writing(path):
+            guard = GuardedFile(partial)
+            f = h5py.File(guard, "w")
         _create(f, job, key, compress)
-        f.flush()
-    T = len(job.frames)
+        f["igavox"].create_dataset("crc32", shape=(T, len(names)), dtype=np.int64,
+                                   fillvalue=-1)
+    else:
+        f, guard = got
     try:
         done = int(f["igavox"].attrs["done"])
         tick = Ticker(progress, T, done)
         cd = f["VTKHDF/CellData"]
         for k in range(done, T):
-            data = job.read(job.frames[k])
-            for a in job.arrays:
-                cd[a.name][k] = data[a.name]
-            cd[GHOST_NAME][k] = np.where(data["outside"], HIDDEN_CELL, 0).astype(np.uint8)
+            arrays = _frame_arrays(job, k)
+            for j, n in enumerate(names):
+                cd[n][k] = arrays[n]
+                f["igavox/crc32"][k, j] = _digest(arrays[n])
             f["igavox"].attrs["done"] = np.int64(k + 1)   # frames are written in order
             f.flush()
+            if guard.error is not None:     # a failed write: stop here
+                break
             tick()
     finally:
-        f.close()
-    os.replace(partial, path)
+        f.close()                      # cannot fail: the guard swallows write errors
+        guard.close()
+    if guard.error is not None:
+        # HDF5 may have lost any block it wrote since the failure (metadata included):
+        # the partial file cannot be trusted, the next run starts it again
+        with contextlib.suppress(OSError):
+            os.remove(partial)
+        guard.check(path)
+    try:
+        _verify(partial, path, names, T)
+    except IgavoxError:
+        with contextlib.suppress(OSError):
+            os.remove(partial)
+        raise
+    with writing(path):
+        fsync_path(partial)
+        os.replace(partial, path)
+        fsync_path(os.path.dirname(path))
     return ExportReport(path=path, format="vtkhdf", files=(path,), frames_written=T - done,
                         frames_skipped=done, seconds=time.perf_counter() - t0)

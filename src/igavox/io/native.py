@@ -23,7 +23,7 @@ import numpy as np
 from .._json import json_default as _json_default
 from ..errors import FormatError, IgavoxError, ModelError, where
 from ..model import FIELD_KINDS, FIELD_LOCATIONS, Field, Model, Patch, _validate_patch
-from ._h5guard import GuardedFile, write_error as _write_error
+from ..output import GuardedFile, atomic_output, write_error as _write_error
 
 __all__ = ["read", "write", "sniff", "close", "opened", "H5File", "H5Frames",
            "FORMAT_NAME", "FORMAT_VERSION", "SIGNATURE", "COMPRESSIONS"]
@@ -404,9 +404,9 @@ def write(model: Model, path, *, compression: str | None = None) -> None:
 
     Notes
     -----
-    The data go to ``path + ".tmp-<pid>"`` in the same directory, which is
-    renamed to ``path`` with :func:`os.replace` at the end and removed on any
-    error, so an interrupted write leaves ``path`` as it was.
+    The data go to a temporary beside ``path`` (:func:`igavox.output.atomic_output`),
+    renamed to ``path`` at the end and removed on any error, so an interrupted
+    write leaves ``path`` as it was.
     """
     path = os.fspath(path)
     if compression not in COMPRESSIONS:
@@ -422,27 +422,17 @@ def write(model: Model, path, *, compression: str | None = None) -> None:
                           f"({exc})") from None
     if "" in model.fields:
         raise FormatError(f"{path}: a field has an empty name")
-    tmp = f"{path}.tmp-{os.getpid()}"
-    guard = None
-    try:
-        with _writing(path):
-            guard = GuardedFile(tmp)
-            f = h5py.File(guard, "w")
+    with atomic_output(path) as tmp:
+        guard = GuardedFile(tmp)
         try:
-            _write(f, model, path, compression, meta_json, guard)
+            f = h5py.File(guard, "w")
+            try:
+                _write(f, model, path, compression, meta_json, guard)
+            finally:
+                f.close()          # cannot fail: the guard swallows write errors
+            guard.check(path)
         finally:
-            f.close()          # cannot fail: the guard swallows write errors
-        guard.check(path)
-        guard.close()
-        with _writing(path):
-            os.replace(tmp, path)
-    except BaseException:
-        if guard is not None:
-            with contextlib.suppress(OSError):
-                guard.close()
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
+            guard.close()
 
 
 def _write(f, model: Model, path: str, compression, meta_json: str, guard) -> None:

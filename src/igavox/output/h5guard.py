@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ..errors import FormatError
+from .atomic import write_error
 
-__all__ = ["GuardedFile", "write_error"]
+__all__ = ["GuardedFile"]
 
 
 class GuardedFile:
@@ -18,8 +18,9 @@ class GuardedFile:
     file and raises the kept error as one line.
     """
 
-    def __init__(self, path: str):
-        self.raw = open(path, "w+b", buffering=0)
+    def __init__(self, path: str, mode: str = "w+b"):
+        # "w+b": a new file; "r+b": a partial file being resumed
+        self.raw = open(path, mode, buffering=0)
         self.error: OSError | None = None
 
     def write(self, data) -> int:
@@ -57,16 +58,9 @@ class GuardedFile:
         pass                                       # unbuffered: nothing to flush
 
     def check(self, path: str) -> None:
-        """Raise the first write error as a :class:`FormatError` naming ``path``."""
+        """Raise the first write error as one line naming ``path``."""
         if self.error is not None:
             raise write_error(path, self.error)
 
     def close(self) -> None:
         self.raw.close()
-
-
-def write_error(path: str, exc: OSError) -> FormatError:
-    # HDF5's own messages span lines (they embed a ctime); keep one line
-    reason = exc.strerror or " ".join(str(exc).split())
-    code = f" (errno {exc.errno})" if exc.errno else ""
-    return FormatError(f"{path}: cannot write: {reason}{code}; nothing was written")
