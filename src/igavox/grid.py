@@ -111,6 +111,11 @@ class VoxelGrid:
                    shape=tuple(int(v) for v in d["shape"]), ray_axis=str(d["ray_axis"]))
 
 
+#: voxels along one axis of a grid, at most (a 2^16-voxel axis is 2^48 voxels: far
+#: beyond any memory; the limit keeps the grid's sizes in integers)
+MAX_VOXELS_PER_AXIS = 65536
+
+
 def make_grid(bounds: np.ndarray, *, resolution: int | None = None,
               voxel_size: float | None = None, padding: int = 1,
               ray_axis: str = "z") -> VoxelGrid:
@@ -148,6 +153,17 @@ def make_grid(bounds: np.ndarray, *, resolution: int | None = None,
         if not voxel_size > 0:
             raise IgavoxError(f"voxel size must be positive, not {voxel_size}")
         h = float(voxel_size)
+        # the memory estimate refuses grids too large for this machine; these two
+        # bounds keep the arithmetic of the grid itself meaningful
+        if h > extent.max():
+            raise IgavoxError(f"--voxel-size {voxel_size:g} is larger than the model "
+                              f"({extent.max():.6g} across): the grid would be one voxel; "
+                              f"choose at most {extent.max():.6g}")
+        if extent.max() / h > MAX_VOXELS_PER_AXIS:
+            raise IgavoxError(f"--voxel-size {voxel_size:g} makes "
+                              f"{extent.max() / h:.3g} voxels across the model (at most "
+                              f"{MAX_VOXELS_PER_AXIS}); choose at least "
+                              f"{extent.max() / MAX_VOXELS_PER_AXIS:.6g}")
     n = np.maximum(np.ceil(extent / h - 1e-9).astype(int), 1)
     centre = 0.5 * (bounds[0] + bounds[1])
     n_total = n + 2 * int(padding)

@@ -9,6 +9,8 @@ and ``run(args) -> int``.
 from __future__ import annotations
 
 import argparse
+import codecs
+import contextlib
 import importlib
 import os
 import sys
@@ -32,6 +34,9 @@ COMMANDS = {
     "warmup": ".warmup",
 }
 
+
+#: commands that write frames and resume where a stopped run left off
+_RESUMABLE = {"voxelize", "fields", "export", "export-mesh", "render", "check", "convert"}
 
 #: commands whose kernels a cold cache compiles in parallel before they run
 _PRECOMPILED = {"voxelize": "voxelize"}
@@ -62,11 +67,42 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+def printable(text: str) -> str:
+    """``text`` with the undecodable bytes of file names (surrogate escapes) as ``\\xNN``."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 def _say(text: str) -> None:
-    # a name on the line may not be valid in the terminal's encoding (non-UTF-8 file
-    # names under a strict UTF-8 locale): print it escaped rather than fail
-    enc = getattr(sys.stderr, "encoding", None) or "utf-8"
-    print(text.encode(enc, "backslashreplace").decode(enc, "replace"), file=sys.stderr)
+    print(printable(text), file=sys.stderr)
+
+
+def _escape_names(exc: UnicodeEncodeError):
+    # a byte of a file name that was not UTF-8 arrives as a lone surrogate U+DC80..DCFF
+    bad = exc.object[exc.start:exc.end]
+    return "".join(f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF
+                   else c.encode("ascii", "backslashreplace").decode() for c in bad), exc.end
+
+
+codecs.register_error("igavox-names", _escape_names)
+
+
+@contextlib.contextmanager
+def _safe_streams():
+    """Print file names that are not valid in the terminal's encoding escaped (a
+    non-UTF-8 name under a strict UTF-8 locale), instead of failing on them."""
+    saved = []
+    for stream in (sys.stdout, sys.stderr):
+        errors = getattr(stream, "errors", None)
+        if errors is not None and hasattr(stream, "reconfigure"):
+            with contextlib.suppress(ValueError, OSError):
+                stream.reconfigure(errors="igavox-names")
+                saved.append((stream, errors))
+    try:
+        yield
+    finally:
+        for stream, errors in saved:
+            with contextlib.suppress(ValueError, OSError):
+                stream.reconfigure(errors=errors)
 
 
 def main(argv=None) -> int:
@@ -74,7 +110,8 @@ def main(argv=None) -> int:
     import signal
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if threading_main() else None
     try:
-        return _main(argv)
+        with _safe_streams():
+            return _main(argv)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -99,8 +136,9 @@ def _main(argv) -> int:
         return 2
     except KeyboardInterrupt as exc:
         what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
-        _say(f"{command}: {what}; finished frames are kept, run the same command again "
-             "to resume")
+        writes = command.split(" ")[-1] in _RESUMABLE
+        _say(f"{command}: {what}" + ("; finished frames are kept, run the same command "
+                                     "again to resume" if writes else ""))
         return 143 if isinstance(exc, Terminated) else 130
     except BrokenPipeError:  # e.g. `igavox info ... | head`
         devnull = os.open(os.devnull, os.O_WRONLY)

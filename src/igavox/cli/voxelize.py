@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import add_load_options, load_model
+from ._common import add_load_options, input_files, load_model
 from .progress import Progress
 
 
@@ -106,8 +106,11 @@ def run(args) -> int:
     from ..voxelize.options import VoxelizeOptions
     from ..selection import parse_frames
     from ..voxelize.jobs.run import run_voxelize
+    from ..output import refuse_inside
     src = args.models if len(args.models) > 1 else args.models[0]
+    refuse_inside([args.output], input_files(args.models, args))
     model = load_model(src, args)
+    refuse_inside([args.output], input_files(args.models, args, model))
     res = 256 if args.resolution is None else args.resolution
     options = VoxelizeOptions(
         resolution=None if args.voxel_size is not None else res, voxel_size=args.voxel_size,

@@ -71,6 +71,10 @@ def resolve_paths(path) -> list[str]:
             raise FormatError(f"{p}: no such file")
         if os.path.isdir(p) and not p.endswith((".igv", ".zarr")):
             raise FormatError(f"{p}: is a directory, expected a model file")
+        if not os.path.isdir(p) and not os.path.isfile(p):
+            # reading a FIFO or a device never ends (or blocks until a writer comes)
+            raise FormatError(f"{p}: is not a regular file (a FIFO, a device or a socket); "
+                              "give a model file")
     return paths
 
 

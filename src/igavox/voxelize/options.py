@@ -54,6 +54,10 @@ class VoxelizeOptions:
                                             or self.resolution < 1):
             raise IgavoxError(f"-r/--resolution must be a positive integer, not "
                               f"{self.resolution!r}")
+        from ..grid import MAX_VOXELS_PER_AXIS
+        if self.resolution is not None and self.resolution > MAX_VOXELS_PER_AXIS:
+            raise IgavoxError(f"-r/--resolution {self.resolution} is more than "
+                              f"{MAX_VOXELS_PER_AXIS} voxels across")
         if self.voxel_size is not None and not (0 < self.voxel_size < math.inf):
             raise IgavoxError(f"--voxel-size must be positive and finite, not "
                               f"{self.voxel_size!r}")
