@@ -45,3 +45,29 @@ def test_a_store_command_names_the_store_s_frames(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "stop 5 is past the store's 2 frames" in err and "Traceback" not in err
     assert not any(p.name.startswith("r") for p in tmp_path.iterdir())
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=400, deadline=None)
+@given(spec=st.one_of(st.text(alphabet="0123456789-: +_x", max_size=12),
+                      st.builds(lambda a, b, c: f"{a}:{b}:{c}",
+                                *[st.one_of(st.just(""), st.integers(-60, 60))] * 3)),
+       n=st.integers(1, 50))
+def test_any_text_selects_what_python_selects_or_is_refused(spec, n):
+    try:
+        got = parse_frames(spec, n)
+    except IgavoxError as exc:
+        assert f"--frames {spec!r}" in str(exc)
+        return
+    assert got and got == sorted(set(got)) and 0 <= got[0] and got[-1] < n
+    parts = [int(p) if p.strip() else None for p in spec.split(":")]
+    if spec == "":
+        assert got == list(range(n))
+    elif len(parts) == 1:
+        i = parts[0]
+        assert got == [list(range(n))[i]]
+    else:
+        assert got == list(range(n))[slice(*parts)]
+        assert len(parts) < 3 or parts[2] is None or parts[2] > 0
