@@ -135,6 +135,9 @@ def test_raw_overwrite_after_an_interrupted_export_keeps_no_stale_byte(store, tm
     (["voxelize", MODEL, "--voxel-size", "1e-200", "-o", "{o}/v.zarr"], "voxels across"),
     (["voxelize", MODEL, "-r", "100000000", "-o", "{o}/v.zarr"], "voxels across"),
     (["voxelize", MODEL, "--frames", "::-1", "-o", "{o}/v.zarr"], "step must be positive"),
+    (["voxelize", MODEL, "--shepard-power", "1e300", "-o", "{o}/v.zarr"], "--shepard-power"),
+    (["voxelize", MODEL, "--memory-limit", "nan", "-o", "{o}/v.zarr"], "--memory-limit"),
+    (["voxelize", MODEL, "--padding", "100000000", "-o", "{o}/v.zarr"], "--padding"),
     (["export", "{s}", "--format", "raw", "--frames", "5:2:0", "-o", "{o}/r"], "step"),
 ])
 def test_absurd_values_get_one_line_and_no_output(argv, needle, store, tmp_path, capsys):

@@ -64,11 +64,13 @@ def parse_bytes(text: str) -> float:
     t = text.strip().upper().rstrip("B")
     mult = {"K": 1e3, "M": 1e6, "G": 1e9, "T": 1e12}
     try:
-        if t and t[-1] in mult:
-            return float(t[:-1]) * mult[t[-1]]
-        return float(t)
+        n = float(t[:-1]) * mult[t[-1]] if t and t[-1] in mult else float(t)
     except ValueError:
-        raise IgavoxError(f"--memory-limit {text!r}: expected bytes such as 500M or 4G") from None
+        n = float("nan")
+    if not 0 < n < float("inf"):
+        raise IgavoxError(f"--memory-limit {text!r}: expected a positive number of bytes "
+                          "such as 500M or 4G")
+    return n
 
 
 def format_table(report) -> str:

@@ -22,6 +22,13 @@ INTERSECT_METHODS = ("watertight", "newton")
 PHASES = ("extraction", "allocation", "intersection", "infill", "inversion", "fields")
 
 
+#: the inverse-distance exponent at most: with distances of a voxel's size, larger
+#: powers give weights that float64 cannot hold
+MAX_SHEPARD_POWER = 32.0
+#: empty voxels around the model at most
+MAX_PADDING = 1024
+
+
 @dataclass(frozen=True, kw_only=True)
 class VoxelizeOptions:
     """Every voxelization parameter (stored verbatim in the Zarr attributes)."""
@@ -61,9 +68,9 @@ class VoxelizeOptions:
         if self.voxel_size is not None and not (0 < self.voxel_size < math.inf):
             raise IgavoxError(f"--voxel-size must be positive and finite, not "
                               f"{self.voxel_size!r}")
-        if int(self.padding) != self.padding or self.padding < 0:
-            raise IgavoxError(f"--padding must be a whole number of voxels >= 0, not "
-                              f"{self.padding!r}")
+        if int(self.padding) != self.padding or not 0 <= self.padding <= MAX_PADDING:
+            raise IgavoxError(f"--padding must be a whole number of voxels in "
+                              f"0..{MAX_PADDING}, not {self.padding!r}")
         if self.ray_axis not in ("x", "y", "z"):
             raise IgavoxError(f"--ray-axis must be x, y or z, not {self.ray_axis!r}")
         if not 0 < self.tolerance < 0.1:
@@ -72,8 +79,10 @@ class VoxelizeOptions:
         if not 0 < self.inversion_tolerance < 0.1:
             raise IgavoxError(f"inversion_tolerance must be in (0, 0.1), not "
                               f"{self.inversion_tolerance!r}")
-        if not 0 < self.shepard_power < math.inf:
-            raise IgavoxError(f"--shepard-power must be positive, not {self.shepard_power!r}")
+        if not 0 < self.shepard_power <= MAX_SHEPARD_POWER:
+            # beyond it the inverse-distance weights under- and overflow float64
+            raise IgavoxError(f"--shepard-power must be in (0, {MAX_SHEPARD_POWER:g}], not "
+                              f"{self.shepard_power!r}")
         if int(self.max_iter) != self.max_iter or not 1 <= self.max_iter <= 100:
             raise IgavoxError(f"max_iter must be 1..100, not {self.max_iter!r}")
 
