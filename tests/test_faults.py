@@ -298,14 +298,16 @@ def test_smaller_defects(tmp_path, reference, capsys):
     assert main(["voxelize", MODEL, "-o", str(tmp_path / "f.zarr"), "-r", "8",
                  "--frames", "0:100", "--quiet"]) == 2
     assert "stop 100 is past the model's 8 frames" in _one_line(capsys.readouterr().err)
-    # a hand-broken frame record: one line naming the frame
+    # a hand-broken frame record: one line naming the frame; check names it as a problem
     zj = os.path.join(out, "zarr.json")
     meta = json.load(open(zj))
     del meta["attributes"]["igavox"]["frames"][4]["stats"]
     json.dump(meta, open(zj, "w"))
-    for args in (["voxelize", MODEL, "-o", out, *ARGS], ["check", out]):
-        assert main(args) == 2
-        assert "the record of frame 4" in _one_line(capsys.readouterr().err)
+    assert main(["voxelize", MODEL, "-o", out, *ARGS]) == 2
+    assert "the record of frame 4" in _one_line(capsys.readouterr().err)
+    assert main(["check", out]) == 1
+    assert (f"{out}: frame 4, metadata 'igavox.frames[4].stats': is missing"
+            in capsys.readouterr().out.splitlines())
 
 
 def test_store_write_time_is_the_tables(tmp_path, capsys):

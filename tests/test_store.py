@@ -540,9 +540,11 @@ def test_layout_1_store_still_opens_resumes_and_checks(tmp_path, monkeypatch):
     write(s, 1)
     meta = s.attrs
     meta["layout_version"] = 1
+    meta.pop("spec_digests")           # nor digests of the spec and the chunks
     for r in meta["frames"]:
         if r:
-            r.pop("chunks")
+            for key in ("chunks", "digests", "spec_digest"):
+                r.pop(key)
     s._group.update_attributes({"igavox": meta})
     s.close()
     monkeypatch.undo()

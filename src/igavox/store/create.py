@@ -13,16 +13,20 @@ import contextlib
 import glob
 import os
 import shutil
+from typing import Any
 
 import numpy as np
 import zarr
+from zarr.codecs import Crc32cCodec
 
 from ..errors import IgavoxError
+from .digests import spec_key_digests
 from .layout import codec_args, label_attributes, ome_attribute
 from .lock import StoreLock
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec
 
-__all__ = ["build_store", "new_field_array", "remove_stale", "StoreAppeared", "io_errors"]
+__all__ = ["build_store", "new_field_array", "remove_stale", "StoreAppeared", "io_errors",
+           "array_definitions", "group_definitions", "root_attributes"]
 
 DIMS = ("t", "z", "y", "x")
 
@@ -60,45 +64,81 @@ def io_errors(loc: str, doing: str = "write"):
         raise IgavoxError(f"{loc}: cannot {doing} ({type(exc).__name__}: {exc})") from None
 
 
+def _codecs(shape, dtype: str, layout: int) -> dict[str, Any]:
+    args = codec_args(shape, dtype)
+    if layout < 2:          # the stores written before checksums: blosc alone
+        args["compressors"] = [c for c in args["compressors"]
+                               if not isinstance(c, Crc32cCodec)]
+    return args
+
+
+def _field_array(f: FieldSpec, shape, layout: int = LAYOUT_VERSION) -> dict[str, Any]:
+    return dict(shape=shape, dtype=f.dtype, fill_value=np.nan, dimension_names=DIMS,
+                attributes={"units": f.units, "long_name": f.name, ATTR_KEY: f.to_dict()},
+                **_codecs(shape, f.dtype, layout))
+
+
 def new_field_array(group, f: FieldSpec, shape) -> None:
     """Create (or replace) the array ``fields/<name>`` of one field."""
-    group.create_array(f.name, shape=shape, dtype=f.dtype, fill_value=np.nan,
-                       dimension_names=DIMS, overwrite=True,
-                       attributes={"units": f.units, "long_name": f.name,
-                                   ATTR_KEY: f.to_dict()},
-                       **codec_args(shape, f.dtype))
+    group.create_array(f.name, overwrite=True, **_field_array(f, shape))
+
+
+def array_definitions(spec: StoreSpec, added=(), layout: int = LAYOUT_VERSION
+                      ) -> dict[str, dict[str, Any]]:
+    """Array path -> the ``create_array`` arguments of every array of a store of ``spec``.
+
+    ``added``: the :class:`FieldSpec` of fields added later.  ``layout``: the
+    store's layout version (1 had no crc32c codec).  The skeleton is built from
+    these, and ``igavox check --repair`` rebuilds a lost array's ``zarr.json``
+    from them.
+    """
+    T, shape = spec.n_frames, spec.grid.array_shape
+    full = (T, *shape)
+    out = {LABELS_PATH: dict(shape=full, dtype=spec.labels_dtype, fill_value=0,
+                             dimension_names=DIMS,
+                             attributes={"long_name": "patch index + 1 (0 outside)"},
+                             **_codecs(full, spec.labels_dtype, layout))}
+    for f in (*spec.fields, *added):
+        out[f"fields/{f.name}"] = _field_array(f, full, layout)
+    if spec.store_xi:
+        out["xi"] = dict(shape=full + (3,), dtype="float32", fill_value=np.nan,
+                         dimension_names=DIMS + ("c",),
+                         attributes={"long_name": "patch parameters (u, v, w)"},
+                         **_codecs(full + (3,), "float32", layout))
+    if spec.store_flags:
+        out["flags"] = dict(shape=full, dtype="uint8", fill_value=0, dimension_names=DIMS,
+                            attributes={"long_name": "inversion status (0 solved, "
+                                        "4 solved on the extension just outside; "
+                                        "failed: 1 iterations, 2 singular, 3 outside)"},
+                            **_codecs(full, "uint8", layout))
+    return out
+
+
+def group_definitions(spec: StoreSpec) -> dict[str, dict[str, Any]]:
+    """Group path -> attributes of the groups below the root."""
+    labels_group, label_image = label_attributes(spec)
+    return {"labels": {"ome": labels_group}, "labels/patches": {"ome": label_image},
+            "fields": {}}
+
+
+def root_attributes(spec: StoreSpec) -> dict[str, Any]:
+    """The root group's attributes of a new store of ``spec``."""
+    return {"ome": ome_attribute(spec), ATTR_KEY: {
+        "layout_version": LAYOUT_VERSION, "spec": spec.to_dict(),
+        # each key's digest: `igavox check` names a key of the spec edited by hand
+        "spec_digests": spec_key_digests(spec.to_dict()),
+        "frames": [None] * spec.n_frames, "field_stats": {}, "timings": {},
+        "added_fields": [], "adding": [], "complete": False}}
 
 
 def _skeleton(tmp: str, spec: StoreSpec) -> None:
-    T, shape = spec.n_frames, spec.grid.array_shape
     # "a": the directory holds only the lock file so far
     root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="a", zarr_format=3)
-    labels_group, label_image = label_attributes(spec)
-    lg = root.create_group("labels", attributes={"ome": labels_group})
-    lg.create_group("patches", attributes={"ome": label_image})
-    root.create_array(LABELS_PATH, shape=(T, *shape), dtype=spec.labels_dtype,
-                      fill_value=0, dimension_names=DIMS,
-                      attributes={"long_name": "patch index + 1 (0 outside)"},
-                      **codec_args((T, *shape), spec.labels_dtype))
-    fg = root.create_group("fields")
-    for f in spec.fields:
-        new_field_array(fg, f, (T, *shape))
-    if spec.store_xi:
-        root.create_array("xi", shape=(T, *shape, 3), dtype="float32",
-                          fill_value=np.nan, dimension_names=DIMS + ("c",),
-                          attributes={"long_name": "patch parameters (u, v, w)"},
-                          **codec_args((T, *shape, 3), "float32"))
-    if spec.store_flags:
-        root.create_array("flags", shape=(T, *shape), dtype="uint8", fill_value=0,
-                          dimension_names=DIMS,
-                          attributes={"long_name": "inversion status (0 solved, "
-                                      "4 solved on the extension just outside; "
-                                      "failed: 1 iterations, 2 singular, 3 outside)"},
-                          **codec_args((T, *shape), "uint8"))
-    root.update_attributes({"ome": ome_attribute(spec), ATTR_KEY: {
-        "layout_version": LAYOUT_VERSION, "spec": spec.to_dict(),
-        "frames": [None] * T, "field_stats": {}, "timings": {},
-        "added_fields": [], "adding": [], "complete": False}})
+    for path, attrs in group_definitions(spec).items():
+        root.create_group(path, attributes=attrs)
+    for path, args in array_definitions(spec).items():
+        root.create_array(path, **args)
+    root.update_attributes(root_attributes(spec))
 
 
 def build_store(path: str, spec: StoreSpec, *, replace: bool) -> StoreLock:

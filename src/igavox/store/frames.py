@@ -4,11 +4,13 @@ A frame is written in two steps so that several processes can write the
 frames of one store at once (``igavox voxelize --dask``):
 
 1. :func:`write_chunks` validates and casts the frame, writes its chunks and
-   returns its *record* (stats, timings, chunk keys).  It touches no
+   returns its *record* (stats, timings, chunk keys and digests, the spec's
+   digest).  It touches no
    metadata and needs no lock: any process may call it on a store opened
    with ``mode="chunks"``, each on its own frames.
-2. :func:`commit` puts records into the frame list and writes the group
-   metadata once.  Only the holder of the writer lock does this, so records
+2. :func:`commit` checks that the chunks each record names are on disk with
+   the digests it holds, puts the records into the frame list and writes the
+   group metadata once.  Only the holder of the writer lock does this, so records
    are merged by one process without a race.
 
 A frame whose chunks are written but whose record is never committed (the
@@ -27,6 +29,7 @@ import numpy as np
 from ..errors import IgavoxError
 from .cast import cast_with_stats
 from .create import io_errors as _io
+from .digests import array_dir, chunk_digests, differing, spec_digest
 from .integrity import check_record
 from .spec import LABELS_PATH, FieldSpec, _jsonable
 
@@ -140,6 +143,11 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
             store._array("flags", not fl.any())[i] = fl
         record["chunks"] = {n: store.chunk_keys(n, i) for n in store._paths()
                             if not n.startswith("fields/") or n[7:] in values}
+        # the bytes as they landed, read back (from the page cache): `igavox check`
+        # tells a sound chunk of another frame from this frame's by them
+        record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)
+                             for n, keys in record["chunks"].items()}
+    record["spec_digest"] = spec_digest(store._meta["spec"])
     record["timings"].setdefault("store_write", time.perf_counter() - t_start)
     return record
 
@@ -148,6 +156,7 @@ def commit(store, records: Mapping[int, dict]) -> None:
     """See :meth:`igavox.store.VoxelStore.commit_frames`."""
     store._need_writable()
     names = {f.name for f in store.spec.fields}
+    want = spec_digest(store._meta["spec"])
     checked = {}
     for i, rec in records.items():
         i = store._index(i)
@@ -159,14 +168,21 @@ def commit(store, records: Mapping[int, dict]) -> None:
             raise IgavoxError(f"{loc}: the record has fields {sorted(rec['stats'])}, the "
                               f"store has {sorted(names)}")
         _refuse_added(store, i, loc)
-        # a record is committed only over chunks that are really there (written by
-        # another process, possibly on another machine, into the same folder)
+        # a record is committed only over chunks that are really there, as written
+        # (by another process, possibly on another machine, into the same folder)
+        if rec.get("spec_digest", want) != want:
+            raise IgavoxError(f"{loc}: the record was written for a store of another spec")
+        digests = rec.get("digests") or {}
         for name, keys in rec.get("chunks", {}).items():
-            top = os.path.join(store.path, *name.split("/"))
+            top = array_dir(store.path, name)
             for k in keys:
                 if not os.path.isfile(os.path.join(top, *k.split("/"))):
                     raise IgavoxError(f"{loc}: chunk {k} of array '{name}' named by the "
                                       "record is not in the store (written elsewhere?)")
+            bad = differing(top, digests.get(name) or {})
+            if bad:
+                raise IgavoxError(f"{loc}: chunk {bad[0][0]} of array '{name}' is not the "
+                                  "one the record names (rewritten since?)")
         checked[i] = rec
     for i, rec in checked.items():
         store._meta["frames"][i] = rec

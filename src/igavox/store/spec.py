@@ -147,10 +147,15 @@ class StoreSpec:
         put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
         if not isinstance(self.grid, VoxelGrid):
             raise IgavoxError(f"grid must be a VoxelGrid, not {type(self.grid).__name__}")
-        if min(self.grid.shape) < 1 or not self.grid.spacing > 0:
-            raise IgavoxError(f"grid shape {self.grid.shape} / spacing {self.grid.spacing} "
-                              "is empty")
-        put("grid", VoxelGrid.from_dict(self.grid.to_dict()))   # plain tuples of floats
+        g = VoxelGrid.from_dict(self.grid.to_dict())             # plain tuples of floats
+        if len(g.shape) != 3 or len(g.origin) != 3 or g.ray_axis not in ("x", "y", "z"):
+            raise IgavoxError(f"grid shape {g.shape} / origin {g.origin} / ray axis "
+                              f"{g.ray_axis!r} is not a 3-d grid")
+        if min(g.shape) < 1 or not 0 < g.spacing < math.inf \
+                or not all(math.isfinite(o) for o in g.origin):
+            raise IgavoxError(f"grid shape {g.shape} / spacing {g.spacing} / origin "
+                              f"{g.origin} is empty or not finite")
+        put("grid", g)
         put("frame_indices", tuple(int(i) for i in self.frame_indices))
         put("times", tuple(float(t) for t in self.times))
         put("fields", tuple(self.fields))
@@ -202,7 +207,7 @@ class StoreSpec:
                        igavox_version=str(d.get("igavox_version", "")),
                        length_unit=str(d.get("length_unit", "")),
                        time_unit=str(d.get("time_unit", "")))
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise IgavoxError(f"malformed store spec ({type(exc).__name__}: {exc})") from None
 
     def differences(self, other: "StoreSpec") -> list[str]:

@@ -13,8 +13,10 @@ import zarr
 from ..errors import IgavoxError
 from . import frames as _frames
 from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
-from .integrity import StoreDamagedError, check_record as _check_record, damaged as _damaged
+from .digests import array_dir as _array_dir, differing as _differing
+from .integrity import StoreDamagedError, damaged as _damaged, malformed as _malformed
 from .lock import StoreLock
+from .records import meta_problems as _meta_problems, totals as _totals
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _ranges
 
 __all__ = ["VoxelStore", "StoreDamagedError"]
@@ -96,7 +98,7 @@ class VoxelStore:
             raise IgavoxError(f"{path}: a Zarr group but not an igavox voxel store "
                               f"(no '{ATTR_KEY}' attribute)")
         version = meta.get("layout_version")
-        if not isinstance(version, int) or not 1 <= version <= LAYOUT_VERSION:
+        if type(version) is not int or not 1 <= version <= LAYOUT_VERSION:
             raise IgavoxError(f"{path}: store layout version {version!r} is not supported "
                               f"(this igavox reads 1 to {LAYOUT_VERSION})")
         try:
@@ -137,17 +139,11 @@ class VoxelStore:
         return out
 
     def _check(self) -> None:
-        frames, T = self._meta.get("frames"), self.n_frames
-        if not isinstance(frames, list) or len(frames) != T:
-            raise IgavoxError(f"{self.path}: attribute '{ATTR_KEY}.frames' is missing or "
-                              f"does not have {T} entries")
-        for i, r in enumerate(frames):
-            _check_record(self.path, i, r)
-        for key in ("added_fields", "adding"):
-            v = self._meta.setdefault(key, [])
-            if not isinstance(v, list) or not all(isinstance(d, dict) and "name" in d for d in v):
-                raise IgavoxError(f"{self.path}: attribute '{ATTR_KEY}.{key}' is malformed "
-                                  "(edited by hand?)")
+        for key in ("added_fields", "adding"):       # stores written before fields add
+            self._meta.setdefault(key, [])
+        bad = _meta_problems(self._meta, self.n_frames)
+        if bad:
+            raise _malformed(self.path, *bad[0])
         try:
             self.fields, self._adding()
         except (IgavoxError, KeyError, TypeError, ValueError) as exc:
@@ -312,17 +308,7 @@ class VoxelStore:
     def _save(self) -> None:
         """Recompute the totals and write the metadata: the one commit point."""
         m = self._meta
-        stats, timings = {}, {}
-        for f in self.fields + self._adding():
-            recs = [r["stats"][f.name] for r in m["frames"] if r and f.name in r["stats"]]
-            lo = [r["min"] for r in recs if r["min"] is not None]
-            hi = [r["max"] for r in recs if r["max"] is not None]
-            stats[f.name] = {"min": min(lo) if lo else None, "max": max(hi) if hi else None,
-                             "units": f.units, "dtype": f.dtype, "frames": len(recs),
-                             "inside_voxels": sum(r["inside_voxels"] for r in recs)}
-        for r in m["frames"]:
-            for k, v in (r or {}).get("timings", {}).items():
-                timings[k] = timings.get(k, 0.0) + v
+        stats, timings = _totals(m["frames"], self.fields + self._adding())
         m["field_stats"], m["timings"] = stats, timings
         m["complete"] = bool(m.get("complete")) and all(r is not None for r in m["frames"])
         with _io(self.path, "update the store's attributes"):
@@ -396,7 +382,8 @@ class VoxelStore:
         -------
         dict
             The frame record (JSON): ``stats``, ``timings`` (``store_write``
-            included), ``frame`` (the diagnostics), ``chunks`` (keys written).
+            included), ``frame`` (the diagnostics), ``chunks`` (keys written),
+            ``digests`` (of each chunk file), ``spec_digest`` (of the spec).
 
         Raises
         ------
@@ -419,14 +406,15 @@ class VoxelStore:
 
         One metadata write for all of ``records`` (stored frame index ->
         record); needs the writer lock (``mode="r+"``).  Each record is
-        checked (its fields, and that its chunks are in the store) before any
-        is committed.
+        checked (its fields, its spec, and that its chunks are in the store
+        with the digests it holds) before any is committed.
 
         Raises
         ------
         IgavoxError
-            A read-only store, a malformed record, or one naming a chunk that
-            is not in the store.
+            A read-only store, a malformed record, one written for another
+            spec, or one naming a chunk that is not in the store or not with
+            the digest it holds (rewritten since).
         """
         _frames.commit(self, records)
 
@@ -442,16 +430,20 @@ class VoxelStore:
                        for f in files if not f.endswith(".partial"))
         return sorted(out)
 
-    def _read(self, name: str, i: int):
-        """Frame ``i`` of array ``name``, its recorded chunks checked (missing, checksum)."""
+    def _read(self, name: str, i: int, digests: bool = True):
+        """Frame ``i`` of array ``name``, its recorded chunks checked (missing, checksum, digest).
+
+        The digests cost a second read of the chunk files (from the page cache)
+        and their sha256: about 12 % of the read (docs/store.md, Integrity).
+        """
         rec = self._meta["frames"][i]
         keys = (rec or {}).get("chunks", {}).get(name)
-        top = os.path.join(self.path, *name.split("/"))
+        top = _array_dir(self.path, name)
         for k in keys or ():
             if not os.path.isfile(os.path.join(top, *k.split("/"))):
                 raise _damaged(self.path, name, i, f"chunk {k} is missing")
         try:
-            return self._array(name)[i]
+            values = self._array(name)[i]
         except ValueError as exc:
             if "checksum" in str(exc):
                 raise _damaged(self.path, name, i, "a chunk fails its crc32c checksum "
@@ -460,6 +452,12 @@ class VoxelStore:
         except (OSError, RuntimeError, TypeError) as exc:
             raise _damaged(self.path, name, i, f"a chunk cannot be read "
                            f"({type(exc).__name__}: {exc})") from None
+        bad = _differing(top, (rec or {}).get("digests", {}).get(name) or {}) if digests else ()
+        if bad:
+            raise _damaged(self.path, name, i, f"chunk {bad[0][0]} is not the one written "
+                           "for this frame (its digest differs from the frame record's: "
+                           "another frame's chunk copied over it?)")
+        return values
 
     def read_frame(self, i: int, *, fields: Sequence[str] | None = None,
                    xi: bool | None = None) -> dict[str, Any]:
