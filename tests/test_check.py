@@ -153,6 +153,21 @@ def test_a_chunk_of_another_frame_copied_over_is_named(store, capsys, name):
     assert VoxelStore.open(store).pending() == [3]
 
 
+def test_an_added_fields_chunk_of_another_frame_is_named(store, capsys):
+    s = VoxelStore.open(store, mode="r+")
+    Z, Y, X = s.spec.grid.array_shape
+    ramp = np.arange(Z * Y * X).reshape(Z, Y, X)
+    # the same statistics in every frame, other values: only the digests tell them apart
+    s.add_field(FieldSpec(name="added", dtype="float32"),
+                lambda i, fr: np.where(fr["labels"] > 0, (ramp + i) % 7,
+                                       np.nan).astype(np.float32))
+    s.close()
+    shutil.copyfile(_chunk(store, "fields/added", 4), _chunk(store, "fields/added", 3))
+    rc, lines = _check(capsys, store)
+    (line,) = _problems(lines, store)
+    assert rc == 1 and "frame 3, array 'fields/added': chunk" in line and "frame 4" in line
+
+
 def test_commit_refuses_a_record_whose_chunk_was_replaced(store):
     s = VoxelStore.open(store, mode="r+")
     s._meta["frames"][2] = None                     # not done: its chunks may be written

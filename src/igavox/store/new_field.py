@@ -7,6 +7,7 @@ from typing import Any, Callable
 from ..errors import IgavoxError
 from .create import io_errors as _io, new_field_array
 from .integrity import spec_diff as _spec_diff
+from .digests import array_dir, chunk_digests
 from .spec import FieldSpec, _ranges
 
 __all__ = ["add_field"]
@@ -55,7 +56,10 @@ def add_field(store, spec: FieldSpec, values: Callable[[int, dict], Any], *,
         name = f"fields/{spec.name}"
         with _io(floc):
             store._array(name, st["inside_voxels"] == 0)[i] = v
-            r.setdefault("chunks", {})[name] = store.chunk_keys(name, i)
+            keys = store.chunk_keys(name, i)
+            r.setdefault("chunks", {})[name] = keys
+            if "digests" in r:         # a record that checks its chunks checks this one too
+                r["digests"][name] = chunk_digests(array_dir(store.path, name), keys)
         r["stats"][spec.name] = st
         store._save()
     m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
