@@ -110,6 +110,27 @@ def test_missing_keys_take_defaults():
     ({"size": [10]}, "size"),
     ({"version": 2}, "version"),
     ({"version": 0}, "version"),
+    # values each renderer would take but neither can draw
+    ({"camera": {"fov": 1e-300}}, "camera.fov"),
+    ({"camera": {"fov": 0.05}}, "camera.fov"),
+    ({"camera": {"fov": float("inf")}}, "camera.fov"),
+    ({"camera": {"fov": float("nan")}}, "camera.fov"),
+    ({"camera": {"ortho_scale": 1e-300}}, "camera.ortho_scale"),
+    ({"camera": {"ortho_scale": 1e300}}, "camera.ortho_scale"),
+    ({"camera": {"position": [1e300, 0, 0]}}, "camera.position[0]"),
+    ({"camera": {"focal_point": [0, -1e16, 0]}}, "camera.focal_point[1]"),
+    ({"camera": {"position": [0, 0, 1], "focal_point": [0, 0, 1]}}, "camera.focal_point"),
+    ({"camera": {"position": [0, 0, 5], "focal_point": [0, 0, 0], "up": "z"}}, "camera.up"),
+    ({"range": [0, 5e-324]}, "range"),
+    ({"range": [1, 1 + 1e-12]}, "range"),
+    ({"range": [-1e308, 1e308]}, "range[0]"),
+    ({"range": [0, float("inf")]}, "range[1]"),
+    ({"fps": 1e-300}, "fps"),
+    ({"frame": 10 ** 400}, "frame"),
+    ({"frame": 2 ** 40}, "frame"),
+    ({"labels": {"hidden": [2 ** 63]}}, "labels.hidden[0]"),
+    ({"planes": [{"point": [0, float("nan"), 0]}]}, "planes[0].point[1]"),
+    ({"background": "hsl(0, 200%, 50%)"}, "background"),
 ])
 def test_errors_name_the_key(d, where):
     with pytest.raises(IgavoxError) as e:
@@ -130,6 +151,37 @@ def test_not_an_object_and_bad_files(tmp_path):
         ViewSpec.from_json(bad)
     with pytest.raises(IgavoxError, match="missing.json: cannot read"):
         ViewSpec.from_json(tmp_path / "missing.json")
+
+
+def test_bad_view_files_name_the_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    for content, words in [(b'\xff\xfe{"fov": 1}', "bad.json: not UTF-8 text"),
+                           (b'{"camera": {"fov": NaN}}', "bad.json: not valid JSON: NaN"),
+                           (b'{"range": [0, Infinity]}', "bad.json: not valid JSON: Infinity"),
+                           (b'{"frame": 1e999}', "bad.json: not valid JSON: 1e999"),
+                           (b'{"a": ' * 100 + b'1' + b'}' * 100, "bad.json: not valid JSON: "
+                            "arrays and objects nested deeper"),
+                           (b'[' * 100000 + b']' * 100000, "nested deeper"),
+                           (b'{"frame": ' + b'9' * 5000 + b'}', "digits"),
+                           (b'\x00\x01\x02', "bad.json: not valid JSON")]:
+        bad.write_bytes(content)
+        with pytest.raises(IgavoxError) as e:
+            ViewSpec.from_json(bad)
+        assert str(e.value).startswith(words) or words in str(e.value), str(e.value)
+        assert "\n" not in str(e.value) and len(str(e.value)) < 300
+    with pytest.raises(IgavoxError, match="cannot read the view spec"):
+        ViewSpec.from_json("view\x00.json")
+    with pytest.raises(IgavoxError, match="cannot read the view spec"):
+        ViewSpec.from_json(tmp_path)                     # a directory
+
+
+def test_vectors_normalize_without_overflow_and_read_back_equal():
+    p = Plane(normal=(1e200, 1e200, 0))
+    assert p.normal == pytest.approx((2 ** -0.5, 2 ** -0.5, 0))
+    for v in [(1, 2, 3), (0.1, 0.7, 0.2), (1e-11, 3e-11, 0), (1e300, 1, 1)]:
+        p = Plane(normal=v)
+        assert Plane.from_dict(p.to_dict()) == p
+        assert ViewSpec.from_json(ViewSpec(planes=[p]).to_json()).planes[0] == p
 
 
 def test_direct_construction_validates():
@@ -217,6 +269,57 @@ def test_default_camera_frames_the_box(tmp_path, projection, size):
             sy.append(p @ u / c.ortho_scale)
     ext = max(np.max(np.abs(sx)), np.max(np.abs(sy)))
     assert 0.85 < ext <= 1.0          # inside the image, and filling it
+
+
+def test_a_camera_absurd_for_the_store_is_refused(tmp_path):
+    """Given camera positions and orthographic scales are bounded relative to the
+    grid's box (the viewer's single precision); the defaults always resolve."""
+    st = _store(tmp_path, [{"p": np.where(_ball(16), 1.0, np.nan).astype(np.float32)}])
+    for cam, where in [({"position": [1e9, 0, 0]}, "camera.position"),
+                       ({"projection": "orthographic", "ortho_scale": 1e-9},
+                        "camera.ortho_scale"),
+                       ({"projection": "orthographic", "ortho_scale": 1e9},
+                        "camera.ortho_scale")]:
+        with pytest.raises(IgavoxError, match=where):
+            resolve(ViewSpec(camera=cam), st)
+    resolve(ViewSpec(camera={"position": [100, 0, 0]}), st)
+    for size in [(16384, 1), (1, 16384)]:
+        for projection in ("perspective", "orthographic"):
+            v = resolve(ViewSpec(camera={"projection": projection}), st, size=size)
+            assert np.all(np.isfinite(np.asarray(v.camera.position, np.float32)))
+
+
+def test_default_ranges_are_drawable():
+    from igavox.view.defaults import default_range
+    from igavox.view.spec import range_drawable
+    assert default_range(None, None) == (0.0, 1.0)
+    assert default_range(2.0, 2.0) == (1.5, 2.5)            # a constant field
+    assert default_range(-1.0, 3.0) == (-1.0, 3.0)
+    for lo, hi in [(1e10, 1e10), (0.0, 1e-35), (1e29, 1e29 * (1 + 1e-12)), (-1e35, 1e35),
+                   (3.0, float("inf"))]:
+        assert range_drawable(*default_range(lo, hi)), (lo, hi)
+
+
+@pytest.mark.parametrize("content, words", [
+    (b'\xff{"camera": {}}', "view.json: not UTF-8 text"),
+    (b'{"camera": {"fov": 1e-300}}', "view.json: camera.fov"),
+    (b'{"range": [0, 5e-324]}', "view.json: range"),
+    (b'{"camera": {"fov": NaN}}', "view.json: not valid JSON: NaN"),
+    # too far for this store's box: found when the view is resolved against it
+    (b'{"camera": {"position": [1e9, 0, 0]}}', "camera.position"),
+])
+def test_render_refuses_a_view_file_that_cannot_be_drawn(tmp_path, capsys, content, words):
+    from igavox.cli import main
+    st = _store(tmp_path, [{"p": np.where(_ball(8), 1.0, np.nan).astype(np.float32)}])
+    view = tmp_path / "view.json"
+    view.write_bytes(content)
+    out = tmp_path / "x.png"
+    assert main(["render", str(st.path), "--view", str(view), "--size", "32x24",
+                 "-o", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert words in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()
 
 
 def test_store_without_fields_shows_labels(tmp_path):

@@ -263,7 +263,7 @@ def test_view_endpoints(server, store):
 
 
 @pytest.mark.parametrize("body, words", [
-    (b"{not json", ("not JSON",)),
+    (b"{not json", ("body: not valid JSON",)),
     ({"colormap": "nope"}, ("colormap",)),
     ({"planes": [{"normal": [0, 0, 0]}]}, ("planes[0].normal",)),
     ({"field": "nope"}, ("nope",)),
@@ -280,6 +280,50 @@ def test_bad_view_specs_are_400(server, body, words):
 def test_huge_body_is_refused(server):
     status, d = get_json(server, "/api/tf", method="POST", body=b"[" + b"0," * 600000 + b"0]")
     assert 400 <= status < 500 and "error" in d
+    assert_error(server, "/api/view", 400, ("body: larger than",), method="PUT",
+                 body=b" " * (2 << 20))
+
+
+@pytest.mark.parametrize("body, words", [
+    (b"[" * 100000 + b"]" * 100000, ("body: not valid JSON", "nested deeper")),
+    (b'{"planes": ' + b"[" * 40 + b"]" * 40 + b"}", ("nested deeper",)),
+    (b'{"camera": {"fov": NaN}}', ("body: not valid JSON: NaN",)),
+    (b'{"range": [0, Infinity]}', ("Infinity",)),
+    (b'{"range": [-Infinity, 0]}', ("-Infinity",)),
+    (b'{"frame": 1e999}', ("1e999",)),
+    (b'{"frame": ' + b"9" * 5000 + b"}", ("digits",)),
+    (b'{"frame": ' + b"9" * 399 + b"}", ("frame",)),
+    (b"\xff\xfe{}", ("body: not UTF-8 text",)),
+    (b"", ("body: not valid JSON",)),
+    (b'{"camera": {"fov": 1e-300}}', ("camera.fov",)),
+    (b'{"camera": {"fov": 0}}', ("camera.fov",)),
+    (b'{"camera": {"fov": -30}}', ("camera.fov",)),
+    (b'{"range": [1, 1]}', ("range",)),
+    (b'{"range": [0, 5e-324]}', ("range",)),
+    (b'{"range": [-1e308, 1e308]}', ("range[0]",)),
+    (b'{"camera": {"position": [1e300, 0, 0]}}', ("camera.position[0]",)),
+    (b'{"camera": {"position": [1e9, 0, 0]}}', ("camera.position", "box diagonals")),
+    (b'{"camera": {"projection": "orthographic", "ortho_scale": 1e-300}}',
+     ("camera.ortho_scale",)),
+    (b'{"camera": {"projection": "orthographic", "ortho_scale": 1e-9}}',
+     ("camera.ortho_scale", "box diagonals")),
+    (b'{"camera": {"position": [0, 0, 9], "focal_point": [0, 0, 9]}}', ("camera.focal_point",)),
+    (b'{"camera": {"position": [0, 0, 9], "focal_point": [0, 0, 0], "up": "z"}}',
+     ("camera.up",)),
+    (b'{"fps": 1e-300}', ("fps",)),
+    (b'{"labels": {"hidden": [99999999999999999999]}}', ("labels.hidden[0]",)),
+    (b'{"colormap": "' + b"x" * 5000 + b'"}', ("colormap",)),
+])
+def test_bodies_that_cannot_be_read_or_drawn_are_400(server, body, words):
+    """Refused when set, naming what is wrong: the current view and every later
+    request stay as they were."""
+    before = get_json(server, "/api/view")[1]
+    for method, path in (("PUT", "/api/view"), ("POST", "/api/tf")):
+        message = assert_error(server, path, 400, words, method=method, body=body)
+        assert len(message) < 400
+    assert get_json(server, "/api/view") == (200, before)
+    assert get_json(server, "/api/tf")[0] == 200
+    assert request(server, "/api/frame?field=temp&t=0")[0] == 200
 
 
 # ------------------------------------------------------------------ errors
@@ -424,6 +468,61 @@ def test_listens_on_loopback_by_default(store):
         assert [a[0] for a in srv._runner.addresses] == ["127.0.0.1"]
 
 
+BAD_REQUESTS = [
+    b"GARBAGE\r\n\r\n",
+    b"GET / HTTP/9.9\r\n\r\n",
+    b"BREW /api/meta HTTP/1.1\r\nHost: x\r\n\r\n",
+    b"GET /api/meta HTTP/1.1\r\nHost: x\r\nContent-Length: abc\r\n\r\n",
+    b"GET /api/meta HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\nContent-Length: 3"
+    b"\r\n\r\n",
+    b"GET /\x00 HTTP/1.1\r\nHost: x\r\n\r\n",
+    b"GET /api/meta HTTP/1.1\r\nHost: x\r\nX: " + b"a" * 20000 + b"\r\n\r\n",
+    b"GET /" + b"a" * 20000 + b" HTTP/1.1\r\nHost: x\r\n\r\n",
+    b"PUT /api/view HTTP/1.1\r\nHost: x\r\nContent-Length: 10\r\n\r\n[[[[[[[[[[",
+    b"PUT /api/view HTTP/1.1\r\nHost: x\r\nContent-Length: 200001\r\n\r\n" + b"[" * 200000
+    + b"]",
+    b"PUT /api/view HTTP/1.1\r\nHost: x\r\nContent-Length: 5000\r\n\r\n" + b"1" * 5000,
+    b"PUT /api/view HTTP/1.1\r\nHost: x\r\nContent-Length: 420\r\n\r\n" + b'{"frame": '
+    + b"9" * 400 + b"}" + b" " * 9,
+    b"PUT /api/view HTTP/1.1\r\nHost: x\r\nContent-Length: 25\r\n\r\n" + b'{"range": [0, 5e-324]}   ',
+    b"GET /api/tf HTTP/1.1\r\nHost: x\r\n\r\n",
+    b"DELETE /api/view HTTP/1.1\r\nHost: x\r\n\r\n",
+    b"GET /api/frame?field=%ZZ&t=%FF HTTP/1.1\r\nHost: x\r\n\r\n",
+]
+
+
+def send_raw(port: int, data: bytes) -> bytes:
+    """Send bytes as they are (no HTTP client would) and read the answer."""
+    import socket
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(data if b"Connection:" in data else data.replace(
+            b"\r\n\r\n", b"\r\nConnection: close\r\n\r\n", 1))
+        out = b""
+        try:
+            while chunk := s.recv(65536):
+                out += chunk
+        except (ConnectionResetError, TimeoutError):
+            pass
+    return out
+
+
+def test_client_errors_are_4xx_and_logged_at_debug_only(server, caplog):
+    """aiohttp's own 400s (requests it cannot parse) and the viewer's refusals print
+    nothing: no traceback, nothing at warning or above."""
+    import logging
+    with caplog.at_level(logging.WARNING):
+        for data in BAD_REQUESTS:
+            answer = send_raw(server.port, data)
+            status = int(answer.split(b" ", 2)[1])
+            assert 400 <= status < 500 or data.startswith(b"GET /api/tf"), (data[:40], answer[:200])
+            if status >= 400 and b"application/json" in answer.split(b"\r\n\r\n")[0]:
+                body = json.loads(answer.split(b"\r\n\r\n", 1)[1])
+                assert body["status"] == status and "\n" not in body["error"]
+    assert not caplog.records, [r.getMessage()[:200] for r in caplog.records]
+    assert get_json(server, "/api/meta")[0] == 200
+    assert get_json(server, "/api/tf")[0] == 200
+
+
 def _cli(*args, timeout=60):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-m", "igavox", "view", *args], env=env,
@@ -443,6 +542,23 @@ def test_cli_prints_its_url_and_serves(store):
     finally:
         p.terminate()
         p.wait(30)
+
+
+def test_cli_prints_nothing_for_client_errors(store):
+    """``igavox view`` under malformed requests: only its URL line, no traceback."""
+    p = _cli(store, "--port", "0")
+    try:
+        line = p.stdout.readline()
+        port = int(line.split("at ", 1)[1].split()[0].rsplit(":", 1)[1].strip("/"))
+        for data in BAD_REQUESTS:
+            send_raw(port, data)
+        c = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+        c.request("GET", "/api/meta")
+        assert c.getresponse().status == 200
+    finally:
+        p.terminate()
+        out, err = p.communicate(timeout=30)
+    assert err == "", err[:3000]
 
 
 def test_cli_says_when_not_on_loopback(store):
@@ -488,13 +604,13 @@ def test_the_first_frame_is_prepared_when_the_server_starts(store, monkeypatch,
     class Counting(StoreSource):
         calls: list = []
 
-        def field_frame(self, name, t, bits, level=0):
+        def field_frame(self, name, t, bits, level=0, **kw):
             self.calls.append(("field", int(t), bits, level))
-            return super().field_frame(name, t, bits, level)
+            return super().field_frame(name, t, bits, level, **kw)
 
-        def occupancy_frame(self, t):
+        def occupancy_frame(self, t, **kw):
             self.calls.append(("occupancy", int(t)))
-            return super().occupancy_frame(t)
+            return super().occupancy_frame(t, **kw)
 
     src = Counting(store)
     meta = src.metadata()

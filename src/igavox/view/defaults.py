@@ -9,9 +9,10 @@ import numpy as np
 from .. import linalg
 from ..errors import IgavoxError
 from .spec import Camera, ViewSpec
+from .values import RANGE_LIMIT, RANGE_MIN_RELATIVE, range_drawable
 
-__all__ = ["resolve", "default_view", "mean_chord", "camera_basis", "DEFAULT_SIZE",
-           "DEFAULT_DIRECTION"]
+__all__ = ["resolve", "default_view", "default_range", "mean_chord", "camera_basis",
+           "DEFAULT_SIZE", "DEFAULT_DIRECTION", "REACH", "ORTHO_RELATIVE"]
 
 #: image size when neither the spec nor the caller gives one
 DEFAULT_SIZE = (1920, 1080)
@@ -22,6 +23,33 @@ DEFAULT_DIRECTION = (-math.sin(math.radians(30)) * math.cos(math.radians(20)),
 #: optical depth of one mean chord at opacity weight 1 (the default density)
 CHORD_DEPTH = 2.0
 _MARGIN = 1.05
+#: how far a given camera position may be from the centre of the grid's box, in box
+#: diagonals: beyond it the viewer's single-precision ray positions step over voxels
+REACH = 1e4
+#: the smallest and largest given orthographic half height, in box diagonals
+ORTHO_RELATIVE = (1e-4, 1e4)
+
+
+def default_range(lo, hi) -> tuple[float, float]:
+    """A field's default colour range from the minimum and maximum of its written frames.
+
+    ``(0, 1)`` when nothing is written, ``(c - 0.5, c + 0.5)`` for a constant
+    ``c``; a range too narrow (or too far out) for a view spec
+    (:func:`igavox.view.spec.range_drawable`) is widened about its centre.
+    The viewer quantizes fields over this range too.
+    """
+    if lo is None or hi is None:
+        return 0.0, 1.0
+    lo, hi = float(lo), float(hi)
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return 0.0, 1.0
+    if not hi > lo:         # a constant field sits in the middle of the colormap
+        lo, hi = lo - 0.5, hi + 0.5
+    if not range_drawable(lo, hi):
+        c = min(max((lo + hi) / 2, -RANGE_LIMIT / 2), RANGE_LIMIT / 2)
+        half = max(0.5, abs(c) * RANGE_MIN_RELATIVE * 1e3, (hi - lo) / 2)
+        lo, hi = max(c - half, -RANGE_LIMIT), min(c + half, RANGE_LIMIT)
+    return (lo, hi) if range_drawable(lo, hi) else (0.0, 1.0)
 
 
 def mean_chord(labels) -> float:
@@ -105,6 +133,24 @@ def _frame_camera(cam: Camera, grid, aspect: float) -> Camera:
     return Camera.from_dict(d)
 
 
+def _check_reach(cam: Camera, grid) -> None:
+    """Refuse a given camera position or orthographic scale absurd for the grid's box."""
+    lo, hi = _box(grid)
+    centre, diag = (lo + hi) / 2, float(linalg.norm(hi - lo))
+    if cam.position is not None:
+        far = float(linalg.norm(np.asarray(cam.position) - centre)) / diag
+        if far > REACH:
+            raise IgavoxError(f"camera.position: {list(cam.position)} is {far:.3g} box "
+                              f"diagonals from the centre of the model's box; at most "
+                              f"{REACH:g}")
+    if cam.ortho_scale is not None:
+        rel = cam.ortho_scale / diag
+        if not ORTHO_RELATIVE[0] <= rel <= ORTHO_RELATIVE[1]:
+            raise IgavoxError(f"camera.ortho_scale: {cam.ortho_scale:g} is {rel:.3g} box "
+                              f"diagonals; it must be {ORTHO_RELATIVE[0]:g} to "
+                              f"{ORTHO_RELATIVE[1]:g}")
+
+
 def resolve(spec: ViewSpec, store, *, size=None) -> ViewSpec:
     """Fill in every store-dependent default of a view.
 
@@ -128,7 +174,9 @@ def resolve(spec: ViewSpec, store, *, size=None) -> ViewSpec:
     Raises
     ------
     IgavoxError
-        The field is not in the store, or the frame is out of range.
+        The field is not in the store, the frame is out of range, or a given
+        camera position or orthographic scale is absurd for the grid's box
+        (:data:`REACH`, :data:`ORTHO_RELATIVE`).
     """
     names = [f.name for f in store.fields]
     d = spec.to_dict()
@@ -146,12 +194,7 @@ def resolve(spec: ViewSpec, store, *, size=None) -> ViewSpec:
     field = d["field"]
     if spec.range is None and field is not None:
         st = store.field_stats.get(field, {})
-        lo, hi = st.get("min"), st.get("max")
-        if lo is None or hi is None:
-            lo, hi = 0.0, 1.0
-        if not hi > lo:         # a constant field sits in the middle of the colormap
-            lo, hi = lo - 0.5, hi + 0.5
-        d["range"] = [float(lo), float(hi)]
+        d["range"] = list(default_range(st.get("min"), st.get("max")))
     if spec.density is None:
         frame = spec.frame
         done = np.flatnonzero(store.done_frames())
@@ -161,6 +204,7 @@ def resolve(spec: ViewSpec, store, *, size=None) -> ViewSpec:
         d["density"] = CHORD_DEPTH / max(chord, 1.0)
     w, h = size or spec.size or DEFAULT_SIZE
     d["camera"] = _frame_camera(spec.camera, store.spec.grid, w / h).to_dict()
+    _check_reach(spec.camera, store.spec.grid)
     lo, hi = _box(store.spec.grid)
     centre = [float(c) for c in (lo + hi) / 2]
     d["planes"] = [dict(p.to_dict(), point=centre if p.point is None else list(p.point))

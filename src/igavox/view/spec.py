@@ -19,10 +19,15 @@ from dataclasses import dataclass, fields as dc_fields
 from typing import Any, Mapping
 
 from ..errors import IgavoxError
+from .values import (AXES, COORD_LIMIT, FOV_RANGE, FPS_RANGE, JSON_DEPTH,
+                     RANGE_LIMIT, RANGE_MIN_RELATIVE, RANGE_MIN_WIDTH, SCALE_RANGE, _bool,
+                     _choice, _err, _mapping, _number, _r, _vec3, parse_color, parse_json,
+                     range_drawable)
 
 __all__ = ["ViewSpec", "Camera", "Plane", "Shading", "LabelStyle", "FrameRange",
            "SPEC_VERSION", "COLORMAP_PRESETS", "OPACITY_PRESETS", "AXES", "PROJECTIONS",
-           "PLANE_MODES", "STEP_RANGE", "parse_color"]
+           "PLANE_MODES", "STEP_RANGE", "FOV_RANGE", "FPS_RANGE", "COORD_LIMIT", "SCALE_RANGE",
+           "RANGE_LIMIT", "JSON_DEPTH", "parse_color", "parse_json", "range_drawable"]
 
 #: version written to (and the highest read from) the ``version`` key
 SPEC_VERSION = 1
@@ -41,10 +46,6 @@ OPACITY_PRESETS = {"soft_ramp": ((0.0, 0.1), (1.0, 1.0)),
                    "tent": ((0.0, 0.0), (0.5, 1.0), (1.0, 0.0)),
                    "valley": ((0.0, 1.0), (0.5, 0.0), (1.0, 1.0))}
 
-#: axis name -> unit normal (a plane's ``normal`` may be given by name)
-AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0),
-        "-x": (-1.0, 0.0, 0.0), "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
-
 #: camera projections; section plane modes
 PROJECTIONS = ("perspective", "orthographic")
 PLANE_MODES = ("clip", "slice")
@@ -53,83 +54,11 @@ PLANE_MODES = ("clip", "slice")
 STEP_RANGE = (0.01, 64.0)
 
 
-def _err(path: str, msg: str) -> IgavoxError:
-    return IgavoxError(f"{path}: {msg}")
-
-
-# ------------------------------------------------------------------ value checks
-def _number(v, path, *, lo=None, hi=None, lo_open=False, integer=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not
-                                                                    float(v).is_integer()):
-        raise _err(path, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
-    v = int(v) if integer else float(v)
-    if not math.isfinite(v):
-        raise _err(path, f"expected a finite number, got {v!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise _err(path, f"must be {'>' if lo_open else '>='} {lo}, got {v!r}")
-    if hi is not None and v > hi:
-        raise _err(path, f"must be <= {hi}, got {v!r}")
-    return v
-
-
-def _bool(v, path) -> bool:
-    if not isinstance(v, bool):
-        raise _err(path, f"expected true or false, got {v!r}")
-    return v
-
-
-def _choice(v, path, options) -> str:
-    if v not in options:
-        raise _err(path, f"must be one of {', '.join(map(repr, options))}, got {v!r}")
-    return v
-
-
-def _vec3(v, path, *, unit=False) -> tuple[float, float, float]:
-    if isinstance(v, str) and unit and v in AXES:
-        return AXES[v]
-    if not isinstance(v, (list, tuple)) or len(v) != 3:
-        extra = " or one of 'x', 'y', 'z', '-x', '-y', '-z'" if unit else ""
-        raise _err(path, f"expected 3 numbers [x, y, z]{extra}, got {v!r}")
-    out = tuple(_number(c, f"{path}[{i}]") for i, c in enumerate(v))
-    if unit:
-        n = math.sqrt(sum(c * c for c in out))
-        if n < 1e-12:
-            raise _err(path, "must not be the zero vector")
-        out = tuple(c / n for c in out)
-    return out
-
-
-def parse_color(v, path: str = "color") -> tuple[float, float, float]:
-    """A colour as ``(r, g, b)`` floats in [0, 1].
-
-    Accepts ``[r, g, b]`` floats in [0, 1], ``"#rrggbb"`` / ``"#rgb"`` or a CSS
-    colour name (parsed by ``cmap``).
-    """
-    if isinstance(v, (list, tuple)):
-        if len(v) != 3:
-            raise _err(path, f"expected [r, g, b] with each in [0, 1], got {v!r}")
-        return tuple(_number(c, f"{path}[{i}]", lo=0.0, hi=1.0) for i, c in enumerate(v))
-    if isinstance(v, str):
-        from cmap import Color
-        try:
-            rgba = Color(v).rgba
-        except (ValueError, TypeError):
-            raise _err(path, f"{v!r} is not a colour (use '#rrggbb', a CSS name or "
-                       "[r, g, b] in [0, 1])") from None
-        return (float(rgba[0]), float(rgba[1]), float(rgba[2]))
-    raise _err(path, f"expected a colour ('#rrggbb', a CSS name or [r, g, b]), got {v!r}")
-
-
-def _mapping(d, path) -> Mapping[str, Any]:
-    if not isinstance(d, Mapping):
-        raise _err(path, f"expected an object, got {type(d).__name__} {d!r}")
-    return d
-
-
 def _known(cls, d: Mapping[str, Any], path: str) -> None:
     names = [f.name for f in dc_fields(cls)]
     for k in d:
         if k not in names:
+            k = _r(k) if not isinstance(k, str) or len(k) > 60 else k
             raise _err(f"{path}.{k}" if path else str(k),
                        f"unknown key (known: {', '.join(names)})")
 
@@ -151,6 +80,13 @@ class _Node:
             parse = getattr(type(self), f"_parse_{f.name}", None)
             if parse is not None:
                 object.__setattr__(self, f.name, parse(getattr(self, f.name), f.name))
+        problem = self._consistent()
+        if problem is not None:
+            raise _Inconsistent(*problem)
+
+    def _consistent(self) -> tuple[str, str] | None:
+        """``(key, message)`` where the keys together cannot be drawn, else None."""
+        return None
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: _plain(getattr(self, f.name)) for f in dc_fields(self)}
@@ -165,7 +101,18 @@ class _Node:
                 parse = getattr(cls, f"_parse_{f.name}", None)
                 v = d[f.name]
                 kw[f.name] = v if parse is None else parse(v, _sub(path, f.name))
-        return cls(**kw)
+        try:
+            return cls(**kw)
+        except _Inconsistent as exc:     # name the key with its path
+            raise _err(_sub(path, exc.key), exc.message) from None
+
+
+class _Inconsistent(IgavoxError):
+    """Keys of a node that are each valid but cannot be drawn together."""
+
+    def __init__(self, key: str, message: str):
+        super().__init__(f"{key}: {message}")
+        self.key, self.message = key, message
 
 
 def _plain(v):
@@ -189,10 +136,14 @@ class Camera(_Node):
     up : (3,) float
         View-up direction (made orthogonal to the view direction when rendering).
     fov : float
-        Vertical field of view in degrees (perspective), in (0, 180).
+        Vertical field of view in degrees (perspective), in :data:`FOV_RANGE`.
     ortho_scale : float or None
         Half the image height in world units (orthographic; VTK's parallel
-        scale); ``None``: framing the model.
+        scale), in :data:`SCALE_RANGE`; ``None``: framing the model.
+
+    Coordinates are finite and within :data:`COORD_LIMIT`; a camera whose
+    position and focal point (both given) coincide, or whose ``up`` is
+    parallel to its view direction, is refused.
     """
 
     projection: str = "perspective"
@@ -206,9 +157,27 @@ class Camera(_Node):
     _parse_position = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
     _parse_focal_point = staticmethod(lambda v, p: None if v is None else _vec3(v, p))
     _parse_up = staticmethod(lambda v, p: _vec3(v, p, unit=True))
-    _parse_fov = staticmethod(lambda v, p: _number(v, p, lo=0.0, lo_open=True, hi=179.0))
+    _parse_fov = staticmethod(lambda v, p: _number(v, p, lo=FOV_RANGE[0], hi=FOV_RANGE[1]))
     _parse_ortho_scale = staticmethod(lambda v, p: None if v is None
-                                      else _number(v, p, lo=0.0, lo_open=True))
+                                      else _number(v, p, lo=SCALE_RANGE[0],
+                                                   hi=SCALE_RANGE[1]))
+
+    def _consistent(self):
+        if self.position is None or self.focal_point is None:
+            return None
+        d = [f - p for f, p in zip(self.focal_point, self.position)]
+        n = math.hypot(*d)
+        if not n > 1e-9 * max(math.hypot(*self.position), math.hypot(*self.focal_point)):
+            return "focal_point", (f"{list(self.focal_point)} (all but) coincides with "
+                                   f"the position {list(self.position)}: no view direction")
+        d = [c / n for c in d]
+        u = self.up
+        cross = (d[1] * u[2] - d[2] * u[1], d[2] * u[0] - d[0] * u[2],
+                 d[0] * u[1] - d[1] * u[0])
+        if math.hypot(*cross) < 1e-6:
+            return "up", (f"{list(u)} is parallel to the view direction (from the position "
+                          "to the focal point)")
+        return None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -271,7 +240,7 @@ class Shading(_Node):
 
 def _patch_ids(v, path) -> tuple[int, ...]:
     if not isinstance(v, (list, tuple)):
-        raise _err(path, f"expected a list of patch indices, got {v!r}")
+        raise _err(path, f"expected a list of patch indices, got {_r(v)}")
     return tuple(sorted({_number(x, f"{path}[{i}]", lo=0, integer=True)
                          for i, x in enumerate(v)}))
 
@@ -337,12 +306,12 @@ class FrameRange(_Node):
 
 def _check_cmap_name(v, path) -> None:
     if not isinstance(v, str) or not v:
-        raise _err(path, f"expected a colormap name, got {v!r}")
+        raise _err(path, f"expected a colormap name, got {_r(v)}")
     from cmap import Colormap
     try:
         Colormap(COLORMAP_PRESETS.get(v, v))
     except Exception:   # cmap raises ValueError / KeyError for unknown names
-        raise _err(path, f"unknown colormap {v!r} (presets: "
+        raise _err(path, f"unknown colormap {_r(v)} (presets: "
                    f"{', '.join(COLORMAP_PRESETS)}; or any cmap catalog name, "
                    "or a list of colours)") from None
 
@@ -357,7 +326,7 @@ def _parse_colormap(v, path):
         if len(v) < 2:
             raise _err(path, f"a list of colours needs at least 2, got {len(v)}")
         return tuple(parse_color(c, f"{path}[{i}]") for i, c in enumerate(v))
-    raise _err(path, f"expected a preset name or a list of colours, got {v!r}")
+    raise _err(path, f"expected a preset name or a list of colours, got {_r(v)}")
 
 
 def _parse_opacity(v, path):
@@ -365,11 +334,11 @@ def _parse_opacity(v, path):
         return _choice(v, path, tuple(OPACITY_PRESETS))
     if not isinstance(v, (list, tuple)) or len(v) < 2:
         raise _err(path, f"expected a preset ({', '.join(OPACITY_PRESETS)}) or at least 2 "
-                   f"control points [[x, weight], ...], got {v!r}")
+                   f"control points [[x, weight], ...], got {_r(v)}")
     pts = []
     for i, pt in enumerate(v):
         if not isinstance(pt, (list, tuple)) or len(pt) != 2:
-            raise _err(f"{path}[{i}]", f"expected [x, weight], got {pt!r}")
+            raise _err(f"{path}[{i}]", f"expected [x, weight], got {_r(pt)}")
         x = _number(pt[0], f"{path}[{i}][0]", lo=0.0, hi=1.0)
         w = _number(pt[1], f"{path}[{i}][1]", lo=0.0, hi=1.0)
         if pts and x < pts[-1][0]:
@@ -382,16 +351,20 @@ def _parse_range(v, path):
     if v is None:
         return None
     if not isinstance(v, (list, tuple)) or len(v) != 2:
-        raise _err(path, f"expected [low, high] or null, got {v!r}")
-    lo, hi = (_number(x, f"{path}[{i}]") for i, x in enumerate(v))
+        raise _err(path, f"expected [low, high] or null, got {_r(v)}")
+    lo, hi = (_number(x, f"{path}[{i}]", mag=RANGE_LIMIT) for i, x in enumerate(v))
     if not hi > lo:
         raise _err(path, f"high must be greater than low, got [{lo}, {hi}]")
+    if not range_drawable(lo, hi):
+        raise _err(path, f"[{lo!r}, {hi!r}] is too narrow to map to colours (its width must "
+                   f"be at least {RANGE_MIN_WIDTH:g} and {RANGE_MIN_RELATIVE:g} times its "
+                   "largest end)")
     return (lo, hi)
 
 
 def _parse_planes(v, path):
     if not isinstance(v, (list, tuple)):
-        raise _err(path, f"expected a list of planes, got {v!r}")
+        raise _err(path, f"expected a list of planes, got {_r(v)}")
     if len(v) > 3:
         raise _err(path, f"at most 3 section planes, got {len(v)}")
     return tuple(p if isinstance(p, Plane) else Plane.from_dict(p, path=f"{path}[{i}]")
@@ -402,14 +375,14 @@ def _parse_size(v, path):
     if v is None:
         return None
     if not isinstance(v, (list, tuple)) or len(v) != 2:
-        raise _err(path, f"expected [width, height] or null, got {v!r}")
+        raise _err(path, f"expected [width, height] or null, got {_r(v)}")
     return tuple(_number(x, f"{path}[{i}]", lo=1, hi=16384, integer=True)
                  for i, x in enumerate(v))
 
 
 def _parse_field(v, path):
     if v is not None and (not isinstance(v, str) or not v):
-        raise _err(path, f"expected a field name or null, got {v!r}")
+        raise _err(path, f"expected a field name or null, got {_r(v)}")
     return v
 
 
@@ -435,7 +408,9 @@ class ViewSpec(_Node):
         catalog name, or a list of colours interpolated evenly.
     range : (2,) float or None
         Values mapped to the colormap's ends; ``None``: the store's global
-        range of the field over all frames.
+        range of the field over all frames.  Its ends are within
+        :data:`RANGE_LIMIT` and it is not narrower than single precision
+        resolves (:func:`range_drawable`).
     opacity : str or tuple of (x, weight)
         Opacity weight over the range (x in [0, 1]): a preset
         (:data:`OPACITY_PRESETS`; default ``soft_ramp``, 0.1 at the low end to 1,
@@ -459,7 +434,7 @@ class ViewSpec(_Node):
     frames : FrameRange
         The frames an animation plays.
     fps : float
-        Playback rate, frames per second.
+        Playback rate, frames per second, in :data:`FPS_RANGE`.
     loop : bool
     colorbar, time_label : bool
         Draw the colour bar and the time.
@@ -512,7 +487,7 @@ class ViewSpec(_Node):
     _parse_labels = _node(LabelStyle)
     _parse_frame = staticmethod(lambda v, p: _number(v, p, lo=0, integer=True))
     _parse_frames = _node(FrameRange)
-    _parse_fps = staticmethod(lambda v, p: _number(v, p, lo=0.0, lo_open=True, hi=1000.0))
+    _parse_fps = staticmethod(lambda v, p: _number(v, p, lo=FPS_RANGE[0], hi=FPS_RANGE[1]))
     _parse_loop = staticmethod(_bool)
     _parse_colorbar = staticmethod(_bool)
     _parse_time_label = staticmethod(_bool)
@@ -547,22 +522,28 @@ class ViewSpec(_Node):
 
     @classmethod
     def from_json(cls, text_or_path) -> "ViewSpec":
-        """Parse JSON text, or read a ``.json`` file (errors name the file and the key)."""
+        """Parse JSON text, or read a ``.json`` file (errors name the file and the key).
+
+        Raises
+        ------
+        IgavoxError
+            The file cannot be read, is not UTF-8 or not strict JSON
+            (:func:`parse_json`), or the spec is wrong (naming the key).
+        """
         src = None
         text = text_or_path
         if isinstance(text_or_path, os.PathLike) or (
                 isinstance(text_or_path, str) and not text_or_path.lstrip().startswith("{")):
             src = os.fspath(text_or_path)
             try:
-                with open(src, encoding="utf-8") as fh:
+                with open(src, "rb") as fh:
                     text = fh.read()
             except OSError as exc:
                 raise IgavoxError(f"{src}: cannot read the view spec ({exc.strerror})") \
                     from None
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise IgavoxError(f"{src or 'view spec'}: not valid JSON ({exc})") from None
+            except ValueError as exc:      # a NUL in the name
+                raise IgavoxError(f"{_r(src)}: cannot read the view spec ({exc})") from None
+        d = parse_json(text, src or "view spec")
         try:
             return cls.from_dict(d)
         except IgavoxError as exc:

@@ -6,8 +6,9 @@ a traceback; see docs/viewer.md):
 ``GET /`` and ``GET /static/NAME``
     The viewer page and its ES modules (shipped in ``igavox/viewer/static``).
 ``GET /api/meta``
-    Store metadata: grid, frames, times, units, fields with global ranges; and
-    what the controls offer (preset names, choices, defaults: :func:`.views.controls`).
+    Store metadata: grid, frames, times, units, fields with global ranges, the
+    version's ``generation`` and the frames' identities; and what the controls
+    offer (preset names, choices, defaults: :func:`.views.controls`).
 ``GET /api/view``, ``PUT /api/view``, ``GET /api/view/default``
     The current view spec (``--view`` or the default), replace it (validated,
     returned normalized), the store's default view.
@@ -15,40 +16,44 @@ a traceback; see docs/viewer.md):
     The transfer function of the current view, or of the posted view spec:
     ``(256, 4)`` RGBA table, range, colour bar ticks and title, label colours.
 ``GET /api/frame?field=NAME&t=I&bits=8|16[&level=0|1|2]``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
-    Binary volumes (gzip when accepted); their shape and dtype in the
-    ``X-Igavox-Meta`` header (JSON).
+    Binary volumes (gzip when accepted); their shape, dtype, frame identity
+    and generation in the ``X-Igavox-Meta`` header (JSON).
 ``GET /store/PATH``
-    Raw files of the store (read-only Zarr v3 over HTTP), only inside it.
+    Raw files of the store (read-only Zarr v3 over HTTP), only inside it; the
+    generation in ``X-Igavox-Generation``.
+
+The server follows the store on disk (:mod:`.follow`): each answer comes from
+one metadata version, payloads are cached by the frame's identity, and a
+store deleted or unreadable is a 503 until it is back.
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
-import json
 import logging
 import os
 import threading
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from importlib import resources
-from typing import Any
 
 from aiohttp import web
 
 from ..errors import IgavoxError
 from . import views
 from ..view.spec import ViewSpec
-from .data import MAX_LEVEL, BadRequest, NotFound, NotReady, StoreSource, UnsafePath
+from .data import MAX_LEVEL, BadRequest, NotFound, Stale, StoreSource
+from .http import (MAX_BODY, ViewConflict, binary, bits, errors, integer, json_body,
+                   protocol_logger, query, size)
 
 __all__ = ["make_app", "ViewerServer", "STATIC_TYPES"]
 
 log = logging.getLogger(__name__)
 
 STATIC_TYPES = {".js": "text/javascript", ".html": "text/html", ".css": "text/css"}
-_STATUS = ((BadRequest, 400), (UnsafePath, 403), (NotFound, 404), (NotReady, 409))
 _CACHE_BYTES = 512 << 20      # compressed frames kept in memory
-_MAX_BODY = 1 << 20           # largest accepted JSON body (a view spec)
+_TRIES = 3                    # reads of an answer while the store changes under it
 
 
 def static_files() -> dict[str, bytes]:
@@ -58,28 +63,13 @@ def static_files() -> dict[str, bytes]:
             if p.is_file() and os.path.splitext(p.name)[1] in STATIC_TYPES}
 
 
-def _error(status: int, message: str) -> web.Response:
-    return web.json_response({"error": message, "status": status}, status=status)
-
-
-@web.middleware
-async def _errors(request, handler):
-    try:
-        return await handler(request)
-    except web.HTTPException as exc:
-        if exc.status < 400:
-            raise
-        return _error(exc.status, exc.reason or "error")
-    except IgavoxError as exc:
-        status = next((s for cls, s in _STATUS if isinstance(exc, cls)), 500)
-        return _error(status, str(exc))
-    except Exception as exc:   # a bug: say what kind, never the traceback
-        log.exception("viewer server error")
-        return _error(500, f"internal error ({type(exc).__name__})")
-
-
 class _Frames:
-    """Compressed volume payloads: an LRU within a byte budget, one read per key."""
+    """Compressed volume payloads: an LRU within a byte budget, one read per key.
+
+    Keys name what the bytes are (the frame's identity, the store's layout, the
+    quantization range), never only a frame number, so that a frame rewritten,
+    added or regridded under the server is read again.
+    """
 
     def __init__(self, budget: int = _CACHE_BYTES):
         self.budget, self.used = budget, 0
@@ -115,63 +105,57 @@ class _Frames:
                 self.used -= len(gz)
         return value
 
-
-def _query(request, name: str, default=None, *, required: bool = True):
-    values = request.query.getall(name, [])
-    if len(values) > 1:
-        raise BadRequest(f"query parameter {name!r} is given {len(values)} times")
-    if not values:
-        if default is None and required:
-            raise BadRequest(f"query parameter {name!r} is missing")
-        return default
-    return values[0]
+    def clear(self) -> None:
+        """Forget every payload (those being read still arrive)."""
+        self.items.clear()
+        self.used = 0
 
 
-def _int(request, name: str, lo: int, hi: int, default: str | None = None) -> int | None:
-    v = _query(request, name, default, required=default is not None)
-    if v is None:
-        return None
-    if not (v.isascii() and v.isdigit()) or not lo <= int(v) <= hi:
-        raise BadRequest(f"query parameter {name!r} must be an integer in {lo}..{hi}, "
-                         f"not {v!r}")
-    return int(v)
+class _Payloads:
+    """The volume payloads of requests: validated, cached and read at one version."""
+
+    def __init__(self, source: StoreSource, frames: _Frames):
+        self.source, self.frames, self.layout = source, frames, None
+
+    def _job(self, v, kind: str, i: int, field, nbits: int, level: int):
+        s = self.source
+        if kind == "field":
+            field = s.field_name(field, v)
+            key = ("field", v.layout, v.identity(i), i, field, nbits, level,
+                   s.field_range(field, v))
+            return key, lambda: s.field_frame(field, i, nbits, level, version=v)
+        if kind == "labels":
+            return (kind, v.layout, v.identity(i), i), lambda: s.labels_frame(i, version=v)
+        return (kind, v.layout, v.identity(i), i), lambda: s.occupancy_frame(i, version=v)
+
+    async def get(self, kind: str, t, field=None, nbits: int = 8, level: int = 0):
+        """``(gzip bytes, description)`` of a payload at the store's current version.
+
+        Raises
+        ------
+        IgavoxError
+            The request does not fit the store (400/404/409), the store is gone
+            (503), or it kept changing while read (:class:`Stale`, 503).
+        """
+        for _ in range(_TRIES):
+            v = self.source.version()
+            if v.layout != self.layout:      # another grid or folder: nothing cached fits
+                self.frames.clear()
+                self.layout = v.layout
+            i = self.source.frame_index(t, v)
+            key, make = self._job(v, kind, i, field, nbits, level)
+            try:
+                gz, meta = await self.frames.get(key, make)
+            except Stale:
+                continue
+            return gz, {**meta, "generation": v.generation}
+        raise Stale(f"{self.source.name}: the store kept changing while it was read; "
+                    "try again")
 
 
-def _size(request) -> tuple[int, int] | None:
-    w = _int(request, "width", 1, 16384)
-    h = _int(request, "height", 1, 16384)
-    if (w is None) != (h is None):
-        raise BadRequest("give both 'width' and 'height', or neither")
-    return None if w is None else (w, h)
-
-
-def _bits(request) -> int:
-    b = _query(request, "bits", "8")
-    if b not in ("8", "16"):
-        raise BadRequest(f"bits must be 8 or 16, not {b!r}")
-    return int(b)
-
-
-async def _json_body(request) -> Any:
-    if request.content_length is not None and request.content_length > _MAX_BODY:
-        raise BadRequest(f"body larger than {_MAX_BODY} bytes")
-    data = await request.content.read(_MAX_BODY + 1)
-    if len(data) > _MAX_BODY:
-        raise BadRequest(f"body larger than {_MAX_BODY} bytes")
-    try:
-        return json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BadRequest(f"body is not JSON ({exc})") from None
-
-
-def _binary(request, gz: bytes, meta: dict) -> web.Response:
-    headers = {"X-Igavox-Meta": json.dumps(meta), "Cache-Control": "no-store"}
-    if "gzip" in request.headers.get("Accept-Encoding", ""):
-        headers["Content-Encoding"] = "gzip"
-        body = gz
-    else:
-        body = zlib.decompress(gz, wbits=31)
-    return web.Response(body=body, headers=headers, content_type="application/octet-stream")
+def _read_file(path: str) -> bytes:
+    with open(path, "rb") as fh:
+        return fh.read()
 
 
 def make_app(store, *, view=None, warm: bool = True) -> web.Application:
@@ -195,10 +179,20 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     """
     source = store if isinstance(store, StoreSource) else StoreSource(store)
     static = static_files()
+    # the current view as given: its store-dependent defaults are filled in at each
+    # request, from the store as it is then
     state = {"view": views.parse(view) if view is not None else ViewSpec()}
     first = views.resolved(state["view"], source)  # a view that does not fit fails here
     frames = _Frames()
-    app = web.Application(middlewares=[_errors], client_max_size=_MAX_BODY)
+    payloads = _Payloads(source, frames)
+    app = web.Application(middlewares=[errors], client_max_size=MAX_BODY)
+
+    def current(v, **kw):
+        try:
+            return views.resolved(state["view"], source, version=v, **kw)
+        except BadRequest as exc:
+            raise ViewConflict(f"the current view no longer fits the store ({exc}); "
+                               "PUT another one") from None
 
     async def index(request):
         return web.Response(body=static["index.html"], content_type="text/html",
@@ -207,7 +201,7 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     async def static_file(request):
         name = request.match_info["name"]
         if name not in static:
-            raise NotFound(f"no static file {name!r}")
+            raise NotFound(f"no static file {name[:60]!r}")
         return web.Response(body=static[name],
                             content_type=STATIC_TYPES[os.path.splitext(name)[1]],
                             headers={"Cache-Control": "no-store"})
@@ -216,42 +210,57 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
         return web.json_response(views.metadata(source))
 
     async def get_view(request):
-        return web.json_response(views.normalize(state["view"], source, size=_size(request)))
+        wh = size(request)
+        return web.json_response(current(source.version(), size=wh).to_dict())
 
     async def default(request):
-        return web.json_response(views.default_view(source, size=_size(request)))
+        wh = size(request)
+        return web.json_response(views.default_view(source, size=wh))
 
     async def put_view(request):
-        state["view"] = views.resolved(await _json_body(request), source)
-        return web.json_response(state["view"].to_dict())
+        spec = views.parse(await json_body(request))
+        out = views.normalize(spec, source)       # refused here when it cannot be drawn
+        state["view"] = spec
+        return web.json_response(out)
 
     async def get_tf(request):
-        return web.json_response(views.transfer_function(state["view"], source))
+        v = source.version()
+        return web.json_response(views.transfer_function(current(v), source, v))
 
     async def post_tf(request):
-        return web.json_response(views.transfer_function(await _json_body(request), source))
+        return web.json_response(views.transfer_function(await json_body(request), source))
 
     async def frame(request):
-        name, t, bits = _query(request, "field"), _query(request, "t"), _bits(request)
-        level = _int(request, "level", 0, MAX_LEVEL, "0")
-        name, i = source.field_name(name), source.frame_index(t)
-        gz, m = await frames.get(("field", name, i, bits, level),
-                                 lambda: source.field_frame(name, i, bits, level))
-        return _binary(request, gz, m)
+        name, t, nbits = query(request, "field"), query(request, "t"), bits(request)
+        level = integer(request, "level", 0, MAX_LEVEL, "0")
+        return binary(request, *await payloads.get("field", t, name, nbits, level))
 
     async def labels(request):
-        i = source.frame_index(_query(request, "t"))
-        gz, m = await frames.get(("labels", i), lambda: source.labels_frame(i))
-        return _binary(request, gz, m)
+        return binary(request, *await payloads.get("labels", query(request, "t")))
 
     async def occ(request):
-        i = source.frame_index(_query(request, "t"))
-        gz, m = await frames.get(("occupancy", i), lambda: source.occupancy_frame(i))
-        return _binary(request, gz, m)
+        return binary(request, *await payloads.get("occupancy", query(request, "t")))
 
     async def raw(request):
-        path = source.file(request.match_info["tail"], request.raw_path.split("?")[0])
-        return web.FileResponse(path, headers={"Cache-Control": "no-store"})
+        loop = asyncio.get_running_loop()
+        for _ in range(_TRIES):
+            v = source.version()
+            path = source.file(request.match_info["tail"], request.raw_path.split("?")[0])
+            try:
+                body = await loop.run_in_executor(frames.pool, _read_file, path)
+            except OSError:
+                source.check(v)       # vanished with a change of the store: Stale, 503
+                raise NotFound(f"{source.name}: no file "
+                               f"{request.match_info['tail'][:60]!r}") from None
+            try:
+                source.check(v)
+            except Stale:
+                continue
+            kind = "application/json" if path.endswith(".json") else "application/octet-stream"
+            return web.Response(body=body, content_type=kind,
+                                headers={"Cache-Control": "no-store",
+                                         "X-Igavox-Generation": str(v.generation)})
+        raise Stale(f"{source.name}: the store kept changing while it was read; try again")
 
     async def favicon(request):
         return web.Response(status=204)
@@ -274,7 +283,7 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
 
     async def start(app):
         if warm:
-            warming.append(asyncio.get_running_loop().create_task(_warm(frames, source, first)))
+            warming.append(asyncio.get_running_loop().create_task(_warm(payloads, first)))
 
     async def close(app):
         for task in warming:
@@ -285,7 +294,7 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     return app
 
 
-async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
+async def _warm(payloads: _Payloads, spec: ViewSpec) -> None:
     """The first picture's payloads into the cache, under the keys the requests use.
 
     The field first (the largest: 0.3 s at 256R against 0.1-0.2 s for the others),
@@ -294,6 +303,7 @@ async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
     computation (one read per key), never for a second one.  Failures are the
     requests' to report: here they are only logged.
     """
+    source = payloads.source
     try:
         i = spec.frame
         if not source.store().done_frames()[i]:
@@ -303,15 +313,14 @@ async def _warm(frames: _Frames, source: StoreSource, spec: ViewSpec) -> None:
         if spec.mode == "field" and spec.field is not None and level:
             # the preview's coarse field first (the page asks for it first), then the
             # full one from the same quantization
-            jobs.append(frames.get(("field", spec.field, i, 8, level),
-                                   lambda: source.field_frame(spec.field, i, 8, level)))
-        jobs.append(frames.get(("labels", i), lambda: source.labels_frame(i)))
+            jobs.append(payloads.get("field", i, spec.field, 8, level))
+        jobs.append(payloads.get("labels", i))
         await asyncio.gather(*jobs)
-        await frames.get(("occupancy", i), lambda: source.occupancy_frame(i))
+        await payloads.get("occupancy", i)
         if spec.mode == "field" and spec.field is not None:
-            await frames.get(("field", spec.field, i, 8, 0),
-                             lambda: source.field_frame(spec.field, i, 8, 0))
-        await asyncio.get_running_loop().run_in_executor(frames.pool, source.metadata)
+            await payloads.get("field", i, spec.field, 8, 0)
+        await asyncio.get_running_loop().run_in_executor(payloads.frames.pool,
+                                                         source.metadata)
     except asyncio.CancelledError:
         raise
     except Exception as exc:      # noqa: BLE001  (a request will say what is wrong)
@@ -355,7 +364,8 @@ class ViewerServer:
         return f"http://{host}:{self.port}/"
 
     async def _start(self) -> None:
-        self._runner = web.AppRunner(self.app, access_log=None)
+        # aiohttp's own 400s (an unparsable request) are logged at debug only
+        self._runner = web.AppRunner(self.app, access_log=None, logger=protocol_logger())
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
         try:

@@ -10,18 +10,17 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
-import weakref
 from typing import Any, Mapping
 
 import numpy as np
 
 from ..errors import IgavoxError
 from .data import BadRequest
+from .follow import Stale, StoreGone
 from ..view.defaults import resolve
 from ..view.quantize import BITS
 from ..view.spec import (AXES, COLORMAP_PRESETS, OPACITY_PRESETS, PLANE_MODES, PROJECTIONS,
-                         STEP_RANGE, Plane, ViewSpec)
+                         STEP_RANGE, Plane, ViewSpec, range_drawable)
 from ..view.tables import label_table, transfer_function as _tf, visible_patches
 
 __all__ = ["parse", "resolved", "default_view", "normalize", "transfer_function", "ticks",
@@ -74,9 +73,10 @@ def controls() -> dict[str, Any]:
             "defaults": {"view": ViewSpec().to_dict(), "plane": Plane().to_dict()}}
 
 
-def metadata(source) -> dict[str, Any]:
-    """The viewer's ``/api/meta``: the store's metadata and :func:`controls`."""
-    return {**source.metadata(), **controls()}
+def metadata(source, version=None) -> dict[str, Any]:
+    """The viewer's ``/api/meta``: the store's metadata (at ``version``, default the
+    current one) and :func:`controls`."""
+    return {**source.metadata(version), **controls()}
 
 
 def _size(size) -> tuple[int, int] | None:
@@ -86,48 +86,44 @@ def _size(size) -> tuple[int, int] | None:
     return (int(w), int(h))
 
 
-#: default densities already computed: source -> {frame: density}
-_DENSITY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-_DENSITY_LOCK = threading.Lock()
-
-
-def resolved(view, source, *, size=None) -> ViewSpec:
-    """``view`` with every store-dependent default filled in for ``source``'s store.
+def resolved(view, source, *, size=None, version=None) -> ViewSpec:
+    """``view`` with every store-dependent default filled in for ``source``'s store
+    (at ``version``, default the current one).
 
     The default density (from the mean chord of the frame's labels: a frame
-    read, 0.06-0.2 s at 256R) is computed once per source and written frame,
-    then passed in: every view request of a page otherwise paid it again.
+    read, 0.06-0.2 s at 256R) comes from the source, which keeps it per frame
+    identity: every view request of a page otherwise paid it again.
 
     Raises
     ------
     BadRequest
-        The view is malformed or does not fit the store (unknown field, frame).
+        The view is malformed or does not fit the store (unknown field, frame,
+        a camera absurd for its box).
+    StoreGone, Stale
+        The store cannot be read now, or changed while it was read.
     """
     spec = parse(view)
+    v = version or source.version()
     try:
-        store = source.store()
+        store = v.store
         if spec.density is None and 0 <= spec.frame < store.n_frames \
                 and store.done_frames()[spec.frame]:
-            with _DENSITY_LOCK:
-                known = _DENSITY.setdefault(source, {}).get(spec.frame)
-            if known is None:
-                known = resolve(spec, store).density
-                with _DENSITY_LOCK:
-                    _DENSITY[source][spec.frame] = known
-            spec = spec.replace(density=known)
+            spec = spec.replace(density=source.chord_density(spec.frame, v))
         return resolve(spec, store, size=_size(size))
+    except (StoreGone, Stale):
+        raise
     except IgavoxError as exc:
         raise BadRequest(f"view spec: {exc}") from None
 
 
-def default_view(source, *, size=None) -> dict[str, Any]:
+def default_view(source, *, size=None, version=None) -> dict[str, Any]:
     """The store's default view (JSON), framed for ``size`` (width, height)."""
-    return resolved(ViewSpec(), source, size=size).to_dict()
+    return resolved(ViewSpec(), source, size=size, version=version).to_dict()
 
 
-def normalize(view, source, *, size=None) -> dict[str, Any]:
+def normalize(view, source, *, size=None, version=None) -> dict[str, Any]:
     """Validate a view against the store; the resolved spec as JSON."""
-    return resolved(view, source, size=size).to_dict()
+    return resolved(view, source, size=size, version=version).to_dict()
 
 
 def ticks(lo: float, hi: float, n: int = 5) -> list[dict[str, Any]]:
@@ -136,7 +132,7 @@ def ticks(lo: float, hi: float, n: int = 5) -> list[dict[str, Any]]:
     ``x`` is the tick's position in [0, 1] along the bar; labels use the
     fewest significant digits that tell the ticks apart.
     """
-    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+    if not range_drawable(lo, hi):
         return []
     raw = (hi - lo) / max(n - 1, 1)
     mag = 10.0 ** math.floor(math.log10(raw))
@@ -153,8 +149,8 @@ def ticks(lo: float, hi: float, n: int = 5) -> list[dict[str, Any]]:
     return out
 
 
-def transfer_function(view, source) -> dict[str, Any]:
-    """The tables of a view (JSON) for the viewer.
+def transfer_function(view, source, version=None) -> dict[str, Any]:
+    """The tables of a view (JSON) for the viewer, at one version of the store.
 
     Returns
     -------
@@ -164,10 +160,11 @@ def transfer_function(view, source) -> dict[str, Any]:
         table (row ``p + 1`` patch ``p``); ``visible``: ``n + 1`` ints;
         ``n_patches``; ``ticks``; ``title`` (field name and units).
     """
-    spec = resolved(view, source)
-    meta = {f.name: f for f in source.store().fields}
-    n = max(source.label_max(), 1)
-    out: dict[str, Any] = {"view": spec.to_dict(), "n_patches": n,
+    v = version or source.version()
+    spec = resolved(view, source, version=v)
+    meta = {f.name: f for f in v.store.fields}
+    n = max(source.label_max(v), 1)
+    out: dict[str, Any] = {"view": spec.to_dict(), "n_patches": n, "generation": v.generation,
                            "labels": label_table(spec, n).ravel().tolist(),
                            "visible": visible_patches(spec, n).tolist()}
     if spec.field is not None and spec.range is not None:

@@ -42,13 +42,14 @@ export function previewRequests(spec, frame, bits, div) {
     .map((q) => q.kind === "field" && div > 1 ? { ...q, level: Math.log2(div) } : q);
 }
 
-// the shader's uniforms of a spec on a W x H target
-export function uniforms(spec, meta, bits, W, H) {
+// the shader's uniforms of a spec on a W x H target; quantized: the range the field
+// volume was quantized over (its payload's), else the metadata's
+export function uniforms(spec, meta, bits, W, H, quantized) {
   const g = meta.grid, cam = spec.camera, b = basis(cam);
   const planes = (spec.planes || []).filter((p) => p.enabled).slice(0, 3);
   const f = meta.fields.find((x) => x.name === spec.field);
   const range = spec.range || (f ? [f.min, f.max] : [0, 1]);
-  const global = f ? (f.max > f.min ? [f.min, f.max] : [f.min - 0.5, f.max + 0.5]) : [0, 1];
+  const global = quantized || (f ? (f.max > f.min ? [f.min, f.max] : [f.min - 0.5, f.max + 0.5]) : [0, 1]);
   const sh = spec.shading || {}, dsh = meta.defaults.view.shading;
   const pn = [], pp = [], pm = [], po = [];
   for (let i = 0; i < 3; i++) {
@@ -105,14 +106,17 @@ export function createPicture(gl, parts) {
   let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
   const size = () => [canvas.width, canvas.height];
 
-  function drawPreview(spec, bits, textures) {
+  // the range the spec's field volume (as drawn) was quantized over
+  const quantized = (q) => { const m = q && cache.metaOf(q); return m && m.range ? m.range : undefined; };
+
+  function drawPreview(spec, bits, textures, fieldReq) {
     const [W, H] = size();
     const { w, h } = preview;
     gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
     gl.viewport(0, 0, w, h);
     marks.previewStart = performance.now();
     // twice the step: half the samples (opacity corrected for the step as always)
-    rc.draw({ ...uniforms(spec, meta, bits, w, h), uStep: 2 * spec.step, uFieldDiv: previewDiv }, textures);
+    rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(fieldReq)), uStep: 2 * spec.step, uFieldDiv: previewDiv }, textures);
     gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
     gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
     gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
@@ -132,12 +136,13 @@ export function createPicture(gl, parts) {
 
   function drawFull(spec, bits, frame) {
     const [W, H] = size();
-    const tex = volumeRequests(spec, frame, bits).map((q) => cache.get(q));
+    const reqs = volumeRequests(spec, frame, bits);
+    const tex = reqs.map((q) => cache.get(q));
     if (tex.some((t) => !t)) return false;
     const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume };
     const t0 = performance.now();
     gl.viewport(0, 0, W, H);
-    rc.draw(uniforms(spec, meta, bits, W, H), textures);
+    rc.draw(uniforms(spec, meta, bits, W, H, quantized(reqs[2])), textures);
     const px = new Uint8Array(4);
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // waits for the GPU: honest timing
     const ms = performance.now() - t0;
@@ -160,7 +165,7 @@ export function createPicture(gl, parts) {
     if (pt.some((t) => !t)) return false;
     const byKind = Object.fromEntries(pr.map((q, i) => [q.kind, pt[i]]));
     drawPreview(spec, bits, { ...tf.textures(), uOcc: byKind.occupancy, uLabels: byKind.labels || dummies.uLabels,
-      uVolume: byKind.field || dummies.uVolume });
+      uVolume: byKind.field || dummies.uVolume }, pr.find((q) => q.kind === "field"));
     return false;
   }
 

@@ -38,7 +38,8 @@ export async function startViewer(el, api, options = {}) {
   const tfAnswer = api.send("/api/tf", spec);
   tfAnswer.catch(() => {});
   let gl = null;
-  const cache = createVolumeCache(() => gl, api, { budgetMB: opts.budgetMB });
+  const follow = { accept: () => true };        // compose() follows the store from here on
+  const cache = createVolumeCache(() => gl, api, { budgetMB: opts.budgetMB, accept: (m) => follow.accept(m) });
   gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false,
     alpha: false, depth: false, premultipliedAlpha: false });
   if (!gl) throw new Error("this browser has no WebGL2");
@@ -56,7 +57,7 @@ export async function startViewer(el, api, options = {}) {
   const prepared = prepare(gl, canvas, rc, tf, spec, marks);
   const meta = await metaP;
   const picture = createPicture(gl, { canvas, rc, tf, cache, meta, marks, prepared, previewDiv });
-  return compose(el, api, opts, { spec, tfFirst, meta, canvas, gl, cache, tf, picture, marks, previewDiv });
+  return compose(el, api, opts, { spec, tfFirst, meta, canvas, gl, cache, tf, picture, marks, previewDiv, follow });
 }
 
 // The running viewer: the live spec, its edits and listeners, the tables' state, the
@@ -103,6 +104,35 @@ function compose(el, api, opts, parts) {
     ui.sync(spec);
     for (const f of listeners) f(spec);
   }
+
+  // The store may change under the viewer (frames written, a new grid): the metadata is
+  // asked for again every few seconds, and at once when a payload of a newer version
+  // (its generation) arrives; then the volumes that no longer fit are dropped, and
+  // the tables and the picture made again, so that metadata and volumes agree.
+  let metaAsked = null;
+  function followStore() {
+    if (metaAsked) return;
+    metaAsked = api.get("/api/meta").then(({ json: m }) => {
+      if (m.generation === meta.generation) return;
+      Object.assign(meta, m);
+      cache.retain(fits);
+      panel.controls.frame.max = Math.max(0, meta.n_frames - 1);
+      ui.status("");
+      refreshTF();
+    }).catch((e) => { ui.status(e.message); })
+      .finally(() => { metaAsked = null; });
+  }
+  // a payload's description (its version, the frame's identity, the field's range)
+  // fits the metadata drawn with
+  function fits(m) {
+    if (m.generation === undefined || m.generation === meta.generation) return true;
+    if (m.generation > meta.generation) { followStore(); return true; }
+    if ((meta.frame_ids || [])[m.frame] !== m.identity) return false;
+    const f = m.kind === "field" && meta.fields.find((x) => x.name === m.field);
+    return m.kind !== "field" || (!!f && f.min === m.range[0] && f.max === m.range[1]);
+  }
+  parts.follow.accept = fits;
+  const polling = setInterval(followStore, opts.followMs || 2000);
 
   const drawNow = () => tfReady && picture.draw(spec, bits);
   function tick(now) {
@@ -176,6 +206,7 @@ function compose(el, api, opts, parts) {
   cache.onLoad(() => { if (picture.previewPending() && dirty) drawNow(); });
   setSpec(spec, { pending: parts.tfFirst });
   let raf = requestAnimationFrame(tick);
-  viewer.destroy = () => { cancelAnimationFrame(raf); cache.clear(); ui.destroy(); };
+  viewer.followStore = followStore;
+  viewer.destroy = () => { cancelAnimationFrame(raf); clearInterval(polling); cache.clear(); ui.destroy(); };
   return viewer;
 }

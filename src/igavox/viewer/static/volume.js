@@ -5,13 +5,15 @@
 // filtering; labels R8UI / R16UI and occupancy R8UI, nearest (texelFetch).
 
 // gl: the context, or a function returning it (the cache may start fetching before
-// the context exists: uploads happen when the answers arrive)
-export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2 } = {}) {
+// the context exists: uploads happen when the answers arrive); accept(meta): whether a
+// payload (its X-Igavox-Meta) fits the store's metadata the viewer draws with (a
+// payload of an older version of the store that no longer fits is dropped)
+export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2, accept = () => true } = {}) {
   const ctx = typeof glOr === "function" ? glOr : () => glOr;
   const entries = new Map();      // key -> {tex, bytes, used, meta} | {promise}
   const queue = [];
   let used = 0, active = 0, clock = 0;
-  const stats = { loads: 0, bytes: 0, fetchMs: 0, uploadMs: 0, lastMs: 0, errors: 0, timeline: [] };
+  const stats = { loads: 0, bytes: 0, fetchMs: 0, uploadMs: 0, lastMs: 0, errors: 0, stale: 0, timeline: [] };
   let budget = budgetMB * 1048576;
   let protect = new Set();
   let onLoad = () => {};
@@ -67,6 +69,7 @@ export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2 } =
       const params = req.kind === "field" ? { field: req.field, t: req.frame, bits: req.bits } : { t: req.frame };
       if (req.level) params.level = req.level;      // a coarser grid (the first picture's)
       api.getBinary(path, params).then(({ meta, buffer }) => {
+        if (!accept(meta)) { stats.stale++; throw new Error("a payload of an older version of the store"); }
         const t1 = performance.now();
         const tex = upload(meta, buffer);
         const t2 = performance.now();
@@ -116,6 +119,14 @@ export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2 } =
       return null;
     },
     has(req) { const e = entries.get(keyOf(req)); return !!(e && e.tex); },
+    // the payload's description (X-Igavox-Meta) when on the GPU, else null
+    metaOf(req) { const e = entries.get(keyOf(req)); return e && e.tex ? e.meta : null; },
+    // drop the volumes whose description keep(meta) refuses (the store changed)
+    retain(keep) {
+      for (const [k, e] of [...entries.entries()]) {
+        if (e.tex && !keep(e.meta)) { ctx().deleteTexture(e.tex); used -= e.bytes; entries.delete(k); }
+      }
+    },
     prefetch(reqs) {
       protect = new Set(reqs.map(keyOf));
       for (const r of reqs) load(r, false);
