@@ -58,7 +58,7 @@ def _known(cls, d: Mapping[str, Any], path: str) -> None:
     names = [f.name for f in dc_fields(cls)]
     for k in d:
         if k not in names:
-            k = _r(k) if not isinstance(k, str) or len(k) > 60 else k
+            k = k if isinstance(k, str) and len(k) <= 60 and k.isprintable() else _r(k)
             raise _err(f"{path}.{k}" if path else str(k),
                        f"unknown key (known: {', '.join(names)})")
 
@@ -167,7 +167,7 @@ class Camera(_Node):
             return None
         d = [f - p for f, p in zip(self.focal_point, self.position)]
         n = math.hypot(*d)
-        if not n > 1e-9 * max(math.hypot(*self.position), math.hypot(*self.focal_point)):
+        if not n > 1e-12 * max(math.hypot(*self.position), math.hypot(*self.focal_point)):
             return "focal_point", (f"{list(self.focal_point)} (all but) coincides with "
                                    f"the position {list(self.position)}: no view direction")
         d = [c / n for c in d]

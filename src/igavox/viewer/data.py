@@ -174,9 +174,9 @@ class StoreSource:
         """Raise :class:`~.follow.Stale` when the store is no longer at ``version``."""
         self._follow.check(version)
 
-    def _at(self, version: Version | None, fn):
-        """``fn(version)``; without one, ``fn`` of the current version, again while the
-        store changes under it."""
+    def at(self, version: Version | None, fn):
+        """``fn(version)``; without a version, ``fn`` of the current one, called again
+        (at most three times) while the store changes under it (:class:`Stale`)."""
         if version is not None:
             return fn(version)
         for _ in range(_TRIES):
@@ -203,7 +203,7 @@ class StoreSource:
         disk) and ``frame_ids`` lists each frame's identity (None: not written),
         what the payloads' descriptions carry too.
         """
-        return dict(self._at(version, self._metadata))
+        return dict(self.at(version, self._metadata))
 
     def _metadata(self, v: Version) -> dict[str, Any]:
         if "meta" in v.memo:
@@ -217,7 +217,7 @@ class StoreSource:
                            "quantity": f.quantity, "source_field": f.source_field,
                            "min": lo, "max": hi})
         Z, Y, X = g.array_shape
-        meta = {"name": self.name, "layout_version": s.attrs.get("layout_version"),
+        meta = {"name": self.name, "layout_version": s.layout_version,
                 "generation": v.generation,
                 "grid": g.to_dict(), "array_shape": [Z, Y, X],
                 "n_frames": s.n_frames, "done": s.done_frames().tolist(),
@@ -238,7 +238,7 @@ class StoreSource:
 
     def label_max(self, version: Version | None = None) -> int:
         """Largest label (patch + 1) of the first written frame (kept per frame identity)."""
-        return self._at(version, self._label_max_at)
+        return self.at(version, self._label_max_at)
 
     def _label_max_at(self, v: Version) -> int:
         done = np.flatnonzero(v.store.done_frames())
@@ -338,7 +338,7 @@ class StoreSource:
             raise BadRequest(f"bits must be 8 or 16, not {_short(bits)}")
         if not (isinstance(level, int) and 0 <= level <= MAX_LEVEL):
             raise BadRequest(f"level must be an integer in 0..{MAX_LEVEL}, not {_short(level)}")
-        return self._at(version, lambda v: self._field_frame(v, name, t, bits, level))
+        return self.at(version, lambda v: self._field_frame(v, name, t, bits, level))
 
     def _field_frame(self, v: Version, name, t, bits: int, level: int):
         name, i = self.field_name(name, v), self.frame_index(t, v)
@@ -359,7 +359,7 @@ class StoreSource:
     def labels_frame(self, t, *, version: Version | None = None
                      ) -> tuple[np.ndarray, dict[str, Any]]:
         """Labels of a frame, uint8 when they fit, else uint16."""
-        return self._at(version, lambda v: self._labels_frame(v, t))
+        return self.at(version, lambda v: self._labels_frame(v, t))
 
     def _labels_frame(self, v: Version, t):
         i = self.frame_index(t, v)
@@ -373,7 +373,7 @@ class StoreSource:
     def occupancy_frame(self, t, *, version: Version | None = None
                         ) -> tuple[np.ndarray, dict[str, Any]]:
         """Coarse occupancy of a frame (see :func:`occupancy`)."""
-        return self._at(version, lambda v: self._occupancy_frame(v, t))
+        return self.at(version, lambda v: self._occupancy_frame(v, t))
 
     def _occupancy_frame(self, v: Version, t):
         i = self.frame_index(t, v)
@@ -396,7 +396,7 @@ class StoreSource:
                     while len(self._density) > 64:
                         self._density.popitem(last=False)
             return d
-        return self._at(version, at)
+        return self.at(version, at)
 
     # -- raw files (a read-only Zarr HTTP store for other readers)
     def file(self, rel: str, raw: str | None = None) -> str:

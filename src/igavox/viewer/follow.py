@@ -61,7 +61,7 @@ class Version:
 
     def __init__(self, store: VoxelStore, generation: int, key: tuple, digest: str):
         self.store, self.generation, self.key, self.digest = store, generation, key, digest
-        spec = json.dumps(store.attrs.get("spec"), sort_keys=True, default=str)
+        spec = json.dumps(store.spec.to_dict(), sort_keys=True, default=str)
         self.layout = hashlib.sha256(f"{key[:2]}{spec}".encode()).hexdigest()[:16]
         self._ids: dict[int, str | None] = {}
         #: what is computed once per version (the metadata's JSON, the label maximum)

@@ -187,7 +187,8 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     payloads = _Payloads(source, frames)
     app = web.Application(middlewares=[errors], client_max_size=MAX_BODY)
 
-    def current(v, **kw):
+    def current(v, **kw) -> ViewSpec:
+        """The current view resolved at version ``v``."""
         try:
             return views.resolved(state["view"], source, version=v, **kw)
         except BadRequest as exc:
@@ -211,7 +212,7 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
 
     async def get_view(request):
         wh = size(request)
-        return web.json_response(current(source.version(), size=wh).to_dict())
+        return web.json_response(source.at(None, lambda v: current(v, size=wh)).to_dict())
 
     async def default(request):
         wh = size(request)
@@ -224,8 +225,8 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
         return web.json_response(out)
 
     async def get_tf(request):
-        v = source.version()
-        return web.json_response(views.transfer_function(current(v), source, v))
+        return web.json_response(source.at(None, lambda v: views.transfer_function(
+            current(v), source, v)))
 
     async def post_tf(request):
         return web.json_response(views.transfer_function(await json_body(request), source))
@@ -288,6 +289,9 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     async def close(app):
         for task in warming:
             task.cancel()
+        # awaited, so that a warm-up stopped midway ends here, not as a pending task
+        # reported when the loop is gone
+        await asyncio.gather(*warming, return_exceptions=True)
         frames.pool.shutdown(wait=False, cancel_futures=True)
     app.on_startup.append(start)
     app.on_cleanup.append(close)

@@ -88,7 +88,7 @@ def _size(size) -> tuple[int, int] | None:
 
 def resolved(view, source, *, size=None, version=None) -> ViewSpec:
     """``view`` with every store-dependent default filled in for ``source``'s store
-    (at ``version``, default the current one).
+    (at ``version``; default the current one, read again while it changes).
 
     The default density (from the mean chord of the frame's labels: a frame
     read, 0.06-0.2 s at 256R) comes from the source, which keeps it per frame
@@ -100,10 +100,13 @@ def resolved(view, source, *, size=None, version=None) -> ViewSpec:
         The view is malformed or does not fit the store (unknown field, frame,
         a camera absurd for its box).
     StoreGone, Stale
-        The store cannot be read now, or changed while it was read.
+        The store cannot be read now, or kept changing while it was read.
     """
     spec = parse(view)
-    v = version or source.version()
+    return source.at(version, lambda v: _resolved(spec, source, size, v))
+
+
+def _resolved(spec: ViewSpec, source, size, v) -> ViewSpec:
     try:
         store = v.store
         if spec.density is None and 0 <= spec.frame < store.n_frames \
@@ -160,7 +163,10 @@ def transfer_function(view, source, version=None) -> dict[str, Any]:
         table (row ``p + 1`` patch ``p``); ``visible``: ``n + 1`` ints;
         ``n_patches``; ``ticks``; ``title`` (field name and units).
     """
-    v = version or source.version()
+    return source.at(version, lambda v: _tables(view, source, v))
+
+
+def _tables(view, source, v) -> dict[str, Any]:
     spec = resolved(view, source, version=v)
     meta = {f.name: f for f in v.store.fields}
     n = max(source.label_max(v), 1)

@@ -38,11 +38,14 @@ export function orbit(cam, dx, dy) {
   return { ...cam, position: add(cam.focal_point, off), up };
 }
 
-// Zoom by a factor (> 1 closer): dolly for perspective, scale for orthographic.
-export function zoom(cam, f) {
-  if (cam.projection === "orthographic") return { ...cam, ortho_scale: cam.ortho_scale / f };
-  const off = sub(cam.position, cam.focal_point);
-  return { ...cam, position: add(cam.focal_point, mul(off, 1 / f)) };
+// Zoom by a factor (> 1 closer): dolly for perspective, scale for orthographic. With
+// diag (the grid box's diagonal) the distance to the focal point, or the scale, stays
+// within 1e-4 to 1e3 diagonals: a view beyond is one the server refuses to draw.
+export function zoom(cam, f, diag) {
+  const clamp = (x) => (diag > 0 ? Math.min(Math.max(x, 1e-4 * diag), 1e3 * diag) : x);
+  if (cam.projection === "orthographic") return { ...cam, ortho_scale: clamp(cam.ortho_scale / f) };
+  const off = sub(cam.position, cam.focal_point), d = Math.hypot(...off);
+  return { ...cam, position: add(cam.focal_point, mul(off, d > 0 ? clamp(d / f) / d : 1 / f)) };
 }
 
 // Pan by fractions of the view height (dx right, dy up).

@@ -25,6 +25,7 @@ export function bindPointer(canvas, v, movePlane) {
   canvas.addEventListener("pointerup", () => { drag = null; });
   canvas.addEventListener("wheel", (e) => {
     e.preventDefault();
-    v.edit((s) => { s.camera = zoom(s.camera, Math.pow(1.1, -Math.sign(e.deltaY))); }, { tables: false });
+    const g = v.meta.grid, diag = Math.hypot(...g.shape) * g.spacing;
+    v.edit((s) => { s.camera = zoom(s.camera, Math.pow(1.1, -Math.sign(e.deltaY)), diag); }, { tables: false });
   }, { passive: false });
 }
