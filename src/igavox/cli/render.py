@@ -100,7 +100,12 @@ def _render(args, out: str, ext: str, is_dir: bool) -> int:
     if missing:
         raise IgavoxError(f"{store.path}: frames {missing[:10]} are not written yet "
                           "(finish voxelizing first)")
-    renderer = Renderer(store, spec.replace(frame=frames[0]), size=size)
+    try:
+        renderer = Renderer(store, spec.replace(frame=frames[0]), size=size)
+    except IgavoxError as exc:         # the view does not fit this store: say which view
+        if args.view:
+            raise IgavoxError(f"{args.view}: {exc}") from None
+        raise
     fps = args.fps or renderer.spec.fps
     progress = Progress(args.quiet)
     todo = frames
