@@ -130,9 +130,24 @@ def _main(argv) -> int:
             precompile(_PRECOMPILED[args.command])
         from ..jit import compile_notice
         with compile_notice():  # a first run on this machine compiles the kernels: say so
-            return int(args.run(args) or 0)
+            code = int(args.run(args) or 0)
+        if sys.stdout is not None:     # a full standard output fails here, not at exit
+            sys.stdout.flush()
+        return code
     except IgavoxError as exc:
         _say(f"{command}: error: {exc}")
+        return 2
+    except MemoryError:
+        _say(f"{command}: error: out of memory (the input is too large for this machine, or "
+             "`ulimit -v` is too small)")
+        return 2
+    except BrokenPipeError:  # e.g. `igavox info ... | head`
+        _drop_stdout()
+        return 0
+    except OSError as exc:     # the environment, not igavox: a full or closed output...
+        where = exc.filename or "standard output"
+        _drop_stdout()
+        _say(f"{command}: error: {where}: {exc.strerror or exc}")
         return 2
     except KeyboardInterrupt as exc:
         what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
@@ -140,10 +155,14 @@ def _main(argv) -> int:
         _say(f"{command}: {what}" + ("; finished frames are kept, run the same command "
                                      "again to resume" if writes else ""))
         return 143 if isinstance(exc, Terminated) else 130
-    except BrokenPipeError:  # e.g. `igavox info ... | head`
+
+
+def _drop_stdout() -> None:
+    """Point standard output at /dev/null, so that the interpreter's final flush of
+    what could not be written does not fail a second time."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
-        return 0
 
 
 def threading_main() -> bool:

@@ -30,7 +30,8 @@ def add_parser(sub) -> None:
                    metavar="NAME[:QUANTITY]",
                    help="field to store, e.g. strain:von_mises or velocity:magnitude; "
                    "repeatable (default: every field with its default quantity)")
-    p.add_argument("--shepard-power", type=float, default=2.0)
+    p.add_argument("--shepard-power", type=float, default=None,
+                   help="inverse-distance exponent of --interp shepard (default 2)")
     p.add_argument("--tolerance", type=float, default=1e-6,
                    help="intersection tolerance relative to the model size")
     p.add_argument("--seed", type=int, default=0, help="seed of Newton re-initialisations")
@@ -67,9 +68,9 @@ def parse_bytes(text: str) -> float:
         n = float(t[:-1]) * mult[t[-1]] if t and t[-1] in mult else float(t)
     except ValueError:
         n = float("nan")
-    if not 0 < n < float("inf"):
-        raise IgavoxError(f"--memory-limit {text!r}: expected a positive number of bytes "
-                          "such as 500M or 4G")
+    if not 1e6 <= n < float("inf"):
+        raise IgavoxError(f"--memory-limit {text!r}: expected a number of bytes of at least "
+                          "1M, such as 500M or 4G")
     return n
 
 
@@ -108,7 +109,11 @@ def run(args) -> int:
     from ..voxelize.options import VoxelizeOptions
     from ..selection import parse_frames
     from ..voxelize.jobs.run import run_voxelize
+    from ..errors import IgavoxError
     from ..output import refuse_inside
+    if args.shepard_power is not None and args.interp != "shepard":
+        raise IgavoxError(f"--shepard-power applies to --interp shepard, not --interp "
+                          f"{args.interp}")
     src = args.models if len(args.models) > 1 else args.models[0]
     refuse_inside([args.output], input_files(args.models, args))
     model = load_model(src, args)
@@ -118,7 +123,7 @@ def run(args) -> int:
         resolution=None if args.voxel_size is not None else res, voxel_size=args.voxel_size,
         padding=args.padding, ray_axis=args.ray_axis, intersect=args.intersect,
         interp=args.interp, fields=None if args.fields is None else tuple(args.fields),
-        shepard_power=args.shepard_power, tolerance=args.tolerance, seed=args.seed,
+        shepard_power=2.0 if args.shepard_power is None else args.shepard_power, tolerance=args.tolerance, seed=args.seed,
         store_xi=args.store_xi)
     frames = parse_frames(args.frames, model.n_frames)
     report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,

@@ -444,7 +444,9 @@ def _write(f, model: Model, path: str, compression, meta_json: str, guard) -> No
         f.attrs["igavox_format"] = FORMAT_NAME
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["igavox_version"] = __version__
-        f.attrs["source"] = model.source
+            # a file name that is not UTF-8 carries surrogate escapes: HDF5 strings cannot
+        f.attrs["source"] = str(model.source).encode("utf-8", "surrogateescape").decode(
+            "utf-8", "backslashreplace")
         f.attrs["metadata"] = meta_json
         pg = f.create_group("patches")
         for i, p in enumerate(model.patches):

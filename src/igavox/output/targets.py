@@ -36,7 +36,8 @@ def refuse_inside(outputs: Iterable[str], inputs: Iterable[str]) -> None:
 def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output") -> str:
     """Check that ``path`` can be written before any work starts; return it absolute.
 
-    Refused with one line: an output inside an input, a missing folder, a
+    Refused with one line: an output inside an input or inside any Zarr store
+    (its ``zarr.json`` in a folder above), a missing folder, a
     folder where a file is expected in the way, an existing non-regular file
     (a FIFO, a device) at the name.
     """
@@ -44,6 +45,10 @@ def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output
     refuse_inside([path], inputs)
     full = os.path.abspath(path.rstrip(os.sep) or os.sep)
     parent = os.path.dirname(full)
+    store = _enclosing_zarr(parent)
+    if store is not None:
+        raise IgavoxError(f"{path}: is inside the Zarr store {store}; files written there "
+                          f"would be taken for parts of it: choose an output outside it")
     if not os.path.isdir(parent):
         why = "is a file" if os.path.exists(parent) else "does not exist"
         raise IgavoxError(f"{path}: the folder {parent} {why}; create it first or choose "
@@ -52,6 +57,18 @@ def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output
         raise IgavoxError(f"{path}: exists and is not a regular file or folder (a FIFO, a "
                           "device or a broken link); igavox will not replace it")
     return full
+
+
+def _enclosing_zarr(folder: str) -> str | None:
+    """The Zarr store (a folder with ``zarr.json``) that ``folder`` is or lies in."""
+    d = _real(folder)
+    while True:
+        if os.path.isfile(os.path.join(d, "zarr.json")):
+            return d
+        up = os.path.dirname(d)
+        if up == d:
+            return None
+        d = up
 
 
 @contextlib.contextmanager

@@ -71,6 +71,9 @@ class VoxelizeOptions:
         if int(self.padding) != self.padding or not 0 <= self.padding <= MAX_PADDING:
             raise IgavoxError(f"--padding must be a whole number of voxels in "
                               f"0..{MAX_PADDING}, not {self.padding!r}")
+        if int(self.seed) != self.seed or not 0 <= self.seed < 2**32:
+            raise IgavoxError(f"--seed must be a whole number in 0..{2**32 - 1}, not "
+                              f"{self.seed!r}")
         if self.ray_axis not in ("x", "y", "z"):
             raise IgavoxError(f"--ray-axis must be x, y or z, not {self.ray_axis!r}")
         if not 0 < self.tolerance < 0.1:

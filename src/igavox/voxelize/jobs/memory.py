@@ -161,8 +161,11 @@ def _inside_voxels(vox, frames) -> int:
             vol = max(vol, float(np.abs(v).sum()))
     except Exception:  # noqa: BLE001 - an estimate: fall back to "everything inside"
         return N
-    surface = 6.0 * (vol ** (2 / 3)) / g.spacing ** 2 if vol > 0 else 0.0
-    return int(min(N, 1.25 * vol / g.spacing ** 3 + 2 * surface))
+    try:
+        surface = 6.0 * (vol ** (2 / 3)) / g.spacing ** 2 if vol > 0 else 0.0
+        return int(min(N, 1.25 * vol / g.spacing ** 3 + 2 * surface))
+    except (OverflowError, ValueError):   # coordinates near the float range: bound by N
+        return N
 
 
 def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: str,
