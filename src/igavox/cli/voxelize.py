@@ -110,12 +110,13 @@ def run(args) -> int:
     from ..selection import parse_frames
     from ..voxelize.jobs.run import run_voxelize
     from ..errors import IgavoxError
-    from ..output import refuse_inside
+    from ..output import refuse_inside, refuse_inside_store
     if args.shepard_power is not None and args.interp != "shepard":
         raise IgavoxError(f"--shepard-power applies to --interp shepard, not --interp "
                           f"{args.interp}")
     src = args.models if len(args.models) > 1 else args.models[0]
     refuse_inside([args.output], input_files(args.models, args))
+    refuse_inside_store(args.output)
     model = load_model(src, args)
     refuse_inside([args.output], input_files(args.models, args, model))
     res = 256 if args.resolution is None else args.resolution

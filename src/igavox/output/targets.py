@@ -10,7 +10,7 @@ from typing import Iterable, Iterator
 
 from ..errors import IgavoxError
 
-__all__ = ["prepare_target", "refuse_inside", "target_lock"]
+__all__ = ["prepare_target", "refuse_inside", "refuse_inside_store", "target_lock"]
 
 
 def _real(path: str) -> str:
@@ -45,10 +45,7 @@ def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output
     refuse_inside([path], inputs)
     full = os.path.abspath(path.rstrip(os.sep) or os.sep)
     parent = os.path.dirname(full)
-    store = _enclosing_zarr(parent)
-    if store is not None:
-        raise IgavoxError(f"{path}: is inside the Zarr store {store}; files written there "
-                          f"would be taken for parts of it: choose an output outside it")
+    refuse_inside_store(path)
     if not os.path.isdir(parent):
         why = "is a file" if os.path.exists(parent) else "does not exist"
         raise IgavoxError(f"{path}: the folder {parent} {why}; create it first or choose "
@@ -57,6 +54,16 @@ def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output
         raise IgavoxError(f"{path}: exists and is not a regular file or folder (a FIFO, a "
                           "device or a broken link); igavox will not replace it")
     return full
+
+
+def refuse_inside_store(path: str) -> None:
+    """Raise when ``path`` lies inside a Zarr store (a folder above it holds ``zarr.json``):
+    files written there would be taken for parts of that store."""
+    full = os.path.abspath(os.fspath(path).rstrip(os.sep) or os.sep)
+    store = _enclosing_zarr(os.path.dirname(full))
+    if store is not None:
+        raise IgavoxError(f"{path}: is inside the Zarr store {store}; files written there "
+                          f"would be taken for parts of it: choose an output outside it")
 
 
 def _enclosing_zarr(folder: str) -> str | None:
