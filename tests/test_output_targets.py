@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 
@@ -174,3 +175,45 @@ def test_file_names_that_are_not_utf8_print_escaped_under_a_strict_terminal(tmp_
         assert b"Traceback" not in r.stderr, (argv, r.stderr)
         out = (r.stdout + r.stderr).decode("ascii")       # escaped: plain ASCII
         assert "\\x" in out, out
+
+
+@pytest.mark.parametrize("fmt, name", [("vti", "o.pvd"), ("vtkhdf", "o.vtkhdf"),
+                                       ("raw", "o.json"), ("nrrd", "o")])
+def test_a_users_file_at_the_output_name_is_never_replaced(fmt, name, store, tmp_path,
+                                                           capsys):
+    target = tmp_path / name
+    if fmt == "nrrd":
+        target.mkdir()
+        (target / "notes.txt").write_text("keep")
+    else:
+        target.write_text("keep")
+    for extra in ([], ["--overwrite"]):
+        out = str(tmp_path / ("o.pvd" if fmt == "vti" else "o.vtkhdf" if fmt == "vtkhdf"
+                              else "o"))
+        assert main(["export", store, "--format", fmt, "-o", out, "--quiet", *extra]) == 2
+        assert "igavox will not replace it" in one_line(capsys.readouterr().err)
+    kept = target / "notes.txt" if fmt == "nrrd" else target
+    assert kept.read_text() == "keep"
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["export", "{s}", "--format", "raw", "--layout", "4d", "-o", "{o}/r"], "--layout"),
+    (["export", "{s}", "--format", "nrrd", "--no-compress", "-o", "{o}/n"], "--no-compress"),
+    (["render", "{s}", "-o", "{o}/i.png", "--fps", "5"], "--fps applies to a movie"),
+    (["voxelize", MODEL, "--memory-limit", "1G", "-o", "{o}/v.zarr"], "--mode batch"),
+    (["voxelize", MODEL, "--shepard-power", "3", "-o", "{o}/v.zarr"], "--interp shepard"),
+    (["export", "{s}", "--format", "raw", "-o", ""], "empty"),
+    (["export", "{s}", "--format", "vti", "-o", "{other}", "--overwrite"], "is a Zarr store"),
+    (["export", "{s}", "--format", "raw", "-o", "{other}/labels/x"], "inside the Zarr store"),
+    (["voxelize", MODEL, "-r", "8", "-o", "{other}/inner.zarr"], "inside the Zarr store"),
+    (["export-mesh", MODEL, "-o", "{other}/m.vtu"], "inside the Zarr store"),
+])
+def test_options_that_do_not_apply_and_outputs_in_other_stores_are_refused(
+        argv, needle, store, tmp_path, tmp_path_factory, capsys):
+    other = str(tmp_path_factory.mktemp("other") / "c.zarr")
+    shutil.copytree(store, other)
+    before = _tree_digest(other)
+    argv = [a.format(s=store, o=tmp_path, other=other) for a in argv]
+    assert main(argv + ["--quiet"]) == 2
+    assert needle in one_line(capsys.readouterr().err)
+    assert os.listdir(tmp_path) == [] and _tree_digest(other) == before

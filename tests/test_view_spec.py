@@ -1,6 +1,7 @@
 """The view spec: JSON round trip, defaults, every error path, store-dependent defaults, tables."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -171,8 +172,14 @@ def test_bad_view_files_name_the_file(tmp_path):
         assert "\n" not in str(e.value) and len(str(e.value)) < 300
     with pytest.raises(IgavoxError, match="cannot read the view spec"):
         ViewSpec.from_json("view\x00.json")
-    with pytest.raises(IgavoxError, match="cannot read the view spec"):
+    with pytest.raises(IgavoxError, match="is not a regular file"):
         ViewSpec.from_json(tmp_path)                     # a directory
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)                                      # reading it would block
+    with pytest.raises(IgavoxError, match="is not a regular file"):
+        ViewSpec.from_json(fifo)
+    with pytest.raises(IgavoxError, match="is not a regular file"):
+        ViewSpec.from_json("/dev/zero")                  # reading it would never end
 
 
 def test_vectors_normalize_without_overflow_and_read_back_equal():

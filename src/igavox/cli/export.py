@@ -21,10 +21,10 @@ def add_parser(sub) -> None:
                    help="export the patch labels (alone: only the labels)")
     p.add_argument("--frames", default=None, metavar="START:STOP:STEP",
                    help="stored frames to export (default: all)")
-    p.add_argument("--layout", choices=("frames", "4d"), default="frames",
+    p.add_argument("--layout", choices=("frames", "4d"), default=None,
                    help="nrrd: one file per frame (default) or one 4-D file per array")
-    p.add_argument("--no-compress", dest="compress", action="store_false",
-                   help="vti/vtkhdf: store the data uncompressed")
+    p.add_argument("--no-compress", dest="compress", action="store_const", const=False,
+                   default=None, help="vti/vtkhdf: store the data uncompressed")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an export made with other settings")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -34,11 +34,17 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from ..export import export_store
     from .progress import Progress
+    from ..errors import IgavoxError
     options = {}
+    if args.layout is not None and args.format != "nrrd":
+        raise IgavoxError(f"--layout applies to --format nrrd, not {args.format}")
+    if args.compress is not None and args.format not in ("vti", "vtkhdf"):
+        raise IgavoxError(f"--no-compress applies to --format vti and vtkhdf, not "
+                          f"{args.format}")
     if args.format in ("vti", "vtkhdf"):
-        options["compress"] = args.compress
+        options["compress"] = args.compress is not False
     if args.format == "nrrd":
-        options["layout"] = args.layout
+        options["layout"] = args.layout or "frames"
     rep = export_store(args.store, args.output, format=args.format, fields=args.fields,
                        labels=args.labels, frames=args.frames, overwrite=args.overwrite,
                        progress=Progress(args.quiet), **options)

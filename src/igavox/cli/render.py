@@ -63,6 +63,8 @@ def run(args) -> int:
         raise IgavoxError(f"-o {out!r}: expected a .png, .mp4, .gif or a folder (DIR/)")
     if args.fps is not None and not 0 < args.fps <= 1000:
         raise IgavoxError(f"--fps {args.fps}: expected a rate in (0, 1000]")
+    if args.fps is not None and (is_dir or ext not in MOVIES):
+        raise IgavoxError("--fps applies to a movie (.mp4, .gif), not to PNG frames")
     full = prepare_target(out, inputs=[args.store] + ([args.view] if args.view else []))
     if not is_dir and os.path.isdir(full):
         raise IgavoxError(f"-o {out!r}: is a folder; give a file name or end it with /")

@@ -26,6 +26,8 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from ..errors import IgavoxError
+    if not args.host.strip():
+        raise IgavoxError("--host '': give an interface such as 127.0.0.1 (the default)")
     if not 0 <= args.port <= 65535:
         raise IgavoxError(f"--port {args.port}: must be 0..65535")
     try:

@@ -37,7 +37,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of Newton re-initialisations")
     p.add_argument("--frames", default=None, metavar="START:STOP:STEP")
     p.add_argument("--mode", choices=("sequential", "batch"), default="sequential")
-    p.add_argument("--memory-limit", default="2G", metavar="BYTES",
+    p.add_argument("--memory-limit", default=None, metavar="BYTES",
                    help="memory for frames in flight in batch mode (e.g. 500M, 4G)")
     p.add_argument("--dtype", choices=("float32", "float16"), default="float32")
     p.add_argument("--store-xi", action="store_true",
@@ -111,6 +111,9 @@ def run(args) -> int:
     from ..voxelize.jobs.run import run_voxelize
     from ..errors import IgavoxError
     from ..output import refuse_inside, refuse_inside_store
+    if args.memory_limit is not None and args.mode != "batch":
+        raise IgavoxError("--memory-limit applies to --mode batch (a sequential run holds "
+                          "one frame)")
     if args.shepard_power is not None and args.interp != "shepard":
         raise IgavoxError(f"--shepard-power applies to --interp shepard, not --interp "
                           f"{args.interp}")
@@ -128,7 +131,8 @@ def run(args) -> int:
         store_xi=args.store_xi)
     frames = parse_frames(args.frames, model.n_frames)
     report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,
-                          memory_limit=parse_bytes(args.memory_limit), dtype=args.dtype,
+                          memory_limit=parse_bytes(args.memory_limit or "2G"),
+                          dtype=args.dtype,
                           overwrite=args.overwrite, wait=args.wait,
                           progress=Progress(args.quiet), dask=args.dask,
                           loader=_loader(src, args) if args.dask else None,

@@ -334,12 +334,33 @@ class Manifest:
 
 
 def check_target(path: str, overwrite: bool, manifest_path: str) -> None:
-    """Refuse to replace a file or folder that no igavox export made."""
+    """Refuse to write into a file or folder that no igavox export made.
+
+    ``--overwrite`` replaces an igavox export (its manifest says which files it
+    owns); it never replaces what a user put there.
+    """
     empty = os.path.isdir(path) and not os.listdir(path)    # e.g. made by a run that failed
-    if (os.path.exists(path) and not empty and not os.path.exists(manifest_path)
-            and not overwrite):
-        raise IgavoxError(f"{path}: exists and is not an igavox export in progress; use a "
-                          "new path or --overwrite")
+    if os.path.exists(path) and not empty and not os.path.exists(manifest_path):
+        raise IgavoxError(f"{path}: exists and is not an igavox export; igavox will not "
+                          "replace it (remove it yourself or choose another path)")
+
+
+def refuse_foreign(paths, manifest_path: str, root: str) -> None:
+    """Refuse to replace an existing file that no igavox export's manifest owns.
+
+    Called before anything is written; ``root`` is the folder the manifest's
+    names are relative to.
+    """
+    owned: set[str] = set()
+    with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
+        with open(manifest_path) as fh:
+            old = json.load(fh)
+        owned = {str(x) for x in old.get("files") or [] if isinstance(x, str)}
+    for p in paths:
+        rel = os.path.relpath(os.path.abspath(p), root).replace(os.sep, "/")
+        if os.path.lexists(p) and rel not in owned:
+            raise IgavoxError(f"{p}: exists and is not part of an igavox export; igavox "
+                              "will not replace it (remove it yourself or choose another path)")
 
 
 class Ticker:

@@ -19,8 +19,7 @@ import time
 
 import numpy as np
 
-from ..errors import IgavoxError
-from ._common import ExportJob, ExportReport, Manifest, Ticker, write_json
+from ._common import ExportJob, ExportReport, Manifest, Ticker, refuse_foreign, write_json
 
 __all__ = ["write", "read"]
 
@@ -81,10 +80,8 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None
     t0 = time.perf_counter()
     base, hdr_path, files = _paths(path, job)
     manifest_path = base + ".igavox-export.json"
-    if not overwrite and not os.path.exists(manifest_path):
-        for p in [hdr_path, *files.values()]:
-            if os.path.exists(p):
-                raise IgavoxError(f"{p}: exists; use a new path or --overwrite")
+    refuse_foreign([hdr_path, *files.values()], manifest_path,
+                   os.path.dirname(os.path.abspath(manifest_path)))
     man = Manifest(manifest_path, job.key("raw"), overwrite=overwrite, target=base)
     partial = {n: p + ".partial" for n, p in files.items()}
     T = len(job.frames)

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import IgavoxError
 from ._common import (GHOST_NAME, HIDDEN_CELL, ExportJob, ExportReport, Manifest, Ticker,
-                      atomic_file, check_target, check_vtk_xml, vtk_write)
+                      atomic_file, check_target, check_vtk_xml, refuse_foreign, vtk_write)
 
 __all__ = ["write", "EXTENSION", "frame_image"]
 
@@ -117,6 +117,7 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
     base = os.path.basename(folder)
     manifest_path = os.path.join(folder, ".igavox-export.json")
     check_target(folder, overwrite, manifest_path)
+    refuse_foreign([pvd], manifest_path, os.path.dirname(os.path.abspath(folder)))
     if os.path.isfile(folder):
         raise IgavoxError(f"{folder}: is a file; the vti export needs it as its frame folder")
     os.makedirs(folder, exist_ok=True)

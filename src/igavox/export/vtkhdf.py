@@ -122,6 +122,15 @@ def _frame_arrays(job: ExportJob, k: int) -> dict[str, np.ndarray]:
     return out
 
 
+def _is_export(path: str) -> bool:
+    """Whether ``path`` is a VTKHDF file an igavox export made (its ``/igavox`` key)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return "key" in f["igavox"].attrs
+    except (OSError, KeyError):
+        return False
+
+
 def _finished(path: str, key: str, T: int) -> bool:
     """Whether ``path`` is this export, finished (every frame recorded)."""
     got = _open_partial(path, key)
@@ -184,6 +193,9 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
     key = json.dumps(job.key("vtkhdf", compress=compress), sort_keys=True)
     T = len(job.frames)
     names = [a.name for a in job.arrays] + [GHOST_NAME]
+    if os.path.lexists(path) and not _is_export(path):
+        raise IgavoxError(f"{path}: exists and is not an igavox export; igavox will not "
+                          "replace it (remove it yourself or choose another path)")
     if os.path.exists(path) and not overwrite:
         if not _finished(path, key, T):
             raise IgavoxError(f"{path}: exists from another export; use a new path or "

@@ -42,6 +42,8 @@ def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output
     (a FIFO, a device) at the name.
     """
     path = os.fspath(path)
+    if not path.strip():
+        raise IgavoxError(f"-o {path!r}: empty; give an output path")
     refuse_inside([path], inputs)
     full = os.path.abspath(path.rstrip(os.sep) or os.sep)
     parent = os.path.dirname(full)
@@ -50,6 +52,9 @@ def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output
         why = "is a file" if os.path.exists(parent) else "does not exist"
         raise IgavoxError(f"{path}: the folder {parent} {why}; create it first or choose "
                           f"another {what} path")
+    if os.path.isfile(os.path.join(full, "zarr.json")):
+        raise IgavoxError(f"{path}: is a Zarr store; igavox writes no other output into "
+                          "one: choose another path")
     if os.path.lexists(full) and not (os.path.isfile(full) or os.path.isdir(full)):
         raise IgavoxError(f"{path}: exists and is not a regular file or folder (a FIFO, a "
                           "device or a broken link); igavox will not replace it")

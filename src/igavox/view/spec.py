@@ -67,6 +67,9 @@ def _sub(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
+#: a view spec file, at most (a view is a few kilobytes; more is not a view)
+MAX_VIEW_BYTES = 1 << 20
+
 class _Node:
     """to_dict / from_dict over the dataclass fields, each checked by ``_parse_<name>``.
 
@@ -535,7 +538,14 @@ class ViewSpec(_Node):
         if isinstance(text_or_path, os.PathLike) or (
                 isinstance(text_or_path, str) and not text_or_path.lstrip().startswith("{")):
             src = os.fspath(text_or_path)
+            if os.path.exists(src) and not os.path.isfile(src):
+                # a FIFO blocks, a device never ends
+                raise IgavoxError(f"{_r(src)}: is not a regular file; give a view spec "
+                                  "(.json) file")
             try:
+                if os.path.getsize(src) > MAX_VIEW_BYTES:
+                    raise IgavoxError(f"{_r(src)}: {os.path.getsize(src)} bytes; a view spec "
+                                      f"is at most {MAX_VIEW_BYTES} bytes")
                 with open(src, "rb") as fh:
                     text = fh.read()
             except OSError as exc:
