@@ -513,3 +513,21 @@ def test_repair_then_the_same_voxelize_command_gives_the_clean_store(tmp_path, c
     assert main(["export", out, "--format", "raw", "-o", raw, "--quiet"]) == 0
     assert "(8 already exported, 0 now)" in capsys.readouterr().out
     assert {n: open(os.path.join(tmp_path, n), "rb").read() for n in exported} == exported
+
+
+@pytest.mark.parametrize("part", ["chunks", "digests"])
+def test_a_record_that_lost_its_chunk_list_or_digests_is_a_problem(store, capsys, part):
+    _edit(store, lambda meta, _root: meta["frames"][2].pop(part))
+    rc, lines = _check(capsys, store)
+    (line,) = _problems(lines, store)
+    assert rc == 1 and "frame 2" in line and f"frames[2].{part}" in line and "missing" in line
+
+
+def test_readers_take_the_totals_from_the_records_not_from_a_hand_edit(store, clean):
+    def swap(meta, _root):
+        for e in meta["field_stats"].values():
+            if e["min"] is not None:
+                e["min"], e["max"] = e["max"] + 10, e["min"] - 10
+    _edit(store, swap)
+    assert VoxelStore.open(store).field_stats == VoxelStore.open(clean).field_stats
+    assert main(["check", store]) == 1

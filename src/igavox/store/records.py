@@ -129,6 +129,13 @@ def record_problems(i: int, r) -> list[tuple[str, str]]:
     for part, (ok, what) in optional.items():
         if part in r:
             out += _map_problems(frame_key(i, part), r[part], ok, what)
+    # a record that names its spec was written with its chunk list and digests: one
+    # without them lost them (by hand), and its chunks could no longer be verified
+    if "spec_digest" in r:
+        for part in ("chunks", "digests"):
+            if part not in r:
+                out.append((frame_key(i, part), "is missing (the record names its spec, "
+                            "so it was written with it)"))
     if "frame" in r:
         out += _diagnostics_problems(frame_key(i, "frame"), r["frame"])
     if "spec_digest" in r and not isinstance(r["spec_digest"], str):

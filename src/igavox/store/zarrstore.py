@@ -244,8 +244,14 @@ class VoxelStore:
 
     @property
     def field_stats(self) -> dict[str, dict[str, Any]]:
-        """Per field ``min``, ``max``, ``units``, ``dtype``, ``inside_voxels`` (done frames)."""
-        return json.loads(json.dumps(self._meta["field_stats"]))
+        """Per field ``min``, ``max``, ``units``, ``dtype``, ``inside_voxels`` (done frames).
+
+        Summed from the frame records, the truth the stored totals are made of: a
+        hand edit of the totals does not change what readers draw (``igavox check``
+        names it).
+        """
+        stats, _ = _totals(self._meta["frames"], self.fields + self._adding())
+        return {k: v for k, v in stats.items() if k in self._meta["field_stats"]}
 
     @property
     def timings(self) -> dict[str, float]:
