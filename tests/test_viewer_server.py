@@ -428,14 +428,14 @@ def test_missing_and_half_written_stores(tmp_path):
         assert request(srv, "/api/frame?field=temp&t=2")[0] == 200
 
 
-def test_damaged_chunk_is_a_500_json(tmp_path):
+def test_damaged_chunk_is_a_409_json_naming_the_check(tmp_path):
     path = make_store(tmp_path / "s.zarr")
     chunk_dir = os.path.join(path, "fields", "temp", "c", "2")
     chunk = next(os.path.join(d, f) for d, _, fs in os.walk(chunk_dir) for f in fs)
     with open(chunk, "wb") as fh:
         fh.write(b"garbage" * 10)
     with ViewerServer(path) as srv:
-        assert_error(srv, "/api/frame?field=temp&t=2", 500, ("frame 2",))
+        assert_error(srv, "/api/frame?field=temp&t=2", 409, ("frame 2", "igavox check"))
         assert request(srv, "/api/frame?field=temp&t=1")[0] == 200     # still serving
 
 

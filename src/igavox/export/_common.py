@@ -228,7 +228,7 @@ def vtk_write(writer, final: str, suffix: str) -> None:
     vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
     try:
         with atomic_file(final, suffix, check=check_vtk_xml) as tmp:
-            writer.SetFileName(tmp)
+            writer.SetFileName(os.fsencode(tmp))   # bytes: names that are not UTF-8 too
             ok = writer.Write()
             code = writer.GetErrorCode()
             if not ok or code or errors:

@@ -18,6 +18,7 @@ from aiohttp import web
 from aiohttp.http_exceptions import HttpProcessingError
 
 from ..errors import IgavoxError
+from ..store.integrity import StoreDamagedError
 from ..view.spec import parse_json
 from .data import BadRequest, NotFound, NotReady, Stale, StoreGone, UnsafePath
 
@@ -34,8 +35,10 @@ class ViewConflict(IgavoxError):
     """The current view no longer fits the store (it changed on disk; HTTP 409)."""
 
 
+#: a damaged frame (a missing or corrupt chunk) is a state of the store the request
+#: conflicts with, not a failure of the server: 409, with the check command to run
 _STATUS = ((BadRequest, 400), (UnsafePath, 403), (NotFound, 404), (NotReady, 409),
-           (ViewConflict, 409), (StoreGone, 503), (Stale, 503))
+           (ViewConflict, 409), (StoreDamagedError, 409), (StoreGone, 503), (Stale, 503))
 
 
 def error_response(status: int, message: str, headers=None) -> web.Response:
