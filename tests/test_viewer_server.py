@@ -639,3 +639,10 @@ def test_the_first_frame_is_prepared_when_the_server_starts(store, monkeypatch,
             c = http.client.HTTPConnection(host, int(port), timeout=30)
             c.request("GET", path)
             assert c.getresponse().read() == body, path
+
+
+def test_a_view_whose_frames_select_none_of_the_store_is_refused(server):
+    n = get_json(server, "/api/meta")[1]["n_frames"]
+    body = json.dumps({"frames": {"start": n + 50}}).encode()
+    assert_error(server, "/api/view", 400, ("frames", "selects no frame"), method="PUT",
+                 body=body)

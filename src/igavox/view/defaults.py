@@ -183,6 +183,9 @@ def resolve(spec: ViewSpec, store, *, size=None) -> ViewSpec:
     if not 0 <= spec.frame < store.n_frames:
         raise IgavoxError(f"{store.path}: frame: {spec.frame} out of range (the store has "
                           f"{store.n_frames} frames)")
+    if not spec.frames.indices(store.n_frames):
+        raise IgavoxError(f"{store.path}: frames: start {spec.frames.start} selects no frame "
+                          f"of the store's {store.n_frames}")
     if spec.field is None:
         if names:
             d["field"] = names[0]
