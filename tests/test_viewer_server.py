@@ -646,3 +646,16 @@ def test_a_view_whose_frames_select_none_of_the_store_is_refused(server):
     body = json.dumps({"frames": {"start": n + 50}}).encode()
     assert_error(server, "/api/view", 400, ("frames", "selects no frame"), method="PUT",
                  body=body)
+
+
+def test_stopping_does_not_wait_for_a_browsers_open_connections(store):
+    import time
+    srv = ViewerServer(store).start()
+    c = http.client.HTTPConnection(srv.host, srv.port, timeout=60)
+    c.request("GET", "/api/meta")
+    c.getresponse().read()                 # the connection stays open (keep-alive)
+    c.request("GET", "/api/frame?field=temp&t=0")
+    t0 = time.perf_counter()
+    srv.stop()
+    assert time.perf_counter() - t0 < 5
+    c.close()

@@ -98,7 +98,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, type=Path, help="results folder")
     ap.add_argument("--only", default=None,
-                    help="glob or substring of case ids or groups to run (default: all)")
+                    help="glob or substring of case ids or groups to run, or @FILE: the "
+                    "ids listed in FILE (default: all)")
     ap.add_argument("--list", action="store_true", help="list the cases and exit")
     ap.add_argument("--jobs", type=int, default=2,
                     help="plain command cases run this many at a time (default 2: the "
@@ -118,7 +119,10 @@ def main(argv=None) -> int:
     dup += sorted({f for f in folders if folders.count(f) > 1})
     if dup:
         raise SystemExit(f"duplicate case ids or folders: {dup}")
-    if args.only:
+    if args.only and args.only.startswith("@"):      # @FILE: the case ids listed in FILE
+        wanted = set(Path(args.only[1:]).read_text().split())
+        cases = [c for c in cases if c.id in wanted]
+    elif args.only:
         pat = args.only
         cases = [c for c in cases if fnmatch.fnmatch(c.id, pat) or fnmatch.fnmatch(c.group, pat)
                  or pat in c.id or pat == c.group]

@@ -114,6 +114,8 @@ class VoxelGrid:
 #: voxels along one axis of a grid, at most (a 2^16-voxel axis is 2^48 voxels: far
 #: beyond any memory; the limit keeps the grid's sizes in integers)
 MAX_VOXELS_PER_AXIS = 65536
+#: |coordinate| at most: the intersection's products of coordinates stay finite
+MAX_COORDINATE = 1e100
 
 
 def make_grid(bounds: np.ndarray, *, resolution: int | None = None,
@@ -142,7 +144,12 @@ def make_grid(bounds: np.ndarray, *, resolution: int | None = None,
         raise IgavoxError(f"ray axis must be x, y or z, not {ray_axis!r}")
     if (resolution is None) == (voxel_size is None):
         raise IgavoxError("give exactly one of resolution and voxel_size")
-    extent = bounds[1] - bounds[0]
+    with np.errstate(over="ignore", invalid="ignore"):
+        extent = bounds[1] - bounds[0]
+    if np.all(np.isfinite(bounds)) and np.abs(bounds).max() > MAX_COORDINATE:
+        raise IgavoxError(f"the model's coordinates reach {np.abs(bounds).max():.3g}: beyond "
+                          f"{MAX_COORDINATE:g}, products of coordinates overflow; rescale "
+                          "the model (other length units)")
     if not np.all(np.isfinite(extent)) or extent.max() <= 0:
         raise IgavoxError(f"cannot size a grid for the bounding box {bounds.tolist()}")
     if resolution is not None:

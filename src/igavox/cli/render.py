@@ -96,7 +96,8 @@ def _render(args, out: str, ext: str, is_dir: bool) -> int:
         raise IgavoxError(f"-o {out!r}: a .png holds one frame, --frames selects "
                           f"{len(frames)}; write a folder (DIR/) or a movie")
     if frames[0] >= n:
-        raise IgavoxError(f"{store.path}: frame {frames[0]} out of range ({n} frames)")
+        raise IgavoxError(f"{args.view + ': ' if args.view else ''}{store.path}: frame "
+                          f"{frames[0]} out of range ({n} frames)")
     done = store.done_frames()
     missing = [i for i in frames if not done[i]]
     if missing:

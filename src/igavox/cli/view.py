@@ -38,7 +38,12 @@ def run(args) -> int:
     if args.view is not None:
         from ..view.spec import ViewSpec
         view = ViewSpec.from_json(args.view)
-    server = ViewerServer(args.store, host=args.host, port=args.port, view=view).start()
+    try:
+        server = ViewerServer(args.store, host=args.host, port=args.port, view=view).start()
+    except IgavoxError as exc:
+        if args.view is None or args.view in str(exc):
+            raise
+        raise IgavoxError(f"{args.view}: {exc}") from None    # the view does not fit the store
     print(f"igavox view: serving {args.store} at {server.url}  (Ctrl-C stops)", flush=True)
     if args.host not in LOOPBACK:
         print(f"igavox view: listening on {args.host}, not only on loopback: anyone who can "

@@ -148,6 +148,9 @@ def build_job(store, *, fields: Sequence[str] | None = None, labels: bool | None
     else:
         names = list(fields)
         labels = bool(labels)
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise IgavoxError(f"--field {twice[0]!r} is given twice; give each field once")
     for n in names:
         if n not in have:
             raise IgavoxError(f"{store.path}: no field {n!r}; the store has "
@@ -191,6 +194,17 @@ def atomic_file(final: str, suffix: str = "", check=None) -> Iterator[str]:
     """:func:`igavox.output.atomic_output` (a checked temporary beside ``final``)."""
     with atomic_output(final, suffix=suffix, check=check) as tmp:
         yield tmp
+
+
+def require_utf8_name(name: str, target: str) -> None:
+    """A ``.pvd`` names its frame files in XML, which holds Unicode only: a file name that
+    is not valid UTF-8 (its bytes arrive as surrogate escapes) cannot be written there."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        safe = name.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+        raise IgavoxError(f"{safe}: not a UTF-8 name; the .pvd names its frame files in "
+                          "XML, which cannot hold it: choose a UTF-8 name") from None
 
 
 def _xml_complete(tail: bytes) -> bool:

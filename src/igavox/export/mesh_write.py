@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import IgavoxError
 from ..output import GuardedFile, fsync_path, prepare_target, target_lock, writing
 from ._common import (ExportReport, Manifest, Ticker, atomic_file, check_target, check_vtk_xml,
-                      refuse_foreign, vtk_write)
+                      refuse_foreign, require_utf8_name, vtk_write)
 from .mesh import VTK_BEZIER_HEXAHEDRON, bezier_frame, to_vtk
 
 __all__ = ["write_mesh"]
@@ -39,6 +39,7 @@ def _vtu(model, mesh, frames, path, overwrite, progress, units):
     folder = pvd[:-4]
     base = os.path.basename(folder)
     man_path = os.path.join(folder, ".igavox-export.json")
+    require_utf8_name(base, pvd)
     check_target(folder, overwrite, man_path)
     refuse_foreign([pvd], man_path, os.path.dirname(os.path.abspath(folder)))
     os.makedirs(folder, exist_ok=True)

@@ -18,7 +18,8 @@ import numpy as np
 
 from ..errors import IgavoxError
 from ._common import (GHOST_NAME, HIDDEN_CELL, ExportJob, ExportReport, Manifest, Ticker,
-                      atomic_file, check_target, check_vtk_xml, refuse_foreign, vtk_write)
+                      atomic_file, check_target, check_vtk_xml, refuse_foreign,
+                      require_utf8_name, vtk_write)
 
 __all__ = ["write", "EXTENSION", "frame_image"]
 
@@ -116,6 +117,7 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
     folder = pvd[: -len(EXTENSION)]
     base = os.path.basename(folder)
     manifest_path = os.path.join(folder, ".igavox-export.json")
+    require_utf8_name(base, pvd)
     check_target(folder, overwrite, manifest_path)
     refuse_foreign([pvd], manifest_path, os.path.dirname(os.path.abspath(folder)))
     if os.path.isfile(folder):

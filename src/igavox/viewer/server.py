@@ -369,7 +369,10 @@ class ViewerServer:
 
     async def _start(self) -> None:
         # aiohttp's own 400s (an unparsable request) are logged at debug only
-        self._runner = web.AppRunner(self.app, access_log=None, logger=protocol_logger())
+        # a browser keeps its connections open: stopping waits for them at most a second
+        # (aiohttp's default is a minute, so Ctrl-C seemed ignored)
+        self._runner = web.AppRunner(self.app, access_log=None, logger=protocol_logger(),
+                                     shutdown_timeout=1.0)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
         try:

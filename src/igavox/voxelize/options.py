@@ -136,6 +136,8 @@ def plan_fields(model, specs: Sequence[str] | None) -> list[FieldPlan]:
         out = name if q == "value" else f"{name}_{q}"
         plans.append(FieldPlan(name=out, source=name, quantity=q, kind=f.kind,
                                location=f.location, units=f.units))
-    if len({p.name for p in plans}) != len(plans):
-        raise IgavoxError("a field is requested twice")
+    names = [p.name for p in plans]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise IgavoxError(f"--field: {twice[0]!r} is requested twice; give each field once")
     return plans

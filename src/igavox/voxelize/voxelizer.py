@@ -17,6 +17,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from ..errors import IgavoxError
 from ..grid import VoxelGrid, make_grid, model_bounds
 from ..jit import compile_seconds, work_clock
 from ..spline.extraction import SIDES, BezierMesh
@@ -97,9 +98,13 @@ class Voxelizer:
         self.elements = ElementTable(model, self.mesh)
         frames = list(range(model.n_frames)) if frames is None else list(frames)
         if grid is None:
-            grid = make_grid(model_bounds(model, self.mesh, frames), resolution=o.resolution
-                             if o.voxel_size is None else None, voxel_size=o.voxel_size,
-                             padding=o.padding, ray_axis=o.ray_axis)
+            try:
+                grid = make_grid(model_bounds(model, self.mesh, frames),
+                                 resolution=o.resolution if o.voxel_size is None else None,
+                                 voxel_size=o.voxel_size, padding=o.padding,
+                                 ray_axis=o.ray_axis)
+            except IgavoxError as exc:        # say which model the grid was sized for
+                raise IgavoxError(f"{model.source}: {exc}") from None
         self.grid = grid
         self.plans = plan_fields(model, o.fields)
         self.faces = FaceTable.of(self.mesh)
