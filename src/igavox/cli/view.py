@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 
@@ -57,4 +58,8 @@ def run(args) -> int:
         pass
     finally:
         server.stop()
-    return 0
+    # the interpreter's exit joins the server's worker threads, and one may be decoding a
+    # frame or loading kernels for seconds more; the view writes nothing, so end now
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
