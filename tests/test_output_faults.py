@@ -156,14 +156,24 @@ def test_kill9_and_ctrl_c_then_the_same_command_completes(writer, store, clean, 
         os.makedirs(d)
         p = subprocess.Popen(_argv(writer, store, d), stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
-        time.sleep(rng.uniform(0.3, max(0.4, wall)))
+        delay = rng.uniform(0.0, max(0.1, wall))
+        if sig != signal.SIGKILL:
+            # Ctrl-C and SIGTERM once igavox writes (its lock or a first file is there):
+            # before, the interpreter is still starting and Python's own handling applies
+            t0 = time.perf_counter()
+            while not os.listdir(d) and p.poll() is None and time.perf_counter() - t0 < 60:
+                time.sleep(0.01)
+            delay *= 0.5
+        time.sleep(delay)
         p.send_signal(sig)
         _, err = p.communicate(timeout=120)
-        if p.returncode != 0 and sig != signal.SIGKILL:
-            # stopped: one line (or Python's default action before igavox started)
-            assert p.returncode in (130, 143, -sig), err
-            if p.returncode > 0:
-                _assert_one_line(err, "run the same command again")
+        if p.returncode == -sig and sig != signal.SIGKILL:
+            # the signal came after the command had finished, while the interpreter ended
+            assert contents(d) == clean_contents, err
+        elif p.returncode != 0 and sig != signal.SIGKILL:
+            # stopped: exit 130 (Ctrl-C) or 143 (SIGTERM) with one line
+            assert p.returncode in (130, 143), err
+            _assert_one_line(err, "run the same command again")
         _assert_complete_or_absent(d, final, clean_contents)
         if writer == "convert" and os.path.exists(os.path.join(d, final)):
             continue        # finished before the signal: convert never replaces a model

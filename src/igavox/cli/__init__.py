@@ -149,12 +149,35 @@ def _main(argv) -> int:
         _drop_stdout()
         _say(f"{command}: error: {where}: {exc.strerror or exc}")
         return 2
+    except Exception as exc:
+        # Ctrl-C while a C extension was being imported (numba's) surfaces as its
+        # ImportError, with the KeyboardInterrupt as its context: still a Ctrl-C
+        stop = _interruption(exc)
+        if stop is None:
+            raise
+        return _stopped(command, stop)
     except KeyboardInterrupt as exc:
-        what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
-        writes = command.split(" ")[-1] in _RESUMABLE
-        _say(f"{command}: {what}" + ("; finished frames are kept, run the same command "
-                                     "again to resume" if writes else ""))
-        return 143 if isinstance(exc, Terminated) else 130
+        return _stopped(command, exc)
+
+
+def _interruption(exc: BaseException) -> KeyboardInterrupt | None:
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def _stopped(command: str, exc: KeyboardInterrupt) -> int:
+    """The line of a command stopped by Ctrl-C or SIGTERM, and its exit code."""
+    what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+    # stopped before the command was known (while starting): say it all the same
+    writes = command == "igavox" or command.split(" ")[-1] in _RESUMABLE
+    _say(f"{command}: {what}" + ("; finished frames are kept, run the same command "
+                                 "again to resume" if writes else ""))
+    return 143 if isinstance(exc, Terminated) else 130
 
 
 def _drop_stdout() -> None:
