@@ -40,7 +40,7 @@ def summary(results: list[dict], meta: dict) -> str:
             ("Cases that are neither ok nor a clear error",
              lambda r: r["outcome"] not in ("ok", "clear error")),
             ("Clear errors with a remark (message, refusal of a valid input, failed rerun)",
-             lambda r: r["outcome"] == "clear error" and r.get("detail"))):
+             lambda r: r["outcome"] == "clear error" and r.get("flags"))):
         lines += ["", f"## {title}", ""]
         for o in OUTCOMES:
             sel = [r for r in results if pick(r) and r["outcome"] == o]
