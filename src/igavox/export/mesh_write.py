@@ -19,7 +19,7 @@ import h5py
 import numpy as np
 
 from ..errors import IgavoxError
-from ..output import GuardedFile, fsync_path, prepare_target, target_lock, writing
+from ..output import GuardedFile, prepare_target, promote, target_lock, writing
 from ._common import (ExportReport, Manifest, Ticker, atomic_file, check_target, check_vtk_xml,
                       refuse_foreign, require_utf8_name, vtk_write)
 from .mesh import VTK_BEZIER_HEXAHEDRON, bezier_frame, to_vtk
@@ -195,19 +195,12 @@ def _vtkhdf(model, mesh, frames, path, overwrite, progress, units):
     finally:
         f.close()                      # cannot fail: the guard swallows write errors
         guard.close()
-    if guard.error is not None:
-        # HDF5 may have lost any block it wrote since the failure (metadata included):
-        # the partial file cannot be trusted, the next run starts it again
-        with contextlib.suppress(OSError):
-            os.remove(partial)
-        guard.check(path)
+    guard.discard_on_error(partial, path)
     with writing(path):
         with h5py.File(partial, "r") as check:     # HDF5 can read back what it wrote
             if int(check["igavox"].attrs["done"]) != T:
                 raise OSError(5, "the file does not hold every frame")
-        fsync_path(partial)
-        os.replace(partial, path)
-        fsync_path(os.path.dirname(os.path.abspath(path)))
+    promote(partial, path)
     return path, (path,), T - done, done, notes
 
 

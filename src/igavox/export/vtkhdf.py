@@ -25,7 +25,7 @@ import h5py
 import numpy as np
 
 from ..errors import IgavoxError
-from ..output import GuardedFile, fsync_path, writing
+from ..output import GuardedFile, promote, writing
 from ._common import GHOST_NAME, HIDDEN_CELL, ExportJob, ExportReport, Ticker
 
 __all__ = ["write", "EXTENSION", "VERSION"]
@@ -231,21 +231,13 @@ def write(job: ExportJob, path: str, *, overwrite: bool = False, progress=None,
     finally:
         f.close()                      # cannot fail: the guard swallows write errors
         guard.close()
-    if guard.error is not None:
-        # HDF5 may have lost any block it wrote since the failure (metadata included):
-        # the partial file cannot be trusted, the next run starts it again
-        with contextlib.suppress(OSError):
-            os.remove(partial)
-        guard.check(path)
+    guard.discard_on_error(partial, path)
     try:
         _verify(partial, path, names, T)
     except IgavoxError:
         with contextlib.suppress(OSError):
             os.remove(partial)
         raise
-    with writing(path):
-        fsync_path(partial)
-        os.replace(partial, path)
-        fsync_path(os.path.dirname(path))
+    promote(partial, path)
     return ExportReport(path=path, format="vtkhdf", files=(path,), frames_written=T - done,
                         frames_skipped=done, seconds=time.perf_counter() - t0)

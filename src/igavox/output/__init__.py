@@ -18,11 +18,11 @@ movies, the native ``.igv`` writer) goes through this package:
 
 from __future__ import annotations
 
-from .atomic import (atomic_output, fsync_path, remove_stale, temporary_name, write_error,
-                     writing)
+from .atomic import (atomic_output, fsync_path, promote, remove_stale, temporary_name,
+                     write_error, writing)
 from .h5guard import GuardedFile
 from .targets import prepare_target, refuse_inside, refuse_inside_store, target_lock
 
-__all__ = ["atomic_output", "fsync_path", "remove_stale", "temporary_name", "write_error",
+__all__ = ["atomic_output", "fsync_path", "promote", "remove_stale", "temporary_name", "write_error",
            "writing", "GuardedFile", "prepare_target", "refuse_inside", "refuse_inside_store",
            "target_lock"]

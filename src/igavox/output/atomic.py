@@ -11,7 +11,8 @@ from typing import Callable, Iterator
 from ..errors import IgavoxError
 
 __all__ = ["atomic_output", "fsync_path", "remove_stale", "temporary_name", "write_error",
-           "writing", "OutputError"]
+           "writing", "OutputError", "process_alive",
+           "promote"]
 
 #: what a temporary's name carries after the target's name: ``.<name>.tmp-<pid><suffix>``
 TMP_TAG = ".tmp-"
@@ -58,12 +59,13 @@ def temporary_name(final: str, suffix: str = "") -> str:
     return os.path.join(d, f".{base}{TMP_TAG}{os.getpid()}{suffix}")
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (one of another user counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
+    except OSError:
         return True
     return True
 
@@ -100,7 +102,7 @@ def remove_stale(final: str) -> list[str]:
         if not n:
             continue
         pid = int(digits[:n])
-        if pid != os.getpid() and not _alive(pid):
+        if pid != os.getpid() and not process_alive(pid):
             _remove(os.path.join(d, name))
             removed.append(os.path.join(d, name))
     return removed
@@ -162,3 +164,11 @@ def atomic_output(final: str, *, suffix: str = "",
     except BaseException:
         _remove(tmp)
         raise
+
+
+def promote(partial: str, final: str) -> None:
+    """Rename a finished, checked ``partial`` to ``final``, flushed to the disk first."""
+    with writing(final):
+        fsync_path(partial)
+        os.replace(partial, final)
+        fsync_path(os.path.dirname(os.path.abspath(final)))

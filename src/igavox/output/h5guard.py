@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 from .atomic import write_error
 
 __all__ = ["GuardedFile"]
@@ -56,6 +59,15 @@ class GuardedFile:
 
     def flush(self) -> None:
         pass                                       # unbuffered: nothing to flush
+
+    def discard_on_error(self, partial: str, path: str) -> None:
+        """After a failed write remove ``partial`` and raise: HDF5 may have lost any
+        block it wrote since the failure (metadata included), so the file cannot be
+        trusted and the next run starts it again."""
+        if self.error is not None:
+            with contextlib.suppress(OSError):
+                os.remove(partial)
+            self.check(path)
 
     def check(self, path: str) -> None:
         """Raise the first write error as one line naming ``path``."""

@@ -23,6 +23,7 @@ import time
 import filelock
 
 from ..errors import IgavoxError
+from ..output.atomic import process_alive
 
 __all__ = ["StoreLock", "LOCK_NAME", "OWNER_NAME", "StoreLockedError"]
 
@@ -34,16 +35,6 @@ class StoreLockedError(IgavoxError):
     """Another process holds the store's writer lock."""
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True
-    return True
-
-
 def _owner_text(directory: str) -> str:
     """Who holds the lock, from the owner record ("another process" if it is stale)."""
     try:
@@ -53,7 +44,7 @@ def _owner_text(directory: str) -> str:
     except (OSError, ValueError, KeyError, TypeError):
         return "another process"
     local = host == socket.gethostname()
-    if local and not _alive(pid):   # left by an earlier writer; the holder has not yet written
+    if local and not process_alive(pid):   # left by an earlier writer; the holder has not yet written
         return "another process"
     where = "" if local else f" on {host}"
     cmd = str(o.get("command", ""))[:80]
