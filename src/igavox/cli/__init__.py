@@ -204,4 +204,14 @@ def _entry() -> None:  # pragma: no cover - console script
     # every igavox writer does, never leave it to the garbage collector.)
     import gc
     gc.freeze()
+    if code in (130, 143):
+        # A Ctrl-C that passed through code an extension ran with PyRun_* (an import
+        # under way, VTK's or HDF5's callbacks) leaves the interpreter's own "unhandled
+        # KeyboardInterrupt" mark set, and Python then ends by SIGINT whatever the exit
+        # status: a stopped command has cleaned up by now, so it ends here, with its
+        # status.
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)
     sys.exit(code)
