@@ -16,6 +16,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -136,6 +137,46 @@ def test_kill9_at_random_points_resumes_bit_identical(tmp_path, reference, mode)
     out = str(tmp_path / "k.zarr")
     outcomes = _kill_at_random(out, signal.SIGKILL, rng.uniform(0.05, wall, 2), mode)
     assert all(rc in (-signal.SIGKILL, 0) for rc, _ in outcomes), outcomes
+    assert_same_store(out, ref)
+    assert leftovers(tmp_path) == []
+
+
+_WRITE_STALLS = """
+import os, sys, threading, time
+import zarr.storage._local as local
+from igavox.cli import main
+real = local._put
+def put(path, value, exclusive=False):
+    if "/c/3/" in str(path).replace(os.sep, "/"):      # frame 3's first chunk
+        with open(sys.argv[1] + ".tmp", "w") as f:
+            f.write(" ".join(sorted(t.name for t in threading.enumerate())))
+        os.replace(sys.argv[1] + ".tmp", sys.argv[1])
+        time.sleep(120)                                  # killed here
+    return real(path, value, exclusive)
+local._put = put
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize("mode", ["sequential", "batch"])
+def test_kill9_while_the_writer_thread_writes_keeps_complete_frames(tmp_path, reference, mode):
+    ref, _ = reference
+    out, marker = str(tmp_path / "w.zarr"), str(tmp_path / "writing")
+    p = subprocess.Popen([sys.executable, "-c", _WRITE_STALLS, marker, "voxelize", MODEL,
+                          "-o", out, *ARGS, "--mode", mode],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t_end = time.time() + 240
+    while not os.path.exists(marker) and p.poll() is None and time.time() < t_end:
+        time.sleep(0.02)
+    assert os.path.exists(marker), p.communicate()[1]
+    time.sleep(0.5)                       # the compute of the next frames goes on meanwhile
+    p.kill()
+    p.communicate(timeout=60)
+    # the chunks were written from the writer thread, beside the compute
+    assert "igavox-store-writer" in open(marker).read().split()
+    assert list(np.flatnonzero(VoxelStore.open(out).done_frames())) == [0, 1, 2]
+    r = _run("voxelize", MODEL, "-o", out, *ARGS, "--mode", mode)
+    assert r.returncode == 0, r.stderr
     assert_same_store(out, ref)
     assert leftovers(tmp_path) == []
 

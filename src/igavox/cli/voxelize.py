@@ -82,6 +82,15 @@ def format_table(report) -> str:
         rows.append((k.replace("_", " "), f"{v:.3f}", f"{v / n:.4f}"))
     total = sum(report.seconds_per_phase.values())
     rows.append(("total", f"{total:.3f}", f"{total / n:.4f}"))
+    # what the user waited: less than the total when the store writes ran beside the
+    # compute (or, with --dask, the workers ran side by side)
+    wall = report.wall_seconds
+    if wall > 0:
+        rows.append(("wall", f"{wall:.3f}", f"{wall / n:.4f}"))
+        if report.hidden_seconds > 0:
+            h = report.hidden_seconds
+            rows.append(("hidden (overlap)" if not report.dask else "hidden (parallel)",
+                         f"{h:.3f}", f"{h / n:.4f}"))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"{a:<{w}}  {b:>10}  {c:>10}" for a, b, c in rows)
 

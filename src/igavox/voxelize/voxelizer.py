@@ -66,9 +66,10 @@ class Voxelizer:
     frames : sequence of int, optional
         Frames the grid must cover (default: all).
     reuse_outputs : bool
-        Return the same output arrays from every call (overwritten by the next
-        frame): saves the page faults of fresh 100 MB arrays per frame when the
-        caller is done with a frame before asking for the next (sequential mode).
+        Return output arrays from a ring of ``in_flight`` sets, each overwritten
+        ``in_flight`` frames later: saves the page faults of fresh 100 MB arrays
+        per frame when the caller is done with a frame by then (sequential mode:
+        one frame written while the next is computed).
     backend : {"cpu", "cuda", "auto"}
         Where the ray stages run (:mod:`igavox.voxelize.cuda`); ``auto`` takes a
         usable GPU, else the CPU.  The values agree to float rounding.
@@ -76,7 +77,8 @@ class Voxelizer:
         GPU batch mode: :meth:`frame` returns while the frame's copies to the
         host are still running; :meth:`VoxelFrame.ready` completes it.
     in_flight : int
-        GPU batch mode: frames whose outputs the device keeps at once.
+        Frames whose outputs are alive at once: the sets of reused outputs (CPU and
+        GPU), and in GPU batch mode the frames whose outputs the device keeps.
     orientation : (n_patches,) float64, optional
         The patches' handedness (+1 / -1) if known (a Dask worker gets the
         driver's); by default from the first frame voxelized.
@@ -89,8 +91,9 @@ class Voxelizer:
         from .cuda import resolve_backend
         self.backend, self.backend_name = resolve_backend(backend)
         self.defer = defer and self.backend == "cuda"
-        #: frames whose outputs the GPU keeps at once (batch mode: the queue depth + 2)
-        self.in_flight = max(1, int(in_flight)) if self.defer else 1
+        #: frames whose outputs are alive at once (one written while the next is
+        #: computed: 2; GPU batch mode: the queue depth + 2)
+        self.in_flight = max(1, int(in_flight))
         self.model = model
         self.options = options or VoxelizeOptions()
         o = self.options

@@ -169,7 +169,7 @@ def _inside_voxels(vox, frames) -> int:
 
 
 def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: str,
-                        store_xi: bool) -> MemoryEstimate:
+                        store_xi: bool, overlap: bool = True) -> MemoryEstimate:
     """Peak memory of voxelizing ``frames`` with the :class:`Voxelizer` ``vox``.
 
     Parameters
@@ -182,6 +182,9 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
         The batch queue's budget (bytes).
     dtype : {"float32", "float16"}
     store_xi : bool
+    overlap : bool
+        Sequential mode: one frame is written while the next is computed (two
+        frames' outputs alive).
 
     Returns
     -------
@@ -199,7 +202,8 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
         in_flight = batch_depth(frame_bytes(g, P, store_xi), memory_limit) + 2
         labels_own = N * L
     else:
-        in_flight, labels_own = 1, 0
+        # sequential: the frame computed and, with the overlap, the one being written
+        in_flight, labels_own = (2 if overlap and len(frames) > 1 else 1), 0
     V = _inside_voxels(vox, frames)
     nf = vox.field_inputs.n_cp_columns if vox.options.interp == "exact" else 0
     # compact per-voxel buffers (voxel, patch, u, status, field columns), grown by 1.25,

@@ -12,8 +12,6 @@ it finished.
 from __future__ import annotations
 
 import os
-import queue
-import threading
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -51,6 +49,15 @@ class RunReport:
     dask: dict | None = None
     #: where the ray stages ran ("cpu", or "cuda: <GPU name>")
     backend: str = "cpu"
+    #: seconds from the first frame started to the last frame committed: what the user
+    #: waited for the frames (compiles included), less than the phases' sum when the
+    #: store writes overlap the compute
+    wall_seconds: float = 0.0
+    #: whether the store writes ran beside the compute (a writer thread)
+    overlapped: bool = False
+    #: seconds of phase work the overlap hid: the phases' sum (compiles apart) less the
+    #: wall time (its compiles apart)
+    hidden_seconds: float = 0.0
 
 
 def _refusal(path, est, avail, limit_name, *, options, mode, store_xi, n_fields) -> str:
@@ -212,10 +219,16 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         input_checksum=model_checksum(model), igavox_version=__version__,
         length_unit=str(model.metadata.get("length_unit", "")),
         time_unit=str(model.metadata.get("time_unit", "")))
-    # memory: estimated from the grid, fields and mode before anything is allocated
+    # memory: estimated from the grid, fields and mode before anything is allocated; a
+    # sequential run writes one frame while it computes the next when two fit
+    overlap = dask is None and len(frames) > 1
     est = estimate_run_memory(vox, frames=frames, mode=mode, memory_limit=memory_limit,
-                              dtype=dtype, store_xi=options.store_xi)
+                              dtype=dtype, store_xi=options.store_xi, overlap=overlap)
     avail, limit_name = available_memory()
+    if overlap and mode == "sequential" and avail is not None and est.added > avail:
+        overlap = False
+        est = estimate_run_memory(vox, frames=frames, mode=mode, memory_limit=memory_limit,
+                                  dtype=dtype, store_xi=options.store_xi, overlap=False)
     if check_memory and avail is not None and est.added > avail:
         raise IgavoxError(_refusal(path, est, avail, limit_name, options=options, mode=mode,
                                    store_xi=options.store_xi, n_fields=len(vox.plans)))
@@ -226,6 +239,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         resumed = spec.n_frames - len(pending)
         totals = dict.fromkeys(PHASES + ("store_write",), 0.0)
         dask_info = None
+        t_frames, compile_frames = time.perf_counter(), compile_seconds()
         if dask is not None:
             done, dask_info = _run_frames_dask(vox, store, frames, pending, dask=dask,
                                                loader=loader, totals=totals,
@@ -233,10 +247,17 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         else:
             depth = batch_depth(frame_bytes(vox.grid, len(vox.plans), options.store_xi),
                                 memory_limit)
-            # GPU output slots: the frames queued, the one being written, the one computed
-            vox.in_flight = depth + 2 if vox.defer else 1
+            # output slots: the frames queued, the one being written, the one computed
+            if vox.defer:
+                vox.in_flight = depth + 2
+            elif mode == "sequential":
+                vox.in_flight = 2 if overlap else 1
             done = _run_frames(vox, store, frames, pending, mode=mode, totals=totals,
-                               progress=progress, resumed=resumed, depth=depth)
+                               progress=progress, resumed=resumed, depth=depth,
+                               overlap=overlap)
+        wall = time.perf_counter() - t_frames
+        work = sum(v for k, v in totals.items() if k != "compile")
+        hidden = max(0.0, work - (wall - (compile_seconds() - compile_frames)))
         if not store.pending():
             store.finalize()
         # the setup's compiles too (grid, tables), not only those inside the frames
@@ -256,7 +277,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                      frames_resumed=resumed, seconds_per_phase=totals,
                      stats=store_totals(store), grid=vox.grid.to_dict(), how=store.how,
                      memory={**est.to_dict(), "available": avail, "limit": limit_name},
-                     dask=dask_info, backend=vox.backend_name)
+                     dask=dask_info, backend=vox.backend_name, wall_seconds=wall,
+                     overlapped=overlap and done > 1, hidden_seconds=hidden)
 
 
 def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progress,
@@ -280,8 +302,15 @@ def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progr
     return done, info
 
 
-def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed, depth) -> int:
-    """Voxelize and write the ``pending`` stored frames; returns how many were written."""
+def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed, depth,
+                overlap=True) -> int:
+    """Voxelize and write the ``pending`` stored frames; returns how many were written.
+
+    With ``overlap`` (and two frames or more), a writer thread writes each frame
+    while the next is computed (:class:`~igavox.voxelize.jobs.writer.FrameWriter`):
+    sequential mode keeps two frames alive, batch mode ``depth + 2``.
+    """
+    from .writer import FrameWriter
     done = 0
     t_start = work_clock()   # the ETA counts frame time, not a first run's compile
     n_total = store.n_frames
@@ -303,36 +332,14 @@ def _run_frames(vox, store, frames, pending, *, mode, totals, progress, resumed,
         if progress is not None:
             progress(resumed + done, n_total, (work_clock() - t_start) / max(done, 1))
 
-    if mode == "sequential" or len(pending) < 2:
+    if not overlap or len(pending) < 2:
         for i in pending:
             write(i, vox.frame(frames[i]))
             tick()
-        return done
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    failure: list[BaseException] = []
-
-    def writer():
-        while True:
-            item = q.get()
-            if item is None:
-                return
-            try:
-                if not failure:
-                    write(*item)
-                    tick()
-            except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
-                failure.append(exc)
-
-    th = threading.Thread(target=writer, name="igavox-store-writer", daemon=True)
-    th.start()
-    try:
-        for i in pending:
-            if failure:
-                break
-            q.put((i, vox.frame(frames[i])))
-    finally:
-        q.put(None)
-        th.join()
-    if failure:
-        raise failure[0]
+    else:
+        slots = 2 if mode == "sequential" else depth + 2
+        with FrameWriter(write, slots=slots, done=tick) as writer:
+            for i in pending:
+                writer.reserve()
+                writer.submit(i, vox.frame(frames[i]))
     return done

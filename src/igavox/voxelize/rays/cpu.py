@@ -51,8 +51,11 @@ class CpuRays:
         #: the extraction of the frame voxelized last (its buffers serve the next frame)
         self.bez = None
         self._folds = None
-        self._labels = None
-        self._outputs: dict[str, np.ndarray] = {}
+        #: with ``reuse_outputs``: ``vox.in_flight`` sets of dense outputs used in turn, so
+        #: that the store writes one frame's arrays while the next frame fills another set
+        self._slot = -1
+        self._labels: dict[int, np.ndarray] = {}
+        self._outputs: dict[tuple[str, int], np.ndarray] = {}
         self._compact: dict[str, np.ndarray] = {}
 
     # ---------------------------------------------------------------- buffers
@@ -69,9 +72,10 @@ class CpuRays:
         """A dense output array (reused across frames with ``reuse_outputs``)."""
         if not self.vox.reuse_outputs:
             return np.full(shape, fill, dtype)
-        a = self._outputs.get(name)
+        key = (name, self._slot)
+        a = self._outputs.get(key)
         if a is None or a.shape != shape or a.dtype != dtype:
-            a = self._outputs[name] = np.empty(shape, dtype)
+            a = self._outputs[key] = np.empty(shape, dtype)
         a.fill(fill)
         return a
 
@@ -91,11 +95,14 @@ class CpuRays:
         return self._folds
 
     def allocate(self) -> None:
+        """Start a frame: the next set of outputs, its labels zeroed."""
         Z, Y, X = self.vox.grid.array_shape
-        if self._labels is None:
-            self._labels = np.zeros(Z * Y * X, self.vox.labels_dtype)
+        self._slot = (self._slot + 1) % max(1, self.vox.in_flight)
+        labels = self._labels.get(self._slot)
+        if labels is None:
+            self._labels[self._slot] = np.zeros(Z * Y * X, self.vox.labels_dtype)
         else:
-            self._labels[:] = 0
+            labels[:] = 0
 
     def run(self, t, pts, bez, nets, net_ptr, cr, clock) -> RayOutputs:
         """Infill, inversion and fields of frame ``t``."""
@@ -103,7 +110,7 @@ class CpuRays:
         o, g, L = vox.options, vox.grid, self.layout
         Z, Y, X = g.array_shape
         c3 = clock()
-        labels = self._labels
+        labels = self._labels[self._slot]
         H_ = cr.n_crossings
         k0 = np.empty(H_, np.int64)
         k1 = np.empty(H_, np.int64)
