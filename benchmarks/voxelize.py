@@ -10,6 +10,13 @@ the store write) are per-frame medians, robust to a noisy shared machine.
 
     python benchmarks/voxelize.py                       # the full matrix (slow)
     python benchmarks/voxelize.py --demos heart --resolutions 256 --frames 4
+
+``frame_wall_s_per_frame`` is what the user waits per frame (the run's wall
+time less its one-time setup); ``wall_over_compute`` compares it with the
+compute alone (1.0: the store write entirely hidden behind the compute).
+``--baseline SRC`` runs every configuration also with the igavox found in
+``SRC`` (e.g. a ``git worktree`` of an older commit), interleaved with the
+current code ``--repeats`` times, and adds ``baseline`` ratios.
 """
 
 from __future__ import annotations
@@ -84,6 +91,8 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
             "phase_s_median": median,
             "compute_s_median": statistics.median(compute),
             "compute_s_min": min(compute),
+            "compute_s_per_frame": sum(compute) / n,
+            "wall_over_compute": (wall - setup) / n / max(sum(compute) / n, 1e-9),
             "newton_evaluations_per_voxel": statistics.median(
                 r["frame"].get("newton_iterations_per_voxel", 0.0) for r in frame_recs),
             "inside_voxels_per_frame": inside,
@@ -97,6 +106,42 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+_KEY = ("demo", "resolution", "mode", "intersect", "interp")
+
+
+def _child(d, r, mode, method, interp, args, src) -> dict:
+    """One configuration in a child process (its own peak RSS); ``src``: whose igavox."""
+    cmd = [sys.executable, __file__, "--one", d, str(r), mode, method, interp,
+           "--frames", str(args.frames), "--dtype", args.dtype]
+    env = dict(os.environ)
+    if src:
+        env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if p.returncode:
+        return {"demo": d, "resolution": r, "mode": mode, "intersect": method,
+                "interp": interp, "error": p.stderr.strip().splitlines()[-1:]}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _against(results, baseline) -> list[dict]:
+    """Per configuration: medians over the repeats, current / baseline."""
+    out = []
+    keys = sorted({tuple(a[k] for k in _KEY) for a in results if "error" not in a})
+    for key in keys:
+        def med(rows, name):
+            vals = [a[name] for a in rows if "error" not in a
+                    and tuple(a[k] for k in _KEY) == key]
+            return statistics.median(vals) if vals else None
+        row = dict(zip(_KEY, key))
+        for name in ("frame_wall_s_per_frame", "compute_s_per_frame", "wall_over_compute",
+                     "peak_rss_mb"):
+            cur, base = med(results, name), med(baseline, name)
+            row[name] = {"current": cur, "baseline": base,
+                         "ratio": cur / base if cur is not None and base else None}
+        out.append(row)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--demos", nargs="+", default=["heart", "aorta"])
@@ -106,6 +151,11 @@ def main(argv=None) -> int:
     ap.add_argument("--interps", nargs="+", default=["exact", "nearest"])
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--dtype", default="float16")
+    ap.add_argument("--baseline", metavar="SRC",
+                    help="also run every configuration with the igavox package in SRC "
+                         "(a folder holding igavox/), interleaved with this one")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of each configuration (and of the baseline), interleaved")
     ap.add_argument("--one", nargs=5, metavar=("DEMO", "R", "MODE", "METHOD", "INTERP"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -113,21 +163,18 @@ def main(argv=None) -> int:
         d, r, mode, method, interp = args.one
         print(json.dumps(one(d, int(r), mode, method, interp, args.frames, args.dtype)))
         return 0
-    results = []
+    results, baseline = [], []
+    codes = [("current", None)] + ([("baseline", os.path.abspath(args.baseline))]
+                                   if args.baseline else [])
     for d in args.demos:
         for r in args.resolutions:
             for mode in args.modes:
                 for method in args.methods:
                     for interp in args.interps:
-                        cmd = [sys.executable, __file__, "--one", d, str(r), mode, method,
-                               interp, "--frames", str(args.frames), "--dtype", args.dtype]
-                        p = subprocess.run(cmd, capture_output=True, text=True)
-                        if p.returncode:
-                            results.append({"demo": d, "resolution": r, "mode": mode,
-                                            "intersect": method, "interp": interp,
-                                            "error": p.stderr.strip().splitlines()[-1:]})
-                        else:
-                            results.append(json.loads(p.stdout.strip().splitlines()[-1]))
+                        for _ in range(args.repeats):
+                            for code, src in codes:
+                                got = _child(d, r, mode, method, interp, args, src)
+                                (results if code == "current" else baseline).append(got)
     ratios = []
     for a in results:
         if a.get("intersect") != "watertight" or "error" in a:
@@ -141,10 +188,19 @@ def main(argv=None) -> int:
                                  / a["phase_s_per_frame"]["intersection"],
                                  "parity_defects_newton": b["parity_defects"],
                                  "parity_defects_watertight": a["parity_defects"]})
-    json.dump({"benchmark": "voxelize", **describe(), "cpus": os.cpu_count(), "results": results,
-               "ratios": ratios,
-               "targets_256R": {"heart_nearest_s_per_frame": 0.45, "heart_exact_s_per_frame": 1.0,
-                                "aorta_s_per_frame": 0.9, "sequential_peak_rss_mb": 1024,
+    out = {"benchmark": "voxelize", **describe(), "cpus": os.cpu_count(),
+           "load_average": os.getloadavg(), "results": results, "ratios": ratios}
+    if args.baseline:
+        out["baseline_src"] = os.path.abspath(args.baseline)
+        out["baseline_results"] = baseline
+        out["against_baseline"] = _against(results, baseline)
+    json.dump({**out,
+               # frame wall time, sequential, a quiet machine (the paper's V100 heart
+               # nearest: 0.45 s per frame)
+               "targets_256R": {"heart_nearest_wall_s_per_frame": 0.45,
+                                "heart_exact_wall_s_per_frame": 0.8,
+                                "aorta_wall_s_per_frame": 0.5,
+                                "wall_over_compute": 1.15, "sequential_peak_rss_mb": 1024,
                                 "float16_bytes_per_inside_voxel_and_field": 1.0}},
               sys.stdout, indent=1)
     print()

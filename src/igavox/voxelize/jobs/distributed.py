@@ -35,11 +35,14 @@ import numpy as np
 
 from ...errors import IgavoxError
 
-__all__ = ["local_cluster", "parse_dask_address", "run_frames_dask", "worker_cache_info"]
+__all__ = ["local_cluster", "parse_dask_address", "run_frames_dask", "worker_cache_info",
+           "ClusterStart"]
 
 # worker side: run key -> {"vox", "lock", "setup_seconds", "frames"}; one run kept
 _CACHE: dict[str, dict[str, Any]] = {}
 _CACHE_LOCK = threading.Lock()
+# worker side: the model a warm-up loaded before the run's setup arrived: (token, model)
+_PRELOADED: list = []
 
 
 def parse_dask_address(spec) -> tuple[str, Any]:
@@ -101,20 +104,102 @@ def _client(spec):
         except Exception as exc:  # noqa: BLE001 - any start failure is one user-facing line
             raise IgavoxError(f"--dask local:{value}: cannot start a local cluster "
                               f"({type(exc).__name__}: {exc})") from None
+        # not `with Client(...)`: the client may be closed from another thread than the
+        # one that opened it (ClusterStart), and as a context manager it is the default
+        # client of its thread's context only
         try:
-            with distributed.Client(cluster) as client:
+            client = distributed.Client(cluster, set_as_default=False)
+            try:
                 yield client, {"address": cluster.scheduler_address,
                                "cluster": f"local:{value}"}
+            finally:
+                client.close()
         finally:
             cluster.close()
         return
     try:
-        client = distributed.Client(value, timeout="20s")
+        client = distributed.Client(value, timeout="20s", set_as_default=False)
     except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError ...
         raise IgavoxError(f"--dask {value}: cannot connect to the Dask scheduler "
                           f"({type(exc).__name__}: {exc})") from None
-    with client:
+    try:
         yield client, {"address": value, "cluster": "scheduler"}
+    finally:
+        client.close()
+
+
+def _loader_token(loader) -> str | None:
+    if loader is None:
+        return None
+    try:
+        return hashlib.sha256(pickle.dumps(loader)).hexdigest()[:24]
+    except Exception:  # noqa: BLE001 - an unpicklable loader cannot reach a worker anyway
+        return None
+
+
+def _warm_worker(loader, token) -> float:
+    """Worker: load the voxelizer's kernels from numba's cache and the model, before the
+    run's setup arrives (while the driver prepares it); returns the seconds spent."""
+    t0 = time.perf_counter()
+    from ...precompile import _dispatcher, _parse, planned
+    for name, sig in planned("voxelize"):
+        with contextlib.suppress(Exception):       # a kernel not loaded now loads later
+            _dispatcher(name).compile(_parse(sig))
+    if loader is not None and token is not None:
+        with _CACHE_LOCK:
+            if not (_PRELOADED and _PRELOADED[0] == token):
+                model = loader()
+                _PRELOADED[:] = [token, model]
+    return time.perf_counter() - t0
+
+
+class ClusterStart:
+    """Start the cluster of ``--dask`` in a thread while the driver prepares the run.
+
+    The cluster's processes start, and each worker loads igavox's kernels and (with
+    a ``loader``) the model, while the driver builds its grid and tables: the first
+    frames start on warm workers.  :meth:`get` waits for it; :meth:`close` shuts
+    a local cluster down (also one still starting).
+    """
+
+    def __init__(self, spec, *, loader=None):
+        self.spec = spec
+        self.loader = loader
+        self._stack = contextlib.ExitStack()
+        self._result = None
+        self._error: BaseException | None = None
+        self.seconds = {"cluster_start_seconds": 0.0, "warm_seconds": 0.0}
+        self._thread = threading.Thread(target=self._start, name="igavox-dask-start",
+                                        daemon=True)
+        self._thread.start()
+
+    def _start(self) -> None:
+        try:
+            t0 = time.perf_counter()
+            client, where = self._stack.enter_context(_client(self.spec))
+            t1 = time.perf_counter()
+            self.seconds["cluster_start_seconds"] = t1 - t0
+            warm = client.run(_warm_worker, self.loader, _loader_token(self.loader))
+            self.seconds["warm_seconds"] = time.perf_counter() - t1
+            self.seconds["worker_warm_seconds"] = dict(warm)
+            self._result = (client, where)
+        except BaseException as exc:  # noqa: BLE001 - raised again by get()
+            self._error = exc
+
+    def _join(self) -> None:
+        while self._thread.is_alive():       # short waits: Ctrl-C reaches the caller
+            self._thread.join(timeout=0.1)
+
+    def get(self):
+        """``(client, where)`` once the cluster is up and warm; raises what failed."""
+        self._join()
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+    def close(self) -> None:
+        self._join()
+        self._stack.close()
 
 
 def _run_key(checksum: str, options: dict, grid, frames) -> str:
@@ -140,7 +225,12 @@ def _worker_state(setup: dict, model_ref):
         if setup.get("numba_threads"):
             import numba
             numba.set_num_threads(min(int(setup["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
-        model = model_ref if model_ref is not None else setup["loader"]()
+        model = model_ref
+        if model is None:
+            token = _loader_token(setup["loader"])
+            pre = _PRELOADED[:] if _PRELOADED else [None, None]
+            _PRELOADED.clear()
+            model = pre[1] if token is not None and pre[0] == token else setup["loader"]()
         got = model_checksum(model)
         if got != setup["checksum"]:
             # another machine may see other files at the same path
@@ -190,7 +280,7 @@ def worker_cache_info() -> dict[str, int]:
 
 def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
                     loader: Callable[[], Any] | None, totals: dict,
-                    tick: Callable[[], None]) -> dict:
+                    tick: Callable[[], None], started: ClusterStart | None = None) -> dict:
     """Driver: voxelize the ``pending`` stored frames on a Dask cluster into ``store``.
 
     Parameters
@@ -210,6 +300,8 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
         Seconds per phase, incremented from each committed record.
     tick : callable
         Called after each committed frame.
+    started : ClusterStart, optional
+        The cluster of ``dask``, started (and warmed) beforehand; closed by the caller.
 
     Returns
     -------
@@ -234,7 +326,15 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
         setup["numba_threads"] = max(1, (os.cpu_count() or 1) // n_local)
     info: dict[str, Any] = {"workers": {}, "setup_seconds": {},
                             "model": "loader" if loader is not None else "scattered"}
-    with _client(dask) as (client, where):
+    t0 = time.perf_counter()
+    commit_s = 0.0
+    with contextlib.ExitStack() as stack:
+        if started is not None:
+            client, where = started.get()
+            info.update(started.seconds, waited_for_cluster_seconds=time.perf_counter() - t0)
+        else:
+            client, where = stack.enter_context(_client(dask))
+            info["cluster_start_seconds"] = time.perf_counter() - t0
         info.update(where)
         model_ref = None
         if loader is None:
@@ -243,7 +343,7 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
         futs = {client.submit(_frame_task, setup, model_ref, i, frames[i], pure=False,
                               key=f"igavox-frame-{i}-{token}"): i for i in pending}
         try:
-            for batch in distributed.as_completed(list(futs)).batches():
+            for batch in distributed.as_completed(list(futs), loop=client.loop).batches():
                 records = {}
                 for f in batch:
                     i = futs.pop(f)
@@ -261,7 +361,10 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
                         info["setup_seconds"][out["worker"]] = out["setup_seconds"]
                     if out["record"] is not None:
                         records[i] = out["record"]
+                c0 = time.perf_counter()
                 store.commit_frames(records)
+                commit_s += time.perf_counter() - c0
+                info.setdefault("first_frame_seconds", time.perf_counter() - t0)
                 for rec in records.values():
                     for k, v in rec["timings"].items():
                         totals[k] = totals.get(k, 0.0) + v
@@ -271,4 +374,5 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
                 client.cancel(list(futs))
             if model_ref is not None:
                 model_ref.release()
+            info["commit_seconds"] = commit_s
     return info

@@ -181,15 +181,6 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         Bad options, a store with other settings or held by another writer,
         not enough memory (by the estimate, or when an allocation fails).
     """
-    from ...version import __version__
-    from ...store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
-    from .memory import (
-        available_memory,
-        batch_depth,
-        estimate_run_memory,
-        format_bytes,
-        frame_bytes,
-    )
     if mode not in ("sequential", "batch"):
         raise IgavoxError(f"--mode must be sequential or batch, not {mode!r}")
     if dask is not None:
@@ -202,6 +193,34 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
             raise IgavoxError("--backend cuda|auto does not apply to --dask (the workers "
                               "run the CPU kernels)")
     compile_start = compile_seconds()   # numba compiles (a first run) book apart
+    started = None
+    if dask is not None:
+        # the cluster starts and its workers load the kernels (and the model) while
+        # this process builds the grid and the tables
+        from .distributed import ClusterStart
+        started = ClusterStart(dask, loader=loader)
+    try:
+        return _run(model, path, options=options, frames=frames, mode=mode,
+                    memory_limit=memory_limit, dtype=dtype, overwrite=overwrite, wait=wait,
+                    check_memory=check_memory, progress=progress, dask=dask, loader=loader,
+                    backend=backend, started=started, compile_start=compile_start)
+    finally:
+        if started is not None:
+            started.close()
+
+
+def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, wait,
+         check_memory, progress, dask, loader, backend, started, compile_start) -> RunReport:
+    """:func:`run_voxelize` once its options are checked (and the cluster is starting)."""
+    from ...version import __version__
+    from ...store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
+    from .memory import (
+        available_memory,
+        batch_depth,
+        estimate_run_memory,
+        format_bytes,
+        frame_bytes,
+    )
     # the grid covers every frame of the model, not only the selected ones, so that
     # stores of different frame ranges of one animation line up voxel for voxel
     vox = Voxelizer(model, options, reuse_outputs=(mode == "sequential"), backend=backend,
@@ -243,7 +262,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         if dask is not None:
             done, dask_info = _run_frames_dask(vox, store, frames, pending, dask=dask,
                                                loader=loader, totals=totals,
-                                               progress=progress, resumed=resumed)
+                                               progress=progress, resumed=resumed,
+                                               started=started)
         else:
             depth = batch_depth(frame_bytes(vox.grid, len(vox.plans), options.store_xi),
                                 memory_limit)
@@ -282,7 +302,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
 
 
 def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progress,
-                     resumed) -> tuple[int, dict | None]:
+                     resumed, started=None) -> tuple[int, dict | None]:
     """The ``pending`` frames on a Dask cluster; returns (frames written, cluster info)."""
     from .distributed import run_frames_dask
     if not pending:
@@ -298,7 +318,7 @@ def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progr
                      (time.perf_counter() - t_start) / max(done, 1))
 
     info = run_frames_dask(vox, store, frames, pending, dask=dask, loader=loader,
-                           totals=totals, tick=tick)
+                           totals=totals, tick=tick, started=started)
     return done, info
 
 
