@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import FormatError, ModelError, where
 from ..model import Field, Model, Patch, _validate_patch
 
-__all__ = ["read", "write", "sniff", "read_file", "GismoFrames"]
+__all__ = ["read", "write", "sniff", "read_file", "GismoFrames", "coefs_to_grid"]
 
 _DECL = re.compile(r"<\?xml\s[^>]*\?>")
 _ENCODING = re.compile(rb"<\?xml\s[^>]*encoding\s*=\s*[\"']([A-Za-z0-9._-]+)")
@@ -43,6 +43,12 @@ _FIELD_DIMS = (1, 3, 6)
 def sniff(path, head: bytes) -> bool:
     """True when ``head`` (the first bytes of a file) looks like G+Smo XML."""
     return bool(_ROOT.search(head)) and (b"<Geometry" in head or b"<MultiPatch" in head)
+
+
+def coefs_to_grid(coefs, shape) -> np.ndarray:
+    """G+Smo coefs (u fastest, then v, then w) ``(nu*nv*nw, C)`` to ``(nu, nv, nw, C)``."""
+    nu, nv, nw = shape
+    return np.asarray(coefs, dtype=np.float64).reshape(nw, nv, nu, -1).transpose(2, 1, 0, 3)
 
 
 # ------------------------------------------------------------------ parsing
@@ -230,14 +236,14 @@ def _parse_patch(el: ET.Element, gid: str, path: str, i: int, dims) -> tuple[Pat
     if bad.any():
         raise FormatError(f"{loc}: coefs: row {int(np.argmax(bad))} (control point "
                           f"{int(np.argmax(bad))} in file order) is NaN or inf")
-    values = vals.reshape(nw, nv, nu, dim).transpose(2, 1, 0, 3).reshape(n, dim)
+    values = coefs_to_grid(vals.reshape(n, dim), (nu, nv, nw)).reshape(n, dim)
     if rational:
         w = _numbers(wel, loc, "weights")
         if w.size != n:
             raise FormatError(f"{loc}: weights: {w.size} values, expected {n} (one per "
                               "control point)")
         patch = Patch(degrees=patch.degrees, knots=patch.knots, name=patch.name,
-                      weights=w.reshape(nw, nv, nu).transpose(2, 1, 0).copy())
+                      weights=coefs_to_grid(w, (nu, nv, nw))[..., 0].copy())
         _validate_patch(patch, loc)
     return patch, values
 

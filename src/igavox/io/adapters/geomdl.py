@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ...errors import ModelError, where
+from ...errors import ModelError
 from ...model import Patch, _validate_patch
 from ._common import (assemble, field_frames, field_specs, first_leaf, geometry_frames,
                       require)
