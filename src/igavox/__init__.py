@@ -12,11 +12,13 @@ from .model import Field, Model, Patch  # noqa: E402
 from . import voxelize  # noqa: E402  (a callable subpackage: igavox.voxelize(model, ...))
 
 __all__ = ["Model", "Patch", "Field", "IgavoxError", "ModelError", "FormatError",
-           "load", "save", "from_arrays", "voxelize", "__version__"]
+           "load", "save", "from_arrays", "from_geomdl", "from_splinepy", "from_pygismo",
+           "from_nutils", "voxelize", "__version__"]
 
 
 def load(path, **options):
-    """Read a model from a file (format picked by content and extension).
+    """Read a model from a file (format picked by content and extension), or build
+    ``"demo:NAME"``.
 
     See :func:`igavox.io.load`.
     """
@@ -34,6 +36,34 @@ def from_arrays(**kwargs):
     """Build a model from NumPy arrays; see :func:`igavox.builder.from_arrays`."""
     from .builder import from_arrays as _from_arrays
     return _from_arrays(**kwargs)
+
+
+# Adapters from other libraries (docs/adapters.md); each imports its library only
+# when called, so ``import igavox`` needs none of them.
+def from_geomdl(volumes, **options):
+    """geomdl volumes to a Model; see :func:`igavox.io.adapters.geomdl.from_geomdl`."""
+    from .io.adapters.geomdl import from_geomdl as _f
+    return _f(volumes, **options)
+
+
+def from_splinepy(splines, **options):
+    """splinepy splines to a Model; see :func:`igavox.io.adapters.splinepy.from_splinepy`."""
+    from .io.adapters.splinepy import from_splinepy as _f
+    return _f(splines, **options)
+
+
+def from_pygismo(multipatch, **options):
+    """pygismo (G+Smo) geometries to a Model; see
+    :func:`igavox.io.adapters.pygismo.from_pygismo`."""
+    from .io.adapters.pygismo import from_pygismo as _f
+    return _f(multipatch, **options)
+
+
+def from_nutils(topology, geometry, **options):
+    """A nutils spline discretisation to a Model; see
+    :func:`igavox.io.adapters.nutils.from_nutils`."""
+    from .io.adapters.nutils import from_nutils as _f
+    return _f(topology, geometry, **options)
 
 
 def __getattr__(name):

@@ -5,7 +5,8 @@ can, ``write(model, path, **options)``, plus ``sniff(path, head: bytes) ->
 bool`` that recognizes its files by content.  Formats never import each
 other.  :func:`load` picks the format by content first, extension second.
 
-A *path* may also be a glob pattern (``"run/step_*.xml"``) or a list of paths:
+``"demo:NAME"`` builds a built-in demo (:mod:`igavox.demos`), as on the
+command line.  A *path* may also be a glob pattern (``"run/step_*.xml"``) or a list of paths:
 formats that read time series (G+Smo, CMISS) take the sorted sequence as
 frames.
 """
@@ -119,15 +120,23 @@ def load(path, *, format: str | None = None, **options):
     ----------
     path : str, path-like, glob pattern or list of paths
         A list or a pattern is a time series: one file per frame.
+        ``"demo:NAME"`` builds demo ``NAME`` (``igavox demo --list``), from the
+        user's demo cache when it was built before, like ``igavox ... demo:NAME``.
     format : str, optional
         Force a format from :data:`FORMATS`.
     **options
-        Passed to the format's ``read`` (e.g. ``fields=`` for G+Smo).
+        Passed to the format's ``read`` (e.g. ``fields=`` for G+Smo), or to the
+        demo's builder.
 
     Returns
     -------
     Model
     """
+    if isinstance(path, str) and path.startswith("demo:"):
+        if format is not None:
+            raise FormatError(f"{path}: format= does not apply to a demo (it reads no file)")
+        from ..demos.cache import build_cached
+        return build_cached(path[5:], **options)
     paths = resolve_paths(path)
     f = _detect(paths[0], format)
     mod = f.load_module()

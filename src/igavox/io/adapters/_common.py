@@ -13,7 +13,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ...errors import ModelError, where
+from ...errors import IgavoxError, ModelError, where
 from ...model import FIELD_KINDS, Model, Patch
 
 __all__ = ["require", "assemble", "field_specs", "kind_of", "topology_difference",
@@ -23,11 +23,11 @@ _KIND_BY_COMPONENTS = {c: k for k, c in FIELD_KINDS.items()}
 
 
 def require(module: str, extra: str, what: str):
-    """Import an optional peer library or raise a one-line ModelError naming the extra."""
+    """Import an optional peer library or raise a one-line IgavoxError naming the extra."""
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise ModelError(f"{what} needs the {module!r} package ({exc}); install it with "
+        raise IgavoxError(f"{what} needs the {module!r} package ({exc}); install it with "
                          f"pip install 'igavox[{extra}]'") from None
 
 
