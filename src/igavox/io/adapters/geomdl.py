@@ -85,9 +85,10 @@ def from_geomdl(volumes, *, fields: Mapping[str, Any] | None = None, times=None,
         as ``[[vol_t0], [vol_t1], ...]``.
     fields : dict of name -> values or {"values", "units", "kind"}, optional
         ``values`` nests like ``volumes``: geomdl volumes whose control points
-        (dimension 1, 3 or 6) are the field's coefficients on the geometry's
-        degrees and knots (and, for NURBS, its weights); or arrays in geomdl's
-        ``ctrlpts`` order, ``values[t]`` ``(n, C)`` for a one-patch model or
+        (dimension 3 or 6; geomdl volumes have at least 3) are the field's
+        coefficients on the geometry's degrees and knots (and, for NURBS, its
+        weights); or arrays in geomdl's ``ctrlpts`` order (scalars too):
+        ``values[t]`` ``(n,)`` or ``(n, C)`` for a one-patch model, or
         ``values[t][patch]``.
     times : (T,) float64, optional
     time_unit, length_unit : str
