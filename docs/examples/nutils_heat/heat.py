@@ -61,7 +61,7 @@ def simulate(nelems=(4, 4, 12), degree: int = 2, steps: int = 24, t_end: float =
     geom = basis @ geo
     J = function.J(geom)
     grad = function.grad(basis, geom)
-    M = topo.integrate(function.outer(basis) * J, **kw)
+    M = topo.integrate(basis[:, None] * basis[None, :] * J, **kw)
     K = topo.integrate((grad[:, None, :] * grad[None, :, :]).sum(-1) * J, **kw)
     volume = float(topo.integrate(J, **kw))
     cons = np.full(basis.shape[0], np.nan)
@@ -94,7 +94,7 @@ def _project_geometry(topo, basis, target, index, degree):
     from nutils import function
     J = function.J(index)
     kw = dict(degree=2 * degree + 4, legacy=False)
-    M = topo.integrate(function.outer(basis) * J, **kw)
+    M = topo.integrate(basis[:, None] * basis[None, :] * J, **kw)
     b = topo.integrate(basis[:, None] * target[None, :] * J, **kw)
     return np.linalg.solve(M, b)
 
