@@ -109,19 +109,56 @@ def to_model(run):
                                                       "units": "K"}})
 
 
+def check(run, model, *, n_points: int = 200, voxel_sizes=(0.2, 0.1, 0.05), seed: int = 0):
+    """The figures of the README: igavox's exact field against nutils' own evaluation
+    at random inside points (every frame), and the voxel volume against nutils'
+    integral of 1.  Returns ``(max_field_difference, [(h, voxel_volume, rel_error)])``."""
+    import igavox
+    from nutils import mesh
+    from igavox.spline.evaluate import evaluate_volume
+    p = model.patches[0]
+    shape = p.element_shape
+    prm = np.random.default_rng(seed).random((n_points, 3)) * np.array(shape, float)
+    x = evaluate_volume(p.knots, p.degrees, model.patch_points(model.control_points(0), 0),
+                        prm)
+    sample = run["topology"].locate(run["geom"], x, tol=1e-13, eps=1e-10)
+    _, index = mesh.rectilinear([np.arange(n + 1.0) for n in shape])
+    worst = float(np.abs(sample.eval(index) - prm).max())
+    for t in range(model.n_frames):
+        ours = evaluate_volume(p.knots, p.degrees,
+                               model.patch_points(model.fields["temperature"].frame(t), 0),
+                               prm)[:, 0]
+        theirs = sample.eval(run["basis"] @ run["temperature"][t])
+        worst = max(worst, float(np.abs(ours - theirs).max()))
+    vols = []
+    for h in voxel_sizes:
+        vf = igavox.voxelize(model, 0, voxel_size=h)
+        v = np.count_nonzero(vf.labels) * h ** 3
+        vols.append((h, v, abs(v - run["volume"]) / run["volume"]))
+    return worst, vols
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default="heat.igv", help="igavox model file to write")
     ap.add_argument("--elements", default="4,4,12", help="elements per direction")
     ap.add_argument("--steps", type=int, default=24)
+    ap.add_argument("--check", action="store_true",
+                    help="compare with nutils' own evaluation and volume (the README's figures)")
     args = ap.parse_args(argv)
     import igavox
     run = simulate(tuple(int(n) for n in args.elements.split(",")), steps=args.steps)
     model = to_model(run)
     igavox.save(model, args.output)
     print(f"nutils: {run['basis'].shape[0]} dofs, {args.steps} implicit Euler steps in "
-          f"{run['seconds']:.1f} s; volume {run['volume']:.6f} m^3")
+          f"{run['seconds']:.1f} s; volume {run["volume"]:.8f} m^3")
     print(f"wrote {args.output}: {model}")
+    if args.check:
+        worst, vols = check(run, model)
+        print(f"max |igavox - nutils| over 200 random inside points, geometry parameters "
+              f"and all {model.n_frames} frames: {worst:.1e}")
+        for h, v, err in vols:
+            print(f"voxel size {h:g} m: voxel volume {v:.5f} m^3, relative error {err:.2e}")
 
 
 if __name__ == "__main__":
