@@ -151,7 +151,7 @@ def main(argv=None):
     model = to_model(run)
     igavox.save(model, args.output)
     print(f"nutils: {run['basis'].shape[0]} dofs, {args.steps} implicit Euler steps in "
-          f"{run['seconds']:.1f} s; volume {run["volume"]:.8f} m^3")
+          f"{run['seconds']:.1f} s; volume {run['volume']:.8f} m^3")
     print(f"wrote {args.output}: {model}")
     if args.check:
         worst, vols = check(run, model)
