@@ -114,6 +114,9 @@ def test_what_cannot_be_represented_is_an_error():
         igavox.from_nutils(topo, [geo, geo], degree=2, fields={"T": [geo[:, 0]] * 3})
     with pytest.raises(ModelError, match="the basis has"):
         igavox.from_nutils(topo, geo[:-1], degree=2)
+    one = igavox.from_nutils(topo, geo, degree=2, fields={"T": geo[:, 0], "v": geo})
+    assert one.n_frames == 1 and one.fields["v"].kind == "vector"
+    assert np.array_equal(one.fields["v"].frame(0), one.control_points(0))
     verts = [[i, j, k] for i in range(3) for j in range(2) for k in range(2)]
     mp, mparam = mesh.multipatch(patches=[[0, 1, 2, 3, 4, 5, 6, 7],
                                           [4, 5, 6, 7, 8, 9, 10, 11]],

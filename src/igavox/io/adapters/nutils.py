@@ -196,6 +196,22 @@ def _components(a: np.ndarray, loc: str) -> np.ndarray:
     return a
 
 
+def _field_frames(values, ndofs: int, nut) -> list:
+    """A field's frames: one function or coefficient array, or one per frame.
+
+    Arrays: ``(ndofs,)`` and ``(ndofs, C)`` are one frame, ``(T, ndofs)`` and
+    ``(T, ndofs, C)`` are ``T``.
+    """
+    if isinstance(values, nut.function.Array):
+        return [values]
+    if isinstance(values, np.ndarray):
+        if values.ndim == 1 or (values.ndim == 2 and values.shape[0] == ndofs
+                                and values.shape[1] != ndofs):
+            return [values]
+        return list(values)
+    return list(values)
+
+
 def _frames(values) -> list:
     """One frame (an array or a function) or a list/array of frames."""
     if isinstance(values, np.ndarray):
@@ -293,11 +309,8 @@ def from_nutils(topology, geometry, *, degree, knotvalues=None, knotmultipliciti
     if isinstance(geometry, np.ndarray) and geometry.ndim == 3:
         geo = list(geometry)
     specs = field_specs(fields)
-    fvals = {}
-    for name, spec in specs.items():
-        v = spec["values"]
-        fv = [v] if isinstance(v, nut.function.Array) else list(v)
-        fvals[name] = fv
+    ndofs = int(basis.shape[0])
+    fvals = {name: _field_frames(spec["values"], ndofs, nut) for name, spec in specs.items()}
     n_frames = max([len(geo)] + [len(v) for v in fvals.values()])
     if len(geo) not in (1, n_frames):
         raise ModelError(f"{source}: {len(geo)} geometry frames for {n_frames} field "
