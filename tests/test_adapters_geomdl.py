@@ -157,3 +157,24 @@ def test_what_cannot_be_represented_is_an_error():
         igavox.from_geomdl(in4d)
     with pytest.raises(ModelError, match="3 frames of values for 1"):
         igavox.from_geomdl(a, fields={"v": [[a], [a], [a]]})
+
+
+def test_per_frame_control_points_in_geomdl_order():
+    rng = np.random.default_rng(10)
+    first = volume(rng, rational=True)
+    kv = [first.knotvector_u, first.knotvector_v, first.knotvector_w]
+    w = np.asarray(first.weights)
+    pts = [np.asarray(first.ctrlpts)] + [rng.random((int(np.prod(SIZES)), 3)) for _ in range(2)]
+    m = igavox.from_geomdl(first, control_points=pts)
+    assert m.n_frames == 3
+    prm = rng.random((30, 3))
+    for t in range(3):
+        ref = volume(rng, rational=True, kv=kv, points=pts[t], weights=w)
+        p = m.patches[0]
+        x = evaluate_volume(p.knots, p.degrees, m.patch_points(m.control_points(t), 0), prm,
+                            weights=p.weights)
+        assert np.abs(x - geomdl_eval(ref, prm)).max() <= 1e-10
+    with pytest.raises(ModelError, match="control points have 4 coordinates"):
+        igavox.from_geomdl(first, control_points=[rng.random((int(np.prod(SIZES)), 4))])
+    with pytest.raises(ModelError, match="give one frame of objects"):
+        igavox.from_geomdl([[first], [first]], control_points=pts)

@@ -100,3 +100,14 @@ def test_what_cannot_be_represented_is_an_error():
         igavox.from_splinepy(make("BSpline", rng, dim=2))
     with pytest.raises(ModelError, match="field 'T': patch 0: differs from the geometry"):
         igavox.from_splinepy(make("BSpline", rng), fields={"T": make("Bezier", rng, dim=1)})
+
+
+def test_per_frame_control_points_in_splinepy_order():
+    rng = np.random.default_rng(11)
+    geo = make("BSpline", rng)
+    pts = [rng.random((N_BSPLINE, 3)) for _ in range(4)]
+    m = igavox.from_splinepy(geo, control_points=pts, times=[0, 1, 2, 4])
+    prm = rng.random((30, 3))
+    for t in range(4):
+        ref = splinepy.BSpline(degrees=DEGREES, knot_vectors=KNOTS, control_points=pts[t])
+        assert np.abs(evaluate(m, 0, prm, frame=t) - ref.evaluate(prm)).max() <= 1e-10

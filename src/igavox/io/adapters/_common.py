@@ -17,7 +17,7 @@ from ...errors import IgavoxError, ModelError, where
 from ...model import FIELD_KINDS, Model, Patch
 
 __all__ = ["require", "assemble", "field_specs", "kind_of", "topology_difference",
-           "frames_of", "geometry_frames", "field_frames", "first_leaf"]
+           "frames_of", "geometry_frames", "field_frames", "first_leaf", "moving_points"]
 
 _KIND_BY_COMPONENTS = {c: k for k, c in FIELD_KINDS.items()}
 
@@ -218,6 +218,26 @@ def field_frames(name: str, values, patches, source: str, *, read, is_item, to_g
             row.append(to_grid(a, p.shape))
         out.append(row)
     return out
+
+
+def moving_points(control_points, grids, patches, source: str, **how) -> list:
+    """Per-frame control points given as arrays, for a topology given by one frame.
+
+    ``how`` is passed to :func:`field_frames` (``read``, ``is_item``, ``to_grid``,
+    ``order``).  Returns ``grids`` unchanged when ``control_points`` is None.
+    """
+    if control_points is None:
+        return grids
+    if len(grids) != 1:
+        raise ModelError(f"{source}: control_points= replaces the frames; give one "
+                         f"frame of objects (the topology), not {len(grids)}")
+    frames = field_frames("control points", control_points, patches, source, **how)
+    for t, row in enumerate(frames):
+        for i, g in enumerate(row):
+            if g.shape[-1] != 3:
+                raise ModelError(f"{where(source, frame=t, patch=i)}: control points "
+                                 f"have {g.shape[-1]} coordinates, expected 3")
+    return frames
 
 
 def assemble(*, patches: Sequence[Patch], frames: Sequence[Sequence[np.ndarray]],

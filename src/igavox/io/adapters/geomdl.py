@@ -17,7 +17,7 @@ import numpy as np
 from ...errors import ModelError
 from ...model import Patch, _validate_patch
 from ._common import (assemble, field_frames, field_specs, first_leaf, geometry_frames,
-                      require)
+                      moving_points, require)
 
 __all__ = ["from_geomdl", "geomdl_to_grid"]
 
@@ -71,7 +71,8 @@ def _read(vol, loc: str, *, geometry: bool) -> tuple[Patch, np.ndarray]:
     return patch, grid
 
 
-def from_geomdl(volumes, *, fields: Mapping[str, Any] | None = None, times=None,
+def from_geomdl(volumes, *, control_points=None, fields: Mapping[str, Any] | None = None,
+                times=None,
                 time_unit: str = "", length_unit: str = "", source: str = "geomdl"):
     """Build a Model from geomdl ``BSpline.Volume`` / ``NURBS.Volume`` objects.
 
@@ -83,6 +84,11 @@ def from_geomdl(volumes, *, fields: Mapping[str, Any] | None = None, times=None,
         same degrees, knot vectors and weights as frame 0 (only the control
         points move).  A single-patch series is ``[vol_t0, vol_t1, ...]`` written
         as ``[[vol_t0], [vol_t1], ...]``.
+    control_points : list over frames, optional
+        Instead of a volume per frame: one frame of ``volumes`` gives the topology
+        and ``control_points[t]`` each frame's Euclidean points (``ctrlpts``, not
+        ``ctrlptsw``) in geomdl's order, ``(n, 3)`` for a one-patch model or
+        ``[patch]`` lists of them.
     fields : dict of name -> values or {"values", "units", "kind"}, optional
         ``values`` nests like ``volumes``: geomdl volumes whose control points
         (dimension 3 or 6; geomdl volumes have at least 3) are the field's
@@ -108,6 +114,9 @@ def from_geomdl(volumes, *, fields: Mapping[str, Any] | None = None, times=None,
     require("geomdl", "geomdl", "igavox.from_geomdl")
     _reject_non_volumes(volumes, source)
     patches, grids = geometry_frames(volumes, _read, _is_volume, source)
+    grids = moving_points(control_points, grids, patches, source, read=_read,
+                          is_item=_is_volume, to_grid=geomdl_to_grid,
+                          order="geomdl's ctrlpts order")
     specs = field_specs(fields)
     for name, spec in specs.items():
         spec["frames"] = field_frames(name, spec["values"], patches, source, read=_read,

@@ -18,7 +18,7 @@ from ...builder import bezier_knots
 from ...errors import ModelError
 from ...model import Patch, _validate_patch
 from ._common import (assemble, field_frames, field_specs, first_leaf, geometry_frames,
-                      require)
+                      moving_points, require)
 
 __all__ = ["from_splinepy", "splinepy_to_grid"]
 
@@ -77,7 +77,8 @@ def _expand(obj):
     return obj
 
 
-def from_splinepy(splines, *, fields: Mapping[str, Any] | None = None, times=None,
+def from_splinepy(splines, *, control_points=None, fields: Mapping[str, Any] | None = None,
+                  times=None,
                   time_unit: str = "", length_unit: str = "", source: str = "splinepy"):
     """Build a Model from splinepy volumes.
 
@@ -89,6 +90,10 @@ def from_splinepy(splines, *, fields: Mapping[str, Any] | None = None, times=Non
         frame of patches; a list of frames (each a spline, a list or a
         Multipatch) is a time series whose frames share degrees, knots and
         weights.
+    control_points : list over frames, optional
+        Instead of a spline per frame: one frame of ``splines`` gives the
+        structure and ``control_points[t]`` each frame's points in splinepy's
+        order, ``(n, 3)`` for a one-patch model or ``[patch]`` lists of them.
     fields : dict of name -> values or {"values", "units", "kind"}, optional
         ``values`` nests like ``splines``: splines of the same type, degrees and
         knot vectors (for rational ones the same weights) whose control points
@@ -116,6 +121,9 @@ def from_splinepy(splines, *, fields: Mapping[str, Any] | None = None, times=Non
                          f"{leaf.para_dim} parametric dimensions; igavox needs trivariate "
                          "volumes (para_dim 3)")
     patches, grids = geometry_frames(_expand(splines), _read, _is_spline, source)
+    grids = moving_points(control_points, grids, patches, source, read=_read,
+                          is_item=_is_spline, to_grid=splinepy_to_grid,
+                          order="splinepy's control point order")
     specs = field_specs(fields)
     for name, spec in specs.items():
         spec["frames"] = field_frames(name, _expand(spec["values"]), patches, source,
