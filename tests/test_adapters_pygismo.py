@@ -95,3 +95,16 @@ def test_what_cannot_be_represented_is_an_error():
     with pytest.raises(ModelError, match="frame 1: patch 0: basis differs from frame 0"):
         igavox.from_pygismo([[geo], [bspline(rng, knots=([0, 0, 0, 0.5, 1, 1, 1], [0, 0, 1, 1],
                                                         [0, 0, 0, 0, 0.6, 0.6, 1, 1, 1, 1]))]])
+
+
+def test_one_patch_series_with_a_field_per_frame():
+    rng = np.random.default_rng(4)
+    geos = [bspline(rng) for _ in range(3)]
+    temps = [bspline(rng, dim=1) for _ in range(3)]
+    m = igavox.from_pygismo([[g] for g in geos], fields={"T": temps}, times=[0, 0.1, 0.2])
+    assert m.n_frames == 3
+    prm = rng.random((30, 3))
+    for t in range(3):
+        assert np.abs(evaluate(m, 0, prm, frame=t) - gismo_eval(geos[t], prm)).max() <= 1e-10
+        got = evaluate(m, 0, prm, m.fields["T"].frame(t))
+        assert np.abs(got - gismo_eval(temps[t], prm)).max() <= 1e-10

@@ -17,7 +17,8 @@ from ...errors import IgavoxError, ModelError, where
 from ...model import FIELD_KINDS, Model, Patch
 
 __all__ = ["require", "assemble", "field_specs", "kind_of", "topology_difference",
-           "frames_of", "geometry_frames", "field_frames", "first_leaf", "moving_points"]
+           "frames_of", "geometry_frames", "field_frames", "first_leaf", "moving_points",
+           "is_one_array"]
 
 _KIND_BY_COMPONENTS = {c: k for k, c in FIELD_KINDS.items()}
 
@@ -123,7 +124,7 @@ def first_leaf(v):
     return v
 
 
-def _is_one_array(v) -> bool:
+def is_one_array(v) -> bool:
     """True for one patch's values ``(n,)`` or ``(n, C)``; False for a list of patches."""
     if isinstance(v, np.ndarray):
         return True
@@ -202,7 +203,7 @@ def field_frames(name: str, values, patches, source: str, *, read, is_item, to_g
         raise ModelError(f"{loc}: expected a list of frames, got "
                          f"{type(values).__name__}") from None
     for t, v in enumerate(seq):
-        per = [v] if len(patches) == 1 and _is_one_array(v) else list(v)
+        per = [v] if len(patches) == 1 and is_one_array(v) else list(v)
         if len(per) != len(patches):
             raise ModelError(f"{where(source, frame=t, field=name)}: {len(per)} arrays "
                              f"for {len(patches)} patches")

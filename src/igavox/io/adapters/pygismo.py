@@ -19,7 +19,7 @@ import numpy as np
 
 from ...errors import FormatError, ModelError, where
 from ..gismo import _FIELD_DIMS, _GEOMETRY_DIMS, coefs_to_grid, read_file
-from ._common import assemble, field_specs, require, topology_difference
+from ._common import assemble, field_specs, is_one_array, require, topology_difference
 
 __all__ = ["from_pygismo"]
 
@@ -104,7 +104,8 @@ def from_pygismo(multipatch, *, fields: Mapping[str, Any] | None = None, times=N
         Per frame, the solution on the geometry's bases: a gsMultiPatch (or
         list of geometries) with ``geoDim`` 1, 3 or 6, e.g. what
         ``gsMultiPatch`` a solver's ``constructSolution`` fills; one per frame
-        (a list), or one object for a one-frame model.  Or coefficient arrays
+        (a list), or one object for a one-frame model.  A list of geometries is
+        one frame of a multipatch model, or the frames of a one-patch model.  Or coefficient arrays
         in G+Smo's order (u fastest): ``values[t]`` ``(n, C)`` for a one-patch
         model or ``values[t][patch]``.
     times : (T,) float64, optional
@@ -165,8 +166,9 @@ def _same(ps, ref, loc: str, against: str) -> None:
 
 def _field(name, values, patches, n_frames, source, tmp) -> list:
     loc0 = where(source, field=name)
-    if _is_frame(values):
-        values = [values]
+    if _is_frame(values) or (isinstance(values, (list, tuple)) and values
+                             and all(_is_geometry(g) for g in values) and len(patches) > 1):
+        values = [values]          # one frame (like the geometry argument)
     frames = list(values) if isinstance(values, (list, tuple)) else None
     if frames is None:
         raise ModelError(f"{loc0}: {type(values).__name__} is not a G+Smo multipatch, "
@@ -182,7 +184,7 @@ def _field(name, values, patches, n_frames, source, tmp) -> list:
             continue
         if isinstance(f, np.ndarray) or (isinstance(f, (list, tuple)) and f
                                          and not _is_frame(f[0])):
-            per = [f] if len(patches) == 1 and np.ndim(f[0]) <= 1 else list(f)
+            per = [f] if len(patches) == 1 and is_one_array(f) else list(f)
             if len(per) != len(patches):
                 raise ModelError(f"{loc}: {len(per)} arrays for {len(patches)} patches")
             row = []
