@@ -5,7 +5,7 @@ patch) or a multipatch topology (one per ``topology['patch<i>']``) is, on every
 patch, a tensor-product B-spline basis whose knots are the patch's element
 boundaries in index space (``knotvalues``, ``0 .. n`` by default) repeated by
 ``knotmultiplicities`` (``p + 1`` at the ends, ``1`` inside by default).  A
-function in that space (``basis.dot(coeffs)``, or any nutils function such as
+function in that space (``basis @ coeffs``, or any nutils function such as
 the ``geom`` of a uniform mesh) has unique control points on the patch.
 
 The adapter does not decode nutils' internal polynomial storage.  Per patch it
@@ -212,13 +212,6 @@ def _field_frames(values, ndofs: int, nut) -> list:
     return list(values)
 
 
-def _frames(values) -> list:
-    """One frame (an array or a function) or a list/array of frames."""
-    if isinstance(values, np.ndarray):
-        return [values]
-    return list(values)
-
-
 def from_nutils(topology, geometry, *, degree, knotvalues=None, knotmultiplicities=None,
                 basis=None, fields: Mapping[str, Any] | None = None, times=None,
                 time_unit: str = "", length_unit: str = "", source: str = "nutils"):
@@ -227,10 +220,10 @@ def from_nutils(topology, geometry, *, degree, knotvalues=None, knotmultipliciti
     Parameters
     ----------
     topology : nutils topology
-        3-D structured (``mesh.rectilinear``, ``mesh.unitsquare``-style boxes) or
-        multipatch (``mesh.multipatch``) topology.
+        3-D structured (``mesh.rectilinear``) or multipatch (``mesh.multipatch``)
+        topology.
     geometry : (ndofs, 3) float64, nutils function, or list of them
-        Coefficients of the geometry on ``basis`` (``geom = basis.dot(coeffs)``),
+        Coefficients of the geometry on ``basis`` (``geom = basis @ coeffs``),
         or the geometry function itself (``(3,)`` shaped, e.g. ``basis @
         coeffs`` or a uniform mesh's ``geom``); a list is one per frame (a moving
         domain).
@@ -305,9 +298,12 @@ def from_nutils(topology, geometry, *, degree, knotvalues=None, knotmultipliciti
             out.append(plan.control(a, what))
         return out
 
-    geo = [geometry] if isinstance(geometry, nut.function.Array) else _frames(geometry)
-    if isinstance(geometry, np.ndarray) and geometry.ndim == 3:
-        geo = list(geometry)
+    if isinstance(geometry, nut.function.Array):
+        geo = [geometry]
+    elif isinstance(geometry, np.ndarray) and geometry.ndim < 3:
+        geo = [geometry]
+    else:
+        geo = list(geometry)              # (T, ndofs, 3) or a list of frames
     specs = field_specs(fields)
     ndofs = int(basis.shape[0])
     fvals = {name: _field_frames(spec["values"], ndofs, nut) for name, spec in specs.items()}
