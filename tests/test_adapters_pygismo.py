@@ -51,7 +51,7 @@ def test_nurbs_multipatch_series_matches_eval(tmp_path):
     k = np.array([0, 0, 0, 0.4, 1, 1, 1.0])
     pats = [{"degrees": (2, 2, 2), "knots": (k, k, k), "weights": 0.4 + rng.random((4, 4, 4))},
             {"degrees": (2, 2, 2), "knots": (k, k, k)}]
-    frames, fields = [], []
+    frames, fields, sources = [], [], []
     for t in range(2):
         src = igavox.from_arrays(patches=pats, control_points=[rng.random((4, 4, 4, 3)),
                                                                rng.random((4, 4, 4, 3))])
@@ -60,10 +60,15 @@ def test_nurbs_multipatch_series_matches_eval(tmp_path):
         mp = gs.core.gsMultiPatch()
         assert fd.getFirst(mp)
         frames.append(mp)
+        sources.append(src)
         fields.append([rng.random(64), rng.random(64)])   # coefficients, G+Smo order
     m = igavox.from_pygismo(frames, fields={"p": fields})
     assert m.n_frames == 2 and m.n_patches == 2 and m.patches[0].rational
     assert not m.patches[1].rational
+    # through G+Smo's 17-digit XML every double comes back bit for bit
+    assert np.array_equal(m.patches[0].weights, sources[0].patches[0].weights)
+    for t in range(2):
+        assert np.array_equal(m.control_points(t), sources[t].control_points(0))
     prm = rng.random((60, 3))
     for t, mp in enumerate(frames):
         for i in range(2):
