@@ -6,7 +6,6 @@ import contextlib
 import json
 import os
 import sys
-import time
 
 from ..errors import IgavoxError
 
@@ -118,28 +117,16 @@ def precompile(group: str, *, stream=None) -> dict | None:
     """
     from ..jit import cache_dir
     from ..precompile import ensure_compiled
+    from .progress import compile_progress
     stream = stream or sys.stderr
-    tty = stream.isatty()
-    t0 = time.perf_counter()
-    state = {"last": 0.0, "done": -1}
 
     def notice(n, jobs):
         print(f"igavox: compiling {n} numba kernels in {jobs} processes (once per machine "
               f"and Python version, one to three minutes on 2 cores; `igavox warmup` does it "
               f"ahead); cached in {cache_dir()}", file=stream, flush=True)
 
-    def progress(done, total, running):
-        now = time.perf_counter() - t0
-        what = ", ".join(r.rsplit(".", 2)[-2] + "." + r.rsplit(".", 1)[-1] for r in running)
-        if tty:
-            print(f"\rcompiling: {done}/{total} kernels, {now:4.0f} s  {what:<50.50}", end="",
-                  file=stream, flush=True)
-        elif done != state["done"] or now - state["last"] >= 10:
-            state["done"], state["last"] = done, now
-            print(f"compiling: {done}/{total} kernels, {now:.0f} s ({what or 'done'})",
-                  file=stream, flush=True)
-
-    report = ensure_compiled(group, notice=notice, progress=progress)
-    if report is not None and tty:
-        print("", file=stream, flush=True)
-    return report
+    progress = compile_progress(stream=stream)
+    try:
+        return ensure_compiled(group, notice=notice, progress=progress)
+    finally:
+        progress.close()

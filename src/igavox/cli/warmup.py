@@ -25,10 +25,8 @@ def run(args) -> int:
     from ..warmup import warmup
     t0 = time.perf_counter()
 
-    def progress(label, i, n):
-        if not args.quiet:
-            print(f"[{i + 1}/{n}] {label} ({time.perf_counter() - t0:.0f} s, compile "
-                  f"{compile_seconds():.0f} s)", file=sys.stderr, flush=True)
+    from .progress import step_progress
+    progress = step_progress(args.quiet, extra=lambda: f"compile {compile_seconds():.0f} s")
 
     if not args.quiet:
         print(f"igavox warmup: compiling the numba kernels into {cache_dir()} ({COMPILE_ESTIMATE} "
