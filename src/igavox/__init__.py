@@ -12,7 +12,7 @@ from .model import Field, Model, Patch  # noqa: E402
 from . import voxelize  # noqa: E402  (a callable subpackage: igavox.voxelize(model, ...))
 
 __all__ = ["Model", "Patch", "Field", "IgavoxError", "ModelError", "FormatError",
-           "load", "save", "from_arrays", "voxelize", "__version__"]
+           "load", "save", "from_arrays", "voxelize", "probe", "__version__"]
 
 
 def load(path, **options):
@@ -34,6 +34,13 @@ def from_arrays(**kwargs):
     """Build a model from NumPy arrays; see :func:`igavox.builder.from_arrays`."""
     from .builder import from_arrays as _from_arrays
     return _from_arrays(**kwargs)
+
+
+def probe(store, point, **options):
+    """What a voxel store (and its model) holds at a point, one record per frame;
+    see :func:`igavox.view.probe.probe`."""
+    from .view.probe import probe as _probe
+    return _probe(store, point, **options)
 
 
 def __getattr__(name):

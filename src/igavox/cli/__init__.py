@@ -31,6 +31,7 @@ COMMANDS = {
     "check": ".check",
     "view": ".view",
     "render": ".render",
+    "probe": ".probe",
     "warmup": ".warmup",
 }
 
