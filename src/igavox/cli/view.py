@@ -1,10 +1,12 @@
-"""``igavox view STORE [--port 0] [--host 127.0.0.1] [--open] [--view view.json]``."""
+"""``igavox view STORE [--port 0] [--host 127.0.0.1] [--open] [--view view.json] [--model MODEL]``."""
 
 from __future__ import annotations
 
 import os
 import sys
 import threading
+
+from ._common import add_load_options, load_model
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
@@ -22,6 +24,10 @@ def add_parser(sub) -> None:
     p.add_argument("--open", action="store_true", help="open the URL in the default browser")
     p.add_argument("--view", default=None, metavar="VIEW.json",
                    help="initial view spec (as saved by the viewer's 'save view')")
+    p.add_argument("--model", default=None, metavar="MODEL",
+                   help="the model the store was voxelized from (file or demo:NAME; checked "
+                   "against the store's input checksum): probes give exact values")
+    add_load_options(p)
     p.set_defaults(run=run)
 
 
@@ -39,8 +45,10 @@ def run(args) -> int:
     if args.view is not None:
         from ..view.spec import ViewSpec
         view = ViewSpec.from_json(args.view)
+    model = load_model(args.model, args) if args.model is not None else None
     try:
-        server = ViewerServer(args.store, host=args.host, port=args.port, view=view).start()
+        server = ViewerServer(args.store, host=args.host, port=args.port, view=view,
+                              model=model).start()
     except IgavoxError as exc:
         if args.view is None or args.view in str(exc):
             raise
@@ -48,7 +56,8 @@ def run(args) -> int:
     print(f"igavox view: serving {args.store} at {server.url}  (Ctrl-C stops)", flush=True)
     if args.host not in LOOPBACK:
         print(f"igavox view: listening on {args.host}, not only on loopback: anyone who can "
-              "reach this machine can read the store", file=sys.stderr, flush=True)
+              "reach this machine and has the URL's token can read the store", file=sys.stderr,
+              flush=True)
     if args.open:
         import webbrowser
         webbrowser.open(server.url)

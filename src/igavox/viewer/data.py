@@ -25,6 +25,7 @@ from numba import njit
 
 from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore
+from ..store.lock import LOCK_NAME, OWNER_NAME
 from ..view.defaults import CHORD_DEPTH, default_range, mean_chord
 from ..view.quantize import quantize_padded
 from .follow import Follower, Stale, StoreGone, Version
@@ -432,6 +433,7 @@ class StoreSource:
         path = os.path.join(self.root, *parts)
         if not _inside(self.root, path):
             raise UnsafePath(f"{_short(rel)} leads outside the store; refused")
-        if not os.path.isfile(path):
+        if not os.path.isfile(path) or parts[-1] in (LOCK_NAME, OWNER_NAME):
+            # the writer's lock and its owner record (host, pid) are igavox's own, not data
             raise NotFound(f"{self.name}: no file {_short(rel)}")
         return path

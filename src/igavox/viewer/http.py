@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import zlib
 from typing import Any
 
@@ -23,12 +24,13 @@ from ..view.spec import parse_json
 from .data import BadRequest, NotFound, NotReady, Stale, StoreGone, UnsafePath
 
 __all__ = ["ViewConflict", "errors", "error_response", "query", "integer", "size", "bits",
-           "json_body", "binary", "protocol_logger", "MAX_BODY"]
+           "json_body", "binary", "protocol_logger", "MAX_BODY", "coordinate"]
 
 log = logging.getLogger("igavox.viewer.server")
 
-#: the largest accepted JSON body (a view spec is about 1 kB)
-MAX_BODY = 1 << 20
+#: the largest accepted JSON body, the whole of it (a view spec is about 1 kB; one
+#: hiding or highlighting tens of thousands of patches a few hundred kB)
+MAX_BODY = 4 << 20
 
 
 class ViewConflict(IgavoxError):
@@ -100,6 +102,18 @@ def size(request) -> tuple[int, int] | None:
     return None if w is None else (w, h)
 
 
+def coordinate(request, name: str) -> float:
+    """A finite number from a query parameter (a world coordinate)."""
+    v = query(request, name)
+    try:
+        x = float(v) if len(v) <= 40 and v.strip() == v else None
+    except ValueError:
+        x = None
+    if x is None or not math.isfinite(x):
+        raise BadRequest(f"query parameter {name!r} must be a finite number, not {v[:40]!r}")
+    return x
+
+
 def bits(request) -> int:
     b = query(request, "bits", "8")
     if b not in ("8", "16"):
@@ -118,9 +132,17 @@ async def json_body(request) -> Any:
     """
     if request.content_length is not None and request.content_length > MAX_BODY:
         raise BadRequest(f"body: larger than {MAX_BODY} bytes ({request.content_length})")
-    data = await request.content.read(MAX_BODY + 1)
-    if len(data) > MAX_BODY:
-        raise BadRequest(f"body: larger than {MAX_BODY} bytes")
+    # read() returns what has arrived so far, not the whole body: read to its end
+    parts, n = [], 0
+    while True:
+        chunk = await request.content.read(MAX_BODY + 1 - n)
+        if not chunk:
+            break
+        parts.append(chunk)
+        n += len(chunk)
+        if n > MAX_BODY:
+            raise BadRequest(f"body: larger than {MAX_BODY} bytes")
+    data = b"".join(parts)
     try:
         return parse_json(data, "body")
     except IgavoxError as exc:

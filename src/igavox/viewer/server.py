@@ -18,6 +18,12 @@ a traceback; see docs/viewer.md):
 ``GET /api/frame?field=NAME&t=I&bits=8|16[&level=0|1|2]``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
     Binary volumes (gzip when accepted); their shape, dtype, frame identity
     and generation in the ``X-Igavox-Meta`` header (JSON).
+``GET /api/probe?t=I&x=&y=&z=[&follow=1]``, ``GET /api/probe/series?x=&y=&z=[&follow=1]``
+    What is at a world point: the record of :func:`igavox.probe` for frame ``I``, or
+    ``{"records": [...]}`` for every written frame (:mod:`.probing`).
+``POST /api/pick`` (body: ``view``, ``origin``, ``direction``, optional ``t``)
+    The first sample along a ray that the view draws with an opacity above zero,
+    and its record.
 ``GET /store/PATH``
     Raw files of the store (read-only Zarr v3 over HTTP), only inside it; the
     generation in ``X-Igavox-Generation``.
@@ -44,8 +50,10 @@ from ..errors import IgavoxError
 from . import views
 from ..view.spec import ViewSpec
 from .data import MAX_LEVEL, BadRequest, NotFound, Stale, StoreSource
-from .http import (MAX_BODY, ViewConflict, binary, bits, errors, integer, json_body,
-                   protocol_logger, query, size)
+from .guard import Guard, guard, is_loopback, new_token
+from .http import (MAX_BODY, ViewConflict, binary, bits, coordinate, errors, integer,
+                   json_body, protocol_logger, query, size)
+from .probing import Probes
 
 __all__ = ["make_app", "ViewerServer", "STATIC_TYPES"]
 
@@ -158,7 +166,8 @@ def _read_file(path: str) -> bytes:
         return fh.read()
 
 
-def make_app(store, *, view=None, warm: bool = True) -> web.Application:
+def make_app(store, *, view=None, warm: bool = True, model=None,
+             token: str | None = None) -> web.Application:
     """The viewer's aiohttp application for one store.
 
     Parameters
@@ -171,11 +180,19 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
         frame (field at 8 bits, labels, occupancy) and the metadata in the
         background, so that a page opened after that gets its first picture's
         volumes from memory (:func:`_warm`).
+    model : Model, optional
+        The model the store was voxelized from (checked against its input
+        checksum): the probes then give exact values and point inversion.
+    token : str, optional
+        Required on every request (:mod:`.guard`).  The accepted ``Host``
+        names are set by :class:`ViewerServer` once it listens
+        (``app["igavox.guard"].listen(host, port)``).
 
     Raises
     ------
     IgavoxError
-        The store cannot be opened or the view does not fit it.
+        The store cannot be opened, the view does not fit it, or the model is
+        not the store's input.
     """
     source = store if isinstance(store, StoreSource) else StoreSource(store)
     static = static_files()
@@ -185,7 +202,9 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     first = views.resolved(state["view"], source)  # a view that does not fit fails here
     frames = _Frames()
     payloads = _Payloads(source, frames)
-    app = web.Application(middlewares=[errors], client_max_size=MAX_BODY)
+    probes = Probes(source, model)
+    app = web.Application(middlewares=[guard, errors], client_max_size=MAX_BODY)
+    app["igavox.guard"] = Guard(token)
 
     def current(v, **kw) -> ViewSpec:
         """The current view resolved at version ``v``."""
@@ -263,6 +282,30 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
                                          "X-Igavox-Generation": str(v.generation)})
         raise Stale(f"{source.name}: the store kept changing while it was read; try again")
 
+    def point(request):
+        return [coordinate(request, k) for k in ("x", "y", "z")]
+
+    def follow(request) -> bool:
+        f = query(request, "follow", "0")
+        if f not in ("0", "1"):
+            raise BadRequest(f"follow must be 0 or 1, not {f[:40]!r}")
+        return f == "1"
+
+    async def run(fn, *args):
+        return await asyncio.get_running_loop().run_in_executor(frames.pool, fn, *args)
+
+    async def probe(request):
+        p, t, f = point(request), query(request, "t"), follow(request)
+        return web.json_response(await run(probes.record, p, t, f))
+
+    async def probe_series(request):
+        p, f = point(request), follow(request)
+        return web.json_response({"exact": probes.exact,
+                                  "records": await run(probes.series, p, f)})
+
+    async def pick(request):
+        return web.json_response(await run(probes.pick, await json_body(request)))
+
     async def favicon(request):
         return web.Response(status=204)
 
@@ -278,6 +321,9 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     app.router.add_get("/api/frame", frame)
     app.router.add_get("/api/labels", labels)
     app.router.add_get("/api/occupancy", occ)
+    app.router.add_get("/api/probe", probe)
+    app.router.add_get("/api/probe/series", probe_series)
+    app.router.add_post("/api/pick", pick)
     app.router.add_get("/store/{tail:.*}", raw)
 
     warming: list = []
@@ -345,6 +391,11 @@ class ViewerServer:
     warm : bool
         Prepare the first picture's payloads when the server starts (see
         :func:`make_app`).
+    model : Model, optional
+        The store's model: exact probes (see :func:`make_app`).
+    token : str, "auto" or None
+        The access token every request must carry; ``"auto"`` (default): a
+        random one when ``host`` is not loopback, none on loopback.
 
     Examples
     --------
@@ -355,8 +406,11 @@ class ViewerServer:
     """
 
     def __init__(self, store, *, host: str = "127.0.0.1", port: int = 0, view=None,
-                 warm: bool = True):
-        self.app = make_app(store, view=view, warm=warm)
+                 warm: bool = True, model=None, token: str | None = "auto"):
+        if token == "auto":
+            token = None if is_loopback(host) else new_token()
+        self.token = token
+        self.app = make_app(store, view=view, warm=warm, model=model, token=token)
         self.host, self.port = host, int(port)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -365,7 +419,7 @@ class ViewerServer:
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"http://{host}:{self.port}/"
+        return f"http://{host}:{self.port}/" + (f"?token={self.token}" if self.token else "")
 
     async def _start(self) -> None:
         # aiohttp's own 400s (an unparsable request) are logged at debug only
@@ -382,6 +436,7 @@ class ViewerServer:
             raise IgavoxError(f"cannot listen on {self.host}:{self.port} ({exc.strerror or exc})"
                               ) from None
         self.port = site._server.sockets[0].getsockname()[1]
+        self.app["igavox.guard"].listen(self.host, self.port)
 
     def start(self) -> "ViewerServer":
         """Start listening; returns self (``url`` is then set)."""

@@ -1,0 +1,189 @@
+"""Probes for the viewer: the record at a point, its series, and the point under the cursor.
+
+The page asks the server rather than reading its own textures: the server has
+the float field values, the labels and the tables the renderers draw with
+(:mod:`igavox.view.tables`), so a pick follows the same opacity rule as the
+picture, and the page keeps no CPU copy of the volumes (a 256R frame is 34 MB
+at 8 bit).  A hover is one small request (the page sends at most one at a
+time).  Records are those of :func:`igavox.view.probe.probe`.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+from typing import Any
+
+import numpy as np
+
+from ..errors import IgavoxError
+from ..view.probe import Prober
+from ..view.tables import label_table, transfer_function, visible_patches
+from .data import BadRequest, StoreSource
+
+__all__ = ["Probes", "first_opaque"]
+
+_KEPT = 2             # decoded frames kept for picks (the hovered frame, a neighbour)
+
+
+def _point(body, key: str) -> np.ndarray:
+    v = body.get(key) if isinstance(body, dict) else None
+    if not (isinstance(v, list) and len(v) == 3
+            and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)):
+        raise BadRequest(f"body: {key!r} must be three numbers")
+    a = np.asarray(v, np.float64)
+    if not np.all(np.isfinite(a)):
+        raise BadRequest(f"body: {key!r} must be finite")
+    return a
+
+
+def first_opaque(spec, grid, labels, values, origin, direction, n_patches: int):
+    """The first sample along a ray whose opacity under ``spec`` is above zero.
+
+    Samples every half voxel from the ray's entry into the grid's box, each
+    the voxel containing it (nearest): in the field view a sample counts where
+    the voxel is inside, its patch drawn and the transfer function's opacity
+    at its value above zero; in the label view where its patch's opacity is;
+    samples on the removed side of a clip plane never count.
+
+    Parameters
+    ----------
+    spec : ViewSpec
+        Resolved.
+    grid : VoxelGrid
+    labels : (Z, Y, X) int
+    values : (Z, Y, X) float or None
+        The view's field (None in the label view).
+    origin, direction : (3,) float64
+        The ray (``direction`` need not be unit).
+
+    Returns
+    -------
+    (3,) float64 or None
+    """
+    d = np.asarray(direction, np.float64)
+    n = float(np.sqrt(d @ d))
+    if not n > 0:
+        return None
+    d = d / n
+    lo = np.asarray(grid.origin, np.float64)
+    hi = lo + np.asarray(grid.shape, np.float64) * grid.spacing
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - origin) / d, (hi - origin) / d
+    tmin = np.where(d == 0, np.where((origin >= lo) & (origin <= hi), -np.inf, np.inf),
+                    np.minimum(t1, t2))
+    tmax = np.where(d == 0, np.where((origin >= lo) & (origin <= hi), np.inf, -np.inf),
+                    np.maximum(t1, t2))
+    t0, t3 = max(float(np.max(tmin)), 0.0), float(np.min(tmax))
+    if not t3 > t0:
+        return None
+    h = grid.spacing / 2
+    ts = t0 + (np.arange(int(math.ceil((t3 - t0) / h))) + 0.5) * h
+    pts = origin + ts[:, None] * d
+    ijk = np.floor((pts - lo) / grid.spacing).astype(np.int64)
+    ijk = np.clip(ijk, 0, np.asarray(grid.shape) - 1)
+    lab = labels[ijk[:, 2], ijk[:, 1], ijk[:, 0]].astype(np.int64)
+    vis = visible_patches(spec, n_patches)
+    ok = (lab > 0) & (lab <= n_patches)
+    ok[ok] &= vis[lab[ok]] > 0
+    if values is None:
+        alpha = label_table(spec, n_patches)[:, 3]
+        ok[ok] &= alpha[lab[ok]] > 0
+    else:
+        tf = transfer_function(spec)
+        v = values[ijk[:, 2], ijk[:, 1], ijk[:, 0]].astype(np.float64)
+        ok &= np.isfinite(v)
+        x = np.clip((v[ok] - tf.vmin) / (tf.vmax - tf.vmin), 0, 1) * 255
+        i0 = np.floor(x).astype(np.int64)
+        i1 = np.minimum(i0 + 1, 255)
+        a = tf.table[:, 3].astype(np.float64)
+        ok[ok] = a[i0] + (a[i1] - a[i0]) * (x - i0) > 0
+    for p in spec.planes:
+        if p.enabled and p.mode == "clip":
+            ok &= (pts - np.asarray(p.point)) @ np.asarray(p.normal, np.float64) >= 0
+    hit = np.flatnonzero(ok)
+    return pts[hit[0]] if len(hit) else None
+
+
+class Probes:
+    """The viewer's probes of one store (the model, when given, checked once).
+
+    Parameters
+    ----------
+    source : StoreSource
+    model : Model, optional
+    """
+
+    def __init__(self, source: StoreSource, model=None):
+        self.source = source
+        self._base = Prober(source.store(), model)
+        self._lock = threading.Lock()
+        self._frames: collections.OrderedDict = collections.OrderedDict()
+
+    @property
+    def exact(self) -> bool:
+        return self._base.exact is not None
+
+    def _prober(self, v) -> Prober:
+        return self._base.with_store(v.store)
+
+    def record(self, point, t, follow: bool = False) -> dict[str, Any]:
+        """The record of ``point`` at stored frame ``t`` (``follow``: of the material point
+        found in the first written frame)."""
+        def at(v):
+            i = self.source.frame_index(t, v)
+            pr = self._prober(v)
+            if not follow:
+                return pr.at(point, i)
+            first = int(np.flatnonzero(v.store.done_frames())[0])
+            return pr.records(point, sorted({first, i}), follow=True)[-1 if i != first else 0]
+        return self._run(at)
+
+    def series(self, point, follow: bool = False) -> list[dict[str, Any]]:
+        """One record per written frame."""
+        return self._run(lambda v: self._prober(v).records(point, None, follow=follow))
+
+    def pick(self, body) -> dict[str, Any]:
+        """``{"point": the first opaque sample or None, "record": its probe or None}`` of
+        the ray ``origin + s direction`` in the view ``body["view"]`` at frame
+        ``body["t"]`` (default: the view's frame)."""
+        from . import views
+        if not isinstance(body, dict):
+            raise BadRequest("body: expected a JSON object with 'view', 'origin', 'direction'")
+        origin, direction = _point(body, "origin"), _point(body, "direction")
+
+        def at(v):
+            spec = views.resolved(body.get("view") or {}, self.source, version=v)
+            t = body.get("t", spec.frame)
+            i = self.source.frame_index(t if not isinstance(t, bool) else None, v)
+            field = spec.field if spec.mode == "field" else None
+            labels, values = self._frame(v, i, field)
+            pt = first_opaque(spec, v.store.spec.grid, labels, values, origin, direction,
+                              max(self.source.label_max(v), 1)) if spec.volume else None
+            return {"frame": i, "point": None if pt is None else [float(c) for c in pt],
+                    "record": None if pt is None else self._prober(v).at(pt, i)}
+        return self._run(at)
+
+    def _frame(self, v, i: int, field):
+        key = (v.layout, v.identity(i), field)
+        with self._lock:
+            got = self._frames.get(key)
+        if got is None:
+            data = v.store.read_frame(i, fields=() if field is None else (field,), xi=False)
+            got = (data["labels"], None if field is None else data["fields"][field])
+            with self._lock:
+                self._frames[key] = got
+                while len(self._frames) > _KEPT:
+                    self._frames.popitem(last=False)
+        return got
+
+    def _run(self, fn):
+        try:
+            return self.source.at(None, fn)
+        except BadRequest:
+            raise
+        except IgavoxError as exc:
+            if type(exc) is IgavoxError:       # the probe's own refusals: the request's fault
+                raise BadRequest(str(exc)) from None
+            raise
