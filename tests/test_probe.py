@@ -17,25 +17,13 @@ import pytest
 
 import igavox
 from _cli import igavox_command, one_line
+from _probe_models import SHIFT, cube_store, translating_cube
 from igavox.demos.shapes import cylinder_shell
 from igavox.errors import IgavoxError
 from igavox.voxelize.jobs.run import run_voxelize
 from igavox.voxelize.options import VoxelizeOptions
 
-SHIFT = np.array([0.3, -0.2, 0.1])          # the cube's translation per frame
 KEYS = {"frame", "time", "inside", "patch", "xi", "position", "fields", "exact"}
-
-
-def translating_cube(n_frames=3):
-    k = np.array([0, 0, 0, 1, 1, 1.0])
-    g = np.stack(np.meshgrid(*3 * [np.linspace(0, 1, 3)], indexing="ij"), -1)
-    g = g + 0.08 * np.sin(3 * g[..., [1, 2, 0]])        # curved, still one-to-one
-    frames = np.stack([g + t * SHIFT for t in range(n_frames)])
-    ref = np.stack([g[..., 0]] * n_frames)              # the reference x of each point
-    return igavox.from_arrays(patches=[{"degrees": (2, 2, 2), "knots": (k, k, k)}],
-                              control_points=[frames],
-                              fields={"refx": {"values": [ref], "kind": "scalar"}},
-                              source="translating cube")
 
 
 @pytest.fixture(scope="module")
@@ -50,14 +38,7 @@ def shell(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cube(tmp_path_factory):
-    d = tmp_path_factory.mktemp("probe")
-    m = translating_cube()
-    igavox.save(m, str(d / "cube.igv"))
-    m = igavox.load(str(d / "cube.igv"))          # the store's checksum: the file's
-    path = str(d / "cube.zarr")
-    run_voxelize(m, path, options=VoxelizeOptions(resolution=20, store_xi=True),
-                 frames=[0, 1, 2])
-    return m, path, str(d / "cube.igv")
+    return cube_store(tmp_path_factory.mktemp("probe"))
 
 
 def shell_points(n, seed=0):

@@ -22,7 +22,7 @@ import secrets
 
 from aiohttp import web
 
-__all__ = ["Guard", "guard", "is_loopback", "new_token", "COOKIE"]
+__all__ = ["Guard", "GUARD", "guard", "is_loopback", "new_token", "COOKIE"]
 
 COOKIE = "igavox_token"
 _WILDCARD = ("0.0.0.0", "::", "")
@@ -88,11 +88,15 @@ class Guard:
         return None
 
 
+#: the application's :class:`Guard`
+GUARD = web.AppKey("igavox.guard", Guard)
+
+
 @web.middleware
 async def guard(request, handler):
-    """The :class:`Guard` of the application (``app["igavox.guard"]``), then the handler;
+    """The :class:`Guard` of the application (``app[GUARD]``), then the handler;
     the token given in the query becomes the page's cookie."""
-    g: Guard = request.app["igavox.guard"]
+    g: Guard = request.app[GUARD]
     refused = g.check(request)
     if refused is not None:
         return refused

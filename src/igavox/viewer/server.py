@@ -50,7 +50,7 @@ from ..errors import IgavoxError
 from . import views
 from ..view.spec import ViewSpec
 from .data import MAX_LEVEL, BadRequest, NotFound, Stale, StoreSource
-from .guard import Guard, guard, is_loopback, new_token
+from .guard import GUARD, Guard, guard, is_loopback, new_token
 from .http import (MAX_BODY, ViewConflict, binary, bits, coordinate, errors, integer,
                    json_body, protocol_logger, query, size)
 from .probing import Probes
@@ -186,7 +186,7 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     token : str, optional
         Required on every request (:mod:`.guard`).  The accepted ``Host``
         names are set by :class:`ViewerServer` once it listens
-        (``app["igavox.guard"].listen(host, port)``).
+        (``app[guard.GUARD].listen(host, port)``).
 
     Raises
     ------
@@ -204,7 +204,7 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     payloads = _Payloads(source, frames)
     probes = Probes(source, model)
     app = web.Application(middlewares=[guard, errors], client_max_size=MAX_BODY)
-    app["igavox.guard"] = Guard(token)
+    app[GUARD] = Guard(token)
 
     def current(v, **kw) -> ViewSpec:
         """The current view resolved at version ``v``."""
@@ -436,7 +436,7 @@ class ViewerServer:
             raise IgavoxError(f"cannot listen on {self.host}:{self.port} ({exc.strerror or exc})"
                               ) from None
         self.port = site._server.sockets[0].getsockname()[1]
-        self.app["igavox.guard"].listen(self.host, self.port)
+        self.app[GUARD].listen(self.host, self.port)
 
     def start(self) -> "ViewerServer":
         """Start listening; returns self (``url`` is then set)."""
