@@ -281,7 +281,7 @@ def test_huge_body_is_refused(server):
     status, d = get_json(server, "/api/tf", method="POST", body=b"[" + b"0," * 600000 + b"0]")
     assert 400 <= status < 500 and "error" in d
     assert_error(server, "/api/view", 400, ("body: larger than",), method="PUT",
-                 body=b" " * (2 << 20))
+                 body=b" " * ((4 << 20) + 1))
 
 
 @pytest.mark.parametrize("body, words", [

@@ -163,7 +163,29 @@ def _answer(w, c: dict[str, Any]):
         return "binary", s.labels_frame(str(p.get("t")))
     if method == "GET" and path == "/api/occupancy":
         return "binary", s.occupancy_frame(str(p.get("t")))
+    if path in ("/api/pick", "/api/probe", "/api/probe/series"):
+        return "json", _probe(w, method, path, p, c.get("body"))
     raise BadRequest(f"unknown request {method} {path}")
+
+
+def _probe(w, method: str, path: str, p: dict, body):
+    """The probe requests (:mod:`.probing`), as the server answers them."""
+    from .data import BadRequest
+    from .probing import Probes
+    if getattr(w, "_probes", None) is None:
+        w._probes = Probes(w._source)
+    if (method, path) == ("POST", "/api/pick"):
+        return w._probes.pick(body)
+    if method != "GET":
+        raise BadRequest(f"unknown request {method} {path}")
+    try:
+        point = [float(p[k]) for k in ("x", "y", "z")]
+    except (KeyError, TypeError, ValueError):
+        raise BadRequest("x, y and z must be numbers") from None
+    follow = str(p.get("follow", "0")) == "1"
+    if path == "/api/probe":
+        return w._probes.record(point, str(p.get("t")), follow)
+    return {"exact": w._probes.exact, "records": w._probes.series(point, follow)}
 
 
 def __getattr__(name):

@@ -3,7 +3,8 @@
 // with the same bytes (igavox/viewer/data.py): get(path, params) resolves to
 // {json} or {meta, buffer}; errors reject with the server's one-line message.
 
-export function httpApi(base) {
+// fetchImpl: the fetch to use (main.js: one that backs off when the server is gone)
+export function httpApi(base, fetchImpl = (...a) => fetch(...a)) {
   const url = (path, params) => {
     const q = new URLSearchParams(params || {}).toString();
     return base + path + (q ? "?" + q : "");
@@ -19,9 +20,9 @@ export function httpApi(base) {
     return { meta, buffer: await r.arrayBuffer() };
   }
   return {
-    get: async (path, params) => answer(await fetch(url(path, params)), false),
-    getBinary: async (path, params) => answer(await fetch(url(path, params)), true),
-    send: async (path, body, method) => answer(await fetch(url(path), {
+    get: async (path, params) => answer(await fetchImpl(url(path, params)), false),
+    getBinary: async (path, params) => answer(await fetchImpl(url(path, params)), true),
+    send: async (path, body, method) => answer(await fetchImpl(url(path), {
       method: method || "POST", headers: { "Content-Type": "application/json" },
       body: JSON.stringify(body) }), false),
   };

@@ -9,6 +9,7 @@ import { createBinding } from "./bind.js";
 import { buildPanel, makeCanvas } from "./panel.js";
 import { createPicture, prepare, previewRequests, volumeRequests } from "./picture.js";
 import { createPlayback } from "./playback.js";
+import { createProbes } from "./probe.js";
 import { createRaycaster } from "./shader.js";
 import { createTransferFunction } from "./tf.js";
 import { createVolumeCache } from "./volume.js";
@@ -201,6 +202,7 @@ function compose(el, api, opts, parts) {
     msPerFrame: picture.msPerFrame,
   };
   const ui = createBinding(panel, viewer, meta, opts);
+  viewer.probes = createProbes(viewer, panel);     // hover readout, pinned probes, charts
   // the preview as soon as its last volume is on the GPU, not at the next animation
   // frame (which a busy page thread delays)
   cache.onLoad(() => { if (picture.previewPending() && dirty) drawNow(); });

@@ -3,20 +3,28 @@
 import { widgetApi } from "./api.js";
 import { startViewer } from "./viewer.js";
 
+const same = (a, b) => JSON.stringify(a) === JSON.stringify(b);
+
 export default {
   async render({ model, el }) {
     const api = widgetApi(model);
-    const viewer = await startViewer(el, api, { ...(model.get("options") || {}), spec: model.get("spec_json") });
+    // a .spec set in Python while the viewer starts is kept and applied once it runs
+    let viewer = null, pending = null;
+    const onSpec = () => {
+      const s = model.get("spec_json");
+      if (!viewer) { pending = s; return; }
+      if (!same(s, viewer.spec)) viewer.setSpec(s);
+    };
+    model.on("change:spec_json", onSpec);
+    const first = model.get("spec_json");
+    viewer = await startViewer(el, api, { ...(model.get("options") || {}), spec: first });
+    if (pending && !same(pending, first)) viewer.setSpec(pending);
     let timer = null;
     viewer.onChange((s) => {       // the live spec, at most ten times a second
       clearTimeout(timer);
       timer = setTimeout(() => { model.set("spec_json", s); model.save_changes(); }, 100);
     });
-    model.on("change:spec_json", () => {
-      const s = model.get("spec_json");
-      if (JSON.stringify(s) !== JSON.stringify(viewer.spec)) viewer.setSpec(s);
-    });
     el.igavoxViewer = viewer;
-    return () => viewer.destroy();
+    return () => { model.off("change:spec_json", onSpec); viewer.destroy(); };
   },
 };
