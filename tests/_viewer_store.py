@@ -54,3 +54,12 @@ def make_store(path, *, frames=None, finalize=True):
     if finalize and frames is None:
         store.finalize()
     return str(path)
+
+
+def first_view_truth(name="temp"):
+    """The first view's frame and range of this store, from the arrays written: the frame
+    where the field spreads most, the 1st and 99th percentiles over all four frames."""
+    vals = [frame_arrays(i)[1][name].astype(np.float64) for i in range(4)]
+    spread = [np.nanmax(v) - np.nanmin(v) for v in vals]
+    allv = np.concatenate([v[np.isfinite(v)] for v in vals])
+    return int(np.argmax(spread)), tuple(np.percentile(allv, [1, 99]))

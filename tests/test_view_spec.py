@@ -232,8 +232,11 @@ def test_resolve_defaults(tmp_path):
     st = _store(tmp_path, frames, fields=("p", "q"))
     v = default_view(st)
     assert v.field == "p" and v.mode == "field"
-    allp = np.stack([f["p"] for f in frames])
-    assert v.range == pytest.approx((np.nanmin(allp), np.nanmax(allp)))   # all frames
+    allp = np.stack([f["p"] for f in frames]).astype(np.float64)
+    # the first view: the frame of the largest spread, the 1st to 99th percentiles
+    assert v.frame == 2
+    assert v.range == pytest.approx(np.percentile(allp[np.isfinite(allp)], [1, 99]))
+    assert resolve(ViewSpec(), st).range == pytest.approx((np.nanmin(allp), np.nanmax(allp)))
     assert resolve(ViewSpec(field="q"), st).range == (4.5, 5.5)          # constant field
     # density: optical depth 2 over one mean chord; a ball's mean chord is 4R/3
     assert mean_chord(inside) == pytest.approx(4 / 3 * 0.35 * 24, rel=0.08)

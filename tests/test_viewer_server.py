@@ -23,7 +23,7 @@ import pytest
 
 pytest.importorskip("aiohttp")
 
-from _viewer_store import TIMES, frame_arrays, make_store  # noqa: E402
+from _viewer_store import TIMES, first_view_truth, frame_arrays, make_store  # noqa: E402
 from igavox.errors import IgavoxError  # noqa: E402
 from igavox.viewer.data import StoreSource, occupancy  # noqa: E402
 from igavox.viewer.server import ViewerServer  # noqa: E402
@@ -237,10 +237,11 @@ def test_view_endpoints(server, store):
     from igavox.view import ViewSpec, resolve, transfer_function
     status, v = get_json(server, "/api/view?width=256&height=192")
     assert status == 200
-    lo, hi = global_range("temp")
-    assert v["field"] == "temp" and v["range"] == pytest.approx([lo, hi])
+    # the first view: the frame where the field spreads most, its robust range
+    frame, rng = first_view_truth()
+    assert v["field"] == "temp" and v["range"] == pytest.approx(rng) and v["frame"] == frame
     vs = VoxelStore.open(store)
-    assert v == resolve(ViewSpec(), vs, size=(256, 192)).to_dict()
+    assert v == resolve(ViewSpec(frame=frame, range=rng), vs, size=(256, 192)).to_dict()
     # PUT a view: normalized, then it is the current view of every tab
     status, put = get_json(server, "/api/view", method="PUT",
                            body={"colormap": "magma", "field": "pressure", "frame": 3})

@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("anywidget")
 
-from _viewer_store import frame_arrays, make_store  # noqa: E402
+from _viewer_store import first_view_truth, frame_arrays, make_store  # noqa: E402
 from igavox.errors import IgavoxError  # noqa: E402
 from igavox.view import ViewSpec  # noqa: E402
 from igavox.viewer import widget as wmod  # noqa: E402
@@ -57,7 +57,9 @@ def test_traits_and_the_live_spec(w, store):
     assert w.options == {"width": 320, "height": 240, "bits": 8, "budgetMB": 1024}
     assert w.store_name == "s.zarr"
     assert isinstance(w.spec, ViewSpec)
-    assert w.spec == resolve(ViewSpec(), VoxelStore.open(store), size=(320, 240))
+    frame, rng = first_view_truth()
+    assert w.spec == resolve(ViewSpec(frame=frame, range=rng), VoxelStore.open(store),
+                             size=(320, 240))
     # the browser syncs the trait; .spec follows it
     d = dict(w.spec_json, colormap="turbo")
     w.spec_json = d

@@ -81,6 +81,9 @@ def _render(args, out: str, ext: str, is_dir: bool) -> int:
     spec = ViewSpec.from_json(args.view) if args.view else ViewSpec()
     if args.field is not None:
         spec = spec.replace(field=args.field)
+    if not args.view:            # the viewer's first view: the frame and range that show most
+        from ..view.defaults import first_view
+        spec = first_view(store, spec)
     size = parse_size(args.size)
     n = store.n_frames
     if args.frames is not None:

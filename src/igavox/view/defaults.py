@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -11,7 +12,8 @@ from ..errors import IgavoxError
 from .spec import Camera, ViewSpec
 from .values import RANGE_LIMIT, RANGE_MIN_RELATIVE, range_drawable
 
-__all__ = ["resolve", "default_view", "default_range", "mean_chord", "camera_basis",
+__all__ = ["resolve", "default_view", "first_view", "spread_frame", "robust_range",
+           "default_range", "mean_chord", "camera_basis", "ROBUST_PERCENTILES",
            "DEFAULT_SIZE", "DEFAULT_DIRECTION", "REACH", "ORTHO_RELATIVE"]
 
 #: image size when neither the spec nor the caller gives one
@@ -28,6 +30,12 @@ _MARGIN = 1.05
 REACH = 1e4
 #: the smallest and largest given orthographic half height, in box diagonals
 ORTHO_RELATIVE = (1e-4, 1e4)
+#: the first view's colour range: these percentiles of the field's inside values
+ROBUST_PERCENTILES = (1.0, 99.0)
+#: frames sampled for them: the frame of the largest spread and others evenly spaced
+ROBUST_FRAMES = 4
+_ROBUST_SAMPLES = 1 << 21          # values per frame at most (a strided sample beyond)
+_robust_memo: dict = {}
 
 
 def default_range(lo, hi) -> tuple[float, float]:
@@ -215,8 +223,89 @@ def resolve(spec: ViewSpec, store, *, size=None) -> ViewSpec:
     return ViewSpec.from_dict(d)
 
 
+def spread_frame(store, field: str) -> int:
+    """The written frame where ``field`` spreads most (largest max - min; the first of
+    equals), from the frame records (nothing read); 0 when none is written."""
+    best, out = -1.0, 0
+    for i, rec in enumerate(store._meta["frames"]):
+        st = ((rec or {}).get("stats") or {}).get(field) or {}
+        lo, hi = st.get("min"), st.get("max")
+        if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)):
+            continue
+        if hi - lo > best:
+            best, out = hi - lo, i
+    return out
+
+
+def _sample_frames(store, first: int) -> list[int]:
+    done = [int(i) for i in np.flatnonzero(store.done_frames())]
+    if len(done) <= ROBUST_FRAMES:
+        return done
+    pick = {first}
+    for k in np.linspace(0, len(done) - 1, ROBUST_FRAMES - 1):
+        pick.add(done[int(round(k))])
+    return sorted(pick)
+
+
+def robust_range(store, field: str, frames=None) -> tuple[float, float]:
+    """The first view's colour range of ``field``: the :data:`ROBUST_PERCENTILES` of its
+    inside values over ``frames`` (default: up to :data:`ROBUST_FRAMES` written frames,
+    the one of the largest spread among them), widened like :func:`default_range`.
+
+    A few extreme voxels (a spike at a seam, a degenerate element) otherwise take the
+    colour range and leave the model in the darkest colours.  Kept per frame content.
+    """
+    if frames is None:
+        frames = _sample_frames(store, spread_frame(store, field))
+    key = (os.path.realpath(store.path), field, tuple(store.frame_identity(i) for i in frames))
+    if key in _robust_memo:
+        return _robust_memo[key]
+    vals = []
+    for i in frames:
+        try:
+            v = np.asarray(store.read_frame(i, fields=(field,), xi=False)["fields"][field])
+        except IgavoxError:       # a damaged frame: the others decide (its requests say)
+            continue
+        step = max(1, int(math.ceil((v.size / _ROBUST_SAMPLES) ** (1 / 3))))
+        v = v[::step, ::step, ::step].astype(np.float64).ravel()
+        vals.append(v[np.isfinite(v)])
+    allv = np.concatenate(vals) if vals else np.zeros(0)
+    if not allv.size:
+        out = default_range(None, None)
+    else:
+        lo, hi = (float(x) for x in np.percentile(allv, ROBUST_PERCENTILES))
+        out = default_range(lo, hi)
+    if len(_robust_memo) > 64:
+        _robust_memo.clear()
+    _robust_memo[key] = out
+    return out
+
+
+def first_view(store, spec: ViewSpec | None = None) -> ViewSpec:
+    """The view a store opens with when none is given (the viewer, ``igavox render``).
+
+    The field's frame of the largest spread (:func:`spread_frame`; frame 0 is often
+    the rest state, a zero field) and its :func:`robust_range`, so that the first
+    picture shows the field rather than a near-black model.  A store still being
+    written keeps ``spec`` as it is: its frames and ranges are still coming.
+    """
+    spec = spec if spec is not None else ViewSpec()
+    names = [f.name for f in store.fields]
+    if not store.complete or spec.mode != "field" or not names:
+        return spec
+    field = spec.field if spec.field is not None else names[0]
+    if field not in names:
+        return spec                 # resolve() names the unknown field
+    frame = spread_frame(store, field)
+    out = spec.replace(frame=frame)
+    if spec.range is None:
+        out = out.replace(range=list(robust_range(store, field)))
+    return out
+
+
 def default_view(store, *, size=None) -> ViewSpec:
-    """The first picture of a store: its first field, global range, a ramp shown
-    through the model, a perspective camera framing it (see :func:`resolve`)."""
-    return resolve(ViewSpec(), store, size=size)
+    """The first picture of a store: its first field at the frame where it spreads most,
+    its robust range (:func:`first_view`), a ramp shown through the model, a perspective
+    camera framing it (see :func:`resolve`)."""
+    return resolve(first_view(store), store, size=size)
 

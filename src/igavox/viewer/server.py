@@ -198,8 +198,9 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     static = static_files()
     # the current view as given: its store-dependent defaults are filled in at each
     # request, from the store as it is then
-    state = {"view": views.parse(view) if view is not None else ViewSpec()}
-    first = views.resolved(state["view"], source)  # a view that does not fit fails here
+    # (None: the store's first view, igavox.view.defaults.first_view, as it is then)
+    state = {"view": views.parse(view) if view is not None else None}
+    first = views.resolved(views.given(state["view"], source), source)  # does it fit?
     frames = _Frames()
     payloads = _Payloads(source, frames)
     probes = Probes(source, model)
@@ -209,7 +210,8 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     def current(v, **kw) -> ViewSpec:
         """The current view resolved at version ``v``."""
         try:
-            return views.resolved(state["view"], source, version=v, **kw)
+            return views.resolved(views.given(state["view"], source, v), source, version=v,
+                                  **kw)
         except BadRequest as exc:
             raise ViewConflict(f"the current view no longer fits the store ({exc}); "
                                "PUT another one") from None

@@ -17,13 +17,13 @@ import numpy as np
 from ..errors import IgavoxError
 from .data import BadRequest
 from .follow import Stale, StoreGone
-from ..view.defaults import resolve
+from ..view.defaults import first_view, resolve
 from ..view.quantize import BITS
 from ..view.spec import (AXES, COLORMAP_PRESETS, OPACITY_PRESETS, PLANE_MODES, PROJECTIONS,
                          STEP_RANGE, Plane, ViewSpec, range_drawable)
 from ..view.tables import label_table, transfer_function as _tf, visible_patches
 
-__all__ = ["parse", "resolved", "default_view", "normalize", "transfer_function", "ticks",
+__all__ = ["parse", "resolved", "initial", "given", "default_view", "normalize", "transfer_function", "ticks",
            "controls", "metadata"]
 
 
@@ -119,9 +119,25 @@ def _resolved(spec: ViewSpec, source, size, v) -> ViewSpec:
         raise BadRequest(f"view spec: {exc}") from None
 
 
+def initial(source, version=None) -> ViewSpec:
+    """The store's first view (:func:`igavox.view.defaults.first_view`: the frame where the
+    first field spreads most, its robust range), once per version of the store."""
+    def at(v):
+        if "first_view" not in v.memo:
+            v.memo["first_view"] = first_view(v.store)
+        return v.memo["first_view"]
+    return source.at(version, at)
+
+
+def given(view, source, version=None) -> ViewSpec:
+    """``view``, or the store's first view (:func:`initial`) when it is None."""
+    return initial(source, version) if view is None else parse(view)
+
+
 def default_view(source, *, size=None, version=None) -> dict[str, Any]:
-    """The store's default view (JSON), framed for ``size`` (width, height)."""
-    return resolved(ViewSpec(), source, size=size, version=version).to_dict()
+    """The store's default view (JSON, :func:`initial`), framed for ``size`` (width, height)."""
+    return source.at(version, lambda v: resolved(initial(source, v), source, size=size,
+                                                 version=v).to_dict())
 
 
 def normalize(view, source, *, size=None, version=None) -> dict[str, Any]:

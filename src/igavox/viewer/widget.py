@@ -91,7 +91,7 @@ def _widget_class():
             if bits not in (8, 16):
                 raise IgavoxError(f"bits must be 8 or 16, not {bits!r}")
             source = store if isinstance(store, StoreSource) else StoreSource(store)
-            start = views.normalize(spec if spec is not None else views.parse({}), source,
+            start = views.normalize(views.given(spec, source), source,
                                     size=(int(width), int(height)))
             super().__init__(spec_json=start, store_name=source.name,
                              options={"width": int(width), "height": int(height),
