@@ -17,6 +17,11 @@ Prints one JSON document:
   fresh-browser conditions, the browser's own floor: a page that only creates a
   WebGL2 context and draws one triangle (``browser_floor_s``), so that the
   viewer's share of the first picture (``preview_over_floor_s``) is known;
+* ``probe``: milliseconds per answer of ``/api/pick`` (the hover: the first drawn sample
+  along the ray through the picture's centre, and its record; the first one reads
+  the frame), ``/api/probe`` (one frame) and ``/api/probe/series`` (every frame;
+  ``follow=1`` too where the server can follow), over HTTP, median of
+  ``--probe-repeats``; with ``--model`` the exact values and point inversion;
 * ``viewer``: milliseconds per drawn frame (median of redraws, the GPU
   waited for) at each canvas size, and playback frames per second once cached.
 
@@ -81,6 +86,59 @@ def server_figures(path: str) -> dict:
         out[name] = {"s_per_frame": statistics.median(secs), "bytes_gzip": int(statistics.median(gz)),
                      "bytes_raw": int(statistics.median(raw)),
                      "gzip_bytes_per_voxel": statistics.median(gz) / (X * Y * Z)}
+    return out
+
+
+def probe_figures(path: str, repeats: int, model_path: str | None) -> dict:
+    import http.client
+
+    import numpy as np
+
+    from igavox.view.defaults import camera_basis
+    from igavox.view.spec import Camera
+    from igavox.viewer.server import ViewerServer
+    model = None
+    if model_path:
+        from igavox.cli._common import load_model
+        model = load_model(model_path, argparse.Namespace(reader_options=[], field_files=[],
+                                                          format=None))
+    out = {"exact": model is not None, "repeats": repeats}
+    with ViewerServer(path, model=model, warm=False) as srv:
+        def ask(method, url, body=None):
+            c = http.client.HTTPConnection(srv.host, srv.port, timeout=600)
+            t = time.perf_counter()
+            c.request(method, url, body=None if body is None else json.dumps(body))
+            r = c.getresponse()
+            data = r.read()
+            dt = (time.perf_counter() - t) * 1e3
+            c.close()
+            if r.status != 200:
+                raise SystemExit(f"{url}: {r.status} {data[:200]!r}")
+            return dt, json.loads(data)
+        _, view = ask("GET", "/api/view?width=256&height=192")
+        cam = Camera.from_dict(view["camera"])
+        body = {"view": view, "t": view["frame"], "origin": list(cam.position),
+                "direction": [float(v) for v in camera_basis(cam)[0]]}
+        cold, hit = ask("POST", "/api/pick", body)
+        if hit["point"] is None:
+            raise SystemExit("the ray through the picture's centre hits nothing")
+        out["pick_cold_ms"] = cold
+        out["pick_ms"] = statistics.median(ask("POST", "/api/pick", body)[0]
+                                           for _ in range(repeats))
+        p = hit["point"]
+        q = f"x={p[0]!r}&y={p[1]!r}&z={p[2]!r}"
+        out["point"] = p
+        out["probe_ms"] = statistics.median(ask("GET", f"/api/probe?t={view['frame']}&{q}")[0]
+                                            for _ in range(repeats))
+        runs = [ask("GET", f"/api/probe/series?{q}") for _ in range(repeats)]
+        out["series_ms"] = statistics.median(r[0] for r in runs)
+        out["series_frames"] = len(runs[0][1]["records"])
+        try:
+            out["series_follow_ms"] = statistics.median(
+                ask("GET", f"/api/probe/series?{q}&follow=1")[0] for _ in range(repeats))
+        except SystemExit as exc:     # neither a model nor stored xi: no following
+            out["series_follow_ms"] = None
+            out["series_follow_refused"] = str(exc)[:200]
     return out
 
 
@@ -219,6 +277,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cold", action="store_true",
                     help="the server does not prepare the first frame when it starts")
     ap.add_argument("--first-only", action="store_true", help="only the first-picture figures")
+    ap.add_argument("--probe-only", action="store_true", help="only the probe figures")
+    ap.add_argument("--probe-repeats", type=int, default=5)
+    ap.add_argument("--model", default=None, help="the store's model (file or demo:NAME): "
+                    "exact probes")
     a = ap.parse_args(argv)
     if not os.path.isdir(a.store):
         raise SystemExit(f"{a.store}: no store; build it with: igavox voxelize demo:heart -r 256 "
@@ -229,9 +291,11 @@ def main(argv=None) -> int:
                        "cores": os.cpu_count(), "python": sys.version.split()[0],
                        "numba": numba.__version__, "webgl": "SwiftShader (CPU) in headless Chromium",
                        "load_average_before": list(os.getloadavg())}}
-    if not a.first_only:
+    if not a.first_only and not a.probe_only:
         res["server"] = server_figures(a.store)
-    if not a.no_browser:
+    if not a.first_only:
+        res["probe"] = probe_figures(a.store, a.probe_repeats, a.model)
+    if not a.no_browser and not a.probe_only:
         res["first_frame"] = first_frames(a.store, sizes[0], a.first_runs, a.server_lead,
                                           not a.cold)
         if not a.first_only:

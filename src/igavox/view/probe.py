@@ -20,8 +20,10 @@ A record (JSON)::
 
 from __future__ import annotations
 
+import collections
 import math
 import os
+import threading
 from typing import Any, Sequence
 
 import numpy as np
@@ -128,6 +130,11 @@ class Prober:
     model : Model, optional
         The model the store was voxelized from (its checksum must match the
         store's ``input_checksum``).
+    cache_bytes : int
+        Keep decoded frame arrays up to this many bytes (least recently used
+        dropped).  A store's chunk is usually a whole frame, so one voxel costs
+        a frame's decoding (85 ms for a 256R float32 frame); a viewer probing
+        the same frames again keeps them.  0 (default): read each voxel afresh.
 
     Raises
     ------
@@ -135,18 +142,19 @@ class Prober:
         Not a store, or a model that is not the store's input.
     """
 
-    def __init__(self, store, model=None):
+    def __init__(self, store, model=None, *, cache_bytes: int = 0):
         from ..store import VoxelStore
         self.store = store if isinstance(store, VoxelStore) else VoxelStore.open(os.fspath(store))
         self.exact = None
         if model is not None:
             check_model(model, self.store)
             self.exact = model if isinstance(model, ModelPoint) else ModelPoint(model)
+        self._cache = _Arrays(cache_bytes) if cache_bytes > 0 else None
 
     def with_store(self, store) -> "Prober":
-        """The same model's probes of another version of the store (already checked)."""
+        """The same model's probes (and cache) of another version of the store."""
         p = Prober.__new__(Prober)
-        p.store, p.exact = store, self.exact
+        p.store, p.exact, p._cache = store, self.exact, self._cache
         return p
 
     # -- voxels
@@ -162,6 +170,9 @@ class Prober:
     def _read(self, name: str, i: int, index):
         s = self.store
         try:
+            if self._cache is not None:
+                key = (os.path.realpath(s.path), name, i, s.frame_identity(i))
+                return self._cache.get(key, lambda: np.asarray(s._array(name)[i]))[index]
             return np.asarray(s._array(name)[(i, *index)])
         except IgavoxError:
             raise
@@ -280,6 +291,30 @@ class Prober:
         k, j, ii = (int(s.start) + int(b) for s, b in zip(sl, best))
         g = self.store.spec.grid
         return np.asarray(g.origin) + (np.array([ii, j, k]) + 0.5) * g.spacing
+
+
+class _Arrays:
+    """Decoded frame arrays within a byte budget, least recently used dropped (thread safe)."""
+
+    def __init__(self, budget: int):
+        self.budget, self.used = budget, 0
+        self.items: collections.OrderedDict = collections.OrderedDict()
+        self.lock = threading.Lock()
+
+    def get(self, key, read):
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+        a = read()
+        with self.lock:
+            if key not in self.items and a.nbytes <= self.budget:
+                self.items[key] = a
+                self.used += a.nbytes
+                while self.used > self.budget:
+                    _, old = self.items.popitem(last=False)
+                    self.used -= old.nbytes
+        return a
 
 
 def probe(store, point, *, frames=None, model=None, follow: bool = False

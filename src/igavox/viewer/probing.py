@@ -25,6 +25,7 @@ from .data import BadRequest, StoreSource
 __all__ = ["Probes", "first_opaque"]
 
 _KEPT = 2             # decoded frames kept for picks (the hovered frame, a neighbour)
+_PROBE_BYTES = 768 << 20   # decoded frame arrays kept for probes (a series reads them all)
 
 
 def _point(body, key: str) -> np.ndarray:
@@ -117,7 +118,7 @@ class Probes:
 
     def __init__(self, source: StoreSource, model=None):
         self.source = source
-        self._base = Prober(source.store(), model)
+        self._base = Prober(source.store(), model, cache_bytes=_PROBE_BYTES)
         self._lock = threading.Lock()
         self._frames: collections.OrderedDict = collections.OrderedDict()
 
