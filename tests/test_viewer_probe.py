@@ -201,3 +201,34 @@ def test_bodies(plain):
                 b'{"density": 1e999}', b'{"range": [0, NaN]}'):
         assert_error(srv, "/api/view", 400, method="PUT", body=bad)
         assert_error(srv, "/api/pick", 400, method="POST", body=bad)
+
+
+def test_cli_model_and_token(cube, plain):
+    import subprocess
+    from _cli import igavox_command, one_line
+    _, path, model_file = cube
+    r = subprocess.run(igavox_command("view", plain[0], "--model", model_file),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "not the model" in one_line(r.stderr)
+    p = subprocess.Popen(igavox_command("view", path, "--model", model_file, "--host",
+                                        "0.0.0.0"), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        line = p.stdout.readline()
+        assert "?token=" in line, line
+        url = line.split(" at ")[1].split()[0]
+        token = url.split("?token=")[1]
+        port = int(url.split(":")[2].split("/")[0])
+        c = http.client.HTTPConnection("127.0.0.1", port, timeout=60)
+        c.request("GET", "/api/probe/series?x=0.45&y=0.5&z=0.55&follow=1",
+                  headers={"X-Igavox-Token": token})
+        r = c.getresponse()
+        d = json.loads(r.read())
+        assert r.status == 200 and d["exact"] and len(d["records"]) == 3
+        c.request("GET", "/api/meta")
+        r = c.getresponse()
+        r.read()
+        assert r.status == 403
+    finally:
+        p.terminate()
+        p.wait(30)
