@@ -17,7 +17,7 @@ import pytest
 
 import igavox
 from _cli import igavox_command, one_line
-from _probe_models import SHIFT, cube_store, translating_cube
+from _probe_models import SHIFT, cube_store, gq, translating_cube
 from igavox.demos.shapes import cylinder_shell
 from igavox.errors import IgavoxError
 from igavox.voxelize.jobs.run import run_voxelize
@@ -62,6 +62,28 @@ def test_exact_value_is_x_and_voxel_value_within_a_voxel(shell):
             m.patch_points(m.control_points(0), 0), np.array([rec["xi"]]),
             weights=m.patches[0].weights)[0]
         np.testing.assert_allclose(x, p, atol=1e-9)
+
+
+def test_exact_values_at_voxel_centres_are_the_stored_ones(shell, cube):
+    """At a voxel centre the store holds the model's value there (exact interpolation):
+    the probe's exact value is the stored one to float32 rounding, for a control-point
+    field (the shell's x) and a Gauss-point field (the cube's gq, also equal to its
+    polynomial at the inverted xi)."""
+    for (m, path, *_), names in ((shell, ("position_x",)), (cube, ("refx", "gq"))):
+        store = igavox.store.VoxelStore.open(path)
+        g = store.spec.grid
+        lab = store.read_frame(1, fields=())["labels"]
+        ks = np.argwhere(lab > 0)
+        rng = np.random.default_rng(1)
+        for k, j, i in ks[rng.choice(len(ks), 10, replace=False)]:
+            c = np.asarray(g.origin) + (np.array([i, j, k]) + 0.5) * g.spacing
+            (rec,) = igavox.probe(path, c, frames=[1], model=m)
+            if not rec["inside"]:        # a boundary voxel's centre just outside the model
+                continue
+            for n in names:
+                assert rec["exact"][n] == pytest.approx(rec["fields"][n], rel=1e-6, abs=1e-6)
+            if "gq" in names:
+                assert rec["exact"]["gq"] == pytest.approx(gq(rec["xi"]), abs=1e-12)
 
 
 def test_without_model_patch_and_xi_come_from_the_store(shell):
@@ -141,7 +163,7 @@ def test_cli_json_records_and_errors(cube):
         assert isinstance(rec["frame"], int) and isinstance(rec["time"], float)
         assert isinstance(rec["inside"], bool) and isinstance(rec["patch"], int)
         assert len(rec["xi"]) == 3 and len(rec["position"]) == 3
-        assert set(rec["fields"]) == set(rec["exact"]) == {"refx"}
+        assert set(rec["fields"]) == set(rec["exact"]) == {"refx", "gq"}
     r = run_cli(path, "--at", "0.45,0.5,0.55", "--frames", "1:3")
     assert r.returncode == 0 and "refx" in r.stdout and len(r.stdout.splitlines()) == 3
     # errors: one line, exit code 2
