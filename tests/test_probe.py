@@ -166,6 +166,9 @@ def test_cli_json_records_and_errors(cube):
         assert set(rec["fields"]) == set(rec["exact"]) == {"refx", "gq"}
     r = run_cli(path, "--at", "0.45,0.5,0.55", "--frames", "1:3")
     assert r.returncode == 0 and "refx" in r.stdout and len(r.stdout.splitlines()) == 3
+    r = run_cli(path, "--at", "0.45,0.5,0.55", "--field", "gq", "--json", "--model", model_file)
+    assert r.returncode == 0 and all(set(x["fields"]) == set(x["exact"]) == {"gq"}
+                                     for x in json.loads(r.stdout))
     # errors: one line, exit code 2
     for args, words in [(("--at", "1,2"), "three"), (("--at", "0,0,0", "--frames", "0:7"),
                                                       "out of range"),

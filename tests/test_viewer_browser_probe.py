@@ -106,7 +106,17 @@ def test_pinned_probe_charts_every_frame(browser, server, store):
         page.wait_for_function("window.igavoxViewer.probes.pins.length === 1", timeout=30000)
         pin = page.evaluate("window.igavoxViewer.probes.pins[0]")
         assert pin["points"] == 4 and [r["frame"] for r in pin["records"]] == [0, 1, 2, 3]
-        assert pin["records"] == json.loads(json.dumps(igavox.probe(store, pin["point"])))
+        # the charted field's series (the view's field)
+        assert pin["records"] == json.loads(json.dumps(igavox.probe(store, pin["point"],
+                                                                    fields=["temp"])))
+        # another field shown: its series is asked for
+        set_spec(page, {"field": "pressure", "range": None})
+        page.wait_for_function("'pressure' in window.igavoxViewer.probes.pins[0].records[0]"
+                               ".fields", timeout=30000)
+        pin = page.evaluate("window.igavoxViewer.probes.pins[0]")
+        assert pin["records"] == json.loads(json.dumps(igavox.probe(store, pin["point"],
+                                                                    fields=["pressure"])))
+        assert pin["points"] == 4
         csv = page.evaluate("window.igavoxViewer.probes.csv(1)").strip().splitlines()
         assert len(csv) == 5 and csv[0].startswith("frame,time,inside,patch")
         # a second probe; removing the first leaves one

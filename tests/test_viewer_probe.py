@@ -59,6 +59,13 @@ def test_probe_endpoint_equals_the_library(cube, exact_server):
         assert st == 200 and d["exact"] is True
         assert d["records"] == json.loads(json.dumps(igavox.probe(path, p, model=m,
                                                                   follow=True)))
+    # a series of some fields only
+    p = [0.45, 0.5, 0.55]
+    st, d = get_json(exact_server, f"/api/probe/series?{q(p)}&fields=gq")
+    assert d["records"] == json.loads(json.dumps(igavox.probe(path, p, model=m,
+                                                              fields=["gq"])))
+    assert all(set(r["fields"]) == set(r["exact"]) == {"gq"} for r in d["records"])
+    assert_error(exact_server, f"/api/probe/series?{q(p)}&fields=nope", 400, ["nope"])
     # the material point of the series moves with the model
     st, d = get_json(exact_server, "/api/probe/series?x=0.45&y=0.5&z=0.55&follow=1")
     for t, r in enumerate(d["records"]):

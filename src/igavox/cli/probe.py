@@ -27,6 +27,8 @@ def add_parser(sub) -> None:
                    help="the model the store was voxelized from (file or demo:NAME): exact "
                    "values and point inversion")
     add_load_options(p)
+    p.add_argument("--field", dest="fields", action="append", default=None, metavar="NAME",
+                   help="a field to report (repeatable; default: every field of the store)")
     p.add_argument("--follow", action="store_true",
                    help="track the material point found in the first frame")
     p.add_argument("--json", action="store_true",
@@ -38,7 +40,8 @@ def run(args) -> int:
     from ..view.probe import Prober, parse_point, table
     point = parse_point(args.at)          # a bad point is refused before anything is read
     model = load_model(args.model, args) if args.model is not None else None
-    records = Prober(args.store, model).records(point, args.frames, follow=args.follow)
+    records = Prober(args.store, model, fields=args.fields).records(point, args.frames,
+                                                                    follow=args.follow)
     if args.json:
         sys.stdout.write("[\n" + ",\n".join(json.dumps(r, allow_nan=False) for r in records)
                          + "\n]\n")

@@ -116,6 +116,16 @@ def parse_frames(frames, store) -> list[int]:
     return out
 
 
+def _field_names(store, fields) -> list[str]:
+    have = [f.name for f in store.fields]
+    names = [fields] if isinstance(fields, str) else list(fields)
+    for n in names:
+        if n not in have:
+            raise IgavoxError(f"{store.path}: no field {n!r}; the store has "
+                              f"{', '.join(have) or 'no fields'}")
+    return names
+
+
 def _num(v) -> float | None:
     v = float(v)
     return v if math.isfinite(v) else None
@@ -130,6 +140,9 @@ class Prober:
     model : Model, optional
         The model the store was voxelized from (its checksum must match the
         store's ``input_checksum``).
+    fields : sequence of str, optional
+        The fields a record holds (default: every field of the store); fewer
+        fields read fewer arrays.
     cache_bytes : int
         Keep decoded frame arrays up to this many bytes (least recently used
         dropped).  A store's chunk is usually a whole frame, so one voxel costs
@@ -142,9 +155,10 @@ class Prober:
         Not a store, or a model that is not the store's input.
     """
 
-    def __init__(self, store, model=None, *, cache_bytes: int = 0):
+    def __init__(self, store, model=None, *, fields=None, cache_bytes: int = 0):
         from ..store import VoxelStore
         self.store = store if isinstance(store, VoxelStore) else VoxelStore.open(os.fspath(store))
+        self.names = None if fields is None else _field_names(self.store, fields)
         self.exact = None
         if model is not None:
             check_model(model, self.store)
@@ -154,8 +168,20 @@ class Prober:
     def with_store(self, store) -> "Prober":
         """The same model's probes (and cache) of another version of the store."""
         p = Prober.__new__(Prober)
-        p.store, p.exact, p._cache = store, self.exact, self._cache
+        p.store, p.exact, p._cache, p.names = store, self.exact, self._cache, self.names
         return p
+
+    def only(self, fields) -> "Prober":
+        """The same probes with records of ``fields`` only (None: every field)."""
+        p = self.with_store(self.store)
+        p.names = None if fields is None else _field_names(self.store, fields)
+        return p
+
+    @property
+    def fields(self):
+        """The store's fields the records hold (FieldSpec)."""
+        fs = self.store.fields
+        return fs if self.names is None else tuple(f for f in fs if f.name in self.names)
 
     # -- voxels
     def voxel(self, point) -> tuple[int, int, int] | None:
@@ -183,7 +209,7 @@ class Prober:
     def voxel_values(self, i: int, idx) -> dict[str, Any]:
         """Label, stored ``xi`` and field values of voxel ``idx`` of frame ``i``."""
         from ..store import LABELS_PATH
-        names = [f.name for f in self.store.fields]
+        names = [f.name for f in self.fields]
         if idx is None:
             return {"label": 0, "xi": None, "fields": {n: None for n in names}}
         label = int(self._read(LABELS_PATH, i, idx))
@@ -220,7 +246,7 @@ class Prober:
                "fields": vox["fields"]}
         if self.exact is not None:
             rec["exact"] = exact if exact is not None else {f.name: None
-                                                            for f in self.store.fields}
+                                                            for f in self.fields}
         return rec
 
     def at(self, point, i: int) -> dict[str, Any]:
@@ -237,7 +263,7 @@ class Prober:
         p, u = found
         t = self.store.spec.frame_indices[i]
         return self._record(i, point, vox, p, u, True,
-                            self.exact.fields(p, u, t, self.store.fields))
+                            self.exact.fields(p, u, t, self.fields))
 
     def records(self, point, frames=None, *, follow: bool = False) -> list[dict[str, Any]]:
         """One record per selected frame (see the module doc)."""
@@ -263,7 +289,7 @@ class Prober:
                 pos = self.exact.position(p, u, t)
                 vox = self.voxel_values(i, self.voxel(pos))
                 out.append(self._record(i, pos, vox, p, u, True,
-                                        self.exact.fields(p, u, t, self.store.fields)))
+                                        self.exact.fields(p, u, t, self.fields)))
             else:
                 pos = self._nearest_xi(i, p, u, prev)
                 if pos is None:
@@ -317,7 +343,7 @@ class _Arrays:
         return a
 
 
-def probe(store, point, *, frames=None, model=None, follow: bool = False
+def probe(store, point, *, frames=None, model=None, follow: bool = False, fields=None
           ) -> list[dict[str, Any]]:
     """What a voxel store (and its model) holds at a point, one record per frame.
 
@@ -334,6 +360,8 @@ def probe(store, point, *, frames=None, model=None, follow: bool = False
         ``exact``, and refines ``patch`` and ``xi`` by point inversion.
     follow : bool
         Track the material point found in the first selected frame.
+    fields : sequence of str, optional
+        The fields of the records (default: every field of the store).
 
     Returns
     -------
@@ -354,7 +382,7 @@ def probe(store, point, *, frames=None, model=None, follow: bool = False
     if isinstance(model, (str, os.PathLike)):
         from ..io import load
         model = load(model)
-    return Prober(store, model).records(point, frames, follow=follow)
+    return Prober(store, model, fields=fields).records(point, frames, follow=follow)
 
 
 def table(records: Sequence[dict[str, Any]]) -> str:

@@ -141,9 +141,10 @@ class Probes:
             return pr.records(point, sorted({first, i}), follow=True)[-1 if i != first else 0]
         return self._run(at)
 
-    def series(self, point, follow: bool = False) -> list[dict[str, Any]]:
-        """One record per written frame."""
-        return self._run(lambda v: self._prober(v).records(point, None, follow=follow))
+    def series(self, point, follow: bool = False, fields=None) -> list[dict[str, Any]]:
+        """One record per written frame (of ``fields`` only, when given)."""
+        return self._run(lambda v: self._prober(v).only(fields).records(point, None,
+                                                                         follow=follow))
 
     def pick(self, body) -> dict[str, Any]:
         """``{"point": the first opaque sample or None, "record": its probe or None}`` of

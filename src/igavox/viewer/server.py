@@ -18,7 +18,7 @@ a traceback; see docs/viewer.md):
 ``GET /api/frame?field=NAME&t=I&bits=8|16[&level=0|1|2]``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
     Binary volumes (gzip when accepted); their shape, dtype, frame identity
     and generation in the ``X-Igavox-Meta`` header (JSON).
-``GET /api/probe?t=I&x=&y=&z=[&follow=1]``, ``GET /api/probe/series?x=&y=&z=[&follow=1]``
+``GET /api/probe?t=I&x=&y=&z=[&follow=1]``, ``GET /api/probe/series?x=&y=&z=[&follow=1][&fields=A,B]``
     What is at a world point: the record of :func:`igavox.probe` for frame ``I``, or
     ``{"records": [...]}`` for every written frame (:mod:`.probing`).
 ``POST /api/pick`` (body: ``view``, ``origin``, ``direction``, optional ``t``)
@@ -302,8 +302,10 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
 
     async def probe_series(request):
         p, f = point(request), follow(request)
+        names = query(request, "fields", required=False)
+        names = None if names is None else [n for n in names.split(",") if n]
         return web.json_response({"exact": probes.exact,
-                                  "records": await run(probes.series, p, f)})
+                                  "records": await run(probes.series, p, f, names)})
 
     async def pick(request):
         return web.json_response(await run(probes.pick, await json_body(request)))

@@ -185,7 +185,9 @@ def _probe(w, method: str, path: str, p: dict, body):
     follow = str(p.get("follow", "0")) == "1"
     if path == "/api/probe":
         return w._probes.record(point, str(p.get("t")), follow)
-    return {"exact": w._probes.exact, "records": w._probes.series(point, follow)}
+    names = p.get("fields")
+    names = None if names is None else [n for n in str(names).split(",") if n]
+    return {"exact": w._probes.exact, "records": w._probes.series(point, follow, names)}
 
 
 def __getattr__(name):

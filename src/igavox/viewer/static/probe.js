@@ -11,7 +11,9 @@
 // (igavox.probe). The page keeps no CPU copy of the volumes for this (a 256R frame is
 // 34 MB), and the values are the store's floats, not the 8-bit codes on the GPU.
 // A pinned probe's series comes from /api/probe/series (follow=1: the material point
-// found in the first frame, where the server can follow it; else the fixed point).
+// found in the first frame, where the server can follow it; else the fixed point), of
+// the charted field only (a store's chunk is a whole frame: each field of each frame
+// is a frame decoded on the server); another field shown is asked for when charted.
 
 import { basis, dot, sub } from "./camera.js";
 import { drawChart } from "./chart.js";
@@ -144,8 +146,9 @@ export function createProbes(v, panel) {
     if (moved < 4) pin(p[0], p[1]).catch((err) => { hoverBox.textContent = err.message; });
   });
 
-  async function series(point) {
+  async function series(point, field) {
     const q = { x: point[0], y: point[1], z: point[2] };
+    if (field) q.fields = field;
     try {
       return { follow: true, ...(await api.get("/api/probe/series", { ...q, follow: 1 })).json };
     } catch (e) {        // the server cannot follow a material point here: the fixed point
@@ -161,7 +164,7 @@ export function createProbes(v, panel) {
   }
 
   async function pinPoint(point) {
-    const s = await series(point);
+    const s = await series(point, charted(v.spec));
     const p = { id: nextId++, point, follow: s.follow, exact: !!s.exact, records: s.records,
       color: COLORS[(nextId - 2) % COLORS.length], points: 0 };
     p.el = document.createElement("div");
@@ -222,9 +225,14 @@ export function createProbes(v, panel) {
         ctx.beginPath(); ctx.arc(p.at[0], p.at[1], 5, 0, 2 * Math.PI); ctx.stroke();
         ctx.fillStyle = p.color; ctx.font = "11px sans-serif"; ctx.fillText(String(p.id), p.at[0] + 7, p.at[1] - 5);
       }
+      if (field && p.records.length && !(field in p.records[0].fields) && !p.loading) {
+        p.loading = true;           // another field is shown: its series
+        series(p.point, field).then((s) => { p.records = s.records; p.exact = !!s.exact; })
+          .catch(() => {}).finally(() => { p.loading = false; redraw(); });
+      }
       const ys = p.records.map((x) => {
         const ex = x.exact ? x.exact[field] : undefined;
-        return ex !== undefined && ex !== null ? ex : x.fields[field];
+        return ex !== undefined && ex !== null ? ex : (field in x.fields ? x.fields[field] : null);
       });
       const now = p.records.find((x) => x.frame === spec.frame);
       p.points = drawChart(p.chart, p.records.map((x) => x.time), ys, now ? now.time : null,
