@@ -102,6 +102,14 @@ def test_pick_finds_the_first_drawn_voxel(plain):
     body["view"] = {"planes": [{"normal": [1, 0, 0], "point": [1.0, 0, 0], "mode": "clip"}]}
     st, d = get_json(srv, "/api/pick", method="POST", body=body)
     assert d["record"]["patch"] == 1 and 1.0 <= d["point"][0] <= 1.5
+    # a slice plane: where the ray crosses it, when nearer than the volume's first sample
+    sl = {"normal": [1, 0, 0], "point": [2.0, 0, 0], "mode": "slice"}
+    body["view"] = {"volume": False, "planes": [sl]}
+    st, d = get_json(srv, "/api/pick", method="POST", body=body)
+    assert d["point"] == pytest.approx([2.0, 0.1, 0.2], abs=1e-12) and d["record"]["patch"] == 1
+    body["view"] = {"planes": [sl]}
+    st, d = get_json(srv, "/api/pick", method="POST", body=body)
+    assert d["record"]["patch"] == 0 and d["point"][0] < -4
     # a hidden patch is passed through; a ray missing the grid hits nothing
     body["view"] = {"labels": {"hidden": [0]}}
     st, d = get_json(srv, "/api/pick", method="POST", body=body)

@@ -46,7 +46,9 @@ def first_opaque(spec, grid, labels, values, origin, direction, n_patches: int):
     the voxel containing it (nearest): in the field view a sample counts where
     the voxel is inside, its patch drawn and the transfer function's opacity
     at its value above zero; in the label view where its patch's opacity is;
-    samples on the removed side of a clip plane never count.
+    samples on the removed side of a clip plane never count.  A slice plane
+    (enabled, opacity above zero) counts where the ray crosses it in a drawn
+    voxel not clipped away, when that is nearer.
 
     Parameters
     ----------
@@ -68,6 +70,45 @@ def first_opaque(spec, grid, labels, values, origin, direction, n_patches: int):
     if not n > 0:
         return None
     d = d / n
+    hit = _volume_hit(spec, grid, labels, values, origin, d, n_patches) if spec.volume \
+        else None
+    best = None if hit is None else float((hit - origin) @ d)
+    for s in _slice_hits(spec, grid, labels, origin, d, n_patches):
+        if best is None or s < best:
+            best, hit = s, origin + s * d
+    return hit
+
+
+def _drawn(spec, grid, labels, pts, n_patches):
+    """Whether points fall in voxels of drawn patches, on the kept side of every clip plane."""
+    lo = np.asarray(grid.origin, np.float64)
+    ijk = np.floor((pts - lo) / grid.spacing).astype(np.int64)
+    inb = np.all((ijk >= 0) & (ijk < np.asarray(grid.shape)), axis=1)
+    ijk = np.clip(ijk, 0, np.asarray(grid.shape) - 1)
+    lab = labels[ijk[:, 2], ijk[:, 1], ijk[:, 0]].astype(np.int64)
+    vis = visible_patches(spec, n_patches)
+    ok = inb & (lab > 0) & (lab <= n_patches)
+    ok[ok] &= vis[lab[ok]] > 0
+    for p in spec.planes:
+        if p.enabled and p.mode == "clip":
+            ok &= (pts - np.asarray(p.point)) @ np.asarray(p.normal, np.float64) >= 0
+    return ok, ijk, lab
+
+
+def _slice_hits(spec, grid, labels, origin, d, n_patches):
+    out = []
+    for p in spec.planes:
+        nrm = np.asarray(p.normal, np.float64)
+        den = float(d @ nrm)
+        if not (p.enabled and p.mode == "slice" and p.opacity > 0) or den == 0:
+            continue
+        s = float((np.asarray(p.point) - origin) @ nrm) / den
+        if s > 0 and _drawn(spec, grid, labels, (origin + s * d)[None], n_patches)[0][0]:
+            out.append(s)
+    return out
+
+
+def _volume_hit(spec, grid, labels, values, origin, d, n_patches):
     lo = np.asarray(grid.origin, np.float64)
     hi = lo + np.asarray(grid.shape, np.float64) * grid.spacing
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -82,12 +123,7 @@ def first_opaque(spec, grid, labels, values, origin, direction, n_patches: int):
     h = grid.spacing / 2
     ts = t0 + (np.arange(int(math.ceil((t3 - t0) / h))) + 0.5) * h
     pts = origin + ts[:, None] * d
-    ijk = np.floor((pts - lo) / grid.spacing).astype(np.int64)
-    ijk = np.clip(ijk, 0, np.asarray(grid.shape) - 1)
-    lab = labels[ijk[:, 2], ijk[:, 1], ijk[:, 0]].astype(np.int64)
-    vis = visible_patches(spec, n_patches)
-    ok = (lab > 0) & (lab <= n_patches)
-    ok[ok] &= vis[lab[ok]] > 0
+    ok, ijk, lab = _drawn(spec, grid, labels, pts, n_patches)
     if values is None:
         alpha = label_table(spec, n_patches)[:, 3]
         ok[ok] &= alpha[lab[ok]] > 0
@@ -100,9 +136,6 @@ def first_opaque(spec, grid, labels, values, origin, direction, n_patches: int):
         i1 = np.minimum(i0 + 1, 255)
         a = tf.table[:, 3].astype(np.float64)
         ok[ok] = a[i0] + (a[i1] - a[i0]) * (x - i0) > 0
-    for p in spec.planes:
-        if p.enabled and p.mode == "clip":
-            ok &= (pts - np.asarray(p.point)) @ np.asarray(p.normal, np.float64) >= 0
     hit = np.flatnonzero(ok)
     return pts[hit[0]] if len(hit) else None
 
@@ -162,7 +195,7 @@ class Probes:
             field = spec.field if spec.mode == "field" else None
             labels, values = self._frame(v, i, field)
             pt = first_opaque(spec, v.store.spec.grid, labels, values, origin, direction,
-                              max(self.source.label_max(v), 1)) if spec.volume else None
+                              max(self.source.label_max(v), 1))
             return {"frame": i, "point": None if pt is None else [float(c) for c in pt],
                     "record": None if pt is None else self._prober(v).at(pt, i)}
         return self._run(at)
