@@ -91,6 +91,16 @@ def test_hover_readout_is_the_probe_record(browser, server, store):
             text = page.locator(".igv-probe-hover").inner_text()
             assert f"patch {want['patch']}" in text
             assert f"temp = {float(np.float32(want['fields']['temp'])):.6g}"[:10] in text
+        # the real mouse: the readout of the pixel under it, asked again in another frame
+        box = page.locator("canvas.igv-view").bounding_box()
+        page.mouse.move(box["x"] + W / 2 + 20, box["y"] + H / 2)
+        page.wait_for_function("(p => p.hover && p.hover.point && p.hover.point[0] > 1)"
+                               "(window.igavoxViewer.probes)", timeout=30000)
+        page.evaluate("window.igavoxViewer.setFrame(3)")
+        page.wait_for_function("window.igavoxViewer.probes.hover.frame === 3", timeout=30000)
+        hit = page.evaluate("window.igavoxViewer.probes.hover")
+        assert hit["record"] == json.loads(json.dumps(igavox.probe(store, hit["point"],
+                                                                   frames=[3])[0]))
     finally:
         ctx.close()
 

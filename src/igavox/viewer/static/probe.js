@@ -104,7 +104,7 @@ export function createProbes(v, panel) {
   side.insertBefore(list, side.lastElementChild);      // before the status line
 
   const pins = [];
-  let hover = null, asking = false, wanted = null, down = null, nextId = 1;
+  let hover = null, asking = false, wanted = null, down = null, nextId = 1, last = null;
 
   function pixel(e) {
     const r = canvas.getBoundingClientRect();
@@ -135,9 +135,9 @@ export function createProbes(v, panel) {
 
   canvas.addEventListener("pointermove", (e) => {
     if (e.buttons) return;              // a drag orbits, pans or moves a plane
-    wanted = pixel(e); askHover();
+    wanted = last = pixel(e); askHover();
   });
-  canvas.addEventListener("pointerleave", () => { wanted = null; hoverBox.style.display = "none"; });
+  canvas.addEventListener("pointerleave", () => { wanted = last = null; hoverBox.style.display = "none"; });
   canvas.addEventListener("pointerdown", (e) => { down = e.button === 0 && !e.ctrlKey && !e.shiftKey ? pixel(e) : null; });
   canvas.addEventListener("pointerup", (e) => {
     if (!down) return;
@@ -239,7 +239,8 @@ export function createProbes(v, panel) {
         { color: p.color, label: field + (p.exact ? " (exact)" : "") });
     }
   }
-  v.onChange(redraw);
+  // another frame, camera or view: the readout under the resting cursor is asked again
+  v.onChange(() => { redraw(); if (last) { wanted = last; askHover(); } });
 
   return {
     get hover() { return hover; },
