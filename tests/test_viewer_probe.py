@@ -155,9 +155,11 @@ def test_token_beyond_loopback(tmp_path):
         assert_error(srv, "/", 403, ["token"])
         assert_error(srv, "/api/meta?token=wrong", 403)
         st, h, _ = request(srv, f"/?token={srv.token}")
-        assert st == 200 and f"igavox_token={srv.token}" in h["Set-Cookie"]
+        cookie = f"igavox_token_{srv.port}"
+        assert st == 200 and f"{cookie}={srv.token}" in h["Set-Cookie"]
         assert "HttpOnly" in h["Set-Cookie"] and "SameSite=Strict" in h["Set-Cookie"]
-        for hdr in ({"Cookie": f"igavox_token={srv.token}"}, {"X-Igavox-Token": srv.token}):
+        assert_error(srv, "/api/meta", 403, headers={"Cookie": f"igavox_token={srv.token}x"})
+        for hdr in ({"Cookie": f"{cookie}={srv.token}"}, {"X-Igavox-Token": srv.token}):
             st, _, _ = request(srv, "/static/main.js", headers=hdr)
             assert st == 200
             st, _, _ = request(srv, "/api/frame?field=temp&t=0", headers=hdr)

@@ -8,8 +8,8 @@
   (``0.0.0.0``, ``::``) any name is accepted: the token guards it.
 * **Token.** A server listening beyond loopback requires a random token on
   every request: ``?token=`` in the printed URL, after which the page's
-  requests carry it as a cookie (set on the first load), or the
-  ``X-Igavox-Token`` header.
+  requests carry it as a cookie (``igavox_token_PORT``, set on the first load), or
+  the ``X-Igavox-Token`` header.
 
 Refusals are the usual JSON errors (403, 421 for a wrong ``Host``).
 """
@@ -58,9 +58,13 @@ class Guard:
     def __init__(self, token: str | None = None):
         self.token = token
         self.hosts: set[str] | None = None
+        #: the token's cookie: one per port (cookies are per host, not per port, and two
+        #: servers on one machine have two tokens)
+        self.cookie = COOKIE
 
     def listen(self, host: str, port: int) -> None:
         """Accept the ``Host`` names of a server listening on ``host:port``."""
+        self.cookie = f"{COOKIE}_{port}"
         if host in _WILDCARD:
             self.hosts = None
             return
@@ -81,7 +85,7 @@ class Guard:
                                       "address (a page of another site?); refused")
         if self.token is not None:
             given = (request.query.get("token") or request.headers.get("X-Igavox-Token")
-                     or request.cookies.get(COOKIE) or "")
+                     or request.cookies.get(self.cookie) or "")
             if not hmac.compare_digest(given.encode(), self.token.encode()):
                 return error_response(403, "this server needs its access token: open the "
                                       "URL it printed (with ?token=...)")
@@ -102,5 +106,5 @@ async def guard(request, handler):
         return refused
     response = await handler(request)
     if g.token is not None and request.query.get("token") == g.token:
-        response.set_cookie(COOKIE, g.token, httponly=True, samesite="Strict", path="/")
+        response.set_cookie(g.cookie, g.token, httponly=True, samesite="Strict", path="/")
     return response
