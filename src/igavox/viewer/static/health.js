@@ -3,8 +3,8 @@
 // unreachable (a fetch fails: connection refused, reset), every request is refused at
 // once without touching the network, and one request to /api/meta is tried after a
 // delay that doubles from 0.5 s up to 16 s; its success lifts the backoff and the
-// banner. Without it the page's retry loops (prefetch, polling) sent thousands of
-// requests a second to a server that was not there.
+// banner. The page's retry loops (prefetch, polling) would otherwise send a request per
+// animation frame to a server that is not there.
 
 const FIRST_MS = 500, MAX_MS = 16000;
 
