@@ -13,7 +13,7 @@ from . import voxelize  # noqa: E402  (a callable subpackage: igavox.voxelize(mo
 
 __all__ = ["Model", "Patch", "Field", "IgavoxError", "ModelError", "FormatError",
            "load", "save", "from_arrays", "from_geomdl", "from_splinepy", "from_pygismo",
-           "from_nutils", "voxelize", "__version__"]
+           "from_nutils", "voxelize", "probe", "__version__"]
 
 
 def load(path, **options):
@@ -64,6 +64,13 @@ def from_nutils(topology, geometry, **options):
     :func:`igavox.io.adapters.nutils.from_nutils`."""
     from .io.adapters.nutils import from_nutils as _f
     return _f(topology, geometry, **options)
+
+
+def probe(store, point, **options):
+    """What a voxel store (and its model) holds at a point, one record per frame;
+    see :func:`igavox.view.probe.probe`."""
+    from .view.probe import probe as _probe
+    return _probe(store, point, **options)
 
 
 def __getattr__(name):

@@ -91,7 +91,7 @@ def _widget_class():
             if bits not in (8, 16):
                 raise IgavoxError(f"bits must be 8 or 16, not {bits!r}")
             source = store if isinstance(store, StoreSource) else StoreSource(store)
-            start = views.normalize(spec if spec is not None else views.parse({}), source,
+            start = views.normalize(views.given(spec, source), source,
                                     size=(int(width), int(height)))
             super().__init__(spec_json=start, store_name=source.name,
                              options={"width": int(width), "height": int(height),
@@ -163,7 +163,31 @@ def _answer(w, c: dict[str, Any]):
         return "binary", s.labels_frame(str(p.get("t")))
     if method == "GET" and path == "/api/occupancy":
         return "binary", s.occupancy_frame(str(p.get("t")))
+    if path in ("/api/pick", "/api/probe", "/api/probe/series"):
+        return "json", _probe(w, method, path, p, c.get("body"))
     raise BadRequest(f"unknown request {method} {path}")
+
+
+def _probe(w, method: str, path: str, p: dict, body):
+    """The probe requests (:mod:`.probing`), as the server answers them."""
+    from .data import BadRequest
+    from .probing import Probes
+    if getattr(w, "_probes", None) is None:
+        w._probes = Probes(w._source)
+    if (method, path) == ("POST", "/api/pick"):
+        return w._probes.pick(body)
+    if method != "GET":
+        raise BadRequest(f"unknown request {method} {path}")
+    try:
+        point = [float(p[k]) for k in ("x", "y", "z")]
+    except (KeyError, TypeError, ValueError):
+        raise BadRequest("x, y and z must be numbers") from None
+    follow = str(p.get("follow", "0")) == "1"
+    if path == "/api/probe":
+        return w._probes.record(point, str(p.get("t")), follow)
+    names = p.get("fields")
+    names = None if names is None else [n for n in str(names).split(",") if n]
+    return {"exact": w._probes.exact, "records": w._probes.series(point, follow, names)}
 
 
 def __getattr__(name):
