@@ -21,12 +21,13 @@ from zarr.codecs import Crc32cCodec
 
 from ..errors import IgavoxError
 from .digests import spec_key_digests
+from .document import RECORDS_NODE, records_definition, stamp
 from .layout import codec_args, label_attributes, ome_attribute
 from .lock import StoreLock
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec
 
 __all__ = ["build_store", "new_field_array", "remove_stale", "StoreAppeared", "io_errors",
-           "array_definitions", "group_definitions", "root_attributes"]
+           "array_definitions", "group_definitions", "root_attributes", "initial_records"]
 
 DIMS = ("t", "z", "y", "x")
 
@@ -114,30 +115,37 @@ def array_definitions(spec: StoreSpec, added=(), layout: int = LAYOUT_VERSION
     return out
 
 
-def group_definitions(spec: StoreSpec) -> dict[str, dict[str, Any]]:
-    """Group path -> attributes of the groups below the root."""
-    labels_group, label_image = label_attributes(spec)
+def group_definitions(spec: StoreSpec, top: int = 0) -> dict[str, dict[str, Any]]:
+    """Group path -> attributes of the groups below the root (``top``: the largest
+    label of the done frames, which the label image lists colours for)."""
+    labels_group, label_image = label_attributes(spec, top)
     return {"labels": {"ome": labels_group}, "labels/patches": {"ome": label_image},
             "fields": {}}
 
 
+def initial_records(spec: StoreSpec) -> dict[str, Any]:
+    """The records of a new store: no frame done, no totals."""
+    return {"frames": [None] * spec.n_frames, "field_stats": {}, "timings": {},
+            "added_fields": [], "adding": [], "complete": False}
+
+
 def root_attributes(spec: StoreSpec) -> dict[str, Any]:
-    """The root group's attributes of a new store of ``spec``."""
+    """The root group's attributes of a new store of ``spec`` (the records apart)."""
+    records = initial_records(spec)
     return {"ome": ome_attribute(spec), ATTR_KEY: {
         "layout_version": LAYOUT_VERSION, "spec": spec.to_dict(),
         # each key's digest: `igavox check` names a key of the spec edited by hand
-        "spec_digests": spec_key_digests(spec.to_dict()),
-        "frames": [None] * spec.n_frames, "field_stats": {}, "timings": {},
-        "added_fields": [], "adding": [], "complete": False}}
+        "spec_digests": spec_key_digests(spec.to_dict()), "records": stamp(records)}}
 
 
 def _skeleton(tmp: str, spec: StoreSpec) -> None:
-    # "a": the directory holds only the lock file so far
+    # "a": the directory holds only the records node's directory (and lock) so far
     root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="a", zarr_format=3)
     for path, attrs in group_definitions(spec).items():
         root.create_group(path, attributes=attrs)
     for path, args in array_definitions(spec).items():
         root.create_array(path, **args)
+    root.create_array(RECORDS_NODE, **records_definition(initial_records(spec)))
     root.update_attributes(root_attributes(spec))
 
 
@@ -160,6 +168,7 @@ def build_store(path: str, spec: StoreSpec, *, replace: bool) -> StoreLock:
     try:
         with io_errors(path, "create the store"):
             os.mkdir(tmp)
+            os.mkdir(os.path.join(tmp, RECORDS_NODE))  # where the lock lives
             lock = StoreLock(tmp).acquire(name=path)   # moves with the directory
             _skeleton(tmp, spec)
             if replace:

@@ -127,7 +127,9 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
     values = {n: c[0] for n, c in cast.items()}
     record = {"stats": {n: c[1] for n, c in cast.items()},
               "timings": {str(k): float(t) for k, t in (timings or {}).items()},
-              "frame": _jsonable(dict(stats or {}), f"{loc}: the frame stats")}
+              "frame": _jsonable(dict(stats or {}), f"{loc}: the frame stats"),
+              # the top label: the label image lists a colour for each label (display)
+              "labels_max": int(lab.max()) if lab.size else 0}
     if before_write is not None:
         before_write()
     empty = {n: c[1]["inside_voxels"] == 0 for n, c in cast.items()}

@@ -15,7 +15,7 @@ from zarr.codecs import BloscCodec, Crc32cCodec
 
 from .spec import LABELS_PATH, StoreSpec
 
-__all__ = ["codec_args", "ome_attribute", "label_attributes"]
+__all__ = ["codec_args", "ome_attribute", "label_attributes", "label_color"]
 
 _MAX_CHUNK_BYTES = 256 << 20    # larger frames become one shard of z-slab chunks
 _INNER_CHUNK_BYTES = 64 << 20
@@ -65,18 +65,63 @@ def _multiscale(spec: StoreSpec, name: str, path: str) -> dict[str, Any]:
         {"type": "translation", "translation": [t[0], oz, oy, ox]}]}]}
 
 
-def ome_attribute(spec: StoreSpec) -> dict[str, Any]:
-    """OME-NGFF 0.5 ``ome`` attribute of the root: the first field (else the labels)."""
+def ome_attribute(spec: StoreSpec, window: tuple[float, float] | None = None
+                  ) -> dict[str, Any]:
+    """OME-NGFF 0.5 ``ome`` attribute of the root: the first field (else the labels).
+
+    ``window``: the first field's ``(min, max)`` over the done frames; with it
+    the attribute holds an ``omero`` display setting (what OME readers such as
+    napari-ome-zarr take their contrast limits and colour from), else none.
+    """
     if spec.fields:
         ms = _multiscale(spec, spec.fields[0].name, f"fields/{spec.fields[0].name}")
     else:
         ms = _multiscale(spec, "patches", LABELS_PATH)
-    return {"version": "0.5", "multiscales": [ms]}
+    out: dict[str, Any] = {"version": "0.5", "multiscales": [ms]}
+    if window is not None and spec.fields:
+        lo, hi = float(window[0]), float(window[1])
+        if hi <= lo:                     # a constant field: a window around its value
+            pad = abs(lo) * 1e-3 or 1.0
+            lo, hi = lo - pad, hi + pad
+        out["omero"] = {"name": spec.fields[0].name, "version": "0.5", "channels": [{
+            "label": spec.fields[0].name, "color": _FIELD_COLOR, "active": True,
+            "coefficient": 1.0, "family": "linear", "inverted": False,
+            "window": {"min": lo, "max": hi, "start": lo, "end": hi}}],
+            "rdefs": {"model": "color", "defaultT": 0,
+                      "defaultZ": spec.grid.array_shape[0] // 2}}
+    return out
 
 
-def label_attributes(spec: StoreSpec) -> tuple[dict[str, Any], dict[str, Any]]:
-    """OME-NGFF 0.5 ``ome`` attributes of the ``labels`` group and its ``patches`` image."""
+#: the field's colour (OME readers ramp black to it: napari-ome-zarr matches it to
+#: napari's "yellow"), bright on the black background around the model
+_FIELD_COLOR = "FFFF00"
+#: label colours listed at most (beyond, napari draws the extra labels transparent)
+MAX_LABEL_COLORS = 4096
+
+
+def label_color(value: int) -> list[int]:
+    """A distinct opaque RGBA (0-255) for label ``value``: golden-ratio hues."""
+    import colorsys
+    h = (value * 0.6180339887498949) % 1.0
+    s, v = (0.65, 0.95) if value % 2 else (0.85, 0.8)
+    return [int(round(c * 255)) for c in colorsys.hsv_to_rgb(h, s, v)] + [255]
+
+
+def label_attributes(spec: StoreSpec, top: int = 0) -> tuple[dict[str, Any], dict[str, Any]]:
+    """OME-NGFF 0.5 ``ome`` attributes of the ``labels`` group and its ``patches`` image.
+
+    ``top``: the largest label in the done frames (layout 3); with it the
+    image lists a colour per label 1 to ``top`` (at most 4096) and an
+    ``omero`` channel marked active, so that napari-ome-zarr shows the label
+    layer (it hides label layers without one).
+    """
     group = {"version": "0.5", "labels": ["patches"]}
-    image = {"version": "0.5", "multiscales": [_multiscale(spec, "patches", "0")],
-             "image-label": {"source": {"image": "../../"}}}
+    image: dict[str, Any] = {"version": "0.5", "multiscales": [_multiscale(spec, "patches", "0")],
+                             "image-label": {"source": {"image": "../../"}}}
+    if top > 0:
+        n = min(int(top), MAX_LABEL_COLORS)
+        image["image-label"]["colors"] = [{"label-value": k, "rgba": label_color(k)}
+                                          for k in range(1, n + 1)]
+        image["omero"] = {"channels": [{"label": "patches", "color": "FFFFFF",
+                                        "active": True}]}
     return group, image

@@ -1,11 +1,14 @@
 """The writer lock of a voxel store: one exclusive OS file lock per store.
 
 Every writer (``voxelize``, ``fields add``, ``check --repair``) holds
-``STORE/igavox.lock`` (an ``flock`` through the ``filelock`` package) for as
-long as it writes.  The OS drops the lock when the process ends, however it
+``STORE/igavox/lock`` (an ``flock`` through the ``filelock`` package) for as
+long as it writes: inside the records node's directory, which Zarr never
+lists (it warns about every file in a group's directory that is not a node).
+Stores of layouts 1 and 2, which have no records node, keep
+``STORE/igavox.lock``.  The OS drops the lock when the process ends, however it
 ends (SIGKILL included), so a lock never outlives its writer and there is
 nothing to clean up.  The holder's pid, host and command are written beside
-it (``igavox.lock.owner``) so that a second writer can say who holds it.
+it (``lock.owner``) so that a second writer can say who holds it.
 
 A new store is built in a temporary directory whose lock is taken *before*
 it is renamed into place: the lock moves with the directory (it is on the
@@ -25,10 +28,21 @@ import filelock
 from ..errors import IgavoxError
 from ..output.atomic import process_alive
 
-__all__ = ["StoreLock", "LOCK_NAME", "OWNER_NAME", "StoreLockedError"]
+__all__ = ["StoreLock", "LOCK_NAME", "OWNER_NAME", "StoreLockedError", "lock_paths"]
 
-LOCK_NAME = "igavox.lock"
+LOCK_NAME = "igavox.lock"          # layouts 1 and 2: in the store's directory
 OWNER_NAME = "igavox.lock.owner"
+NODE_LOCK_NAME = "lock"            # layout 3: in the records node's directory
+NODE_OWNER_NAME = "lock.owner"
+_NODE = "igavox"                   # igavox.store.document.RECORDS_NODE
+
+
+def lock_paths(directory: str) -> tuple[str, str]:
+    """``(lock file, owner record)`` of the store (or store being built) ``directory``."""
+    node = os.path.join(directory, _NODE)
+    if os.path.isdir(node):
+        return os.path.join(node, NODE_LOCK_NAME), os.path.join(node, NODE_OWNER_NAME)
+    return os.path.join(directory, LOCK_NAME), os.path.join(directory, OWNER_NAME)
 
 
 class StoreLockedError(IgavoxError):
@@ -38,7 +52,7 @@ class StoreLockedError(IgavoxError):
 def _owner_text(directory: str) -> str:
     """Who holds the lock, from the owner record ("another process" if it is stale)."""
     try:
-        with open(os.path.join(directory, OWNER_NAME)) as fh:
+        with open(lock_paths(directory)[1]) as fh:
             o = json.load(fh)
         pid, host = int(o["pid"]), str(o.get("host", ""))
     except (OSError, ValueError, KeyError, TypeError):
@@ -62,7 +76,7 @@ class StoreLock:
 
     def __init__(self, directory: str):
         self.directory = directory
-        self._lock = filelock.FileLock(os.path.join(directory, LOCK_NAME), timeout=0)
+        self._lock = filelock.FileLock(lock_paths(directory)[0], timeout=0)
 
     def acquire(self, *, wait: bool | float = False, name: str | None = None) -> "StoreLock":
         """Take the lock, or fail at once naming the holder (``wait``: block, or seconds).
@@ -106,11 +120,12 @@ class StoreLock:
                "command": " ".join(os.path.basename(a) if i == 0 else a
                                    for i, a in enumerate(sys.argv))[:200],
                "since": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        tmp = os.path.join(self.directory, f"{OWNER_NAME}.tmp-{os.getpid()}")
+        owner = lock_paths(self.directory)[1]
+        tmp = f"{owner}.tmp-{os.getpid()}"
         try:
             with open(tmp, "w") as fh:
                 json.dump(rec, fh)
-            os.replace(tmp, os.path.join(self.directory, OWNER_NAME))
+            os.replace(tmp, owner)
         except OSError:  # informational only (a full disk must not stop a reader of it)
             try:
                 os.remove(tmp)

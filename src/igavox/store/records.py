@@ -138,6 +138,8 @@ def record_problems(i: int, r) -> list[tuple[str, str]]:
                             "so it was written with it)"))
     if "frame" in r:
         out += _diagnostics_problems(frame_key(i, "frame"), r["frame"])
+    if "labels_max" in r and not _count(r["labels_max"]):
+        out.append((frame_key(i, "labels_max"), f"is {kind(r['labels_max'])}, not a count"))
     if "spec_digest" in r and not isinstance(r["spec_digest"], str):
         out.append((frame_key(i, "spec_digest"), f"is {kind(r['spec_digest'])}, not a string"))
     return out

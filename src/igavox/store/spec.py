@@ -18,7 +18,7 @@ __all__ = ["FieldSpec", "StoreSpec", "LAYOUT_VERSION", "ATTR_KEY", "FIELD_DTYPES
            "LABEL_DTYPES", "LABELS_PATH", "labels_dtype_for"]
 
 # 2: crc32c checksum on every chunk, chunk keys in each frame record (1 still opens)
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3
 ATTR_KEY = "igavox"
 FIELD_DTYPES = ("float32", "float16")
 LABEL_DTYPES = ("uint16", "uint32")

@@ -38,7 +38,9 @@ from typing import Callable
 import zarr
 
 from ..errors import IgavoxError
+from . import document as _doc
 from .create import array_definitions, group_definitions, io_errors
+from .document import RECORDS_NODE
 from .digests import spec_digest, spec_key_digests
 from .integrity import Problem, repair as _repair, verify as _verify
 from .layout import ome_attribute
@@ -100,6 +102,7 @@ class _Context:
     spec: StoreSpec | None = None
     layout: int | None = None
     fields: list[FieldSpec] | None = None      # every field, complete and being added
+    top: int = 0                               # the largest label of the done frames
     spec_trusted: bool = True                  # not shown to be edited
     spec_verified: bool = False                # and digests were there to show it
     malformed: set[int] = dc_field(default_factory=set)     # records of the wrong shape
@@ -130,8 +133,11 @@ def _first_difference(got, want, where: str = "") -> str | None:
     return f"{where or 'it'}: stored {text[0]}, the spec gives {text[1]}"
 
 
-def _read_root(path: str) -> tuple[dict, dict]:
-    """The root group's attributes: ``(igavox attribute, all attributes)``."""
+def _read_root(path: str) -> tuple[dict, dict, str | None]:
+    """``(igavox metadata, root attributes, why the records are unreadable or None)``.
+
+    Layout 3: the metadata merges the root's attribute and the records node's.
+    """
     if not os.path.isdir(path):
         raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                           else f"{path}: is a file, not a voxel store (a directory)")
@@ -144,7 +150,14 @@ def _read_root(path: str) -> tuple[dict, dict]:
     if ATTR_KEY not in attrs:
         raise IgavoxError(f"{path}: a Zarr group but not an igavox voxel store "
                           f"(no '{ATTR_KEY}' attribute)")
-    return attrs[ATTR_KEY], attrs
+    meta, lost = attrs[ATTR_KEY], None
+    if _doc.split_layout(meta) and meta.get("layout_version") <= LAYOUT_VERSION:
+        try:
+            meta = _doc.merge(meta, _doc.read_records(path))
+        except IgavoxError as exc:
+            lost = str(exc).removeprefix(f"{path}: the frame records ({RECORDS_NODE}"
+                                         "/zarr.json) ")
+    return meta, attrs, lost
 
 
 def _spec_problems(ctx: _Context, out: list[Problem]) -> None:
@@ -241,7 +254,7 @@ def _node_problems(ctx: _Context, path: str, out: list[Problem]) -> dict[str, by
     """Arrays' and groups' zarr.json against the spec; returns those to rebuild."""
     spec = ctx.spec
     defs = array_definitions(spec, tuple(ctx.fields[len(spec.fields):]), ctx.layout)
-    want = _expected_json(defs, group_definitions(spec))
+    want = _expected_json(defs, group_definitions(spec, ctx.top))
     rebuild = {}
     for name, raw in want.items():
         w, is_array = json.loads(raw), name in defs
@@ -297,9 +310,13 @@ def _codec_difference(got: dict, want: dict) -> str | None:
     return _first_difference(names(got.get("codecs")), names(want.get("codecs")), "codecs")
 
 
-def _metadata(path: str, meta, attrs: dict) -> tuple[_Context, list[Problem], dict]:
+def _metadata(path: str, meta, attrs: dict, lost: str | None = None
+              ) -> tuple[_Context, list[Problem], dict]:
     """Every problem of the metadata, and the zarr.json files to rebuild."""
     out: list[Problem] = []
+    if lost is not None:
+        out.append(Problem(key=f"{RECORDS_NODE}/zarr.json", what=f"(the frame records) "
+                           f"{lost}: restore it, or voxelize into a new store", fix=""))
     if not isinstance(meta, dict):
         out.append(Problem(key=ATTR_KEY, what=f"is {kind(meta)}, not an object", fix=""))
         return _Context(meta={}), out, {}
@@ -320,6 +337,8 @@ def _metadata(path: str, meta, attrs: dict) -> tuple[_Context, list[Problem], di
         return ctx, out, {}
     if ctx.spec is None:
         out.append(Problem(key=f"{ATTR_KEY}.spec", what="is missing", fix=""))
+        return ctx, out, {}
+    if lost is not None:
         return ctx, out, {}
     for key, what in meta_problems(meta, ctx.spec.n_frames):
         m = _FRAME_KEY.match(key)
@@ -349,13 +368,44 @@ def _metadata(path: str, meta, attrs: dict) -> tuple[_Context, list[Problem], di
             _totals_problems(ctx, out)
     rebuild = {}
     if ctx.fields is not None and ctx.layout is not None:
-        d = _first_difference(attrs.get("ome"), ome_attribute(ctx.spec), "ome")
+        want, ctx.top = ome_attribute(ctx.spec), 0
+        if ctx.layout >= _doc.FIRST_SPLIT_LAYOUT and frames_ok:
+            d = _doc.derived(_sound(ctx), ctx.spec)
+            want, ctx.top = d["ome"], d["top"]
+            if not ctx.malformed:
+                _stamp_problems(meta, d["records"], out)
+        d = _first_difference(attrs.get("ome"), want, "ome")
         if d:
             fix = "metadata" if ctx.spec_trusted and ctx.spec_verified else ""
-            out.append(Problem(key="ome", what=f"does not match the store spec ({d})"
-                               + _blame(ctx, fix), fix=fix))
+            out.append(Problem(key="ome", what=f"does not match the store spec and the frame "
+                               f"records ({d})" + _blame(ctx, fix), fix=fix))
         rebuild = _node_problems(ctx, path, out)
     return ctx, out, rebuild
+
+
+def _sound(ctx: _Context) -> dict:
+    """The metadata with the bad records set to null (as --repair leaves it)."""
+    meta = dict(ctx.meta)
+    meta["frames"] = [None if i in ctx.bad_records else r for i, r in enumerate(meta["frames"])]
+    if ctx.fields is not None:
+        meta["field_stats"] = totals(meta["frames"], ctx.fields)[0]
+    return meta
+
+
+def _stamp_problems(meta: dict, want: dict, out: list[Problem]) -> None:
+    """The root's stamp of the records: its node and count of done frames (the digest
+    changes with every commit, so that a reader following the root sees each one;
+    a hand edit of the records changes it too, and is named by what it edited)."""
+    got = meta.get("records")
+    if not isinstance(got, dict):
+        out.append(Problem(key=f"{ATTR_KEY}.records", what=f"is {kind(got)}, not the stamp "
+                           "of the frame records", fix="metadata"))
+        return
+    for k in ("node", "frames_done"):
+        if not _same(got.get(k), want[k]):
+            out.append(Problem(key=f"{ATTR_KEY}.records.{k}", what=f"is {kind(got.get(k))} "
+                               f"where the frame records give {kind(want[k])} (a writer "
+                               "stopped between its two metadata writes?)", fix="metadata"))
 
 
 def _records_usable(ctx: _Context) -> bool:
@@ -395,11 +445,14 @@ def _repair_metadata(path: str, ctx: _Context, problems: list[Problem],
         stats, timings = totals(meta["frames"], ctx.fields)
         meta["field_stats"], meta["timings"] = stats, timings
         meta["complete"] = meta.get("complete") is True and None not in meta["frames"]
-        new = {ATTR_KEY: meta}
-        if "ome" in fixes:
-            new["ome"] = ome_attribute(ctx.spec)
-        zarr.open_group(zarr.storage.LocalStore(path), mode="r+",
-                        zarr_format=3).update_attributes(new)
+        group = zarr.open_group(zarr.storage.LocalStore(path), mode="r+", zarr_format=3)
+        if ctx.layout >= _doc.FIRST_SPLIT_LAYOUT:
+            _doc.save(path, group, meta, ctx.spec, force=True)
+        else:
+            new = {ATTR_KEY: meta}
+            if "ome" in fixes:
+                new["ome"] = ome_attribute(ctx.spec)
+            group.update_attributes(new)
     done += [k for k in sorted(fixes) if k.startswith(ATTR_KEY) or k == "ome"]
     return done
 
@@ -452,12 +505,12 @@ def check_store(path, *, deep: bool = False, repair: bool = False, wait: bool | 
         process writes it.  Damage is reported, never raised.
     """
     path = os.fspath(path).rstrip("/") or "/"
-    meta, attrs = _read_root(path)
+    meta, attrs, lost = _read_root(path)
     lock = StoreLock(path).acquire(wait=wait, name=path) if repair else None
     try:
         if lock is not None:
-            meta, attrs = _read_root(path)            # as it is now that no one writes
-        ctx, problems, rebuild = _metadata(path, meta, attrs)
+            meta, attrs, lost = _read_root(path)      # as it is now that no one writes
+        ctx, problems, rebuild = _metadata(path, meta, attrs, lost)
         rep = CheckReport(path=path, n_frames=ctx.spec.n_frames if ctx.spec else None,
                           layout=ctx.layout, deep=deep)
         # a store with a problem it cannot repair (an edited spec) is left as it is

@@ -11,7 +11,7 @@ import numpy as np
 import zarr
 
 from ..errors import IgavoxError
-from . import frames as _frames
+from . import document as _doc, frames as _frames
 from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
 from .digests import array_dir as _array_dir, differing as _differing
 from .integrity import StoreDamagedError, damaged as _damaged, malformed as _malformed
@@ -26,7 +26,7 @@ __all__ = ["VoxelStore", "StoreDamagedError"]
 class VoxelStore:
     """An open voxel store; get one with :meth:`open` or :meth:`create_or_resume`.
 
-    A writable store holds the store's exclusive writer lock (``igavox.lock``
+    A writable store holds the store's exclusive writer lock (``igavox/lock``
     in the store) until :meth:`close` or the end of the process; readers
     take no lock.  Use it as a context manager to release the lock early.
     """
@@ -101,13 +101,24 @@ class VoxelStore:
         if type(version) is not int or not 1 <= version <= LAYOUT_VERSION:
             raise IgavoxError(f"{path}: store layout version {version!r} is not supported "
                               f"(this igavox reads 1 to {LAYOUT_VERSION})")
+        if _doc.split_layout(meta):        # the records in their own node
+            meta = _doc.merge(meta, _doc.read_records(path))
         try:
             store = cls(path, group, meta, mode == "r+")
         except IgavoxError as exc:
             raise IgavoxError(f"{path}: {exc}") from None
         store._chunk_writer = mode == "chunks"
         store._check()
+        if store._writable and _doc.split_layout(meta) and store._derived_stale():
+            store._save()     # a writer killed between the records and the root: catch up
         return store
+
+    def _derived_stale(self) -> bool:
+        """Whether the root's stamp or display metadata lag behind the records."""
+        d = _doc.derived(self._meta, self.spec)
+        label_image = self._group[LABELS_PATH.rsplit("/", 1)[0]].attrs.get("ome")
+        return (self._meta.get("records") != d["records"] or label_image != d["label_image"]
+                or self._group.attrs.get("ome") != d["ome"])
 
     def close(self) -> None:
         """Release the writer lock (the store can no longer be written)."""
@@ -260,7 +271,8 @@ class VoxelStore:
 
     @property
     def attrs(self) -> dict[str, Any]:
-        """A copy of the group's ``igavox`` attribute."""
+        """A copy of the store's ``igavox`` metadata: the root's attribute and (layout 3)
+        the records node's (``frames``, ``field_stats``, ...), merged."""
         return json.loads(json.dumps(self._meta))
 
     def done_frames(self) -> np.ndarray:
@@ -318,7 +330,7 @@ class VoxelStore:
         m["field_stats"], m["timings"] = stats, timings
         m["complete"] = bool(m.get("complete")) and all(r is not None for r in m["frames"])
         with _io(self.path, "update the store's attributes"):
-            self._group.update_attributes({ATTR_KEY: m})
+            _doc.save(self.path, self._group, m, self.spec)
 
     def _cast(self, loc: str, f: FieldSpec, values) -> tuple[np.ndarray, dict]:
         """The stored array of a field and its stats (see :func:`.frames.cast_field`)."""
