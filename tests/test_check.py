@@ -27,7 +27,7 @@ from igavox.grid import VoxelGrid
 from igavox.store import FieldSpec, StoreSpec, VoxelStore
 from igavox.store.integrity import StoreDamagedError
 
-from _stores import store_arrays
+from _stores import edit_metadata, store_arrays, to_layout_2
 
 GRID = VoxelGrid(origin=(-1.0, 2.0, 0.5), spacing=0.25, shape=(12, 10, 8))   # (X, Y, Z)
 T = 6
@@ -91,13 +91,8 @@ def _chunk(path: str, name: str, i: int) -> str:
 
 
 def _edit(path: str, change) -> None:
-    """Edit the root metadata by hand: ``change(igavox attribute, root attributes)``."""
-    f = os.path.join(path, "zarr.json")
-    with open(f) as fh:
-        doc = json.load(fh)
-    change(doc["attributes"]["igavox"], doc["attributes"])
-    with open(f, "w") as fh:
-        json.dump(doc, fh)
+    """Edit the metadata by hand: ``change(igavox metadata, root attributes)``."""
+    edit_metadata(path, change)
 
 
 def _check(capsys, path: str, *args) -> tuple[int, list[str]]:
@@ -278,10 +273,11 @@ def test_deep_recomputes_each_frames_statistics_from_its_chunks(store, capsys):
     truth = _stats(zarr.open_array(os.path.join(store, "fields", "pressure"), mode="r")[2],
                    "float32")
 
-    def change(m, _):        # the record and the totals agree: only the chunks tell
+    def change(m, root):     # the record, the totals, the display agree: only the chunks tell
         m["frames"][2]["stats"]["pressure"]["max"] = truth["max"] + 1.0
-        m["field_stats"]["pressure"]["max"] = max(m["field_stats"]["pressure"]["max"],
-                                                  truth["max"] + 1.0)
+        m["field_stats"]["pressure"]["max"] = top = max(m["field_stats"]["pressure"]["max"],
+                                                        truth["max"] + 1.0)
+        root["ome"]["omero"]["channels"][0]["window"].update(max=top, end=top)
     _edit(store, change)
     # plain check: the chunk files are those written (their digests), not decoded
     rc, lines = _check(capsys, store)
@@ -313,7 +309,7 @@ def test_deep_finds_field_values_outside_the_labels(tmp_path, capsys):
 
 def test_deep_on_a_sound_store(store, capsys):
     rc, lines = _check(capsys, store, "--deep")
-    assert rc == 0 and lines == [f"{store}: all sound ({T} of {T} frames done, layout 2, "
+    assert rc == 0 and lines == [f"{store}: all sound ({T} of {T} frames done, layout 3, "
                                  "every chunk decoded and its statistics recomputed)"]
 
 
@@ -431,6 +427,7 @@ def test_a_lost_zarr_json_of_a_layout_1_store_is_rebuilt_without_checksums(
     monkeypatch.setattr(store_create, "codec_args", old_codecs)
     path = _build(str(tmp_path / "old.zarr"))
     monkeypatch.undo()
+    to_layout_2(path)
 
     def as_layout_1(m, _):
         m["layout_version"] = 1
@@ -462,7 +459,8 @@ def _files(path: str) -> dict[str, bytes]:
     for d, _, names in os.walk(path):
         for n in names:
             rel = os.path.relpath(os.path.join(d, n), path)
-            if rel != "zarr.json" and not rel.startswith("igavox.lock"):
+            if rel not in ("zarr.json", os.path.join("igavox", "zarr.json")) \
+                    and not rel.startswith(os.path.join("igavox", "lock")):
                 with open(os.path.join(d, n), "rb") as fh:
                     out[rel] = fh.read()
     return out

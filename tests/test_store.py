@@ -172,9 +172,14 @@ def test_attributes_complete(tmp_path):
     for i in range(4):
         write(s, i)
     s.finalize()
-    attrs = zarr.open_group(path, mode="r").attrs.asdict()     # plain zarr, no igavox
-    meta = attrs["igavox"]
-    assert meta["layout_version"] == 2 and meta["complete"] is True
+    root = zarr.open_group(path, mode="r")                    # plain zarr, no igavox
+    attrs = root.attrs.asdict()
+    records = root["igavox"].attrs.asdict()                  # the frame records' node
+    meta = {**attrs["igavox"], **records}
+    assert meta["layout_version"] == 3 and meta["complete"] is True
+    assert set(records) == {"frames", "field_stats", "timings", "complete", "added_fields",
+                            "adding"}
+    assert meta["records"]["frames_done"] == 4
     spec = meta["spec"]
     assert spec["grid"]["origin"] == [-1.0, 2.0, 0.5] and spec["grid"]["spacing"] == 0.25
     assert spec["grid"]["shape"] == [12, 10, 8] and spec["grid"]["axis_order"] == ["z", "y", "x"]
