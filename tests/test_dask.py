@@ -29,7 +29,6 @@ from igavox.voxelize.jobs.run import run_voxelize  # noqa: E402
 from _stores import store_arrays  # noqa: E402
 
 # the store's lock files sit beside the zarr hierarchy; zarr's listing warns about them
-pytestmark = pytest.mark.filterwarnings("ignore:Object at igavox.lock")
 
 FRAMES = list(range(6))
 OPTIONS = VoxelizeOptions(resolution=20, store_xi=True)

@@ -11,7 +11,6 @@ run (compared with :func:`assert_same_store`, array by array, bit by bit).
 from __future__ import annotations
 
 import errno
-import json
 import os
 import shutil
 import signal
@@ -25,6 +24,7 @@ from igavox.cli import main
 from igavox.store import VoxelStore
 
 from _cli import igavox_command as _cmd, one_line as _one_line
+from _stores import edit_metadata
 
 MODEL = "demo:twisted_bar"                     # 8 frames, 2 fields: ~3 s a run
 ARGS = ["-r", "40", "--frames", "0:8", "--quiet", "--store-xi"]
@@ -298,10 +298,7 @@ def test_smaller_defects(tmp_path, reference, capsys):
                  "--frames", "0:100", "--quiet"]) == 2
     assert "stop 100 is past the model's 8 frames" in _one_line(capsys.readouterr().err)
     # a hand-broken frame record: one line naming the frame; check names it as a problem
-    zj = os.path.join(out, "zarr.json")
-    meta = json.load(open(zj))
-    del meta["attributes"]["igavox"]["frames"][4]["stats"]
-    json.dump(meta, open(zj, "w"))
+    edit_metadata(out, lambda meta, _root: meta["frames"][4].pop("stats"))
     assert main(["voxelize", MODEL, "-o", out, *ARGS]) == 2
     assert "the record of frame 4" in _one_line(capsys.readouterr().err)
     assert main(["check", out]) == 1

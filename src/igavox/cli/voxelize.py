@@ -37,8 +37,12 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of Newton re-initialisations")
     p.add_argument("--frames", default=None, metavar="START:STOP:STEP")
     p.add_argument("--mode", choices=("sequential", "batch"), default="sequential")
-    p.add_argument("--memory-limit", default=None, metavar="BYTES",
-                   help="memory for frames in flight in batch mode (e.g. 500M, 4G)")
+    p.add_argument("--memory-limit", default=None, metavar="SIZE",
+                   help="memory for frames in flight in batch mode (e.g. 500MB, 512M, 4G, "
+                   "2GiB or bytes; default 2G)")
+    p.add_argument("--time-unit", default=None, metavar="UNIT",
+                   help="unit of the model's frame times (s, ms, ...) when its file does "
+                   "not say; recorded in the store (OME axes, exports, viewer)")
     p.add_argument("--dtype", choices=("float32", "float16"), default="float32")
     p.add_argument("--store-xi", action="store_true",
                    help="keep parametric coordinates (lets `igavox fields add` work later)")
@@ -60,18 +64,22 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
-def parse_bytes(text: str) -> float:
+def parse_bytes(text: str) -> int:
+    """``--memory-limit`` in bytes (:func:`igavox.sizes.parse_size`; at least 1 MB)."""
+    from ..sizes import parse_size
+    return parse_size(text, option="--memory-limit", minimum=10 ** 6)
+
+
+def _time_unit(text: str, model) -> str:
+    """``--time-unit``: a unit name; refused where the model's file gives another."""
     from ..errors import IgavoxError
-    t = text.strip().upper().rstrip("B")
-    mult = {"K": 1e3, "M": 1e6, "G": 1e9, "T": 1e12}
-    try:
-        n = float(t[:-1]) * mult[t[-1]] if t and t[-1] in mult else float(t)
-    except ValueError:
-        n = float("nan")
-    if not 1e6 <= n < float("inf"):
-        raise IgavoxError(f"--memory-limit {text!r}: expected a number of bytes of at least "
-                          "1M, such as 500M or 4G")
-    return n
+    unit = text.strip()
+    if not unit or not unit.isprintable() or len(unit) > 40:
+        raise IgavoxError(f"--time-unit {text!r}: expected a unit name such as s or ms")
+    known = str(model.metadata.get("time_unit") or "")
+    if known and known != unit:
+        raise IgavoxError(f"--time-unit {unit}: the model gives its times in {known}")
+    return unit
 
 
 def format_table(report) -> str:
@@ -122,6 +130,8 @@ def run(args) -> int:
     refuse_inside_store(args.output)
     model = load_model(src, args)
     refuse_inside([args.output], input_files(args.models, args, model))
+    if args.time_unit is not None:
+        model.metadata["time_unit"] = _time_unit(args.time_unit, model)
     res = 256 if args.resolution is None else args.resolution
     options = VoxelizeOptions(
         resolution=None if args.voxel_size is not None else res, voxel_size=args.voxel_size,

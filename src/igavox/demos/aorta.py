@@ -292,7 +292,7 @@ def build(**options) -> Model:
                     units="mmHg")]
     return Model(patches=patches, control_points=frames, times=_times(o), fields=fields,
                  source="demo:aorta",
-                 metadata={"demo": "aorta", "options": o, "length_unit": "mm",
+                 metadata={"demo": "aorta", "options": o, "length_unit": "mm", "time_unit": "s",
                            "segments": [s["name"] for s in segs]})
 
 

@@ -344,6 +344,7 @@ def build(**options):
     model = from_hermite(element_values=hd["element_values"], scale_factors=sf,
                          times=hd["times"], source="demo:heart",
                          metadata={"demo": "heart", "options": o, "length_unit": "mm",
+                                   "time_unit": "s",
                                    "collapsed_elements": collapsed_elements(**options)
                                    .tolist()})
     E = model.n_patches

@@ -140,7 +140,8 @@ def _build(name: str, patch: Patch, points: np.ndarray, *, n_frames: int,
     return Model(patches=[patch], control_points=frames,
                  times=np.linspace(0.0, 1.0, T) if T > 1 else np.zeros(1),
                  fields=fields, source=f"demo:{name}",
-                 metadata={"demo": name, "options": dict(options), "length_unit": "m"})
+                 metadata={"demo": name, "options": dict(options), "length_unit": "m",
+                           "time_unit": "s"})
 
 
 # ---------------------------------------------------------------------- shapes
