@@ -130,7 +130,12 @@ def test_vtkhdf_round_trip_with_steps(store, tmp_path):
         fd = img.GetFieldData()
         assert fd.GetArray("TimeValue").GetValue(0) == TIMES[t]
         assert fd.GetArray("FrameIndex").GetValue(0) == (0, 3, 7, 9)[t]
-        assert fd.GetAbstractArray("Units").GetValue(0) == "pressure=kPa"
+        units = fd.GetAbstractArray("Units")       # every array's unit, at every step
+        assert [units.GetValue(k) for k in range(units.GetNumberOfValues())] == [
+            f"{n}={u}" for n, u in (("pressure", "kPa"), ("strain", "1"), ("labels", ""))]
+        assert units.GetNumberOfTuples() == 3
+        assert fd.GetAbstractArray("LengthUnit").GetValue(0) == "mm"
+        assert fd.GetAbstractArray("TimeUnit").GetValue(0) == "s"
 
 
 @pytest.mark.parametrize("layout", ["frames", "4d"])

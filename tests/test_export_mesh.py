@@ -132,6 +132,10 @@ def test_vtkhdf_transient_mesh(tmp_path):
         ug.GetPointData().SetRationalWeights(ug.GetPointData().GetArray("RationalWeights"))
         ug.GetCellData().SetHigherOrderDegrees(ug.GetCellData().GetArray("HigherOrderDegrees"))
         check_against_igavox(model, ug, t, rng, n_points=20)
+        units = ug.GetFieldData().GetAbstractArray("Units")   # every one, every step
+        want = {f"{n}={f.units}" for n, f in model.fields.items()}
+        want.add(f"length={model.metadata.get('length_unit', '')}")
+        assert {units.GetValue(k) for k in range(units.GetNumberOfValues())} == want
 
 
 def lagrange(nodes, x):

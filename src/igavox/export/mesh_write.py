@@ -126,6 +126,11 @@ def _hdf_create(f, mf, T, times, key, units):
         co.create_dataset(n, data=zeros)
     fo.create_dataset("TimeValue", data=steps)
     fo.create_dataset("Units", data=zeros)
+    # (components, tuples) per step: vtkHDFReader reads one tuple a step without it
+    fs = s.create_group("FieldDataSizes")
+    for name in ("TimeValue", "Units"):
+        n = len(fd[name]) if name == "Units" else 1
+        fs.create_dataset(name, data=np.tile(np.array([[1, n]], np.int64), (T, 1)))
     ig = f.create_group("igavox")
     _str_attr(ig, "key", key)
     ig.attrs["done"] = np.int64(0)

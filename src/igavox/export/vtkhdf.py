@@ -6,7 +6,9 @@ Written with h5py to the published layout (VTKHDF 2.x, "ImageData" with a
 lower corner), ``Spacing`` and ``Direction``; ``CellData/<name>`` is
 ``(T, Z, Y, X)``, one HDF5 chunk per frame; ``Steps`` holds ``NSteps``, the
 exact times in ``Values`` and per-array offsets (the frame index along the
-first axis).  ``FieldData`` carries the units, the model frames and the times.
+first axis).  ``FieldData`` carries the units (one ``name=unit`` string per
+array, every one read back by vtkHDFReader through ``Steps/FieldDataSizes``),
+the model frames and the times.
 
 Resuming: the file is built as ``PATH.partial``; after each frame the
 number of frames done is flushed into the ``/igavox`` group; a rerun
@@ -80,8 +82,14 @@ def _create(f, job: ExportJob, key: str, compress: bool) -> None:
     fo = s.create_group("FieldDataOffsets")
     fo.create_dataset("TimeValue", data=steps)        # one row per step
     fo.create_dataset("FrameIndex", data=steps)
-    for name in ("Units", "LengthUnit", "TimeUnit"):  # the same row every step
+    for name in ("Units", "LengthUnit", "TimeUnit"):  # the same rows every step
         fo.create_dataset(name, data=np.zeros(T, np.int64))
+    # (components, tuples) of each field data array per step: without it vtkHDFReader
+    # reads one tuple a step, so only the first of the units
+    fs = s.create_group("FieldDataSizes")
+    for name, n in (("TimeValue", 1), ("FrameIndex", 1), ("Units", len(units)),
+                    ("LengthUnit", 1), ("TimeUnit", 1)):
+        fs.create_dataset(name, data=np.tile(np.array([[1, n]], np.int64), (T, 1)))
     ig = f.create_group("igavox")
     _ascii(ig, "key", key)
     ig.attrs["done"] = np.int64(0)
