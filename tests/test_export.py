@@ -148,7 +148,10 @@ def test_nrrd_round_trip(store, tmp_path, layout):
         if layout == "4d":
             data, hdr = nrrd.read(os.path.join(out, f"{name}.nrrd"), index_order="C")
             frames = [data[t] for t in range(4)]
-            assert hdr["kinds"][3] == "time" and json.loads(hdr["igavox_times"]) == list(TIMES)
+            assert hdr["kinds"] == ["domain", "domain", "domain", "list"]
+            assert json.loads(hdr["igavox_times"]) == list(TIMES)
+            assert [float(v) for v in hdr["axis 3 index values"].split()] == list(TIMES)
+            assert hdr["labels"][3] == "time" and hdr["units"][3] == "s"
             assert np.isnan(hdr["space directions"][3]).all()
         else:
             frames = []
@@ -163,6 +166,32 @@ def test_nrrd_round_trip(store, tmp_path, layout):
         assert list(hdr["space units"]) == ["mm"] * 3
         assert hdr["igavox_units"] == ("kPa" if name == "pressure" else "")
     assert not os.path.exists(os.path.join(out, "strain_00000.nrrd"))
+
+
+def test_4d_nrrd_reads_in_simpleitk(store, tmp_path):
+    """ITK's NRRD reader (SimpleITK): the frames are the components of each voxel."""
+    sitk = pytest.importorskip("SimpleITK")
+    out = str(tmp_path / "nrrd")
+    export_store(store, out, format="nrrd", layout="4d", fields=["pressure"], labels=True)
+    want, h = truth(store), GRID.spacing
+    for name in ("pressure", "labels"):
+        img = sitk.ReadImage(os.path.join(out, f"{name}.nrrd"))
+        assert img.GetSize() == GRID.shape and img.GetNumberOfComponentsPerPixel() == 4
+        np.testing.assert_allclose(img.GetSpacing(), (h, h, h), rtol=1e-15)
+        np.testing.assert_allclose(img.GetOrigin(), np.asarray(GRID.origin) + h / 2,
+                                   rtol=1e-15)
+        np.testing.assert_array_equal(np.reshape(img.GetDirection(), (3, 3)), np.eye(3))
+        # SimpleITK's array is (z, y, x, component): component t is frame t
+        arr = sitk.GetArrayFromImage(img)
+        for t in range(4):
+            same(arr[..., t], want[name][t])
+        # ITK places voxel (i, j, k) where igavox's grid has its centre
+        i, j, k = 5, 3, 2
+        np.testing.assert_allclose(img.TransformIndexToPhysicalPoint((i, j, k)),
+                                   np.asarray(GRID.origin) + (np.array([i, j, k]) + 0.5) * h,
+                                   rtol=1e-14)
+        assert [float(v) for v in img.GetMetaData("axis 3 index values").split()] == \
+            list(TIMES)
 
 
 def test_raw_flat_frames_and_header(store, tmp_path):

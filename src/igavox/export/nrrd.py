@@ -4,8 +4,12 @@ Samples are voxel centres (``centerings: cell``): ``space origin`` is the
 centre of voxel (0, 0, 0) (NRRD's convention, so 3D Slicer and ITK place the
 volume where igavox's grid is), ``space directions`` the voxel size along x,
 y, z and ``space units`` the model's length unit.  The file axes run x
-fastest (x, y, z[, t]).  Key/value pairs record the field's units, the times,
-model frames and the time unit (``igavox_units``, ``igavox_times``...).
+fastest (x, y, z[, t]).  A 4-D file is 3D Slicer's volume sequence layout:
+``kinds: domain domain domain list``, the frame axis last with ``none`` as its
+direction, its label ``time``, its unit the time unit and the times as
+``axis 3 index values``; ITK and SimpleITK read it as a 3-D image whose pixel
+has one component per frame.  Key/value pairs record the field's units, the
+times, model frames and the time unit (``igavox_units``, ``igavox_times``...).
 NaN outside is kept; the labels (0 outside) are the mask.
 """
 
@@ -50,9 +54,19 @@ def _header(job: ExportJob, a, frames: list[int]) -> dict:
     if u:
         hdr["space units"] = [u] * 3
     if four:
+        # 3D Slicer's volume sequence (.seq.nrrd) layout: three domain axes and a list
+        # axis of frames (``none`` direction), its times as the list's index values.
+        # ITK (SimpleITK) reads the list axis as the pixel's components: a domain
+        # "time" axis it refuses (4 domain axes in a 3-D space)
         hdr["space directions"] = np.vstack([hdr["space directions"], np.full(3, np.nan)])
-        hdr["kinds"] = hdr["kinds"] + ["time"]
-        hdr["centerings"] = hdr["centerings"] + ["node"]
+        hdr["kinds"] = ["domain"] * 3 + ["list"]
+        hdr["centerings"] = hdr["centerings"] + ["???"]
+        hdr["labels"] = ["", "", "", "time"]
+        hdr["units"] = ["", "", "", job.time_unit]
+        hdr["axis 3 index type"] = "numeric"
+        hdr["axis 3 index values"] = " ".join(repr(float(t)) for t in times)
+        hdr["DataNodeClassName"] = ("vtkMRMLLabelMapVolumeNode" if a.kind != "field"
+                                    else "vtkMRMLScalarVolumeNode")
     else:
         hdr["igavox_time"] = repr(float(times[0]))
     return hdr
