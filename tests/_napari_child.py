@@ -9,17 +9,38 @@ import sys
 import numpy as np
 
 
+def _stats(shot):
+    """Statistics of a screenshot: how much of it is not background, and its colours."""
+    rgb = np.asarray(shot[..., :3], dtype=np.float64)
+    bg = np.median(rgb.reshape(-1, 3), axis=0)            # the canvas around the model
+    lit = np.abs(rgb - bg).sum(axis=-1) > 30
+    return {"std": float(rgb.std()), "lit_fraction": float(lit.mean()),
+            "lit_mean": [float(v) for v in (rgb[lit].mean(axis=0) if lit.any() else bg)],
+            "colours": int(len(np.unique((rgb[lit] // 16).astype(int), axis=0)))}
+
+
 def main(store, out_json, out_png):
     import napari
     viewer = napari.Viewer(show=True)    # a shown canvas: a hidden one renders black
     viewer.open(store, plugin="napari-ome-zarr")
     report = {"axis_labels": list(viewer.dims.axis_labels), "layers": []}
     for layer in viewer.layers:
-        report["layers"].append({
+        entry = {
             "type": type(layer).__name__, "name": layer.name,
             "shape": list(layer.data.shape), "scale": [float(s) for s in layer.scale],
             "translate": [float(s) for s in layer.translate],
-            "frame1_sum": float(np.nansum(np.asarray(layer.data[1], dtype=np.float64)))})
+            "units": [str(u) for u in layer.units], "visible": bool(layer.visible),
+            "frame1_sum": float(np.nansum(np.asarray(layer.data[1], dtype=np.float64)))}
+        if type(layer).__name__ == "Image":
+            entry["contrast_limits"] = [float(c) for c in layer.contrast_limits]
+            entry["colormap"] = layer.colormap.name
+        report["layers"].append(entry)
+    # the picture as napari first shows it, nothing changed: the store's defaults
+    report["current_step"] = [int(s) for s in viewer.dims.current_step]
+    report["time_range"] = [float(x) for x in viewer.dims.range[0]]
+    report["defaults"] = _stats(viewer.screenshot(canvas_only=True))
+    viewer.dims.set_current_step(0, viewer.layers[0].data.shape[0] - 1)   # the time slider
+    report["defaults_last"] = _stats(viewer.screenshot(canvas_only=True))
     img = viewer.layers[0]
     img.colormap, img.rendering = "magma", "mip"
     lo, hi = np.nanpercentile(np.asarray(img.data[-1]), [1, 99])

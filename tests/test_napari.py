@@ -54,5 +54,19 @@ def test_napari_opens_the_store_as_time_series_with_labels(tmp_path):
                                rtol=1e-9)
     assert lab["frame1_sum"] == float(root["labels/patches/0"][1].astype(np.float64).sum())
     assert rep["screenshot_std"] > 5.0            # not a blank canvas
+    # the defaults the store's OME metadata gives: the contrast window is the field's
+    # range over the frames, the labels are shown, the time axis has its unit
+    stats = root.attrs["ome"]["omero"]["channels"][0]["window"]
+    data = root[f"fields/{first}"][:]
+    np.testing.assert_allclose(img["contrast_limits"], [np.nanmin(data), np.nanmax(data)],
+                               rtol=1e-6)
+    assert stats["start"] == img["contrast_limits"][0]
+    assert img["visible"] and lab["visible"]
+    assert img["units"][0] == lab["units"][0] == "second"
+    assert img["units"][1:] == ["millimeter"] * 3
+    for shot in ("defaults", "defaults_last"):   # not black: the model fills part of it
+        d = rep[shot]
+        assert d["lit_fraction"] > 0.02 and max(d["lit_mean"]) > 60 and d["colours"] >= 3, d
+    assert rep["defaults"] != rep["defaults_last"]      # the time slider moves the picture
     if os.environ.get("IGAVOX_UPDATE_DOCS"):
         shutil.copy(out_png, os.path.join(HERE, "..", "docs", "img", "napari_heart.png"))

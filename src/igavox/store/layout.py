@@ -100,11 +100,15 @@ MAX_LABEL_COLORS = 4096
 
 
 def label_color(value: int) -> list[int]:
-    """A distinct opaque RGBA (0-255) for label ``value``: golden-ratio hues."""
+    """A distinct RGBA (0-255) for label ``value``: golden-ratio hues, half transparent
+    so that the field under the label layer shows through."""
     import colorsys
     h = (value * 0.6180339887498949) % 1.0
     s, v = (0.65, 0.95) if value % 2 else (0.85, 0.8)
-    return [int(round(c * 255)) for c in colorsys.hsv_to_rgb(h, s, v)] + [255]
+    return [int(round(c * 255)) for c in colorsys.hsv_to_rgb(h, s, v)] + [_LABEL_ALPHA]
+
+
+_LABEL_ALPHA = 110
 
 
 def label_attributes(spec: StoreSpec, top: int = 0) -> tuple[dict[str, Any], dict[str, Any]]:
