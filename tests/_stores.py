@@ -10,19 +10,20 @@ import zarr
 
 
 def store_arrays(path) -> tuple[dict, dict]:
-    """``(name -> array, the store's igavox metadata)`` for every array of the hierarchy
-    (names are paths such as ``fields/strain_von_mises``)."""
+    """``(name -> array, the store's igavox metadata)`` for every data array of the
+    hierarchy (names are paths such as ``fields/strain_von_mises``)."""
     out = {}
     root = zarr.open_group(path, mode="r")
 
     def walk(g, prefix):
         for name, a in g.arrays():
-            out[prefix + name] = a[...]
+            if prefix + name != "igavox":    # layout 3's records node holds no data
+                out[prefix + name] = a[...]
         for name, sub in g.groups():
             walk(sub, prefix + name + "/")
     walk(root, "")
     meta = root.attrs["igavox"]
-    if "igavox" in out:                  # layout 3: the frame records in their own node
+    if meta.get("layout_version") == 3:  # the frame records in their own node
         meta = {**meta, **root["igavox"].attrs.asdict()}
     return out, meta
 
