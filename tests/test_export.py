@@ -168,6 +168,36 @@ def test_nrrd_round_trip(store, tmp_path, layout):
     assert not os.path.exists(os.path.join(out, "strain_00000.nrrd"))
 
 
+def test_point_image_recipe_for_the_fixed_point_ray_caster(store, tmp_path):
+    """docs/ecosystem.md's recipe: voxel centres as points, NaN replaced below the range."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    out = str(tmp_path / "r.vtkhdf")
+    export_store(store, out, format="vtkhdf")
+    r = vtk.vtkHDFReader()
+    r.SetFileName(out)
+    r.Update()
+    cells = r.GetOutput()
+    pts = vtk.vtkImageData()
+    pts.SetDimensions(*(n - 1 for n in cells.GetDimensions()))
+    pts.SetSpacing(cells.GetSpacing())
+    pts.SetOrigin([o + h / 2 for o, h in zip(cells.GetOrigin(), cells.GetSpacing())])
+    a = vtk_to_numpy(cells.GetCellData().GetArray("pressure"))
+    lo, hi = np.nanmin(a), np.nanmax(a)
+    fill = lo - (hi - lo)
+    v = numpy_to_vtk(np.where(np.isnan(a), fill, a).astype(np.float32), deep=True)
+    v.SetName("pressure")
+    pts.GetPointData().SetScalars(v)
+    want, h = truth(store)["pressure"][0], GRID.spacing
+    assert pts.GetDimensions() == GRID.shape
+    k, j, i = 3, 4, 5                   # point (i, j, k) sits at voxel (k, j, i)'s centre
+    np.testing.assert_allclose(pts.GetPoint(pts.ComputePointId((i, j, k))),
+                               np.asarray(GRID.origin) + (np.array([i, j, k]) + 0.5) * h)
+    got = vtk_to_numpy(pts.GetPointData().GetScalars()).reshape(want.shape)
+    inside = ~np.isnan(want)
+    assert not np.isnan(got).any() and (got[~inside] < np.nanmin(want)).all()
+    np.testing.assert_array_equal(got[inside], want[inside])
+
+
 def test_4d_nrrd_reads_in_simpleitk(store, tmp_path):
     """ITK's NRRD reader (SimpleITK): the frames are the components of each voxel."""
     sitk = pytest.importorskip("SimpleITK")
