@@ -142,6 +142,14 @@ def derived(meta: dict[str, Any], spec: StoreSpec) -> dict[str, Any]:
             "records": stamp(split(meta)[1])}
 
 
+def label_image_group(group):
+    """The store's label image group (``labels/patches``), or None if it cannot be opened."""
+    try:
+        return group[LABELS_PATH.rsplit("/", 1)[0]]
+    except Exception:   # zarr raises several kinds for a missing or broken zarr.json
+        return None
+
+
 def save(path: str, group, meta: dict[str, Any], spec: StoreSpec, *,
          force: bool = False) -> None:
     """Write ``meta`` (the whole metadata, totals recomputed) to the store ``group``.
@@ -156,8 +164,10 @@ def save(path: str, group, meta: dict[str, Any], spec: StoreSpec, *,
     root_meta, records = split(meta)
     group[RECORDS_NODE].update_attributes(records)
     d = derived(meta, spec)
-    label_group = group[LABELS_PATH.rsplit("/", 1)[0]]
-    if force or label_group.attrs.get("ome") != d["label_image"]:
+    label_group = label_image_group(group)
+    # (a label image whose zarr.json was lost keeps no colours: `igavox check` names
+    # it and --repair rebuilds it, colours included)
+    if label_group is not None and (force or label_group.attrs.get("ome") != d["label_image"]):
         label_group.update_attributes({"ome": d["label_image"]})
     root_meta["records"] = d["records"]
     meta["records"] = d["records"]

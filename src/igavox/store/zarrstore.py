@@ -116,7 +116,8 @@ class VoxelStore:
     def _derived_stale(self) -> bool:
         """Whether the root's stamp or display metadata lag behind the records."""
         d = _doc.derived(self._meta, self.spec)
-        label_image = self._group[LABELS_PATH.rsplit("/", 1)[0]].attrs.get("ome")
+        labels = _doc.label_image_group(self._group)
+        label_image = d["label_image"] if labels is None else labels.attrs.get("ome")
         return (self._meta.get("records") != d["records"] or label_image != d["label_image"]
                 or self._group.attrs.get("ome") != d["ome"])
 
