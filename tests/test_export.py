@@ -130,7 +130,12 @@ def test_vtkhdf_round_trip_with_steps(store, tmp_path):
         fd = img.GetFieldData()
         assert fd.GetArray("TimeValue").GetValue(0) == TIMES[t]
         assert fd.GetArray("FrameIndex").GetValue(0) == (0, 3, 7, 9)[t]
-        assert fd.GetAbstractArray("Units").GetValue(0) == "pressure=kPa"
+        units = fd.GetAbstractArray("Units")       # every array's unit, at every step
+        assert [units.GetValue(k) for k in range(units.GetNumberOfValues())] == [
+            f"{n}={u}" for n, u in (("pressure", "kPa"), ("strain", "1"), ("labels", ""))]
+        assert units.GetNumberOfTuples() == 3
+        assert fd.GetAbstractArray("LengthUnit").GetValue(0) == "mm"
+        assert fd.GetAbstractArray("TimeUnit").GetValue(0) == "s"
 
 
 @pytest.mark.parametrize("layout", ["frames", "4d"])
@@ -143,7 +148,10 @@ def test_nrrd_round_trip(store, tmp_path, layout):
         if layout == "4d":
             data, hdr = nrrd.read(os.path.join(out, f"{name}.nrrd"), index_order="C")
             frames = [data[t] for t in range(4)]
-            assert hdr["kinds"][3] == "time" and json.loads(hdr["igavox_times"]) == list(TIMES)
+            assert hdr["kinds"] == ["domain", "domain", "domain", "list"]
+            assert json.loads(hdr["igavox_times"]) == list(TIMES)
+            assert [float(v) for v in hdr["axis 3 index values"].split()] == list(TIMES)
+            assert hdr["labels"][3] == "time" and hdr["units"][3] == "s"
             assert np.isnan(hdr["space directions"][3]).all()
         else:
             frames = []
@@ -158,6 +166,62 @@ def test_nrrd_round_trip(store, tmp_path, layout):
         assert list(hdr["space units"]) == ["mm"] * 3
         assert hdr["igavox_units"] == ("kPa" if name == "pressure" else "")
     assert not os.path.exists(os.path.join(out, "strain_00000.nrrd"))
+
+
+def test_point_image_recipe_for_the_fixed_point_ray_caster(store, tmp_path):
+    """docs/ecosystem.md's recipe: voxel centres as points, NaN replaced below the range."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    out = str(tmp_path / "r.vtkhdf")
+    export_store(store, out, format="vtkhdf")
+    r = vtk.vtkHDFReader()
+    r.SetFileName(out)
+    r.Update()
+    cells = r.GetOutput()
+    pts = vtk.vtkImageData()
+    pts.SetDimensions(*(n - 1 for n in cells.GetDimensions()))
+    pts.SetSpacing(cells.GetSpacing())
+    pts.SetOrigin([o + h / 2 for o, h in zip(cells.GetOrigin(), cells.GetSpacing())])
+    a = vtk_to_numpy(cells.GetCellData().GetArray("pressure"))
+    lo, hi = np.nanmin(a), np.nanmax(a)
+    fill = lo - (hi - lo)
+    v = numpy_to_vtk(np.where(np.isnan(a), fill, a).astype(np.float32), deep=True)
+    v.SetName("pressure")
+    pts.GetPointData().SetScalars(v)
+    want, h = truth(store)["pressure"][0], GRID.spacing
+    assert pts.GetDimensions() == GRID.shape
+    k, j, i = 3, 4, 5                   # point (i, j, k) sits at voxel (k, j, i)'s centre
+    np.testing.assert_allclose(pts.GetPoint(pts.ComputePointId((i, j, k))),
+                               np.asarray(GRID.origin) + (np.array([i, j, k]) + 0.5) * h)
+    got = vtk_to_numpy(pts.GetPointData().GetScalars()).reshape(want.shape)
+    inside = ~np.isnan(want)
+    assert not np.isnan(got).any() and (got[~inside] < np.nanmin(want)).all()
+    np.testing.assert_array_equal(got[inside], want[inside])
+
+
+def test_4d_nrrd_reads_in_simpleitk(store, tmp_path):
+    """ITK's NRRD reader (SimpleITK): the frames are the components of each voxel."""
+    sitk = pytest.importorskip("SimpleITK")
+    out = str(tmp_path / "nrrd")
+    export_store(store, out, format="nrrd", layout="4d", fields=["pressure"], labels=True)
+    want, h = truth(store), GRID.spacing
+    for name in ("pressure", "labels"):
+        img = sitk.ReadImage(os.path.join(out, f"{name}.nrrd"))
+        assert img.GetSize() == GRID.shape and img.GetNumberOfComponentsPerPixel() == 4
+        np.testing.assert_allclose(img.GetSpacing(), (h, h, h), rtol=1e-15)
+        np.testing.assert_allclose(img.GetOrigin(), np.asarray(GRID.origin) + h / 2,
+                                   rtol=1e-15)
+        np.testing.assert_array_equal(np.reshape(img.GetDirection(), (3, 3)), np.eye(3))
+        # SimpleITK's array is (z, y, x, component): component t is frame t
+        arr = sitk.GetArrayFromImage(img)
+        for t in range(4):
+            same(arr[..., t], want[name][t])
+        # ITK places voxel (i, j, k) where igavox's grid has its centre
+        i, j, k = 5, 3, 2
+        np.testing.assert_allclose(img.TransformIndexToPhysicalPoint((i, j, k)),
+                                   np.asarray(GRID.origin) + (np.array([i, j, k]) + 0.5) * h,
+                                   rtol=1e-14)
+        assert [float(v) for v in img.GetMetaData("axis 3 index values").split()] == \
+            list(TIMES)
 
 
 def test_raw_flat_frames_and_header(store, tmp_path):
