@@ -85,7 +85,7 @@ def _read_frame(obj, loc: str, dims, tmp: str) -> tuple[list, np.ndarray]:
     return patches, values
 
 
-def _split(values: np.ndarray, patches) -> list[np.ndarray]:
+def _per_patch(values: np.ndarray, patches) -> list[np.ndarray]:
     off = np.cumsum([0] + [p.n_control_points for p in patches])
     return [values[a:b].reshape(*p.shape, -1) for a, b, p in zip(off[:-1], off[1:], patches)]
 
@@ -146,7 +146,7 @@ def from_pygismo(multipatch, *, fields: Mapping[str, Any] | None = None, times=N
                 patches = ps
             else:
                 _same(ps, patches, loc, "frame 0")
-            grids.append(_split(vals, patches))
+            grids.append(_per_patch(vals, patches))
         for name, spec in specs.items():
             spec["frames"] = _field(name, spec["values"], patches, len(frames), source, tmp)
     return assemble(patches=patches, frames=grids, fields=specs, times=times,
@@ -180,7 +180,7 @@ def _field(name, values, patches, n_frames, source, tmp) -> list:
         if _is_frame(f) or (isinstance(f, (list, tuple)) and f and _is_geometry(f[0])):
             ps, vals = _read_frame(f, loc, _FIELD_DIMS, tmp)
             _same(ps, patches, loc, "the geometry")
-            out.append(_split(vals, patches))
+            out.append(_per_patch(vals, patches))
             continue
         if isinstance(f, np.ndarray) or (isinstance(f, (list, tuple)) and f
                                          and not _is_frame(f[0])):
