@@ -31,7 +31,7 @@ from numba import njit
 
 from ..jit import CONTRACT
 from .params import (ASPECT, CAM_FWD, CAM_POS, CAM_RIGHT, CAM_UP, FOV_TAN, GRID_ORIGIN,
-                     GRID_SHAPE, HIDDEN_ON, LABELS_VIEW, ORTHO, ORTHO_SCALE, PLANE_KIND,
+                     GRID_SHAPE, HIDDEN_ON, ISO_ON, ISO_OPACITY, ISO_VALUE, LABELS_VIEW, ORTHO, ORTHO_SCALE, PLANE_KIND,
                      PLANE_NORMAL, PLANE_OPACITY, PLANE_POINT, SHADE_ON, STEP, STOP_OPACITY,
                      VMAX, VMIN, VOLUME_ON, VOXEL_SIZE)
 from .sampling import first_at, shade, slice_rgba, trilinear
@@ -77,7 +77,8 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
     X, Y, Z = int(P[GRID_SHAPE]), int(P[GRID_SHAPE + 1]), int(P[GRID_SHAPE + 2])
     hx, hy, hz = ox0 + X * h, oy0 + Y * h, oz0 + Z * h
     labels_view, hidden, shading = P[LABELS_VIEW] > 0.5, P[HIDDEN_ON] > 0.5, P[SHADE_ON] > 0.5
-    fast = not (labels_view or hidden or shading)
+    iso_on, iso, iso_op = P[ISO_ON] > 0.5, P[ISO_VALUE], P[ISO_OPACITY]
+    fast = not (labels_view or hidden or shading or iso_on)
     volume = P[VOLUME_ON] > 0.5
     vmin, s255 = P[VMIN], 255.0 / (P[VMAX] - P[VMIN])
     ts = np.empty(3)
@@ -179,6 +180,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
               FSy = np.int64(math.floor(dt * Dy * FIX + 0.5))
               FSz = np.int64(math.floor(dt * Dz * FIX + 0.5))
               C0 = C1 = C2 = A = 0.0
+              kprev, vprev = -2, 0.0       # the isosurface view's last non-empty sample
               for si in range(ns + 1):
                   # the samples in front of the next slice, then the slice (rule 11)
                   klim = kend if si == ns else max(min(first_at(t0, dt, ts[si], False), kend), k)
@@ -348,6 +350,32 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                               v, wsum = trilinear(volf, Yp, Xp, ip, jp, kp, qx - ip, qy - jp,
                                                    qz - kp)
                               if wsum < 0.5:
+                                  continue
+                              if iso_on:
+                                  # a crossing of the iso value between this sample and
+                                  # the previous one, both drawn (rule 14)
+                                  kc = k - 1
+                                  if kc == kprev + 1 and (vprev >= iso) != (v >= iso):
+                                      fr = (iso - vprev) / (v - vprev)
+                                      th = t0 + (kprev + 0.5 + fr) * dt
+                                      s = min(max((iso - vmin) * s255, 0.0), 255.0)
+                                      ti = min(int(s), 254)
+                                      f = s - ti
+                                      r0 = np.uint64(8 * ti)
+                                      rgba[0] = tff[r0] + f * tff[r0 + four]
+                                      rgba[1] = tff[r0 + one] + f * tff[r0 + five]
+                                      rgba[2] = tff[r0 + two] + f * tff[r0 + six]
+                                      shade(vol, lab, vis, P, Qx + th * Dx - 1.0,
+                                            Qy + th * Dy - 1.0, Qz + th * Dz - 1.0, iso,
+                                            dx, dy, dz, rgba)
+                                      w = iso_op * (1.0 - A)
+                                      C0 += w * rgba[0]
+                                      C1 += w * rgba[1]
+                                      C2 += w * rgba[2]
+                                      A += w
+                                  kprev, vprev = kc, v
+                                  if A >= stop:
+                                      break
                                   continue
                               s = min(max((v - vmin) * s255, 0.0), 255.0)
                               ti = min(int(s), 254)

@@ -24,7 +24,8 @@ import numpy as np
 __all__ = ["CAM_POS", "CAM_FWD", "CAM_RIGHT", "CAM_UP", "FOV_TAN", "ASPECT", "ORTHO_SCALE",
            "ORTHO", "GRID_ORIGIN", "VOXEL_SIZE", "STEP", "VMIN", "VMAX", "LABELS_VIEW",
            "VOLUME_ON", "HIDDEN_ON", "SHADE_ON", "AMBIENT", "DIFFUSE", "SPECULAR",
-           "SHININESS", "STOP_OPACITY", "GRID_SHAPE", "N_PARAMS", "SLOTS", "pack_params",
+           "SHININESS", "STOP_OPACITY", "GRID_SHAPE", "ISO_ON", "ISO_VALUE", "ISO_OPACITY",
+           "N_PARAMS", "SLOTS", "pack_params",
            "PLANE_NORMAL", "PLANE_POINT", "PLANE_KIND", "PLANE_OPACITY", "PLANE_WIDTH"]
 
 # ---------------------------------------------------------------- P: the camera
@@ -76,8 +77,14 @@ SHININESS = 30
 STOP_OPACITY = 31
 #: grid shape X, Y, Z in voxels, unpadded (3)
 GRID_SHAPE = 32
+#: 1 in the isosurface view
+ISO_ON = 35
+#: the isosurface's field value
+ISO_VALUE = 36
+#: the isosurface's opacity
+ISO_OPACITY = 37
 #: length of ``P``
-N_PARAMS = 35
+N_PARAMS = 38
 
 #: keyword of :func:`pack_params` -> (first slot, number of slots)
 SLOTS = {
@@ -89,6 +96,7 @@ SLOTS = {
     "shade_on": (SHADE_ON, 1), "ambient": (AMBIENT, 1), "diffuse": (DIFFUSE, 1),
     "specular": (SPECULAR, 1), "shininess": (SHININESS, 1),
     "stop_opacity": (STOP_OPACITY, 1), "grid_shape": (GRID_SHAPE, 3),
+    "iso_on": (ISO_ON, 1), "iso_value": (ISO_VALUE, 1), "iso_opacity": (ISO_OPACITY, 1),
 }
 
 # ---------------------------------------------------------------- PL: one row per plane

@@ -7,7 +7,7 @@ import numpy as np
 from ..errors import IgavoxError
 from ..view.defaults import DEFAULT_SIZE, camera_basis, resolve
 from ..view.spec import ViewSpec
-from ..view.tables import label_table, transfer_function, visible_patches
+from ..view.tables import iso_value, label_table, transfer_function, visible_patches
 from .params import (PLANE_KIND, PLANE_NORMAL, PLANE_OPACITY, PLANE_POINT, PLANE_WIDTH,
                      pack_params)
 
@@ -30,7 +30,9 @@ def _params(spec: ViewSpec, grid, size, vrange) -> np.ndarray:
         labels_view=spec.mode == "labels", volume_on=spec.volume,
         hidden_on=bool(spec.labels.hidden), shade_on=sh.enabled, ambient=sh.ambient,
         diffuse=sh.diffuse, specular=sh.specular, shininess=sh.shininess,
-        stop_opacity=EARLY_STOP, grid_shape=grid.shape)
+        stop_opacity=EARLY_STOP, grid_shape=grid.shape, iso_on=spec.mode == "iso",
+        iso_value=iso_value(spec) if spec.mode == "iso" else 0.0,
+        iso_opacity=spec.iso.opacity)
 
 
 def _planes(spec: ViewSpec) -> np.ndarray:
@@ -145,9 +147,15 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         src = np.ascontiguousarray(field, np.float32)
         t = transfer_function(spec)
         tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
+    occ_tf = tf
+    if spec.mode == "iso":
+        # a crossing lies between two samples, which may sit in blocks whose own values
+        # miss the iso value: only blocks with no finite value are skipped
+        occ_tf = tf.copy()
+        occ_tf[:, 3] = 1.0
     blocks = tuple(-(-n // BLOCK) for n in (lab if labels_view else vol).shape)
     occ = _scratch(buffers, "blocks", blocks, np.uint8)
-    block_occupancy(src, lab, vis, labels_view, vol, BLOCK, tf, float(vrange[0]),
+    block_occupancy(src, lab, vis, labels_view, vol, BLOCK, occ_tf, float(vrange[0]),
                     float(vrange[1]), occ)
     img = _scratch(buffers, "image", (H, W, 4), np.float64)     # every pixel is written
     tab = np.zeros((256, 8), np.float64)

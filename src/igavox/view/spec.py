@@ -24,7 +24,8 @@ from .values import (AXES, COORD_LIMIT, FOV_RANGE, FPS_RANGE, JSON_DEPTH,
                      _choice, _err, _mapping, _number, _r, _vec3, parse_color, parse_json,
                      range_drawable)
 
-__all__ = ["ViewSpec", "Camera", "Plane", "Shading", "LabelStyle", "FrameRange",
+__all__ = ["ViewSpec", "Camera", "Plane", "Shading", "LabelStyle", "FrameRange", "IsoSurface",
+           "MODES",
            "SPEC_VERSION", "COLORMAP_PRESETS", "OPACITY_PRESETS", "AXES", "PROJECTIONS",
            "PLANE_MODES", "STEP_RANGE", "FOV_RANGE", "FPS_RANGE", "COORD_LIMIT", "SCALE_RANGE",
            "RANGE_LIMIT", "JSON_DEPTH", "parse_color", "parse_json", "range_drawable"]
@@ -49,6 +50,8 @@ OPACITY_PRESETS = {"soft_ramp": ((0.0, 0.1), (1.0, 1.0)),
 #: camera projections; section plane modes
 PROJECTIONS = ("perspective", "orthographic")
 PLANE_MODES = ("clip", "slice")
+#: what a view draws: the field as a volume, the patch labels, or an isosurface of the field
+MODES = ("field", "labels", "iso")
 
 #: the smallest and largest sampling ``step`` (voxels)
 STEP_RANGE = (0.01, 64.0)
@@ -307,6 +310,38 @@ class FrameRange(_Node):
         return list(range(self.start, stop, self.stride))
 
 
+@dataclass(frozen=True, kw_only=True)
+class IsoSurface(_Node):
+    """The isosurface of the field drawn in ``mode: "iso"``.
+
+    Attributes
+    ----------
+    value : float or None
+        The field value of the surface; ``None``: the middle of the view's range.
+    opacity : float
+        Opacity of the surface, in [0, 1] (1: opaque; below, the surfaces behind
+        show through).
+    """
+
+    value: float | None = None
+    opacity: float = 1.0
+
+    _parse_value = staticmethod(lambda v, p: None if v is None
+                                else _number(v, p, mag=RANGE_LIMIT))
+    _parse_opacity = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
+
+
+def _parse_threshold(v, path):
+    if v is None:
+        return None
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise _err(path, f"expected [low, high] or null, got {_r(v)}")
+    lo, hi = (_number(x, f"{path}[{i}]", mag=RANGE_LIMIT) for i, x in enumerate(v))
+    if not hi >= lo:
+        raise _err(path, f"high must not be below low, got [{lo}, {hi}]")
+    return (lo, hi)
+
+
 def _check_cmap_name(v, path) -> None:
     if not isinstance(v, str) or not v:
         raise _err(path, f"expected a colormap name, got {_r(v)}")
@@ -402,8 +437,9 @@ class ViewSpec(_Node):
     version : int
         Spec version (:data:`SPEC_VERSION`).
     camera : Camera
-    mode : {"field", "labels"}
-        Show a field, or the patch labels coloured by patch.
+    mode : {"field", "labels", "iso"}
+        Show a field as a volume, the patch labels coloured by patch, or an
+        isosurface of the field (``iso``), shaded.
     field : str or None
         The field shown; ``None``: the store's first field.
     colormap : str or tuple of (3,) float
@@ -423,6 +459,11 @@ class ViewSpec(_Node):
         Extinction per voxel at weight 1: a voxel of weight ``w`` has opacity
         ``1 - exp(-density * w)``.  ``None``: ``2 / mean chord`` of the model
         (in voxels), which lets one see through it.
+    threshold : (2,) float or None
+        Field view: only values in ``[low, high]`` are drawn (the transfer
+        function's opacity is 0 at the table rows outside); ``None``: all.
+    iso : IsoSurface
+        The isosurface of ``mode: "iso"``: its value and opacity.
     step : float
         Sampling step along rays, in voxels (> 0).
     volume : bool
@@ -453,6 +494,8 @@ class ViewSpec(_Node):
     range: tuple[float, float] | None = None
     opacity: Any = "soft_ramp"
     density: float | None = None
+    threshold: tuple[float, float] | None = None
+    iso: IsoSurface = IsoSurface()
     step: float = 1.0
     volume: bool = True
     planes: tuple[Plane, ...] = ()
@@ -476,12 +519,14 @@ class ViewSpec(_Node):
         return v
 
     _parse_camera = _node(Camera)
-    _parse_mode = staticmethod(lambda v, p: _choice(v, p, ("field", "labels")))
+    _parse_mode = staticmethod(lambda v, p: _choice(v, p, MODES))
     _parse_field = staticmethod(_parse_field)
     _parse_colormap = staticmethod(_parse_colormap)
     _parse_range = staticmethod(_parse_range)
     _parse_opacity = staticmethod(_parse_opacity)
     _parse_density = staticmethod(lambda v, p: None if v is None else _number(v, p, lo=0.0))
+    _parse_threshold = staticmethod(_parse_threshold)
+    _parse_iso = _node(IsoSurface)
     _parse_step = staticmethod(lambda v, p: _number(v, p, lo=STEP_RANGE[0], hi=STEP_RANGE[1]))
     _parse_volume = staticmethod(_bool)
     _parse_planes = staticmethod(_parse_planes)

@@ -17,7 +17,7 @@ from ..errors import IgavoxError
 from .spec import COLORMAP_PRESETS, OPACITY_PRESETS, ViewSpec
 
 __all__ = ["TransferFunction", "transfer_function", "colormap_table", "opacity_weights",
-           "label_table", "TABLE_SIZE", "HIGHLIGHT_DIM"]
+           "label_table", "iso_value", "TABLE_SIZE", "HIGHLIGHT_DIM"]
 
 #: entries of the transfer-function table; entry i is the value at x = i / 255
 TABLE_SIZE = 256
@@ -112,8 +112,24 @@ def transfer_function(spec: ViewSpec, store=None) -> TransferFunction:
                           "resolve it against a store first (igavox.view.resolve)")
     table = np.empty((TABLE_SIZE, 4), np.float32)
     table[:, :3] = colormap_table(spec.colormap)
-    table[:, 3] = -np.expm1(-spec.density * opacity_weights(spec.opacity))
+    weights = opacity_weights(spec.opacity)
+    if spec.threshold is not None:
+        # rows whose value lies outside the band draw nothing (the lerp between a row
+        # inside and one outside fades over 1/255 of the range: both renderers alike)
+        lo, hi = spec.range
+        v = lo + (hi - lo) * np.arange(TABLE_SIZE) / (TABLE_SIZE - 1)
+        weights = np.where((v >= spec.threshold[0]) & (v <= spec.threshold[1]), weights, 0.0)
+    table[:, 3] = -np.expm1(-spec.density * weights)
     return TransferFunction(table=table, vmin=float(spec.range[0]), vmax=float(spec.range[1]))
+
+
+def iso_value(spec: ViewSpec) -> float:
+    """The isosurface value of a resolved view: ``iso.value``, or the middle of its range."""
+    if spec.iso.value is not None:
+        return float(spec.iso.value)
+    if spec.range is None:
+        raise IgavoxError("iso value: the view has no range yet; resolve it first")
+    return 0.5 * (float(spec.range[0]) + float(spec.range[1]))
 
 
 def label_table(spec: ViewSpec, n_patches: int) -> np.ndarray:
