@@ -44,6 +44,7 @@ from ..errors import IgavoxError
 from . import views
 from ..view.spec import ViewSpec
 from .data import MAX_LEVEL, BadRequest, NotFound, Stale, StoreSource
+from .sections import add_routes as add_section_routes
 from .http import (MAX_BODY, ViewConflict, binary, bits, errors, integer, json_body,
                    protocol_logger, query, size)
 
@@ -279,6 +280,7 @@ def make_app(store, *, view=None, warm: bool = True) -> web.Application:
     app.router.add_get("/api/labels", labels)
     app.router.add_get("/api/occupancy", occ)
     app.router.add_get("/store/{tail:.*}", raw)
+    add_section_routes(app, source, frames.pool)      # /api/histogram, /api/slice
 
     warming: list = []
 
