@@ -55,6 +55,21 @@ def test_iso_of_the_distance_is_a_sphere_of_that_radius(radius):
     np.testing.assert_allclose(img[..., 0][inner], grey, atol=0.03)
 
 
+def test_iso_in_perspective_is_the_sphere_seen_from_a_point():
+    """A perspective camera at distance D from the centre sees the sphere of radius R
+    under the half angle asin(R / D): the disc's radius in pixels follows."""
+    W = H = 64
+    D, R, fov = 2.5, 0.3, 30.0
+    spec = ViewSpec.from_dict({
+        "camera": {"position": [0.5, 0.5, 0.5 + D], "focal_point": [0.5, 0.5, 0.5],
+                   "up": "y", "fov": fov}, "mode": "iso", "iso": {"value": R},
+        "range": [0.0, 1.0], "density": 1.0, "step": 0.5})
+    A = raycast(spec, _grid(), field=_distance(), size=(W, H))[..., 3]
+    r_px = np.sqrt((A > 0.5).sum() / np.pi)
+    expect = np.tan(np.arcsin(R / D)) / np.tan(np.radians(fov / 2)) * H / 2
+    assert abs(r_px - expect) < 0.6, (r_px, expect)
+
+
 def test_iso_opacity_and_planes():
     """A half-opaque surface shows the far side through; a clip plane cuts the sphere."""
     W = H = 64

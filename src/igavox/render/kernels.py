@@ -357,7 +357,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                                   kc = k - 1
                                   if kc == kprev + 1 and (vprev >= iso) != (v >= iso):
                                       fr = (iso - vprev) / (v - vprev)
-                                      th = t0 + (kprev + 0.5 + fr) * dt
+                                      thit = t0 + (kprev + 0.5 + fr) * dt
                                       s = min(max((iso - vmin) * s255, 0.0), 255.0)
                                       ti = min(int(s), 254)
                                       f = s - ti
@@ -365,8 +365,8 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                                       rgba[0] = tff[r0] + f * tff[r0 + four]
                                       rgba[1] = tff[r0 + one] + f * tff[r0 + five]
                                       rgba[2] = tff[r0 + two] + f * tff[r0 + six]
-                                      shade(vol, lab, vis, P, Qx + th * Dx - 1.0,
-                                            Qy + th * Dy - 1.0, Qz + th * Dz - 1.0, iso,
+                                      shade(vol, lab, vis, P, Qx + thit * Dx - 1.0,
+                                            Qy + thit * Dy - 1.0, Qz + thit * Dz - 1.0, iso,
                                             dx, dy, dz, rgba)
                                       w = iso_op * (1.0 - A)
                                       C0 += w * rgba[0]

@@ -80,7 +80,7 @@ function bindControls(q, v, meta, status, densityBase) {
   on("bits", "change", () => v.setBits(+q.bits.value));
   on("field", "change", () => v.edit((s) => {
     if (q.field.value === LABELS) { s.mode = "labels"; return; }
-    s.mode = "field";
+    if (s.mode === "labels") s.mode = "field";     // the isosurface view stays one
     if (s.field !== q.field.value) { s.field = q.field.value; s.range = null; }
   }));
   on("colormap", "change", () => v.edit((s) => { s.colormap = q.colormap.value; }));

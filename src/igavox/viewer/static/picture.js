@@ -28,7 +28,7 @@ function dummyVolume(gl) {      // an empty field volume sampled like a real one
 // the volume cache's requests of a frame: labels, occupancy, and the field in its view
 export function volumeRequests(spec, frame, bits) {
   const r = [{ kind: "labels", frame }, { kind: "occupancy", frame }];
-  if (spec.mode === "field" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits });
+  if (spec.mode !== "labels" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits });
   return r;
 }
 
@@ -37,7 +37,7 @@ export function volumeRequests(spec, frame, bits) {
 // too where the picture shows them
 export function previewRequests(spec, frame, bits, div) {
   const r = volumeRequests(spec, frame, bits);
-  const labels = spec.mode !== "field" || !spec.field || (spec.labels.hidden || []).length > 0;
+  const labels = spec.mode === "labels" || !spec.field || (spec.labels.hidden || []).length > 0;
   return (labels ? r : r.filter((q) => q.kind !== "labels"))
     .map((q) => q.kind === "field" && div > 1 ? { ...q, level: Math.log2(div) } : q);
 }
@@ -63,12 +63,21 @@ export function uniforms(spec, meta, bits, W, H, quantized) {
     uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
     uDims: g.shape, uFieldDiv: 1, uOccBlock: meta.occupancy_block, uStep: spec.step,
     uGlobal: global, uRange: range, uQScale: bits === 8 ? 255 / 254 : 1,
-    uMode: spec.mode === "labels" ? 1 : 0, uVolumeOn: spec.volume === false ? 0 : 1,
+    uMode: spec.mode === "labels" ? 1 : spec.mode === "iso" ? 2 : 0,
+    ...isoUniforms(spec, range, global), uVolumeOn: spec.volume === false ? 0 : 1,
     uHasVolume: 1, uHasLabels: 1, uAnyHidden: (spec.labels.hidden || []).length ? 1 : 0, uBackground: spec.background, uTerminate: 0.99,
     uNPlanes: planes.length, uPlaneN: pn, uPlaneP: pp, uPlaneMode: pm, uPlaneOpacity: po,
     uShading: sh.enabled ? 1 : 0,
     uShade: [sh.ambient ?? dsh.ambient, sh.diffuse ?? dsh.diffuse, sh.specular ?? dsh.specular, sh.shininess ?? dsh.shininess],
   };
+}
+
+// the isosurface's value (iso.value, else the middle of the range) in the global range
+// (where the field samples are) and in the view's range (its colour)
+function isoUniforms(spec, range, global) {
+  const iso = spec.iso && spec.iso.value != null ? spec.iso.value : (range[0] + range[1]) / 2;
+  return { uIsoG: (iso - global[0]) / (global[1] - global[0]), uIsoU: (iso - range[0]) / (range[1] - range[0]),
+    uIsoOpacity: spec.iso && spec.iso.opacity != null ? spec.iso.opacity : 1 };
 }
 
 // The preview's framebuffer, and one pixel drawn into it with stand-ins of the
@@ -86,10 +95,10 @@ export function prepare(gl, canvas, rc, tf, spec, marks) {
   gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, preview.w, preview.h);
   gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
   gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, preview.rb);
-  const standIn = { ...tf.textures(), ...dummies, uVolume: spec.mode === "field" ? dummyVolume(gl) : dummies.uVolume };
+  const standIn = { ...tf.textures(), ...dummies, uVolume: spec.mode !== "labels" ? dummyVolume(gl) : dummies.uVolume };
   gl.viewport(0, 0, 1, 1);
   rc.draw({ uViewport: [1, 1], uBackground: spec.background, uVolumeOn: 0, uHasLabels: 0, uTerminate: 0.99, uFieldDiv: 1,
-    uShading: spec.shading && spec.shading.enabled ? 1 : 0 }, standIn);
+    uShading: (spec.shading && spec.shading.enabled) || spec.mode === "iso" ? 1 : 0 }, standIn);
   gl.bindFramebuffer(gl.FRAMEBUFFER, null);
   gl.flush();
   marks.standIn = performance.now();

@@ -4,7 +4,7 @@
 // trilinear samples (value R / M where the trilinear mask M >= 1/2), the
 // transfer function table, front-to-back compositing with opacity
 // 1 - (1 - a)^step with a the table's one-voxel opacity, early termination, empty-space skipping
-// over the occupancy blocks, clip and slice planes, the label view.
+// over the occupancy blocks, clip and slice planes, the label view, the isosurface view.
 
 const VERT = `#version 300 es
 void main() {
@@ -35,7 +35,10 @@ uniform float uStep;
 uniform vec2 uGlobal;            // the field's global range (quantization)
 uniform float uQScale;           // channel 0 / channel 1 * uQScale = place in the global range
 uniform vec2 uRange;             // the view's range
-uniform int uMode;               // 0 field, 1 labels
+uniform int uMode;               // 0 field, 1 labels, 2 isosurface
+uniform float uIsoG;             // the iso value's place in the global range
+uniform float uIsoU;             // ... and in the view's range (its colour)
+uniform float uIsoOpacity;
 uniform int uVolumeOn;
 uniform int uHasVolume, uHasLabels;
 uniform int uAnyHidden;          // some patch hidden: field samples need a drawn nearest label
@@ -151,6 +154,14 @@ vec3 shade(vec3 rgb, vec3 x, vec3 dir, float c) {
   return min(rgb * (uShade.x + uShade.y * d) + uShade.z * pow(d, uShade.w), vec3(1.0));
 }
 
+// the isosurface view's value at a sample: exact weights (a crossing is interpolated
+// between two samples, as the offline renderer does), -1 when empty or hidden
+float isoSample(vec3 x) {
+  if (uHasVolume == 0) return -1.0;
+  if (uAnyHidden == 1) { uint lab = labelAt(x); if (lab > 0u && !visible(lab)) return -1.0; }
+  return fieldExact(x);
+}
+
 // one sample (volume or slice): rgb and opacity (already for its step)
 vec4 sampleAt(vec3 x, float stepVox, bool slice, float sliceOpacity, vec3 dir) {
   // the label is needed by the label view and by hidden patches only
@@ -220,6 +231,7 @@ void main() {
     int s = 0;
     int k = 0;
     int guard = 0;
+    int kPrev = -2; float fPrev = 0.0;    // the isosurface view's last drawn sample
     while (A < uTerminate && guard < 100000) {
       guard++;
       float t = tIn + (float(k) + 0.5) * dt;
@@ -249,6 +261,24 @@ void main() {
         }
       }
       if (!clipped(x, 0.0)) {
+#if SHADING
+        if (uMode == 2) {
+          // a crossing of the iso value between this sample and the previous, both drawn
+          float f = isoSample(x);
+          if (f >= 0.0) {
+            if (kPrev == k - 1 && ((fPrev >= uIsoG) != (f >= uIsoG))) {
+              float fr = (uIsoG - fPrev) / (f - fPrev);
+              vec3 xh = ro + rd * (tIn + (float(kPrev) + 0.5 + fr) * dt);
+              vec3 rgb = shade(tf(uIsoU).rgb, xh, rd, uIsoG);
+              acc += (1.0 - A) * uIsoOpacity * rgb;
+              A += (1.0 - A) * uIsoOpacity;
+            }
+            kPrev = k; fPrev = f;
+          }
+          k++;
+          continue;
+        }
+#endif
         vec4 c = sampleAt(x, uStep, false, 0.0, rd);
         acc += (1.0 - A) * c.a * c.rgb;
         A += (1.0 - A) * c.a;
@@ -311,7 +341,8 @@ export function createRaycaster(gl, { shading = false } = {}) {
   }
   // draw(uniforms, textures): textures {uVolume, uLabels, uOcc, uTF, uPalette} (WebGLTexture)
   function draw(uniforms, textures) {
-    const { prog, loc } = variant(uniforms.uShading ? 1 : 0);
+    // the isosurface view is always shaded
+    const { prog, loc } = variant(uniforms.uShading || uniforms.uMode === 2 ? 1 : 0);
     gl.useProgram(prog);
     gl.bindVertexArray(vao);
     for (const [name, unit] of Object.entries(units)) {

@@ -49,7 +49,7 @@ export async function startViewer(el, api, options = {}) {
   // the page's thread takes it, and the context blocks that thread)
   await gridP.catch(() => {});
   for (const q of previewRequests(spec, spec.frame, opts.bits, previewDiv)) cache.load(q, true);
-  const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) });
+  const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) || spec.mode === "iso" });
   marks.shader = performance.now();
   const tf = createTransferFunction(gl, api);
   const tfFirst = tf.update(spec, tfAnswer);
