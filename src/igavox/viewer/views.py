@@ -19,7 +19,7 @@ from .data import BadRequest
 from .follow import Stale, StoreGone
 from ..view.defaults import resolve
 from ..view.quantize import BITS
-from ..view.spec import (AXES, COLORMAP_PRESETS, OPACITY_PRESETS, PLANE_MODES, PROJECTIONS,
+from ..view.spec import (AXES, COLORMAP_PRESETS, MODES, OPACITY_PRESETS, PLANE_MODES, PROJECTIONS,
                          STEP_RANGE, Plane, ViewSpec, range_drawable)
 from ..view.tables import label_table, transfer_function as _tf, visible_patches
 
@@ -59,15 +59,19 @@ def controls() -> dict[str, Any]:
     Returns
     -------
     dict
-        ``presets``: ``colormaps`` and ``opacity``, the preset names in order;
+        ``presets``: ``colormaps`` and ``opacity``, the preset names in order,
+        and ``opacity_points``, each opacity preset's control points;
         ``choices``: ``projection``, ``plane_mode``, ``normal`` (axis name ->
         unit normal), ``bits`` and ``step`` (its lowest and highest value);
         ``defaults``: ``view``, the spec's defaults, and ``plane``, a plane's.
         Computed once (a cmap look-up); the same object each call, not to be
         modified.
     """
-    return {"presets": {"colormaps": list(COLORMAP_PRESETS), "opacity": list(OPACITY_PRESETS)},
+    return {"presets": {"colormaps": list(COLORMAP_PRESETS), "opacity": list(OPACITY_PRESETS),
+                        "opacity_points": {k: [list(p) for p in v]
+                                           for k, v in OPACITY_PRESETS.items()}},
             "choices": {"projection": list(PROJECTIONS), "plane_mode": list(PLANE_MODES),
+                        "mode": list(MODES),
                         "normal": {k: list(v) for k, v in AXES.items()}, "bits": list(BITS),
                         "step": list(STEP_RANGE)},
             "defaults": {"view": ViewSpec().to_dict(), "plane": Plane().to_dict()}}

@@ -141,7 +141,10 @@ export function createBinding(panel, v, meta, opts) {
     q.bits.value = String(st.bits);
     q.field.value = spec.mode === "labels" ? LABELS : spec.field;
     if (typeof spec.colormap === "string") q.colormap.value = spec.colormap;
-    if (spec.range) { q.lo.value = +spec.range[0].toPrecision(6); q.hi.value = +spec.range[1].toPrecision(6); }
+    // no range: the field's global range (what the server resolves it to), never the last field's
+    const f = meta.fields.find((x) => x.name === spec.field);
+    const rg = spec.range || (f ? [f.min, f.max] : null);
+    if (rg) { q.lo.value = +rg[0].toPrecision(6); q.hi.value = +rg[1].toPrecision(6); }
     if (typeof spec.opacity === "string") q.opacity.value = spec.opacity;
     if (densityBase === null && spec.density) densityBase = spec.density;
     if (densityBase && spec.density) q.density.value = Math.log10(spec.density / densityBase);

@@ -1,16 +1,33 @@
-// Page entry of `igavox view`: the viewer over HTTP; ?width=&height=&bits=&budget=&preview=
-// override defaults (preview: 1 or 2, the first picture's field grid coarser by that per axis).
+// Page entry of `igavox view`: the viewer over HTTP, with the page's tools (page.js);
+// ?width=&height=&bits=&budget=&preview=&refine=0 override defaults (preview: 1 or 2,
+// the first picture's field grid coarser by that per axis; refine=0: always full
+// resolution); #view=SPEC (urlstate.js) opens that view.
 import { httpApi } from "./api.js";
+import { attachPage } from "./page.js";
+import { specFromHash } from "./urlstate.js";
 import { startViewer } from "./viewer.js";
 
 const p = new URLSearchParams(location.search);
 const num = (k) => (p.has(k) ? Number(p.get(k)) : undefined);
-startViewer(document.getElementById("igavox"), httpApi(""), {
+const api = httpApi("");
+
+// the address's view, validated and resolved by the server (null: none, or refused)
+async function addressView() {
+  const s = specFromHash();
+  if (!s) return { spec: undefined };
+  try { return { spec: (await api.send("/api/tf", s)).json.view }; } catch (e) { return { spec: undefined, error: e.message }; }
+}
+
+addressView().then(({ spec, error }) => startViewer(document.getElementById("igavox"), api, {
   width: num("width"), height: num("height"), bits: num("bits") || 8,
-  budgetMB: num("budget") || 1024, keyboardTarget: "document",
+  budgetMB: num("budget") || 1024, keyboardTarget: "document", spec, reserve: 210,
+  refine: num("refine") !== 0,
   previewDiv: num("preview") === 1 || num("preview") === 2 ? num("preview") : undefined,
-}).then((v) => { window.igavoxViewer = v; })
-  .catch((e) => {
-    document.getElementById("igavox").textContent = "igavox view: " + e.message;
-    window.igavoxError = e.message;
-  });
+}).then((v) => {
+  window.igavoxViewer = v;
+  window.igavoxPage = attachPage(v, { width: num("width"), height: num("height"), refine: num("refine") !== 0 });
+  if (error) document.querySelector(".igv-status").textContent = "the address's view: " + error;
+})).catch((e) => {
+  document.getElementById("igavox").textContent = "igavox view: " + e.message;
+  window.igavoxError = e.message;
+});

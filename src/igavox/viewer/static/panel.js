@@ -44,7 +44,8 @@ const select = (name, opts) => h("select", { "data-k": name }, ...opts.map((o) =
 // The viewer's canvas, sized from the options or the room around el: made before the
 // metadata arrives, so that WebGL starts while the first requests are in flight.
 export function makeCanvas(el, opts) {
-  const W = opts.width || Math.max(320, (el.clientWidth || window.innerWidth) - 260);
+  // reserve: room kept beside the canvas for other columns (the page's section views)
+  const W = opts.width || Math.max(320, (el.clientWidth || window.innerWidth) - 260 - (opts.reserve || 0));
   const H = opts.height || Math.max(240, Math.min(window.innerHeight || 600, 900) - 10);
   const canvas = h("canvas", { class: "igv-view", width: W, height: H });
   canvas.style.width = W + "px"; canvas.style.height = H + "px";

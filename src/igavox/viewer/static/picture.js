@@ -112,7 +112,9 @@ export function createPicture(gl, parts) {
   const { canvas, rc, tf, cache, meta, marks, previewDiv } = parts;
   const { dummies, preview } = parts.prepared;
   const drawMs = [], frameTimes = [];
+  const coarse = { fbo: null, rb: null, w: 0, h: 0 };   // the target of reduced pictures
   let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
+  let lastMs = null, drawnScale = 1;
   const size = () => [canvas.width, canvas.height];
 
   // the range the spec's field volume (as drawn) was quantized over
@@ -143,32 +145,63 @@ export function createPicture(gl, parts) {
     return firstPreviewMs === null && W * H >= 128 * 96 && preview.w === W >> 2 && preview.h === H >> 2;
   }
 
-  function drawFull(spec, bits, frame) {
+  function coarseTarget(w, h) {
+    if (coarse.w === w && coarse.h === h) return coarse.fbo;
+    if (coarse.fbo) { gl.deleteRenderbuffer(coarse.rb); gl.deleteFramebuffer(coarse.fbo); }
+    coarse.fbo = gl.createFramebuffer(); coarse.rb = gl.createRenderbuffer();
+    gl.bindRenderbuffer(gl.RENDERBUFFER, coarse.rb);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, w, h);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, coarse.fbo);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, coarse.rb);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    coarse.w = w; coarse.h = h;
+    return coarse.fbo;
+  }
+
+  // frames per wall second over the last draws (at least two, however slow they are)
+  function counted(now) {
+    frameTimes.push(now);
+    while (frameTimes.length > 2 && (frameTimes.length > 30 || now - frameTimes[0] > 5000)) frameTimes.shift();
+    fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
+  }
+
+  // the full picture (scale 1), or one drawn scale times coarser per axis and scaled up
+  function drawFull(spec, bits, frame, scale = 1) {
     const [W, H] = size();
     const reqs = volumeRequests(spec, frame, bits);
     const tex = reqs.map((q) => cache.get(q));
     if (tex.some((t) => !t)) return false;
     const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume };
     const t0 = performance.now();
-    gl.viewport(0, 0, W, H);
-    rc.draw(uniforms(spec, meta, bits, W, H, quantized(reqs[2])), textures);
+    if (scale > 1) {
+      const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
+      gl.bindFramebuffer(gl.FRAMEBUFFER, coarseTarget(w, h));
+      gl.viewport(0, 0, w, h);
+      rc.draw(uniforms(spec, meta, bits, w, h, quantized(reqs[2])), textures);
+      gl.bindFramebuffer(gl.READ_FRAMEBUFFER, coarse.fbo);
+      gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+      gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    } else {
+      gl.viewport(0, 0, W, H);
+      rc.draw(uniforms(spec, meta, bits, W, H, quantized(reqs[2])), textures);
+    }
     const px = new Uint8Array(4);
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // waits for the GPU: honest timing
     const ms = performance.now() - t0;
-    drawMs.push(ms); if (drawMs.length > 30) drawMs.shift();
-    drawCount++; drawn = frame;
-    if (firstFrameMs === null) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
-    const now = performance.now();
-    frameTimes.push(now); while (frameTimes.length > 1 && now - frameTimes[0] > 2000) frameTimes.shift();
-    fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
+    lastMs = ms;
+    if (scale === 1) { drawMs.push(ms); if (drawMs.length > 30) drawMs.shift(); }
+    drawCount++; drawn = frame; drawnScale = scale;
+    if (firstFrameMs === null && scale === 1) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
+    counted(performance.now());
     return true;
   }
 
-  // Draw the spec's frame: true once the full picture is on the canvas; false while
-  // a volume is missing (it is requested) or after the preview (the full picture
-  // comes at the next call).
-  function draw(spec, bits) {
-    if (!previewPending()) return drawFull(spec, bits, spec.frame);
+  // Draw the spec's frame (scale > 1: that many times coarser per axis): true once
+  // the picture is on the canvas; false while a volume is missing (it is requested)
+  // or after the preview (the full picture comes at the next call).
+  function draw(spec, bits, scale = 1) {
+    if (!previewPending()) return drawFull(spec, bits, spec.frame, scale);
     const pr = previewRequests(spec, spec.frame, bits, previewDiv);
     const pt = pr.map((q) => cache.get(q));
     if (pt.some((t) => !t)) return false;
@@ -191,6 +224,8 @@ export function createPicture(gl, parts) {
     msPerFrame() { const d = [...drawMs].sort((a, b) => a - b); return d.length ? d[d.length >> 1] : null; },
     get drawn() { return drawn; },
     get drawCount() { return drawCount; },
+    get lastMs() { return lastMs; },
+    get drawnScale() { return drawnScale; },
     get drawMs() { return drawMs; },
     get fps() { return fps; },
     get firstFrameMs() { return firstFrameMs; },

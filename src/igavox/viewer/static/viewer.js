@@ -9,6 +9,7 @@ import { createBinding } from "./bind.js";
 import { buildPanel, makeCanvas } from "./panel.js";
 import { createPicture, prepare, previewRequests, volumeRequests } from "./picture.js";
 import { createPlayback } from "./playback.js";
+import { createRefiner } from "./refine.js";
 import { createRaycaster } from "./shader.js";
 import { createTransferFunction } from "./tf.js";
 import { createVolumeCache } from "./volume.js";
@@ -65,6 +66,8 @@ export async function startViewer(el, api, options = {}) {
 function compose(el, api, opts, parts) {
   const { meta, canvas, gl, cache, tf, picture, marks } = parts;
   let spec = parts.spec, bits = opts.bits, dirty = true, tfReady = false, error = null;
+  let coarse = false;      // the picture on the canvas is a reduced one, to be refined
+  const refiner = createRefiner({ enabled: opts.refine !== false });
   const listeners = [];
   const panel = buildPanel(el, meta, canvas);
   const playback = createPlayback(meta, {
@@ -91,7 +94,7 @@ function compose(el, api, opts, parts) {
     spec = clone(next);
     ui.sync(spec, true);      // a new spec overwrites what the text boxes hold
     if (tables) refreshTF(pending);
-    dirty = true;
+    dirty = true; refiner.changed(performance.now());
     for (const f of listeners) f(spec);
   }
   // change part of the spec: fn(spec) edits a copy in place
@@ -100,7 +103,7 @@ function compose(el, api, opts, parts) {
   function setFrame(i) {
     const frame = playback.nearest(i);
     if (frame === null) return;
-    spec.frame = frame; dirty = true;
+    spec.frame = frame; dirty = true; refiner.changed(performance.now());
     ui.sync(spec);
     for (const f of listeners) f(spec);
   }
@@ -134,13 +137,23 @@ function compose(el, api, opts, parts) {
   parts.follow.accept = fits;
   const polling = setInterval(followStore, opts.followMs || 2000);
 
-  const drawNow = () => tfReady && picture.draw(spec, bits);
+  const drawNow = (scale = 1) => tfReady && picture.draw(spec, bits, scale);
   function tick(now) {
     playback.tick(now);
     if (!picture.previewPending()) {
       cache.prefetch(playback.ahead(opts.ahead).flatMap((frame) => volumeRequests(spec, frame, bits)));
     }
-    if (dirty && drawNow()) dirty = false;
+    if (dirty) {
+      // reduced while the view changes or playback would miss its rate (refine.js)
+      const sc = refiner.scale(now, playback.playing ? 1000 / (spec.fps * playback.speed) : undefined);
+      if (drawNow(sc)) {
+        dirty = false; coarse = sc > 1;
+        if (picture.lastMs !== null) refiner.drew(sc, picture.lastMs);
+      }
+    } else if (coarse && !playback.playing && refiner.resting(now) && drawNow(1)) {
+      coarse = false;
+      refiner.drew(1, picture.lastMs);
+    }
     ui.readout(cache);
     raf = requestAnimationFrame(tick);
   }
@@ -150,6 +163,9 @@ function compose(el, api, opts, parts) {
     get frame() { return spec.frame; },
     get bits() { return bits; },
     get dirty() { return dirty; },
+    get coarse() { return coarse; },
+    get drawnScale() { return picture.drawnScale; },
+    get refineEstimateMs() { return refiner.estimate; },
     get tfReady() { return tfReady; },
     get error() { return error; },
     get playing() { return playback.playing; },
@@ -169,12 +185,13 @@ function compose(el, api, opts, parts) {
     step: playback.step, play: playback.play, pause: playback.pause, setSpeed: playback.setSpeed,
     toggle() { playback.playing ? viewer.pause() : viewer.play(); },
     setBits(b) { bits = b; dirty = true; },
+    setRefine(on) { refiner.setEnabled(on); dirty = true; },
     onChange(f) { listeners.push(f); },
     redraw() { dirty = true; },
     // resolves once the current state is drawn
     whenDrawn() {
       return new Promise((resolve) => {
-        const check = () => (!dirty && picture.drawn === spec.frame) ? resolve(picture.drawCount) : setTimeout(check, 20);
+        const check = () => (!dirty && !coarse && picture.drawn === spec.frame) ? resolve(picture.drawCount) : setTimeout(check, 20);
         check();
       });
     },
@@ -185,10 +202,22 @@ function compose(el, api, opts, parts) {
       a.download = `${meta.name.replace(/\.zarr$/, "")}-frame${String(spec.frame).padStart(4, "0")}.png`;
       a.click();
     },
-    async saveView() {      // validated and normalized by the server: igavox render --view reads it
+    // the tables' last answer: table (256 x 4 RGBA), vmin, vmax, the resolved view
+    tables: () => tf.current(),
+    // the spec validated and resolved by the server (its tables' answer), changing nothing there
+    async resolvedSpec() {
       const s = clone(spec);
       s.size = [canvas.width, canvas.height];
-      const r = (await api.send("/api/view", s, "PUT")).json;
+      return (await api.send("/api/tf", s)).json.view;
+    },
+    // the current view becomes what new tabs open with (PUT /api/view)
+    async makeDefault() {
+      const s = clone(spec);
+      s.size = [canvas.width, canvas.height];
+      return (await api.send("/api/view", s, "PUT")).json;
+    },
+    async saveView() {      // validated and normalized by the server: igavox render --view reads it
+      const r = await viewer.resolvedSpec();
       const a = document.createElement("a");
       a.href = URL.createObjectURL(new Blob([JSON.stringify(r, null, 2) + "\n"], { type: "application/json" }));
       a.download = "view.json";
@@ -197,6 +226,10 @@ function compose(el, api, opts, parts) {
     },
     async resetView() {
       setSpec((await api.get("/api/view/default", { width: canvas.width, height: canvas.height })).json);
+    },
+    async resetCamera() {   // the default view's camera, the rest kept
+      const d = (await api.get("/api/view/default", { width: canvas.width, height: canvas.height })).json;
+      edit((s) => { s.camera = d.camera; }, { tables: false });
     },
     msPerFrame: picture.msPerFrame,
   };

@@ -1,0 +1,81 @@
+// The page's tools around the viewer (igavox view's page only; the Jupyter widget has
+// the viewer alone): the transfer-function editor, the linked section views, the view
+// in the address, the help overlay and tooltips, the movie button, reset camera /
+// reset all, save view / make default, progressive refinement and the canvas
+// following the window. Each tool is its own module; this one places them.
+
+import { addTooltips, createHelp } from "./help.js";
+import { createMovie } from "./movie.js";
+import { createSlices } from "./slices.js";
+import { createTFEditor } from "./tfeditor.js";
+import { bindUrl } from "./urlstate.js";
+
+function button(k, text) {
+  const b = document.createElement("button");
+  b.dataset.k = k; b.textContent = text;
+  return b;
+}
+
+// opts: the page's options (width / height fixed by the address: the canvas does not
+// follow the window)
+export function attachPage(viewer, opts = {}) {
+  const root = viewer.canvas.closest(".igv"), side = root.querySelector(".igv-side");
+  const main = root.querySelector(".igv-main");
+  const status = root.querySelector(".igv-status");
+  const say = (m) => { status.textContent = m; };
+
+  const tfe = createTFEditor(viewer);
+  const volumeBox = side.querySelectorAll("fieldset")[1];
+  side.insertBefore(tfe.root, volumeBox ? volumeBox.nextSibling : null);
+
+  const slices = createSlices(viewer, opts.slices || {});
+  root.insertBefore(slices.root, side);
+
+  // the camera's buttons: reset all (the existing one), reset camera, make default, movie, help
+  const reset = root.querySelector("[data-k=reset]");
+  if (reset) reset.textContent = "reset all";
+  const resetCamera = button("resetCamera", "reset camera"), makeDefault = button("makeDefault", "make default");
+  const movieBtn = button("movie", "movie"), helpBtn = button("help", "?"), copyLink = button("copyLink", "link");
+  const refine = document.createElement("input");
+  refine.type = "checkbox"; refine.dataset.k = "refine"; refine.checked = opts.refine !== false;
+  const refineRow = document.createElement("label");
+  refineRow.append("refine while moving", refine);
+  const camBox = reset ? reset.closest("fieldset") : side;
+  const extra = document.createElement("div");
+  extra.append(resetCamera, " ", makeDefault, " ", movieBtn, " ", copyLink, " ", helpBtn);
+  camBox.append(extra, refineRow);
+  resetCamera.addEventListener("click", () => viewer.resetCamera());
+  makeDefault.addEventListener("click", () => viewer.makeDefault().then(() => say("new tabs open with this view"), (e) => say(e.message)));
+  refine.addEventListener("change", () => viewer.setRefine(refine.checked));
+  copyLink.addEventListener("click", () => {
+    url.flush();
+    (navigator.clipboard ? navigator.clipboard.writeText(location.href) : Promise.reject(new Error("no clipboard")))
+      .then(() => say("address copied"), () => say("the address bar holds this view"));
+  });
+  const movie = createMovie(viewer, movieBtn);
+  const help = createHelp(root);
+  helpBtn.addEventListener("click", () => help.show(!help.open));
+  document.addEventListener("keydown", (e) => {
+    if (e.key === "c" && !(e.target && ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName))) viewer.resetCamera();
+  });
+  addTooltips(root);
+
+  const url = bindUrl(viewer);
+
+  // the canvas follows the window, unless the address fixed its size
+  if (!opts.width && !opts.height) {
+    let timer = null;
+    window.addEventListener("resize", () => {
+      clearTimeout(timer);
+      timer = setTimeout(() => {
+        const c = viewer.canvas, free = slices.root.offsetWidth + side.offsetWidth + 10;
+        const W = Math.max(320, window.innerWidth - free), H = Math.max(240, Math.min(window.innerHeight, 2000) - 10);
+        if (W === c.width && H === c.height) return;
+        c.width = W; c.height = H; c.style.width = W + "px"; c.style.height = H + "px";
+        viewer.redraw();
+      }, 100);
+    });
+  }
+  void main;
+  return { tfe, slices, help, movie, url };
+}
