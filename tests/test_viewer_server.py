@@ -214,12 +214,15 @@ def test_meta_carries_what_the_controls_offer(server):
     metadata carries them, and the static modules hold no copy of a preset name."""
     from igavox.view import Plane, ViewSpec
     from igavox.view.quantize import BITS
-    from igavox.view.spec import (AXES, COLORMAP_PRESETS, OPACITY_PRESETS, PLANE_MODES,
+    from igavox.view.spec import (AXES, COLORMAP_PRESETS, MODES, OPACITY_PRESETS, PLANE_MODES,
                                   PROJECTIONS, STEP_RANGE)
     _, m = get_json(server, "/api/meta")
     assert m["presets"] == {"colormaps": list(COLORMAP_PRESETS),
-                            "opacity": list(OPACITY_PRESETS)}
+                            "opacity": list(OPACITY_PRESETS),
+                            "opacity_points": {k: [list(p) for p in v]
+                                               for k, v in OPACITY_PRESETS.items()}}
     assert m["choices"] == {"projection": list(PROJECTIONS), "plane_mode": list(PLANE_MODES),
+                            "mode": list(MODES),
                             "normal": {k: list(v) for k, v in AXES.items()},
                             "bits": list(BITS), "step": list(STEP_RANGE)}
     assert m["defaults"] == {"view": ViewSpec().to_dict(), "plane": Plane().to_dict()}
