@@ -18,7 +18,16 @@ Prints one JSON document:
   WebGL2 context and draws one triangle (``browser_floor_s``), so that the
   viewer's share of the first picture (``preview_over_floor_s``) is known;
 * ``viewer``: milliseconds per drawn frame (median of redraws, the GPU
-  waited for) at each canvas size, and playback frames per second once cached.
+  waited for) at each canvas size, and playback frames per second once cached
+  (full resolution: refinement off);
+* ``interaction`` (``--interaction``): with progressive refinement on, pictures
+  per wall second while the camera is dragged (an orbit step every 16 ms, as
+  pointer events come) and while playing at the spec's fps (frames cached), the
+  scales drawn, the frames advanced per second and the waits; at each of
+  ``--interaction-sizes`` (default 256x192 and 1020x790, the page's size in a
+  1280x800 window);
+* ``histogram``: ``GET /api/histogram`` latency, cold (the frame read) and
+  cached, of one frame and over all frames, and ``GET /api/slice`` of one plane.
 
 Chromium is Debian's, driven by Playwright; its WebGL2 is SwiftShader (the CPU),
 so the viewer figures are those of a machine without a GPU.
@@ -193,6 +202,7 @@ def browser_figures(path: str, sizes, redraws: int) -> dict:
                 for (const f of list) { v.setFrame(f); await v.whenDrawn(); }
                 v.setFrame(list[0]); await v.whenDrawn();
                 v.edit((s) => { s.fps = 1000; }, { tables: false });
+                if (v.setRefine) v.setRefine(false);     // full pictures: the ray caster's rate
                 const c0 = v.state.drawCount, t0 = performance.now(); v.play();
                 await new Promise((r) => setTimeout(r, 4000)); v.pause();
                 return { fps: 1000 * (v.state.drawCount - c0) / (performance.now() - t0),
@@ -203,6 +213,77 @@ def browser_figures(path: str, sizes, redraws: int) -> dict:
                                          "playback_waits": fps["stalls"]}
             page.close()
         b.close()
+    return out
+
+
+def interaction_figures(path: str, sizes, seconds: float) -> dict:
+    """Refinement on: pictures per second while dragging and while playing (see doc)."""
+    from playwright.sync_api import sync_playwright
+    from igavox.viewer.server import ViewerServer
+    out = {}
+    with ViewerServer(path) as srv, sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        for w, h in sizes:
+            page = b.new_page(viewport={"width": w + 500, "height": h + 40})
+            page.goto(f"{srv.url}?width={w}&height={h}")
+            page.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=600000)
+            page.evaluate("window.igavoxViewer.whenDrawn()")
+            r = page.evaluate("""async (secs) => { const v = window.igavoxViewer;
+                const run = async (ms, during) => {
+                  const c0 = v.state.drawCount, t0 = performance.now(), scales = {};
+                  let last = c0;
+                  await new Promise((res) => { const id = setInterval(() => { during();
+                    if (v.state.drawCount !== last) { last = v.state.drawCount;
+                      scales[v.state.drawnScale] = (scales[v.state.drawnScale] || 0) + 1; }
+                    if (performance.now() - t0 > ms) { clearInterval(id); res(); } }, 16); });
+                  const dt = performance.now() - t0;
+                  return { pictures_per_s: 1000 * (v.state.drawCount - c0) / dt, scales, readout_fps: v.state.fps }; };
+                const drag = await run(secs * 1000, () => v.edit((s) => {
+                  const c = s.camera, a = 0.02, d = c.position.map((x, j) => x - c.focal_point[j]);
+                  const x = d[0] * Math.cos(a) - d[1] * Math.sin(a), y = d[0] * Math.sin(a) + d[1] * Math.cos(a);
+                  c.position = [c.focal_point[0] + x, c.focal_point[1] + y, c.position[2]]; }, { tables: false }));
+                await v.whenDrawn();
+                const list = []; for (let i = 0; i < v.meta.n_frames; i++) if (v.meta.done[i]) list.push(i);
+                for (const f of list) { v.setFrame(f); await v.whenDrawn(); }
+                v.setFrame(list[0]); await v.whenDrawn();
+                const f0 = v.state.stalls; let moves = 0, lf = v.state.frame;
+                v.play();
+                const play = await run(secs * 1000, () => { if (v.state.frame !== lf) { lf = v.state.frame; moves++; } });
+                v.pause();
+                play.frames_advanced_per_s = 1000 * moves / (secs * 1000); play.waits = v.state.stalls - f0;
+                play.spec_fps = v.spec.fps;
+                await v.whenDrawn();
+                return { drag, play, full_ms_estimate: v.state.refineEstimateMs }; }""", seconds)
+            out[f"{w}x{h}"] = r
+            page.close()
+        b.close()
+    return out
+
+
+def histogram_figures(path: str) -> dict:
+    import urllib.request
+    from igavox.viewer.server import ViewerServer
+    out = {}
+    with ViewerServer(path, warm=False) as srv:
+        meta = json.loads(urllib.request.urlopen(srv.url + "api/meta").read())
+        field = meta["fields"][0]["name"]
+        g = meta["grid"]
+        c = ",".join(str(o + n * g["spacing"] / 2) for o, n in zip(g["origin"], g["shape"]))
+
+        def timed(q):
+            t = time.perf_counter()
+            urllib.request.urlopen(srv.url + q).read()
+            return time.perf_counter() - t
+        out["frame_cold_s"] = timed(f"api/histogram?field={field}&t=0")
+        out["frame_cached_s"] = statistics.median(timed(f"api/histogram?field={field}&t=0")
+                                                  for _ in range(10))
+        out["all_frames_cold_s"] = timed(f"api/histogram?field={field}")
+        out["all_frames_cached_s"] = statistics.median(timed(f"api/histogram?field={field}")
+                                                       for _ in range(10))
+        out["frames"] = sum(meta["done"])
+        out["slice_200x150_s"] = statistics.median(
+            timed(f"api/slice?field={field}&t=0&origin={c}&normal=0.3,0.2,1&size=200,150")
+            for _ in range(5))
     return out
 
 
@@ -219,6 +300,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cold", action="store_true",
                     help="the server does not prepare the first frame when it starts")
     ap.add_argument("--first-only", action="store_true", help="only the first-picture figures")
+    ap.add_argument("--interaction", action="store_true",
+                    help="only the refinement figures (dragging, playing) and the histogram's")
+    ap.add_argument("--interaction-sizes", default="256x192,1020x790")
+    ap.add_argument("--interaction-seconds", type=float, default=6.0)
     a = ap.parse_args(argv)
     if not os.path.isdir(a.store):
         raise SystemExit(f"{a.store}: no store; build it with: igavox voxelize demo:heart -r 256 "
@@ -229,6 +314,13 @@ def main(argv=None) -> int:
                        "cores": os.cpu_count(), "python": sys.version.split()[0],
                        "numba": numba.__version__, "webgl": "SwiftShader (CPU) in headless Chromium",
                        "load_average_before": list(os.getloadavg())}}
+    if a.interaction:
+        res["histogram"] = histogram_figures(a.store)
+        isz = [tuple(int(v) for v in s.split("x")) for s in a.interaction_sizes.split(",")]
+        res["interaction"] = interaction_figures(a.store, isz, a.interaction_seconds)
+        res["machine"]["load_average_after"] = list(os.getloadavg())
+        print(json.dumps(res, indent=1))
+        return 0
     if not a.first_only:
         res["server"] = server_figures(a.store)
     if not a.no_browser:

@@ -321,7 +321,7 @@ def test_reduced_pictures_while_moving_then_the_full_one(page, store):
     page.evaluate("window.igavoxViewer.edit((s) => { s.camera.fov = 31; }, {tables: false})")
     page.wait_for_function(f"window.igavoxViewer.state.drawCount > {n}")
     first = page.evaluate("window.igavoxViewer.state.drawnScale")
-    expect = max(1, min(8, int(np.ceil(np.sqrt(est / 70)))))
+    expect = max(1, min(8, int(np.ceil(np.sqrt(est / 60)))))
     assert first == expect, (first, est)
     drawn(page)
     assert page.evaluate("window.igavoxViewer.state.drawnScale") == 1

@@ -91,13 +91,14 @@ class Sections:
         for i in frames:
             key = (v.layout, v.identity(i), name, bins, lo, hi)
             with self._lock:
-                c = self._counts.get(key)
-            if c is None or edges is None:
-                c, edges = histogram(self._values(v, i, name), lo, hi, bins)
+                got = self._counts.get(key)
+            if got is None:
+                got = histogram(self._values(v, i, name), lo, hi, bins)
                 with self._lock:
                     if len(self._counts) > 4096:
                         self._counts.clear()
-                    self._counts[key] = c
+                    self._counts[key] = got
+            c, edges = got
             total += c
         self.source.check(v)
         return {"field": name, "frame": "all" if t is None or t == "all" else frames[0],

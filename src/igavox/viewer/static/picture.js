@@ -177,7 +177,8 @@ export function createPicture(gl, parts) {
       const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
       gl.bindFramebuffer(gl.FRAMEBUFFER, coarseTarget(w, h));
       gl.viewport(0, 0, w, h);
-      rc.draw(uniforms(spec, meta, bits, w, h, quantized(reqs[2])), textures);
+      // and, at a quarter of the resolution or less, half the samples along a ray as well
+      rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(reqs[2])), uStep: spec.step * (scale >= 4 ? 2 : 1) }, textures);
       gl.bindFramebuffer(gl.READ_FRAMEBUFFER, coarse.fbo);
       gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
       gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);

@@ -1,16 +1,19 @@
 // Progressive refinement: while the view changes (a drag, the wheel, playback) the
 // picture is drawn at a resolution reduced so that a frame keeps to its budget (a
 // software rasterizer takes seconds for a full picture), and at full resolution once
-// the view has rested. The cost of a full-resolution picture is estimated from every
-// draw (its milliseconds times the scale squared: the rays are what costs).
+// the view has rested. The first reduced picture takes its scale from the time of
+// the last full one (the rays are what costs: time over scale squared); then each
+// reduced picture's own time moves the scale by one step, as a draw has a fixed cost
+// too that no scale removes.
 
-// budgetMs: a frame's time while interacting (10 fps and more); restMs: the rest
-// after the last change before the full picture; maxScale: the coarsest, per axis
-export function createRefiner({ enabled = true, budgetMs = 70, restMs = 250, maxScale = 8 } = {}) {
-  let lastChange = -1e9, estimate = null;
+// budgetMs: a picture's time while interacting; restMs: the rest after the last
+// change before the full picture; maxScale: the coarsest, per axis
+export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, maxScale = 8 } = {}) {
+  let lastChange = -1e9, fullMs = null, scale = null;
+  const clamp = (s) => Math.max(1, Math.min(maxScale, s));
   return {
     get enabled() { return enabled; },
-    get estimate() { return estimate; },
+    get estimate() { return fullMs; },
     setEnabled(on) { enabled = !!on; },
     // the view changed at time now (ms)
     changed(now) { lastChange = now; },
@@ -19,14 +22,17 @@ export function createRefiner({ enabled = true, budgetMs = 70, restMs = 250, max
     // playback's time per frame, when it plays (a tighter budget when it is short)
     scale(now, frameMs) {
       const moving = frameMs !== undefined || now - lastChange < restMs;
-      if (!enabled || !moving || estimate === null) return 1;
+      if (!enabled || !moving || fullMs === null) { scale = null; return 1; }
       const budget = Math.min(budgetMs, frameMs === undefined ? budgetMs : 0.8 * frameMs);
-      return Math.max(1, Math.min(maxScale, Math.ceil(Math.sqrt(estimate / budget))));
+      if (scale === null) scale = clamp(Math.ceil(Math.sqrt(fullMs / budget)));
+      return scale;
     },
-    // a picture at scale took ms
-    drew(scale, ms) {
-      const e = ms * scale * scale;
-      estimate = estimate === null ? e : 0.5 * estimate + 0.5 * e;
+    // a picture at scale s took ms
+    drew(s, ms) {
+      if (s === 1) { fullMs = fullMs === null ? ms : 0.5 * fullMs + 0.5 * ms; scale = null; return; }
+      if (scale === null) return;
+      if (ms > budgetMs) scale = clamp(scale + 1);
+      else if (ms < budgetMs / 3) scale = clamp(scale - 1);
     },
   };
 }

@@ -100,7 +100,7 @@ export function createSlices(viewer, { width = 200, height = 150 } = {}) {
   function update(force) {
     const s = viewer.spec;
     const key = JSON.stringify([s.field, s.mode, s.frame, s.planes, probe]);
-    if (key === last && !force) { views.forEach(paint); return; }
+    if (key === last && !force) return;
     last = key;
     views.forEach(load);
   }
