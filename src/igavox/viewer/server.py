@@ -18,6 +18,9 @@ a traceback; see docs/viewer.md):
 ``GET /api/frame?field=NAME&t=I&bits=8|16[&level=0|1|2]``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
     Binary volumes (gzip when accepted); their shape, dtype, frame identity
     and generation in the ``X-Igavox-Meta`` header (JSON).
+``GET /api/histogram?field=NAME[&t=I|all]``, ``GET /api/slice?field=&t=&origin=&normal=&size=``
+    A field's histogram over its global range, a plane resampled at any normal
+    (:mod:`.sections`).
 ``GET /store/PATH``
     Raw files of the store (read-only Zarr v3 over HTTP), only inside it; the
     generation in ``X-Igavox-Generation``.

@@ -9,7 +9,7 @@
 // budgetMs: a picture's time while interacting; restMs: the rest after the last
 // change before the full picture; maxScale: the coarsest, per axis
 export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, maxScale = 8 } = {}) {
-  let lastChange = -1e9, fullMs = null, scale = null;
+  let lastChange = -1e9, lastDraw = -1e9, fullMs = null, scale = null;
   const clamp = (s) => Math.max(1, Math.min(maxScale, s));
   return {
     get enabled() { return enabled; },
@@ -17,11 +17,13 @@ export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, max
     setEnabled(on) { enabled = !!on; },
     // the view changed at time now (ms)
     changed(now) { lastChange = now; },
-    resting(now) { return now - lastChange >= restMs; },
+    // rested: no change for restMs, counted from the end of the last picture too (the
+    // pointer's events wait while a picture is drawn: a long one is no rest)
+    resting() { return performance.now() - Math.max(lastChange, lastDraw) >= restMs; },
     // the scale of the next picture: 1 (full) or the factor per axis. frameMs: the
     // playback's time per frame, when it plays (a tighter budget when it is short)
     scale(now, frameMs) {
-      const moving = frameMs !== undefined || now - lastChange < restMs;
+      const moving = frameMs !== undefined || performance.now() - lastChange < restMs;
       if (!enabled || !moving || fullMs === null) { scale = null; return 1; }
       const budget = Math.min(budgetMs, frameMs === undefined ? budgetMs : 0.8 * frameMs);
       if (scale === null) scale = clamp(Math.ceil(Math.sqrt(fullMs / budget)));
@@ -29,6 +31,7 @@ export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, max
     },
     // a picture at scale s took ms
     drew(s, ms) {
+      lastDraw = performance.now();
       if (s === 1) { fullMs = fullMs === null ? ms : 0.5 * fullMs + 0.5 * ms; scale = null; return; }
       if (scale === null) return;
       if (ms > budgetMs) scale = clamp(scale + 1);
