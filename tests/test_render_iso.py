@@ -117,3 +117,23 @@ def test_threshold_and_iso_are_checked():
         ViewSpec.from_dict({"mode": "surface"})
     s = ViewSpec.from_dict({"mode": "iso", "iso": {"value": 3}, "threshold": [0, 1]})
     assert ViewSpec.from_dict(s.to_dict()) == s
+
+
+def test_iso_coloured_by_another_field_shows_its_value_at_the_surface():
+    """The sphere r = R coloured by the linear field x over [0, 1] with "gray": the
+    grey at each pixel is x of the surface point seen there (the pixel's x, to a
+    voxel), shaded by the same headlight."""
+    W = H = 64
+    R = 0.3
+    g = (np.arange(N) + 0.5) / N
+    z, y, x = np.meshgrid(g, g, g, indexing="ij")
+    spec = _ortho(mode="iso", iso={"value": R, "color_field": "x", "color_range": [0.0, 1.0]},
+                  shading={"ambient": 1.0, "diffuse": 0.0, "specular": 0.0})
+    img = raycast(spec, _grid(), field=_distance(), color=x.astype(np.float32), size=(W, H))
+    px = (np.arange(W) + 0.5) / W
+    X, Y = np.meshgrid(px, px[::-1])
+    inner = np.hypot(X - 0.5, Y - 0.5) < R - 2 / W
+    np.testing.assert_allclose(img[..., 0][inner], X[inner], atol=1.5 / N)
+    with pytest.raises(IgavoxError, match="color_range"):
+        raycast(_ortho(mode="iso", iso={"color_field": "x"}), _grid(), field=_distance(),
+                color=x.astype(np.float32), size=(8, 8))

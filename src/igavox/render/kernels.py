@@ -31,10 +31,10 @@ from numba import njit
 
 from ..jit import CONTRACT
 from .params import (ASPECT, CAM_FWD, CAM_POS, CAM_RIGHT, CAM_UP, FOV_TAN, GRID_ORIGIN,
-                     GRID_SHAPE, HIDDEN_ON, ISO_ON, ISO_OPACITY, ISO_VALUE, LABELS_VIEW, ORTHO, ORTHO_SCALE, PLANE_KIND,
+                     GRID_SHAPE, HIDDEN_ON, ISO_COLOR_ON, ISO_ON, ISO_OPACITY, ISO_VALUE, CMIN, CMAX, LABELS_VIEW, ORTHO, ORTHO_SCALE, PLANE_KIND,
                      PLANE_NORMAL, PLANE_OPACITY, PLANE_POINT, SHADE_ON, STEP, STOP_OPACITY,
                      VMAX, VMIN, VOLUME_ON, VOXEL_SIZE)
-from .sampling import first_at, shade, slice_rgba, trilinear
+from .sampling import first_at, shade, slice_rgba, trilinear, value_at
 
 __all__ = ["render_tiles", "BLOCK"]
 
@@ -46,12 +46,13 @@ FIX = 4294967296.0   # 2^32: fixed-point scale of sample positions in the hot lo
 
 
 @njit(cache=True, nogil=True, fastmath=_FM, error_model="numpy")
-def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
+def render_tiles(vol, cvol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
     """Ray cast tiles ``t0 .. t1 - 1`` of ``img`` (H, W, 4) float64: premultiplied RGB
     and opacity per pixel.  The GIL is released: threads run disjoint tile ranges.
 
     ``vol`` (Z+2, Y+2, X+2) float32 and ``lab`` (Z+2, Y+2, X+2) uint32 are
-    padded; ``occ`` is :func:`igavox.render.occupancy.block_occupancy`'s;
+    padded, as is ``cvol``, the field colouring the isosurface (a 1^3 dummy
+    when none does); ``occ`` is :func:`igavox.render.occupancy.block_occupancy`'s;
     ``tf`` (256, 4) float32 is the transfer function's table and ``tab``
     (256, 8) float64 the same rows followed by the difference to the next
     row (the lerp of rule 6 as one multiply-add).  ``tiles`` (n, 4) int64
@@ -78,6 +79,7 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
     hx, hy, hz = ox0 + X * h, oy0 + Y * h, oz0 + Z * h
     labels_view, hidden, shading = P[LABELS_VIEW] > 0.5, P[HIDDEN_ON] > 0.5, P[SHADE_ON] > 0.5
     iso_on, iso, iso_op = P[ISO_ON] > 0.5, P[ISO_VALUE], P[ISO_OPACITY]
+    iso_color, cmin, cmax = P[ISO_COLOR_ON] > 0.5, P[CMIN], P[CMAX]
     fast = not (labels_view or hidden or shading or iso_on)
     volume = P[VOLUME_ON] > 0.5
     vmin, s255 = P[VMIN], 255.0 / (P[VMAX] - P[VMIN])
@@ -359,6 +361,14 @@ def render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, t0, t1, img):
                                       fr = (iso - vprev) / (v - vprev)
                                       thit = t0 + (kprev + 0.5 + fr) * dt
                                       s = min(max((iso - vmin) * s255, 0.0), 255.0)
+                                      if iso_color:
+                                          # the colour field at the surface (rule 14)
+                                          cv, cw = value_at(cvol, Qx + thit * Dx - 1.0,
+                                                            Qy + thit * Dy - 1.0,
+                                                            Qz + thit * Dz - 1.0)
+                                          if cw >= 0.5:
+                                              s = min(max((cv - cmin) * 255.0 / (cmax - cmin),
+                                                          0.0), 255.0)
                                       ti = min(int(s), 254)
                                       f = s - ti
                                       r0 = np.uint64(8 * ti)

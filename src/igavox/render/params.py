@@ -25,7 +25,7 @@ __all__ = ["CAM_POS", "CAM_FWD", "CAM_RIGHT", "CAM_UP", "FOV_TAN", "ASPECT", "OR
            "ORTHO", "GRID_ORIGIN", "VOXEL_SIZE", "STEP", "VMIN", "VMAX", "LABELS_VIEW",
            "VOLUME_ON", "HIDDEN_ON", "SHADE_ON", "AMBIENT", "DIFFUSE", "SPECULAR",
            "SHININESS", "STOP_OPACITY", "GRID_SHAPE", "ISO_ON", "ISO_VALUE", "ISO_OPACITY",
-           "N_PARAMS", "SLOTS", "pack_params",
+           "ISO_COLOR_ON", "CMIN", "CMAX", "N_PARAMS", "SLOTS", "pack_params",
            "PLANE_NORMAL", "PLANE_POINT", "PLANE_KIND", "PLANE_OPACITY", "PLANE_WIDTH"]
 
 # ---------------------------------------------------------------- P: the camera
@@ -83,8 +83,13 @@ ISO_ON = 35
 ISO_VALUE = 36
 #: the isosurface's opacity
 ISO_OPACITY = 37
+#: 1 when the isosurface is coloured by another field
+ISO_COLOR_ON = 38
+#: that field's values at the colormap's ends
+CMIN = 39
+CMAX = 40
 #: length of ``P``
-N_PARAMS = 38
+N_PARAMS = 41
 
 #: keyword of :func:`pack_params` -> (first slot, number of slots)
 SLOTS = {
@@ -97,6 +102,7 @@ SLOTS = {
     "specular": (SPECULAR, 1), "shininess": (SHININESS, 1),
     "stop_opacity": (STOP_OPACITY, 1), "grid_shape": (GRID_SHAPE, 3),
     "iso_on": (ISO_ON, 1), "iso_value": (ISO_VALUE, 1), "iso_opacity": (ISO_OPACITY, 1),
+    "iso_color_on": (ISO_COLOR_ON, 1), "cmin": (CMIN, 1), "cmax": (CMAX, 1),
 }
 
 # ---------------------------------------------------------------- PL: one row per plane

@@ -11,13 +11,13 @@ from ..view.tables import iso_value, label_table, transfer_function, visible_pat
 from .params import (PLANE_KIND, PLANE_NORMAL, PLANE_OPACITY, PLANE_POINT, PLANE_WIDTH,
                      pack_params)
 
-__all__ = ["raycast", "to_rgb8", "Renderer", "render_frame", "EARLY_STOP"]
+__all__ = ["raycast", "to_rgb8", "Renderer", "render_frame", "resolve_color", "EARLY_STOP"]
 
 #: a ray stops once its opacity reaches this (docs/view.md rule 10)
 EARLY_STOP = 0.99
 
 
-def _params(spec: ViewSpec, grid, size, vrange) -> np.ndarray:
+def _params(spec: ViewSpec, grid, size, vrange, crange=None) -> np.ndarray:
     """The kernel's parameter vector (:mod:`igavox.render.params`) of a resolved view."""
     cam, sh = spec.camera, spec.shading
     f, r, u = camera_basis(cam)
@@ -32,7 +32,8 @@ def _params(spec: ViewSpec, grid, size, vrange) -> np.ndarray:
         diffuse=sh.diffuse, specular=sh.specular, shininess=sh.shininess,
         stop_opacity=EARLY_STOP, grid_shape=grid.shape, iso_on=spec.mode == "iso",
         iso_value=iso_value(spec) if spec.mode == "iso" else 0.0,
-        iso_opacity=spec.iso.opacity)
+        iso_opacity=spec.iso.opacity, iso_color_on=crange is not None,
+        cmin=crange[0] if crange else 0.0, cmax=crange[1] if crange else 1.0)
 
 
 def _planes(spec: ViewSpec) -> np.ndarray:
@@ -83,7 +84,7 @@ def _scratch(buffers, key, shape, dtype) -> np.ndarray:
     return buf
 
 
-def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
+def raycast(spec: ViewSpec, grid, *, field=None, labels=None, color=None, size=None,
             buffers: dict | None = None) -> np.ndarray:
     """Ray cast one frame's arrays with a resolved view.
 
@@ -97,6 +98,9 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         The field shown (NaN outside); required in the field view.
     labels : (Z, Y, X) int, optional
         Patch + 1 (0 outside); required in the label view and for hidden patches.
+    color : (Z, Y, X) float, optional
+        The field colouring the isosurface (``iso.color_field``; its range
+        ``iso.color_range`` must be set).
     size : (2,) int, optional
         ``(width, height)``; default ``spec.size`` or 1920x1080.
     buffers : dict, optional
@@ -147,6 +151,16 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
         src = np.ascontiguousarray(field, np.float32)
         t = transfer_function(spec)
         tf, vrange = np.ascontiguousarray(t.table), (t.vmin, t.vmax)
+    crange, cvol = None, np.full((1, 1, 1), np.nan, np.float32)
+    if spec.mode == "iso" and spec.iso.color_field is not None:
+        if color is None or spec.iso.color_range is None:
+            raise IgavoxError("render: an isosurface coloured by a field needs that field's "
+                              "values and iso.color_range (igavox.render.Renderer fills it in)")
+        color = np.asarray(color)
+        if color.shape != shape:
+            raise IgavoxError(f"render: color field is {color.shape}, the grid is {shape}")
+        cvol = _padded(buffers, "color", padded, np.float32, np.nan, color)
+        crange = spec.iso.color_range
     occ_tf = tf
     if spec.mode == "iso":
         # a crossing lies between two samples, which may sit in blocks whose own values
@@ -161,11 +175,11 @@ def raycast(spec: ViewSpec, grid, *, field=None, labels=None, size=None,
     tab = np.zeros((256, 8), np.float64)
     tab[:, :4] = tf
     tab[:-1, 4:] = tab[1:, :4] - tab[:-1, :4]
-    P, PL, tiles = _params(spec, grid, (W, H), vrange), _planes(spec), _tiles(W, H)
+    P, PL, tiles = _params(spec, grid, (W, H), vrange, crange), _planes(spec), _tiles(W, H)
     # threads take chunks of tiles from a queue (tiles over the model cost far more than
     # others); 16 chunks a thread balance them, and keep the calls' own cost (~30 us of
     # argument checks each) out of the way
-    run_chunks(lambda a, b: render_tiles(vol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, a, b,
+    run_chunks(lambda a, b: render_tiles(vol, cvol, lab, vis, occ, tf, tab, ltab, P, PL, tiles, a, b,
                                          img), len(tiles), -(-len(tiles) // (16 * n_threads())))
     return img
 
@@ -175,6 +189,24 @@ def to_rgb8(img: np.ndarray, background) -> np.ndarray:
     bg = np.asarray(background, np.float64)
     rgb = img[..., :3] + (1.0 - img[..., 3:4]) * bg
     return np.floor(np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def resolve_color(spec: ViewSpec, store) -> ViewSpec:
+    """The isosurface's colour field checked against the store, its range filled in (the
+    field's global range, :func:`igavox.view.defaults.default_range`)."""
+    cf = spec.iso.color_field
+    if cf is None:
+        return spec
+    names = [f.name for f in store.fields]
+    if cf not in names:
+        raise IgavoxError(f"{store.path}: iso.color_field: no field {cf!r} (the store has "
+                          f"{', '.join(names) or 'no fields'})")
+    if spec.iso.color_range is not None:
+        return spec
+    from ..view.defaults import default_range
+    st = store.field_stats.get(cf, {})
+    lo, hi = default_range(st.get("min"), st.get("max"))
+    return spec.replace(iso=dict(spec.iso.to_dict(), color_range=[lo, hi]))
 
 
 class Renderer:
@@ -193,7 +225,7 @@ class Renderer:
         spec = spec or ViewSpec()
         self.size = tuple(size or spec.size or DEFAULT_SIZE)
         self.store = store
-        self.spec = resolve(spec, store, size=self.size)
+        self.spec = resolve_color(resolve(spec, store, size=self.size), store)
         self._buffers: dict = {}
 
     def rgba(self, frame: int) -> np.ndarray:
@@ -204,10 +236,14 @@ class Renderer:
         s = self.spec
         need_labels = s.mode == "labels" or bool(s.labels.hidden)
         fields = () if s.mode == "labels" else (s.field,)
+        cf = s.iso.color_field if s.mode == "iso" else None
+        if cf is not None and cf not in fields:
+            fields += (cf,)
         data = self.store.read_frame(frame, fields=fields)
         return raycast(s, self.store.spec.grid, size=self.size,
                        field=data["fields"].get(s.field) if fields else None,
                        labels=data["labels"] if need_labels else None,
+                       color=data["fields"].get(cf) if cf is not None else None,
                        buffers=self._buffers)
 
     def image(self, frame: int) -> np.ndarray:

@@ -21,7 +21,7 @@ from .params import (AMBIENT, DIFFUSE, GRID_ORIGIN, GRID_SHAPE, HIDDEN_ON, LABEL
                      PLANE_KIND, PLANE_NORMAL, PLANE_POINT, SHININESS, SPECULAR, VMAX, VMIN,
                      VOXEL_SIZE)
 
-__all__ = ["imin", "imax", "trilinear", "shade", "first_at", "slice_rgba"]
+__all__ = ["imin", "imax", "trilinear", "shade", "first_at", "slice_rgba", "value_at"]
 
 _CLIP_TOL = 1e-4     # slices on a clip plane stay visible (in voxels)
 _FM = CONTRACT       # fused multiply-add only: no reassociation, NaN tests stay exact
@@ -111,6 +111,16 @@ def _corner(n, u):
     if i > n:
         return n, 1.0
     return i, u - f
+
+
+@njit(cache=True, fastmath=_FM, error_model="numpy")
+def value_at(vol, ux, uy, uz):
+    """Rule 5 at voxel coordinates u of a padded volume: (value, weight sum)."""
+    Z, Y, X = vol.shape[0] - 2, vol.shape[1] - 2, vol.shape[2] - 2
+    ip, ax = _corner(X, ux)
+    jp, ay = _corner(Y, uy)
+    kp, az = _corner(Z, uz)
+    return trilinear(vol.reshape(-1), vol.shape[1], vol.shape[2], ip, jp, kp, ax, ay, az)
 
 
 @njit(cache=True, fastmath=_FM, error_model="numpy")

@@ -321,14 +321,24 @@ class IsoSurface(_Node):
     opacity : float
         Opacity of the surface, in [0, 1] (1: opaque; below, the surfaces behind
         show through).
+    color_field : str or None
+        Colour the surface by this field's value at it (the view's colormap
+        over ``color_range``); ``None``: the colormap at the iso value.
+    color_range : (2,) float or None
+        The values at the colormap's ends when colouring by ``color_field``;
+        ``None``: that field's global range (filled in by the renderers).
     """
 
     value: float | None = None
     opacity: float = 1.0
+    color_field: str | None = None
+    color_range: tuple[float, float] | None = None
 
     _parse_value = staticmethod(lambda v, p: None if v is None
                                 else _number(v, p, mag=RANGE_LIMIT))
     _parse_opacity = staticmethod(lambda v, p: _number(v, p, lo=0.0, hi=1.0))
+    _parse_color_field = staticmethod(lambda v, p: _parse_field(v, p))
+    _parse_color_range = staticmethod(lambda v, p: _parse_range(v, p))
 
 
 def _parse_threshold(v, path):

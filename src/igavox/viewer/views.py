@@ -116,7 +116,8 @@ def _resolved(spec: ViewSpec, source, size, v) -> ViewSpec:
         if spec.density is None and 0 <= spec.frame < store.n_frames \
                 and store.done_frames()[spec.frame]:
             spec = spec.replace(density=source.chord_density(spec.frame, v))
-        return resolve(spec, store, size=_size(size))
+        from ..render.raycast import resolve_color
+        return resolve_color(resolve(spec, store, size=_size(size)), store)
     except (StoreGone, Stale):
         raise
     except IgavoxError as exc:
