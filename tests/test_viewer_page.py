@@ -64,11 +64,14 @@ def reference(store, spec: ViewSpec) -> np.ndarray:
     from igavox.view.quantize import dequantize, quantize
     vs = VoxelStore.open(store)
     fr = vs.read_frame(spec.frame)
-    st = vs.field_stats[spec.field]
-    field = dequantize(quantize(fr["fields"][spec.field], st["min"], st["max"], bits=8),
-                       st["min"], st["max"], bits=8)
-    return to_rgb8(raycast(spec, vs.spec.grid, field=field, labels=fr["labels"], size=(W, H)),
-                   spec.background)
+
+    def quantized(name):
+        st = vs.field_stats[name]
+        return dequantize(quantize(fr["fields"][name], st["min"], st["max"], bits=8),
+                          st["min"], st["max"], bits=8)
+    cf = spec.iso.color_field if spec.mode == "iso" else None
+    return to_rgb8(raycast(spec, vs.spec.grid, field=quantized(spec.field), labels=fr["labels"],
+                           color=quantized(cf) if cf else None, size=(W, H)), spec.background)
 
 
 def shot(page, name):
@@ -84,11 +87,16 @@ def shot(page, name):
     ("half opaque, clipped", {"mode": "iso", "field": "pressure", "iso": {"opacity": 0.6},
                               "planes": [{"normal": "-x", "point": [1.0, 0, 0]}]}),
     ("threshold", {"field": "temp", "threshold": [9.0, 13.0], "opacity": "flat"}),
+    ("coloured by temp", {"mode": "iso", "field": "pressure", "iso": {"value": 4.0,
+                          "color_field": "temp"}, "colormap": "turbo", "frame": 1}),
 ])
 def test_iso_and_threshold_match_the_offline_renderer(page, store, name, d):
-    spec = resolved(store, d)
+    from igavox.render.raycast import resolve_color
+    spec = resolve_color(resolved(store, d), VoxelStore.open(store))
     set_spec(page, spec.to_dict())
     got, ref = pixels(page), reference(store, spec)
+    if name == "coloured by temp":
+        shot(page, "viewer_iso.png")
     bg = np.round(np.asarray(spec.background) * 255)
     assert (np.abs(ref.astype(int) - bg).max(-1) > 10).mean() > 0.02, "the reference is empty"
     diff = np.abs(got.astype(int) - ref.astype(int))

@@ -57,7 +57,9 @@ def draw_overlays(img: np.ndarray, spec, store, frame: int) -> np.ndarray:
     frame : int
         Stored frame index.
     """
-    want_bar = spec.colorbar and spec.mode == "field" and spec.field is not None
+    # an isosurface coloured by another field has no bar of the view's range
+    want_bar = spec.colorbar and spec.field is not None and (
+        spec.mode == "field" or (spec.mode == "iso" and spec.iso.color_field is None))
     if not (want_bar or spec.time_label):
         return img
     from PIL import Image, ImageDraw

@@ -29,7 +29,22 @@ function dummyVolume(gl) {      // an empty field volume sampled like a real one
 export function volumeRequests(spec, frame, bits) {
   const r = [{ kind: "labels", frame }, { kind: "occupancy", frame }];
   if (spec.mode !== "labels" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits });
+  const cf = colorField(spec);
+  if (cf && r.length === 3) r.push({ kind: "field", field: cf, frame, bits });   // 4th: the iso's colour
   return r;
+}
+
+// the field colouring the isosurface, when another one does
+export const colorField = (spec) => (spec.mode === "iso" && spec.iso && spec.iso.color_field
+  && spec.iso.color_field !== spec.field ? spec.iso.color_field : null);
+
+// the colour field's uniforms: its quantization range (its payload's: cq) and its range
+function colorUniforms(spec, meta, cq) {
+  const cf = spec.mode === "iso" && spec.iso && spec.iso.color_field;
+  if (!cf) return { uIsoColor: 0 };
+  const f = meta.fields.find((x) => x.name === cf);
+  const g = cq || (f ? [f.min, f.max] : [0, 1]);
+  return { uIsoColor: 1, uColorGlobal: g, uColorRange: spec.iso.color_range || (f ? [f.min, f.max] : g) };
 }
 
 // what a preview needs: the field on the grid coarser by div per axis (an eighth of
@@ -120,14 +135,15 @@ export function createPicture(gl, parts) {
   // the range the spec's field volume (as drawn) was quantized over
   const quantized = (q) => { const m = q && cache.metaOf(q); return m && m.range ? m.range : undefined; };
 
-  function drawPreview(spec, bits, textures, fieldReq) {
+  function drawPreview(spec, bits, textures, fieldReq, colorReq) {
     const [W, H] = size();
     const { w, h } = preview;
     gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
     gl.viewport(0, 0, w, h);
     marks.previewStart = performance.now();
     // twice the step: half the samples (opacity corrected for the step as always)
-    rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(fieldReq)), uStep: 2 * spec.step, uFieldDiv: previewDiv }, textures);
+    rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(fieldReq)), ...colorUniforms(spec, meta, quantized(colorReq || fieldReq)),
+      uStep: 2 * spec.step, uFieldDiv: previewDiv }, textures);
     gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
     gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
     gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
@@ -171,21 +187,24 @@ export function createPicture(gl, parts) {
     const reqs = volumeRequests(spec, frame, bits);
     const tex = reqs.map((q) => cache.get(q));
     if (tex.some((t) => !t)) return false;
-    const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume };
+    const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume,
+      uColor: tex[3] || tex[2] || dummies.uVolume };
+    // the colour field's range: its own payload's, or the field's when it colours itself
+    const cu = colorUniforms(spec, meta, quantized(reqs[3] || reqs[2]));
     const t0 = performance.now();
     if (scale > 1) {
       const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
       gl.bindFramebuffer(gl.FRAMEBUFFER, coarseTarget(w, h));
       gl.viewport(0, 0, w, h);
       // and, at a quarter of the resolution or less, half the samples along a ray as well
-      rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(reqs[2])), uStep: spec.step * (scale >= 4 ? 2 : 1) }, textures);
+      rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(reqs[2])), ...cu, uStep: spec.step * (scale >= 4 ? 2 : 1) }, textures);
       gl.bindFramebuffer(gl.READ_FRAMEBUFFER, coarse.fbo);
       gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
       gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     } else {
       gl.viewport(0, 0, W, H);
-      rc.draw(uniforms(spec, meta, bits, W, H, quantized(reqs[2])), textures);
+      rc.draw({ ...uniforms(spec, meta, bits, W, H, quantized(reqs[2])), ...cu }, textures);
     }
     const px = new Uint8Array(4);
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // waits for the GPU: honest timing
@@ -206,9 +225,11 @@ export function createPicture(gl, parts) {
     const pr = previewRequests(spec, spec.frame, bits, previewDiv);
     const pt = pr.map((q) => cache.get(q));
     if (pt.some((t) => !t)) return false;
-    const byKind = Object.fromEntries(pr.map((q, i) => [q.kind, pt[i]]));
-    drawPreview(spec, bits, { ...tf.textures(), uOcc: byKind.occupancy, uLabels: byKind.labels || dummies.uLabels,
-      uVolume: byKind.field || dummies.uVolume }, pr.find((q) => q.kind === "field"));
+    const at = (test) => { const i = pr.findIndex(test); return i < 0 ? null : pt[i]; };
+    const isField = (q) => q.kind === "field" && q.field === spec.field, isColor = (q) => q.kind === "field" && q.field !== spec.field;
+    const field = at(isField);
+    drawPreview(spec, bits, { ...tf.textures(), uOcc: at((q) => q.kind === "occupancy"), uLabels: at((q) => q.kind === "labels") || dummies.uLabels,
+      uVolume: field || dummies.uVolume, uColor: at(isColor) || field || dummies.uVolume }, pr.find(isField), pr.find(isColor));
     return false;
   }
 

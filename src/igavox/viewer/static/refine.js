@@ -1,7 +1,8 @@
 // Progressive refinement: while the view changes (a drag, the wheel, playback) the
 // picture is drawn at a resolution reduced so that a frame keeps to its budget (a
 // software rasterizer takes seconds for a full picture), and at full resolution once
-// the view has rested. The first reduced picture takes its scale from the time of
+// the view has rested (every change, so even a single one is on screen at once). The
+// first reduced picture takes its scale from the time of
 // the last full one (the rays are what costs: time over scale squared); then each
 // reduced picture's own time moves the scale by one step, as a draw has a fixed cost
 // too that no scale removes.
@@ -23,7 +24,9 @@ export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, max
     // the scale of the next picture: 1 (full) or the factor per axis. frameMs: the
     // playback's time per frame, when it plays (a tighter budget when it is short)
     scale(now, frameMs) {
-      const moving = frameMs !== undefined || performance.now() - lastChange < restMs;
+      // a change since the last picture is drawn reduced first (however late the
+      // animation frame that draws it comes), a plain redraw in full
+      const moving = frameMs !== undefined || lastChange >= lastDraw;
       if (!enabled || !moving || fullMs === null) { scale = null; return 1; }
       const budget = Math.min(budgetMs, frameMs === undefined ? budgetMs : 0.8 * frameMs);
       if (scale === null) scale = clamp(Math.ceil(Math.sqrt(fullMs / budget)));

@@ -39,6 +39,10 @@ uniform int uMode;               // 0 field, 1 labels, 2 isosurface
 uniform float uIsoG;             // the iso value's place in the global range
 uniform float uIsoU;             // ... and in the view's range (its colour)
 uniform float uIsoOpacity;
+uniform sampler3D uColor;        // the field colouring the isosurface (RG, as uVolume)
+uniform int uIsoColor;           // 1: colour the surface by uColor
+uniform vec2 uColorGlobal;       // its quantization range
+uniform vec2 uColorRange;        // its values at the colormap's ends
 uniform int uVolumeOn;
 uniform int uHasVolume, uHasLabels;
 uniform int uAnyHidden;          // some patch hidden: field samples need a drawn nearest label
@@ -132,6 +136,22 @@ float fieldExact(vec3 x) {
     acc += w.x * w.y * w.z * texelFetch(uVolume, v, 0).rg;
   }
   return acc.y < 0.5 ? -1.0 : acc.x / acc.y * uQScale;
+}
+
+// the colour field at x (exact weights), in its own units; NaN-like -1e30 when empty
+float colorAt(vec3 x) {
+  vec3 u = (x - uOrigin) / (uH * uFieldDiv) + 0.5;
+  vec3 f = floor(u), a = u - f;
+  ivec3 n = textureSize(uColor, 0) - 1;
+  vec2 acc = vec2(0.0);
+  for (int d = 0; d < 8; d++) {
+    vec3 o = vec3(float(d & 1), float((d >> 1) & 1), float((d >> 2) & 1));
+    ivec3 v = clamp(ivec3(f + o), ivec3(0), n);
+    vec3 w = mix(1.0 - a, a, o);
+    acc += w.x * w.y * w.z * texelFetch(uColor, v, 0).rg;
+  }
+  if (acc.y < 0.5) return -1e30;
+  return uColorGlobal.x + acc.x / acc.y * uQScale * (uColorGlobal.y - uColorGlobal.x);
 }
 
 float fieldOr(vec3 x, float c) {
@@ -269,7 +289,12 @@ void main() {
             if (kPrev == k - 1 && ((fPrev >= uIsoG) != (f >= uIsoG))) {
               float fr = (uIsoG - fPrev) / (f - fPrev);
               vec3 xh = ro + rd * (tIn + (float(kPrev) + 0.5 + fr) * dt);
-              vec3 rgb = shade(tf(uIsoU).rgb, xh, rd, uIsoG);
+              float cu = uIsoU;
+              if (uIsoColor == 1) {
+                float cv = colorAt(xh);
+                if (cv > -1e29) cu = (cv - uColorRange.x) / (uColorRange.y - uColorRange.x);
+              }
+              vec3 rgb = shade(tf(cu).rgb, xh, rd, uIsoG);
               acc += (1.0 - A) * uIsoOpacity * rgb;
               A += (1.0 - A) * uIsoOpacity;
             }
@@ -327,7 +352,7 @@ export function createRaycaster(gl, { shading = false } = {}) {
   const variant = (sh) => (variants[sh] = variants[sh] || program(gl, sh));
   variant(shading ? 1 : 0);
   const vao = gl.createVertexArray();
-  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4 };
+  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4, uColor: 5 };
   function set(loc, name, v) {
     const u = loc[name];
     if (!u) return;
@@ -349,7 +374,7 @@ export function createRaycaster(gl, { shading = false } = {}) {
       const tex = textures[name];
       gl.activeTexture(gl.TEXTURE0 + unit);
       const target = name === "uTF" || name === "uPalette" ? gl.TEXTURE_2D : gl.TEXTURE_3D;
-      gl.bindTexture(target, tex || null);
+      gl.bindTexture(target, tex || (name === "uColor" ? textures.uVolume : null) || null);
       set(loc, name, unit);
     }
     for (const [k, v] of Object.entries(uniforms)) set(loc, k, v);

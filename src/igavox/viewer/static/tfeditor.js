@@ -16,7 +16,7 @@ function el(tag, attrs = {}, ...kids) {
   return e;
 }
 
-export function createTFEditor(viewer, { width = 236, height = 96 } = {}) {
+export function createTFEditor(viewer, { width = 220, height = 96 } = {}) {
   const meta = viewer.meta, api = viewer.api;
   const canvas = el("canvas", { class: "igv-tfe", width, height, "data-k": "tfCurve",
     title: "opacity over the range, on the field's histogram: drag a point, click to add, double-click or right-click to remove" });
@@ -27,6 +27,8 @@ export function createTFEditor(viewer, { width = 236, height = 96 } = {}) {
   const mode = el("select", { "data-k": "mode", title: "volume: the field as a translucent volume; iso: the shaded surface where the field equals the iso value" },
     el("option", { value: "field" }, "volume"), el("option", { value: "iso" }, "isosurface"));
   const isoValue = el("input", { type: "number", step: "any", "data-k": "isoValue", title: "the isosurface's field value (empty: the middle of the range)" });
+  const isoColor = el("select", { "data-k": "isoColor", title: "colour the isosurface by another field's value at it (its global range), or by the colormap at the iso value" },
+    el("option", { value: "" }, "(iso value)"), ...meta.fields.map((f) => el("option", { value: f.name }, f.name)));
   const isoOpacity = el("input", { type: "range", min: 0, max: 1, step: 0.01, "data-k": "isoOpacity", title: "the isosurface's opacity (below 1 the surfaces behind show through)" });
   const thrOn = el("input", { type: "checkbox", "data-k": "thrOn", title: "threshold: draw only the values in the band [low, high]" });
   const thrLo = el("input", { type: "number", step: "any", "data-k": "thrLo", title: "threshold band: lowest value drawn" });
@@ -34,7 +36,7 @@ export function createTFEditor(viewer, { width = 236, height = 96 } = {}) {
   const row = (t, ...c) => el("label", {}, t, ...c);
   const root = el("fieldset", { class: "igv-tfe-box" }, el("legend", {}, "transfer function"), canvas,
     row("all frames", allFrames), row("log counts", logScale),
-    row("render", mode), row("iso value", isoValue), row("iso opacity", isoOpacity),
+    row("render", mode), row("iso value", isoValue), row("colour by", isoColor), row("iso opacity", isoOpacity),
     row("threshold", thrOn), row("band low", thrLo), row("band high", thrHi));
 
   let hist = null, histKey = null, drag = -1;
@@ -142,6 +144,9 @@ export function createTFEditor(viewer, { width = 236, height = 96 } = {}) {
   const num = (inp) => (inp.value.trim() === "" ? null : +inp.value);
   mode.addEventListener("change", () => viewer.edit((s) => { s.mode = mode.value; }));
   isoValue.addEventListener("change", () => viewer.edit((s) => { s.iso = { ...(s.iso || {}), value: num(isoValue) }; }));
+  isoColor.addEventListener("change", () => viewer.edit((s) => {
+    s.iso = { ...(s.iso || {}), color_field: isoColor.value || null, color_range: null };
+  }));
   isoOpacity.addEventListener("input", () => viewer.edit((s) => { s.iso = { ...(s.iso || {}), opacity: +isoOpacity.value }; }));
   const setThr = () => viewer.edit((s) => {
     const [lo, hi] = range(s), a = num(thrLo), b = num(thrHi);
@@ -156,6 +161,7 @@ export function createTFEditor(viewer, { width = 236, height = 96 } = {}) {
     const [lo, hi] = range(s);
     if (document.activeElement !== isoValue) isoValue.value = s.iso && s.iso.value != null ? s.iso.value : +((lo + hi) / 2).toPrecision(6);
     isoOpacity.value = s.iso && s.iso.opacity != null ? s.iso.opacity : 1;
+    isoColor.value = (s.iso && s.iso.color_field) || "";
     thrOn.checked = !!s.threshold;
     if (document.activeElement !== thrLo) thrLo.value = +(s.threshold ? s.threshold[0] : lo).toPrecision(6);
     if (document.activeElement !== thrHi) thrHi.value = +(s.threshold ? s.threshold[1] : hi).toPrecision(6);

@@ -84,7 +84,9 @@ function compose(el, api, opts, parts) {
       const r = await (pending || tf.update(spec));
       if (!r) return;          // a later request's answer supersedes this one
       marks.tf = marks.tf || performance.now();
-      tf.drawColorbar(panel.colorbar, spec.mode === "field" && spec.colorbar !== false ? r : null);
+      // (the isosurface's colours are the field's too, unless another field colours it)
+      const bar = spec.mode === "field" || (spec.mode === "iso" && !(spec.iso && spec.iso.color_field));
+      tf.drawColorbar(panel.colorbar, bar && spec.colorbar !== false ? r : null);
       tfReady = true; error = null;
     } catch (e) { error = e.message; ui.status(e.message); }
     dirty = true;
