@@ -292,9 +292,9 @@ def test_help_overlay_and_tooltips(page):
     assert not page.evaluate("window.igavoxPage.help.open")
     untitled = page.evaluate("""Array.from(document.querySelectorAll(
         '.igv input, .igv select, .igv button, .igv canvas'))
-        .filter((e) => !e.title && !(e.closest('label') && e.closest('label').title))
+        .filter((e) => !e.closest('[title]') || !e.closest('[title]').title)
         .map((e) => e.dataset.k || e.className || e.tagName)""")
-    assert untitled == ["igv-view"] or untitled == [], untitled
+    assert untitled == [], untitled
 
 
 def test_save_view_leaves_the_default_and_make_default_sets_it(page, server, store):

@@ -58,6 +58,9 @@ export function attachPage(viewer, opts = {}) {
   document.addEventListener("keydown", (e) => {
     if (e.key === "c" && !(e.target && ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName))) viewer.resetCamera();
   });
+  viewer.canvas.title = "drag: orbit; shift or right drag: pan; wheel: zoom; ctrl drag: move plane 1 (? lists every key)";
+  const bar = root.querySelector(".igv-cb");
+  if (bar) bar.title = "the colour bar: the field's colours over the view's range, with its units";
   addTooltips(root);
 
   const url = bindUrl(viewer);
@@ -70,9 +73,8 @@ export function attachPage(viewer, opts = {}) {
       timer = setTimeout(() => {
         const c = viewer.canvas, free = slices.root.offsetWidth + side.offsetWidth + 10;
         const W = Math.max(320, window.innerWidth - free), H = Math.max(240, Math.min(window.innerHeight, 2000) - 10);
-        if (W === c.width && H === c.height) return;
-        c.width = W; c.height = H; c.style.width = W + "px"; c.style.height = H + "px";
-        viewer.redraw();
+        if (W === c.clientWidth && H === c.clientHeight) return;
+        viewer.resize(W, H);
       }, 100);
     });
   }

@@ -127,10 +127,14 @@ export function createPicture(gl, parts) {
   const { canvas, rc, tf, cache, meta, marks, previewDiv } = parts;
   const { dummies, preview } = parts.prepared;
   const drawMs = [], frameTimes = [];
-  const coarse = { fbo: null, rb: null, w: 0, h: 0 };   // the target of reduced pictures
   let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
   let lastMs = null, drawnScale = 1;
-  const size = () => [canvas.width, canvas.height];
+  // the canvas' own size; a reduced picture makes its drawing buffer smaller for a
+  // while (the page scales it up to the element's CSS size: no full-size pass here,
+  // which costs a software rasterizer 0.1-0.3 s at 1020x790)
+  let logical = [canvas.width, canvas.height];
+  const size = () => logical;
+  const fit = (w, h) => { if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; } };
 
   // the range the spec's field volume (as drawn) was quantized over
   const quantized = (q) => { const m = q && cache.metaOf(q); return m && m.range ? m.range : undefined; };
@@ -161,19 +165,6 @@ export function createPicture(gl, parts) {
     return firstPreviewMs === null && W * H >= 128 * 96 && preview.w === W >> 2 && preview.h === H >> 2;
   }
 
-  function coarseTarget(w, h) {
-    if (coarse.w === w && coarse.h === h) return coarse.fbo;
-    if (coarse.fbo) { gl.deleteRenderbuffer(coarse.rb); gl.deleteFramebuffer(coarse.fbo); }
-    coarse.fbo = gl.createFramebuffer(); coarse.rb = gl.createRenderbuffer();
-    gl.bindRenderbuffer(gl.RENDERBUFFER, coarse.rb);
-    gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, w, h);
-    gl.bindFramebuffer(gl.FRAMEBUFFER, coarse.fbo);
-    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, coarse.rb);
-    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
-    coarse.w = w; coarse.h = h;
-    return coarse.fbo;
-  }
-
   // frames per wall second over the last draws (at least two, however slow they are)
   function counted(now) {
     frameTimes.push(now);
@@ -194,15 +185,12 @@ export function createPicture(gl, parts) {
     const t0 = performance.now();
     if (scale > 1) {
       const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
-      gl.bindFramebuffer(gl.FRAMEBUFFER, coarseTarget(w, h));
+      fit(w, h);
       gl.viewport(0, 0, w, h);
       // and, at a quarter of the resolution or less, half the samples along a ray as well
       rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(reqs[2])), ...cu, uStep: spec.step * (scale >= 4 ? 2 : 1) }, textures);
-      gl.bindFramebuffer(gl.READ_FRAMEBUFFER, coarse.fbo);
-      gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
-      gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
-      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     } else {
+      fit(W, H);
       gl.viewport(0, 0, W, H);
       rc.draw({ ...uniforms(spec, meta, bits, W, H, quantized(reqs[2])), ...cu }, textures);
     }
@@ -235,8 +223,11 @@ export function createPicture(gl, parts) {
 
   return {
     draw, previewPending,
-    pixels() {         // RGBA rows top to bottom
-      const [W, H] = size();
+    // the canvas' size changed (the window): the next full picture has it
+    resize(W, H) { logical = [W, H]; },
+    size: () => logical.slice(),
+    pixels() {         // RGBA rows top to bottom (of the picture on the canvas)
+      const W = canvas.width, H = canvas.height;
       const px = new Uint8Array(W * H * 4);
       gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
       const out = new Uint8Array(W * H * 4);

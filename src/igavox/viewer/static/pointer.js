@@ -15,7 +15,9 @@ export function bindPointer(canvas, v, movePlane) {
   });
   canvas.addEventListener("pointermove", (e) => {
     if (!drag) return;
-    const dx = (e.clientX - drag.x) / canvas.height, dy = (e.clientY - drag.y) / canvas.height;
+    // (the element's height: a reduced picture makes the drawing buffer smaller)
+    const ch = canvas.clientHeight || canvas.height;
+    const dx = (e.clientX - drag.x) / ch, dy = (e.clientY - drag.y) / ch;
     drag.x = e.clientX; drag.y = e.clientY;
     if (drag.mode === "plane") { movePlane(dy); return; }
     v.edit((s) => {

@@ -188,6 +188,8 @@ function compose(el, api, opts, parts) {
     toggle() { playback.playing ? viewer.pause() : viewer.play(); },
     setBits(b) { bits = b; dirty = true; },
     setRefine(on) { refiner.setEnabled(on); dirty = true; },
+    // a new canvas size (CSS and pixels), drawn from the next picture on
+    resize(W, H) { canvas.style.width = W + "px"; canvas.style.height = H + "px"; picture.resize(W, H); dirty = true; },
     onChange(f) { listeners.push(f); },
     redraw() { dirty = true; },
     // resolves once the current state is drawn
@@ -209,13 +211,13 @@ function compose(el, api, opts, parts) {
     // the spec validated and resolved by the server (its tables' answer), changing nothing there
     async resolvedSpec() {
       const s = clone(spec);
-      s.size = [canvas.width, canvas.height];
+      s.size = picture.size();
       return (await api.send("/api/tf", s)).json.view;
     },
     // the current view becomes what new tabs open with (PUT /api/view)
     async makeDefault() {
       const s = clone(spec);
-      s.size = [canvas.width, canvas.height];
+      s.size = picture.size();
       return (await api.send("/api/view", s, "PUT")).json;
     },
     async saveView() {      // validated and normalized by the server: igavox render --view reads it
@@ -227,10 +229,10 @@ function compose(el, api, opts, parts) {
       return r;
     },
     async resetView() {
-      setSpec((await api.get("/api/view/default", { width: canvas.width, height: canvas.height })).json);
+      setSpec((await api.get("/api/view/default", { width: picture.size()[0], height: picture.size()[1] })).json);
     },
     async resetCamera() {   // the default view's camera, the rest kept
-      const d = (await api.get("/api/view/default", { width: canvas.width, height: canvas.height })).json;
+      const d = (await api.get("/api/view/default", { width: picture.size()[0], height: picture.size()[1] })).json;
       edit((s) => { s.camera = d.camera; }, { tables: false });
     },
     msPerFrame: picture.msPerFrame,
