@@ -335,3 +335,20 @@ def test_reduced_pictures_while_moving_then_the_full_one(page, store):
     assert page.evaluate("window.igavoxViewer.state.drawnScale") == 1
     ref = reference(store, resolved(store, page.evaluate("window.igavoxViewer.spec")))
     assert np.abs(pixels(page).astype(int) - ref.astype(int)).mean() <= 2.0
+
+
+def test_movie_records_one_pass_of_the_frames(page, store):
+    """The movie button records the animation from the canvas: a WebM download, and the
+    playback went through every frame of the spec's range once."""
+    set_spec(page, resolved(store, {"fps": 10}).to_dict())
+    page.evaluate("window.framesSeen = []; window.igavoxViewer.onChange((s) => "
+                  "window.framesSeen.push(s.frame))")
+    with page.expect_download(timeout=120000) as dl:
+        page.click("[data-k=movie]")
+    assert dl.value.suggested_filename.endswith("-movie.webm")
+    with open(dl.value.path(), "rb") as fh:
+        data = fh.read()
+    assert data[:4] == b"\x1a\x45\xdf\xa3" and len(data) > 1000       # an EBML (WebM) file
+    seen = page.evaluate("window.framesSeen")
+    assert set(range(4)) <= set(seen), seen
+    assert not page.evaluate("window.igavoxPage.movie.recording")

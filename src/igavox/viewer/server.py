@@ -319,14 +319,14 @@ async def _warm(payloads: _Payloads, spec: ViewSpec) -> None:
             return
         jobs = []
         level = source.preview_level()
-        if spec.mode == "field" and spec.field is not None and level:
+        if spec.mode != "labels" and spec.field is not None and level:
             # the preview's coarse field first (the page asks for it first), then the
             # full one from the same quantization
             jobs.append(payloads.get("field", i, spec.field, 8, level))
         jobs.append(payloads.get("labels", i))
         await asyncio.gather(*jobs)
         await payloads.get("occupancy", i)
-        if spec.mode == "field" and spec.field is not None:
+        if spec.mode != "labels" and spec.field is not None:
             await payloads.get("field", i, spec.field, 8, 0)
         await asyncio.get_running_loop().run_in_executor(payloads.frames.pool,
                                                          source.metadata)

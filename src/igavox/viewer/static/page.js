@@ -56,7 +56,7 @@ export function attachPage(viewer, opts = {}) {
   const help = createHelp(root);
   helpBtn.addEventListener("click", () => help.show(!help.open));
   document.addEventListener("keydown", (e) => {
-    if (e.key === "c" && !(e.target && ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName))) viewer.resetCamera();
+    if (e.key === "c" && !e.ctrlKey && !e.metaKey && !e.altKey && !(e.target && ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName))) viewer.resetCamera();
   });
   viewer.canvas.title = "drag: orbit; shift or right drag: pan; wheel: zoom; ctrl drag: move plane 1 (? lists every key)";
   const bar = root.querySelector(".igv-cb");
