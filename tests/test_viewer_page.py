@@ -100,8 +100,9 @@ def test_iso_and_threshold_match_the_offline_renderer(page, store, name, d):
     bg = np.round(np.asarray(spec.background) * 255)
     assert (np.abs(ref.astype(int) - bg).max(-1) > 10).mean() > 0.02, "the reference is empty"
     diff = np.abs(got.astype(int) - ref.astype(int))
+    # (here the two agree to a pixel or two off by 1/255; the bound is the volume views')
     assert diff.mean() <= 2.0, (name, diff.mean())
-    assert (diff.max(-1) <= 8).mean() >= 0.98, (name, (diff.max(-1) <= 8).mean())
+    assert (diff.max(-1) <= 8).mean() >= 0.99, (name, (diff.max(-1) <= 8).mean())
 
 
 # ------------------------------------------------------------------ the transfer-function editor
