@@ -353,3 +353,30 @@ def test_movie_records_one_pass_of_the_frames(page, store):
     seen = page.evaluate("window.framesSeen")
     assert set(range(4)) <= set(seen), seen
     assert not page.evaluate("window.igavoxPage.movie.recording")
+
+
+def test_fps_readout_counts_slow_pictures(page, store):
+    """Pictures 2.5 s apart read as 0.4 per second (frames per wall second over the last
+    pictures), not as 0."""
+    set_spec(page, resolved(store, {}).to_dict())
+    page.evaluate("""async () => { const v = window.igavoxViewer;
+        v.redraw(); await v.whenDrawn(); await new Promise((r) => setTimeout(r, 2500));
+        v.redraw(); await v.whenDrawn(); }""")
+    fps = page.evaluate("window.igavoxViewer.state.fps")
+    assert 0.05 < fps < 1.0, fps
+    assert f"{fps:.1f} fps" in page.inner_text(".igv-over")
+
+
+def test_the_canvas_follows_the_window(browser, server):
+    ctx = browser.new_context(viewport={"width": 900, "height": 600})
+    pg = ctx.new_page()
+    pg.goto(server.url + "?refine=1")
+    pg.wait_for_function("window.igavoxPage || window.igavoxError", timeout=60000)
+    w0 = pg.evaluate("document.querySelector('canvas.igv-view').clientWidth")
+    pg.set_viewport_size({"width": 1100, "height": 500})
+    pg.wait_for_function(f"document.querySelector('canvas.igv-view').clientWidth !== {w0}")
+    w1, h1 = pg.evaluate("[document.querySelector('canvas.igv-view').clientWidth,"
+                         " document.querySelector('canvas.igv-view').clientHeight]")
+    assert w1 == w0 + 200 and h1 == 490, (w0, w1, h1)
+    assert pg.evaluate("window.igavoxViewer.resolvedSpec()")["size"] == [w1, h1]
+    ctx.close()

@@ -25,7 +25,7 @@ addressView().then(({ spec, error }) => startViewer(document.getElementById("iga
   previewDiv: num("preview") === 1 || num("preview") === 2 ? num("preview") : undefined,
 }).then((v) => {
   window.igavoxViewer = v;
-  window.igavoxPage = attachPage(v, { width: num("width"), height: num("height"), refine: num("refine") !== 0 });
+  window.igavoxPage = attachPage(v, { width: num("width"), height: num("height"), refine: num("refine") !== 0, reserve: 210 });
   if (error) document.querySelector(".igv-status").textContent = "the address's view: " + error;
 })).catch((e) => {
   document.getElementById("igavox").textContent = "igavox view: " + e.message;

@@ -71,8 +71,9 @@ export function attachPage(viewer, opts = {}) {
     window.addEventListener("resize", () => {
       clearTimeout(timer);
       timer = setTimeout(() => {
-        const c = viewer.canvas, free = slices.root.offsetWidth + side.offsetWidth + 10;
-        const W = Math.max(320, window.innerWidth - free), H = Math.max(240, Math.min(window.innerHeight, 2000) - 10);
+        // the room makeCanvas (panel.js) gives it at the start: the side panel and the sections' column
+        const c = viewer.canvas, free = 260 + (opts.reserve || 0);
+        const W = Math.max(320, window.innerWidth - free), H = Math.max(240, Math.min(window.innerHeight, 900) - 10);
         if (W === c.clientWidth && H === c.clientHeight) return;
         viewer.resize(W, H);
       }, 100);
