@@ -356,14 +356,16 @@ def test_movie_records_one_pass_of_the_frames(page, store):
 
 
 def test_fps_readout_counts_slow_pictures(page, store):
-    """Pictures 2.5 s apart read as 0.4 per second (frames per wall second over the last
-    pictures), not as 0."""
+    """Pictures 2.5 s apart read as 0.4 per second (frames per wall second over the
+    pictures of the last 5 s, at least two), not as 0."""
     set_spec(page, resolved(store, {}).to_dict())
     page.evaluate("""async () => { const v = window.igavoxViewer;
-        v.redraw(); await v.whenDrawn(); await new Promise((r) => setTimeout(r, 2500));
+        const pause = (ms) => new Promise((r) => setTimeout(r, ms));
+        await pause(5200);             // the earlier pictures leave the window
+        v.redraw(); await v.whenDrawn(); await pause(2500);
         v.redraw(); await v.whenDrawn(); }""")
     fps = page.evaluate("window.igavoxViewer.state.fps")
-    assert 0.05 < fps < 1.0, fps
+    assert 0.2 < fps < 0.45, fps
     assert f"{fps:.1f} fps" in page.inner_text(".igv-over")
 
 
