@@ -24,7 +24,8 @@ import numpy as np
 __all__ = ["CAM_POS", "CAM_FWD", "CAM_RIGHT", "CAM_UP", "FOV_TAN", "ASPECT", "ORTHO_SCALE",
            "ORTHO", "GRID_ORIGIN", "VOXEL_SIZE", "STEP", "VMIN", "VMAX", "LABELS_VIEW",
            "VOLUME_ON", "HIDDEN_ON", "SHADE_ON", "AMBIENT", "DIFFUSE", "SPECULAR",
-           "SHININESS", "STOP_OPACITY", "GRID_SHAPE", "N_PARAMS", "SLOTS", "pack_params",
+           "SHININESS", "STOP_OPACITY", "GRID_SHAPE", "ISO_ON", "ISO_VALUE", "ISO_OPACITY",
+           "ISO_COLOR_ON", "CMIN", "CMAX", "N_PARAMS", "SLOTS", "pack_params",
            "PLANE_NORMAL", "PLANE_POINT", "PLANE_KIND", "PLANE_OPACITY", "PLANE_WIDTH"]
 
 # ---------------------------------------------------------------- P: the camera
@@ -76,8 +77,19 @@ SHININESS = 30
 STOP_OPACITY = 31
 #: grid shape X, Y, Z in voxels, unpadded (3)
 GRID_SHAPE = 32
+#: 1 in the isosurface view
+ISO_ON = 35
+#: the isosurface's field value
+ISO_VALUE = 36
+#: the isosurface's opacity
+ISO_OPACITY = 37
+#: 1 when the isosurface is coloured by another field
+ISO_COLOR_ON = 38
+#: that field's values at the colormap's ends
+CMIN = 39
+CMAX = 40
 #: length of ``P``
-N_PARAMS = 35
+N_PARAMS = 41
 
 #: keyword of :func:`pack_params` -> (first slot, number of slots)
 SLOTS = {
@@ -89,6 +101,8 @@ SLOTS = {
     "shade_on": (SHADE_ON, 1), "ambient": (AMBIENT, 1), "diffuse": (DIFFUSE, 1),
     "specular": (SPECULAR, 1), "shininess": (SHININESS, 1),
     "stop_opacity": (STOP_OPACITY, 1), "grid_shape": (GRID_SHAPE, 3),
+    "iso_on": (ISO_ON, 1), "iso_value": (ISO_VALUE, 1), "iso_opacity": (ISO_OPACITY, 1),
+    "iso_color_on": (ISO_COLOR_ON, 1), "cmin": (CMIN, 1), "cmax": (CMAX, 1),
 }
 
 # ---------------------------------------------------------------- PL: one row per plane

@@ -24,6 +24,9 @@ a traceback; see docs/viewer.md):
 ``POST /api/pick`` (body: ``view``, ``origin``, ``direction``, optional ``t``)
     The first sample along a ray that the view draws with an opacity above zero,
     and its record.
+``GET /api/histogram?field=NAME[&t=I|all]``, ``GET /api/slice?field=&t=&origin=&normal=&size=``
+    A field's histogram over its global range, a plane resampled at any normal
+    (:mod:`.sections`).
 ``GET /store/PATH``
     Raw files of the store (read-only Zarr v3 over HTTP), only inside it; the
     generation in ``X-Igavox-Generation``.
@@ -54,6 +57,7 @@ from .guard import GUARD, Guard, guard, is_loopback, new_token
 from .http import (MAX_BODY, ViewConflict, binary, bits, coordinate, errors, integer,
                    json_body, protocol_logger, query, size)
 from .probing import Probes
+from .sections import add_routes as add_section_routes
 
 __all__ = ["make_app", "ViewerServer", "STATIC_TYPES"]
 
@@ -329,6 +333,7 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     app.router.add_get("/api/probe/series", probe_series)
     app.router.add_post("/api/pick", pick)
     app.router.add_get("/store/{tail:.*}", raw)
+    add_section_routes(app, source, frames.pool)      # /api/histogram, /api/slice
 
     warming: list = []
 
@@ -364,14 +369,14 @@ async def _warm(payloads: _Payloads, spec: ViewSpec) -> None:
             return
         jobs = []
         level = source.preview_level()
-        if spec.mode == "field" and spec.field is not None and level:
+        if spec.mode != "labels" and spec.field is not None and level:
             # the preview's coarse field first (the page asks for it first), then the
             # full one from the same quantization
             jobs.append(payloads.get("field", i, spec.field, 8, level))
         jobs.append(payloads.get("labels", i))
         await asyncio.gather(*jobs)
         await payloads.get("occupancy", i)
-        if spec.mode == "field" and spec.field is not None:
+        if spec.mode != "labels" and spec.field is not None:
             await payloads.get("field", i, spec.field, 8, 0)
         await asyncio.get_running_loop().run_in_executor(payloads.frames.pool,
                                                          source.metadata)

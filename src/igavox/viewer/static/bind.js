@@ -80,7 +80,7 @@ function bindControls(q, v, meta, status, densityBase) {
   on("bits", "change", () => v.setBits(+q.bits.value));
   on("field", "change", () => v.edit((s) => {
     if (q.field.value === LABELS) { s.mode = "labels"; return; }
-    s.mode = "field";
+    if (s.mode === "labels") s.mode = "field";     // the isosurface view stays one
     if (s.field !== q.field.value) { s.field = q.field.value; s.range = null; }
   }));
   on("colormap", "change", () => v.edit((s) => { s.colormap = q.colormap.value; }));
@@ -141,7 +141,10 @@ export function createBinding(panel, v, meta, opts) {
     q.bits.value = String(st.bits);
     q.field.value = spec.mode === "labels" ? LABELS : spec.field;
     if (typeof spec.colormap === "string") q.colormap.value = spec.colormap;
-    if (spec.range) { q.lo.value = +spec.range[0].toPrecision(6); q.hi.value = +spec.range[1].toPrecision(6); }
+    // no range: the field's global range (what the server resolves it to), never the last field's
+    const f = meta.fields.find((x) => x.name === spec.field);
+    const rg = spec.range || (f ? [f.min, f.max] : null);
+    if (rg) { q.lo.value = +rg[0].toPrecision(6); q.hi.value = +rg[1].toPrecision(6); }
     if (typeof spec.opacity === "string") q.opacity.value = spec.opacity;
     if (densityBase === null && spec.density) densityBase = spec.density;
     if (densityBase && spec.density) q.density.value = Math.log10(spec.density / densityBase);

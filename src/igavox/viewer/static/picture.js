@@ -28,8 +28,23 @@ function dummyVolume(gl) {      // an empty field volume sampled like a real one
 // the volume cache's requests of a frame: labels, occupancy, and the field in its view
 export function volumeRequests(spec, frame, bits) {
   const r = [{ kind: "labels", frame }, { kind: "occupancy", frame }];
-  if (spec.mode === "field" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits });
+  if (spec.mode !== "labels" && spec.field) r.push({ kind: "field", field: spec.field, frame, bits });
+  const cf = colorField(spec);
+  if (cf && r.length === 3) r.push({ kind: "field", field: cf, frame, bits });   // 4th: the iso's colour
   return r;
+}
+
+// the field colouring the isosurface, when another one does
+export const colorField = (spec) => (spec.mode === "iso" && spec.iso && spec.iso.color_field
+  && spec.iso.color_field !== spec.field ? spec.iso.color_field : null);
+
+// the colour field's uniforms: its quantization range (its payload's: cq) and its range
+function colorUniforms(spec, meta, cq) {
+  const cf = spec.mode === "iso" && spec.iso && spec.iso.color_field;
+  if (!cf) return { uIsoColor: 0 };
+  const f = meta.fields.find((x) => x.name === cf);
+  const g = cq || (f ? [f.min, f.max] : [0, 1]);
+  return { uIsoColor: 1, uColorGlobal: g, uColorRange: spec.iso.color_range || (f ? [f.min, f.max] : g) };
 }
 
 // what a preview needs: the field on the grid coarser by div per axis (an eighth of
@@ -37,7 +52,7 @@ export function volumeRequests(spec, frame, bits) {
 // too where the picture shows them
 export function previewRequests(spec, frame, bits, div) {
   const r = volumeRequests(spec, frame, bits);
-  const labels = spec.mode !== "field" || !spec.field || (spec.labels.hidden || []).length > 0;
+  const labels = spec.mode === "labels" || !spec.field || (spec.labels.hidden || []).length > 0;
   return (labels ? r : r.filter((q) => q.kind !== "labels"))
     .map((q) => q.kind === "field" && div > 1 ? { ...q, level: Math.log2(div) } : q);
 }
@@ -63,12 +78,21 @@ export function uniforms(spec, meta, bits, W, H, quantized) {
     uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
     uDims: g.shape, uFieldDiv: 1, uOccBlock: meta.occupancy_block, uStep: spec.step,
     uGlobal: global, uRange: range, uQScale: bits === 8 ? 255 / 254 : 1,
-    uMode: spec.mode === "labels" ? 1 : 0, uVolumeOn: spec.volume === false ? 0 : 1,
+    uMode: spec.mode === "labels" ? 1 : spec.mode === "iso" ? 2 : 0,
+    ...isoUniforms(spec, range, global), uVolumeOn: spec.volume === false ? 0 : 1,
     uHasVolume: 1, uHasLabels: 1, uAnyHidden: (spec.labels.hidden || []).length ? 1 : 0, uBackground: spec.background, uTerminate: 0.99,
     uNPlanes: planes.length, uPlaneN: pn, uPlaneP: pp, uPlaneMode: pm, uPlaneOpacity: po,
     uShading: sh.enabled ? 1 : 0,
     uShade: [sh.ambient ?? dsh.ambient, sh.diffuse ?? dsh.diffuse, sh.specular ?? dsh.specular, sh.shininess ?? dsh.shininess],
   };
+}
+
+// the isosurface's value (iso.value, else the middle of the range) in the global range
+// (where the field samples are) and in the view's range (its colour)
+function isoUniforms(spec, range, global) {
+  const iso = spec.iso && spec.iso.value != null ? spec.iso.value : (range[0] + range[1]) / 2;
+  return { uIsoG: (iso - global[0]) / (global[1] - global[0]), uIsoU: (iso - range[0]) / (range[1] - range[0]),
+    uIsoOpacity: spec.iso && spec.iso.opacity != null ? spec.iso.opacity : 1 };
 }
 
 // The preview's framebuffer, and one pixel drawn into it with stand-ins of the
@@ -86,10 +110,10 @@ export function prepare(gl, canvas, rc, tf, spec, marks) {
   gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, preview.w, preview.h);
   gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
   gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, preview.rb);
-  const standIn = { ...tf.textures(), ...dummies, uVolume: spec.mode === "field" ? dummyVolume(gl) : dummies.uVolume };
+  const standIn = { ...tf.textures(), ...dummies, uVolume: spec.mode !== "labels" ? dummyVolume(gl) : dummies.uVolume };
   gl.viewport(0, 0, 1, 1);
   rc.draw({ uViewport: [1, 1], uBackground: spec.background, uVolumeOn: 0, uHasLabels: 0, uTerminate: 0.99, uFieldDiv: 1,
-    uShading: spec.shading && spec.shading.enabled ? 1 : 0 }, standIn);
+    uShading: (spec.shading && spec.shading.enabled) || spec.mode === "iso" ? 1 : 0 }, standIn);
   gl.bindFramebuffer(gl.FRAMEBUFFER, null);
   gl.flush();
   marks.standIn = performance.now();
@@ -104,19 +128,26 @@ export function createPicture(gl, parts) {
   const { dummies, preview } = parts.prepared;
   const drawMs = [], frameTimes = [];
   let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
-  const size = () => [canvas.width, canvas.height];
+  let lastMs = null, drawnScale = 1;
+  // the canvas' own size; a reduced picture makes its drawing buffer smaller for a
+  // while (the page scales it up to the element's CSS size: no full-size pass here,
+  // which costs a software rasterizer 0.1-0.3 s at 1020x790)
+  let logical = [canvas.width, canvas.height];
+  const size = () => logical;
+  const fit = (w, h) => { if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; } };
 
   // the range the spec's field volume (as drawn) was quantized over
   const quantized = (q) => { const m = q && cache.metaOf(q); return m && m.range ? m.range : undefined; };
 
-  function drawPreview(spec, bits, textures, fieldReq) {
+  function drawPreview(spec, bits, textures, fieldReq, colorReq) {
     const [W, H] = size();
     const { w, h } = preview;
     gl.bindFramebuffer(gl.FRAMEBUFFER, preview.fbo);
     gl.viewport(0, 0, w, h);
     marks.previewStart = performance.now();
     // twice the step: half the samples (opacity corrected for the step as always)
-    rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(fieldReq)), uStep: 2 * spec.step, uFieldDiv: previewDiv }, textures);
+    rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(fieldReq)), ...colorUniforms(spec, meta, quantized(colorReq || fieldReq)),
+      uStep: 2 * spec.step, uFieldDiv: previewDiv }, textures);
     gl.bindFramebuffer(gl.READ_FRAMEBUFFER, preview.fbo);
     gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
     gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
@@ -134,45 +165,69 @@ export function createPicture(gl, parts) {
     return firstPreviewMs === null && W * H >= 128 * 96 && preview.w === W >> 2 && preview.h === H >> 2;
   }
 
-  function drawFull(spec, bits, frame) {
+  // frames per wall second over the last draws (at least two, however slow they are)
+  function counted(now) {
+    frameTimes.push(now);
+    while (frameTimes.length > 2 && (frameTimes.length > 30 || now - frameTimes[0] > 5000)) frameTimes.shift();
+    fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
+  }
+
+  // the full picture (scale 1), or one drawn scale times coarser per axis and scaled up
+  function drawFull(spec, bits, frame, scale = 1) {
     const [W, H] = size();
     const reqs = volumeRequests(spec, frame, bits);
     const tex = reqs.map((q) => cache.get(q));
     if (tex.some((t) => !t)) return false;
-    const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume };
+    const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume,
+      uColor: tex[3] || tex[2] || dummies.uVolume };
+    // the colour field's range: its own payload's, or the field's when it colours itself
+    const cu = colorUniforms(spec, meta, quantized(reqs[3] || reqs[2]));
     const t0 = performance.now();
-    gl.viewport(0, 0, W, H);
-    rc.draw(uniforms(spec, meta, bits, W, H, quantized(reqs[2])), textures);
+    if (scale > 1) {
+      const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
+      fit(w, h);
+      gl.viewport(0, 0, w, h);
+      // and, at a quarter of the resolution or less, half the samples along a ray as well
+      rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(reqs[2])), ...cu, uStep: spec.step * (scale >= 4 ? 2 : 1) }, textures);
+    } else {
+      fit(W, H);
+      gl.viewport(0, 0, W, H);
+      rc.draw({ ...uniforms(spec, meta, bits, W, H, quantized(reqs[2])), ...cu }, textures);
+    }
     const px = new Uint8Array(4);
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);   // waits for the GPU: honest timing
     const ms = performance.now() - t0;
-    drawMs.push(ms); if (drawMs.length > 30) drawMs.shift();
-    drawCount++; drawn = frame;
-    if (firstFrameMs === null) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
-    const now = performance.now();
-    frameTimes.push(now); while (frameTimes.length > 1 && now - frameTimes[0] > 2000) frameTimes.shift();
-    fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
+    lastMs = ms;
+    if (scale === 1) { drawMs.push(ms); if (drawMs.length > 30) drawMs.shift(); }
+    drawCount++; drawn = frame; drawnScale = scale;
+    if (firstFrameMs === null && scale === 1) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
+    counted(performance.now());
     return true;
   }
 
-  // Draw the spec's frame: true once the full picture is on the canvas; false while
-  // a volume is missing (it is requested) or after the preview (the full picture
-  // comes at the next call).
-  function draw(spec, bits) {
-    if (!previewPending()) return drawFull(spec, bits, spec.frame);
+  // Draw the spec's frame (scale > 1: that many times coarser per axis): true once
+  // the picture is on the canvas; false while a volume is missing (it is requested)
+  // or after the preview (the full picture comes at the next call).
+  function draw(spec, bits, scale = 1) {
+    if (!previewPending()) return drawFull(spec, bits, spec.frame, scale);
     const pr = previewRequests(spec, spec.frame, bits, previewDiv);
     const pt = pr.map((q) => cache.get(q));
     if (pt.some((t) => !t)) return false;
-    const byKind = Object.fromEntries(pr.map((q, i) => [q.kind, pt[i]]));
-    drawPreview(spec, bits, { ...tf.textures(), uOcc: byKind.occupancy, uLabels: byKind.labels || dummies.uLabels,
-      uVolume: byKind.field || dummies.uVolume }, pr.find((q) => q.kind === "field"));
+    const at = (test) => { const i = pr.findIndex(test); return i < 0 ? null : pt[i]; };
+    const isField = (q) => q.kind === "field" && q.field === spec.field, isColor = (q) => q.kind === "field" && q.field !== spec.field;
+    const field = at(isField);
+    drawPreview(spec, bits, { ...tf.textures(), uOcc: at((q) => q.kind === "occupancy"), uLabels: at((q) => q.kind === "labels") || dummies.uLabels,
+      uVolume: field || dummies.uVolume, uColor: at(isColor) || field || dummies.uVolume }, pr.find(isField), pr.find(isColor));
     return false;
   }
 
   return {
     draw, previewPending,
-    pixels() {         // RGBA rows top to bottom
-      const [W, H] = size();
+    // the canvas' size changed (the window): the next full picture has it
+    resize(W, H) { logical = [W, H]; },
+    size: () => logical.slice(),
+    pixels() {         // RGBA rows top to bottom (of the picture on the canvas)
+      const W = canvas.width, H = canvas.height;
       const px = new Uint8Array(W * H * 4);
       gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
       const out = new Uint8Array(W * H * 4);
@@ -182,6 +237,8 @@ export function createPicture(gl, parts) {
     msPerFrame() { const d = [...drawMs].sort((a, b) => a - b); return d.length ? d[d.length >> 1] : null; },
     get drawn() { return drawn; },
     get drawCount() { return drawCount; },
+    get lastMs() { return lastMs; },
+    get drawnScale() { return drawnScale; },
     get drawMs() { return drawMs; },
     get fps() { return fps; },
     get firstFrameMs() { return firstFrameMs; },

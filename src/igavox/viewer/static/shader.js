@@ -4,7 +4,7 @@
 // trilinear samples (value R / M where the trilinear mask M >= 1/2), the
 // transfer function table, front-to-back compositing with opacity
 // 1 - (1 - a)^step with a the table's one-voxel opacity, early termination, empty-space skipping
-// over the occupancy blocks, clip and slice planes, the label view.
+// over the occupancy blocks, clip and slice planes, the label view, the isosurface view.
 
 const VERT = `#version 300 es
 void main() {
@@ -35,7 +35,14 @@ uniform float uStep;
 uniform vec2 uGlobal;            // the field's global range (quantization)
 uniform float uQScale;           // channel 0 / channel 1 * uQScale = place in the global range
 uniform vec2 uRange;             // the view's range
-uniform int uMode;               // 0 field, 1 labels
+uniform int uMode;               // 0 field, 1 labels, 2 isosurface
+uniform float uIsoG;             // the iso value's place in the global range
+uniform float uIsoU;             // ... and in the view's range (its colour)
+uniform float uIsoOpacity;
+uniform sampler3D uColor;        // the field colouring the isosurface (RG, as uVolume)
+uniform int uIsoColor;           // 1: colour the surface by uColor
+uniform vec2 uColorGlobal;       // its quantization range
+uniform vec2 uColorRange;        // its values at the colormap's ends
 uniform int uVolumeOn;
 uniform int uHasVolume, uHasLabels;
 uniform int uAnyHidden;          // some patch hidden: field samples need a drawn nearest label
@@ -131,6 +138,22 @@ float fieldExact(vec3 x) {
   return acc.y < 0.5 ? -1.0 : acc.x / acc.y * uQScale;
 }
 
+// the colour field at x (exact weights), in its own units; NaN-like -1e30 when empty
+float colorAt(vec3 x) {
+  vec3 u = (x - uOrigin) / (uH * uFieldDiv) + 0.5;
+  vec3 f = floor(u), a = u - f;
+  ivec3 n = textureSize(uColor, 0) - 1;
+  vec2 acc = vec2(0.0);
+  for (int d = 0; d < 8; d++) {
+    vec3 o = vec3(float(d & 1), float((d >> 1) & 1), float((d >> 2) & 1));
+    ivec3 v = clamp(ivec3(f + o), ivec3(0), n);
+    vec3 w = mix(1.0 - a, a, o);
+    acc += w.x * w.y * w.z * texelFetch(uColor, v, 0).rg;
+  }
+  if (acc.y < 0.5) return -1e30;
+  return uColorGlobal.x + acc.x / acc.y * uQScale * (uColorGlobal.y - uColorGlobal.x);
+}
+
 float fieldOr(vec3 x, float c) {
   if (uMode == 1) return maskAt(x);
   float f = fieldExact(x);
@@ -149,6 +172,14 @@ vec3 shade(vec3 rgb, vec3 x, vec3 dir, float c) {
   if (n == 0.0) return rgb;
   float d = abs(dot(g / n, -dir));
   return min(rgb * (uShade.x + uShade.y * d) + uShade.z * pow(d, uShade.w), vec3(1.0));
+}
+
+// the isosurface view's value at a sample: exact weights (a crossing is interpolated
+// between two samples, as the offline renderer does), -1 when empty or hidden
+float isoSample(vec3 x) {
+  if (uHasVolume == 0) return -1.0;
+  if (uAnyHidden == 1) { uint lab = labelAt(x); if (lab > 0u && !visible(lab)) return -1.0; }
+  return fieldExact(x);
 }
 
 // one sample (volume or slice): rgb and opacity (already for its step)
@@ -220,6 +251,7 @@ void main() {
     int s = 0;
     int k = 0;
     int guard = 0;
+    int kPrev = -2; float fPrev = 0.0;    // the isosurface view's last drawn sample
     while (A < uTerminate && guard < 100000) {
       guard++;
       float t = tIn + (float(k) + 0.5) * dt;
@@ -249,6 +281,29 @@ void main() {
         }
       }
       if (!clipped(x, 0.0)) {
+#if SHADING
+        if (uMode == 2) {
+          // a crossing of the iso value between this sample and the previous, both drawn
+          float f = isoSample(x);
+          if (f >= 0.0) {
+            if (kPrev == k - 1 && ((fPrev >= uIsoG) != (f >= uIsoG))) {
+              float fr = (uIsoG - fPrev) / (f - fPrev);
+              vec3 xh = ro + rd * (tIn + (float(kPrev) + 0.5 + fr) * dt);
+              float cu = uIsoU;
+              if (uIsoColor == 1) {
+                float cv = colorAt(xh);
+                if (cv > -1e29) cu = (cv - uColorRange.x) / (uColorRange.y - uColorRange.x);
+              }
+              vec3 rgb = shade(tf(cu).rgb, xh, rd, uIsoG);
+              acc += (1.0 - A) * uIsoOpacity * rgb;
+              A += (1.0 - A) * uIsoOpacity;
+            }
+            kPrev = k; fPrev = f;
+          }
+          k++;
+          continue;
+        }
+#endif
         vec4 c = sampleAt(x, uStep, false, 0.0, rd);
         acc += (1.0 - A) * c.a * c.rgb;
         A += (1.0 - A) * c.a;
@@ -297,7 +352,7 @@ export function createRaycaster(gl, { shading = false } = {}) {
   const variant = (sh) => (variants[sh] = variants[sh] || program(gl, sh));
   variant(shading ? 1 : 0);
   const vao = gl.createVertexArray();
-  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4 };
+  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4, uColor: 5 };
   function set(loc, name, v) {
     const u = loc[name];
     if (!u) return;
@@ -311,14 +366,15 @@ export function createRaycaster(gl, { shading = false } = {}) {
   }
   // draw(uniforms, textures): textures {uVolume, uLabels, uOcc, uTF, uPalette} (WebGLTexture)
   function draw(uniforms, textures) {
-    const { prog, loc } = variant(uniforms.uShading ? 1 : 0);
+    // the isosurface view is always shaded
+    const { prog, loc } = variant(uniforms.uShading || uniforms.uMode === 2 ? 1 : 0);
     gl.useProgram(prog);
     gl.bindVertexArray(vao);
     for (const [name, unit] of Object.entries(units)) {
       const tex = textures[name];
       gl.activeTexture(gl.TEXTURE0 + unit);
       const target = name === "uTF" || name === "uPalette" ? gl.TEXTURE_2D : gl.TEXTURE_3D;
-      gl.bindTexture(target, tex || null);
+      gl.bindTexture(target, tex || (name === "uColor" ? textures.uVolume : null) || null);
       set(loc, name, unit);
     }
     for (const [k, v] of Object.entries(uniforms)) set(loc, k, v);

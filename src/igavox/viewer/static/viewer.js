@@ -10,6 +10,7 @@ import { buildPanel, makeCanvas } from "./panel.js";
 import { createPicture, prepare, previewRequests, volumeRequests } from "./picture.js";
 import { createPlayback } from "./playback.js";
 import { createProbes } from "./probe.js";
+import { createRefiner } from "./refine.js";
 import { createRaycaster } from "./shader.js";
 import { createTransferFunction } from "./tf.js";
 import { createVolumeCache } from "./volume.js";
@@ -50,7 +51,7 @@ export async function startViewer(el, api, options = {}) {
   // the page's thread takes it, and the context blocks that thread)
   await gridP.catch(() => {});
   for (const q of previewRequests(spec, spec.frame, opts.bits, previewDiv)) cache.load(q, true);
-  const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) });
+  const rc = createRaycaster(gl, { shading: !!(spec.shading && spec.shading.enabled) || spec.mode === "iso" });
   marks.shader = performance.now();
   const tf = createTransferFunction(gl, api);
   const tfFirst = tf.update(spec, tfAnswer);
@@ -66,6 +67,8 @@ export async function startViewer(el, api, options = {}) {
 function compose(el, api, opts, parts) {
   const { meta, canvas, gl, cache, tf, picture, marks } = parts;
   let spec = parts.spec, bits = opts.bits, dirty = true, tfReady = false, error = null;
+  let coarse = false;      // the picture on the canvas is a reduced one, to be refined
+  const refiner = createRefiner({ enabled: opts.refine !== false });
   const listeners = [];
   const panel = buildPanel(el, meta, canvas);
   const playback = createPlayback(meta, {
@@ -82,7 +85,9 @@ function compose(el, api, opts, parts) {
       const r = await (pending || tf.update(spec));
       if (!r) return;          // a later request's answer supersedes this one
       marks.tf = marks.tf || performance.now();
-      tf.drawColorbar(panel.colorbar, spec.mode === "field" && spec.colorbar !== false ? r : null);
+      // (the isosurface's colours are the field's too, unless another field colours it)
+      const bar = spec.mode === "field" || (spec.mode === "iso" && !(spec.iso && spec.iso.color_field));
+      tf.drawColorbar(panel.colorbar, bar && spec.colorbar !== false ? r : null);
       tfReady = true; error = null;
     } catch (e) { error = e.message; ui.status(e.message); }
     dirty = true;
@@ -92,7 +97,7 @@ function compose(el, api, opts, parts) {
     spec = clone(next);
     ui.sync(spec, true);      // a new spec overwrites what the text boxes hold
     if (tables) refreshTF(pending);
-    dirty = true;
+    dirty = true; refiner.changed(performance.now());
     for (const f of listeners) f(spec);
   }
   // change part of the spec: fn(spec) edits a copy in place
@@ -101,7 +106,7 @@ function compose(el, api, opts, parts) {
   function setFrame(i) {
     const frame = playback.nearest(i);
     if (frame === null) return;
-    spec.frame = frame; dirty = true;
+    spec.frame = frame; dirty = true; refiner.changed(performance.now());
     ui.sync(spec);
     for (const f of listeners) f(spec);
   }
@@ -135,13 +140,23 @@ function compose(el, api, opts, parts) {
   parts.follow.accept = fits;
   const polling = setInterval(followStore, opts.followMs || 2000);
 
-  const drawNow = () => tfReady && picture.draw(spec, bits);
+  const drawNow = (scale = 1) => tfReady && picture.draw(spec, bits, scale);
   function tick(now) {
     playback.tick(now);
     if (!picture.previewPending()) {
       cache.prefetch(playback.ahead(opts.ahead).flatMap((frame) => volumeRequests(spec, frame, bits)));
     }
-    if (dirty && drawNow()) dirty = false;
+    if (dirty) {
+      // reduced while the view changes or playback would miss its rate (refine.js)
+      const sc = refiner.scale(now, playback.playing ? 1000 / (spec.fps * playback.speed) : undefined);
+      if (drawNow(sc)) {
+        dirty = false; coarse = sc > 1;
+        if (picture.lastMs !== null) refiner.drew(sc, picture.lastMs);
+      }
+    } else if (coarse && !playback.playing && refiner.resting(now) && drawNow(1)) {
+      coarse = false;
+      refiner.drew(1, picture.lastMs);
+    }
     ui.readout(cache);
     raf = requestAnimationFrame(tick);
   }
@@ -151,6 +166,9 @@ function compose(el, api, opts, parts) {
     get frame() { return spec.frame; },
     get bits() { return bits; },
     get dirty() { return dirty; },
+    get coarse() { return coarse; },
+    get drawnScale() { return picture.drawnScale; },
+    get refineEstimateMs() { return refiner.estimate; },
     get tfReady() { return tfReady; },
     get error() { return error; },
     get playing() { return playback.playing; },
@@ -170,12 +188,15 @@ function compose(el, api, opts, parts) {
     step: playback.step, play: playback.play, pause: playback.pause, setSpeed: playback.setSpeed,
     toggle() { playback.playing ? viewer.pause() : viewer.play(); },
     setBits(b) { bits = b; dirty = true; },
+    setRefine(on) { refiner.setEnabled(on); dirty = true; },
+    // a new canvas size (CSS and pixels), drawn from the next picture on
+    resize(W, H) { canvas.style.width = W + "px"; canvas.style.height = H + "px"; picture.resize(W, H); dirty = true; },
     onChange(f) { listeners.push(f); },
     redraw() { dirty = true; },
     // resolves once the current state is drawn
     whenDrawn() {
       return new Promise((resolve) => {
-        const check = () => (!dirty && picture.drawn === spec.frame) ? resolve(picture.drawCount) : setTimeout(check, 20);
+        const check = () => (!dirty && !coarse && picture.drawn === spec.frame) ? resolve(picture.drawCount) : setTimeout(check, 20);
         check();
       });
     },
@@ -186,10 +207,22 @@ function compose(el, api, opts, parts) {
       a.download = `${meta.name.replace(/\.zarr$/, "")}-frame${String(spec.frame).padStart(4, "0")}.png`;
       a.click();
     },
-    async saveView() {      // validated and normalized by the server: igavox render --view reads it
+    // the tables' last answer: table (256 x 4 RGBA), vmin, vmax, the resolved view
+    tables: () => tf.current(),
+    // the spec validated and resolved by the server (its tables' answer), changing nothing there
+    async resolvedSpec() {
       const s = clone(spec);
-      s.size = [canvas.width, canvas.height];
-      const r = (await api.send("/api/view", s, "PUT")).json;
+      s.size = picture.size();
+      return (await api.send("/api/tf", s)).json.view;
+    },
+    // the current view becomes what new tabs open with (PUT /api/view)
+    async makeDefault() {
+      const s = clone(spec);
+      s.size = picture.size();
+      return (await api.send("/api/view", s, "PUT")).json;
+    },
+    async saveView() {      // validated and normalized by the server: igavox render --view reads it
+      const r = await viewer.resolvedSpec();
       const a = document.createElement("a");
       a.href = URL.createObjectURL(new Blob([JSON.stringify(r, null, 2) + "\n"], { type: "application/json" }));
       a.download = "view.json";
@@ -197,7 +230,11 @@ function compose(el, api, opts, parts) {
       return r;
     },
     async resetView() {
-      setSpec((await api.get("/api/view/default", { width: canvas.width, height: canvas.height })).json);
+      setSpec((await api.get("/api/view/default", { width: picture.size()[0], height: picture.size()[1] })).json);
+    },
+    async resetCamera() {   // the default view's camera, the rest kept
+      const d = (await api.get("/api/view/default", { width: picture.size()[0], height: picture.size()[1] })).json;
+      edit((s) => { s.camera = d.camera; }, { tables: false });
     },
     msPerFrame: picture.msPerFrame,
   };
