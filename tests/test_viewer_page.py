@@ -9,6 +9,7 @@ with the store's own values at the plane; the editor's edits with the spec they 
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -21,6 +22,7 @@ if not os.path.exists("/usr/bin/chromium"):
     pytest.skip("/usr/bin/chromium is absent; browser tests need it", allow_module_level=True)
 
 from _viewer_store import make_store  # noqa: E402
+import igavox  # noqa: E402
 from test_viewer_browser import (ARGS, CHROMIUM, H, W, drawn, open_viewer, pixels,  # noqa: E402
                                  resolved, set_spec)
 from igavox.store import VoxelStore  # noqa: E402
@@ -75,8 +77,11 @@ def reference(store, spec: ViewSpec) -> np.ndarray:
 
 
 def shot(page, name):
-    os.makedirs(IMG, exist_ok=True)
-    page.screenshot(path=os.path.join(IMG, name))
+    """The docs' screenshots, refreshed only when asked (``IGAVOX_UPDATE_DOCS=1``): a test
+    run leaves the checkout as it found it."""
+    if os.environ.get("IGAVOX_UPDATE_DOCS"):
+        os.makedirs(IMG, exist_ok=True)
+        page.screenshot(path=os.path.join(IMG, name))
 
 
 # ------------------------------------------------------------------ the isosurface view
@@ -232,6 +237,23 @@ def test_sections_show_the_stores_values_and_move_with_the_probe(page, store):
                            "JSON.stringify(window.igavoxPage.slices.probe)")
     np.testing.assert_allclose(page.evaluate("window.igavoxPage.slices.desc(0).origin"),
                                seen["position"], atol=1e-9)
+    # ... and the probe readout: what igavox.probe says is at that point in this frame
+    page.wait_for_function("(() => { const h = window.igavoxViewer.probes.hover;"
+                           " return h && h.record && JSON.stringify(h.point) === "
+                           f"'{json.dumps(seen['position'], separators=(',', ':'))}'; }})()")
+    rec = page.evaluate("window.igavoxViewer.probes.hover.record")
+    want, = igavox.probe(store, seen["position"], frames=[rec["frame"]])
+    assert rec["inside"] == want["inside"] and rec["patch"] == want["patch"]
+    for name, value in want["fields"].items():
+        assert (rec["fields"][name] is None) == (value is None)
+        if value is not None:
+            assert rec["fields"][name] == pytest.approx(value, rel=1e-12, abs=1e-12)
+    # a pinned probe moves the sections to its point
+    point = [0.5, -0.25, 0.25]
+    page.evaluate(f"window.igavoxViewer.probes.pinPoint({json.dumps(point)})")
+    page.wait_for_function("window.probeSeen.some((d) => d.source === 'probe')")
+    page.wait_for_function(f"window.igavoxPage.slices.desc(0).origin[1] === {point[1]}")
+    page.evaluate("window.igavoxViewer.probes.unpin(window.igavoxViewer.probes.pins[0].id)")
     # a probe from elsewhere (another module dispatching the event) moves them too
     page.evaluate("document.dispatchEvent(new CustomEvent('igavox:probe',"
                   " {detail: {position: [1.0, 0.5, -0.5], source: 'test'}}))")

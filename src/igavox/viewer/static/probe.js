@@ -15,6 +15,7 @@
 // the charted field only (a store's chunk is a whole frame: each field of each frame
 // is a frame decoded on the server); another field shown is asked for when charted.
 
+import { PROBE_EVENT } from "./slices.js";
 import { basis, dot, sub } from "./camera.js";
 import { drawChart } from "./chart.js";
 
@@ -189,8 +190,26 @@ export function createProbes(v, panel) {
     list.appendChild(p.el);
     pins.push(p);
     redraw();
+    // the section views (and any other module) move to the pinned point
+    document.dispatchEvent(new CustomEvent(PROBE_EVENT, { detail: { position: point, source: "probe" } }));
     return p;
   }
+
+  // a click on a section view moves the probe: the readout shows what is at that point
+  async function probeAt(point) {
+    const q = { t: v.spec.frame, x: point[0], y: point[1], z: point[2] };
+    hover = { point, record: (await api.get("/api/probe", q)).json };
+    hoverBox.textContent = describe(hover.record, meta);
+    hoverBox.style.display = "";
+    return hover;
+  }
+  const onProbe = (e) => {
+    const d = e.detail || {};
+    if (d.source !== "probe" && Array.isArray(d.position)) {
+      probeAt(d.position).catch((err) => { hoverBox.textContent = err.message; });
+    }
+  };
+  document.addEventListener(PROBE_EVENT, onProbe);
 
   function unpin(id) {
     const i = pins.findIndex((p) => p.id === id);
@@ -248,7 +267,8 @@ export function createProbes(v, panel) {
       return pins.map((p) => ({ id: p.id, point: p.point, follow: p.follow, records: p.records,
         points: p.points, marker: p.at }));
     },
-    pin, pinPoint, unpin, redraw,
+    pin, pinPoint, unpin, redraw, probeAt,
+    destroy: () => document.removeEventListener(PROBE_EVENT, onProbe),
     csv: (id) => seriesCSV((pins.find((p) => p.id === id) || { records: [] }).records),
     // the hover readout of canvas pixel (px, py), as a pointer move there gives
     async hoverAt(px, py) { wanted = [px, py]; await askHover(); return hover; },
