@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -153,9 +154,16 @@ def test_marker_follows_the_material_point(browser, tmp_path_factory):
             assert pin["follow"] and pin["points"] == 3
             for t in range(3):
                 page.evaluate("t => window.igavoxViewer.setFrame(t)", t)
-                mark = page.evaluate("window.igavoxViewer.probes.pins[0].marker")
-                np.testing.assert_allclose(mark, project(cam, np.asarray(p0) + t * SHIFT),
-                                           atol=1e-6)
+                want = project(cam, np.asarray(p0) + t * SHIFT)
+                # the markers are redrawn when the page has taken the frame change in
+                t_end = time.monotonic() + 20
+                while True:
+                    mark = page.evaluate("window.igavoxViewer.probes.pins[0].marker")
+                    if (mark is not None and np.allclose(mark, want, atol=1e-6)
+                            or time.monotonic() > t_end):
+                        break
+                    page.wait_for_timeout(50)
+                np.testing.assert_allclose(mark, want, atol=1e-6)
         finally:
             ctx.close()
 

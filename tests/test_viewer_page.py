@@ -371,7 +371,9 @@ def test_movie_records_one_pass_of_the_frames(page, store):
     assert dl.value.suggested_filename.endswith("-movie.webm")
     with open(dl.value.path(), "rb") as fh:
         data = fh.read()
-    assert data[:4] == b"\x1a\x45\xdf\xa3" and len(data) > 1000       # an EBML (WebM) file
+    # an EBML file of DocType webm, with more than its header (a few small frames of a
+    # flat-coloured canvas compress to well under a kilobyte)
+    assert data[:4] == b"\x1a\x45\xdf\xa3" and b"webm" in data[:64] and len(data) > 300
     seen = page.evaluate("window.framesSeen")
     assert set(range(4)) <= set(seen), seen
     assert not page.evaluate("window.igavoxPage.movie.recording")

@@ -114,6 +114,30 @@ def _steps(tmp: str):
         store = VoxelStore.open(holder["xi"])
         render_frame(store, frame=0, size=(32, 24))
 
+    def render_iso():  # the isosurface view coloured by a field, and a threshold band
+        from .render import render_frame
+        from .render.raycast import Renderer
+        from .store import VoxelStore
+        from .view import ViewSpec
+        store = VoxelStore.open(holder["xi"])
+        d = Renderer(store, None, size=(32, 24)).spec.to_dict()
+        name = d["field"]
+        render_frame(store, ViewSpec.from_dict({**d, "mode": "iso",
+                                                "iso": {"color_field": name}}), size=(32, 24))
+        render_frame(store, ViewSpec.from_dict({**d, "mode": "iso"}), size=(32, 24))
+
+    def sections():  # the viewer's histograms and plane sections (both samplings)
+        from .viewer.data import StoreSource
+        from .viewer.resample import LINEAR, NEAREST
+        from .viewer.sections import Sections
+        data = StoreSource(holder["xi"])
+        name = data.metadata()["fields"][0]["name"]
+        sec = Sections(data)
+        sec.histogram(name, 0)
+        for mode in (LINEAR, NEAREST):
+            sec.plane(name, 0, origin=(0.0, 0.0, 0.0), normal=(0.3, 0.2, 1.0), size=(8, 6),
+                      mode=mode)
+
     def viewer():  # the server's frame payloads (quantization to 8 and 16 bits)
         from .viewer.data import StoreSource
         data = StoreSource(holder["xi"])
@@ -142,7 +166,8 @@ def _steps(tmp: str):
     steps += [("fold check subdivision", fold_subdivision),
               ("info, a large field", large_field_ranges),
               ("voxelize --store-xi, float16", xi_store), ("fields add", add),
-              ("render", render), ("viewer payloads", viewer)]
+              ("render", render), ("render isosurface", render_iso),
+              ("viewer payloads", viewer), ("viewer sections", sections)]
     for demo in ("cube", "cylinder_shell", "heart"):
         steps.append((f"info {demo}", lambda d=demo: summarize(model(d))))
     steps.append(("uint32 labels", _uint32_twins))

@@ -98,6 +98,7 @@ export function createProbes(v, panel) {
   hoverBox.className = "igv-probe-hover"; hoverBox.style.display = "none";
   const marks = document.createElement("canvas");
   marks.className = "igv-probe-marks";
+  marks.title = "the pinned probes' markers, where their material points are in this frame";
   main.append(style, marks, hoverBox);
   const list = document.createElement("fieldset");
   list.innerHTML = "<legend>probes</legend><div class='igv-probe-help'>hover: what is under the cursor; click: pin a probe</div>";
@@ -177,15 +178,18 @@ export function createProbes(v, panel) {
     title.textContent = `probe ${p.id} (${point.map((c) => (+c).toPrecision(4)).join(", ")})${p.follow ? " follows" : ""}`;
     const csv = document.createElement("button");
     csv.textContent = "CSV";
+    csv.title = "download this probe's series (one row per frame) as CSV";
     csv.addEventListener("click", () => download(p));
     const del = document.createElement("button");
     del.textContent = "×";
+    del.title = "remove this probe";
     del.addEventListener("click", () => unpin(p.id));
     const tools = document.createElement("span");
     tools.append(csv, del);
     head.append(title, tools);
     p.chart = document.createElement("canvas");
     p.chart.width = 230; p.chart.height = 80;
+    p.chart.title = "the charted field at this probe over time; the vertical line is the frame shown";
     p.el.append(head, p.chart);
     list.appendChild(p.el);
     pins.push(p);
