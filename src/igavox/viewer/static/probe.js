@@ -110,12 +110,14 @@ export function createProbes(v, panel) {
 
   function pixel(e) {
     const r = canvas.getBoundingClientRect();
-    return [(e.clientX - r.left) * canvas.width / r.width, (e.clientY - r.top) * canvas.height / r.height];
+    const [W, H] = v.size;
+    return [(e.clientX - r.left) * W / r.width, (e.clientY - r.top) * H / r.height];
   }
 
   async function pick(px, py) {
     const spec = v.spec;
-    const ray = rayAt(spec.camera, canvas.width, canvas.height, px, py);
+    const [W, H] = v.size;
+    const ray = rayAt(spec.camera, W, H, px, py);
     return (await api.send("/api/pick", { view: spec, t: spec.frame, ...ray })).json;
   }
 
@@ -235,14 +237,15 @@ export function createProbes(v, panel) {
 
   function redraw() {
     const spec = v.spec, r = canvas.getBoundingClientRect();
-    marks.width = canvas.width; marks.height = canvas.height;
+    const [W, H] = v.size;          // full-size markers over a reduced picture too
+    marks.width = W; marks.height = H;
     marks.style.width = r.width + "px"; marks.style.height = r.height + "px";
     const ctx = marks.getContext("2d");
     ctx.clearRect(0, 0, marks.width, marks.height);
     const field = charted(spec);
     for (const p of pins) {
       const rec = p.records.find((x) => x.frame === spec.frame);
-      p.at = rec && rec.position ? project(spec.camera, canvas.width, canvas.height, rec.position) : null;
+      p.at = rec && rec.position ? project(spec.camera, W, H, rec.position) : null;
       if (p.at) {
         ctx.strokeStyle = p.color; ctx.lineWidth = 2;
         ctx.beginPath(); ctx.arc(p.at[0], p.at[1], 5, 0, 2 * Math.PI); ctx.stroke();

@@ -189,6 +189,8 @@ function compose(el, api, opts, parts) {
     toggle() { playback.playing ? viewer.pause() : viewer.play(); },
     setBits(b) { bits = b; dirty = true; },
     setRefine(on) { refiner.setEnabled(on); dirty = true; },
+    // the picture's full size in pixels (a reduced picture shrinks the drawing buffer)
+    get size() { return picture.size(); },
     // a new canvas size (CSS and pixels), drawn from the next picture on
     resize(W, H) { canvas.style.width = W + "px"; canvas.style.height = H + "px"; picture.resize(W, H); dirty = true; },
     onChange(f) { listeners.push(f); },
