@@ -24,6 +24,7 @@ from .digests import spec_key_digests
 from .document import RECORDS_NODE, records_definition, stamp
 from .layout import codec_args, label_attributes, ome_attribute
 from .lock import StoreLock
+from .pyramid import level_path, level_shape, n_levels_of
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec
 
 __all__ = ["build_store", "new_field_array", "remove_stale", "StoreAppeared", "io_errors",
@@ -65,23 +66,40 @@ def io_errors(loc: str, doing: str = "write"):
         raise IgavoxError(f"{loc}: cannot {doing} ({type(exc).__name__}: {exc})") from None
 
 
-def _codecs(shape, dtype: str, layout: int) -> dict[str, Any]:
-    args = codec_args(shape, dtype)
+def _codecs(shape, dtype: str, layout: int, spec: StoreSpec | None = None) -> dict[str, Any]:
+    args = codec_args(shape, dtype, *((spec.shards, spec.chunks) if spec is not None else ()))
     if layout < 2:          # the stores written before checksums: blosc alone
         args["compressors"] = [c for c in args["compressors"]
                                if not isinstance(c, Crc32cCodec)]
     return args
 
 
-def _field_array(f: FieldSpec, shape, layout: int = LAYOUT_VERSION) -> dict[str, Any]:
+def _field_array(f: FieldSpec, shape, layout: int = LAYOUT_VERSION,
+                 spec: StoreSpec | None = None) -> dict[str, Any]:
     return dict(shape=shape, dtype=f.dtype, fill_value=np.nan, dimension_names=DIMS,
                 attributes={"units": f.units, "long_name": f.name, ATTR_KEY: f.to_dict()},
-                **_codecs(shape, f.dtype, layout))
+                **_codecs(shape, f.dtype, layout, spec))
 
 
-def new_field_array(group, f: FieldSpec, shape) -> None:
-    """Create (or replace) the array ``fields/<name>`` of one field."""
-    group.create_array(f.name, overwrite=True, **_field_array(f, shape))
+def new_field_array(root, spec: StoreSpec, f: FieldSpec) -> None:
+    """Create (or replace) the arrays ``fields/<name>`` (and its levels) of one field."""
+    for path, args in _levels(spec, f"fields/{f.name}",
+                              _field_array(f, (spec.n_frames, *spec.grid.array_shape),
+                                           spec=spec)).items():
+        root.create_array(path, overwrite=True, **args)
+
+
+def _levels(spec: StoreSpec, base: str, args: dict[str, Any], layout: int = LAYOUT_VERSION
+            ) -> dict[str, dict[str, Any]]:
+    """``base``'s definition and those of its coarser levels (same but shape and chunks)."""
+    out = {base: args}
+    for lev in range(1, n_levels_of(spec)):
+        shape = (spec.n_frames, *level_shape(spec.grid.array_shape, lev))
+        a = {k: v for k, v in args.items() if k not in ("shards", "chunks", "compressors")}
+        a.update(shape=shape, **_codecs(shape, str(args["dtype"]), layout, spec))
+        a["attributes"] = {**args["attributes"], "level": lev}
+        out[level_path(base, lev)] = a
+    return out
 
 
 def array_definitions(spec: StoreSpec, added=(), layout: int = LAYOUT_VERSION
@@ -95,23 +113,24 @@ def array_definitions(spec: StoreSpec, added=(), layout: int = LAYOUT_VERSION
     """
     T, shape = spec.n_frames, spec.grid.array_shape
     full = (T, *shape)
-    out = {LABELS_PATH: dict(shape=full, dtype=spec.labels_dtype, fill_value=0,
-                             dimension_names=DIMS,
-                             attributes={"long_name": "patch index + 1 (0 outside)"},
-                             **_codecs(full, spec.labels_dtype, layout))}
+    out = _levels(spec, LABELS_PATH, dict(
+        shape=full, dtype=spec.labels_dtype, fill_value=0, dimension_names=DIMS,
+        attributes={"long_name": "patch index + 1 (0 outside)"},
+        **_codecs(full, spec.labels_dtype, layout, spec)), layout)
     for f in (*spec.fields, *added):
-        out[f"fields/{f.name}"] = _field_array(f, full, layout)
+        out.update(_levels(spec, f"fields/{f.name}", _field_array(f, full, layout, spec),
+                           layout))
     if spec.store_xi:
         out["xi"] = dict(shape=full + (3,), dtype="float32", fill_value=np.nan,
                          dimension_names=DIMS + ("c",),
                          attributes={"long_name": "patch parameters (u, v, w)"},
-                         **_codecs(full + (3,), "float32", layout))
+                         **_codecs(full + (3,), "float32", layout, spec))
     if spec.store_flags:
         out["flags"] = dict(shape=full, dtype="uint8", fill_value=0, dimension_names=DIMS,
                             attributes={"long_name": "inversion status (0 solved, "
                                         "4 solved on the extension just outside; "
                                         "failed: 1 iterations, 2 singular, 3 outside)"},
-                            **_codecs(full, "uint8", layout))
+                            **_codecs(full, "uint8", layout, spec))
     return out
 
 
@@ -119,8 +138,13 @@ def group_definitions(spec: StoreSpec, top: int = 0) -> dict[str, dict[str, Any]
     """Group path -> attributes of the groups below the root (``top``: the largest
     label of the done frames, which the label image lists colours for)."""
     labels_group, label_image = label_attributes(spec, top)
-    return {"labels": {"ome": labels_group}, "labels/patches": {"ome": label_image},
-            "fields": {}}
+    out = {"labels": {"ome": labels_group}, "labels/patches": {"ome": label_image},
+           "fields": {}}
+    if n_levels_of(spec) > 1:       # the coarser levels of the fields
+        out["levels"] = {}
+        for lev in range(1, n_levels_of(spec)):
+            out[f"levels/{lev}"], out[f"levels/{lev}/fields"] = {}, {}
+    return out
 
 
 def initial_records(spec: StoreSpec) -> dict[str, Any]:

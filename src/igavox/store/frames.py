@@ -31,6 +31,7 @@ from .cast import cast_with_stats
 from .create import io_errors as _io
 from .digests import array_dir, chunk_digests, differing, spec_digest
 from .integrity import check_record
+from .pyramid import level_path, n_levels_of, pyramid, split_level
 from .spec import LABELS_PATH, FieldSpec, _jsonable
 
 __all__ = ["cast_field", "write_chunks", "commit"]
@@ -136,15 +137,27 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
     # labels are non-zero wherever a field has a value
     labels_empty = all(empty.values()) and not lab.any()
     with _io(loc):
-        store._array(LABELS_PATH, labels_empty)[i] = lab.astype(s.labels_dtype, copy=False)
-        for n, v in values.items():
-            store._array(f"fields/{n}", empty[n])[i] = v
+        t_levels = time.perf_counter()
+        lab = lab.astype(s.labels_dtype, copy=False)
+        levels = {LABELS_PATH: (lab, labels_empty)}
+        levels.update({f"fields/{n}": (v, empty[n]) for n, v in values.items()})
+        # the coarser levels of each, computed before any write so that a bad input
+        # raises before the frame's chunks change
+        coarse = {n: pyramid(a, n_levels_of(s), labels=n == LABELS_PATH)
+                  for n, (a, _) in levels.items()}
+        if n_levels_of(s) > 1:     # (part of store_write)
+            record["timings"]["store_levels"] = time.perf_counter() - t_levels
+        for n, (a, e) in levels.items():
+            store._array(n, e)[i] = a
+            for lev, c in enumerate(coarse[n], start=1):
+                store._array(level_path(n, lev), e)[i] = c
         if s.store_xi:
             store._array("xi", labels_empty)[i] = x
         if s.store_flags:
             store._array("flags", not fl.any())[i] = fl
         record["chunks"] = {n: store.chunk_keys(n, i) for n in store._paths()
-                            if not n.startswith("fields/") or n[7:] in values}
+                            if not split_level(n)[0].startswith("fields/")
+                            or split_level(n)[0][7:] in values}
         # the bytes as they landed, read back (from the page cache): `igavox check`
         # tells a sound chunk of another frame from this frame's by them
         record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)

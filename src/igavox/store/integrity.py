@@ -33,6 +33,7 @@ import numpy as np
 
 from ..errors import IgavoxError
 from .digests import array_dir, differing
+from .pyramid import downsample_labels, downsample_mean, level_path, split_level
 from .records import one_line, record_problems
 from .spec import LABELS_PATH, FieldSpec
 
@@ -189,9 +190,10 @@ def _chunk_problem(store, name: str, i: int, r: dict, owners: _Owners) -> str | 
 
 def _verify_frame(store, i: int, r: dict, fields: dict, adding: set, deep: bool,
                   owners: _Owners) -> list[Problem]:
-    out, labels = [], None
+    out, labels, decoded = [], None, {}
     for name in store._paths(adding=True):
-        field = fields.get(name[7:]) if name.startswith("fields/") else None
+        base, level = split_level(name)
+        field = fields.get(base[7:]) if base.startswith("fields/") else None
         if field is not None and field.name not in r["stats"]:
             if field.name not in adding:        # (a field being added is not there yet)
                 out.append(Problem(frame=i, array=name, what="the frame record has no "
@@ -203,7 +205,18 @@ def _verify_frame(store, i: int, r: dict, fields: dict, adding: set, deep: bool,
                 values = store._read(name, i, digests=False)
             except IgavoxError as exc:
                 values, bad = None, _damage(exc, i)
-            if values is not None and field is not None:
+            if level:
+                # a coarser level: no statistics of its own; it must be the level above
+                # it downsampled (when that was decoded too)
+                above = decoded.get(level_path(base, level - 1))
+                decoded[name] = values
+                if values is not None and above is not None:
+                    want = (downsample_labels(above) if field is None
+                            else downsample_mean(above))
+                    if not np.array_equal(values, want, equal_nan=field is not None):
+                        bad = (f"level {level} is not level {level - 1} downsampled "
+                               f"({int(np.sum(values != want))} voxels differ)")
+            elif values is not None and field is not None:
                 bad = _stats_problem(values, r["stats"][field.name], field.dtype)
                 if bad is None and labels is not None:
                     n = int(np.count_nonzero(~np.isnan(values) & (labels == 0)))
@@ -211,6 +224,8 @@ def _verify_frame(store, i: int, r: dict, fields: dict, adding: set, deep: bool,
                            else None)
             elif name == LABELS_PATH:
                 labels = values         # (the fields decoded next must lie inside them)
+            if not level and (name == LABELS_PATH or name.startswith("fields/")):
+                decoded[name] = values
         if bad:
             out.append(Problem(frame=i, array=name, what=bad))
     return out
@@ -273,14 +288,16 @@ def repair(store, problems) -> dict[str, list[int]]:
     for p in problems:
         if p.fix != "rewrite" or p.frame is None:
             continue                  # metadata: rebuilt by igavox.store.verify
-        name = p.array[7:] if (p.array or "").startswith("fields/") else None
+        base = split_level(p.array or "")[0]
+        name = base[7:] if base.startswith("fields/") else None
         if name in added_names:
             fields.add(name)
             r = m["frames"][p.frame]
             if r is not None:
                 r["stats"].pop(name, None)
                 for part in ("chunks", "digests"):
-                    r.get(part, {}).pop(p.array, None)
+                    for arr in [a for a in r.get(part, {}) if split_level(a)[0] == base]:
+                        r[part].pop(arr, None)
         else:
             frames.add(p.frame)
     for i in frames:

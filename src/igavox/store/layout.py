@@ -20,6 +20,9 @@ __all__ = ["codec_args", "ome_attribute", "label_attributes", "label_color"]
 _MAX_CHUNK_BYTES = 256 << 20    # larger frames become one shard of z-slab chunks
 _INNER_CHUNK_BYTES = 64 << 20
 _BLOCK_BYTES = 16 << 20         # Blosc block: the whole chunk up to this size
+_AUTO_SHARD_BYTES = 64 << 20    # shards="auto": frames over this are sharded into bricks
+# blosc compresses at most 2 GiB per buffer: larger frames are sharded whatever was asked
+_MAX_UNSHARDED_BYTES = 1 << 30
 # OME-NGFF unit names of the model's length and time units
 _OME_UNITS = {"m": "meter", "cm": "centimeter", "mm": "millimeter", "um": "micrometer",
               "µm": "micrometer", "nm": "nanometer", "s": "second", "ms": "millisecond",
@@ -27,9 +30,15 @@ _OME_UNITS = {"m": "meter", "cm": "centimeter", "mm": "millimeter", "um": "micro
 _OME_UNITS.update({v: v for v in list(_OME_UNITS.values())})
 
 
-def codec_args(shape: tuple[int, ...], dtype: str) -> dict[str, Any]:
-    """One frame per chunk, or per shard of z-slab chunks for frames over 256 MiB.
+def codec_args(shape: tuple[int, ...], dtype: str, shards: str = "legacy",
+               chunks: int = 128) -> dict[str, Any]:
+    """One frame per chunk, or one shard per frame of smaller chunks.
 
+    ``shards`` (see :class:`~igavox.store.StoreSpec`): ``"frame"`` shards every
+    frame into bricks of ``chunks`` voxels a side (clipped to the grid; the
+    shard is the frame rounded up to whole bricks, so still one file per
+    frame), ``"auto"`` those over 64 MiB, ``"none"`` none below 1 GiB;
+    ``"legacy"``: frames over 256 MiB as shards of z-slab chunks.
     Codecs: blosc (zstd, byte shuffle) then a crc32c checksum of each chunk.
     """
     item = np.dtype(dtype).itemsize
@@ -37,7 +46,15 @@ def codec_args(shape: tuple[int, ...], dtype: str) -> dict[str, Any]:
     frame_bytes = math.prod(frame) * item
     args: dict[str, Any] = {"chunks": frame}
     chunk_bytes = frame_bytes
-    if frame_bytes > _MAX_CHUNK_BYTES:
+    if shards != "legacy":
+        brick = shards == "frame" or frame_bytes > (
+            _AUTO_SHARD_BYTES if shards == "auto" else _MAX_UNSHARDED_BYTES)
+        if brick:
+            inner = tuple(min(int(chunks), n) for n in shape[1:4]) + tuple(shape[4:])
+            outer = tuple(-(-n // c) * c for n, c in zip(shape[1:], inner))
+            args = {"shards": (1,) + outer, "chunks": (1,) + inner}
+            chunk_bytes = math.prod(inner) * item
+    elif frame_bytes > _MAX_CHUNK_BYTES:
         slab = math.prod(shape[2:]) * item
         limit = max(1, _INNER_CHUNK_BYTES // slab)
         cz = max(d for d in range(1, min(limit, shape[1]) + 1) if shape[1] % d == 0)
@@ -51,7 +68,9 @@ def codec_args(shape: tuple[int, ...], dtype: str) -> dict[str, Any]:
     return args
 
 
-def _multiscale(spec: StoreSpec, name: str, path: str) -> dict[str, Any]:
+def _multiscale(spec: StoreSpec, name: str, base: str, prefix: str = "") -> dict[str, Any]:
+    """One multiscale: a dataset per level of array ``base`` (paths below ``prefix``)."""
+    from .pyramid import level_path, n_levels_of
     g, t = spec.grid, spec.times
     dt = (t[-1] - t[0]) / (len(t) - 1) if len(t) > 1 and t[-1] > t[0] else 1.0
     h = g.spacing
@@ -59,10 +78,17 @@ def _multiscale(spec: StoreSpec, name: str, path: str) -> dict[str, Any]:
     for ax, unit in ((axes[0], spec.time_unit), *((a, spec.length_unit) for a in axes[1:])):
         if _OME_UNITS.get(unit):
             ax["unit"] = _OME_UNITS[unit]
-    ox, oy, oz = (o + 0.5 * h for o in g.origin)     # centre of voxel 0
-    return {"name": name, "axes": axes, "datasets": [{"path": path, "coordinateTransformations": [
-        {"type": "scale", "scale": [dt, h, h, h]},
-        {"type": "translation", "translation": [t[0], oz, oy, ox]}]}]}
+    datasets = []
+    for lev in range(n_levels_of(spec)):
+        # a level-l voxel spans 2**l fine ones: its centre lies (2**l - 1) h/2 beyond
+        # the centre of fine voxel 0
+        hl = h * (1 << lev)
+        ox, oy, oz = (o + 0.5 * hl for o in g.origin)
+        datasets.append({"path": level_path(base, lev)[len(prefix):],
+                         "coordinateTransformations": [
+                             {"type": "scale", "scale": [dt, hl, hl, hl]},
+                             {"type": "translation", "translation": [t[0], oz, oy, ox]}]})
+    return {"name": name, "axes": axes, "datasets": datasets}
 
 
 def ome_attribute(spec: StoreSpec, window: tuple[float, float] | None = None
@@ -120,7 +146,8 @@ def label_attributes(spec: StoreSpec, top: int = 0) -> tuple[dict[str, Any], dic
     layer (it hides label layers without one).
     """
     group = {"version": "0.5", "labels": ["patches"]}
-    image: dict[str, Any] = {"version": "0.5", "multiscales": [_multiscale(spec, "patches", "0")],
+    image: dict[str, Any] = {"version": "0.5", "multiscales": [_multiscale(spec, "patches", LABELS_PATH,
+                                                                     "labels/patches/")],
                              "image-label": {"source": {"image": "../../"}}}
     if top > 0:
         n = min(int(top), MAX_LABEL_COLORS)

@@ -8,6 +8,7 @@ from ..errors import IgavoxError
 from .create import io_errors as _io, new_field_array
 from .integrity import spec_diff as _spec_diff
 from .digests import array_dir, chunk_digests
+from .pyramid import level_path, n_levels_of, pyramid
 from .spec import FieldSpec, _ranges
 
 __all__ = ["add_field"]
@@ -39,13 +40,15 @@ def add_field(store, spec: FieldSpec, values: Callable[[int, dict], Any], *,
         m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]
         for r in m["frames"]:
             r["stats"].pop(spec.name, None)
-            r.get("chunks", {}).pop(f"fields/{spec.name}", None)
+            for lev in range(n_levels_of(store.spec)):
+                for part in ("chunks", "digests"):
+                    r.get(part, {}).pop(level_path(f"fields/{spec.name}", lev), None)
         store._save()    # forget the old field before its array is replaced
-        for empty in (False, True):
-            store._arrays.pop((f"fields/{spec.name}", empty), None)
+        for lev in range(n_levels_of(store.spec)):
+            for empty in (False, True):
+                store._arrays.pop((level_path(f"fields/{spec.name}", lev), empty), None)
         with _io(loc, "create the array"):
-            new_field_array(store._group["fields"], spec,
-                            (store.n_frames, *store.spec.grid.array_shape))
+            new_field_array(store._group, store.spec, spec)
         m["adding"].append(spec.to_dict())
         store._save()
     for i, r in enumerate(m["frames"]):
@@ -53,13 +56,16 @@ def add_field(store, spec: FieldSpec, values: Callable[[int, dict], Any], *,
             continue
         floc = f"{store.path}: frame {i}"
         v, st = store._cast(floc, spec, values(i, store.read_frame(i, fields=())))
-        name = f"fields/{spec.name}"
+        base, empty = f"fields/{spec.name}", st["inside_voxels"] == 0
         with _io(floc):
-            store._array(name, st["inside_voxels"] == 0)[i] = v
-            keys = store.chunk_keys(name, i)
-            r.setdefault("chunks", {})[name] = keys
-            if "digests" in r:         # a record that checks its chunks checks this one too
-                r["digests"][name] = chunk_digests(array_dir(store.path, name), keys)
+            arrays = [v, *pyramid(v, n_levels_of(store.spec), labels=False)]
+            for lev, a in enumerate(arrays):
+                name = level_path(base, lev)
+                store._array(name, empty)[i] = a
+                keys = store.chunk_keys(name, i)
+                r.setdefault("chunks", {})[name] = keys
+                if "digests" in r:     # a record that checks its chunks checks this one too
+                    r["digests"][name] = chunk_digests(array_dir(store.path, name), keys)
         r["stats"][spec.name] = st
         store._save()
     m["adding"] = [d for d in m["adding"] if d["name"] != spec.name]

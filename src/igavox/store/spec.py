@@ -128,6 +128,17 @@ class StoreSpec:
         The version that created the store (default: this one; not compared).
     length_unit, time_unit : str
         Units of the grid and of ``times`` (for the OME axes; may be empty).
+    levels : int or None
+        Resolution levels of the labels and fields (1: no pyramid; ``None``:
+        automatic, down to 33-64 voxels on the longest side; see
+        :mod:`igavox.store.pyramid`).
+    shards : {"auto", "frame", "none", "legacy"}
+        Chunking of each frame: ``"frame"`` one shard per frame of inner
+        ``chunks``\ ³ chunks, ``"none"`` one chunk per frame, ``"auto"``
+        shards frames of over 64 MiB; ``"legacy"`` (stores written before
+        igavox recorded it): frames over 256 MiB as shards of z-slabs.
+    chunks : int
+        Edge of a shard's inner chunks in voxels (clipped to the grid).
     """
 
     grid: VoxelGrid
@@ -142,6 +153,9 @@ class StoreSpec:
     igavox_version: str = ""
     length_unit: str = ""
     time_unit: str = ""
+    levels: int | None = 1
+    shards: str = "auto"
+    chunks: int = 128
 
     def __post_init__(self):
         put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
@@ -179,6 +193,19 @@ class StoreSpec:
                               f"not {self.labels_dtype!r}")
         put("store_xi", bool(self.store_xi))
         put("store_flags", bool(self.store_flags or self.store_xi))
+        if self.levels is None:
+            from .pyramid import auto_levels
+            put("levels", auto_levels(g.shape))
+        if type(self.levels) is not int or self.levels < 1:   # noqa: E721 (bool is not)
+            raise IgavoxError(f"levels must be a positive integer, not {self.levels!r}")
+        if self.levels > 1 and -(-max(g.shape) // (1 << (self.levels - 2))) < 2:
+            raise IgavoxError(f"{self.levels} levels: the grid {g.shape} has a single "
+                              f"voxel already at level {self.levels - 2}")
+        if self.shards not in SHARD_MODES:
+            raise IgavoxError(f"shards must be one of {', '.join(SHARD_MODES)}, not "
+                              f"{self.shards!r}")
+        if type(self.chunks) is not int or not 8 <= self.chunks <= 1024:
+            raise IgavoxError(f"chunks must be an integer from 8 to 1024, not {self.chunks!r}")
 
     @property
     def n_frames(self) -> int:
@@ -191,7 +218,10 @@ class StoreSpec:
                 "store_flags": self.store_flags,
                 "parameters": dict(self.parameters), "input_checksum": self.input_checksum,
                 "igavox_version": self.igavox_version, "length_unit": self.length_unit,
-                "time_unit": self.time_unit}
+                "time_unit": self.time_unit,
+                # stores written before these keys read them as levels 1, shards "legacy"
+                **({} if self.shards == "legacy" else {
+                    "levels": self.levels, "shards": self.shards, "chunks": self.chunks})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "StoreSpec":
@@ -206,7 +236,9 @@ class StoreSpec:
                        input_checksum=str(d.get("input_checksum", "")),
                        igavox_version=str(d.get("igavox_version", "")),
                        length_unit=str(d.get("length_unit", "")),
-                       time_unit=str(d.get("time_unit", "")))
+                       time_unit=str(d.get("time_unit", "")),
+                       levels=d.get("levels", 1), shards=d.get("shards", "legacy"),
+                       chunks=d.get("chunks", 128))
         except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise IgavoxError(f"malformed store spec ({type(exc).__name__}: {exc})") from None
 
@@ -239,7 +271,9 @@ class StoreSpec:
                     f"{n} {k}: stored {fa[n][k]!r}, requested {fb[n][k]!r}"
                     for n in fa for k in fa[n] if fa[n][k] != fb[n][k]) + ")")
         for key, what in (("labels_dtype", "labels dtype"), ("store_xi", "xi setting"),
-                          ("length_unit", "length unit"), ("time_unit", "time unit")):
+                          ("length_unit", "length unit"), ("time_unit", "time unit"),
+                          ("levels", "number of levels"), ("shards", "sharding"),
+                          ("chunks", "shard chunk size")):
             a, b = getattr(self, key), getattr(other, key)
             if a != b:
                 out.append(f"a different {what} (stored {a!r}, requested {b!r})")
@@ -259,6 +293,8 @@ class StoreSpec:
 #: parameters that may differ when a store is resumed: the backend changes no value
 #: beyond float rounding (a run started on a GPU may finish on the CPU)
 RESUME_NEUTRAL_PARAMETERS = ("backend",)
+#: how frames are chunked (see StoreSpec.shards)
+SHARD_MODES = ("auto", "frame", "none", "legacy")
 
 
 # ---------------------------------------------------------------- layout

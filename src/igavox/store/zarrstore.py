@@ -16,6 +16,7 @@ from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
 from .digests import array_dir as _array_dir, differing as _differing
 from .integrity import StoreDamagedError, damaged as _damaged, malformed as _malformed
 from .lock import StoreLock
+from .pyramid import level_path, level_shape, n_levels_of
 from .records import meta_problems as _meta_problems, totals as _totals
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _ranges
 
@@ -139,11 +140,14 @@ class VoxelStore:
         return int(self._meta["layout_version"])
 
     def _paths(self, adding: bool = False) -> dict[str, tuple[tuple[int, ...], str]]:
-        """Array path -> (shape, dtype) of every array of the store."""
+        """Array path -> (shape, dtype) of every array of the store (levels included)."""
         s, shape = self.spec, (self.spec.n_frames, *self.spec.grid.array_shape)
-        out = {LABELS_PATH: (shape, s.labels_dtype)}
-        out.update({f"fields/{f.name}": (shape, f.dtype)
-                    for f in self.fields + (self._adding() if adding else ())})
+        out = {}
+        for lev in range(n_levels_of(s)):
+            ls = (s.n_frames, *level_shape(s.grid.array_shape, lev))
+            out[level_path(LABELS_PATH, lev)] = (ls, s.labels_dtype)
+            out.update({level_path(f"fields/{f.name}", lev): (ls, f.dtype)
+                        for f in self.fields + (self._adding() if adding else ())})
         if s.store_xi:
             out["xi"] = (shape + (3,), "float32")
         if s.store_flags:
