@@ -145,10 +145,11 @@ def test_one_frame_per_chunk_and_zstd_shuffle(tmp_path):
 
 
 def test_large_frames_become_one_shard(tmp_path, monkeypatch):
+    # stores written before the spec recorded its sharding: z-slab shards over a size
     monkeypatch.setattr(store_layout, "_MAX_CHUNK_BYTES", 1000)
     monkeypatch.setattr(store_layout, "_INNER_CHUNK_BYTES", 12 * 10 * 4 * 3)
     path = str(tmp_path / "big.zarr")
-    s = VoxelStore.create_or_resume(path, make_spec())
+    s = VoxelStore.create_or_resume(path, make_spec(shards="legacy"))
     for i in range(4):
         write(s, i)
     Z, Y, X = GRID.array_shape
@@ -533,8 +534,8 @@ def test_layout_1_store_still_opens_resumes_and_checks(tmp_path, monkeypatch):
     from igavox.store import create as store_create
     real = store_layout.codec_args
 
-    def old_codecs(shape, dtype):
-        args = real(shape, dtype)
+    def old_codecs(shape, dtype, *layout):
+        args = real(shape, dtype, *layout)
         args["compressors"] = [c for c in args["compressors"] if isinstance(c, BloscCodec)]
         return args
 

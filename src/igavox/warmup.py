@@ -132,6 +132,14 @@ def _steps(tmp: str):
         net = BezierMesh(m).extract(m.control_points(0)).elements[0][0]
         _refine_one(np.ascontiguousarray(net), 1.0, 1e-9, 12)
 
+    def pyramid_levels():
+        # the demos' warm-up grids are too small for a pyramid: the level kernels here,
+        # for every label dtype and the fields (float16 ones go through float32)
+        from .store.pyramid import downsample_labels, downsample_mean
+        for dtype in (np.uint16, np.uint32):
+            downsample_labels(np.ones((3, 2, 5), dtype))
+        downsample_mean(np.ones((3, 2, 5), np.float32))
+
     def large_field_ranges():
         # info reduces a field frame of more than 65,536 values (the aorta's) with a
         # kernel; no demo of the steps below has one
@@ -141,6 +149,7 @@ def _steps(tmp: str):
 
     steps += [("fold check subdivision", fold_subdivision),
               ("info, a large field", large_field_ranges),
+              ("store pyramid levels", pyramid_levels),
               ("voxelize --store-xi, float16", xi_store), ("fields add", add),
               ("render", render), ("viewer payloads", viewer)]
     for demo in ("cube", "cylinder_shell", "heart"):

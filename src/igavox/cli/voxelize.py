@@ -46,6 +46,14 @@ def add_parser(sub) -> None:
     p.add_argument("--dtype", choices=("float32", "float16"), default="float32")
     p.add_argument("--store-xi", action="store_true",
                    help="keep parametric coordinates (lets `igavox fields add` work later)")
+    p.add_argument("--levels", default="auto", metavar="N|auto",
+                   help="resolution levels of the labels and fields, each 2x coarser "
+                   "(default auto: down to 33-64 voxels on the longest side; 1: no pyramid)")
+    p.add_argument("--shards", choices=("auto", "frame", "none"), default="auto",
+                   help="one shard per frame of --chunks bricks: auto (frames over 64 MiB), "
+                   "frame (always) or none (one chunk per frame up to 1 GiB)")
+    p.add_argument("--chunks", type=int, default=128, metavar="N",
+                   help="edge of a shard's inner chunks in voxels (default 128)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing store made with other settings (one with the "
                    "same settings is resumed, not replaced)")
@@ -62,6 +70,22 @@ def add_parser(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_load_options(p)
     p.set_defaults(run=run)
+
+
+def _store_layout(args) -> dict:
+    """``--levels``, ``--shards``, ``--chunks`` as :class:`~igavox.store.StoreSpec` keys."""
+    from ..errors import IgavoxError
+    levels = None
+    if args.levels != "auto":
+        try:
+            levels = int(args.levels)
+        except ValueError:
+            levels = 0
+        if levels < 1:
+            raise IgavoxError(f"--levels {args.levels!r}: expected a positive integer or auto")
+    if not 8 <= args.chunks <= 1024:
+        raise IgavoxError(f"--chunks {args.chunks}: expected 8 to 1024 voxels")
+    return {"levels": levels, "shards": args.shards, "chunks": args.chunks}
 
 
 def parse_bytes(text: str) -> int:
@@ -155,7 +179,7 @@ def run(args) -> int:
                           overwrite=args.overwrite, wait=args.wait,
                           progress=Progress(args.quiet), dask=args.dask,
                           loader=_loader(src, args) if args.dask else None,
-                          backend=args.backend)
+                          backend=args.backend, store_layout=_store_layout(args))
     g = report.grid
     if report.how == "kept":
         print(f"{report.store}: --overwrite: the store has the same settings, so it is "

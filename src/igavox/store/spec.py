@@ -134,7 +134,7 @@ class StoreSpec:
         :mod:`igavox.store.pyramid`).
     shards : {"auto", "frame", "none", "legacy"}
         Chunking of each frame: ``"frame"`` one shard per frame of inner
-        ``chunks``\ ³ chunks, ``"none"`` one chunk per frame, ``"auto"``
+        ``chunks``-cubed chunks, ``"none"`` one chunk per frame, ``"auto"``
         shards frames of over 64 MiB; ``"legacy"`` (stores written before
         igavox recorded it): frames over 256 MiB as shards of z-slabs.
     chunks : int

@@ -129,7 +129,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                  check_memory: bool = True,
                  progress: Callable[[int, int, float], None] | None = None,
                  dask=None, loader: Callable[[], object] | None = None,
-                 backend: str = "cpu") -> RunReport:
+                 backend: str = "cpu", store_layout: dict | None = None) -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
     Parameters
@@ -170,6 +170,9 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         Where the ray stages run (:mod:`igavox.voxelize.cuda`).  Recorded in the
         store's parameters and in every frame record; a store may be resumed on
         another backend (the values agree to float rounding).
+    store_layout : dict, optional
+        ``levels``, ``shards``, ``chunks`` of the store (:class:`~igavox.store.StoreSpec`;
+        default: an automatic pyramid, automatic sharding).
 
     Returns
     -------
@@ -203,14 +206,16 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         return _run(model, path, options=options, frames=frames, mode=mode,
                     memory_limit=memory_limit, dtype=dtype, overwrite=overwrite, wait=wait,
                     check_memory=check_memory, progress=progress, dask=dask, loader=loader,
-                    backend=backend, started=started, compile_start=compile_start)
+                    backend=backend, started=started, compile_start=compile_start,
+                    store_layout=store_layout)
     finally:
         if started is not None:
             started.close()
 
 
 def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, wait,
-         check_memory, progress, dask, loader, backend, started, compile_start) -> RunReport:
+         check_memory, progress, dask, loader, backend, started, compile_start,
+         store_layout=None) -> RunReport:
     """:func:`run_voxelize` once its options are checked (and the cluster is starting)."""
     from ...version import __version__
     from ...store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
@@ -237,7 +242,8 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                     "backend": vox.backend_name},
         input_checksum=model_checksum(model), igavox_version=__version__,
         length_unit=str(model.metadata.get("length_unit", "")),
-        time_unit=str(model.metadata.get("time_unit", "")))
+        time_unit=str(model.metadata.get("time_unit", "")),
+        **{"levels": None, **(store_layout or {})})
     # memory: estimated from the grid, fields and mode before anything is allocated; a
     # sequential run writes one frame while it computes the next when two fit
     overlap = dask is None and len(frames) > 1
