@@ -19,6 +19,11 @@ def _stats(shot):
             "colours": int(len(np.unique((rgb[lit] // 16).astype(int), axis=0)))}
 
 
+def _full(layer):
+    """The full-resolution data of a layer (level 0 of a pyramid)."""
+    return layer.data[0] if layer.multiscale else layer.data
+
+
 def main(store, out_json, out_png):
     import napari
     viewer = napari.Viewer(show=True)    # a shown canvas: a hidden one renders black
@@ -30,7 +35,10 @@ def main(store, out_json, out_png):
             "shape": list(layer.data.shape), "scale": [float(s) for s in layer.scale],
             "translate": [float(s) for s in layer.translate],
             "units": [str(u) for u in layer.units], "visible": bool(layer.visible),
-            "frame1_sum": float(np.nansum(np.asarray(layer.data[1], dtype=np.float64)))}
+            "frame1_sum": float(np.nansum(np.asarray(_full(layer)[1], dtype=np.float64))),
+            "multiscale": bool(layer.multiscale),
+            "level_shapes": ([list(d.shape) for d in layer.data] if layer.multiscale
+                             else [list(layer.data.shape)])}
         if type(layer).__name__ == "Image":
             entry["contrast_limits"] = [float(c) for c in layer.contrast_limits]
             entry["colormap"] = layer.colormap.name
@@ -43,7 +51,7 @@ def main(store, out_json, out_png):
     report["defaults_last"] = _stats(viewer.screenshot(canvas_only=True))
     img = viewer.layers[0]
     img.colormap, img.rendering = "magma", "mip"
-    lo, hi = np.nanpercentile(np.asarray(img.data[-1]), [1, 99])
+    lo, hi = np.nanpercentile(np.asarray(_full(img)[-1]), [1, 99])
     img.contrast_limits = (float(lo), float(hi))
     viewer.layers[1].visible = False
     viewer.dims.ndisplay = 3

@@ -420,8 +420,8 @@ def test_a_lost_zarr_json_of_a_layout_1_store_is_rebuilt_without_checksums(
     from igavox.store import create as store_create
     real = store_create.codec_args
 
-    def old_codecs(shape, dtype):
-        args = real(shape, dtype)
+    def old_codecs(shape, dtype, *layout):
+        args = real(shape, dtype, *layout)
         args["compressors"] = [c for c in args["compressors"] if isinstance(c, BloscCodec)]
         return args
     monkeypatch.setattr(store_create, "codec_args", old_codecs)

@@ -25,7 +25,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 def test_napari_opens_the_store_as_time_series_with_labels(tmp_path):
     store = str(tmp_path / "heart.zarr")
     assert main(["voxelize", "demo:heart", "-r", "40", "--frames", "0:60:20", "-o", store,
-                 "--quiet"]) == 0
+                 "--levels", "3", "--quiet"]) == 0
     import zarr
     root = zarr.open_group(store, mode="r")
     spec = root.attrs["igavox"]["spec"]
@@ -46,6 +46,10 @@ def test_napari_opens_the_store_as_time_series_with_labels(tmp_path):
     for layer in rep["layers"]:
         assert layer["shape"] == [T, Z, Y, X]
         np.testing.assert_allclose(layer["scale"], [dt, h, h, h], rtol=1e-12)
+        # the pyramid: three levels, each 2x coarser (ceil of odd sizes)
+        assert layer["multiscale"]
+        assert layer["level_shapes"] == [[T] + [-(-n // 2 ** lev) for n in (Z, Y, X)]
+                                         for lev in range(3)]
     img, lab = kinds["Image"], kinds["Labels"]
     assert "patches" in lab["name"]
     # the layers hold the store's data: frame 1 of the first field and of the labels
