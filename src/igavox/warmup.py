@@ -138,7 +138,8 @@ def _steps(tmp: str):
         from .store.pyramid import downsample_labels, downsample_mean
         for dtype in (np.uint16, np.uint32):
             downsample_labels(np.ones((3, 2, 5), dtype))
-        downsample_mean(np.ones((3, 2, 5), np.float32))
+        for dtype in (np.float32, np.float16):
+            downsample_mean(np.ones((3, 2, 5), dtype))
 
     def large_field_ranges():
         # info reduces a field frame of more than 65,536 values (the aorta's) with a

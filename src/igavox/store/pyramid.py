@@ -134,6 +134,39 @@ def _mean_kernel(src, out):
                 out[k, j, i] = s / n if n else np.nan
 
 
+@njit(cache=True, parallel=True, error_model="numpy")
+def _mean_half_kernel(bits, table, out):
+    """:func:`_mean_kernel` of float16 values given as their bits (``table``: bits -> value)."""
+    Z, Y, X = bits.shape
+    cz, cy, cx = out.shape
+    for k in prange(cz):
+        for j in range(cy):
+            for i in range(cx):
+                s, n = 0.0, 0
+                for dz in range(2):
+                    z = 2 * k + dz
+                    if z >= Z:
+                        continue
+                    for dy in range(2):
+                        y = 2 * j + dy
+                        if y >= Y:
+                            continue
+                        for dx in range(2):
+                            x = 2 * i + dx
+                            if x < X:
+                                v = table[bits[z, y, x]]
+                                if v == v:
+                                    s += v
+                                    n += 1
+                out[k, j, i] = s / n if n else np.nan
+
+
+#: the float32 value of every float16 bit pattern (numba has no float16 on the CPU, and
+#: NumPy's float16 to float32 conversion of a 256R frame took longer than the mean)
+_HALF_VALUES = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16
+                                                                          ).astype(np.float32)
+
+
 def downsample_labels(labels: np.ndarray) -> np.ndarray:
     """One level coarser labels (rule in the module docstring).
 
@@ -166,9 +199,12 @@ def downsample_mean(values: np.ndarray, dtype=None) -> np.ndarray:
     -------
     (ceil(Z/2), ceil(Y/2), ceil(X/2)) array
     """
-    src = np.ascontiguousarray(values, dtype=np.float32)   # numba has no CPU float16
-    out = np.empty(level_shape(src.shape, 1), np.float64)
-    _mean_kernel(src, out)
+    values = np.asarray(values)
+    out = np.empty(level_shape(values.shape, 1), np.float64)
+    if values.dtype == np.float16:
+        _mean_half_kernel(np.ascontiguousarray(values).view(np.uint16), _HALF_VALUES, out)
+    else:
+        _mean_kernel(np.ascontiguousarray(values, dtype=np.float32), out)
     return out.astype(dtype or values.dtype)
 
 
