@@ -29,7 +29,8 @@ __all__ = ["warmup", "igavox_dispatchers", "signatures", "SIGNATURES_FILE", "LAB
 SIGNATURES_FILE = os.path.join(os.path.dirname(__file__), "kernel_signatures.json")
 
 #: Kernels whose label arrays are uint16, or uint32 for models of 65,535 patches or more.
-LABEL_KERNELS = ("igavox.voxelize.rays.infill.infill", "igavox.voxelize.rays.invert.invert_rays")
+LABEL_KERNELS = ("igavox.voxelize.rays.infill.infill", "igavox.voxelize.rays.invert.invert_rays",
+                 "igavox.store.pyramid._labels_kernel")
 
 
 def igavox_dispatchers() -> dict:
@@ -136,8 +137,7 @@ def _steps(tmp: str):
         # the demos' warm-up grids are too small for a pyramid: the level kernels here,
         # for every label dtype and the fields (float16 ones go through float32)
         from .store.pyramid import downsample_labels, downsample_mean
-        for dtype in (np.uint16, np.uint32):
-            downsample_labels(np.ones((3, 2, 5), dtype))
+        downsample_labels(np.ones((3, 2, 5), np.uint16))    # (uint32: the twins below)
         for dtype in (np.float32, np.float16):
             downsample_mean(np.ones((3, 2, 5), dtype))
 
