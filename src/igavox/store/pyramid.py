@@ -25,26 +25,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .spec import LABELS_PATH
+from .spec import COARSEST, LABELS_PATH, auto_levels
 
 __all__ = ["auto_levels", "level_shape", "level_path", "split_level", "downsample_labels",
            "downsample_mean", "downsample_labels_reference", "downsample_mean_reference",
-           "pyramid", "COARSEST"]
-
-#: the automatic pyramid stops once the longest side is at most this many voxels
-COARSEST = 64
-
-
-def auto_levels(shape) -> int:
-    """Levels so that the coarsest has at most :data:`COARSEST` voxels on its longest side.
-
-    The coarsest then has 33 to 64 voxels there (1 level when the grid is that small).
-    """
-    n, levels = max(int(s) for s in shape), 1
-    while n > COARSEST:
-        n, levels = -(-n // 2), levels + 1
-    return levels
-
+           "pyramid", "n_levels_of", "COARSEST"]
 
 def level_shape(shape, level: int) -> tuple[int, ...]:
     """``(Z, Y, X)`` of ``level`` of a level-0 grid ``shape``: ``ceil(n / 2**level)`` each."""

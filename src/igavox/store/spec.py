@@ -30,6 +30,22 @@ def labels_dtype_for(n_patches: int) -> str:
     return "uint16" if int(n_patches) < 65535 else "uint32"
 
 
+#: the automatic pyramid stops once the longest side is at most this many voxels
+COARSEST = 64
+
+
+def auto_levels(shape) -> int:
+    """Levels so that the coarsest has at most :data:`COARSEST` voxels on its longest side.
+
+    The coarsest then has 33 to 64 voxels there (1 level when the grid is that small;
+    the levels themselves: :mod:`igavox.store.pyramid`).
+    """
+    n, levels = max(int(s) for s in shape), 1
+    while n > COARSEST:
+        n, levels = -(-n // 2), levels + 1
+    return levels
+
+
 def _jsonable(value, what: str):
     try:
         return json.loads(json.dumps(value, default=_json_default, allow_nan=False))
@@ -194,7 +210,6 @@ class StoreSpec:
         put("store_xi", bool(self.store_xi))
         put("store_flags", bool(self.store_flags or self.store_xi))
         if self.levels is None:
-            from .pyramid import auto_levels
             put("levels", auto_levels(g.shape))
         if type(self.levels) is not int or self.levels < 1:   # noqa: E721 (bool is not)
             raise IgavoxError(f"levels must be a positive integer, not {self.levels!r}")
