@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 from dataclasses import dataclass, field as dc_field
 from typing import Any, Mapping, Sequence
 
@@ -44,6 +45,16 @@ def auto_levels(shape) -> int:
     while n > COARSEST:
         n, levels = -(-n // 2), levels + 1
     return levels
+
+
+def _integer(value, what: str) -> int:
+    """An integer (NumPy's too), not a bool or a float."""
+    if isinstance(value, bool):
+        raise IgavoxError(f"{what} must be an integer, not {value!r}")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise IgavoxError(f"{what} must be an integer, not {value!r}") from None
 
 
 def _jsonable(value, what: str):
@@ -211,7 +222,9 @@ class StoreSpec:
         put("store_flags", bool(self.store_flags or self.store_xi))
         if self.levels is None:
             put("levels", auto_levels(g.shape))
-        if type(self.levels) is not int or self.levels < 1:   # noqa: E721 (bool is not)
+        put("levels", _integer(self.levels, "levels"))
+        put("chunks", _integer(self.chunks, "chunks"))
+        if self.levels < 1:
             raise IgavoxError(f"levels must be a positive integer, not {self.levels!r}")
         if self.levels > 1 and -(-max(g.shape) // (1 << (self.levels - 2))) < 2:
             raise IgavoxError(f"{self.levels} levels: the grid {g.shape} has a single "
@@ -219,7 +232,7 @@ class StoreSpec:
         if self.shards not in SHARD_MODES:
             raise IgavoxError(f"shards must be one of {', '.join(SHARD_MODES)}, not "
                               f"{self.shards!r}")
-        if type(self.chunks) is not int or not 8 <= self.chunks <= 1024:
+        if not 8 <= self.chunks <= 1024:
             raise IgavoxError(f"chunks must be an integer from 8 to 1024, not {self.chunks!r}")
 
     @property
