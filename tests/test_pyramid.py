@@ -345,3 +345,15 @@ def test_voxelize_levels_option(tmp_path):
     assert check_store(out, deep=True).problems == []
     assert main(["voxelize", "demo:cube", "-r", "20", "--quiet", "--levels", "0",
                  "-o", str(tmp_path / "w.zarr")]) != 0
+
+
+def test_repair_rebuilds_a_lost_level_array_json(tmp_path):
+    path = build(str(tmp_path / "j.zarr"))
+    f = os.path.join(path, "levels", "1", "fields", "q", "zarr.json")
+    original = open(f, "rb").read()
+    os.remove(f)
+    (p,) = check_store(path).problems
+    assert p.key == "levels/1/fields/q/zarr.json" and "missing" in p.what
+    rep = check_store(path, repair=True)
+    assert rep.problems and open(f, "rb").read() == original
+    assert check_store(path, deep=True).problems == []
