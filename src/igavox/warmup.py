@@ -29,7 +29,8 @@ __all__ = ["warmup", "igavox_dispatchers", "signatures", "SIGNATURES_FILE", "LAB
 SIGNATURES_FILE = os.path.join(os.path.dirname(__file__), "kernel_signatures.json")
 
 #: Kernels whose label arrays are uint16, or uint32 for models of 65,535 patches or more.
-LABEL_KERNELS = ("igavox.voxelize.rays.infill.infill", "igavox.voxelize.rays.invert.invert_rays")
+LABEL_KERNELS = ("igavox.voxelize.rays.infill.infill", "igavox.voxelize.rays.invert.invert_rays",
+                 "igavox.store.pyramid._labels_kernel")
 
 
 def igavox_dispatchers() -> dict:
@@ -156,6 +157,14 @@ def _steps(tmp: str):
         net = BezierMesh(m).extract(m.control_points(0)).elements[0][0]
         _refine_one(np.ascontiguousarray(net), 1.0, 1e-9, 12)
 
+    def pyramid_levels():
+        # the demos' warm-up grids are too small for a pyramid: the level kernels here,
+        # for every label dtype and the fields (float16 ones go through float32)
+        from .store.pyramid import downsample_labels, downsample_mean
+        downsample_labels(np.ones((3, 2, 5), np.uint16))    # (uint32: the twins below)
+        for dtype in (np.float32, np.float16):
+            downsample_mean(np.ones((3, 2, 5), dtype))
+
     def large_field_ranges():
         # info reduces a field frame of more than 65,536 values (the aorta's) with a
         # kernel; no demo of the steps below has one
@@ -165,6 +174,7 @@ def _steps(tmp: str):
 
     steps += [("fold check subdivision", fold_subdivision),
               ("info, a large field", large_field_ranges),
+              ("store pyramid levels", pyramid_levels),
               ("voxelize --store-xi, float16", xi_store), ("fields add", add),
               ("render", render), ("render isosurface", render_iso),
               ("viewer payloads", viewer), ("viewer sections", sections)]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 from dataclasses import dataclass, field as dc_field
 from typing import Any, Mapping, Sequence
 
@@ -28,6 +29,32 @@ LABELS_PATH = "labels/patches/0"   # an OME-NGFF label image (``labels`` is rese
 def labels_dtype_for(n_patches: int) -> str:
     """``"uint16"`` when patch + 1 fits (``n_patches < 65535``), else ``"uint32"``."""
     return "uint16" if int(n_patches) < 65535 else "uint32"
+
+
+#: the automatic pyramid stops once the longest side is at most this many voxels
+COARSEST = 64
+
+
+def auto_levels(shape) -> int:
+    """Levels so that the coarsest has at most :data:`COARSEST` voxels on its longest side.
+
+    The coarsest then has 33 to 64 voxels there (1 level when the grid is that small;
+    the levels themselves: :mod:`igavox.store.pyramid`).
+    """
+    n, levels = max(int(s) for s in shape), 1
+    while n > COARSEST:
+        n, levels = -(-n // 2), levels + 1
+    return levels
+
+
+def _integer(value, what: str) -> int:
+    """An integer (NumPy's too), not a bool or a float."""
+    if isinstance(value, bool):
+        raise IgavoxError(f"{what} must be an integer, not {value!r}")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise IgavoxError(f"{what} must be an integer, not {value!r}") from None
 
 
 def _jsonable(value, what: str):
@@ -128,6 +155,17 @@ class StoreSpec:
         The version that created the store (default: this one; not compared).
     length_unit, time_unit : str
         Units of the grid and of ``times`` (for the OME axes; may be empty).
+    levels : int or None
+        Resolution levels of the labels and fields (1: no pyramid; ``None``:
+        automatic, down to 33-64 voxels on the longest side; see
+        :mod:`igavox.store.pyramid`).
+    shards : {"auto", "frame", "none", "legacy"}
+        Chunking of each frame: ``"frame"`` one shard per frame of inner
+        ``chunks``-cubed chunks, ``"none"`` one chunk per frame, ``"auto"``
+        shards frames of over 64 MiB; ``"legacy"`` (stores written before
+        igavox recorded it): frames over 256 MiB as shards of z-slabs.
+    chunks : int
+        Edge of a shard's inner chunks in voxels (clipped to the grid).
     """
 
     grid: VoxelGrid
@@ -142,6 +180,9 @@ class StoreSpec:
     igavox_version: str = ""
     length_unit: str = ""
     time_unit: str = ""
+    levels: int | None = 1
+    shards: str = "auto"
+    chunks: int = 128
 
     def __post_init__(self):
         put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
@@ -179,6 +220,20 @@ class StoreSpec:
                               f"not {self.labels_dtype!r}")
         put("store_xi", bool(self.store_xi))
         put("store_flags", bool(self.store_flags or self.store_xi))
+        if self.levels is None:
+            put("levels", auto_levels(g.shape))
+        put("levels", _integer(self.levels, "levels"))
+        put("chunks", _integer(self.chunks, "chunks"))
+        if self.levels < 1:
+            raise IgavoxError(f"levels must be a positive integer, not {self.levels!r}")
+        if self.levels > 1 and -(-max(g.shape) // (1 << (self.levels - 2))) < 2:
+            raise IgavoxError(f"{self.levels} levels: the grid {g.shape} has a single "
+                              f"voxel already at level {self.levels - 2}")
+        if self.shards not in SHARD_MODES:
+            raise IgavoxError(f"shards must be one of {', '.join(SHARD_MODES)}, not "
+                              f"{self.shards!r}")
+        if not 8 <= self.chunks <= 1024:
+            raise IgavoxError(f"chunks must be an integer from 8 to 1024, not {self.chunks!r}")
 
     @property
     def n_frames(self) -> int:
@@ -191,7 +246,10 @@ class StoreSpec:
                 "store_flags": self.store_flags,
                 "parameters": dict(self.parameters), "input_checksum": self.input_checksum,
                 "igavox_version": self.igavox_version, "length_unit": self.length_unit,
-                "time_unit": self.time_unit}
+                "time_unit": self.time_unit,
+                # stores written before these keys read them as levels 1, shards "legacy"
+                **({} if self.shards == "legacy" else {
+                    "levels": self.levels, "shards": self.shards, "chunks": self.chunks})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "StoreSpec":
@@ -206,7 +264,9 @@ class StoreSpec:
                        input_checksum=str(d.get("input_checksum", "")),
                        igavox_version=str(d.get("igavox_version", "")),
                        length_unit=str(d.get("length_unit", "")),
-                       time_unit=str(d.get("time_unit", "")))
+                       time_unit=str(d.get("time_unit", "")),
+                       levels=d.get("levels", 1), shards=d.get("shards", "legacy"),
+                       chunks=d.get("chunks", 128))
         except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise IgavoxError(f"malformed store spec ({type(exc).__name__}: {exc})") from None
 
@@ -239,7 +299,9 @@ class StoreSpec:
                     f"{n} {k}: stored {fa[n][k]!r}, requested {fb[n][k]!r}"
                     for n in fa for k in fa[n] if fa[n][k] != fb[n][k]) + ")")
         for key, what in (("labels_dtype", "labels dtype"), ("store_xi", "xi setting"),
-                          ("length_unit", "length unit"), ("time_unit", "time unit")):
+                          ("length_unit", "length unit"), ("time_unit", "time unit"),
+                          ("levels", "number of levels"), ("shards", "sharding"),
+                          ("chunks", "shard chunk size")):
             a, b = getattr(self, key), getattr(other, key)
             if a != b:
                 out.append(f"a different {what} (stored {a!r}, requested {b!r})")
@@ -259,6 +321,8 @@ class StoreSpec:
 #: parameters that may differ when a store is resumed: the backend changes no value
 #: beyond float rounding (a run started on a GPU may finish on the CPU)
 RESUME_NEUTRAL_PARAMETERS = ("backend",)
+#: how frames are chunked (see StoreSpec.shards)
+SHARD_MODES = ("auto", "frame", "none", "legacy")
 
 
 # ---------------------------------------------------------------- layout
