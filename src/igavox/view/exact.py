@@ -17,6 +17,7 @@ import numpy as np
 
 from ..derived import derive
 from ..errors import IgavoxError
+from .. import linalg
 from ..spline.evaluate import evaluate_volume
 
 __all__ = ["ModelPoint", "check_model"]
@@ -133,13 +134,13 @@ class ModelPoint:
             f, J = self._eval(p, t, u[None], derivatives=True)
             r = f[0] - x
             if scale is None:
-                scale = max(float(np.max(np.abs(J[0]) @ width)), 1e-300)
-            if float(np.sqrt(r @ r)) <= 1e-13 * scale:
+                scale = max(float(np.max(linalg.matvec(np.abs(J[0]), width))), 1e-300)
+            if float(np.sqrt(linalg.dot(r, r))) <= 1e-13 * scale:
                 break
-            try:
-                du = -np.linalg.solve(J[0], r)
-            except np.linalg.LinAlgError:
+            # 3x3 by the adjugate (no LAPACK: results that no thread count changes)
+            if not abs(float(linalg.det3(J[0]))) > 0:
                 return None
+            du = -linalg.matvec(linalg.inv3(J[0]), r)
             if not np.all(np.isfinite(du)):
                 return None
             u_new = np.clip(u + du, dom[:, 0] - 0.05 * width, dom[:, 1] + 0.05 * width)
@@ -149,7 +150,7 @@ class ModelPoint:
             u = u_new
         f = self._eval(p, t, np.clip(u, dom[:, 0], dom[:, 1])[None])[0]
         r = f - x
-        ok = float(np.sqrt(r @ r)) <= 1e-9 * (scale or 1.0)
+        ok = float(np.sqrt(linalg.dot(r, r))) <= 1e-9 * (scale or 1.0)
         inside = np.all(u >= dom[:, 0] - _DOMAIN_TOL * width) and \
             np.all(u <= dom[:, 1] + _DOMAIN_TOL * width)
         return np.clip(u, dom[:, 0], dom[:, 1]) if ok and inside else None

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import IgavoxError
+from .. import linalg
 from ..view.probe import Prober
 from ..view.tables import label_table, transfer_function, visible_patches
 from .data import BadRequest, StoreSource
@@ -66,13 +67,13 @@ def first_opaque(spec, grid, labels, values, origin, direction, n_patches: int):
     (3,) float64 or None
     """
     d = np.asarray(direction, np.float64)
-    n = float(np.sqrt(d @ d))
+    n = float(np.sqrt(linalg.dot(d, d)))
     if not n > 0:
         return None
     d = d / n
     hit = _volume_hit(spec, grid, labels, values, origin, d, n_patches) if spec.volume \
         else None
-    best = None if hit is None else float((hit - origin) @ d)
+    best = None if hit is None else float(linalg.dot(hit - origin, d))
     for s in _slice_hits(spec, grid, labels, origin, d, n_patches):
         if best is None or s < best:
             best, hit = s, origin + s * d
@@ -91,7 +92,7 @@ def _drawn(spec, grid, labels, pts, n_patches):
     ok[ok] &= vis[lab[ok]] > 0
     for p in spec.planes:
         if p.enabled and p.mode == "clip":
-            ok &= (pts - np.asarray(p.point)) @ np.asarray(p.normal, np.float64) >= 0
+            ok &= linalg.dot(pts - np.asarray(p.point), np.asarray(p.normal, np.float64)) >= 0
     return ok, ijk, lab
 
 
@@ -99,10 +100,10 @@ def _slice_hits(spec, grid, labels, origin, d, n_patches):
     out = []
     for p in spec.planes:
         nrm = np.asarray(p.normal, np.float64)
-        den = float(d @ nrm)
+        den = float(linalg.dot(d, nrm))
         if not (p.enabled and p.mode == "slice" and p.opacity > 0) or den == 0:
             continue
-        s = float((np.asarray(p.point) - origin) @ nrm) / den
+        s = float(linalg.dot(np.asarray(p.point) - origin, nrm)) / den
         if s > 0 and _drawn(spec, grid, labels, (origin + s * d)[None], n_patches)[0][0]:
             out.append(s)
     return out

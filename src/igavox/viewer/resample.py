@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .. import linalg
+
 __all__ = ["histogram", "resample_plane", "plane_axes", "NEAREST", "LINEAR"]
 
 #: sampling of :func:`resample_plane`
@@ -76,10 +78,10 @@ def plane_axes(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     about 25 degrees of z) made orthogonal to ``n``, ``u = v x n``: normal z gives
     u = x, v = y; normal x gives u = y, v = z; normal y gives u = -x, v = z."""
     n = np.asarray(normal, np.float64)
-    n = n / np.linalg.norm(n)
+    n = n / linalg.norm(n)
     up = np.array([0.0, 1.0, 0.0]) if abs(n[2]) > 0.9 else np.array([0.0, 0.0, 1.0])
-    v = up - (up @ n) * n
-    v /= np.linalg.norm(v)
+    v = up - linalg.dot(up, n) * n
+    v /= linalg.norm(v)
     u = np.cross(v, n)
     return n, u, v
 
@@ -159,7 +161,7 @@ def resample_plane(values: np.ndarray, grid, *, origin, normal, size, spacing=No
     h = float(grid.spacing)
     ext = np.asarray(grid.shape, np.float64) * h          # box edges (x, y, z)
     if spacing is None:
-        spacing = max(np.abs(u) @ ext / W, np.abs(v) @ ext / H)
+        spacing = max(linalg.dot(np.abs(u), ext) / W, linalg.dot(np.abs(v), ext) / H)
     s = float(spacing)
     o = np.asarray(origin, np.float64)
     corner = o - 0.5 * W * s * u + 0.5 * H * s * v

@@ -27,6 +27,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ... import linalg
 from ...errors import ModelError, where
 from ...model import Patch, _validate_patch
 from ...spline.basis import basis_functions, find_spans
@@ -87,6 +88,29 @@ def _patch_topologies(topo, nut, loc: str) -> list:
                      "exactly")
 
 
+
+def _least_squares_operators(B: np.ndarray) -> np.ndarray:
+    """``(B^T B)^-1 B^T`` of each element's basis values ``B`` (E, G, L): (E, L, G).
+
+    The normal equations through :mod:`igavox.linalg` (no LAPACK, so that no
+    thread count changes a bit of the control points a worker rebuilds), once per
+    distinct matrix: the elements of a uniform mesh share a handful.  The fit's
+    residual is checked by the caller, so ill-conditioning cannot pass unseen.
+    """
+    E = B.shape[0]
+    flat = B.reshape(E, -1)
+    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
+    ops = np.empty((len(uniq), B.shape[2], B.shape[1]))
+    for k, row in enumerate(uniq):
+        b = row.reshape(B.shape[1:])
+        bt = np.ascontiguousarray(b.T)
+        try:
+            ops[k] = linalg.matmul(linalg.inv(linalg.matmul(bt, b)), bt)
+        except ValueError:
+            raise ModelError("the spline basis is singular on an element's sample "
+                             "points (too few points for its degree)") from None
+    return ops[inverse.reshape(-1)]
+
 class _PatchPlan:
     """One patch: its Patch, a Gauss sample and the per-element solve."""
 
@@ -141,7 +165,7 @@ class _PatchPlan:
         nu, nv, nw = (d + 1 for d in degrees)
         B = np.einsum("egi,egj,egk->egijk", *local).reshape(E, G, nu * nv * nw)
         self.B = B
-        self.pinv = np.linalg.pinv(B)                          # (E, L, G)
+        self.pinv = _least_squares_operators(B)                # (E, L, G)
         ii, jj, kk = np.meshgrid(np.arange(nu), np.arange(nv), np.arange(nw), indexing="ij")
         gu = first[0][:, None] + ii.reshape(-1)[None]
         gv = first[1][:, None] + jj.reshape(-1)[None]
@@ -159,9 +183,9 @@ class _PatchPlan:
     def control(self, values: np.ndarray, what: str) -> np.ndarray:
         """Values ``(n_points, C)`` at the sample to the exact control grid (nu, nv, nw, C)."""
         Fv = values[self.rows]                                 # (E, G, C)
-        P = self.pinv @ Fv                                     # (E, L, C)
+        P = linalg.matmul(self.pinv, Fv)                       # (E, L, C)
         scale = max(float(np.abs(Fv).max()), 1e-300)
-        res = float(np.abs(self.B @ P - Fv).max())
+        res = float(np.abs(linalg.matmul(self.B, P) - Fv).max())
         n = self.patch.n_control_points
         C = Fv.shape[-1]
         acc = np.zeros((n, C))
