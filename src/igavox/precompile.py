@@ -76,7 +76,7 @@ def planned(group: str = "voxelize", *, uint32: bool = False) -> list[tuple[str,
     ``uint32``: include the label kernels' uint32 twins (models of 65,535 patches
     or more; otherwise those compile on first use).
     """
-    from .warmup import LABEL_KERNELS as label_kernels, SIGNATURES_FILE
+    from .signature_list import LABEL_KERNELS as label_kernels, SIGNATURES_FILE
     with open(SIGNATURES_FILE) as fh:
         sigs = json.load(fh)
     prefixes, skip = GROUPS[group], EXCLUDED.get(group, ())

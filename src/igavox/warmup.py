@@ -25,12 +25,7 @@ import numpy as np
 
 __all__ = ["warmup", "igavox_dispatchers", "signatures", "SIGNATURES_FILE", "LABEL_KERNELS"]
 
-#: Every signature each kernel is compiled for (written by ``python -m igavox.warmup --write``).
-SIGNATURES_FILE = os.path.join(os.path.dirname(__file__), "kernel_signatures.json")
-
-#: Kernels whose label arrays are uint16, or uint32 for models of 65,535 patches or more.
-LABEL_KERNELS = ("igavox.voxelize.rays.infill.infill", "igavox.voxelize.rays.invert.invert_rays",
-                 "igavox.store.pyramid._labels_kernel")
+from .signature_list import LABEL_KERNELS, SIGNATURES_FILE  # noqa: E402
 
 
 def igavox_dispatchers() -> dict:

@@ -223,3 +223,43 @@ class Probes:
             if type(exc) is IgavoxError:       # the probe's own refusals: the request's fault
                 raise BadRequest(str(exc)) from None
             raise
+
+
+def add_routes(app, probes: Probes, pool) -> None:
+    """Add ``/api/probe``, ``/api/probe/series`` and ``/api/pick`` to the viewer's aiohttp
+    ``app``; the work runs in ``pool`` (the server's frame threads)."""
+    import asyncio
+
+    from aiohttp import web
+
+    from .http import coordinate, json_body, query
+
+    def point(request):
+        return [coordinate(request, k) for k in ("x", "y", "z")]
+
+    def follow(request) -> bool:
+        f = query(request, "follow", "0")
+        if f not in ("0", "1"):
+            raise BadRequest(f"follow must be 0 or 1, not {f[:40]!r}")
+        return f == "1"
+
+    async def run(fn, *args):
+        return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
+
+    async def probe(request):
+        p, t, f = point(request), query(request, "t"), follow(request)
+        return web.json_response(await run(probes.record, p, t, f))
+
+    async def probe_series(request):
+        p, f = point(request), follow(request)
+        names = query(request, "fields", required=False)
+        names = None if names is None else [n for n in names.split(",") if n]
+        return web.json_response({"exact": probes.exact,
+                                  "records": await run(probes.series, p, f, names)})
+
+    async def pick(request):
+        return web.json_response(await run(probes.pick, await json_body(request)))
+
+    app.router.add_get("/api/probe", probe)
+    app.router.add_get("/api/probe/series", probe_series)
+    app.router.add_post("/api/pick", pick)

@@ -54,9 +54,9 @@ from . import views
 from ..view.spec import ViewSpec
 from .data import MAX_LEVEL, BadRequest, NotFound, Stale, StoreSource
 from .guard import GUARD, Guard, guard, is_loopback, new_token
-from .http import (MAX_BODY, ViewConflict, binary, bits, coordinate, errors, integer,
+from .http import (MAX_BODY, ViewConflict, binary, bits, errors, integer,
                    json_body, protocol_logger, query, size)
-from .probing import Probes
+from .probing import Probes, add_routes as add_probe_routes
 from .sections import add_routes as add_section_routes
 
 __all__ = ["make_app", "ViewerServer", "STATIC_TYPES"]
@@ -170,6 +170,34 @@ def _read_file(path: str) -> bytes:
         return fh.read()
 
 
+def _raw_files(source, pool):
+    """The handler of ``/store/{tail}``: the store's own files (its chunks and metadata,
+    for readers that speak Zarr), as of one version of the store."""
+
+    async def raw(request):
+        loop = asyncio.get_running_loop()
+        for _ in range(_TRIES):
+            v = source.version()
+            path = source.file(request.match_info["tail"], request.raw_path.split("?")[0])
+            try:
+                body = await loop.run_in_executor(pool, _read_file, path)
+            except OSError:
+                source.check(v)       # vanished with a change of the store: Stale, 503
+                raise NotFound(f"{source.name}: no file "
+                               f"{request.match_info['tail'][:60]!r}") from None
+            try:
+                source.check(v)
+            except Stale:
+                continue
+            kind = "application/json" if path.endswith(".json") else "application/octet-stream"
+            return web.Response(body=body, content_type=kind,
+                                headers={"Cache-Control": "no-store",
+                                         "X-Igavox-Generation": str(v.generation)})
+        raise Stale(f"{source.name}: the store kept changing while it was read; try again")
+
+    return raw
+
+
 def make_app(store, *, view=None, warm: bool = True, model=None,
              token: str | None = None) -> web.Application:
     """The viewer's aiohttp application for one store.
@@ -267,52 +295,7 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     async def occ(request):
         return binary(request, *await payloads.get("occupancy", query(request, "t")))
 
-    async def raw(request):
-        loop = asyncio.get_running_loop()
-        for _ in range(_TRIES):
-            v = source.version()
-            path = source.file(request.match_info["tail"], request.raw_path.split("?")[0])
-            try:
-                body = await loop.run_in_executor(frames.pool, _read_file, path)
-            except OSError:
-                source.check(v)       # vanished with a change of the store: Stale, 503
-                raise NotFound(f"{source.name}: no file "
-                               f"{request.match_info['tail'][:60]!r}") from None
-            try:
-                source.check(v)
-            except Stale:
-                continue
-            kind = "application/json" if path.endswith(".json") else "application/octet-stream"
-            return web.Response(body=body, content_type=kind,
-                                headers={"Cache-Control": "no-store",
-                                         "X-Igavox-Generation": str(v.generation)})
-        raise Stale(f"{source.name}: the store kept changing while it was read; try again")
-
-    def point(request):
-        return [coordinate(request, k) for k in ("x", "y", "z")]
-
-    def follow(request) -> bool:
-        f = query(request, "follow", "0")
-        if f not in ("0", "1"):
-            raise BadRequest(f"follow must be 0 or 1, not {f[:40]!r}")
-        return f == "1"
-
-    async def run(fn, *args):
-        return await asyncio.get_running_loop().run_in_executor(frames.pool, fn, *args)
-
-    async def probe(request):
-        p, t, f = point(request), query(request, "t"), follow(request)
-        return web.json_response(await run(probes.record, p, t, f))
-
-    async def probe_series(request):
-        p, f = point(request), follow(request)
-        names = query(request, "fields", required=False)
-        names = None if names is None else [n for n in names.split(",") if n]
-        return web.json_response({"exact": probes.exact,
-                                  "records": await run(probes.series, p, f, names)})
-
-    async def pick(request):
-        return web.json_response(await run(probes.pick, await json_body(request)))
+    raw = _raw_files(source, frames.pool)
 
     async def favicon(request):
         return web.Response(status=204)
@@ -329,9 +312,7 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     app.router.add_get("/api/frame", frame)
     app.router.add_get("/api/labels", labels)
     app.router.add_get("/api/occupancy", occ)
-    app.router.add_get("/api/probe", probe)
-    app.router.add_get("/api/probe/series", probe_series)
-    app.router.add_post("/api/pick", pick)
+    add_probe_routes(app, probes, frames.pool)        # /api/probe, /api/probe/series, /api/pick
     app.router.add_get("/store/{tail:.*}", raw)
     add_section_routes(app, source, frames.pool)      # /api/histogram, /api/slice
 
