@@ -163,6 +163,9 @@ class ClusterStart:
     """
 
     def __init__(self, spec, *, loader=None):
+        # imported here, on the caller's thread: a Ctrl-C in the middle of an import on
+        # two threads at once can leave a module lock held and hang both
+        _import_distributed()
         self.spec = spec
         self.loader = loader
         self._stack = contextlib.ExitStack()
@@ -197,8 +200,16 @@ class ClusterStart:
             raise self._error
         return self._result
 
-    def close(self) -> None:
-        self._join()
+    def close(self, *, stopped: bool = False) -> None:
+        """Shut the cluster down.  ``stopped`` (Ctrl-C, an error): wait at most a few
+        seconds for a start still under way; a local cluster's processes end with this
+        one anyway."""
+        if stopped:
+            self._thread.join(timeout=5.0)
+            if self._thread.is_alive():
+                return
+        else:
+            self._join()
         self._stack.close()
 
 
@@ -280,7 +291,8 @@ def worker_cache_info() -> dict[str, int]:
 
 def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
                     loader: Callable[[], Any] | None, totals: dict,
-                    tick: Callable[[], None], started: ClusterStart | None = None) -> dict:
+                    tick: Callable[[], None], started: ClusterStart | None = None,
+                    on_ready: Callable[[], None] | None = None) -> dict:
     """Driver: voxelize the ``pending`` stored frames on a Dask cluster into ``store``.
 
     Parameters
@@ -302,6 +314,8 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
         Called after each committed frame.
     started : ClusterStart, optional
         The cluster of ``dask``, started (and warmed) beforehand; closed by the caller.
+    on_ready : callable, optional
+        Called once the cluster is up (the frames' clock starts there).
 
     Returns
     -------
@@ -332,9 +346,13 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
         if started is not None:
             client, where = started.get()
             info.update(started.seconds, waited_for_cluster_seconds=time.perf_counter() - t0)
+            if on_ready is not None:
+                on_ready()
         else:
             client, where = stack.enter_context(_client(dask))
             info["cluster_start_seconds"] = time.perf_counter() - t0
+            if on_ready is not None:
+                on_ready()
         info.update(where)
         model_ref = None
         if loader is None:

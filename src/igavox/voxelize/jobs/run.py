@@ -197,20 +197,47 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                               "run the CPU kernels)")
     compile_start = compile_seconds()   # numba compiles (a first run) book apart
     started = None
-    if dask is not None:
+    if dask is not None and _may_have_work(path, frames, wait):
         # the cluster starts and its workers load the kernels (and the model) while
         # this process builds the grid and the tables
         from .distributed import ClusterStart
         started = ClusterStart(dask, loader=loader)
     try:
-        return _run(model, path, options=options, frames=frames, mode=mode,
-                    memory_limit=memory_limit, dtype=dtype, overwrite=overwrite, wait=wait,
-                    check_memory=check_memory, progress=progress, dask=dask, loader=loader,
-                    backend=backend, started=started, compile_start=compile_start,
-                    store_layout=store_layout)
-    finally:
+        report = _run(model, path, options=options, frames=frames, mode=mode,
+                      memory_limit=memory_limit, dtype=dtype, overwrite=overwrite, wait=wait,
+                      check_memory=check_memory, progress=progress, dask=dask,
+                      loader=loader, backend=backend, started=started,
+                      compile_start=compile_start, store_layout=store_layout)
+    except BaseException:
         if started is not None:
-            started.close()
+            started.close(stopped=True)
+        raise
+    if started is not None:
+        started.close()
+    return report
+
+
+def _may_have_work(path, frames, wait: bool) -> bool:
+    """Whether a run into ``path`` may have frames to write: not when a store there is
+    complete with as many frames, or held by another writer (refused at once unless
+    ``wait``).  A quick look, before a cluster is started for nothing."""
+    from ...store import VoxelStore
+    from ...store.lock import StoreLock, StoreLockedError
+    if not os.path.isdir(path):
+        return True
+    try:
+        if not wait:
+            try:
+                StoreLock(path).acquire().release()
+            except StoreLockedError:
+                return False
+        store = VoxelStore.open(path)
+        try:
+            return not (store.complete and store.n_frames == len(frames))
+        finally:
+            store.close()
+    except Exception:  # noqa: BLE001 - anything odd: the run itself says what
+        return True
 
 
 def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, wait,
@@ -282,6 +309,9 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                                progress=progress, resumed=resumed, depth=depth,
                                overlap=overlap)
         wall = time.perf_counter() - t_frames
+        if dask_info:      # the frames' time, not the wait for the cluster
+            wall -= dask_info.get("waited_for_cluster_seconds",
+                                  dask_info.get("cluster_start_seconds", 0.0))
         work = sum(v for k, v in totals.items() if k != "compile")
         hidden = max(0.0, work - (wall - (compile_seconds() - compile_frames)))
         if not store.pending():
@@ -316,6 +346,10 @@ def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progr
     done = 0
     t_start = time.perf_counter()
 
+    def ready():   # the ETA counts from the cluster up, not its start
+        nonlocal t_start
+        t_start = time.perf_counter()
+
     def tick():
         nonlocal done
         done += 1
@@ -324,7 +358,8 @@ def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progr
                      (time.perf_counter() - t_start) / max(done, 1))
 
     info = run_frames_dask(vox, store, frames, pending, dask=dask, loader=loader,
-                           totals=totals, tick=tick, started=started)
+                           totals=totals, tick=tick, started=started,
+                           on_ready=ready)
     return done, info
 
 
