@@ -196,6 +196,27 @@ def test_a_users_file_at_the_output_name_is_never_replaced(fmt, name, store, tmp
     assert kept.read_text() == "keep"
 
 
+@pytest.mark.parametrize("fmt", ["nrrd", "vti"])
+def test_a_folder_left_by_a_run_killed_at_its_first_manifest_is_resumed(fmt, store, tmp_path,
+                                                                       capsys):
+    """kill -9 between the export folder's creation and its first manifest: the folder
+    holds only that manifest's temporary, from a process that is gone."""
+    from igavox.output import temporary_name
+    folder = tmp_path / "o"
+    folder.mkdir()
+    manifest = str(folder / ".igavox-export.json")
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    tmp = temporary_name(manifest).replace(f"tmp-{os.getpid()}", f"tmp-{dead}")
+    assert os.path.dirname(tmp) == str(folder) and tmp != temporary_name(manifest)
+    with open(tmp, "w") as fh:
+        fh.write('{"igavox_export": 2, "key"')          # cut off mid-write
+    out = str(folder) if fmt == "nrrd" else str(folder) + ".pvd"     # vti: o.pvd, frames in o/
+    assert main(["export", store, "--format", fmt, "-o", out, "--quiet"]) == 0
+    capsys.readouterr()
+    assert os.path.exists(manifest) and not os.path.exists(tmp)
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["export", "{s}", "--format", "raw", "--layout", "4d", "-o", "{o}/r"], "--layout"),
     (["export", "{s}", "--format", "nrrd", "--no-compress", "-o", "{o}/n"], "--no-compress"),

@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from ..errors import IgavoxError
-from ..output import atomic_output
+from ..output import atomic_output, remove_stale
 
 __all__ = ["ExportArray", "ExportJob", "ExportReport", "Manifest", "atomic_file",
            "build_job", "GHOST_NAME", "HIDDEN_CELL"]
@@ -353,6 +353,10 @@ def check_target(path: str, overwrite: bool, manifest_path: str) -> None:
     ``--overwrite`` replaces an igavox export (its manifest says which files it
     owns); it never replaces what a user put there.
     """
+    if os.path.isdir(path):
+        # a run killed while it wrote its first manifest left only that manifest's
+        # temporary: the folder is still an export that never started
+        remove_stale(manifest_path)
     empty = os.path.isdir(path) and not os.listdir(path)    # e.g. made by a run that failed
     if os.path.exists(path) and not empty and not os.path.exists(manifest_path):
         raise IgavoxError(f"{path}: exists and is not an igavox export; igavox will not "
