@@ -15,7 +15,8 @@ import pytest
 pytest.importorskip("aiohttp")
 pytest.importorskip("playwright.sync_api", reason="playwright is not installed (the 'test' extra)")
 
-from test_viewer_browser import ARGS, CHROMIUM, H, W, drawn, open_viewer  # noqa: E402
+# browser: the module-scoped headless Chromium fixture of the viewer's browser tests
+from test_viewer_browser import H, W, browser, drawn, open_viewer  # noqa: E402,F401
 
 import igavox  # noqa: E402
 from _probe_models import SHIFT, cube_store  # noqa: E402
@@ -24,18 +25,9 @@ from igavox.view.defaults import camera_basis  # noqa: E402
 from igavox.view.spec import Camera  # noqa: E402
 from igavox.viewer.server import ViewerServer  # noqa: E402
 
-from playwright import sync_api  # noqa: E402
 
 CAMERA = {"position": [0.5, -40.0, 0.3], "focal_point": [0.5, 0.0, 0.0], "up": [0, 0, 1],
           "projection": "perspective", "fov": 30.0}
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,8 @@ if not os.path.exists("/usr/bin/chromium"):
 
 from _viewer_store import make_store  # noqa: E402
 import igavox  # noqa: E402
-from test_viewer_browser import (ARGS, CHROMIUM, H, W, drawn, open_viewer, pixels,  # noqa: E402
+# browser: the module-scoped headless Chromium fixture of the viewer's browser tests
+from test_viewer_browser import (H, W, browser, drawn, open_viewer, pixels,  # noqa: E402,F401
                                  resolved, set_spec)
 from igavox.store import VoxelStore  # noqa: E402
 from igavox.view import ViewSpec  # noqa: E402
@@ -42,14 +43,6 @@ def server(store):
     srv = ViewerServer(store).start()
     yield srv
     srv.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

@@ -113,12 +113,11 @@ def step_progress(quiet: bool, *, extra=None, stream=None):
     ``extra()`` adds a note to each line (warmup: the compile seconds so far).
     """
     line = StatusLine(quiet, stream=stream)
+    line.tty = False     # one line per step, on a terminal too: the steps are a log of what ran
     t0 = time.perf_counter()
 
     def progress(label, i, n):
         note = f", {extra()}" if extra is not None else ""
-        # one line per step, on a terminal too: the steps are a log of what ran
-        line.tty = False
         line.show(f"[{i + 1}/{n}] {label} ({time.perf_counter() - t0:.0f} s{note})",
                   force=True)
 
