@@ -14,4 +14,4 @@ SIGNATURES_FILE = os.path.join(os.path.dirname(__file__), "kernel_signatures.jso
 
 #: Kernels whose label arrays are uint16, or uint32 for models of 65,535 patches or more.
 LABEL_KERNELS = ("igavox.voxelize.rays.infill.infill", "igavox.voxelize.rays.invert.invert_rays",
-                 "igavox.store.pyramid._labels_kernel")
+                 "igavox.store.pyramid._labels_task")

@@ -15,7 +15,7 @@ members of a block that fall beyond an odd size are absent (ignored):
 
 Every level is computed from the stored values of the level before it, so
 each level can be checked against the one above it alone.  The kernels are
-``@njit(cache=True)`` over coarse z-slices in parallel;
+nogil ``@njit(cache=True)`` calls over coarse z-slices on all threads;
 :func:`downsample_labels_reference` and :func:`downsample_mean_reference`
 are their slow NumPy twins (the tests compare them).
 """
@@ -23,7 +23,10 @@ are their slow NumPy twins (the tests compare them).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from ..jit import TASK
+from ..threads import run_chunks
 
 from .spec import COARSEST, LABELS_PATH, auto_levels
 
@@ -60,12 +63,15 @@ def split_level(path: str) -> tuple[str, int]:
 
 
 # ------------------------------------------------------------------ kernels
-@njit(cache=True, parallel=True, error_model="numpy")
-def _labels_kernel(src, out):
+# Threads over nogil calls of coarse z-slices (chunk_tasks), not a parfor: the same
+# speed on the writer thread, and a cold compile of serial kernels (a parfor's
+# gufunc machinery cost a cold first run seconds per kernel).
+@njit(**TASK)
+def _labels_task(k0, k1, src, out):
     Z, Y, X = src.shape
     cz, cy, cx = out.shape
-    for k in prange(cz):
-        vals = np.zeros(8, src.dtype)
+    vals = np.zeros(8, src.dtype)
+    for k in range(k0, k1):
         for j in range(cy):
             for i in range(cx):
                 n = 0
@@ -93,11 +99,11 @@ def _labels_kernel(src, out):
                 out[k, j, i] = best
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _mean_kernel(src, out):
+@njit(**TASK)
+def _mean_task(k0, k1, src, out):
     Z, Y, X = src.shape
     cz, cy, cx = out.shape
-    for k in prange(cz):
+    for k in range(k0, k1):
         for j in range(cy):
             for i in range(cx):
                 s, n = 0.0, 0
@@ -119,12 +125,12 @@ def _mean_kernel(src, out):
                 out[k, j, i] = s / n if n else np.nan
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _mean_half_kernel(bits, table, out):
-    """:func:`_mean_kernel` of float16 values given as their bits (``table``: bits -> value)."""
+@njit(**TASK)
+def _mean_half_task(k0, k1, bits, table, out):
+    """:func:`_mean_task` of float16 values given as their bits (``table``: bits -> value)."""
     Z, Y, X = bits.shape
     cz, cy, cx = out.shape
-    for k in prange(cz):
+    for k in range(k0, k1):
         for j in range(cy):
             for i in range(cx):
                 s, n = 0.0, 0
@@ -144,6 +150,11 @@ def _mean_half_kernel(bits, table, out):
                                     s += v
                                     n += 1
                 out[k, j, i] = s / n if n else np.nan
+
+
+def _slices(task, out, *args) -> None:
+    """``task`` over the coarse z-slices of ``out``, on all threads (one slice per call)."""
+    run_chunks(lambda k0, k1: task(k0, k1, *args, out), out.shape[0], 1)
 
 
 #: the float32 value of every float16 bit pattern (numba has no float16 on the CPU, and
@@ -167,7 +178,7 @@ def downsample_labels(labels: np.ndarray) -> np.ndarray:
     if src.dtype not in (np.uint16, np.uint32) or src.ndim != 3:
         src = np.ascontiguousarray(src.astype(np.uint32))
     out = np.empty(level_shape(src.shape, 1), src.dtype)
-    _labels_kernel(src, out)
+    _slices(_labels_task, out, src)
     return out.astype(labels.dtype, copy=False)
 
 
@@ -187,9 +198,10 @@ def downsample_mean(values: np.ndarray, dtype=None) -> np.ndarray:
     values = np.asarray(values)
     out = np.empty(level_shape(values.shape, 1), np.float64)
     if values.dtype == np.float16:
-        _mean_half_kernel(np.ascontiguousarray(values).view(np.uint16), _HALF_VALUES, out)
+        _slices(_mean_half_task, out, np.ascontiguousarray(values).view(np.uint16),
+                _HALF_VALUES)
     else:
-        _mean_kernel(np.ascontiguousarray(values, dtype=np.float32), out)
+        _slices(_mean_task, out, np.ascontiguousarray(values, dtype=np.float32))
     return out.astype(dtype or values.dtype)
 
 
