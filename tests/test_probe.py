@@ -89,7 +89,7 @@ def test_exact_values_at_voxel_centres_are_the_stored_ones(shell, cube):
 def test_without_model_patch_and_xi_come_from_the_store(shell):
     m, path = shell
     p = shell_points(1, seed=3)[0]
-    recs = igavox.probe(path, p)
+    recs = igavox.probe(path, p, model=False)     # (not the demo's recorded recipe)
     assert [r["frame"] for r in recs] == [0, 1]
     for r in recs:
         assert set(r) == KEYS - {"exact"} and r["inside"] and r["patch"] == 0

@@ -22,17 +22,18 @@ def add_load_options(p) -> None:
                    metavar="KEY=JSON", help="extra reader option, e.g. deformed='\"Dependent\"'")
 
 
-def load_model(path, args):
-    """Load ``path`` (``demo:NAME`` builds a demo) with the shared CLI options."""
-    from ..io import load
+def model_record(path, args, *, absolute: bool = False) -> dict:
+    """How ``path`` loads with the shared CLI options: a record of
+    :mod:`igavox.io.recorded` (``absolute``: file paths made absolute, as a store
+    keeps it)."""
+    from ..io.recorded import source_record
     if isinstance(path, str) and path.startswith("demo:"):
         given = [o for o, v in (("--option", args.reader_options),
                                 ("--field-files", args.field_files),
                                 ("--format", args.format)) if v]
         if given:
             raise IgavoxError(f"{path}: {given[0]} does not apply to a demo (it reads no file)")
-        from ..demos.cache import build_cached
-        return build_cached(path[5:])      # built once, then from the user's cache
+        return source_record(path, absolute=absolute)
     options = {}
     fields = {}
     for spec in args.field_files:
@@ -50,7 +51,14 @@ def load_model(path, args):
             options[key] = json.loads(value)
         except json.JSONDecodeError:
             options[key] = value
-    return load(path, format=args.format, **options)
+    return source_record(path, format=args.format, options=options, absolute=absolute)
+
+
+def load_model(path, args):
+    """Load ``path`` (``demo:NAME`` builds a demo, from the user's cache once built)
+    with the shared CLI options."""
+    from ..io.recorded import load_recorded
+    return load_recorded(model_record(path, args))
 
 
 def input_files(specs, args, model=None) -> list[str]:

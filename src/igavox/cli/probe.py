@@ -25,7 +25,10 @@ def add_parser(sub) -> None:
                    help="stored frames (default: every written one)")
     p.add_argument("--model", default=None, metavar="MODEL",
                    help="the model the store was voxelized from (file or demo:NAME): exact "
-                   "values and point inversion")
+                   "values and point inversion (default: the input the store records, "
+                   "when it is still there unchanged)")
+    p.add_argument("--no-model", action="store_true",
+                   help="no exact values: do not look for the store's recorded input")
     add_load_options(p)
     p.add_argument("--field", dest="fields", action="append", default=None, metavar="NAME",
                    help="a field to report (repeatable; default: every field of the store)")
@@ -38,13 +41,31 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from ..view.probe import Prober, parse_point, table
+    from ..errors import IgavoxError
     point = parse_point(args.at)          # a bad point is refused before anything is read
+    if args.no_model and args.model is not None:
+        raise IgavoxError("--model and --no-model: give one")
     model = load_model(args.model, args) if args.model is not None else None
-    records = Prober(args.store, model, fields=args.fields).records(point, args.frames,
-                                                                    follow=args.follow)
+    prober, note = Prober(args.store, model, fields=args.fields), None
+    if model is None and not args.no_model:
+        prober, note = _recorded(prober)
+    records = prober.records(point, args.frames, follow=args.follow)
+    if note:        # after the records: a refused request says only what is wrong
+        print(f"igavox probe: note: {note}", file=sys.stderr)
     if args.json:
         sys.stdout.write("[\n" + ",\n".join(json.dumps(r, allow_nan=False) for r in records)
                          + "\n]\n")
     else:
         print(table(records))
     return 0
+
+
+def _recorded(prober):
+    """``(prober, note)``: the prober with the model of the store's recorded input when
+    it can be had, else as it is and a note saying why."""
+    from ..io.recorded import recorded_model
+    model, note = recorded_model(prober.store)
+    if model is None:
+        return prober, note
+    from ..view.probe import Prober
+    return Prober(prober.store, model, fields=prober.names), None

@@ -26,7 +26,10 @@ def add_parser(sub) -> None:
                    help="initial view spec (as saved by the viewer's 'save view')")
     p.add_argument("--model", default=None, metavar="MODEL",
                    help="the model the store was voxelized from (file or demo:NAME; checked "
-                   "against the store's input checksum): probes give exact values")
+                   "against the store's input checksum): probes give exact values "
+                   "(default: the input the store records, when it is still there unchanged)")
+    p.add_argument("--no-model", action="store_true",
+                   help="no exact values: do not look for the store's recorded input")
     add_load_options(p)
     p.set_defaults(run=run)
 
@@ -45,7 +48,11 @@ def run(args) -> int:
     if args.view is not None:
         from ..view.spec import ViewSpec
         view = ViewSpec.from_json(args.view)
+    if args.no_model and args.model is not None:
+        raise IgavoxError("--model and --no-model: give one")
     model = load_model(args.model, args) if args.model is not None else None
+    if model is None and not args.no_model:
+        model = _recorded(args.store)
     try:
         server = ViewerServer(args.store, host=args.host, port=args.port, view=view,
                               model=model).start()
@@ -72,3 +79,17 @@ def run(args) -> int:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)
+
+
+def _recorded(path):
+    """The model of the store's recorded input, or None (a note on stderr says why)."""
+    from ..io.recorded import recorded_model
+    from ..store import VoxelStore
+    store = VoxelStore.open(path)
+    try:
+        model, note = recorded_model(store)
+    finally:
+        store.close()
+    if model is None:
+        print(f"igavox view: note: {note}", file=sys.stderr, flush=True)
+    return model

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import add_load_options, input_files, load_model
+from ._common import add_load_options, input_files, load_model, model_record
 from .progress import Progress
 
 
@@ -127,26 +127,18 @@ def format_table(report) -> str:
     return "\n".join(f"{a:<{w}}  {b:>10}  {c:>10}" for a, b, c in rows)
 
 
-def _loader(src, args):
-    """A picklable callable that loads the model on a Dask worker (absolute paths)."""
-    import argparse
-    import functools
-    import os
-
-    def absolute(p):
-        return p if str(p).startswith("demo:") else os.path.abspath(p)
-
-    src = absolute(src) if isinstance(src, str) else [absolute(p) for p in src]
-    files = []
-    for spec in args.field_files:
-        name, sep, pattern = spec.partition("=")
-        files.append(f"{name}={os.path.abspath(pattern)}" if sep and pattern else spec)
-    opts = argparse.Namespace(format=args.format, field_files=files,
-                              reader_options=list(args.reader_options))
-    return functools.partial(load_model, src, opts)
+def _source(src, args) -> dict:
+    """How this run loaded its input, absolute paths: recorded in the store (the exact
+    values of `igavox probe` and `view` find the model by it) and loaded again by Dask
+    workers (:func:`igavox.io.recorded.load_recorded`)."""
+    record = model_record(src, args, absolute=True)
+    record["time_unit"] = args.time_unit
+    return record
 
 
 def run(args) -> int:
+    import functools
+    from ..io.recorded import load_recorded
     from ..voxelize.options import VoxelizeOptions
     from ..selection import parse_frames
     from ..voxelize.jobs.run import run_voxelize
@@ -173,12 +165,14 @@ def run(args) -> int:
         shepard_power=2.0 if args.shepard_power is None else args.shepard_power, tolerance=args.tolerance, seed=args.seed,
         store_xi=args.store_xi)
     frames = parse_frames(args.frames, model.n_frames)
+    source = _source(src, args)
     report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,
                           memory_limit=parse_bytes(args.memory_limit or "2G"),
                           dtype=args.dtype,
                           overwrite=args.overwrite, wait=args.wait,
                           progress=Progress(args.quiet), dask=args.dask,
-                          loader=_loader(src, args) if args.dask else None,
+                          loader=(functools.partial(load_recorded, source) if args.dask
+                                  else None), source=source,
                           backend=args.backend, store_layout=_store_layout(args))
     g = report.grid
     if report.how == "kept":

@@ -319,8 +319,9 @@ class StoreSpec:
 
 
 #: parameters that may differ when a store is resumed: the backend changes no value
-#: beyond float rounding (a run started on a GPU may finish on the CPU)
-RESUME_NEUTRAL_PARAMETERS = ("backend",)
+#: beyond float rounding (a run started on a GPU may finish on the CPU); the input's
+#: recorded source is where it was found (the input checksum says whether it is the same)
+RESUME_NEUTRAL_PARAMETERS = ("backend", "source")
 #: how frames are chunked (see StoreSpec.shards)
 SHARD_MODES = ("auto", "frame", "none", "legacy")
 

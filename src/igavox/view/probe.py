@@ -15,7 +15,9 @@ A record (JSON)::
      "xi": [u, v, w] | None, "position": [x, y, z],
      "fields": {name: voxel value | None}, "exact": {name: value | None}}
 
-``exact`` only when a model is given.
+``exact`` only when a model is given or found: by default the model comes from
+the store's recorded source (:mod:`igavox.io.recorded`: the input
+``igavox voxelize`` loaded, when it is still there and unchanged).
 """
 
 from __future__ import annotations
@@ -354,10 +356,14 @@ def probe(store, point, *, frames=None, model=None, follow: bool = False, fields
         World coordinates (the grid's units).
     frames : None, int, slice, "A:B[:S]" or sequence of int
         Stored frames (default: every written one).
-    model : Model or str, optional
+    model : Model, str or False, optional
         The model the store was voxelized from (a path is read with
         :func:`igavox.load`); its checksum must match the store's.  Gives
         ``exact``, and refines ``patch`` and ``xi`` by point inversion.
+        Default: the model of the store's recorded source, when there is one
+        that loads and has the store's checksum
+        (:func:`igavox.io.recorded.recorded_model`; none otherwise).  False:
+        no model.
     follow : bool
         Track the material point found in the first selected frame.
     fields : sequence of str, optional
@@ -382,7 +388,13 @@ def probe(store, point, *, frames=None, model=None, follow: bool = False, fields
     if isinstance(model, (str, os.PathLike)):
         from ..io import load
         model = load(model)
-    return Prober(store, model, fields=fields).records(point, frames, follow=follow)
+    if model is None or model is False:
+        from ..store import VoxelStore
+        store = store if isinstance(store, VoxelStore) else VoxelStore.open(os.fspath(store))
+        if model is None:
+            from ..io.recorded import recorded_model
+            model = recorded_model(store)[0]
+    return Prober(store, model or None, fields=fields).records(point, frames, follow=follow)
 
 
 def table(records: Sequence[dict[str, Any]]) -> str:

@@ -129,7 +129,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                  check_memory: bool = True,
                  progress: Callable[[int, int, float], None] | None = None,
                  dask=None, loader: Callable[[], object] | None = None,
-                 backend: str = "cpu", store_layout: dict | None = None) -> RunReport:
+                 backend: str = "cpu", store_layout: dict | None = None,
+                 source: dict | None = None) -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
     Parameters
@@ -173,6 +174,11 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     store_layout : dict, optional
         ``levels``, ``shards``, ``chunks`` of the store (:class:`~igavox.store.StoreSpec`;
         default: an automatic pyramid, automatic sharding).
+    source : dict, optional
+        How the model was loaded (:func:`igavox.io.recorded.source_record`),
+        recorded in the store's parameters so that probes find the model for
+        exact values; default: a built-in demo's recipe, else nothing.  Not
+        compared on resume.
 
     Returns
     -------
@@ -207,7 +213,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                       memory_limit=memory_limit, dtype=dtype, overwrite=overwrite, wait=wait,
                       check_memory=check_memory, progress=progress, dask=dask,
                       loader=loader, backend=backend, started=started,
-                      compile_start=compile_start, store_layout=store_layout)
+                      compile_start=compile_start, store_layout=store_layout,
+                      source=source)
     except BaseException:
         if started is not None:
             started.close(stopped=True)
@@ -215,6 +222,12 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     if started is not None:
         started.close()
     return report
+
+
+def _source_parameter(model, source) -> dict:
+    from ...io.recorded import SOURCE_KEY, source_of
+    record = source if source is not None else source_of(model)
+    return {SOURCE_KEY: record} if record else {}
 
 
 def _may_have_work(path, frames, wait: bool) -> bool:
@@ -242,7 +255,7 @@ def _may_have_work(path, frames, wait: bool) -> bool:
 
 def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, wait,
          check_memory, progress, dask, loader, backend, started, compile_start,
-         store_layout=None) -> RunReport:
+         store_layout=None, source=None) -> RunReport:
     """:func:`run_voxelize` once its options are checked (and the cluster is starting)."""
     from ...version import __version__
     from ...store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
@@ -266,7 +279,8 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
         labels_dtype=labels_dtype_for(model.n_patches), store_xi=options.store_xi,
         store_flags=True,   # every voxel's inversion status, failures included
         parameters={**options.to_dict(), "dtype": dtype, "grid": vox.grid.to_dict(),
-                    "backend": vox.backend_name},
+                    "backend": vox.backend_name,
+                    **_source_parameter(model, source)},
         input_checksum=model_checksum(model), igavox_version=__version__,
         length_unit=str(model.metadata.get("length_unit", "")),
         time_unit=str(model.metadata.get("time_unit", "")),
