@@ -127,11 +127,13 @@ def format_table(report) -> str:
     return "\n".join(f"{a:<{w}}  {b:>10}  {c:>10}" for a, b, c in rows)
 
 
-def _source(src, args) -> dict:
+def _source(src, args, model) -> dict:
     """How this run loaded its input, absolute paths: recorded in the store (the exact
     values of `igavox probe` and `view` find the model by it) and loaded again by Dask
-    workers (:func:`igavox.io.recorded.load_recorded`)."""
-    record = model_record(src, args, absolute=True)
+    workers (:func:`igavox.io.recorded.load_recorded`).  A demo's is its recipe, as
+    a demo voxelized in Python records it."""
+    from ..io.recorded import source_of
+    record = source_of(model) or model_record(src, args, absolute=True)
     record["time_unit"] = args.time_unit
     return record
 
@@ -165,7 +167,7 @@ def run(args) -> int:
         shepard_power=2.0 if args.shepard_power is None else args.shepard_power, tolerance=args.tolerance, seed=args.seed,
         store_xi=args.store_xi)
     frames = parse_frames(args.frames, model.n_frames)
-    source = _source(src, args)
+    source = _source(src, args, model)
     report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,
                           memory_limit=parse_bytes(args.memory_limit or "2G"),
                           dtype=args.dtype,

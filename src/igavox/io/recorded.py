@@ -69,8 +69,8 @@ def source_of(model) -> dict[str, Any] | None:
     model made in Python has no file to find it again by."""
     src, meta = str(getattr(model, "source", "")), getattr(model, "metadata", {})
     if src.startswith("demo:") and "demo" in meta:
-        return source_record(src, options=dict(meta.get("options") or {}),
-                             time_unit=meta.get("time_unit") or None)
+        # (its time unit is the demo's own)
+        return source_record(src, options=dict(meta.get("options") or {}))
     return None
 
 
