@@ -193,3 +193,42 @@ def test_cli_local_cluster(reference, tmp_path):
                           "--dask", "local:zero", "-o", str(tmp_path / "x.zarr")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "local:N" in bad.stderr
+
+
+@pytest.mark.parametrize("after", [0.6, 1.5, 2.5, 3.5, 5.0])
+def test_ctrl_c_to_the_process_group_is_one_line_and_exit_130(tmp_path, after):
+    """A terminal's Ctrl-C reaches the driver and every worker (one process group), at
+    any moment from the cluster's start to the frames: one line, exit code 130, no
+    worker traceback or log, no worker left behind; then the run resumes to the end."""
+    import re
+    import time
+    path = str(tmp_path / "c.zarr")
+    cmd = [sys.executable, "-m", "igavox", "voxelize", "demo:heart", "-r", "40",
+           "--frames", "0:8", "--dask", "local:2", "-o", path]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    time.sleep(after)
+    os.killpg(p.pid, signal.SIGINT)
+    out, err = p.communicate(timeout=180)
+    lines = [ln for ln in err.splitlines() if not ln.startswith("frame ")]
+    if p.returncode == 0:          # the run was done before the Ctrl-C came
+        assert "Traceback" not in err
+        return
+    assert p.returncode == 130, err
+    # ("igavox: ..." when it came while the interpreter still started)
+    assert len(lines) == 1 and re.fullmatch(
+        r"igavox( voxelize)?: interrupted; finished frames are kept, run the same command "
+        r"again to resume", lines[0]), err
+    deadline = time.time() + 30
+    while time.time() < deadline:   # the workers end with the driver
+        try:
+            os.killpg(p.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        raise AssertionError("processes of the interrupted run are still alive")
+    r = subprocess.run(cmd + ["--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    with VoxelStore.open(path) as s:
+        assert s.complete

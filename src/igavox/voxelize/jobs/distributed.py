@@ -26,7 +26,9 @@ import json
 import logging
 import os
 import pickle
+import signal
 import socket
+import sys
 import threading
 import time
 from typing import Any, Callable
@@ -85,9 +87,88 @@ def local_cluster(n_workers: int):
     so that they see the settings of a real run.
     """
     distributed = _import_distributed()
-    return distributed.LocalCluster(
-        n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, silence_logs=logging.ERROR)
+    with _sigint_blocked():
+        cluster = distributed.LocalCluster(
+            n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address=None, silence_logs=logging.ERROR)
+    return cluster
+
+
+class _NotedInterrupt:
+    """While a Dask run lasts, a Ctrl-C is noted as well as raised.
+
+    Python drops an exception raised in a gc callback or a finalizer ("Exception
+    ignored in ..."), and the scheduler, in this process, times every garbage
+    collection from a gc callback: a Ctrl-C landing there would be lost and the run
+    go on.  :meth:`check` raises it again from the driver's waits (and the dropped
+    one is not printed).
+    """
+
+    def __init__(self):
+        self.noted = threading.Event()
+        self._previous = None
+        self._hook = sys.unraisablehook
+
+        def unraisable(info):
+            if not isinstance(info.exc_value, KeyboardInterrupt):
+                self._hook(info)
+        sys.unraisablehook = unraisable
+        if threading.current_thread() is threading.main_thread():
+            prev = signal.getsignal(signal.SIGINT)
+            if callable(prev):
+                def handler(signum, frame):
+                    self.noted.set()
+                    prev(signum, frame)
+                self._previous = prev
+                signal.signal(signal.SIGINT, handler)
+
+    def check(self) -> None:
+        if self.noted.is_set():
+            self.noted.clear()
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        sys.unraisablehook = self._hook
+        if self._previous is not None and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
+@contextlib.contextmanager
+def _sigint_blocked():
+    """SIGINT blocked in this thread while a local cluster starts.
+
+    The threads the cluster creates now and the worker processes they spawn inherit
+    the mask (exec keeps it), so a Ctrl-C at the terminal, which the terminal sends
+    to the whole process group, reaches this process only: the driver stops the run
+    and shuts its workers down, instead of every worker dying mid-import with its own
+    traceback and the nanny reporting a failed start.  A Ctrl-C meanwhile waits,
+    pending, until the mask is restored (on the main thread).
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    # multiprocessing's resource tracker, started by the first process a thread spawns,
+    # blocks and then *unblocks* SIGINT in that thread: started beforehand, it leaves
+    # the mask alone
+    # (its warning of the nannies' semaphores "leaked" by a stopped run, which ends by
+    # os._exit, is no news to the user)
+    from multiprocessing import resource_tracker
+    given = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = ",".join(
+        w for w in (given, "ignore:resource_tracker:UserWarning") if w)
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        if given is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = given
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @contextlib.contextmanager
@@ -166,6 +247,7 @@ class ClusterStart:
         # imported here, on the caller's thread: a Ctrl-C in the middle of an import on
         # two threads at once can leave a module lock held and hang both
         _import_distributed()
+        self.interrupt = _NotedInterrupt()
         self.spec = spec
         self.loader = loader
         self._stack = contextlib.ExitStack()
@@ -192,6 +274,7 @@ class ClusterStart:
     def _join(self) -> None:
         while self._thread.is_alive():       # short waits: Ctrl-C reaches the caller
             self._thread.join(timeout=0.1)
+            self.interrupt.check()
 
     def get(self):
         """``(client, where)`` once the cluster is up and warm; raises what failed."""
@@ -204,13 +287,25 @@ class ClusterStart:
         """Shut the cluster down.  ``stopped`` (Ctrl-C, an error): wait at most a few
         seconds for a start still under way; a local cluster's processes end with this
         one anyway."""
+        self.interrupt.restore()
         if stopped:
             self._thread.join(timeout=5.0)
             if self._thread.is_alive():
                 return
+            # a stopped run: the workers and the scheduler log every connection the
+            # shutdown breaks (heartbeats, broadcasts) as errors; the user asked for it
+            logging.disable(logging.ERROR)
+            if self._result is not None:
+                with contextlib.suppress(Exception):
+                    self._result[0].run(_quiet_worker, wait=True)
         else:
             self._join()
         self._stack.close()
+
+
+def _quiet_worker() -> None:
+    """Worker: no log lines from here on (a run shutting down on Ctrl-C)."""
+    logging.disable(logging.ERROR)
 
 
 def _run_key(checksum: str, options: dict, grid, frames) -> str:
@@ -345,6 +440,7 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
     with contextlib.ExitStack() as stack:
         if started is not None:
             client, where = started.get()
+            started.interrupt.check()
             info.update(started.seconds, waited_for_cluster_seconds=time.perf_counter() - t0)
             if on_ready is not None:
                 on_ready()
@@ -362,6 +458,8 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
                               key=f"igavox-frame-{i}-{token}"): i for i in pending}
         try:
             for batch in distributed.as_completed(list(futs), loop=client.loop).batches():
+                if started is not None:
+                    started.interrupt.check()
                 records = {}
                 for f in batch:
                     i = futs.pop(f)
