@@ -30,6 +30,7 @@ COMMANDS = {
     "export-mesh": ".export_mesh",
     "check": ".check",
     "view": ".view",
+    "publish": ".publish",
     "render": ".render",
     "probe": ".probe",
     "warmup": ".warmup",

@@ -28,8 +28,19 @@ export function attachPage(viewer, opts = {}) {
   const volumeBox = side.querySelectorAll("fieldset")[1];
   side.insertBefore(tfe.root, volumeBox ? volumeBox.nextSibling : null);
 
-  const slices = createSlices(viewer, opts.slices || {});
-  root.insertBefore(slices.root, side);
+  // a published site has no server: the section views (server-side slices), the
+  // probes and "make default" are left out, and a note says so
+  const f = viewer.features || {};
+  const slices = f.slices === false ? null : createSlices(viewer, opts.slices || {});
+  if (slices) root.insertBefore(slices.root, side);
+  if (f.site) {
+    const note = document.createElement("p");
+    note.className = "igv-site-note";
+    note.style.cssText = "font-size:11px;opacity:.8;max-width:240px";
+    note.textContent = "A published copy (igavox publish): probes, the section views and " +
+      "\"make default\" need the Python viewer (igavox view STORE).";
+    side.prepend(note);
+  }
 
   // the camera's buttons: reset all (the existing one), reset camera, make default, movie, help
   const reset = root.querySelector("[data-k=reset]");
@@ -42,7 +53,7 @@ export function attachPage(viewer, opts = {}) {
   refineRow.append("refine while moving", refine);
   const camBox = reset ? reset.closest("fieldset") : side;
   const extra = document.createElement("div");
-  extra.append(resetCamera, " ", makeDefault, " ", movieBtn, " ", copyLink, " ", helpBtn);
+  extra.append(resetCamera, " ", ...(f.makeDefault === false ? [] : [makeDefault, " "]), movieBtn, " ", copyLink, " ", helpBtn);
   camBox.append(extra, refineRow);
   resetCamera.addEventListener("click", () => viewer.resetCamera());
   makeDefault.addEventListener("click", () => viewer.makeDefault().then(() => say("new tabs open with this view"), (e) => say(e.message)));

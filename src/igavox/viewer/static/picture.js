@@ -57,6 +57,16 @@ export function previewRequests(spec, frame, bits, div) {
     .map((q) => q.kind === "field" && div > 1 ? { ...q, level: Math.log2(div) } : q);
 }
 
+// the requests of a frame drawn from a coarser field (the finest of levels whose
+// volumes has(q) says are on the GPU: {reqs, div}), or null when none is
+export function fallbackRequests(spec, frame, bits, levels, has) {
+  for (const level of levels) {
+    const reqs = previewRequests(spec, frame, bits, 1 << level);
+    if (reqs.every(has)) return { reqs, div: 1 << level };
+  }
+  return null;
+}
+
 // the shader's uniforms of a spec on a W x H target; quantized: the range the field
 // volume was quantized over (its payload's), else the metadata's
 export function uniforms(spec, meta, bits, W, H, quantized) {
@@ -122,13 +132,15 @@ export function prepare(gl, canvas, rc, tf, spec, marks) {
 
 // parts: {canvas, rc (the ray caster), tf, cache, meta, marks (startup times, ms since
 // the navigation; marks.start the origin of firstPreviewMs / firstFrameMs),
-// prepared (prepare's answer), previewDiv}
+// prepared (prepare's answer), previewDiv, levels: the coarser field levels a frame
+// whose full volumes are not on the GPU yet is drawn from, finest first ([]: it waits)}
 export function createPicture(gl, parts) {
   const { canvas, rc, tf, cache, meta, marks, previewDiv } = parts;
+  const levels = parts.levels || [];
   const { dummies, preview } = parts.prepared;
   const drawMs = [], frameTimes = [];
   let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
-  let lastMs = null, drawnScale = 1;
+  let lastMs = null, drawnScale = 1, drawnDiv = 1;
   // the canvas' own size; a reduced picture makes its drawing buffer smaller for a
   // while (the page scales it up to the element's CSS size: no full-size pass here,
   // which costs a software rasterizer 0.1-0.3 s at 1020x790)
@@ -175,13 +187,27 @@ export function createPicture(gl, parts) {
   // the full picture (scale 1), or one drawn scale times coarser per axis and scaled up
   function drawFull(spec, bits, frame, scale = 1) {
     const [W, H] = size();
-    const reqs = volumeRequests(spec, frame, bits);
-    const tex = reqs.map((q) => cache.get(q));
-    if (tex.some((t) => !t)) return false;
+    let reqs = volumeRequests(spec, frame, bits);
+    let tex = reqs.map((q) => cache.get(q)), div = 1;
+    if (tex.some((t) => !t)) {
+      // a coarser field on the GPU stands in while the full one travels (asked for just now)
+      const alt = levels.length ? fallbackRequests(spec, frame, bits, levels, (q) => cache.has(q)) : null;
+      if (!alt) {
+        if (levels.length) previewRequests(spec, frame, bits, 1 << levels[0]).forEach((q) => cache.load(q, true));
+        return false;
+      }
+      const byKind = (k) => alt.reqs.findIndex((q) => q.kind === k);
+      const fi = alt.reqs.findIndex((q) => q.kind === "field" && q.field === spec.field);
+      const ci = alt.reqs.findIndex((q) => q.kind === "field" && q.field !== spec.field);
+      const at = (i) => (i < 0 ? null : cache.get(alt.reqs[i]));
+      reqs = [{}, {}, fi < 0 ? undefined : alt.reqs[fi], ci < 0 ? undefined : alt.reqs[ci]];
+      tex = [at(byKind("labels")) || dummies.uLabels, at(byKind("occupancy")), at(fi), at(ci)];
+      div = alt.div;
+    }
     const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume,
       uColor: tex[3] || tex[2] || dummies.uVolume };
     // the colour field's range: its own payload's, or the field's when it colours itself
-    const cu = colorUniforms(spec, meta, quantized(reqs[3] || reqs[2]));
+    const cu = { ...colorUniforms(spec, meta, quantized(reqs[3] || reqs[2])), uFieldDiv: div };
     const t0 = performance.now();
     if (scale > 1) {
       const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
@@ -199,7 +225,7 @@ export function createPicture(gl, parts) {
     const ms = performance.now() - t0;
     lastMs = ms;
     if (scale === 1) { drawMs.push(ms); if (drawMs.length > 30) drawMs.shift(); }
-    drawCount++; drawn = frame; drawnScale = scale;
+    drawCount++; drawn = frame; drawnScale = scale; drawnDiv = div;
     if (firstFrameMs === null && scale === 1) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
     counted(performance.now());
     return true;
@@ -239,6 +265,10 @@ export function createPicture(gl, parts) {
     get drawCount() { return drawCount; },
     get lastMs() { return lastMs; },
     get drawnScale() { return drawnScale; },
+    // the field grid's coarsening of the picture drawn (1: full; 2, 4: a coarser level)
+    get drawnDiv() { return drawnDiv; },
+    // the frame's full volumes are on the GPU
+    fullReady: (spec, bits) => volumeRequests(spec, spec.frame, bits).every((q) => cache.has(q)),
     get drawMs() { return drawMs; },
     get fps() { return fps; },
     get firstFrameMs() { return firstFrameMs; },

@@ -7,7 +7,7 @@
 
 import { createBinding } from "./bind.js";
 import { buildPanel, makeCanvas } from "./panel.js";
-import { createPicture, prepare, previewRequests, volumeRequests } from "./picture.js";
+import { createPicture, fallbackRequests, prepare, previewRequests, volumeRequests } from "./picture.js";
 import { createPlayback } from "./playback.js";
 import { createProbes } from "./probe.js";
 import { createRefiner } from "./refine.js";
@@ -58,8 +58,12 @@ export async function startViewer(el, api, options = {}) {
   tfFirst.catch(() => {});
   const prepared = prepare(gl, canvas, rc, tf, spec, marks);
   const meta = await metaP;
-  const picture = createPicture(gl, { canvas, rc, tf, cache, meta, marks, prepared, previewDiv });
-  return compose(el, api, opts, { spec, tfFirst, meta, canvas, gl, cache, tf, picture, marks, previewDiv, follow });
+  // opts.fallback: frames whose full field has not come yet are drawn (and played) from
+  // a coarser level (the site's, or the server's 1 and 2), refined when it comes
+  const levels = [];
+  if (opts.fallback) for (let l = 1; l < (meta.field_levels || 3); l++) levels.push(l);
+  const picture = createPicture(gl, { canvas, rc, tf, cache, meta, marks, prepared, previewDiv, levels });
+  return compose(el, api, opts, { spec, tfFirst, meta, canvas, gl, cache, tf, picture, marks, previewDiv, follow, levels });
 }
 
 // The running viewer: the live spec, its edits and listeners, the tables' state, the
@@ -71,11 +75,17 @@ function compose(el, api, opts, parts) {
   const refiner = createRefiner({ enabled: opts.refine !== false });
   const listeners = [];
   const panel = buildPanel(el, meta, canvas);
+  const levels = parts.levels || [];
+  // the coarse level fetched ahead when falling back: the first picture's, else level 1
+  const ahead = levels.length ? Math.max(Math.log2(parts.previewDiv || 1), levels[0]) : 0;
+  const coarseOf = (frame) => (ahead ? previewRequests(spec, frame, bits, 1 << ahead) : []);
+  const has = (q) => cache.has(q);
   const playback = createPlayback(meta, {
     spec: () => spec,
     show: (frame) => setFrame(frame),
-    ready: (frame) => volumeRequests(spec, frame, bits).every((q) => cache.has(q)),
-    fetch: (frame) => volumeRequests(spec, frame, bits).forEach((q) => cache.load(q, true)),
+    ready: (frame) => volumeRequests(spec, frame, bits).every(has)
+      || (levels.length > 0 && !!fallbackRequests(spec, frame, bits, levels, has)),
+    fetch: (frame) => [...volumeRequests(spec, frame, bits), ...coarseOf(frame)].forEach((q) => cache.load(q, true)),
     changed: () => ui.sync(spec),
   });
 
@@ -144,16 +154,18 @@ function compose(el, api, opts, parts) {
   function tick(now) {
     playback.tick(now);
     if (!picture.previewPending()) {
-      cache.prefetch(playback.ahead(opts.ahead).flatMap((frame) => volumeRequests(spec, frame, bits)));
+      // falling back: the coarse volumes of the frames ahead first, then their full ones
+      const next = playback.ahead(opts.ahead);
+      cache.prefetch([...next.flatMap(coarseOf), ...next.flatMap((frame) => volumeRequests(spec, frame, bits))]);
     }
     if (dirty) {
       // reduced while the view changes or playback would miss its rate (refine.js)
       const sc = refiner.scale(now, playback.playing ? 1000 / (spec.fps * playback.speed) : undefined);
       if (drawNow(sc)) {
-        dirty = false; coarse = sc > 1;
+        dirty = false; coarse = sc > 1 || picture.drawnDiv > 1;
         if (picture.lastMs !== null) refiner.drew(sc, picture.lastMs);
       }
-    } else if (coarse && !playback.playing && refiner.resting(now) && drawNow(1)) {
+    } else if (coarse && !playback.playing && refiner.resting(now) && picture.fullReady(spec, bits) && drawNow(1)) {
       coarse = false;
       refiner.drew(1, picture.lastMs);
     }
@@ -168,6 +180,7 @@ function compose(el, api, opts, parts) {
     get dirty() { return dirty; },
     get coarse() { return coarse; },
     get drawnScale() { return picture.drawnScale; },
+    get drawnDiv() { return picture.drawnDiv; },
     get refineEstimateMs() { return refiner.estimate; },
     get tfReady() { return tfReady; },
     get error() { return error; },
@@ -241,7 +254,10 @@ function compose(el, api, opts, parts) {
     msPerFrame: picture.msPerFrame,
   };
   const ui = createBinding(panel, viewer, meta, opts);
-  viewer.probes = createProbes(viewer, panel);     // hover readout, pinned probes, charts
+  // hover readout, pinned probes, charts (they ask the server: none in a published site)
+  const features = api.features || {};
+  viewer.features = features;
+  viewer.probes = features.probes === false ? null : createProbes(viewer, panel);
   // the preview as soon as its last volume is on the GPU, not at the next animation
   // frame (which a busy page thread delays)
   cache.onLoad(() => { if (picture.previewPending() && dirty) drawNow(); });

@@ -1,0 +1,45 @@
+"""``igavox publish STORE -o SITE [--bits 8|16|8,16] [--levels N] [--quiet]``."""
+
+from __future__ import annotations
+
+import time
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("publish", help="write the viewer of a store as a static web site",
+                       description="Write a self-contained folder (index.html, the viewer's "
+                       "modules and the store's frames pre-quantized for it) that any static "
+                       "web host serves: the viewer then runs with no Python behind it. "
+                       "SITE is written under a temporary name and renamed; a site published "
+                       "before at SITE is replaced, any other folder refused. Probes and the "
+                       "section views need igavox view and are left out of the page.")
+    p.add_argument("store", metavar="STORE", help="a complete voxel store (.zarr)")
+    p.add_argument("-o", "--output", required=True, metavar="SITE", help="the site's folder")
+    p.add_argument("--bits", default="8", metavar="8|16|8,16",
+                   help="the quantizations published (default 8; 16 doubles the field's bytes "
+                   "again)")
+    p.add_argument("--levels", type=int, default=3, metavar="N",
+                   help="field levels 0..N-1, each 2x coarser per axis: the first picture and "
+                   "playback start on the coarser ones (1 to 3, default 3)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from ..errors import IgavoxError
+    from ..viewer.publish import publish
+    from .progress import Progress
+    try:
+        bits = tuple(int(b) for b in args.bits.split(","))
+    except ValueError:
+        raise IgavoxError(f"--bits {args.bits!r}: give 8, 16 or 8,16") from None
+    bar, t0 = Progress(args.quiet), time.monotonic()
+
+    def progress(done, total):
+        bar(done, total, (time.monotonic() - t0) / max(done, 1))
+    out = publish(args.store, args.output, bits=bits, levels=args.levels, progress=progress)
+    if not args.quiet:
+        print(f"igavox publish: {out['site']}: {out['frames']} frames, {out['files']} files, "
+              f"{out['bytes'] / 1e6:.1f} MB; serve the folder with any static web server "
+              "(python -m http.server -d SITE) and open index.html")
+    return 0

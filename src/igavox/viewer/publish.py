@@ -1,0 +1,260 @@
+"""A published viewer: a static folder any web host serves, no Python behind it.
+
+:func:`publish` writes ``SITE/index.html``, the viewer's ES modules in
+``SITE/static/`` and, in ``SITE/data/``, every answer the page would ask the
+server for, precomputed from the same functions the server answers with
+(:class:`.data.StoreSource`, :mod:`.views`, :mod:`.sections`), so a published
+page draws the bytes ``igavox view`` sends:
+
+``data/manifest.json``
+    ``format`` (:data:`FORMAT`), ``version``, ``meta`` (``/api/meta``),
+    ``first_view`` (the store's first view, before the camera and planes are
+    framed for a canvas), ``density`` (each written frame's default density),
+    ``colormaps`` (the 256-row RGB table of every colormap preset and its
+    ``_r``), ``levels`` and ``bits`` published, ``volumes`` (each field's
+    payload shape and dtype per bits and level), ``labels`` (each frame's
+    labels dtype and largest label) and ``files`` (the path templates below).
+``data/field/<k>/<bits>/<level>/<frame>.gz``
+    The field payload of :mod:`.payloads` (field ``k`` in ``meta.fields``),
+    quantized over the field's global range at 8 (and 16) bits, levels
+    ``0 .. levels - 1`` (each coarser by 2 per axis), gzip.
+``data/labels/<frame>.gz``, ``data/occupancy/<frame>.gz``
+    The labels and the occupancy grid, gzip.
+``data/histograms.json``
+    Per field, each written frame's counts over its global range
+    (``/api/histogram``, 128 bins) and their ``edges``.
+
+The files are gzip streams whatever the host does: the page checks the magic
+bytes and inflates them itself (a host that adds ``Content-Encoding: gzip``
+hands over the inflated bytes, which the page takes as they are).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gzip
+import json
+import os
+import shutil
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import IgavoxError
+from ..output.atomic import fsync_path, remove_stale, temporary_name, write_error
+from ..view.spec import COLORMAP_PRESETS
+from ..view.tables import colormap_table
+from . import views
+from .data import MAX_LEVEL, StoreSource
+from .sections import Sections
+
+__all__ = ["publish", "read_manifest", "FORMAT", "MANIFEST", "HIST_BINS"]
+
+#: the manifest's ``format``; a folder whose ``data/manifest.json`` says it is a site
+FORMAT = "igavox-site"
+MANIFEST = "data/manifest.json"
+#: bins of the published histograms (the server's default)
+HIST_BINS = 128
+_GZIP_LEVEL = 6
+_MARK = '<html lang="en">'
+
+
+def read_manifest(site) -> dict[str, Any] | None:
+    """The manifest of a published site folder, or None when ``site`` is not one."""
+    path = os.path.join(os.fspath(site), *MANIFEST.split("/"))
+    try:
+        with open(path, encoding="utf-8") as fh:
+            m = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) and m.get("format") == FORMAT else None
+
+
+def _check_target(site: str) -> None:
+    """Refuse an output that is a file, or a folder with content that is not a site."""
+    if not os.path.lexists(site):
+        return
+    if os.path.islink(site) or not os.path.isdir(site):
+        raise IgavoxError(f"{site}: exists and is not a folder; give another name")
+    if os.listdir(site) and read_manifest(site) is None:
+        raise IgavoxError(f"{site}: a folder that is not a published igavox site; refused "
+                          "(give a new name or an empty folder)")
+
+
+def _open(store) -> StoreSource:
+    path = os.fspath(store)
+    if not os.path.exists(path):
+        raise IgavoxError(f"{path}: no such store")
+    source = StoreSource(path)
+    s = source.store()
+    done = s.done_frames()
+    if not s.complete or not done.all():
+        raise IgavoxError(f"{path}: the store is incomplete ({int(done.sum())} of "
+                          f"{len(done)} frames written); finish it (run the same "
+                          "igavox voxelize again) before publishing")
+    return source
+
+
+def _index_html(static: dict[str, bytes]) -> bytes:
+    """The viewer's page, marked as a published site (main.js reads the data from
+    ``data/`` instead of the server's ``/api/``)."""
+    html = static["index.html"].decode("utf-8")
+    if _MARK not in html:
+        raise IgavoxError("the viewer's index.html has no <html lang=\"en\"> to mark")
+    return html.replace(_MARK, '<html lang="en" data-igavox-site="data/">', 1).encode()
+
+
+class _Writer:
+    """Files into the temporary site folder; bytes written counted."""
+
+    def __init__(self, root: str):
+        self.root, self.nbytes, self.files = root, 0, 0
+
+    def write(self, rel: str, data: bytes) -> None:
+        path = os.path.join(self.root, *rel.split("/"))
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "wb") as fh:
+            fh.write(data)
+        self.nbytes += len(data)
+        self.files += 1
+
+    def array(self, rel: str, arr: np.ndarray) -> None:
+        self.write(rel, gzip.compress(np.ascontiguousarray(arr).tobytes(), _GZIP_LEVEL,
+                                      mtime=0))
+
+    def json(self, rel: str, obj) -> None:
+        self.write(rel, json.dumps(obj, separators=(",", ":"), allow_nan=False).encode())
+
+
+def _colormaps() -> dict[str, list[float]]:
+    out = {}
+    for name in COLORMAP_PRESETS:
+        for n in (name, name + "_r"):
+            out[n] = [round(float(x), 7) for x in colormap_table(n).ravel()]
+    return out
+
+
+def _write_data(source: StoreSource, w: _Writer, bits: tuple[int, ...], levels: int,
+                progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+    v = source.version()
+    s = v.store
+    meta = views.metadata(source, v)
+    meta["choices"] = dict(meta["choices"], bits=list(bits))
+    names = [f["name"] for f in meta["fields"]]
+    files = {"field": "field/{k}/{bits}/{level}/{frame}.gz", "labels": "labels/{frame}.gz",
+             "occupancy": "occupancy/{frame}.gz", "histograms": "histograms.json"}
+    volumes: dict[str, dict] = {n: {} for n in names}
+    labels, density = [], []
+    sections = Sections(source)
+    hists: dict[str, dict] = {n: {"frames": []} for n in names}
+    n = s.n_frames
+    for i in range(n):
+        for k, name in enumerate(names):
+            for b in bits:
+                for level in range(levels):
+                    arr, d = source.field_frame(name, i, b, level, version=v)
+                    volumes[name].setdefault(str(b), {})[str(level)] = {
+                        "shape": d["shape"], "dtype": d["dtype"], "scale": d["scale"]}
+                    w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=i), arr)
+            h = sections.histogram(name, str(i), HIST_BINS)
+            hists[name]["frames"].append(h["counts"])
+            hists[name].update(range=h["range"], edges=h["edges"], bins=h["bins"])
+        lab, d = source.labels_frame(i, version=v)
+        labels.append({"dtype": d["dtype"], "shape": d["shape"], "max_label": d["max_label"]})
+        w.array("data/" + files["labels"].format(frame=i), lab)
+        occ, d = source.occupancy_frame(i, version=v)
+        w.array("data/" + files["occupancy"].format(frame=i), occ)
+        density.append(source.chord_density(i, v))
+        if progress is not None:
+            progress(i + 1, n)
+    w.json("data/" + files["histograms"], hists)
+    first = views.initial(source, v).to_dict()
+    return {"format": FORMAT, "version": 1, "meta": meta, "first_view": first,
+            "density": density, "colormaps": _colormaps(), "bits": list(bits),
+            "levels": levels, "volumes": volumes, "labels": labels, "files": files,
+            "occupancy_shape": list(occ.shape)}
+
+
+def _replace(tmp: str, final: str) -> None:
+    """``tmp`` to ``final``; an existing site there is moved aside first, then removed."""
+    old = None
+    if os.path.lexists(final):
+        if os.path.isdir(final) and not os.listdir(final):
+            os.rmdir(final)
+        else:
+            old = temporary_name(final, ".old")
+            os.replace(final, old)
+    try:
+        os.replace(tmp, final)
+    except OSError:
+        if old is not None:
+            os.replace(old, final)
+        raise
+    fsync_path(os.path.dirname(final))
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def publish(store, site, *, bits=(8,), levels: int = MAX_LEVEL + 1,
+            progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Write a static viewer site of a complete store (see module doc).
+
+    Parameters
+    ----------
+    store : str or path-like
+        A complete voxel store.
+    site : str or path-like
+        The output folder: new, empty, or a site published before (replaced).
+        Written under a temporary name beside it, then renamed.
+    bits : sequence of {8, 16}
+        The quantizations published (the page's ``bits`` choices).
+    levels : int
+        Field levels ``0 .. levels - 1`` (1 to ``MAX_LEVEL + 1``); the page's first
+        picture and playback fall back on the coarser ones.
+    progress : callable, optional
+        ``progress(frames_done, n_frames)`` after each frame.
+
+    Returns
+    -------
+    dict
+        ``site`` (its absolute path), ``files``, ``bytes`` written and ``frames``.
+
+    Raises
+    ------
+    IgavoxError
+        No such store, an incomplete store, an output that is not a site, bad
+        options; :class:`~igavox.output.atomic.OutputError` when writing fails
+        (nothing is left at ``site``).
+    """
+    bits = tuple(sorted({int(b) for b in bits}))
+    if not bits or any(b not in (8, 16) for b in bits):
+        raise IgavoxError(f"bits: {list(bits)}; give 8, 16 or both")
+    if not (isinstance(levels, int) and 1 <= levels <= MAX_LEVEL + 1):
+        raise IgavoxError(f"levels: {levels!r}; give 1 to {MAX_LEVEL + 1}")
+    final = os.path.abspath(os.fspath(site))
+    source = _open(store)
+    _check_target(final)
+    if not os.path.isdir(os.path.dirname(final)):
+        raise IgavoxError(f"{final}: the folder {os.path.dirname(final)} does not exist")
+    remove_stale(final)
+    tmp = temporary_name(final)
+    try:
+        os.mkdir(tmp)
+        w = _Writer(tmp)
+        from .server import static_files
+        static = static_files()
+        for name, body in sorted(static.items()):
+            if name != "index.html":
+                w.write(f"static/{name}", body)
+        w.write("index.html", _index_html(static))
+        manifest = _write_data(source, w, bits, levels, progress)
+        w.json(MANIFEST, manifest)
+        _replace(tmp, final)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise write_error(final, exc) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {"site": final, "files": w.files, "bytes": w.nbytes, "frames": len(manifest["labels"])}
