@@ -1,4 +1,5 @@
-"""``igavox publish STORE -o SITE [--bits 8|16|8,16] [--levels N] [--quiet]``."""
+"""``igavox publish STORE -o SITE [--frames A:B:S] [--bits 8|16|8,16] [--levels N]
+[--overwrite] [--quiet]``."""
 
 from __future__ import annotations
 
@@ -15,12 +16,17 @@ def add_parser(sub) -> None:
                        "section views need igavox view and are left out of the page.")
     p.add_argument("store", metavar="STORE", help="a complete voxel store (.zarr)")
     p.add_argument("-o", "--output", required=True, metavar="SITE", help="the site's folder")
+    p.add_argument("--frames", default=None, metavar="START:STOP:STEP",
+                   help="the store's frames to publish (default: all)")
     p.add_argument("--bits", default="8", metavar="8|16|8,16",
                    help="the quantizations published (default 8; 16 doubles the field's bytes "
                    "again)")
     p.add_argument("--levels", type=int, default=3, metavar="N",
                    help="field levels 0..N-1, each 2x coarser per axis: the first picture and "
                    "playback start on the coarser ones (1 to 3, default 3)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a folder at SITE that is not a published site (with all "
+                   "it holds)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run)
 
@@ -37,7 +43,8 @@ def run(args) -> int:
 
     def progress(done, total):
         bar(done, total, (time.monotonic() - t0) / max(done, 1))
-    out = publish(args.store, args.output, bits=bits, levels=args.levels, progress=progress)
+    out = publish(args.store, args.output, frames=args.frames, bits=bits, levels=args.levels,
+                  overwrite=args.overwrite, progress=progress)
     if not args.quiet:
         print(f"igavox publish: {out['site']}: {out['frames']} frames, {out['files']} files, "
               f"{out['bytes'] / 1e6:.1f} MB; serve the folder with any static web server "

@@ -41,7 +41,9 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import IgavoxError
+from ..selection import parse_frames
 from ..output.atomic import fsync_path, remove_stale, temporary_name, write_error
+from ..view.nodes import LabelStyle
 from ..view.spec import COLORMAP_PRESETS
 from ..view.tables import colormap_table
 from . import views
@@ -70,15 +72,17 @@ def read_manifest(site) -> dict[str, Any] | None:
     return m if isinstance(m, dict) and m.get("format") == FORMAT else None
 
 
-def _check_target(site: str) -> None:
-    """Refuse an output that is a file, or a folder with content that is not a site."""
+def _check_target(site: str, overwrite: bool) -> None:
+    """Refuse an output that is a file or a link, or a folder with content that is not
+    a site (unless ``overwrite``)."""
     if not os.path.lexists(site):
         return
     if os.path.islink(site) or not os.path.isdir(site):
         raise IgavoxError(f"{site}: exists and is not a folder; give another name")
-    if os.listdir(site) and read_manifest(site) is None:
+    if not overwrite and os.listdir(site) and read_manifest(site) is None:
         raise IgavoxError(f"{site}: a folder that is not a published igavox site; refused "
-                          "(give a new name or an empty folder)")
+                          "(give a new name or an empty folder, or --overwrite to replace "
+                          "it and everything in it)")
 
 
 def _open(store) -> StoreSource:
@@ -101,7 +105,9 @@ def _index_html(static: dict[str, bytes]) -> bytes:
     html = static["index.html"].decode("utf-8")
     if _MARK not in html:
         raise IgavoxError("the viewer's index.html has no <html lang=\"en\"> to mark")
-    return html.replace(_MARK, '<html lang="en" data-igavox-site="data/">', 1).encode()
+    html = html.replace(_MARK, '<html lang="en" data-igavox-site="data/">', 1)
+    # no icon to ask the host for (igavox view answers /favicon.ico itself)
+    return html.replace("</head>", '<link rel="icon" href="data:,">\n</head>', 1).encode()
 
 
 class _Writer:
@@ -126,20 +132,43 @@ class _Writer:
         self.write(rel, json.dumps(obj, separators=(",", ":"), allow_nan=False).encode())
 
 
-def _colormaps() -> dict[str, list[float]]:
+def _colormaps(first: dict) -> dict[str, list[float]]:
+    """The 256-row RGB tables the page may ask for: every preset and its ``_r``, the
+    labels' default colormap and the first view's named colormaps."""
+    names = [n for name in COLORMAP_PRESETS for n in (name, name + "_r")]
+    names += [LabelStyle().colormap, first.get("colormap"), first.get("labels", {}).get("colormap")]
     out = {}
-    for name in COLORMAP_PRESETS:
-        for n in (name, name + "_r"):
+    for n in names:
+        if isinstance(n, str) and n not in out:
             out[n] = [round(float(x), 7) for x in colormap_table(n).ravel()]
     return out
 
 
-def _write_data(source: StoreSource, w: _Writer, bits: tuple[int, ...], levels: int,
-                progress: Callable[[int, int], None] | None) -> dict[str, Any]:
-    v = source.version()
-    s = v.store
-    meta = views.metadata(source, v)
+def _site_meta(meta: dict, sel: list[int], bits, levels: int) -> dict:
+    """``/api/meta`` of the site: the selected frames only, renumbered 0..len(sel)-1
+    (the fields' ranges stay the store's: the payloads are the server's bytes)."""
+    meta = dict(meta)
     meta["choices"] = dict(meta["choices"], bits=list(bits))
+    # the first picture's coarse level must be one of those published
+    meta["preview_level"] = min(meta["preview_level"], levels - 1)
+    for key in ("done", "frame_ids", "frame_indices", "times"):
+        meta[key] = [meta[key][i] for i in sel]
+    meta.update(n_frames=len(sel), complete=True, store_frames=list(sel), field_levels=levels)
+    return meta
+
+
+def _first_view(source: StoreSource, v, sel: list[int]) -> dict:
+    """The store's first view, its frame the selected one nearest to the store's choice."""
+    first = views.initial(source, v).to_dict()
+    f = first.get("frame", 0)
+    first["frame"] = min(range(len(sel)), key=lambda j: (abs(sel[j] - f), j))
+    return first
+
+
+def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int, ...],
+                levels: int, progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+    v = source.version()
+    meta = _site_meta(views.metadata(source, v), sel, bits, levels)
     names = [f["name"] for f in meta["fields"]]
     files = {"field": "field/{k}/{bits}/{level}/{frame}.gz", "labels": "labels/{frame}.gz",
              "occupancy": "occupancy/{frame}.gz", "histograms": "histograms.json"}
@@ -147,32 +176,35 @@ def _write_data(source: StoreSource, w: _Writer, bits: tuple[int, ...], levels: 
     labels, density = [], []
     sections = Sections(source)
     hists: dict[str, dict] = {n: {"frames": []} for n in names}
-    n = s.n_frames
-    for i in range(n):
+    occ_shape = None
+    for j, i in enumerate(sel):          # j: the site's frame, i: the store's
         for k, name in enumerate(names):
             for b in bits:
                 for level in range(levels):
                     arr, d = source.field_frame(name, i, b, level, version=v)
                     volumes[name].setdefault(str(b), {})[str(level)] = {
                         "shape": d["shape"], "dtype": d["dtype"], "scale": d["scale"]}
-                    w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=i), arr)
+                    w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=j),
+                            arr)
             h = sections.histogram(name, str(i), HIST_BINS)
             hists[name]["frames"].append(h["counts"])
             hists[name].update(range=h["range"], edges=h["edges"], bins=h["bins"])
         lab, d = source.labels_frame(i, version=v)
         labels.append({"dtype": d["dtype"], "shape": d["shape"], "max_label": d["max_label"]})
-        w.array("data/" + files["labels"].format(frame=i), lab)
+        w.array("data/" + files["labels"].format(frame=j), lab)
         occ, d = source.occupancy_frame(i, version=v)
-        w.array("data/" + files["occupancy"].format(frame=i), occ)
+        occ_shape = d["shape"]
+        w.array("data/" + files["occupancy"].format(frame=j), occ)
         density.append(source.chord_density(i, v))
         if progress is not None:
-            progress(i + 1, n)
+            progress(j + 1, len(sel))
+    source.check(v)          # the store did not change while it was read
     w.json("data/" + files["histograms"], hists)
-    first = views.initial(source, v).to_dict()
+    first = _first_view(source, v, sel)
     return {"format": FORMAT, "version": 1, "meta": meta, "first_view": first,
-            "density": density, "colormaps": _colormaps(), "bits": list(bits),
+            "density": density, "colormaps": _colormaps(first), "bits": list(bits),
             "levels": levels, "volumes": volumes, "labels": labels, "files": files,
-            "occupancy_shape": list(occ.shape)}
+            "occupancy_shape": occ_shape}
 
 
 def _replace(tmp: str, final: str) -> None:
@@ -195,7 +227,8 @@ def _replace(tmp: str, final: str) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def publish(store, site, *, bits=(8,), levels: int = MAX_LEVEL + 1,
+def publish(store, site, *, frames: str | None = None, bits=(8,),
+            levels: int = MAX_LEVEL + 1, overwrite: bool = False,
             progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Write a static viewer site of a complete store (see module doc).
 
@@ -206,11 +239,17 @@ def publish(store, site, *, bits=(8,), levels: int = MAX_LEVEL + 1,
     site : str or path-like
         The output folder: new, empty, or a site published before (replaced).
         Written under a temporary name beside it, then renamed.
+    frames : str, optional
+        The store's frames to publish, ``START:STOP:STEP``
+        (:func:`igavox.selection.parse_frames`; default all); the site numbers
+        them from 0, its metadata's ``store_frames`` lists the store's.
     bits : sequence of {8, 16}
         The quantizations published (the page's ``bits`` choices).
     levels : int
         Field levels ``0 .. levels - 1`` (1 to ``MAX_LEVEL + 1``); the page's first
         picture and playback fall back on the coarser ones.
+    overwrite : bool
+        Replace a folder at ``site`` that is not a site too (with all it holds).
     progress : callable, optional
         ``progress(frames_done, n_frames)`` after each frame.
 
@@ -233,7 +272,12 @@ def publish(store, site, *, bits=(8,), levels: int = MAX_LEVEL + 1,
         raise IgavoxError(f"levels: {levels!r}; give 1 to {MAX_LEVEL + 1}")
     final = os.path.abspath(os.fspath(site))
     source = _open(store)
-    _check_target(final)
+    sel = parse_frames(frames, source.store().n_frames, of="store")
+    root = source.root
+    if os.path.commonpath([root, final]) in (root, final):
+        raise IgavoxError(f"{final}: inside the store {root}, or the store inside it; "
+                          "give a folder beside the store")
+    _check_target(final, overwrite)
     if not os.path.isdir(os.path.dirname(final)):
         raise IgavoxError(f"{final}: the folder {os.path.dirname(final)} does not exist")
     remove_stale(final)
@@ -247,7 +291,7 @@ def publish(store, site, *, bits=(8,), levels: int = MAX_LEVEL + 1,
             if name != "index.html":
                 w.write(f"static/{name}", body)
         w.write("index.html", _index_html(static))
-        manifest = _write_data(source, w, bits, levels, progress)
+        manifest = _write_data(source, w, sel, bits, levels, progress)
         w.json(MANIFEST, manifest)
         _replace(tmp, final)
     except OSError as exc:

@@ -33,8 +33,11 @@ async function addressView() {
   try { return { spec: (await api.send("/api/tf", s)).json.view }; } catch (e) { return { spec: undefined, error: e.message }; }
 }
 
-addressView().then(({ spec, error }) => startViewer(document.getElementById("igavox"), api, {
-  width: num("width"), height: num("height"), bits: num("bits") || 8,
+// a site's default bits: 8 when it has them, else what it has
+const siteBits = site ? api.manifest().then((m) => (m.bits.includes(8) ? 8 : m.bits[0])) : Promise.resolve(8);
+
+Promise.all([addressView(), siteBits]).then(([{ spec, error }, b]) => startViewer(document.getElementById("igavox"), api, {
+  width: num("width"), height: num("height"), bits: num("bits") || b,
   budgetMB: num("budget") || 1024, keyboardTarget: "document", spec, reserve,
   fallback: site || num("fallback") === 1,
   refine: num("refine") !== 0,

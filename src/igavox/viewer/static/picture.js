@@ -267,8 +267,9 @@ export function createPicture(gl, parts) {
     get drawnScale() { return drawnScale; },
     // the field grid's coarsening of the picture drawn (1: full; 2, 4: a coarser level)
     get drawnDiv() { return drawnDiv; },
-    // the frame's full volumes are on the GPU
-    fullReady: (spec, bits) => volumeRequests(spec, spec.frame, bits).every((q) => cache.has(q)),
+    // the frame's full volumes are on the GPU (those missing are asked for: a coarse
+    // picture is refined once they come, even when they were evicted meanwhile)
+    fullReady: (spec, bits) => volumeRequests(spec, spec.frame, bits).map((q) => cache.get(q)).every(Boolean),
     get drawMs() { return drawMs; },
     get fps() { return fps; },
     get firstFrameMs() { return firstFrameMs; },

@@ -32,7 +32,12 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
   const stats = { requests: 0, bytes: 0 };
   async function fetched(url) {
     stats.requests++;
-    const r = await fetchImpl(url);
+    let r;
+    try { r = await fetchImpl(url); } catch (e) {
+      // a network error, or a host that did not allow this page's origin to read it
+      throw new Error(`${url}: cannot read it (${e.message}); a site on another host must ` +
+        "send Access-Control-Allow-Origin (docs/viewer.md, Publishing a result)");
+    }
     if (!r.ok) throw new Error(`${url}: ${r.status} ${r.statusText}`);
     return r;
   }

@@ -78,8 +78,10 @@ function compose(el, api, opts, parts) {
   const levels = parts.levels || [];
   // the coarse level fetched ahead when falling back: the first picture's, else level 1
   const ahead = levels.length ? Math.max(Math.log2(parts.previewDiv || 1), levels[0]) : 0;
-  const coarseOf = (frame) => (ahead ? previewRequests(spec, frame, bits, 1 << ahead) : []);
   const has = (q) => cache.has(q);
+  // (none for a frame whose full volumes are there already)
+  const coarseOf = (frame) => (ahead && !volumeRequests(spec, frame, bits).every(has)
+    ? previewRequests(spec, frame, bits, 1 << ahead) : []);
   const playback = createPlayback(meta, {
     spec: () => spec,
     show: (frame) => setFrame(frame),
