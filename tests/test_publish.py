@@ -1,0 +1,299 @@
+"""``igavox publish``: a static site of a store (igavox.viewer.publish).
+
+The site's payloads are compared byte for byte with what the viewer's server
+answers for the same store and request, and the 8-bit field with the store's own
+arrays and the quantization formula of docs/view.md written out here; the
+metadata, histograms and default densities with the server's and the offline
+resolver's answers.  A publish killed with SIGKILL must leave no site (or the
+previous one, whole), and a rerun must work.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("aiohttp")
+
+from _cli import igavox_command, one_line  # noqa: E402
+from _viewer_store import frame_arrays, make_store  # noqa: E402
+from igavox.errors import IgavoxError  # noqa: E402
+from igavox.viewer.publish import publish, read_manifest  # noqa: E402
+from igavox.viewer.server import ViewerServer  # noqa: E402
+from test_viewer_server import get_json, request  # noqa: E402
+
+SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src")
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return make_store(tmp_path_factory.mktemp("publish") / "s.zarr")
+
+
+@pytest.fixture(scope="module")
+def server(store):
+    srv = ViewerServer(store, warm=False).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def site(store, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sites") / "site"
+    publish(store, out, bits=(8, 16), levels=3)
+    return str(out)
+
+
+def site_bytes(site, rel):
+    with open(os.path.join(site, "data", *rel.split("/")), "rb") as fh:
+        raw = fh.read()
+    assert raw[:2] == b"\x1f\x8b", rel          # gzip, whatever the host does
+    return gzip.decompress(raw)
+
+
+def manifest(site):
+    m = read_manifest(site)
+    assert m is not None
+    return m
+
+
+def field_rel(m, k, bits, level, frame):
+    return m["files"]["field"].format(k=k, bits=bits, level=level, frame=frame)
+
+
+# ------------------------------------------------------------------ the data
+def test_field_payloads_are_the_servers_bytes(site, server):
+    m = manifest(site)
+    names = [f["name"] for f in m["meta"]["fields"]]
+    assert names == ["temp", "pressure"] and m["bits"] == [8, 16] and m["levels"] == 3
+    for i in range(4):
+        for k, name in enumerate(names):
+            for bits in (8, 16):
+                for level in range(3):
+                    status, h, body = request(
+                        server, f"/api/frame?field={name}&t={i}&bits={bits}&level={level}")
+                    assert status == 200
+                    got = site_bytes(site, field_rel(m, k, bits, level, i))
+                    assert got == body, (name, i, bits, level)
+                    desc = json.loads(h["X-Igavox-Meta"])
+                    v = m["volumes"][name][str(bits)][str(level)]
+                    assert (v["shape"], v["dtype"], v["scale"]) == \
+                        (desc["shape"], desc["dtype"], desc["scale"])
+
+
+def test_labels_and_occupancy_are_the_servers_bytes(site, server):
+    m = manifest(site)
+    for i in range(4):
+        for kind in ("labels", "occupancy"):
+            status, h, body = request(server, f"/api/{kind}?t={i}")
+            assert status == 200
+            assert site_bytes(site, m["files"][kind].format(frame=i)) == body, (kind, i)
+            desc = json.loads(h["X-Igavox-Meta"])
+            if kind == "labels":
+                assert m["labels"][i] == {k: desc[k] for k in ("dtype", "shape", "max_label")}
+            else:
+                assert m["occupancy_shape"] == desc["shape"]
+
+
+def test_8_bit_field_holds_the_stores_values_over_the_global_range(site):
+    """Independent of the viewer's code: the store's arrays, docs/view.md's codes."""
+    m = manifest(site)
+    frames = [frame_arrays(i)[1]["temp"].astype(np.float64) for i in range(4)]
+    lo = min(np.nanmin(v) for v in frames)
+    hi = max(np.nanmax(v) for v in frames)
+    f = m["meta"]["fields"][0]
+    assert (f["min"], f["max"]) == pytest.approx((lo, hi))
+    for i, v in enumerate(frames):
+        p = np.frombuffer(site_bytes(site, field_rel(m, 0, 8, 0, i)), np.uint8)
+        p = p.reshape(v.shape[0] + 2, v.shape[1] + 2, v.shape[2] + 2, 2)
+        assert not p[0].any() and not p[-1].any() and not p[:, 0].any()   # empty border
+        inner = p[1:-1, 1:-1, 1:-1]
+        inside = np.isfinite(v)
+        np.testing.assert_array_equal(inner[..., 1], np.where(inside, 255, 0))
+        q = np.floor((v[inside] - lo) / (hi - lo) * 254 + 0.5)      # code - 1
+        np.testing.assert_array_equal(inner[..., 0][inside], q)
+        assert not inner[..., 0][~inside].any()
+
+
+def test_metadata_and_histograms_are_the_servers(site, server):
+    m = manifest(site)
+    _, meta = get_json(server, "/api/meta")
+    ours = dict(m["meta"])
+    # what a site says differently: its bits, its levels, its frames' numbers
+    assert ours.pop("choices")["bits"] == [8, 16]
+    assert ours.pop("store_frames") == [0, 1, 2, 3] and ours.pop("field_levels") == 3
+    meta.pop("choices")
+    assert ours == meta
+    for k, name in enumerate(["temp", "pressure"]):
+        with open(os.path.join(site, "data", m["files"]["histograms"])) as fh:
+            h = json.load(fh)[name]
+        for i in range(4):
+            _, want = get_json(server, f"/api/histogram?field={name}&t={i}")
+            assert h["frames"][i] == want["counts"]
+            assert (h["range"], h["edges"], h["bins"]) == \
+                (want["range"], want["edges"], want["bins"])
+        _, all_ = get_json(server, f"/api/histogram?field={name}&t=all")
+        assert np.sum(h["frames"], axis=0).tolist() == all_["counts"]
+
+
+def test_densities_and_first_view_are_the_offline_resolvers(site, store):
+    from igavox.store import VoxelStore
+    from igavox.view import ViewSpec, resolve
+    from igavox.view.defaults import first_view
+    m = manifest(site)
+    vs = VoxelStore.open(store)
+    for i in range(4):
+        want = resolve(ViewSpec(frame=i), vs).density
+        assert m["density"][i] == pytest.approx(want, rel=1e-12)
+    assert m["first_view"] == first_view(vs).to_dict()
+    for name in ("viridis", "viridis_r", "glasbey"):
+        from igavox.view.tables import colormap_table
+        np.testing.assert_allclose(np.reshape(m["colormaps"][name], (256, 3)),
+                                   colormap_table(name), atol=1e-6)
+
+
+def test_frame_selection_renumbers_the_frames(store, server, tmp_path):
+    out = tmp_path / "sel"
+    publish(store, out, frames="1:4:2", levels=1)
+    m = manifest(out)
+    meta = m["meta"]
+    assert (meta["n_frames"], meta["times"], meta["store_frames"]) == (2, [0.25, 0.75], [1, 3])
+    assert meta["preview_level"] == 0 and m["levels"] == 1      # the first picture: level 0
+    for j, i in enumerate((1, 3)):
+        _, _, body = request(server, f"/api/frame?field=temp&t={i}&bits=8")
+        assert site_bytes(str(out), field_rel(m, 0, 8, 0, j)) == body
+    files = {os.path.relpath(os.path.join(d, f), out) for d, _, fs in os.walk(out) for f in fs}
+    assert not [f for f in files if re.match(r"data/field/\d+/8/[12]/", f)]
+    assert not os.path.exists(out / "data" / "field" / "0" / "16")
+
+
+# ------------------------------------------------------------------ the page
+def test_page_modules_are_relative_and_all_there(site, server):
+    with open(os.path.join(site, "index.html"), encoding="utf-8") as fh:
+        html = fh.read()
+    assert 'data-igavox-site="data/"' in html
+    refs = re.findall(r'(?:href|src)="([^"]+\.js)"', html)
+    assert len(refs) > 20 and all(r.startswith("static/") for r in refs), refs
+    for r in refs:
+        assert os.path.isfile(os.path.join(site, r)), r
+    # the server's own page names the same relative paths, which resolve under /
+    status, _, body = request(server, "/")
+    served = re.findall(r'(?:href|src)="([^"]+\.js)"', body.decode())
+    assert status == 200 and served == refs
+    for r in served:
+        status, h, js = request(server, "/" + r)
+        assert status == 200 and h["Content-Type"].startswith("text/javascript"), r
+        with open(os.path.join(site, r), "rb") as fh:
+            assert fh.read() == js, r
+
+
+# ------------------------------------------------------------------ output and errors
+def _tree(path):
+    out = {}
+    for d, _, fs in os.walk(path):
+        for f in fs:
+            p = os.path.join(d, f)
+            with open(p, "rb") as fh:
+                out[os.path.relpath(p, path)] = fh.read()
+    return out
+
+
+def test_republish_replaces_a_site_and_refuses_other_folders(store, tmp_path):
+    out = tmp_path / "site"
+    publish(store, out, levels=1)
+    publish(store, out, levels=2)                 # a site: replaced
+    assert manifest(out)["levels"] == 2
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    with pytest.raises(IgavoxError, match="not a published igavox site"):
+        publish(store, other)
+    assert os.listdir(other) == ["notes.txt"]
+    publish(store, other, overwrite=True, levels=1)
+    assert manifest(other) is not None and not (other / "notes.txt").exists()
+    assert sorted(os.listdir(tmp_path)) == ["mine", "site"]      # no temporaries left
+
+
+def test_refuses_an_incomplete_store_and_bad_options(tmp_path, store):
+    part = make_store(tmp_path / "part.zarr", frames=[0, 1], finalize=False)
+    with pytest.raises(IgavoxError, match="incomplete"):
+        publish(part, tmp_path / "a")
+    with pytest.raises(IgavoxError, match="levels"):
+        publish(store, tmp_path / "a", levels=4)
+    with pytest.raises(IgavoxError, match="bits"):
+        publish(store, tmp_path / "a", bits=(12,))
+    with pytest.raises(IgavoxError, match="inside the store"):
+        publish(store, os.path.join(store, "site"))
+    assert not (tmp_path / "a").exists()
+
+
+_KILLER = """
+import os, signal, sys
+from igavox.viewer.publish import publish
+def progress(done, total):
+    if done == 2:
+        os.kill(os.getpid(), signal.SIGKILL)
+publish(sys.argv[1], sys.argv[2], levels=int(sys.argv[3]), progress=progress)
+"""
+
+
+def _killed(store, out, levels):
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.run([sys.executable, "-c", _KILLER, store, str(out), str(levels)],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+
+
+def test_killed_mid_publish_leaves_no_site_and_a_rerun_works(store, tmp_path):
+    out = tmp_path / "site"
+    _killed(store, out, 1)
+    assert not out.exists()
+    left = os.listdir(tmp_path)
+    assert len(left) == 1 and left[0].startswith(".site.tmp"), left   # the dead run's
+    publish(store, out, levels=1)
+    assert manifest(out)["meta"]["n_frames"] == 4
+    assert os.listdir(tmp_path) == ["site"]                 # its temporary removed
+
+
+def test_killed_while_replacing_a_site_leaves_the_old_one(store, tmp_path):
+    out = tmp_path / "site"
+    publish(store, out, levels=1)
+    before = _tree(out)
+    _killed(store, out, 2)
+    assert _tree(out) == before
+
+
+def test_cli_errors_are_one_line(store, tmp_path):
+    def run(*args):
+        p = subprocess.run(igavox_command("publish", *args), capture_output=True, text=True,
+                           timeout=300, env=dict(os.environ, PYTHONPATH=SRC))
+        assert p.returncode != 0
+        return one_line(p.stderr)
+    assert "no such store" in run(str(tmp_path / "none.zarr"), "-o", str(tmp_path / "s"))
+    (tmp_path / "plain").mkdir()
+    (tmp_path / "plain" / "x.txt").write_text("x")
+    assert "not a Zarr" in run(str(tmp_path / "plain"), "-o", str(tmp_path / "s"))
+    msg = run(store, "-o", str(tmp_path / "plain"))
+    assert "not a published igavox site" in msg and "--overwrite" in msg
+    assert "--frames" in run(store, "-o", str(tmp_path / "s"), "--frames", "7:")
+    assert "--bits" in run(store, "-o", str(tmp_path / "s"), "--bits", "x")
+    assert not (tmp_path / "s").exists()
+
+
+def test_cli_publishes(store, tmp_path):
+    p = subprocess.run(igavox_command("publish", store, "-o", str(tmp_path / "s"),
+                                      "--bits", "16", "--levels", "2"),
+                       capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, PYTHONPATH=SRC))
+    assert p.returncode == 0, p.stderr
+    assert "4 frames" in p.stdout
+    m = manifest(tmp_path / "s")
+    assert m["bits"] == [16] and m["meta"]["choices"]["bits"] == [16] and m["levels"] == 2
