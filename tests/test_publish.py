@@ -154,10 +154,16 @@ def test_densities_and_first_view_are_the_offline_resolvers(site, store):
         want = resolve(ViewSpec(frame=i), vs).density
         assert m["density"][i] == pytest.approx(want, rel=1e-12)
     assert m["first_view"] == first_view(vs).to_dict()
-    for name in ("viridis", "viridis_r", "glasbey"):
-        from igavox.view.tables import colormap_table
-        np.testing.assert_allclose(np.reshape(m["colormaps"][name], (256, 3)),
-                                   colormap_table(name), atol=1e-6)
+    from igavox.view.spec import COLORMAP_PRESETS
+    from igavox.view.tables import colormap_table
+    with open(os.path.join(site, "data", m["files"]["colormaps"])) as fh:
+        every = json.load(fh)
+    assert set(every) == {n for p in COLORMAP_PRESETS for n in (p, p + "_r")} | {"glasbey"}
+    # the manifest: the first view's (its field's and its labels'), nothing more
+    assert set(m["colormaps"]) == {m["first_view"].get("colormap", "viridis"), "glasbey"}
+    for name, table in [*every.items(), *m["colormaps"].items()]:
+        np.testing.assert_allclose(np.reshape(table, (256, 3)), colormap_table(name),
+                                   atol=1e-6, err_msg=name)
 
 
 def test_frame_selection_renumbers_the_frames(store, server, tmp_path):

@@ -10,16 +10,22 @@ page draws the bytes ``igavox view`` sends:
     ``format`` (:data:`FORMAT`), ``version``, ``meta`` (``/api/meta``),
     ``first_view`` (the store's first view, before the camera and planes are
     framed for a canvas), ``density`` (each written frame's default density),
-    ``colormaps`` (the 256-row RGB table of every colormap preset and its
-    ``_r``), ``levels`` and ``bits`` published, ``volumes`` (each field's
+    ``colormaps`` (the 256-row RGB tables of the first view's colormaps),
+    ``levels`` and ``bits`` published, ``volumes`` (each field's
     payload shape and dtype per bits and level), ``labels`` (each frame's
-    labels dtype and largest label) and ``files`` (the path templates below).
+    labels dtype and largest label), ``constants`` (igavox.view's numbers the
+    page's resolver uses: the default camera direction, margin and size, the
+    highlight dimming, the table size) and ``files`` (the path templates below).
 ``data/field/<k>/<bits>/<level>/<frame>.gz``
     The field payload of :mod:`.payloads` (field ``k`` in ``meta.fields``),
     quantized over the field's global range at 8 (and 16) bits, levels
     ``0 .. levels - 1`` (each coarser by 2 per axis), gzip.
 ``data/labels/<frame>.gz``, ``data/occupancy/<frame>.gz``
     The labels and the occupancy grid, gzip.
+``data/colormaps.json``
+    The 256-row RGB table (cmap's, :func:`igavox.view.tables.colormap_table`) of
+    every colormap preset, its ``_r`` and the labels' default, read when a view
+    names one the manifest does not hold.
 ``data/histograms.json``
     Per field, each written frame's counts over its global range
     (``/api/histogram``, 128 bins) and their ``edges``.
@@ -44,7 +50,7 @@ from ..errors import IgavoxError
 from ..selection import parse_frames
 from ..output.atomic import fsync_path, remove_stale, temporary_name, write_error
 from ..view.nodes import LabelStyle
-from ..view.spec import COLORMAP_PRESETS
+from ..view.spec import COLORMAP_PRESETS, ViewSpec
 from ..view.tables import colormap_table
 from . import views
 from .data import MAX_LEVEL, StoreSource
@@ -132,16 +138,35 @@ class _Writer:
         self.write(rel, json.dumps(obj, separators=(",", ":"), allow_nan=False).encode())
 
 
-def _colormaps(first: dict) -> dict[str, list[float]]:
-    """The 256-row RGB tables the page may ask for: every preset and its ``_r``, the
-    labels' default colormap and the first view's named colormaps."""
-    names = [n for name in COLORMAP_PRESETS for n in (name, name + "_r")]
-    names += [LabelStyle().colormap, first.get("colormap"), first.get("labels", {}).get("colormap")]
+def _colormaps(names) -> dict[str, list[float]]:
+    """The 256-row RGB tables of the colormaps named (the rows one after the other)."""
     out = {}
     for n in names:
         if isinstance(n, str) and n not in out:
             out[n] = [round(float(x), 7) for x in colormap_table(n).ravel()]
     return out
+
+
+def _first_colormaps(first: dict) -> list:
+    """The colormaps of the first view's tables (the manifest carries them: the first
+    picture waits for no other file)."""
+    defaults = ViewSpec()
+    return [first.get("colormap") or defaults.colormap,
+            (first.get("labels") or {}).get("colormap") or defaults.labels.colormap]
+
+
+def _all_colormaps(first: dict) -> list:
+    """Every preset and its ``_r``, the labels' default and the first view's."""
+    return [n for name in COLORMAP_PRESETS for n in (name, name + "_r")] + \
+        [LabelStyle().colormap] + _first_colormaps(first)
+
+
+def _constants() -> dict[str, Any]:
+    """The numbers the page's resolver and tables (sitetables.js) use, igavox.view's."""
+    from ..view import defaults, tables
+    return {"direction": list(defaults.DEFAULT_DIRECTION), "margin": defaults._MARGIN,
+            "size": list(defaults.DEFAULT_SIZE), "highlight_dim": tables.HIGHLIGHT_DIM,
+            "table_size": tables.TABLE_SIZE}
 
 
 def _site_meta(meta: dict, sel: list[int], bits, levels: int) -> dict:
@@ -171,7 +196,8 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
     meta = _site_meta(views.metadata(source, v), sel, bits, levels)
     names = [f["name"] for f in meta["fields"]]
     files = {"field": "field/{k}/{bits}/{level}/{frame}.gz", "labels": "labels/{frame}.gz",
-             "occupancy": "occupancy/{frame}.gz", "histograms": "histograms.json"}
+             "occupancy": "occupancy/{frame}.gz", "histograms": "histograms.json",
+             "colormaps": "colormaps.json"}
     volumes: dict[str, dict] = {n: {} for n in names}
     labels, density = [], []
     sections = Sections(source)
@@ -201,9 +227,11 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
     source.check(v)          # the store did not change while it was read
     w.json("data/" + files["histograms"], hists)
     first = _first_view(source, v, sel)
+    w.json("data/" + files["colormaps"], _colormaps(_all_colormaps(first)))
     return {"format": FORMAT, "version": 1, "meta": meta, "first_view": first,
-            "density": density, "colormaps": _colormaps(first), "bits": list(bits),
+            "density": density, "colormaps": _colormaps(_first_colormaps(first)), "bits": list(bits),
             "levels": levels, "volumes": volumes, "labels": labels, "files": files,
+            "constants": _constants(),
             "occupancy_shape": occ_shape}
 
 

@@ -46,7 +46,7 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
     return m;
   });
   manifestP.catch(() => {});
-  let histograms = null;
+  let histograms = null, colormaps = null;
   const file = (rel) => new URL(rel, manifestAddress).href;
 
   function frameOf(m, params) {
@@ -111,7 +111,18 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
 
   async function send(path, body, method) {
     const m = await manifestP;
-    if (path === "/api/tf" && (method || "POST") === "POST") return { json: viewTables(m, body) };
+    if (path === "/api/tf" && (method || "POST") === "POST") {
+      try {
+        return { json: viewTables(m, body) };
+      } catch (e) {
+        if (!e.colormapsNeeded) throw e;
+        // a colormap the manifest does not carry: every preset's table, read once
+        colormaps = colormaps || fetched(file(m.files.colormaps)).then((r) => r.json())
+          .catch((err) => { colormaps = null; throw err; });
+        m.allColormaps = await colormaps;
+        return { json: viewTables(m, body) };
+      }
+    }
     throw new Error(`${method || "POST"} ${path}: not in a published site (it needs igavox view)`);
   }
 

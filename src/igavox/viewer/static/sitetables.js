@@ -2,13 +2,14 @@
 // (site.js): a view's store-dependent defaults (igavox.view.defaults.resolve: the field,
 // its range, the frame's density, the camera framing the grid's box, the planes' points)
 // and its tables (igavox.view.tables: the transfer function, the label colours, the
-// colour bar's ticks). The colormaps are data from the site's manifest (cmap's tables,
+// colour bar's ticks). The colormaps are data from the site (cmap's tables,
 // written by igavox publish), never typed in here.
 
-const MARGIN = 1.05, TABLE = 256, HIGHLIGHT_DIM = 0.25, DEFAULT_SIZE = [1920, 1080];
+// igavox.view's numbers (the manifest's constants): the default camera's direction
+// from the focal point, the framing margin, the default size, the highlight dimming
 const rad = (d) => d * Math.PI / 180;
-// from the focal point to the default camera: 30 degrees left of -y, 20 up
-const DIRECTION = [-Math.sin(rad(30)) * Math.cos(rad(20)), -Math.cos(rad(30)) * Math.cos(rad(20)), Math.sin(rad(20))];
+// rows of every table (the shader's too; a site of another size is refused)
+const TABLE = 256;
 
 const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
@@ -31,14 +32,14 @@ function box(grid) {
 }
 
 // the camera's focal point, position and ortho scale filled in so the box fills the image
-function frameCamera(cam, grid, aspect) {
+function frameCamera(cam, grid, aspect, K) {
   const { lo, hi, centre } = box(grid);
   const focal = cam.focal_point == null ? centre : cam.focal_point.slice();
   const corners = [];
   for (const x of [lo[0], hi[0]]) for (const y of [lo[1], hi[1]]) for (const z of [lo[2], hi[2]]) corners.push([x - focal[0], y - focal[1], z - focal[2]]);
   let pos = cam.position;
   if (pos == null) {
-    let d = DIRECTION;
+    let d = K.direction;
     if (Math.abs(dot(d, cam.up)) > 0.99) d = unit(Math.abs(cam.up[0]) < 0.9 ? cross(cam.up, [1, 0, 0]) : cross(cam.up, [0, 1, 0]));
     pos = focal.map((c, j) => c + d[j]);
   }
@@ -56,11 +57,11 @@ function frameCamera(cam, grid, aspect) {
     } else {
       dist = 2 * Math.max(...corners.map(norm));
     }
-    out.position = focal.map((c, j) => c - f[j] * dist * MARGIN);
+    out.position = focal.map((c, j) => c - f[j] * dist * K.margin);
   } else {
     out.position = cam.position.slice();
   }
-  if (cam.ortho_scale == null) out.ortho_scale = Math.max(...ys.map(Math.abs), ...xs.map((x) => Math.abs(x) / aspect)) * MARGIN;
+  if (cam.ortho_scale == null) out.ortho_scale = Math.max(...ys.map(Math.abs), ...xs.map((x) => Math.abs(x) / aspect)) * K.margin;
   return out;
 }
 
@@ -79,8 +80,8 @@ export function resolveView(manifest, view, size) {
   const field = meta.fields.find((f) => f.name === s.field);
   if (s.range == null && field) s.range = [field.min, field.max];
   if (s.density == null) s.density = manifest.density[s.frame];
-  const [w, h] = size || s.size || DEFAULT_SIZE;
-  s.camera = frameCamera(s.camera, meta.grid, w / h);
+  const [w, h] = size || s.size || manifest.constants.size;
+  s.camera = frameCamera(s.camera, meta.grid, w / h, manifest.constants);
   const { centre } = box(meta.grid);
   s.planes = s.planes.map((p) => ({ ...p, point: p.point == null ? centre.slice() : p.point }));
   const cf = s.iso && s.iso.color_field;
@@ -92,10 +93,17 @@ export function resolveView(manifest, view, size) {
   return s;
 }
 
+// a colormap's table: from the manifest, else from the site's colormaps.json
+// (manifest.allColormaps once site.js has read it; until then an error that says so)
 function colormap(manifest, name) {
-  const t = typeof name === "string" ? manifest.colormaps[name] : null;
-  if (!t) throw new Error(`colormap ${JSON.stringify(name)}: a published site has the presets and their _r only (igavox view has every colormap)`);
-  return t;
+  const t = typeof name === "string" ? (manifest.colormaps[name] || (manifest.allColormaps || {})[name]) : null;
+  if (t) return t;
+  if (!manifest.allColormaps && typeof name === "string") {
+    const e = new Error(`colormap ${name}: not read yet`);
+    e.colormapsNeeded = true;
+    throw e;
+  }
+  throw new Error(`colormap ${JSON.stringify(name)}: a published site has the presets, their _r and glasbey only (igavox view has every colormap)`);
 }
 
 // opacity weights at x = i / 255: linear between the control points, flat beyond them
@@ -137,6 +145,7 @@ export function ticks(lo, hi, n = 5) {
 
 // the answer of the server's /api/tf for a view (igavox.viewer.views.transfer_function)
 export function viewTables(manifest, view) {
+  if (manifest.constants.table_size !== TABLE) throw new Error(`a site of ${manifest.constants.table_size}-row tables; this page draws ${TABLE}`);
   const meta = manifest.meta, spec = resolveView(manifest, view);
   const n = Math.max(meta.labels.max_label, 1);
   const lut = colormap(manifest, spec.labels.colormap);
@@ -147,7 +156,7 @@ export function viewTables(manifest, view) {
     const row = (p % TABLE) * 3;
     labels.set([lut[row], lut[row + 1], lut[row + 2]], (p + 1) * 4);
     let a = spec.labels.opacity;
-    if (hl.size && !hl.has(p)) a *= HIGHLIGHT_DIM;
+    if (hl.size && !hl.has(p)) a *= manifest.constants.highlight_dim;
     if (hidden.has(p)) { a = 0; visible[p + 1] = 0; }
     labels[(p + 1) * 4 + 3] = a;
   }
