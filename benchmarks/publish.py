@@ -10,10 +10,14 @@ Prints one JSON document, per store:
   navigation to the first picture (the preview) and to the full picture, as the
   page measures them, and wall seconds from ``page.goto``; the bytes fetched
   (every response's encoded body, the Resource Timing entries) that ended before
-  the full picture, split into modules and data; then one pass of playback over
+  the full picture, split into modules and data, and of the data those of the first
+  view's frame and the frame-free answers (the rest: frames ahead, prefetched); then one pass of playback over
   every frame (at ``--speed`` times the spec's fps): wall seconds, frames drawn
   from a coarser level while their full one travelled, and the data bytes fetched
-  per played frame.
+  per frame (all of them, over the frames; and those after the first picture,
+  over the frames after the first: prefetching blurs the line between the two);
+* ``server_viewer``: the same figures of ``igavox view``'s page over the store (its
+  payloads gzip on the wire), for comparison.
 
     python benchmarks/publish.py --stores /tmp/h64.zarr,/tmp/h128.zarr
     # the stores: igavox voxelize demo:heart -r 128 --frames 0:8 -o /tmp/h128.zarr
@@ -24,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -69,59 +74,88 @@ _RESOURCES = """() => performance.getEntriesByType("resource").map((e) => ({
 
 
 def viewer_figures(site: str, size, speed: float) -> dict:
-    from playwright.sync_api import sync_playwright
+    """The published page, from ``python -m http.server`` over the site."""
     host = subprocess.Popen([sys.executable, "-u", "-m", "http.server", "0", "--bind",
                              "127.0.0.1"], cwd=site, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
     try:
         port = int(host.stdout.readline().split(" port ")[1].split()[0])
-        url = f"http://127.0.0.1:{port}/?width={size[0]}&height={size[1]}"
-        with sync_playwright() as p:
-            b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            pg = b.new_page(viewport={"width": size[0] + 400, "height": size[1] + 300})
-            t0 = time.perf_counter()
-            pg.goto(url)
-            pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=300000)
-            err = pg.evaluate("window.igavoxError || null")
-            if err:
-                raise RuntimeError(err)
-            pg.evaluate("window.igavoxViewer.whenDrawn()")
-            wall = time.perf_counter() - t0
-            st = pg.evaluate("({p: window.igavoxViewer.state.firstPreviewMs, "
-                             "f: window.igavoxViewer.state.firstFrameMs, "
-                             "full: window.igavoxViewer.state.marks.full, "
-                             "n: window.igavoxViewer.meta.n_frames})")
-            res = pg.evaluate(_RESOURCES)
-            first = [r for r in res if r["end"] <= st["full"]]
-            first_data = sum(r["bytes"] for r in first if "/data/" in r["name"])
-            first_mod = sum(r["bytes"] for r in first if "/data/" not in r["name"])
-            # one pass over every frame
-            pg.evaluate("window.igavoxViewer.setSpeed(%r)" % speed)
-            t1 = time.perf_counter()
-            pg.click("[data-k=play]")
-            shown, coarse = {0}, set()
-            while len(shown) < st["n"] and time.perf_counter() - t1 < 120:
-                f, div = pg.evaluate("[window.igavoxViewer.state.drawn, "
-                                     "window.igavoxViewer.state.drawnDiv]")
-                shown.add(f)
-                if div > 1:
-                    coarse.add(f)
-                pg.wait_for_timeout(20)
-            played = time.perf_counter() - t1
-            pg.click("[data-k=play]")
-            res2 = pg.evaluate(_RESOURCES)
-            data2 = sum(r["bytes"] for r in res2 if "/data/" in r["name"])
-            b.close()
+        return _page_figures(f"http://127.0.0.1:{port}/", size, speed)
     finally:
         host.terminate()
         host.wait(10)
+
+
+def server_figures(store: str, size, speed: float) -> dict:
+    """The same figures of ``igavox view``'s page (gzip on the wire), for comparison."""
+    from igavox.viewer.server import ViewerServer
+    srv = ViewerServer(store).start()
+    try:
+        time.sleep(2.0)          # as a user would: the server warms the first frame meanwhile
+        return _page_figures(srv.url, size, speed, data="/api/")
+    finally:
+        srv.stop()
+
+
+def _frame_of(url: str):
+    """The frame a data request is of (a site's ``.../N.gz``, the server's ``t=N``), or None."""
+    m = re.search(r"/(\d+)\.gz$", url) or re.search(r"[?&]t=(\d+)", url)
+    return int(m.group(1)) if m else None
+
+
+def _page_figures(base: str, size, speed: float, data: str = "/data/") -> dict:
+    from playwright.sync_api import sync_playwright
+    url = f"{base}?width={size[0]}&height={size[1]}"
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        pg = b.new_page(viewport={"width": size[0] + 400, "height": size[1] + 300})
+        t0 = time.perf_counter()
+        pg.goto(url)
+        pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=300000)
+        err = pg.evaluate("window.igavoxError || null")
+        if err:
+            raise RuntimeError(err)
+        pg.evaluate("window.igavoxViewer.whenDrawn()")
+        wall = time.perf_counter() - t0
+        st = pg.evaluate("({p: window.igavoxViewer.state.firstPreviewMs, "
+                         "f: window.igavoxViewer.state.firstFrameMs, "
+                         "full: window.igavoxViewer.state.marks.full, "
+                         "n: window.igavoxViewer.meta.n_frames, "
+                         "frame: window.igavoxViewer.state.frame})")
+        res = pg.evaluate(_RESOURCES)
+        first = [r for r in res if r["end"] <= st["full"]]
+        first_data = sum(r["bytes"] for r in first if data in r["name"])
+        first_mod = sum(r["bytes"] for r in first if data not in r["name"])
+        # of those, the first view's frame's volumes and the frame-free answers (the
+        # rest: the frames ahead, prefetched meanwhile)
+        own = sum(r["bytes"] for r in first if data in r["name"]
+                  and _frame_of(r["name"]) in (None, st["frame"]))
+        # one pass over every frame
+        pg.evaluate("window.igavoxViewer.setSpeed(%r)" % speed)
+        t1 = time.perf_counter()
+        pg.click("[data-k=play]")
+        shown, coarse = {0}, set()
+        while len(shown) < st["n"] and time.perf_counter() - t1 < 120:
+            f, div = pg.evaluate("[window.igavoxViewer.state.drawn, "
+                                 "window.igavoxViewer.state.drawnDiv]")
+            shown.add(f)
+            if div > 1:
+                coarse.add(f)
+            pg.wait_for_timeout(20)
+        played = time.perf_counter() - t1
+        pg.click("[data-k=play]")
+        res2 = pg.evaluate(_RESOURCES)
+        data2 = sum(r["bytes"] for r in res2 if data in r["name"])
+        b.close()
     n = st["n"]
     return {"size": list(size), "first_preview_ms": st["p"], "first_picture_ms": st["f"],
             "first_picture_wall_s": wall, "first_picture_bytes": {
-                "modules": first_mod, "data": first_data},
+                "modules": first_mod, "data": first_data, "data_of_its_frame": own},
             "playback": {"frames": n, "frames_shown": len(shown), "wall_s": played,
                          "speed": speed, "frames_drawn_coarse": len(coarse),
-                         "data_bytes_per_played_frame": (data2 - first_data) / max(n - 1, 1)}}
+                         "data_bytes_after_first_picture_per_frame":
+                             (data2 - first_data) / max(n - 1, 1),
+                         "data_bytes_per_frame": data2 / n}}
 
 
 def main(argv=None) -> int:
@@ -145,6 +179,7 @@ def main(argv=None) -> int:
                                             a.levels)}
             if not a.no_browser and os.path.exists(CHROMIUM):
                 r["viewer"] = viewer_figures(site, size, a.speed)
+                r["server_viewer"] = server_figures(store, size, a.speed)
             out["stores"][store] = r
         finally:
             shutil.rmtree(tmp, ignore_errors=True)

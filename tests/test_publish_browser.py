@@ -272,6 +272,12 @@ def test_plays_from_a_coarser_level_while_the_full_one_travels(browser, site, se
         ctx, pg = open_site(browser, slow.url, "&preview=2")
         assert pg.evaluate("window.igavoxError || null") is None
         pg.evaluate("window.igavoxViewer.whenDrawn()")          # frame 0: full level, fast
+        # the first picture came from the coarser level, then the full one
+        keys = pg.evaluate("window.igavoxViewer.cache.stats.timeline.map((t) => t.key)")
+        fields = [k for k in keys if k.startswith("field/")]
+        assert fields[0].endswith("/L1") and any(not k.endswith("/L1") for k in fields), keys
+        st = pg.evaluate("[window.igavoxViewer.state.firstPreviewMs, window.igavoxViewer.state.firstFrameMs]")
+        assert st[0] is not None and st[0] <= st[1], st
         pg.evaluate("window.igavoxViewer.setSpeed(4)")
         pg.click("[data-k=play]")
         samples = []

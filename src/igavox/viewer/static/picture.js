@@ -226,7 +226,8 @@ export function createPicture(gl, parts) {
     lastMs = ms;
     if (scale === 1) { drawMs.push(ms); if (drawMs.length > 30) drawMs.shift(); }
     drawCount++; drawn = frame; drawnScale = scale; drawnDiv = div;
-    if (firstFrameMs === null && scale === 1) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
+    // (the first full picture: full resolution from the full field, not a stand-in's)
+    if (firstFrameMs === null && scale === 1 && div === 1) { marks.full = performance.now(); firstFrameMs = marks.full - marks.start; }
     counted(performance.now());
     return true;
   }
