@@ -240,6 +240,13 @@ def test_histograms_are_the_servers(page, server, t):
 
 
 # ------------------------------------------------------------------ other hosts
+def test_the_documented_cors_host_is_the_tested_one():
+    doc = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs",
+                       "viewer.md")
+    with open(doc, encoding="utf-8") as fh:
+        assert CORS_HOST.replace("port=0", "port=8001") in fh.read()
+
+
 def test_url_opens_a_site_on_another_host_that_allows_it(browser, store, host, tmp_path):  # noqa: F811
     other = tmp_path / "other"
     publish(store, other, frames="1:4:2", levels=1)     # 2 frames: told apart by that

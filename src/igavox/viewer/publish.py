@@ -117,18 +117,33 @@ def _index_html(static: dict[str, bytes]) -> bytes:
 
 
 class _Writer:
-    """Files into the temporary site folder; bytes written counted."""
+    """Files into the temporary site folder; bytes written counted. Each file is
+    flushed to the disk, and each folder by :meth:`sync`, before the site is renamed
+    into place: a power cut after the rename leaves no empty file in it."""
 
     def __init__(self, root: str):
         self.root, self.nbytes, self.files = root, 0, 0
+        self.folders: set[str] = {root}
 
     def write(self, rel: str, data: bytes) -> None:
         path = os.path.join(self.root, *rel.split("/"))
-        os.makedirs(os.path.dirname(path), exist_ok=True)
+        folder = os.path.dirname(path)
+        if folder not in self.folders:
+            os.makedirs(folder, exist_ok=True)
+            while folder not in self.folders:        # it and the folders made above it
+                self.folders.add(folder)
+                folder = os.path.dirname(folder)
         with open(path, "wb") as fh:
             fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
         self.nbytes += len(data)
         self.files += 1
+
+    def sync(self) -> None:
+        """Flush every folder's entries (the deepest first)."""
+        for folder in sorted(self.folders, key=len, reverse=True):
+            fsync_path(folder)
 
     def array(self, rel: str, arr: np.ndarray) -> None:
         self.write(rel, gzip.compress(np.ascontiguousarray(arr).tobytes(), _GZIP_LEVEL,
@@ -321,6 +336,7 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
         w.write("index.html", _index_html(static))
         manifest = _write_data(source, w, sel, bits, levels, progress)
         w.json(MANIFEST, manifest)
+        w.sync()
         _replace(tmp, final)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
