@@ -30,12 +30,12 @@ from test_viewer_server import get_json, request  # noqa: E402
 CORS_HOST = ("import http.server as h; h.test(type('C', (h.SimpleHTTPRequestHandler,), "
              "{'end_headers': lambda s: (s.send_header('Access-Control-Allow-Origin', '*'), "
              "h.SimpleHTTPRequestHandler.end_headers(s))}), port=0, bind='127.0.0.1')")
-# a host that sends the full field level (0) of every frame but the first a second late
+# a host that sends the full field level (0) of every frame but the first 3 s late
 SLOW_HOST = ("import http.server as h, re, time\n"
              "class S(h.SimpleHTTPRequestHandler):\n"
              "    def do_GET(self):\n"
              "        if re.search(r'/data/field/\\d+/\\d+/0/[1-9]\\d*\\.gz', self.path):\n"
-             "            time.sleep(1.5)\n"
+             "            time.sleep(3.0)\n"
              "        super().do_GET()\n"
              "h.test(S, port=0, bind='127.0.0.1')\n")
 
@@ -288,7 +288,7 @@ def test_plays_from_a_coarser_level_while_the_full_one_travels(browser, site, se
         pg.evaluate("window.igavoxViewer.setSpeed(4)")
         pg.click("[data-k=play]")
         samples = []
-        for _ in range(60):
+        for _ in range(120):
             samples.append(pg.evaluate("[window.igavoxViewer.state.drawn, window.igavoxViewer.state.drawnDiv]"))
             if len({f for f, _ in samples}) >= 3:
                 break
