@@ -39,6 +39,15 @@ SLOW_HOST = ("import http.server as h, re, time\n"
              "        super().do_GET()\n"
              "h.test(S, port=0, bind='127.0.0.1')\n")
 
+# a host that labels the .gz files Content-Encoding: gzip (the browser inflates them)
+GZIP_HOST = ("import http.server as h\n"
+             "class G(h.SimpleHTTPRequestHandler):\n"
+             "    def end_headers(self):\n"
+             "        if self.path.endswith('.gz'):\n"
+             "            self.send_header('Content-Encoding', 'gzip')\n"
+             "        super().end_headers()\n"
+             "h.test(G, port=0, bind='127.0.0.1')\n")
+
 
 class Host:
     """A static web server (a child process) over a folder: ``url``, ``stop()``."""
@@ -240,6 +249,29 @@ def test_histograms_are_the_servers(page, server, t):
 
 
 # ------------------------------------------------------------------ other hosts
+def test_manifest_address_of_a_url(page):
+    got = page.evaluate("""() => import("./static/site.js").then((m) => [
+        m.manifestUrl("https://a.org/x/site"), m.manifestUrl("https://a.org/x/site/"),
+        m.manifestUrl("https://a.org/x/site/data/manifest.json"), m.manifestUrl("../b/", "https://a.org/x/y/")])""")
+    assert got == ["https://a.org/x/site/data/manifest.json"] * 3 + ["https://a.org/x/b/data/manifest.json"]
+
+
+def test_a_host_that_sends_the_files_gzip_encoded(browser, site, page):  # noqa: F811
+    """The browser then hands the page inflated bytes: the same picture."""
+    gz = Host(site, GZIP_HOST)
+    try:
+        ctx, pg = open_site(browser, gz.url)
+        assert pg.evaluate("window.igavoxError || null") is None
+        spec = page.evaluate("window.igavoxViewer.spec")
+        set_spec(pg, spec)
+        set_spec(page, spec)
+        np.testing.assert_array_equal(pixels(pg), pixels(page))
+        assert not pg.errors, pg.errors
+        ctx.close()
+    finally:
+        gz.stop()
+
+
 def test_the_documented_cors_host_is_the_tested_one():
     doc = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs",
                        "viewer.md")

@@ -189,7 +189,8 @@ def test_page_and_static_modules(server):
     status, h, body = request(server, "/")
     assert status == 200 and h["Content-Type"].startswith("text/html")
     page = body.decode()
-    assert '<script type="module" src="/static/main.js">' in page
+    # relative paths: the same page serves from a published site's folder (igavox publish)
+    assert '<script type="module" src="static/main.js">' in page
     # every module the page's entry imports, directly or not, is served and preloaded
     seen, todo = set(), ["main.js"]
     while todo:
@@ -200,7 +201,7 @@ def test_page_and_static_modules(server):
         assert b"http://" not in body and b"https://" not in body, f"{name}: no CDN"
         todo += [d for d in re.findall(r'from "\./([\w-]+\.js)";', body.decode())
                  if d not in seen]
-    preloaded = set(re.findall(r'<link rel="modulepreload" href="/static/([\w-]+\.js)">', page))
+    preloaded = set(re.findall(r'<link rel="modulepreload" href="static/([\w-]+\.js)">', page))
     assert preloaded == seen - {"main.js"}, (preloaded, seen)
     status, h, _ = request(server, "/static/widget.js")
     assert status == 200 and h["Content-Type"].startswith("text/javascript")
