@@ -185,7 +185,7 @@ def test_frame_selection_renumbers_the_frames(store, server, tmp_path):
 def test_page_modules_are_relative_and_all_there(site, server):
     with open(os.path.join(site, "index.html"), encoding="utf-8") as fh:
         html = fh.read()
-    assert 'data-igavox-site="data/"' in html
+    assert 'data-igavox-site="data/"' in html and "<title>igavox: s.zarr</title>" in html
     refs = re.findall(r'(?:href|src)="([^"]+\.js)"', html)
     assert len(refs) > 20 and all(r.startswith("static/") for r in refs), refs
     for r in refs:

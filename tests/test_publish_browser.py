@@ -281,13 +281,15 @@ def test_the_documented_cors_host_is_the_tested_one():
 
 def test_url_opens_a_site_on_another_host_that_allows_it(browser, store, host, tmp_path):  # noqa: F811
     other = tmp_path / "other"
-    publish(store, other, frames="1:4:2", levels=1)     # 2 frames: told apart by that
+    # 2 frames, 16 bit only: told apart by that; the page opens at the bits it has
+    publish(store, other, frames="1:4:2", levels=1, bits=(16,))
     cors = Host(str(other), CORS_HOST)
     plain = Host(str(other))
     try:
         ctx, pg = open_site(browser, host.url + "?url=" + cors.url)
         assert pg.evaluate("window.igavoxError || null") is None
         assert pg.evaluate("window.igavoxViewer.meta.n_frames") == 2
+        assert pg.evaluate("window.igavoxViewer.state.bits") == 16
         img = pixels(pg)
         assert (img.max(-1) > 30).mean() > 0.02
         web = [(m, u) for m, u in pg.requests if u.startswith("http")]

@@ -12,15 +12,16 @@ def add_parser(sub) -> None:
                        "modules and the store's frames pre-quantized for it) that any static "
                        "web host serves: the viewer then runs with no Python behind it. "
                        "SITE is written under a temporary name and renamed; a site published "
-                       "before at SITE is replaced, any other folder refused. Probes and the "
+                       "before at SITE is replaced, any other folder refused (unless "
+                       "--overwrite). Probes and the "
                        "section views need igavox view and are left out of the page.")
     p.add_argument("store", metavar="STORE", help="a complete voxel store (.zarr)")
     p.add_argument("-o", "--output", required=True, metavar="SITE", help="the site's folder")
     p.add_argument("--frames", default=None, metavar="START:STOP:STEP",
                    help="the store's frames to publish (default: all)")
     p.add_argument("--bits", default="8", metavar="8|16|8,16",
-                   help="the quantizations published (default 8; 16 doubles the field's bytes "
-                   "again)")
+                   help="the quantizations published (default 8; 16 takes 3 to 7 times the "
+                   "field's bytes)")
     p.add_argument("--levels", type=int, default=3, metavar="N",
                    help="field levels 0..N-1, each 2x coarser per axis: the first picture and "
                    "playback start on the coarser ones (1 to 3, default 3)")

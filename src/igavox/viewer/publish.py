@@ -42,13 +42,14 @@ import gzip
 import json
 import os
 import shutil
+from html import escape as _escape
 from typing import Any, Callable
 
 import numpy as np
 
 from ..errors import IgavoxError
-from ..selection import parse_frames
 from ..output.atomic import fsync_path, remove_stale, temporary_name, write_error
+from ..selection import parse_frames
 from ..view.nodes import LabelStyle
 from ..view.spec import COLORMAP_PRESETS, ViewSpec
 from ..view.tables import colormap_table
@@ -105,13 +106,14 @@ def _open(store) -> StoreSource:
     return source
 
 
-def _index_html(static: dict[str, bytes]) -> bytes:
+def _index_html(static: dict[str, bytes], name: str) -> bytes:
     """The viewer's page, marked as a published site (main.js reads the data from
     ``data/`` instead of the server's ``/api/``)."""
     html = static["index.html"].decode("utf-8")
     if _MARK not in html:
         raise IgavoxError("the viewer's index.html has no <html lang=\"en\"> to mark")
     html = html.replace(_MARK, '<html lang="en" data-igavox-site="data/">', 1)
+    html = html.replace("<title>igavox view</title>", f"<title>igavox: {_escape(name)}</title>", 1)
     # no icon to ask the host for (igavox view answers /favicon.ico itself)
     return html.replace("</head>", '<link rel="icon" href="data:,">\n</head>', 1).encode()
 
@@ -333,7 +335,7 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
         for name, body in sorted(static.items()):
             if name != "index.html":
                 w.write(f"static/{name}", body)
-        w.write("index.html", _index_html(static))
+        w.write("index.html", _index_html(static, source.name))
         manifest = _write_data(source, w, sel, bits, levels, progress)
         w.json(MANIFEST, manifest)
         w.sync()
