@@ -99,7 +99,7 @@ def server_figures(store: str, size, speed: float) -> dict:
 
 def _frame_of(url: str):
     """The frame a data request is of (a site's ``.../N.gz``, the server's ``t=N``), or None."""
-    m = re.search(r"/(\d+)\.gz$", url) or re.search(r"[?&]t=(\d+)", url)
+    m = re.search(r"/(\d+)\.gz(\?|$)", url) or re.search(r"[?&]t=(\d+)", url)
     return int(m.group(1)) if m else None
 
 

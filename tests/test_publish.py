@@ -215,8 +215,10 @@ def _tree(path):
 def test_republish_replaces_a_site_and_refuses_other_folders(store, tmp_path):
     out = tmp_path / "site"
     publish(store, out, levels=1)
+    first = manifest(out)["id"]
     publish(store, out, levels=2)                 # a site: replaced
     assert manifest(out)["levels"] == 2
+    assert len(first) == 16 and manifest(out)["id"] != first    # the page's cache key
     other = tmp_path / "mine"
     other.mkdir()
     (other / "notes.txt").write_text("keep")

@@ -43,7 +43,7 @@ SLOW_HOST = ("import http.server as h, re, time\n"
 GZIP_HOST = ("import http.server as h\n"
              "class G(h.SimpleHTTPRequestHandler):\n"
              "    def end_headers(self):\n"
-             "        if self.path.endswith('.gz'):\n"
+             "        if self.path.split('?')[0].endswith('.gz'):\n"
              "            self.send_header('Content-Encoding', 'gzip')\n"
              "        super().end_headers()\n"
              "h.test(G, port=0, bind='127.0.0.1')\n")
@@ -232,7 +232,7 @@ def test_plays_frames_from_static_files(page, host):
     web = static_gets_only(page.requests, host.url)
     data = [u for _, u in web if "/data/" in u]
     for i in range(4):
-        assert any(u.endswith(f"/data/labels/{i}.gz") for u in data), i
+        assert any(f"/data/labels/{i}.gz?v=" in u for u in data), i
     # no server-only tool in the page: no probes, no section views
     assert page.evaluate("window.igavoxViewer.probes") is None
     assert page.locator(".igv-site-note").count() == 1
@@ -245,7 +245,7 @@ def test_histograms_are_the_servers(page, server, t):
                         ".then((r) => r.json)", t)
     _, want = get_json(server, f"/api/histogram?field=pressure&t={t}")
     assert got == want
-    assert any(u.endswith("/data/histograms.json") for _, u in page.requests)
+    assert any("/data/histograms.json?v=" in u for _, u in page.requests)
 
 
 # ------------------------------------------------------------------ other hosts

@@ -7,7 +7,9 @@ server for, precomputed from the same functions the server answers with
 page draws the bytes ``igavox view`` sends:
 
 ``data/manifest.json``
-    ``format`` (:data:`FORMAT`), ``version``, ``meta`` (``/api/meta``),
+    ``format`` (:data:`FORMAT`), ``version``, ``id`` (random, new at each
+    publish: the page names the data files ``?v=ID``, so that a browser's cache
+    never mixes the files of two publishes), ``meta`` (``/api/meta``),
     ``first_view`` (the store's first view, before the camera and planes are
     framed for a canvas), ``density`` (each written frame's default density),
     ``colormaps`` (the 256-row RGB tables of the first view's colormaps),
@@ -41,6 +43,7 @@ import contextlib
 import gzip
 import json
 import os
+import secrets
 import shutil
 from html import escape as _escape
 from typing import Any, Callable
@@ -245,7 +248,8 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
     w.json("data/" + files["histograms"], hists)
     first = _first_view(source, v, sel)
     w.json("data/" + files["colormaps"], _colormaps(_all_colormaps(first)))
-    return {"format": FORMAT, "version": 1, "meta": meta, "first_view": first,
+    return {"format": FORMAT, "version": 1, "id": secrets.token_hex(8),
+            "meta": meta, "first_view": first,
             "density": density, "colormaps": _colormaps(_first_colormaps(first)), "bits": list(bits),
             "levels": levels, "volumes": volumes, "labels": labels, "files": files,
             "constants": _constants(),

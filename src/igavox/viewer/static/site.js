@@ -30,10 +30,10 @@ const wanted = (params, key) => {
 
 export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
   const stats = { requests: 0, bytes: 0 };
-  async function fetched(url) {
+  async function fetched(url, init) {
     stats.requests++;
     let r;
-    try { r = await fetchImpl(url); } catch (e) {
+    try { r = await (init ? fetchImpl(url, init) : fetchImpl(url)); } catch (e) {
       // a network error, or a host that did not allow this page's origin to read it
       throw new Error(`${url}: cannot read it (${e.message}); a site on another host must ` +
         "send Access-Control-Allow-Origin (docs/viewer.md, Publishing a result)");
@@ -41,13 +41,15 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
     if (!r.ok) throw new Error(`${url}: ${r.status} ${r.statusText}`);
     return r;
   }
-  const manifestP = fetched(manifestAddress).then((r) => r.json()).then((m) => {
+  // the manifest revalidated with the host (a site published again in place has a new
+  // one), the data files named with its id: never a cached file of another publish
+  const manifestP = fetched(manifestAddress, { cache: "no-cache" }).then((r) => r.json()).then((m) => {
     if (!m || m.format !== "igavox-site") throw new Error(`${manifestAddress}: not the manifest of an igavox site`);
     return m;
   });
   manifestP.catch(() => {});
   let histograms = null, colormaps = null;
-  const file = (rel) => new URL(rel, manifestAddress).href;
+  const file = (m, rel) => { const u = new URL(rel, manifestAddress); u.searchParams.set("v", String(m.id || "")); return u.href; };
 
   function frameOf(m, params) {
     const t = wanted(params, "t");
@@ -80,7 +82,7 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
     } else {
       throw new Error(`${path}: not in a published site (it needs igavox view)`);
     }
-    const raw = await (await fetched(file(rel))).arrayBuffer();
+    const raw = await (await fetched(file(m, rel))).arrayBuffer();
     stats.bytes += raw.byteLength;
     const buffer = await inflated(raw);
     return { meta: { ...meta, nbytes: buffer.byteLength }, buffer };
@@ -88,7 +90,7 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
 
   async function histogram(params) {
     const m = await manifestP;
-    histograms = histograms || fetched(file(m.files.histograms)).then((r) => r.json());
+    histograms = histograms || fetched(file(m, m.files.histograms)).then((r) => r.json());
     const field = wanted(params, "field"), h = (await histograms)[field];
     if (!h) throw new Error(`no field ${field}`);
     const all = params.t === undefined || params.t === "all";
@@ -117,7 +119,7 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
       } catch (e) {
         if (!e.colormapsNeeded) throw e;
         // a colormap the manifest does not carry: every preset's table, read once
-        colormaps = colormaps || fetched(file(m.files.colormaps)).then((r) => r.json())
+        colormaps = colormaps || fetched(file(m, m.files.colormaps)).then((r) => r.json())
           .catch((err) => { colormaps = null; throw err; });
         m.allColormaps = await colormaps;
         return { json: viewTables(m, body) };
