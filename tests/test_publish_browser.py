@@ -342,3 +342,16 @@ def test_plays_from_a_coarser_level_while_the_full_one_travels(browser, site, se
         ctx.close()
     finally:
         slow.stop()
+
+
+def test_server_page_with_fallback_draws_the_same(browser, server, server_page, store):  # noqa: F811
+    """``igavox view``'s page with ``?fallback=1`` (a site's level of detail) ends on the
+    same full picture as without."""
+    ctx, pg = open_viewer(browser, server, "&fallback=1&preview=2")
+    spec = resolved(store, {"frame": 1}).to_dict()
+    set_spec(pg, spec)
+    set_spec(server_page, spec)
+    assert pg.evaluate("window.igavoxViewer.state.drawnDiv") == 1
+    np.testing.assert_array_equal(pixels(pg), pixels(server_page))
+    assert not pg.errors, pg.errors
+    ctx.close()
