@@ -1,0 +1,354 @@
+"""A published viewer: a static folder any web host serves, no Python behind it.
+
+:func:`publish` writes ``SITE/index.html``, the viewer's ES modules in
+``SITE/static/`` and, in ``SITE/data/``, every answer the page would ask the
+server for, precomputed from the same functions the server answers with
+(:class:`.data.StoreSource`, :mod:`.views`, :mod:`.sections`), so a published
+page draws the bytes ``igavox view`` sends:
+
+``data/manifest.json``
+    ``format`` (:data:`FORMAT`), ``version``, ``id`` (random, new at each
+    publish: the page names the data files ``?v=ID``, so that a browser's cache
+    never mixes the files of two publishes), ``meta`` (``/api/meta``),
+    ``first_view`` (the store's first view, before the camera and planes are
+    framed for a canvas), ``density`` (each written frame's default density),
+    ``colormaps`` (the 256-row RGB tables of the first view's colormaps),
+    ``levels`` and ``bits`` published, ``volumes`` (each field's
+    payload shape and dtype per bits and level), ``labels`` (each frame's
+    labels dtype and largest label), ``constants`` (igavox.view's numbers the
+    page's resolver uses: the default camera direction, margin and size, the
+    highlight dimming, the table size) and ``files`` (the path templates below).
+``data/field/<k>/<bits>/<level>/<frame>.gz``
+    The field payload of :mod:`.payloads` (field ``k`` in ``meta.fields``),
+    quantized over the field's global range at 8 (and 16) bits, levels
+    ``0 .. levels - 1`` (each coarser by 2 per axis), gzip.
+``data/labels/<frame>.gz``, ``data/occupancy/<frame>.gz``
+    The labels and the occupancy grid, gzip.
+``data/colormaps.json``
+    The 256-row RGB table (cmap's, :func:`igavox.view.tables.colormap_table`) of
+    every colormap preset, its ``_r`` and the labels' default, read when a view
+    names one the manifest does not hold.
+``data/histograms.json``
+    Per field, each written frame's counts over its global range
+    (``/api/histogram``, 128 bins) and their ``edges``.
+
+The files are gzip streams whatever the host does: the page checks the magic
+bytes and inflates them itself (a host that adds ``Content-Encoding: gzip``
+hands over the inflated bytes, which the page takes as they are).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gzip
+import json
+import os
+import secrets
+import shutil
+from html import escape as _escape
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import IgavoxError
+from ..output.atomic import fsync_path, remove_stale, temporary_name, write_error
+from ..selection import parse_frames
+from ..view.nodes import LabelStyle
+from ..view.spec import COLORMAP_PRESETS, ViewSpec
+from ..view.tables import colormap_table
+from . import views
+from .data import MAX_LEVEL, StoreSource
+from .sections import Sections
+
+__all__ = ["publish", "read_manifest", "FORMAT", "MANIFEST", "HIST_BINS"]
+
+#: the manifest's ``format``; a folder whose ``data/manifest.json`` says it is a site
+FORMAT = "igavox-site"
+MANIFEST = "data/manifest.json"
+#: bins of the published histograms (the server's default)
+HIST_BINS = 128
+_GZIP_LEVEL = 6
+_MARK = '<html lang="en">'
+
+
+def read_manifest(site) -> dict[str, Any] | None:
+    """The manifest of a published site folder, or None when ``site`` is not one."""
+    path = os.path.join(os.fspath(site), *MANIFEST.split("/"))
+    try:
+        with open(path, encoding="utf-8") as fh:
+            m = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) and m.get("format") == FORMAT else None
+
+
+def _check_target(site: str, overwrite: bool) -> None:
+    """Refuse an output that is a file or a link, or a folder with content that is not
+    a site (unless ``overwrite``)."""
+    if not os.path.lexists(site):
+        return
+    if os.path.islink(site) or not os.path.isdir(site):
+        raise IgavoxError(f"{site}: exists and is not a folder; give another name")
+    if not overwrite and os.listdir(site) and read_manifest(site) is None:
+        raise IgavoxError(f"{site}: a folder that is not a published igavox site; refused "
+                          "(give a new name or an empty folder, or --overwrite to replace "
+                          "it and everything in it)")
+
+
+def _open(store) -> StoreSource:
+    path = os.fspath(store)
+    if not os.path.exists(path):
+        raise IgavoxError(f"{path}: no such store")
+    source = StoreSource(path)
+    s = source.store()
+    done = s.done_frames()
+    if not s.complete or not done.all():
+        raise IgavoxError(f"{path}: the store is incomplete ({int(done.sum())} of "
+                          f"{len(done)} frames written); finish it (run the same "
+                          "igavox voxelize again) before publishing")
+    return source
+
+
+def _index_html(static: dict[str, bytes], name: str) -> bytes:
+    """The viewer's page, marked as a published site (main.js reads the data from
+    ``data/`` instead of the server's ``/api/``)."""
+    html = static["index.html"].decode("utf-8")
+    if _MARK not in html:
+        raise IgavoxError("the viewer's index.html has no <html lang=\"en\"> to mark")
+    html = html.replace(_MARK, '<html lang="en" data-igavox-site="data/">', 1)
+    html = html.replace("<title>igavox view</title>", f"<title>igavox: {_escape(name)}</title>", 1)
+    # no icon to ask the host for (igavox view answers /favicon.ico itself)
+    return html.replace("</head>", '<link rel="icon" href="data:,">\n</head>', 1).encode()
+
+
+class _Writer:
+    """Files into the temporary site folder; bytes written counted. Each file is
+    flushed to the disk, and each folder by :meth:`sync`, before the site is renamed
+    into place: a power cut after the rename leaves no empty file in it."""
+
+    def __init__(self, root: str):
+        self.root, self.nbytes, self.files = root, 0, 0
+        self.folders: set[str] = {root}
+
+    def write(self, rel: str, data: bytes) -> None:
+        path = os.path.join(self.root, *rel.split("/"))
+        folder = os.path.dirname(path)
+        if folder not in self.folders:
+            os.makedirs(folder, exist_ok=True)
+            while folder not in self.folders:        # it and the folders made above it
+                self.folders.add(folder)
+                folder = os.path.dirname(folder)
+        with open(path, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        self.nbytes += len(data)
+        self.files += 1
+
+    def sync(self) -> None:
+        """Flush every folder's entries (the deepest first)."""
+        for folder in sorted(self.folders, key=len, reverse=True):
+            fsync_path(folder)
+
+    def array(self, rel: str, arr: np.ndarray) -> None:
+        self.write(rel, gzip.compress(np.ascontiguousarray(arr).tobytes(), _GZIP_LEVEL,
+                                      mtime=0))
+
+    def json(self, rel: str, obj) -> None:
+        self.write(rel, json.dumps(obj, separators=(",", ":"), allow_nan=False).encode())
+
+
+def _colormaps(names) -> dict[str, list[float]]:
+    """The 256-row RGB tables of the colormaps named (the rows one after the other)."""
+    out = {}
+    for n in names:
+        if isinstance(n, str) and n not in out:
+            out[n] = [round(float(x), 7) for x in colormap_table(n).ravel()]
+    return out
+
+
+def _first_colormaps(first: dict) -> list:
+    """The colormaps of the first view's tables (the manifest carries them: the first
+    picture waits for no other file)."""
+    defaults = ViewSpec()
+    return [first.get("colormap") or defaults.colormap,
+            (first.get("labels") or {}).get("colormap") or defaults.labels.colormap]
+
+
+def _all_colormaps(first: dict) -> list:
+    """Every preset and its ``_r``, the labels' default and the first view's."""
+    return [n for name in COLORMAP_PRESETS for n in (name, name + "_r")] + \
+        [LabelStyle().colormap] + _first_colormaps(first)
+
+
+def _constants() -> dict[str, Any]:
+    """The numbers the page's resolver and tables (sitetables.js) use, igavox.view's."""
+    from ..view import defaults, tables
+    return {"direction": list(defaults.DEFAULT_DIRECTION), "margin": defaults._MARGIN,
+            "size": list(defaults.DEFAULT_SIZE), "highlight_dim": tables.HIGHLIGHT_DIM,
+            "table_size": tables.TABLE_SIZE}
+
+
+def _site_meta(meta: dict, sel: list[int], bits, levels: int) -> dict:
+    """``/api/meta`` of the site: the selected frames only, renumbered 0..len(sel)-1
+    (the fields' ranges stay the store's: the payloads are the server's bytes)."""
+    meta = dict(meta)
+    meta["choices"] = dict(meta["choices"], bits=list(bits))
+    # the first picture's coarse level must be one of those published
+    meta["preview_level"] = min(meta["preview_level"], levels - 1)
+    for key in ("done", "frame_ids", "frame_indices", "times"):
+        meta[key] = [meta[key][i] for i in sel]
+    meta.update(n_frames=len(sel), complete=True, store_frames=list(sel), field_levels=levels)
+    return meta
+
+
+def _first_view(source: StoreSource, v, sel: list[int]) -> dict:
+    """The store's first view, its frame the selected one nearest to the store's choice."""
+    first = views.initial(source, v).to_dict()
+    f = first.get("frame", 0)
+    first["frame"] = min(range(len(sel)), key=lambda j: (abs(sel[j] - f), j))
+    return first
+
+
+def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int, ...],
+                levels: int, progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+    v = source.version()
+    meta = _site_meta(views.metadata(source, v), sel, bits, levels)
+    names = [f["name"] for f in meta["fields"]]
+    files = {"field": "field/{k}/{bits}/{level}/{frame}.gz", "labels": "labels/{frame}.gz",
+             "occupancy": "occupancy/{frame}.gz", "histograms": "histograms.json",
+             "colormaps": "colormaps.json"}
+    volumes: dict[str, dict] = {n: {} for n in names}
+    labels, density = [], []
+    sections = Sections(source)
+    hists: dict[str, dict] = {n: {"frames": []} for n in names}
+    occ_shape = None
+    for j, i in enumerate(sel):          # j: the site's frame, i: the store's
+        for k, name in enumerate(names):
+            for b in bits:
+                for level in range(levels):
+                    arr, d = source.field_frame(name, i, b, level, version=v)
+                    volumes[name].setdefault(str(b), {})[str(level)] = {
+                        "shape": d["shape"], "dtype": d["dtype"], "scale": d["scale"]}
+                    w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=j),
+                            arr)
+            h = sections.histogram(name, str(i), HIST_BINS)
+            hists[name]["frames"].append(h["counts"])
+            hists[name].update(range=h["range"], edges=h["edges"], bins=h["bins"])
+        lab, d = source.labels_frame(i, version=v)
+        labels.append({"dtype": d["dtype"], "shape": d["shape"], "max_label": d["max_label"]})
+        w.array("data/" + files["labels"].format(frame=j), lab)
+        occ, d = source.occupancy_frame(i, version=v)
+        occ_shape = d["shape"]
+        w.array("data/" + files["occupancy"].format(frame=j), occ)
+        density.append(source.chord_density(i, v))
+        if progress is not None:
+            progress(j + 1, len(sel))
+    source.check(v)          # the store did not change while it was read
+    w.json("data/" + files["histograms"], hists)
+    first = _first_view(source, v, sel)
+    w.json("data/" + files["colormaps"], _colormaps(_all_colormaps(first)))
+    return {"format": FORMAT, "version": 1, "id": secrets.token_hex(8),
+            "meta": meta, "first_view": first,
+            "density": density, "colormaps": _colormaps(_first_colormaps(first)), "bits": list(bits),
+            "levels": levels, "volumes": volumes, "labels": labels, "files": files,
+            "constants": _constants(),
+            "occupancy_shape": occ_shape}
+
+
+def _replace(tmp: str, final: str) -> None:
+    """``tmp`` to ``final``; an existing site there is moved aside first, then removed."""
+    old = None
+    if os.path.lexists(final):
+        if os.path.isdir(final) and not os.listdir(final):
+            os.rmdir(final)
+        else:
+            old = temporary_name(final, ".old")
+            os.replace(final, old)
+    try:
+        os.replace(tmp, final)
+    except OSError:
+        if old is not None:
+            os.replace(old, final)
+        raise
+    fsync_path(os.path.dirname(final))
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def publish(store, site, *, frames: str | None = None, bits=(8,),
+            levels: int = MAX_LEVEL + 1, overwrite: bool = False,
+            progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Write a static viewer site of a complete store (see module doc).
+
+    Parameters
+    ----------
+    store : str or path-like
+        A complete voxel store.
+    site : str or path-like
+        The output folder: new, empty, or a site published before (replaced).
+        Written under a temporary name beside it, then renamed.
+    frames : str, optional
+        The store's frames to publish, ``START:STOP:STEP``
+        (:func:`igavox.selection.parse_frames`; default all); the site numbers
+        them from 0, its metadata's ``store_frames`` lists the store's.
+    bits : sequence of {8, 16}
+        The quantizations published (the page's ``bits`` choices).
+    levels : int
+        Field levels ``0 .. levels - 1`` (1 to ``MAX_LEVEL + 1``); the page's first
+        picture and playback fall back on the coarser ones.
+    overwrite : bool
+        Replace a folder at ``site`` that is not a site too (with all it holds).
+    progress : callable, optional
+        ``progress(frames_done, n_frames)`` after each frame.
+
+    Returns
+    -------
+    dict
+        ``site`` (its absolute path), ``files``, ``bytes`` written and ``frames``.
+
+    Raises
+    ------
+    IgavoxError
+        No such store, an incomplete store, an output that is not a site, bad
+        options; :class:`~igavox.output.atomic.OutputError` when writing fails
+        (nothing is left at ``site``).
+    """
+    bits = tuple(sorted({int(b) for b in bits}))
+    if not bits or any(b not in (8, 16) for b in bits):
+        raise IgavoxError(f"bits: {list(bits)}; give 8, 16 or both")
+    if not (isinstance(levels, int) and 1 <= levels <= MAX_LEVEL + 1):
+        raise IgavoxError(f"levels: {levels!r}; give 1 to {MAX_LEVEL + 1}")
+    final = os.path.abspath(os.fspath(site))
+    source = _open(store)
+    sel = parse_frames(frames, source.store().n_frames, of="store")
+    root = source.root
+    if os.path.commonpath([root, final]) in (root, final):
+        raise IgavoxError(f"{final}: inside the store {root}, or the store inside it; "
+                          "give a folder beside the store")
+    _check_target(final, overwrite)
+    if not os.path.isdir(os.path.dirname(final)):
+        raise IgavoxError(f"{final}: the folder {os.path.dirname(final)} does not exist")
+    remove_stale(final)
+    tmp = temporary_name(final)
+    try:
+        os.mkdir(tmp)
+        w = _Writer(tmp)
+        from .server import static_files
+        static = static_files()
+        for name, body in sorted(static.items()):
+            if name != "index.html":
+                w.write(f"static/{name}", body)
+        w.write("index.html", _index_html(static, source.name))
+        manifest = _write_data(source, w, sel, bits, levels, progress)
+        w.json(MANIFEST, manifest)
+        w.sync()
+        _replace(tmp, final)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise write_error(final, exc) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {"site": final, "files": w.files, "bytes": w.nbytes, "frames": len(manifest["labels"])}
