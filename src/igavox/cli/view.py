@@ -90,6 +90,6 @@ def _recorded(path):
         model, note = recorded_model(store)
     finally:
         store.close()
-    if model is None:
+    if note:
         print(f"igavox view: note: {note}", file=sys.stderr, flush=True)
     return model

@@ -105,14 +105,14 @@ def recorded_model(store) -> tuple[Any, str | None]:
         The model, when the record names one that loads and whose checksum is
         the store's ``input_checksum``.
     note : str or None
-        Why there is no model (no record; the input is gone, unreadable or
-        changed since), naming the path.
+        Why there is no model when the store records an input (it is gone,
+        unreadable or changed since), naming the path; None when the store
+        records none (made in Python from a model of no file: nothing was lost).
     """
     from ..model import model_checksum
     record = store.spec.parameters.get(SOURCE_KEY)
     if not record:
-        return None, (f"{store.path} does not record the model it was voxelized from: "
-                      "give --model for exact values")
+        return None, None
     where = record.get("path") if isinstance(record, Mapping) else record
     shown = where if isinstance(where, str) else f"{where[0]} (and {len(where) - 1} more)" \
         if isinstance(where, list) and where else repr(where)
