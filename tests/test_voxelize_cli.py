@@ -138,3 +138,40 @@ def test_progress_bar_reports_frames_and_eta(tmp_path, capsys):
     assert main(["voxelize", "demo:cube", "-r", "8", "-o", out + "2", "--frames", "0:5",
                  "--quiet"]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_a_store_of_an_earlier_layout_resumes_with_the_same_command(tmp_path, capsys):
+    """A store begun before igavox had pyramids, shard layouts or the demos' time unit
+    (one level, "legacy" chunks, no time unit) is resumed by the plain command, not
+    refused for settings the user never gave; named settings still count."""
+    from igavox.demos.cache import build_cached
+    from igavox.voxelize.jobs.run import run_voxelize
+    from igavox.voxelize.options import VoxelizeOptions
+    path = str(tmp_path / "old.zarr")
+    model = build_cached("cube")
+    model.metadata["time_unit"] = ""
+
+    def stop(done, total, per_frame):
+        if done >= 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_voxelize(model, path, options=VoxelizeOptions(resolution=12), frames=[0, 1, 2],
+                     store_layout={"levels": 1, "shards": "legacy"}, progress=stop)
+    with VoxelStore.open(path) as s:
+        assert s.spec.shards == "legacy" and "levels" not in s.spec.to_dict()
+        assert s.spec.time_unit == "" and s.done_frames().sum() == 1
+    assert main(["voxelize", "demo:cube", "-r", "12", "--frames", "0:3", "--quiet",
+                 "-o", path]) == 0
+    assert "1 already written, 2 now" in capsys.readouterr().out
+    with VoxelStore.open(path) as s:
+        assert s.complete and s.spec.shards == "legacy" and s.spec.levels == 1
+    # a setting named on the command line is compared as before
+    assert main(["voxelize", "demo:cube", "-r", "12", "--frames", "0:3", "--quiet",
+                 "--levels", "2", "-o", path]) == 2
+    assert "number of levels" in capsys.readouterr().err
+    # --overwrite replaces it with a store of today's layout
+    assert main(["voxelize", "demo:cube", "-r", "12", "--frames", "0:3", "--quiet",
+                 "--overwrite", "-o", path]) == 0
+    with VoxelStore.open(path) as s:
+        assert s.complete and s.spec.shards == "auto" and s.spec.time_unit == "s"

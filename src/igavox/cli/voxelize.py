@@ -46,13 +46,14 @@ def add_parser(sub) -> None:
     p.add_argument("--dtype", choices=("float32", "float16"), default="float32")
     p.add_argument("--store-xi", action="store_true",
                    help="keep parametric coordinates (lets `igavox fields add` work later)")
-    p.add_argument("--levels", default="auto", metavar="N|auto",
+    p.add_argument("--levels", default=None, metavar="N|auto",
                    help="resolution levels of the labels and fields, each 2x coarser "
-                   "(default auto: down to 33-64 voxels on the longest side; 1: no pyramid)")
-    p.add_argument("--shards", choices=("auto", "frame", "none"), default="auto",
-                   help="one shard per frame of --chunks bricks: auto (frames over 64 MiB), "
-                   "frame (always) or none (one chunk per frame up to 1 GiB)")
-    p.add_argument("--chunks", type=int, default=128, metavar="N",
+                   "(default auto: down to 33-64 voxels on the longest side; 1: no pyramid; "
+                   "a resumed store keeps its own unless this is given)")
+    p.add_argument("--shards", choices=("auto", "frame", "none"), default=None,
+                   help="one shard per frame of --chunks bricks: auto (the default: frames "
+                   "over 64 MiB), frame (always) or none (one chunk per frame up to 1 GiB)")
+    p.add_argument("--chunks", type=int, default=None, metavar="N",
                    help="edge of a shard's inner chunks in voxels (default 128)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing store made with other settings (one with the "
@@ -73,19 +74,28 @@ def add_parser(sub) -> None:
 
 
 def _store_layout(args) -> dict:
-    """``--levels``, ``--shards``, ``--chunks`` as :class:`~igavox.store.StoreSpec` keys."""
+    """The ``--levels``, ``--shards``, ``--chunks`` given, as :class:`~igavox.store.StoreSpec`
+    keys (those not given: the defaults, or a resumed store's own)."""
     from ..errors import IgavoxError
-    levels = None
-    if args.levels != "auto":
-        try:
-            levels = int(args.levels)
-        except ValueError:
-            levels = 0
-        if levels < 1:
-            raise IgavoxError(f"--levels {args.levels!r}: expected a positive integer or auto")
-    if not 8 <= args.chunks <= 1024:
-        raise IgavoxError(f"--chunks {args.chunks}: expected 8 to 1024 voxels")
-    return {"levels": levels, "shards": args.shards, "chunks": args.chunks}
+    out = {}
+    if args.levels is not None:
+        levels = None
+        if args.levels != "auto":
+            try:
+                levels = int(args.levels)
+            except ValueError:
+                levels = 0
+            if levels < 1:
+                raise IgavoxError(f"--levels {args.levels!r}: expected a positive integer "
+                                  "or auto")
+        out["levels"] = levels
+    if args.chunks is not None:
+        if not 8 <= args.chunks <= 1024:
+            raise IgavoxError(f"--chunks {args.chunks}: expected 8 to 1024 voxels")
+        out["chunks"] = args.chunks
+    if args.shards is not None:
+        out["shards"] = args.shards
+    return out
 
 
 def parse_bytes(text: str) -> int:

@@ -224,6 +224,39 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     return report
 
 
+#: what a store's layout defaults to when a run names none and no store is there
+_LAYOUT_DEFAULTS = {"levels": None, "shards": "auto", "chunks": 128}
+
+
+def _kept_layout(path, layout: dict, overwrite: bool, units: dict) -> dict:
+    """The spec's ``levels``, ``shards``, ``chunks`` and units for a run into ``path``.
+
+    What the run names is taken as named.  What it leaves to the default is, when a
+    store of an earlier igavox is there to resume, what that store has: its pyramid
+    and chunking (stores written before the pyramid have one level and "legacy"
+    chunks), and a unit it had no name for (empty) stays empty.  None of these
+    changes a stored value, and a resume across an upgrade should not need
+    ``--overwrite``.  With ``overwrite`` the defaults: a store of another layout is
+    replaced by one of today's.
+    """
+    out = {**_LAYOUT_DEFAULTS, **units, **layout}
+    if overwrite:
+        return out
+    try:
+        from ...store import VoxelStore
+        with VoxelStore.open(path) as old:
+            stored = old.spec
+    except Exception:  # noqa: BLE001 - no store there (or a broken one: the run says)
+        return out
+    for key in _LAYOUT_DEFAULTS:
+        if key not in layout:
+            out[key] = getattr(stored, key)
+    for key in units:
+        if not getattr(stored, key):
+            out[key] = ""
+    return out
+
+
 def _source_parameter(model, source) -> dict:
     from ...io.recorded import SOURCE_KEY, source_of
     record = source if source is not None else source_of(model)
@@ -282,9 +315,9 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                     "backend": vox.backend_name,
                     **_source_parameter(model, source)},
         input_checksum=model_checksum(model), igavox_version=__version__,
-        length_unit=str(model.metadata.get("length_unit", "")),
-        time_unit=str(model.metadata.get("time_unit", "")),
-        **{"levels": None, **(store_layout or {})})
+        **_kept_layout(path, store_layout or {}, overwrite, {
+            "length_unit": str(model.metadata.get("length_unit", "")),
+            "time_unit": str(model.metadata.get("time_unit", ""))}))
     # memory: estimated from the grid, fields and mode before anything is allocated; a
     # sequential run writes one frame while it computes the next when two fit
     overlap = dask is None and len(frames) > 1
