@@ -53,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="igavox", description="Isogeometric analysis results to "
                      "animated voxel volumes.")
     parser.add_argument("--version", action="version", version=f"igavox {__version__}")
+    parser.add_argument("--storage-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="an fsspec option for stores at URLs (s3://, gs://, https://), "
+                        "e.g. endpoint_url=http://127.0.0.1:9000 or anon=true; repeatable; "
+                        "before the command (docs/store.md, Object storage)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, mod in COMMANDS.items():
@@ -124,6 +128,8 @@ def _main(argv) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         command = f"igavox {args.command}"
+        if args.storage_option:
+            _storage_options(args.storage_option)
         if args.command == "warmup":
             return int(args.run(args) or 0)
         if args.command in _PRECOMPILED:   # a cold cache: compile in parallel first
@@ -159,6 +165,25 @@ def _main(argv) -> int:
         return _stopped(command, stop)
     except KeyboardInterrupt as exc:
         return _stopped(command, exc)
+
+
+def _storage_options(items) -> None:
+    """``--storage-option KEY=VALUE``s into the environment (JSON values where they
+    parse: ``anon=true``, ``default_block_size=1000``), where every store path of this
+    process and its workers (Dask) finds them."""
+    import json
+    import os
+    from ..store.fsio import OPTIONS_ENV, storage_options
+    opts = storage_options()
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise IgavoxError(f"--storage-option {item!r}: expected KEY=VALUE")
+        try:
+            opts[key.strip()] = json.loads(value)
+        except ValueError:
+            opts[key.strip()] = value
+    os.environ[OPTIONS_ENV] = json.dumps(opts)
 
 
 def _interruption(exc: BaseException) -> KeyboardInterrupt | None:

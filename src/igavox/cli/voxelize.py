@@ -158,11 +158,16 @@ def run(args) -> int:
     if args.shepard_power is not None and args.interp != "shepard":
         raise IgavoxError(f"--shepard-power applies to --interp shepard, not --interp "
                           f"{args.interp}")
+    from ..store import fsio
     src = args.models if len(args.models) > 1 else args.models[0]
-    refuse_inside([args.output], input_files(args.models, args))
-    refuse_inside_store(args.output)
+    args.output = fsio.normalize(args.output)
+    local = not fsio.is_url(args.output)     # (object storage: nothing to be inside of)
+    if local:
+        refuse_inside([args.output], input_files(args.models, args))
+        refuse_inside_store(args.output)
     model = load_model(src, args)
-    refuse_inside([args.output], input_files(args.models, args, model))
+    if local:
+        refuse_inside([args.output], input_files(args.models, args, model))
     if args.time_unit is not None:
         model.metadata["time_unit"] = _time_unit(args.time_unit, model)
     res = 256 if args.resolution is None else args.resolution

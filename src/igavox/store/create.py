@@ -28,6 +28,7 @@ from .pyramid import level_path, level_shape, n_levels_of
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec
 
 __all__ = ["build_store", "new_field_array", "remove_stale", "StoreAppeared", "io_errors",
+           "skeleton_into",
            "array_definitions", "group_definitions", "root_attributes", "initial_records"]
 
 DIMS = ("t", "z", "y", "x")
@@ -163,8 +164,14 @@ def root_attributes(spec: StoreSpec) -> dict[str, Any]:
 
 
 def _skeleton(tmp: str, spec: StoreSpec) -> None:
+    skeleton_into(zarr.storage.LocalStore(tmp), spec)
+
+
+def skeleton_into(zstore, spec: StoreSpec) -> None:
+    """Write the skeleton of a store of ``spec`` (groups, empty arrays, attributes) into
+    the zarr store ``zstore`` (a directory's, or a memory store uploaded later)."""
     # "a": the directory holds only the records node's directory (and lock) so far
-    root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="a", zarr_format=3)
+    root = zarr.open_group(zstore, mode="a", zarr_format=3)
     for path, attrs in group_definitions(spec).items():
         root.create_group(path, attributes=attrs)
     for path, args in array_definitions(spec).items():
@@ -173,11 +180,13 @@ def _skeleton(tmp: str, spec: StoreSpec) -> None:
     root.update_attributes(root_attributes(spec))
 
 
-def build_store(path: str, spec: StoreSpec, *, replace: bool) -> StoreLock:
+def build_store(path: str, spec: StoreSpec, *, replace: bool, lock=None) -> StoreLock:
     """Build the store in ``path.tmp-<pid>`` and rename it to ``path``.
 
     ``replace``: ``path`` holds a store (whose lock the caller holds) to swap
-    out.  Returns the new store's writer lock, held.
+    out.  Returns the new store's writer lock, held.  A URL (object storage)
+    is built in place, root ``zarr.json`` last (:func:`.remote.build_remote`;
+    ``lock``: the lock the caller holds there, replacing a store).
 
     Raises
     ------
@@ -186,6 +195,10 @@ def build_store(path: str, spec: StoreSpec, *, replace: bool) -> StoreLock:
     IgavoxError
         The skeleton could not be written (e.g. no space left).
     """
+    from . import fsio
+    if fsio.is_url(path):         # object storage: no rename (see .remote)
+        from .remote import build_remote
+        return build_remote(path, spec, lock=lock)
     tmp, old = f"{path}.tmp-{os.getpid()}", f"{path}.old-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     lock = None

@@ -21,6 +21,8 @@ import json
 import os
 from typing import Any, Mapping
 
+from . import fsio
+
 __all__ = ["DIGEST_CHARS", "file_digest", "chunk_digests", "differing", "spec_digest",
            "spec_key_digests", "array_dir"]
 
@@ -31,26 +33,35 @@ DIGEST_CHARS = 32
 
 def array_dir(store_path: str, name: str) -> str:
     """The directory of array ``name`` (``fields/height``) inside a store."""
-    return os.path.join(store_path, *name.split("/"))
+    return fsio.join(store_path, *name.split("/"))
 
 
 def file_digest(path: str) -> str:
     """The digest of a file's bytes (the first :data:`DIGEST_CHARS` hex digits of sha256)."""
+    if fsio.is_url(path):
+        return hashlib.sha256(fsio.read_bytes(path)).hexdigest()[:DIGEST_CHARS]
     with open(path, "rb") as fh:
         return hashlib.file_digest(fh, "sha256").hexdigest()[:DIGEST_CHARS]
 
 
 def chunk_digests(top: str, keys) -> dict[str, str]:
     """Chunk key -> digest of each chunk file ``keys`` names under array directory ``top``."""
-    return {k: file_digest(os.path.join(top, *k.split("/"))) for k in keys}
+    return {k: file_digest(fsio.join(top, *k.split("/"))) for k in keys}
 
 
 def differing(top: str, want: Mapping[str, str]) -> list[tuple[str, str | None]]:
     """``(key, digest on disk, None if missing)`` of each chunk not of ``want``'s digest."""
     out = []
+    remote = fsio.is_url(top)
     for k, d in sorted(want.items()):
-        p = os.path.join(top, *k.split("/"))
-        got = file_digest(p) if os.path.isfile(p) else None
+        p = fsio.join(top, *k.split("/"))
+        if remote:          # one request: the bytes, or nothing there
+            try:
+                got = file_digest(p)
+            except FileNotFoundError:
+                got = None
+        else:
+            got = file_digest(p) if os.path.isfile(p) else None
         if got != d:
             out.append((k, got))
     return out

@@ -29,7 +29,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from typing import Any
 
 import zarr
@@ -68,11 +67,11 @@ def read_records(path: str) -> dict[str, Any]:
         The node's ``zarr.json`` is missing, unreadable or not an object with
         attributes (the message names it).
     """
-    f = os.path.join(path, RECORDS_NODE, "zarr.json")
+    from . import fsio
+    f = fsio.join(path, RECORDS_NODE, "zarr.json")
     loc = f"{path}: the frame records ({RECORDS_NODE}/zarr.json)"
     try:
-        with open(f, "rb") as fh:
-            doc = json.loads(fh.read())
+        doc = json.loads(fsio.read_bytes(f))
     except FileNotFoundError:
         raise IgavoxError(f"{loc} are missing") from None
     except (OSError, ValueError) as exc:

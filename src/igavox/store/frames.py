@@ -20,13 +20,13 @@ next run.  :meth:`VoxelStore.write_frame` is the two steps in one process.
 
 from __future__ import annotations
 
-import os
 import time
 from typing import Any, Mapping
 
 import numpy as np
 
 from ..errors import IgavoxError
+from . import fsio
 from .cast import cast_with_stats
 from .create import io_errors as _io
 from .digests import array_dir, chunk_digests, differing, spec_digest
@@ -191,7 +191,7 @@ def commit(store, records: Mapping[int, dict]) -> None:
         for name, keys in rec.get("chunks", {}).items():
             top = array_dir(store.path, name)
             for k in keys:
-                if not os.path.isfile(os.path.join(top, *k.split("/"))):
+                if not fsio.isfile(fsio.join(top, *k.split("/"))):
                     raise IgavoxError(f"{loc}: chunk {k} of array '{name}' named by the "
                                       "record is not in the store (written elsewhere?)")
             bad = differing(top, digests.get(name) or {})

@@ -38,13 +38,13 @@ from typing import Callable
 import zarr
 
 from ..errors import IgavoxError
-from . import document as _doc
+from . import document as _doc, fsio
 from .create import array_definitions, group_definitions, io_errors
 from .document import RECORDS_NODE
 from .digests import spec_digest, spec_key_digests
 from .integrity import Problem, repair as _repair, verify as _verify
 from .layout import ome_attribute
-from .lock import StoreLock
+from .lock import lock_for
 from .records import kind, meta_problems, totals
 from .spec import ATTR_KEY, LAYOUT_VERSION, FieldSpec, StoreSpec, _ranges
 from .zarrstore import VoxelStore
@@ -138,12 +138,17 @@ def _read_root(path: str) -> tuple[dict, dict, str | None]:
 
     Layout 3: the metadata merges the root's attribute and the records node's.
     """
-    if not os.path.isdir(path):
+    if fsio.is_url(path):
+        if not fsio.exists(fsio.join(path, "zarr.json")):
+            raise IgavoxError(f"{path}: no such voxel store (no zarr.json there)")
+    elif not os.path.isdir(path):
         raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                           else f"{path}: is a file, not a voxel store (a directory)")
     try:
-        attrs = zarr.open_group(zarr.storage.LocalStore(path, read_only=True), mode="r",
+        attrs = zarr.open_group(fsio.zarr_store(path, read_only=True), mode="r",
                                 zarr_format=3).attrs.asdict()
+    except IgavoxError:
+        raise
     except Exception as exc:   # zarr raises many kinds for a foreign directory
         raise IgavoxError(f"{path}: not a Zarr v3 group ({type(exc).__name__}: "
                           f"{exc})") from None
@@ -258,10 +263,9 @@ def _node_problems(ctx: _Context, path: str, out: list[Problem]) -> dict[str, by
     rebuild = {}
     for name, raw in want.items():
         w, is_array = json.loads(raw), name in defs
-        f = os.path.join(path, *name.split("/"), "zarr.json")
+        f = fsio.join(path, *name.split("/"), "zarr.json")
         try:
-            with open(f, "rb") as fh:
-                got = json.loads(fh.read())
+            got = json.loads(fsio.read_bytes(f))
         except FileNotFoundError:
             got, what = None, "is missing"
         except (OSError, ValueError) as exc:
@@ -416,6 +420,9 @@ def _records_usable(ctx: _Context) -> bool:
 
 
 def _write_bytes(path: str, data: bytes) -> None:
+    if fsio.is_url(path):      # one PUT: the old bytes or the new
+        fsio.write_bytes(path, data)
+        return
     tmp = f"{path}.tmp-{os.getpid()}"
     with open(tmp, "wb") as fh:
         fh.write(data)
@@ -432,8 +439,9 @@ def _repair_metadata(path: str, ctx: _Context, problems: list[Problem],
     with io_errors(path, "repair the metadata"):
         for name, w in rebuild.items():
             if f"{name}/zarr.json" in fixes:
-                os.makedirs(os.path.join(path, *name.split("/")), exist_ok=True)
-                _write_bytes(os.path.join(path, *name.split("/"), "zarr.json"), w)
+                if not fsio.is_url(path):
+                    os.makedirs(os.path.join(path, *name.split("/")), exist_ok=True)
+                _write_bytes(fsio.join(path, *name.split("/"), "zarr.json"), w)
                 done.append(f"{name}/zarr.json")
         meta = ctx.meta
         bad = sorted(ctx.bad_records)
@@ -445,7 +453,8 @@ def _repair_metadata(path: str, ctx: _Context, problems: list[Problem],
         stats, timings = totals(meta["frames"], ctx.fields)
         meta["field_stats"], meta["timings"] = stats, timings
         meta["complete"] = meta.get("complete") is True and None not in meta["frames"]
-        group = zarr.open_group(zarr.storage.LocalStore(path), mode="r+", zarr_format=3)
+        group = zarr.open_group(fsio.zarr_store(path, read_only=False), mode="r+",
+                                zarr_format=3)
         if ctx.layout >= _doc.FIRST_SPLIT_LAYOUT:
             _doc.save(path, group, meta, ctx.spec, force=True)
         else:
@@ -465,8 +474,7 @@ def _sanitized(path: str, ctx: _Context) -> VoxelStore:
     meta["field_stats"], meta["timings"] = totals(meta["frames"], ctx.fields)
     meta["complete"] = meta.get("complete") is True
     meta.pop("spec_digests", None)              # checked above, unused by the store
-    group = zarr.open_group(zarr.storage.LocalStore(path, read_only=True), mode="r",
-                            zarr_format=3)
+    group = zarr.open_group(fsio.zarr_store(path, read_only=True), mode="r", zarr_format=3)
     store = VoxelStore(path, group, meta, False)
     store._check()
     return store
@@ -504,9 +512,12 @@ def check_store(path, *, deep: bool = False, repair: bool = False, wait: bool | 
         ``igavox`` attribute), of a newer layout, or (``repair``) another
         process writes it.  Damage is reported, never raised.
     """
-    path = os.fspath(path).rstrip("/") or "/"
+    path = fsio.normalize(path).rstrip("/") or "/"
     meta, attrs, lost = _read_root(path)
-    lock = StoreLock(path).acquire(wait=wait, name=path) if repair else None
+    if repair and fsio.read_only_protocol(path):
+        raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only; "
+                          "--repair needs a writable store")
+    lock = lock_for(path).acquire(wait=wait, name=path) if repair else None
     try:
         if lock is not None:
             meta, attrs, lost = _read_root(path)      # as it is now that no one writes

@@ -11,11 +11,11 @@ import numpy as np
 import zarr
 
 from ..errors import IgavoxError
-from . import document as _doc, frames as _frames
+from . import document as _doc, fsio, frames as _frames
 from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
 from .digests import array_dir as _array_dir, differing as _differing
 from .integrity import StoreDamagedError, damaged as _damaged, malformed as _malformed
-from .lock import StoreLock
+from .lock import StoreLock, lock_for
 from .pyramid import level_path, level_shape, n_levels_of
 from .records import meta_problems as _meta_problems, totals as _totals
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _ranges
@@ -66,16 +66,21 @@ class VoxelStore:
             newer layout, its arrays or frame records do not match its spec, or
             (``"r+"``) another process holds the writer lock.
         """
-        path = os.fspath(path)
+        path = fsio.normalize(path)
         if mode not in ("r", "r+", "chunks"):
             raise IgavoxError(f"{path}: mode must be 'r', 'r+' or 'chunks', not {mode!r}")
-        if not os.path.isdir(path):
+        if fsio.is_url(path):
+            if mode != "r" and fsio.read_only_protocol(path):
+                raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only")
+            if not fsio.exists(fsio.join(path, "zarr.json")):
+                raise IgavoxError(f"{path}: no such voxel store (no zarr.json there)")
+        elif not os.path.isdir(path):
             raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                               else f"{path}: is a file, not a voxel store (a directory)")
         lock = _lock
         if mode == "r+" and lock is None:
             cls.open(path)            # an igavox store? (no lock file in foreign folders)
-            lock = StoreLock(path).acquire(wait=wait, name=path)
+            lock = lock_for(path).acquire(wait=wait, name=path)
         try:
             store = cls._open_locked(path, mode)
         except BaseException:
@@ -88,9 +93,11 @@ class VoxelStore:
     @classmethod
     def _open_locked(cls, path: str, mode: str) -> "VoxelStore":
         try:
-            group = zarr.open_group(zarr.storage.LocalStore(path, read_only=mode == "r"),
+            group = zarr.open_group(fsio.zarr_store(path, read_only=mode == "r"),
                                     mode="r" if mode == "r" else "r+", zarr_format=3)
             attrs = group.attrs.asdict()
+        except IgavoxError:
+            raise
         except Exception as exc:   # zarr raises many kinds for a foreign directory
             raise IgavoxError(f"{path}: not a Zarr v3 group ({type(exc).__name__}: "
                               f"{exc})") from None
@@ -197,7 +204,7 @@ class VoxelStore:
             what differs), something that is not an igavox store, or a store
             another process is writing.
         """
-        path = os.fspath(path).rstrip("/") or "/"
+        path = fsio.normalize(path).rstrip("/") or "/"
         for _ in range(3):           # another writer may create it while we build ours
             try:
                 return cls._create_or_resume(path, spec, overwrite, wait)
@@ -207,6 +214,8 @@ class VoxelStore:
 
     @classmethod
     def _create_or_resume(cls, path, spec, overwrite, wait) -> "VoxelStore":
+        if fsio.is_url(path):
+            return cls._create_or_resume_remote(path, spec, overwrite, wait)
         remove_stale(path)
         if os.path.isdir(path) and not os.listdir(path):
             os.rmdir(path)
@@ -237,6 +246,47 @@ class VoxelStore:
             if store.how not in ("kept", "resumed"):
                 store.close()     # the old store (now swapped out) or a refusal
         store = cls.open(path, mode="r+", _lock=new_lock)
+        store.how = "replaced"
+        return store
+
+    @classmethod
+    def _create_or_resume_remote(cls, path, spec, overwrite, wait) -> "VoxelStore":
+        """:meth:`create_or_resume` on object storage (see :mod:`.remote`)."""
+        from .remote import build_remote, state
+        if fsio.read_only_protocol(path):
+            raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only; write "
+                              "to object storage (s3://, gs://, ...) or a local path")
+        now = state(path)
+        if now == "foreign":
+            raise IgavoxError(f"{path}: holds objects that are not an igavox store; use a "
+                              "new path (igavox replaces only its own stores)")
+        if now in ("absent", "partial"):
+            lock = lock_for(path).acquire(wait=wait, name=path) if now == "partial" else None
+            store = cls.open(path, mode="r+", _lock=build_remote(path, spec, lock=lock))
+            store.how = "created"
+            return store
+        try:
+            cls.open(path)
+        except IgavoxError as exc:
+            raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
+                              "stores)") from None
+        store = cls.open(path, mode="r+", wait=wait)
+        diffs = store.spec.differences(spec)
+        if not diffs:
+            store.how = "kept" if overwrite else "resumed"
+            return store
+        lock, store._lock = store._lock, None      # the same lock object holds the new one
+        store.close()
+        if not overwrite:
+            lock.release()
+            raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new path or "
+                              "--overwrite")
+        try:
+            build_remote(path, spec, lock=lock)
+        except BaseException:
+            lock.release()
+            raise
+        store = cls.open(path, mode="r+", _lock=lock)
         store.how = "replaced"
         return store
 
@@ -334,6 +384,8 @@ class VoxelStore:
         stats, timings = _totals(m["frames"], self.fields + self._adding())
         m["field_stats"], m["timings"] = stats, timings
         m["complete"] = bool(m.get("complete")) and all(r is not None for r in m["frames"])
+        if self._lock is not None and hasattr(self._lock, "verify"):
+            self._lock.verify()     # object storage: still ours (not taken over as stale)
         with _io(self.path, "update the store's attributes"):
             _doc.save(self.path, self._group, m, self.spec)
 
@@ -443,6 +495,9 @@ class VoxelStore:
 
     def chunk_keys(self, name: str, i: int) -> list[str]:
         """Keys (``c/<i>/...``) of the files stored for frame ``i`` of array ``name``."""
+        if fsio.is_url(self.path):
+            top = fsio.join(self.path, name)
+            return [f"c/{int(i)}/{k}" for k in fsio.find(fsio.join(top, "c", str(int(i))))]
         top = os.path.join(self.path, *name.split("/"))
         base = os.path.join(top, "c", str(int(i)))
         if os.path.isfile(base):               # a 1-d key (not used by this layout)
@@ -463,7 +518,7 @@ class VoxelStore:
         keys = (rec or {}).get("chunks", {}).get(name)
         top = _array_dir(self.path, name)
         for k in keys or ():
-            if not os.path.isfile(os.path.join(top, *k.split("/"))):
+            if not fsio.isfile(fsio.join(top, *k.split("/"))):
                 raise _damaged(self.path, name, i, f"chunk {k} is missing")
         try:
             values = self._array(name)[i]
@@ -472,6 +527,8 @@ class VoxelStore:
                 raise _damaged(self.path, name, i, "a chunk fails its crc32c checksum "
                                "(corrupted on disk)") from None
             raise _damaged(self.path, name, i, f"a chunk cannot be decoded ({exc})") from None
+        except IgavoxError:
+            raise
         except (OSError, RuntimeError, TypeError) as exc:
             raise _damaged(self.path, name, i, f"a chunk cannot be read "
                            f"({type(exc).__name__}: {exc})") from None
@@ -524,6 +581,10 @@ class VoxelStore:
     def frame_nbytes(self, i: int) -> dict[str, int]:
         """Bytes on disk of frame ``i`` per array path (0: nothing stored, all fill)."""
         i, out = self._index(i), {}
+        if fsio.is_url(self.path):      # the record's files: listing may be impossible (HTTP)
+            keys = (self._meta["frames"][i] or {}).get("chunks", {})
+            return {name: sum(fsio.size(fsio.join(self.path, name, k))
+                              for k in keys.get(name, ())) for name in self._paths()}
         for name in self._paths():
             top = os.path.join(self.path, name, "c", str(i))    # chunk keys c/<t>/...
             out[name] = sum(os.path.getsize(os.path.join(d, f))

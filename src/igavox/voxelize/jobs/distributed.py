@@ -328,7 +328,9 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
     model = vox.model
     first = frames[pending[0]]
     bez = vox.mesh.extract(model.check_frame(first))
-    setup = {"path": os.path.abspath(store.path), "spec": store.spec.to_dict(),
+    from ...store.fsio import is_url
+    setup = {"path": store.path if is_url(store.path) else os.path.abspath(store.path),
+             "spec": store.spec.to_dict(),
              "checksum": store.spec.input_checksum,
              "options": vox.options.to_dict(), "grid": vox.grid, "loader": loader,
              "orientation": vox.orientation(bez.faces).tolist(),

@@ -222,13 +222,14 @@ def _may_have_work(path, frames, wait: bool) -> bool:
     complete with as many frames, or held by another writer (refused at once unless
     ``wait``).  A quick look, before a cluster is started for nothing."""
     from ...store import VoxelStore
-    from ...store.lock import StoreLock, StoreLockedError
-    if not os.path.isdir(path):
-        return True
+    from ...store import fsio
+    from ...store.lock import StoreLockedError, lock_for
+    if fsio.is_url(path) or not os.path.isdir(path):
+        return True       # (a URL: the lock would be written; the run itself says)
     try:
         if not wait:
             try:
-                StoreLock(path).acquire().release()
+                lock_for(path).acquire().release()
             except StoreLockedError:
                 return False
         store = VoxelStore.open(path)
