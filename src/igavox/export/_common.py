@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import IgavoxError
 from ..output import atomic_output, remove_stale
+from ..store import fsio
 
 __all__ = ["ExportArray", "ExportJob", "ExportReport", "Manifest", "atomic_file",
            "build_job", "GHOST_NAME", "HIDDEN_CELL"]
@@ -115,7 +116,7 @@ class ExportJob:
         frames = [s.frame_identity(i) for i in self.frames]
         digest = hashlib.sha256(json.dumps([s.spec.to_dict(), frames], sort_keys=True,
                                            default=str).encode()).hexdigest()
-        return {"format": fmt, "store": os.path.abspath(s.path), "store_digest": digest,
+        return {"format": fmt, "store": fsio.absolute(s.path), "store_digest": digest,
                 "arrays": [a.to_dict() for a in self.arrays], "frames": list(self.frames),
                 **self.options, **extra}
 

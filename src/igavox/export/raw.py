@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from ..store import fsio
 from ._common import ExportJob, ExportReport, Manifest, Ticker, refuse_foreign, write_json
 
 __all__ = ["write", "read"]
@@ -47,7 +48,7 @@ def header(job: ExportJob, files: dict[str, str]) -> dict:
         "spacing": [job.spacing] * 3, "length_unit": job.length_unit,
         "times": list(job.times), "time_unit": job.time_unit,
         "frame_indices": list(job.frame_indices), "store_frames": list(job.frames),
-        "store": os.path.abspath(job.store.path)}
+        "store": fsio.absolute(job.store.path)}
 
 
 def read(path: str) -> tuple[dict, dict[str, np.ndarray]]:

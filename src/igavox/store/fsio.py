@@ -28,9 +28,9 @@ from typing import Any
 
 from ..errors import IgavoxError
 
-__all__ = ["is_url", "normalize", "join", "storage_options", "filesystem", "exists",
+__all__ = ["is_url", "normalize", "absolute", "join", "storage_options", "filesystem", "exists",
            "isfile", "read_bytes", "write_bytes", "remove", "find", "size", "zarr_store",
-           "remote_errors", "read_only_protocol", "OPTIONS_ENV"]
+           "remote_errors", "read_only_protocol", "no_store", "protocol", "OPTIONS_ENV"]
 
 #: JSON object of fsspec storage options used for every URL (``--storage-option``)
 OPTIONS_ENV = "IGAVOX_STORAGE_OPTIONS"
@@ -39,6 +39,8 @@ _SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
 _PACKAGES = {"s3": "s3fs", "s3a": "s3fs", "gs": "gcsfs", "gcs": "gcsfs", "az": "adlfs",
              "abfs": "adlfs", "http": "aiohttp", "https": "aiohttp"}
 _READ_ONLY = ("http", "https")
+#: protocols whose file systems cache listings (``use_listings_cache``)
+_LISTING_CACHE = ("s3", "s3a", "gs", "gcs", "http", "https", "az", "abfs")
 
 
 def is_url(path) -> bool:
@@ -71,6 +73,13 @@ def normalize(path) -> str:
     return p
 
 
+def absolute(path) -> str:
+    """The store path as manifests and caches name it: a URL as given, a local path
+    made absolute."""
+    p = normalize(path)
+    return p if is_url(p) else os.path.abspath(p)
+
+
 def join(base: str, *parts: str) -> str:
     """``base/part/...``: ``os.path.join`` locally, ``/`` for URLs."""
     if not is_url(base):
@@ -95,8 +104,18 @@ def storage_options() -> dict[str, Any]:
 def _missing(url: str, exc: BaseException) -> IgavoxError:
     proto = protocol(url)
     pkg = _PACKAGES.get(proto) or getattr(exc, "name", None) or "its fsspec package"
+    how = "'igavox[remote]'" if pkg in ("s3fs", "aiohttp") or pkg == "fsspec" else pkg
     return IgavoxError(f"{url}: {proto}:// stores need the package {pkg} (pip install "
-                       f"'igavox[remote]')")
+                       f"{how})")
+
+
+def _options(url: str) -> dict[str, Any]:
+    """The storage options for ``url``: :func:`storage_options`, and no listings cache
+    (another process writes the store: what exists must be asked, not remembered)."""
+    opts = storage_options()
+    if protocol(url) in _LISTING_CACHE:
+        opts.setdefault("use_listings_cache", False)
+    return opts
 
 
 def filesystem(url: str):
@@ -106,7 +125,7 @@ def filesystem(url: str):
     except ImportError as exc:
         raise _missing(url, exc) from None
     try:
-        return fsspec.core.url_to_fs(url, **storage_options())
+        return fsspec.core.url_to_fs(url, **_options(url))
     except ImportError as exc:
         raise _missing(url, exc) from None
     except ValueError as exc:
@@ -125,7 +144,11 @@ def _why(exc: BaseException) -> str:
 
 def remote_errors(url: str, doing: str, exc: BaseException) -> IgavoxError:
     """One line for a failed remote operation (no such bucket, host unreachable, ...)."""
-    return IgavoxError(f"{url}: cannot {doing} ({_why(exc)})")
+    hint = ""
+    if isinstance(exc, PermissionError) or "AccessDenied" in str(exc) \
+            or "InvalidAccessKeyId" in str(exc) or "SignatureDoesNotMatch" in str(exc):
+        hint = "access refused: check the credentials and the bucket's permissions; "
+    return IgavoxError(f"{url}: cannot {doing} ({hint}{_why(exc)})")
 
 
 def _call(url: str, doing: str, fn, *args, missing_ok: bool = False, **kw):
@@ -153,6 +176,9 @@ def exists(path: str) -> bool:
         return os.path.exists(path)
     fs, p = filesystem(path)
     try:
+        if protocol(path) in _READ_ONLY:    # HTTP's exists() takes a dead host for a 404
+            _call(path, "reach the store", fs.info, p, missing_ok=True)
+            return True
         return bool(_call(path, "reach the store", fs.exists, p))
     except FileNotFoundError:
         return False
@@ -164,6 +190,9 @@ def isfile(path: str) -> bool:
         return os.path.isfile(path)
     fs, p = filesystem(path)
     try:
+        if protocol(path) in _READ_ONLY:    # (as in exists())
+            info = _call(path, "reach the store", fs.info, p, missing_ok=True)
+            return info.get("type", "file") == "file"
         return bool(_call(path, "reach the store", fs.isfile, p))
     except FileNotFoundError:
         return False
@@ -186,10 +215,10 @@ def read_bytes(path: str) -> bytes:
     return _call(path, "read", fs.cat_file, p, missing_ok=True)
 
 
-def write_bytes(path: str, data: bytes, **kw) -> None:
+def write_bytes(path: str, data: bytes) -> None:
     """Write a whole object at once (one PUT: readers see the old or the new bytes)."""
     fs, p = filesystem(path)
-    _call(path, "write", fs.pipe_file, p, data, **kw)
+    _call(path, "write", fs.pipe_file, p, data)
 
 
 def remove(path: str) -> None:
@@ -232,6 +261,29 @@ def size(path: str) -> int:
         return 0
 
 
+def no_store(path: str) -> IgavoxError:
+    """The error for a URL with no root ``zarr.json``: names a missing S3 bucket, or an
+    HTTP host that does not answer."""
+    if protocol(path) in ("s3", "s3a"):
+        fs, p = filesystem(path)
+        bucket = p.split("/", 1)[0]
+        try:
+            there = _call(path, "reach the store", fs.exists, bucket)
+        except (FileNotFoundError, IgavoxError):
+            there = True
+        if not there:
+            return IgavoxError(f"{path}: no such voxel store (no bucket {bucket!r} there, "
+                               "or no access to it)")
+    elif protocol(path) in _READ_ONLY:     # a 404, or a host that does not answer?
+        try:
+            read_bytes(join(path, "zarr.json"))
+        except IgavoxError as exc:
+            return exc
+        except FileNotFoundError:
+            pass
+    return IgavoxError(f"{path}: no such voxel store (no zarr.json there)")
+
+
 def zarr_store(path: str, *, read_only: bool):
     """The zarr store of a store path: ``LocalStore``, or ``FsspecStore`` for a URL."""
     import zarr
@@ -239,7 +291,7 @@ def zarr_store(path: str, *, read_only: bool):
         return zarr.storage.LocalStore(path, read_only=read_only)
     filesystem(path)            # a missing package or bad options: one line
     try:
-        return zarr.storage.FsspecStore.from_url(path, storage_options=storage_options(),
+        return zarr.storage.FsspecStore.from_url(path, storage_options=_options(path),
                                                  read_only=read_only)
     except ImportError as exc:
         raise _missing(path, exc) from None

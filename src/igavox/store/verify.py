@@ -140,7 +140,7 @@ def _read_root(path: str) -> tuple[dict, dict, str | None]:
     """
     if fsio.is_url(path):
         if not fsio.exists(fsio.join(path, "zarr.json")):
-            raise IgavoxError(f"{path}: no such voxel store (no zarr.json there)")
+            raise fsio.no_store(path)
     elif not os.path.isdir(path):
         raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                           else f"{path}: is a file, not a voxel store (a directory)")

@@ -73,7 +73,7 @@ class VoxelStore:
             if mode != "r" and fsio.read_only_protocol(path):
                 raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only")
             if not fsio.exists(fsio.join(path, "zarr.json")):
-                raise IgavoxError(f"{path}: no such voxel store (no zarr.json there)")
+                raise fsio.no_store(path)
         elif not os.path.isdir(path):
             raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                               else f"{path}: is a file, not a voxel store (a directory)")

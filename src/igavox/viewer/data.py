@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import IgavoxError
-from ..store import LABELS_PATH, VoxelStore
+from ..store import LABELS_PATH, VoxelStore, fsio
 from ..store.lock import LOCK_NAME, OWNER_NAME
 from ..view.defaults import CHORD_DEPTH, default_range, mean_chord
 from ..view.quantize import quantize_padded
@@ -144,8 +144,9 @@ class StoreSource:
     """
 
     def __init__(self, path):
-        given = os.fspath(path)
-        self.root = os.path.realpath(given)
+        given = fsio.normalize(path)
+        self.remote = fsio.is_url(given)
+        self.root = given if self.remote else os.path.realpath(given)
         self.name = os.path.basename(given.rstrip("/")) or given
         self._lock = threading.Lock()
         self._follow = Follower(self.root, self.name)
@@ -284,6 +285,8 @@ class StoreSource:
 
     def _check_arrays(self, array_path: str, i: int) -> None:
         """Refuse an array or frame chunk that resolves outside the store."""
+        if self.remote:        # object storage and HTTP: keys, no symlinks to follow
+            return
         base = os.path.join(self.root, *array_path.split("/"))
         paths = [base, os.path.join(base, "zarr.json")]
         top = os.path.join(base, "c", str(i))
@@ -401,7 +404,7 @@ class StoreSource:
 
     # -- raw files (a read-only Zarr HTTP store for other readers)
     def file(self, rel: str, raw: str | None = None) -> str:
-        """The real path of a file of the store named by a request path.
+        """The real path (or URL) of a file of the store named by a request path.
 
         Parameters
         ----------
@@ -430,6 +433,12 @@ class StoreSource:
         if any(p in ("", ".", "..") for p in parts):
             raise UnsafePath(f"{_short(rel)}: '.', '..' and empty segments are refused")
         self.version()         # a store gone or unreadable serves no file either
+        if self.remote:
+            # the lock object (owner, host, pid) is igavox's own, not data
+            if parts[-1] in (LOCK_NAME, OWNER_NAME) or parts[:2] == ["igavox", "lock"] \
+                    or not fsio.isfile(fsio.join(self.root, *parts)):
+                raise NotFound(f"{self.name}: no file {_short(rel)}")
+            return fsio.join(self.root, *parts)
         path = os.path.join(self.root, *parts)
         if not _inside(self.root, path):
             raise UnsafePath(f"{_short(rel)} leads outside the store; refused")

@@ -21,7 +21,7 @@ import threading
 import time
 
 from ..errors import IgavoxError
-from ..store import VoxelStore
+from ..store import VoxelStore, fsio
 
 __all__ = ["Follower", "Version", "StoreGone", "Stale", "RECHECK"]
 
@@ -76,9 +76,8 @@ class Version:
 
 def _digest(path: str) -> str | None:
     try:
-        with open(path, "rb") as fh:
-            return hashlib.sha256(fh.read()).hexdigest()
-    except OSError:
+        return hashlib.sha256(fsio.read_bytes(path)).hexdigest()
+    except (OSError, IgavoxError):
         return None
 
 
@@ -100,7 +99,8 @@ class Follower:
 
     def __init__(self, root: str, name: str):
         self.root, self.name = root, name
-        self._meta = os.path.join(root, "zarr.json")
+        self._meta = fsio.join(root, "zarr.json")
+        self._remote = fsio.is_url(root)
         self._lock = threading.Lock()
         self._generation = 0
         self._failed: tuple | None = None      # (key, message) of the last failed open
@@ -109,6 +109,11 @@ class Follower:
         self._current = self._open(self._key_or_none(), first=True)
 
     def _key(self) -> tuple:
+        if self._remote:      # no stat on object storage: the root zarr.json's bytes
+            digest = _digest(self._meta)
+            if digest is None:
+                raise FileNotFoundError(2, "no zarr.json there", self._meta)
+            return (self.root, "", digest)     # key[:2] stays: see Version.layout
         d, m = os.stat(self.root), os.stat(self._meta)
         return (d.st_dev, d.st_ino, m.st_ino, m.st_size, m.st_mtime_ns, m.st_ctime_ns)
 

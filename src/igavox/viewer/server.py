@@ -166,8 +166,11 @@ class _Payloads:
 
 
 def _read_file(path: str) -> bytes:
-    with open(path, "rb") as fh:
-        return fh.read()
+    from ..store import fsio
+    try:
+        return fsio.read_bytes(path)
+    except IgavoxError as exc:     # object storage unreachable: as a vanished file
+        raise OSError(str(exc)) from None
 
 
 def _raw_files(source, pool):
