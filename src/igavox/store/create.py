@@ -180,13 +180,12 @@ def skeleton_into(zstore, spec: StoreSpec) -> None:
     root.update_attributes(root_attributes(spec))
 
 
-def build_store(path: str, spec: StoreSpec, *, replace: bool, lock=None) -> StoreLock:
+def build_store(path: str, spec: StoreSpec, *, replace: bool) -> StoreLock:
     """Build the store in ``path.tmp-<pid>`` and rename it to ``path``.
 
     ``replace``: ``path`` holds a store (whose lock the caller holds) to swap
-    out.  Returns the new store's writer lock, held.  A URL (object storage)
-    is built in place, root ``zarr.json`` last (:func:`.remote.build_remote`;
-    ``lock``: the lock the caller holds there, replacing a store).
+    out.  Returns the new store's writer lock, held.  (A URL is built by
+    :func:`.remote.build_remote`: object storage has no rename.)
 
     Raises
     ------
@@ -195,10 +194,6 @@ def build_store(path: str, spec: StoreSpec, *, replace: bool, lock=None) -> Stor
     IgavoxError
         The skeleton could not be written (e.g. no space left).
     """
-    from . import fsio
-    if fsio.is_url(path):         # object storage: no rename (see .remote)
-        from .remote import build_remote
-        return build_remote(path, spec, lock=lock)
     tmp, old = f"{path}.tmp-{os.getpid()}", f"{path}.old-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     lock = None

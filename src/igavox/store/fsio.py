@@ -30,7 +30,7 @@ from ..errors import IgavoxError
 
 __all__ = ["is_url", "normalize", "absolute", "join", "storage_options", "filesystem", "exists",
            "isfile", "read_bytes", "write_bytes", "remove", "find", "size", "zarr_store",
-           "remote_errors", "read_only_protocol", "no_store", "protocol", "OPTIONS_ENV"]
+           "remote_errors", "read_only_protocol", "no_store", "check_store_url", "protocol", "OPTIONS_ENV"]
 
 #: JSON object of fsspec storage options used for every URL (``--storage-option``)
 OPTIONS_ENV = "IGAVOX_STORAGE_OPTIONS"
@@ -282,6 +282,15 @@ def no_store(path: str) -> IgavoxError:
         except FileNotFoundError:
             pass
     return IgavoxError(f"{path}: no such voxel store (no zarr.json there)")
+
+
+def check_store_url(path: str, *, writing: bool) -> None:
+    """Raise unless a store is at the URL ``path`` (its root ``zarr.json``), and
+    (``writing``) unless its protocol can be written."""
+    if writing and read_only_protocol(path):
+        raise IgavoxError(f"{path}: {protocol(path)}:// stores are read only")
+    if not exists(join(path, "zarr.json")):
+        raise no_store(path)
 
 
 def zarr_store(path: str, *, read_only: bool):

@@ -28,7 +28,7 @@ import filelock
 from ..errors import IgavoxError
 from ..output.atomic import process_alive
 
-__all__ = ["StoreLock", "LOCK_NAME", "OWNER_NAME", "StoreLockedError", "lock_paths", "lock_for"]
+__all__ = ["StoreLock", "LOCK_NAME", "OWNER_NAME", "StoreLockedError", "lock_paths"]
 
 LOCK_NAME = "igavox.lock"          # layouts 1 and 2: in the store's directory
 OWNER_NAME = "igavox.lock.owner"
@@ -140,13 +140,3 @@ class StoreLock:
         """Release the lock (a no-op when not held)."""
         if self._lock.is_locked:
             self._lock.release(force=True)
-
-
-def lock_for(directory: str):
-    """The writer lock of the store ``directory``: :class:`StoreLock` for a local path,
-    the lock object of :mod:`.remote_lock` for a URL (object storage)."""
-    from . import fsio
-    if fsio.is_url(directory):
-        from .remote_lock import RemoteLock
-        return RemoteLock(directory)
-    return StoreLock(directory)

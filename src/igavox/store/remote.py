@@ -23,10 +23,11 @@ import zarr
 
 from ..errors import IgavoxError
 from . import fsio
-from .lock import lock_for
-from .spec import StoreSpec
+from .remote_lock import lock_for
+from .spec import StoreSpec, _join
 
-__all__ = ["state", "build_remote", "clear"]
+__all__ = ["state", "build_remote", "clear", "create_or_resume", "read_array_frame",
+           "frame_nbytes"]
 
 _OWN = "igavox/"          # the records node and the lock (igavox.store.document)
 
@@ -64,11 +65,64 @@ def _skeleton_bytes(spec: StoreSpec) -> dict[str, bytes]:
     return {k: v.to_bytes() for k, v in mem.items()}
 
 
-def build_remote(path: str, spec: StoreSpec, *, lock=None):
+def _refuse_read_only(path: str) -> None:
+    if fsio.read_only_protocol(path):
+        raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only; write "
+                          "to object storage (s3://, gs://, ...) or a local path")
+
+
+def _refuse_foreign(path: str) -> None:
+    raise IgavoxError(f"{path}: holds objects that are not an igavox store; use a new path "
+                      "(igavox replaces only its own stores)")
+
+
+def create_or_resume(cls, path: str, spec: StoreSpec, overwrite: bool, wait):
+    """:meth:`VoxelStore.create_or_resume` (``cls``) for the URL ``path``: the store
+    created, resumed or (``overwrite``, other settings) replaced, opened ``"r+"``."""
+    _refuse_read_only(path)
+    now = state(path)
+    if now == "foreign":
+        _refuse_foreign(path)
+    if now in ("absent", "partial"):
+        lock = build_remote(path, spec, wait=wait)
+        try:
+            store = cls.open(path, mode="r+", _lock=lock)
+        except BaseException:
+            lock.release()
+            raise
+        store.how = "created"
+        return store
+    try:
+        cls.open(path)
+    except IgavoxError as exc:
+        raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
+                          "stores)") from None
+    store = cls.open(path, mode="r+", wait=wait)
+    diffs = store.spec.differences(spec)
+    if not diffs:
+        store.how = "kept" if overwrite else "resumed"
+        return store
+    lock, store._lock = store._lock, None      # the same lock object holds the new one
+    store.close()
+    try:
+        if not overwrite:
+            raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new path or "
+                              "--overwrite")
+        build_remote(path, spec, lock=lock)
+        store = cls.open(path, mode="r+", _lock=lock)
+    except BaseException:
+        lock.release()
+        raise
+    store.how = "replaced"
+    return store
+
+
+def build_remote(path: str, spec: StoreSpec, *, lock=None, wait=False):
     """Build the store of ``spec`` at the URL ``path``; returns its writer lock, held.
 
-    ``lock``: the lock the caller already holds (replacing a store, or a
-    partial one); else it is taken here and ``path`` must hold no store.
+    ``lock``: the lock the caller already holds (replacing a store); else it
+    is taken here (``wait`` as in :meth:`.RemoteLock.acquire`) and ``path``
+    must hold no store (a partial one is built again).
 
     Raises
     ------
@@ -79,19 +133,16 @@ def build_remote(path: str, spec: StoreSpec, *, lock=None):
         objects cannot be written (no such bucket, no permission, ...).
     """
     from .create import StoreAppeared
-    if fsio.read_only_protocol(path):
-        raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only; write "
-                          "to object storage (s3://, gs://, ...) or a local path")
+    _refuse_read_only(path)
     own = lock is None
     if own:
-        lock = lock_for(path).acquire(name=path)
+        lock = lock_for(path).acquire(wait=wait, name=path)
     try:
         now = state(path)
         if own and now == "store":
             raise StoreAppeared(path)
         if now == "foreign":
-            raise IgavoxError(f"{path}: holds objects that are not an igavox store; use a "
-                              "new path (igavox replaces only its own stores)")
+            _refuse_foreign(path)
         objects = _skeleton_bytes(spec)
         if now != "absent":
             clear(path)
@@ -107,3 +158,53 @@ def build_remote(path: str, spec: StoreSpec, *, lock=None):
             lock.release()
         raise
     return lock
+
+
+def read_array_frame(path: str, array, name: str, i: int, keys, want: dict, digests: bool):
+    """Frame ``i`` of ``array`` (array path ``name``) of the store at URL ``path``: each
+    chunk its record names fetched once, decoded and (``digests``) checked against the
+    record's digest ``want[key]`` from the same bytes.
+
+    Raises
+    ------
+    StoreDamagedError
+        A chunk is missing, fails its checksum, cannot be decoded, or is not
+        the one written for this frame (the messages of a local store).
+    """
+    import hashlib
+    from zarr.core.buffer import default_buffer_prototype
+    from .digests import DIGEST_CHARS
+    from .integrity import damaged
+    proto = default_buffer_prototype()
+    objects = dict(array.metadata.to_buffer_dict(proto))
+    got = {}
+    for k in keys:
+        try:
+            data = fsio.read_bytes(fsio.join(path, name, k))
+        except FileNotFoundError:
+            raise damaged(path, name, i, f"chunk {k} is missing") from None
+        objects[k] = proto.buffer.from_bytes(data)
+        got[k] = hashlib.sha256(data).hexdigest()[:DIGEST_CHARS]
+    try:
+        values = zarr.open_array(zarr.storage.MemoryStore(store_dict=objects), mode="r")[i]
+    except ValueError as exc:
+        if "checksum" in str(exc):
+            raise damaged(path, name, i, "a chunk fails its crc32c checksum (corrupted on "
+                          "disk)") from None
+        raise damaged(path, name, i, f"a chunk cannot be decoded ({exc})") from None
+    except (OSError, RuntimeError, TypeError) as exc:
+        raise damaged(path, name, i, f"a chunk cannot be read ({type(exc).__name__}: "
+                      f"{exc})") from None
+    bad = [k for k, d in sorted(want.items()) if got.get(k) != d] if digests else []
+    if bad:
+        raise damaged(path, name, i, f"chunk {bad[0]} is not the one written for this frame "
+                      "(its digest differs from the frame record's: another frame's chunk "
+                      "copied over it?)")
+    return values
+
+
+def frame_nbytes(path: str, record: dict | None, names) -> dict[str, int]:
+    """Bytes stored per array path ``names`` of the frame of ``record`` (the files it
+    names: an HTTP store cannot be listed)."""
+    keys = (record or {}).get("chunks", {})
+    return {n: sum(fsio.size(fsio.join(path, n, k)) for k in keys.get(n, ())) for n in names}

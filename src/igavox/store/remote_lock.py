@@ -36,8 +36,9 @@ import time
 from ..errors import IgavoxError
 from ..output.atomic import process_alive
 from . import fsio
+from .lock import StoreLock, StoreLockedError
 
-__all__ = ["RemoteLock", "HEARTBEAT_S", "STALE_S", "stale_after", "lock_url"]
+__all__ = ["RemoteLock", "HEARTBEAT_S", "STALE_S", "stale_after", "lock_url", "lock_for"]
 
 HEARTBEAT_S = 10.0
 STALE_S = 60.0
@@ -50,6 +51,12 @@ def stale_after() -> float:
         return max(1.0, float(os.environ.get("IGAVOX_LOCK_STALE_S", STALE_S)))
     except ValueError:
         return STALE_S
+
+
+def lock_for(directory: str):
+    """The writer lock of the store ``directory``: :class:`~.lock.StoreLock` for a local
+    path, :class:`RemoteLock` for a URL (object storage)."""
+    return RemoteLock(directory) if fsio.is_url(directory) else StoreLock(directory)
 
 
 def lock_url(store: str) -> str:
@@ -188,7 +195,6 @@ class RemoteLock:
             The lock object cannot be read or written (no such bucket, no
             permission, read-only protocol).
         """
-        from .lock import StoreLockedError
         self._token, self._since = secrets.token_hex(16), time.strftime("%Y-%m-%dT%H:%M:%S")
         deadline = None if wait is True else time.monotonic() + (0 if wait is False
                                                                   else float(wait))

@@ -44,7 +44,7 @@ from .document import RECORDS_NODE
 from .digests import spec_digest, spec_key_digests
 from .integrity import Problem, repair as _repair, verify as _verify
 from .layout import ome_attribute
-from .lock import lock_for
+from .remote_lock import lock_for
 from .records import kind, meta_problems, totals
 from .spec import ATTR_KEY, LAYOUT_VERSION, FieldSpec, StoreSpec, _ranges
 from .zarrstore import VoxelStore
@@ -139,8 +139,7 @@ def _read_root(path: str) -> tuple[dict, dict, str | None]:
     Layout 3: the metadata merges the root's attribute and the records node's.
     """
     if fsio.is_url(path):
-        if not fsio.exists(fsio.join(path, "zarr.json")):
-            raise fsio.no_store(path)
+        fsio.check_store_url(path, writing=False)
     elif not os.path.isdir(path):
         raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                           else f"{path}: is a file, not a voxel store (a directory)")

@@ -15,7 +15,8 @@ from . import document as _doc, fsio, frames as _frames
 from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
 from .digests import array_dir as _array_dir, differing as _differing
 from .integrity import StoreDamagedError, damaged as _damaged, malformed as _malformed
-from .lock import StoreLock, lock_for
+from .lock import StoreLock
+from .remote_lock import lock_for
 from .pyramid import level_path, level_shape, n_levels_of
 from .records import meta_problems as _meta_problems, totals as _totals
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _ranges
@@ -70,10 +71,7 @@ class VoxelStore:
         if mode not in ("r", "r+", "chunks"):
             raise IgavoxError(f"{path}: mode must be 'r', 'r+' or 'chunks', not {mode!r}")
         if fsio.is_url(path):
-            if mode != "r" and fsio.read_only_protocol(path):
-                raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only")
-            if not fsio.exists(fsio.join(path, "zarr.json")):
-                raise fsio.no_store(path)
+            fsio.check_store_url(path, writing=mode != "r")
         elif not os.path.isdir(path):
             raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                               else f"{path}: is a file, not a voxel store (a directory)")
@@ -214,8 +212,9 @@ class VoxelStore:
 
     @classmethod
     def _create_or_resume(cls, path, spec, overwrite, wait) -> "VoxelStore":
-        if fsio.is_url(path):
-            return cls._create_or_resume_remote(path, spec, overwrite, wait)
+        if fsio.is_url(path):             # object storage: no rename (see .remote)
+            from .remote import create_or_resume
+            return create_or_resume(cls, path, spec, overwrite, wait)
         remove_stale(path)
         if os.path.isdir(path) and not os.listdir(path):
             os.rmdir(path)
@@ -246,47 +245,6 @@ class VoxelStore:
             if store.how not in ("kept", "resumed"):
                 store.close()     # the old store (now swapped out) or a refusal
         store = cls.open(path, mode="r+", _lock=new_lock)
-        store.how = "replaced"
-        return store
-
-    @classmethod
-    def _create_or_resume_remote(cls, path, spec, overwrite, wait) -> "VoxelStore":
-        """:meth:`create_or_resume` on object storage (see :mod:`.remote`)."""
-        from .remote import build_remote, state
-        if fsio.read_only_protocol(path):
-            raise IgavoxError(f"{path}: {fsio.protocol(path)}:// stores are read only; write "
-                              "to object storage (s3://, gs://, ...) or a local path")
-        now = state(path)
-        if now == "foreign":
-            raise IgavoxError(f"{path}: holds objects that are not an igavox store; use a "
-                              "new path (igavox replaces only its own stores)")
-        if now in ("absent", "partial"):
-            lock = lock_for(path).acquire(wait=wait, name=path) if now == "partial" else None
-            store = cls.open(path, mode="r+", _lock=build_remote(path, spec, lock=lock))
-            store.how = "created"
-            return store
-        try:
-            cls.open(path)
-        except IgavoxError as exc:
-            raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
-                              "stores)") from None
-        store = cls.open(path, mode="r+", wait=wait)
-        diffs = store.spec.differences(spec)
-        if not diffs:
-            store.how = "kept" if overwrite else "resumed"
-            return store
-        lock, store._lock = store._lock, None      # the same lock object holds the new one
-        store.close()
-        if not overwrite:
-            lock.release()
-            raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new path or "
-                              "--overwrite")
-        try:
-            build_remote(path, spec, lock=lock)
-        except BaseException:
-            lock.release()
-            raise
-        store = cls.open(path, mode="r+", _lock=lock)
         store.how = "replaced"
         return store
 
@@ -496,8 +454,7 @@ class VoxelStore:
     def chunk_keys(self, name: str, i: int) -> list[str]:
         """Keys (``c/<i>/...``) of the files stored for frame ``i`` of array ``name``."""
         if fsio.is_url(self.path):
-            top = fsio.join(self.path, name)
-            return [f"c/{int(i)}/{k}" for k in fsio.find(fsio.join(top, "c", str(int(i))))]
+            return [f"c/{int(i)}/{k}" for k in fsio.find(f"{self.path}/{name}/c/{int(i)}")]
         top = os.path.join(self.path, *name.split("/"))
         base = os.path.join(top, "c", str(int(i)))
         if os.path.isfile(base):               # a 1-d key (not used by this layout)
@@ -516,9 +473,13 @@ class VoxelStore:
         """
         rec = self._meta["frames"][i]
         keys = (rec or {}).get("chunks", {}).get(name)
+        if fsio.is_url(self.path):      # one GET a chunk: checked and decoded from its bytes
+            from .remote import read_array_frame
+            return read_array_frame(self.path, self._array(name), name, i, keys or (),
+                                    (rec or {}).get("digests", {}).get(name) or {}, digests)
         top = _array_dir(self.path, name)
         for k in keys or ():
-            if not fsio.isfile(fsio.join(top, *k.split("/"))):
+            if not os.path.isfile(os.path.join(top, *k.split("/"))):
                 raise _damaged(self.path, name, i, f"chunk {k} is missing")
         try:
             values = self._array(name)[i]
@@ -527,8 +488,6 @@ class VoxelStore:
                 raise _damaged(self.path, name, i, "a chunk fails its crc32c checksum "
                                "(corrupted on disk)") from None
             raise _damaged(self.path, name, i, f"a chunk cannot be decoded ({exc})") from None
-        except IgavoxError:
-            raise
         except (OSError, RuntimeError, TypeError) as exc:
             raise _damaged(self.path, name, i, f"a chunk cannot be read "
                            f"({type(exc).__name__}: {exc})") from None
@@ -582,9 +541,8 @@ class VoxelStore:
         """Bytes on disk of frame ``i`` per array path (0: nothing stored, all fill)."""
         i, out = self._index(i), {}
         if fsio.is_url(self.path):      # the record's files: listing may be impossible (HTTP)
-            keys = (self._meta["frames"][i] or {}).get("chunks", {})
-            return {name: sum(fsio.size(fsio.join(self.path, name, k))
-                              for k in keys.get(name, ())) for name in self._paths()}
+            from .remote import frame_nbytes
+            return frame_nbytes(self.path, self._meta["frames"][i], self._paths())
         for name in self._paths():
             top = os.path.join(self.path, name, "c", str(i))    # chunk keys c/<t>/...
             out[name] = sum(os.path.getsize(os.path.join(d, f))

@@ -264,6 +264,9 @@ def _frame_task(setup: dict, model_ref, i: int, t: int) -> dict:
     entry, new = _worker_state(setup, model_ref)
     out = {"i": i, "worker": f"{socket.gethostname()}:{os.getpid()}",
            "setup_seconds": entry["setup_seconds"] if new else 0.0}
+    if setup.get("storage_options"):     # a worker of another machine: the driver's options
+        from ...store.fsio import OPTIONS_ENV
+        os.environ[OPTIONS_ENV] = json.dumps(setup["storage_options"])
     store = VoxelStore.open(setup["path"], mode="chunks")
     if store.spec.to_dict() != setup["spec"]:
         # a task left running by an interrupted run must not write into the store
@@ -328,8 +331,11 @@ def run_frames_dask(vox, store, frames: list[int], pending: list[int], *, dask,
     model = vox.model
     first = frames[pending[0]]
     bez = vox.mesh.extract(model.check_frame(first))
-    from ...store.fsio import is_url
-    setup = {"path": store.path if is_url(store.path) else os.path.abspath(store.path),
+    from ...store.fsio import is_url, storage_options
+    remote = is_url(store.path)
+    setup = {"path": store.path if remote else os.path.abspath(store.path),
+             # --storage-option (endpoint, ...): workers elsewhere lack the driver's env
+             "storage_options": storage_options() if remote else {},
              "spec": store.spec.to_dict(),
              "checksum": store.spec.input_checksum,
              "options": vox.options.to_dict(), "grid": vox.grid, "loader": loader,

@@ -223,7 +223,8 @@ def _may_have_work(path, frames, wait: bool) -> bool:
     ``wait``).  A quick look, before a cluster is started for nothing."""
     from ...store import VoxelStore
     from ...store import fsio
-    from ...store.lock import StoreLockedError, lock_for
+    from ...store.lock import StoreLockedError
+    from ...store.remote_lock import lock_for
     if fsio.is_url(path) or not os.path.isdir(path):
         return True       # (a URL: the lock would be written; the run itself says)
     try:
