@@ -20,6 +20,7 @@ next run.  :meth:`VoxelStore.write_frame` is the two steps in one process.
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any, Mapping
 
@@ -155,20 +156,29 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
             store._array("xi", labels_empty)[i] = x
         if s.store_flags:
             store._array("flags", not fl.any())[i] = fl
-        record["chunks"] = {n: store.chunk_keys(n, i) for n in store._paths()
-                            if not split_level(n)[0].startswith("fields/")
-                            or split_level(n)[0][7:] in values}
+        names = [n for n in store._paths() if not split_level(n)[0].startswith("fields/")
+                 or split_level(n)[0][7:] in values]
         # the bytes as they landed, read back (from the page cache): `igavox check`
         # tells a sound chunk of another frame from this frame's by them
-        record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)
-                             for n, keys in record["chunks"].items()}
+        if fsio.is_url(store.path):       # a request each: all arrays at once
+            from .remote import listed_digests
+            record["chunks"], record["digests"] = listed_digests(store, i, names)
+        else:
+            record["chunks"] = {n: store.chunk_keys(n, i) for n in names}
+            record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)
+                                 for n, keys in record["chunks"].items()}
     record["spec_digest"] = spec_digest(store._meta["spec"])
     record["timings"].setdefault("store_write", time.perf_counter() - t_start)
     return record
 
 
-def commit(store, records: Mapping[int, dict]) -> None:
-    """See :meth:`igavox.store.VoxelStore.commit_frames`."""
+def commit(store, records: Mapping[int, dict], fresh: bool = False) -> None:
+    """See :meth:`igavox.store.VoxelStore.commit_frames`.
+
+    ``fresh``: the records were made by this process, under its lock, from the
+    chunks as read back after their writes; on object storage they are not
+    fetched a second time (locally they are hashed again, from the page cache).
+    """
     store._need_writable()
     names = {f.name for f in store.spec.fields}
     want = spec_digest(store._meta["spec"])
@@ -188,13 +198,17 @@ def commit(store, records: Mapping[int, dict]) -> None:
         if rec.get("spec_digest", want) != want:
             raise IgavoxError(f"{loc}: the record was written for a store of another spec")
         digests = rec.get("digests") or {}
+        remote = fsio.is_url(store.path)      # (there: one GET a chunk tells both)
         for name, keys in rec.get("chunks", {}).items():
+            if remote and fresh:
+                continue
             top = array_dir(store.path, name)
+            bad = differing(top, digests.get(name) or {})
+            gone = {k for k, d in bad if d is None}
             for k in keys:
-                if not fsio.isfile(fsio.join(top, *k.split("/"))):
+                if k in gone if remote else not os.path.isfile(os.path.join(top, *k.split("/"))):
                     raise IgavoxError(f"{loc}: chunk {k} of array '{name}' named by the "
                                       "record is not in the store (written elsewhere?)")
-            bad = differing(top, digests.get(name) or {})
             if bad:
                 raise IgavoxError(f"{loc}: chunk {bad[0][0]} of array '{name}' is not the "
                                   "one the record names (rewritten since?)")

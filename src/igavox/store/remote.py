@@ -27,7 +27,7 @@ from .remote_lock import lock_for
 from .spec import StoreSpec, _join
 
 __all__ = ["state", "build_remote", "clear", "create_or_resume", "read_array_frame",
-           "frame_nbytes"]
+           "frame_nbytes", "listed_digests"]
 
 _OWN = "igavox/"          # the records node and the lock (igavox.store.document)
 
@@ -208,3 +208,18 @@ def frame_nbytes(path: str, record: dict | None, names) -> dict[str, int]:
     names: an HTTP store cannot be listed)."""
     keys = (record or {}).get("chunks", {})
     return {n: sum(fsio.size(fsio.join(path, n, k)) for k in keys.get(n, ())) for n in names}
+
+
+def listed_digests(store, i: int, names) -> tuple[dict, dict]:
+    """``(chunk keys, their digests)`` by array path ``names`` of frame ``i`` of
+    ``store`` (at a URL) as it is stored now: listed and read back in parallel, one
+    request each, which over a network is most of a frame's write time otherwise."""
+    from concurrent.futures import ThreadPoolExecutor
+    from .digests import array_dir, chunk_digests
+
+    def one(name):
+        keys = store.chunk_keys(name, i)
+        return keys, chunk_digests(array_dir(store.path, name), keys)
+    with ThreadPoolExecutor(min(8, max(1, len(names)))) as pool:
+        done = dict(zip(names, pool.map(one, names)))
+    return {n: k for n, (k, _) in done.items()}, {n: d for n, (_, d) in done.items()}

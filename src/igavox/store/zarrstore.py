@@ -397,7 +397,7 @@ class VoxelStore:
 
         record = _frames.write_chunks(self, i, labels, fields, xi=xi, flags=flags,
                                       timings=timings, stats=stats, before_write=unmark)
-        _frames.commit(self, {i: record})
+        _frames.commit(self, {i: record}, fresh=True)
         return float(record["timings"]["store_write"])
 
     def write_frame_chunks(self, i: int, labels, fields: Mapping[str, Any], *, xi=None,
