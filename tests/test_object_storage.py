@@ -467,3 +467,14 @@ def test_import_does_not_load_s3fs():
     code = "import sys, igavox, igavox.store, igavox.cli; print('s3fs' in sys.modules)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.stdout.strip() == "False", r.stderr
+
+
+def test_fields_add_on_s3_writes_what_it_writes_locally(s3, tmp_path):
+    endpoint, fs = s3
+    url, local = f"s3://{BUCKET}/fields.zarr", str(tmp_path / "fields.zarr")
+    run = ["demo:cube", "-r", "16", "--frames", "0:2", "--store-xi", "--quiet"]
+    for out in (url, local):
+        assert _igavox(endpoint, "voxelize", *run, "-o", out).returncode == 0
+        r = _igavox(endpoint, "fields", "add", out, "demo:cube", "--field", "position:x")
+        assert r.returncode == 0 and "added position_x" in r.stdout, r.stderr
+    assert_same_store(fs, endpoint, url, local)
