@@ -35,7 +35,7 @@ __all__ = ["is_url", "normalize", "absolute", "join", "storage_options", "filesy
 #: JSON object of fsspec storage options used for every URL (``--storage-option``)
 OPTIONS_ENV = "IGAVOX_STORAGE_OPTIONS"
 _SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
-#: protocol -> (package to install, what it is)
+#: protocol -> the package that implements it for fsspec
 _PACKAGES = {"s3": "s3fs", "s3a": "s3fs", "gs": "gcsfs", "gcs": "gcsfs", "az": "adlfs",
              "abfs": "adlfs", "http": "aiohttp", "https": "aiohttp"}
 _READ_ONLY = ("http", "https")

@@ -1,4 +1,5 @@
-"""Creating and replacing a store on object storage, where there is no rename.
+"""A store at a URL: creating and replacing it where there is no rename, reading and
+listing its frames' chunks with as few requests as a network wants.
 
 A local store is built beside its target and renamed into place
 (:mod:`.create`).  On object storage the skeleton (every group's and
@@ -15,6 +16,10 @@ Replacing a store (``--overwrite`` with other settings) removes its root
 ``zarr.json`` first (the store is then partial, not a mix of two runs),
 then its other objects but the lock, then uploads the new skeleton, root
 last.
+
+A frame's chunks are fetched once each, checked and decoded from the same
+bytes (:func:`read_array_frame`); after a frame is written its arrays are
+listed and read back in parallel (:func:`listed_digests`).
 """
 
 from __future__ import annotations
