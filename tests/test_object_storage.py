@@ -478,3 +478,20 @@ def test_fields_add_on_s3_writes_what_it_writes_locally(s3, tmp_path):
         r = _igavox(endpoint, "fields", "add", out, "demo:cube", "--field", "position:x")
         assert r.returncode == 0 and "added position_x" in r.stdout, r.stderr
     assert_same_store(fs, endpoint, url, local)
+
+
+def test_file_urls_are_the_local_store(local_ref):
+    r = _igavox(None, "check", f"file://{os.path.abspath(local_ref)}")
+    assert r.returncode == 0 and "all sound (8 of 8 frames done" in r.stdout, r.stderr
+    at = ["--at", "40,40,40", "--json"]
+    a = _igavox(None, "probe", f"file://{os.path.abspath(local_ref)}", *at)
+    assert json.loads(a.stdout) == json.loads(_igavox(None, "probe", local_ref, *at).stdout)
+
+
+def test_exports_and_renders_to_a_url_are_refused_with_one_line(local_ref, tmp_path):
+    for args in (["export", "--format", "raw", local_ref, "-o", f"s3://{BUCKET}/out"],
+                 ["render", local_ref, "-o", f"s3://{BUCKET}/out.png"]):
+        r = _igavox(None, *args, cwd=tmp_path)
+        assert r.returncode == 2
+        assert "written to local files, not to a URL" in one_line(r.stderr)
+        assert os.listdir(tmp_path) == []                # no folder named 's3:'

@@ -6,11 +6,14 @@ import contextlib
 import errno
 import fcntl
 import os
+import re
 from typing import Iterable, Iterator
 
 from ..errors import IgavoxError
 
 __all__ = ["prepare_target", "refuse_inside", "refuse_inside_store", "target_lock"]
+
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
 
 
 def _real(path: str) -> str:
@@ -44,6 +47,9 @@ def prepare_target(path: str, *, inputs: Iterable[str] = (), what: str = "output
     path = os.fspath(path)
     if not path.strip():
         raise IgavoxError(f"-o {path!r}: empty; give an output path")
+    if _URL.match(path):      # (only stores live at URLs: docs/store.md, Object storage)
+        raise IgavoxError(f"{path}: this {what} is written to local files, not to a URL; "
+                          "give a local path")
     refuse_inside([path], inputs)
     full = os.path.abspath(path.rstrip(os.sep) or os.sep)
     parent = os.path.dirname(full)
