@@ -491,7 +491,11 @@ def test_file_urls_are_the_local_store(local_ref):
 def test_exports_and_renders_to_a_url_are_refused_with_one_line(local_ref, tmp_path):
     for args in (["export", "--format", "raw", local_ref, "-o", f"s3://{BUCKET}/out"],
                  ["render", local_ref, "-o", f"s3://{BUCKET}/out.png"]):
-        r = _igavox(None, *args, cwd=tmp_path)
+        # (from another folder: PYTHONPATH made absolute, to import this same igavox)
+        path = [os.path.abspath(p) for p in os.environ.get("PYTHONPATH", "").split(os.pathsep)
+                if p]
+        r = _igavox(None, *args, cwd=tmp_path,
+                    env={**os.environ, "PYTHONPATH": os.pathsep.join(path)})
         assert r.returncode == 2
         assert "written to local files, not to a URL" in one_line(r.stderr)
         assert os.listdir(tmp_path) == []                # no folder named 's3:'
