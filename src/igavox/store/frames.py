@@ -148,14 +148,21 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
                   for n, (a, _) in levels.items()}
         if n_levels_of(s) > 1:     # (part of store_write)
             record["timings"]["store_levels"] = time.perf_counter() - t_levels
+        writes = []                  # (array, its frame): every chunk of the frame
         for n, (a, e) in levels.items():
-            store._array(n, e)[i] = a
-            for lev, c in enumerate(coarse[n], start=1):
-                store._array(level_path(n, lev), e)[i] = c
+            writes.append((store._array(n, e), a))
+            writes += [(store._array(level_path(n, lev), e), c)
+                       for lev, c in enumerate(coarse[n], start=1)]
         if s.store_xi:
-            store._array("xi", labels_empty)[i] = x
+            writes.append((store._array("xi", labels_empty), x))
         if s.store_flags:
-            store._array("flags", not fl.any())[i] = fl
+            writes.append((store._array("flags", not fl.any()), fl))
+        if fsio.is_url(store.path):  # a request each: all at once (the order is free:
+            from .remote import write_all       # the record commits them together)
+            write_all(writes, i)
+        else:
+            for arr, v in writes:
+                arr[i] = v
         names = [n for n in store._paths() if not split_level(n)[0].startswith("fields/")
                  or split_level(n)[0][7:] in values]
         # the bytes as they landed, read back (from the page cache): `igavox check`

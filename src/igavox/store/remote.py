@@ -32,7 +32,7 @@ from .remote_lock import lock_for
 from .spec import StoreSpec, _join
 
 __all__ = ["state", "build_remote", "clear", "create_or_resume", "read_array_frame",
-           "frame_nbytes", "listed_digests"]
+           "frame_nbytes", "listed_digests", "write_all"]
 
 _OWN = "igavox/"          # the records node and the lock (igavox.store.document)
 
@@ -228,3 +228,15 @@ def listed_digests(store, i: int, names) -> tuple[dict, dict]:
     with ThreadPoolExecutor(min(8, max(1, len(names)))) as pool:
         done = dict(zip(names, pool.map(one, names)))
     return {n: k for n, (k, _) in done.items()}, {n: d for n, (_, d) in done.items()}
+
+
+def write_all(writes, i: int) -> None:
+    """``array[i] = values`` for each ``(array, values)`` of ``writes``, in parallel
+    (each is a PUT over the network); the first error is raised once all are done."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(job):
+        job[0][i] = job[1]
+    with ThreadPoolExecutor(min(8, max(1, len(writes)))) as pool:
+        for _ in pool.map(one, writes):
+            pass
