@@ -258,6 +258,7 @@ def test_viewer_serves_frames_of_an_s3_store(remote_env, local_ref, s3_store):
         status, body = _get(remote.url.rstrip("/") + "/api/meta")
         assert status == 200 and json.loads(body)["n_frames"] == 8
         assert _get(remote.url.rstrip("/") + "/store/igavox/lock")[0] == 404
+        assert _get(here.url.rstrip("/") + "/store/igavox/lock.owner")[0] == 404
 
 
 @pytest.fixture

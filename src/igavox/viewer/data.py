@@ -25,7 +25,7 @@ from numba import njit
 
 from ..errors import IgavoxError
 from ..store import LABELS_PATH, VoxelStore, fsio
-from ..store.lock import LOCK_NAME, OWNER_NAME
+from ..store.lock import LOCK_NAME, NODE_LOCK_NAME, NODE_OWNER_NAME, OWNER_NAME
 from ..view.defaults import CHORD_DEPTH, default_range, mean_chord
 from ..view.quantize import quantize_padded
 from .follow import Follower, Stale, StoreGone, Version
@@ -115,6 +115,9 @@ def pack_field(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndarra
 MAX_LEVEL = 2             # coarsest field level: 4x fewer voxels per axis
 #: the smallest grid edge (voxels) whose first picture comes from the level-1 field
 PREVIEW_MIN_EDGE = 64
+
+
+_NODE_LOCKS = (["igavox", NODE_LOCK_NAME], ["igavox", NODE_OWNER_NAME])
 
 
 def _inside(root: str, path: str) -> bool:
@@ -433,16 +436,16 @@ class StoreSource:
         if any(p in ("", ".", "..") for p in parts):
             raise UnsafePath(f"{_short(rel)}: '.', '..' and empty segments are refused")
         self.version()         # a store gone or unreadable serves no file either
+        # the writer's lock and its owner record (host, pid) are igavox's own, not data:
+        # layouts 1-2 beside the store's zarr.json, layout 3 (and URLs) in the records node
+        lock = parts[-1] in (LOCK_NAME, OWNER_NAME) or parts in _NODE_LOCKS
         if self.remote:
-            # the lock object (owner, host, pid) is igavox's own, not data
-            if parts[-1] in (LOCK_NAME, OWNER_NAME) or parts[:2] == ["igavox", "lock"] \
-                    or not fsio.isfile(fsio.join(self.root, *parts)):
+            if lock or not fsio.isfile(fsio.join(self.root, *parts)):
                 raise NotFound(f"{self.name}: no file {_short(rel)}")
             return fsio.join(self.root, *parts)
         path = os.path.join(self.root, *parts)
         if not _inside(self.root, path):
             raise UnsafePath(f"{_short(rel)} leads outside the store; refused")
-        if not os.path.isfile(path) or parts[-1] in (LOCK_NAME, OWNER_NAME):
-            # the writer's lock and its owner record (host, pid) are igavox's own, not data
+        if not os.path.isfile(path) or lock:
             raise NotFound(f"{self.name}: no file {_short(rel)}")
         return path
