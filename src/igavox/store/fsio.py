@@ -104,7 +104,7 @@ def storage_options() -> dict[str, Any]:
 def _missing(url: str, exc: BaseException) -> IgavoxError:
     proto = protocol(url)
     pkg = _PACKAGES.get(proto) or getattr(exc, "name", None) or "its fsspec package"
-    how = "'igavox[remote]'" if pkg in ("s3fs", "aiohttp") or pkg == "fsspec" else pkg
+    how = "'igavox[remote]'" if pkg in ("s3fs", "aiohttp", "fsspec") else pkg
     return IgavoxError(f"{url}: {proto}:// stores need the package {pkg} (pip install "
                        f"{how})")
 
