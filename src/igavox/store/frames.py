@@ -27,6 +27,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import IgavoxError
+from . import fsio
 from .cast import cast_with_stats
 from .create import io_errors as _io
 from .digests import array_dir, chunk_digests, differing, spec_digest
@@ -147,28 +148,44 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
                   for n, (a, _) in levels.items()}
         if n_levels_of(s) > 1:     # (part of store_write)
             record["timings"]["store_levels"] = time.perf_counter() - t_levels
+        writes = []                  # (array, its frame): every chunk of the frame
         for n, (a, e) in levels.items():
-            store._array(n, e)[i] = a
-            for lev, c in enumerate(coarse[n], start=1):
-                store._array(level_path(n, lev), e)[i] = c
+            writes.append((store._array(n, e), a))
+            writes += [(store._array(level_path(n, lev), e), c)
+                       for lev, c in enumerate(coarse[n], start=1)]
         if s.store_xi:
-            store._array("xi", labels_empty)[i] = x
+            writes.append((store._array("xi", labels_empty), x))
         if s.store_flags:
-            store._array("flags", not fl.any())[i] = fl
-        record["chunks"] = {n: store.chunk_keys(n, i) for n in store._paths()
-                            if not split_level(n)[0].startswith("fields/")
-                            or split_level(n)[0][7:] in values}
+            writes.append((store._array("flags", not fl.any()), fl))
+        if fsio.is_url(store.path):  # a request each: all at once (the order is free:
+            from .remote import write_all       # the record commits them together)
+            write_all(writes, i)
+        else:
+            for arr, v in writes:
+                arr[i] = v
+        names = [n for n in store._paths() if not split_level(n)[0].startswith("fields/")
+                 or split_level(n)[0][7:] in values]
         # the bytes as they landed, read back (from the page cache): `igavox check`
         # tells a sound chunk of another frame from this frame's by them
-        record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)
-                             for n, keys in record["chunks"].items()}
+        if fsio.is_url(store.path):       # a request each: all arrays at once
+            from .remote import listed_digests
+            record["chunks"], record["digests"] = listed_digests(store, i, names)
+        else:
+            record["chunks"] = {n: store.chunk_keys(n, i) for n in names}
+            record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)
+                                 for n, keys in record["chunks"].items()}
     record["spec_digest"] = spec_digest(store._meta["spec"])
     record["timings"].setdefault("store_write", time.perf_counter() - t_start)
     return record
 
 
-def commit(store, records: Mapping[int, dict]) -> None:
-    """See :meth:`igavox.store.VoxelStore.commit_frames`."""
+def commit(store, records: Mapping[int, dict], fresh: bool = False) -> None:
+    """See :meth:`igavox.store.VoxelStore.commit_frames`.
+
+    ``fresh``: the records were made by this process, under its lock, from the
+    chunks as read back after their writes; on object storage they are not
+    fetched a second time (locally they are hashed again, from the page cache).
+    """
     store._need_writable()
     names = {f.name for f in store.spec.fields}
     want = spec_digest(store._meta["spec"])
@@ -188,13 +205,17 @@ def commit(store, records: Mapping[int, dict]) -> None:
         if rec.get("spec_digest", want) != want:
             raise IgavoxError(f"{loc}: the record was written for a store of another spec")
         digests = rec.get("digests") or {}
+        remote = fsio.is_url(store.path)      # (there: one GET a chunk tells both)
         for name, keys in rec.get("chunks", {}).items():
+            if remote and fresh:
+                continue
             top = array_dir(store.path, name)
+            bad = differing(top, digests.get(name) or {})
+            gone = {k for k, d in bad if d is None}
             for k in keys:
-                if not os.path.isfile(os.path.join(top, *k.split("/"))):
+                if k in gone if remote else not os.path.isfile(os.path.join(top, *k.split("/"))):
                     raise IgavoxError(f"{loc}: chunk {k} of array '{name}' named by the "
                                       "record is not in the store (written elsewhere?)")
-            bad = differing(top, digests.get(name) or {})
             if bad:
                 raise IgavoxError(f"{loc}: chunk {bad[0][0]} of array '{name}' is not the "
                                   "one the record names (rewritten since?)")

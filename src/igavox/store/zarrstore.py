@@ -11,11 +11,12 @@ import numpy as np
 import zarr
 
 from ..errors import IgavoxError
-from . import document as _doc, frames as _frames
+from . import document as _doc, fsio, frames as _frames
 from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
 from .digests import array_dir as _array_dir, differing as _differing
 from .integrity import StoreDamagedError, damaged as _damaged, malformed as _malformed
 from .lock import StoreLock
+from .remote_lock import lock_for
 from .pyramid import level_path, level_shape, n_levels_of
 from .records import meta_problems as _meta_problems, totals as _totals
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _ranges
@@ -66,16 +67,18 @@ class VoxelStore:
             newer layout, its arrays or frame records do not match its spec, or
             (``"r+"``) another process holds the writer lock.
         """
-        path = os.fspath(path)
+        path = fsio.normalize(path)
         if mode not in ("r", "r+", "chunks"):
             raise IgavoxError(f"{path}: mode must be 'r', 'r+' or 'chunks', not {mode!r}")
-        if not os.path.isdir(path):
+        if fsio.is_url(path):
+            fsio.check_store_url(path, writing=mode != "r")
+        elif not os.path.isdir(path):
             raise IgavoxError(f"{path}: no such voxel store" if not os.path.exists(path)
                               else f"{path}: is a file, not a voxel store (a directory)")
         lock = _lock
         if mode == "r+" and lock is None:
             cls.open(path)            # an igavox store? (no lock file in foreign folders)
-            lock = StoreLock(path).acquire(wait=wait, name=path)
+            lock = lock_for(path).acquire(wait=wait, name=path)
         try:
             store = cls._open_locked(path, mode)
         except BaseException:
@@ -88,9 +91,11 @@ class VoxelStore:
     @classmethod
     def _open_locked(cls, path: str, mode: str) -> "VoxelStore":
         try:
-            group = zarr.open_group(zarr.storage.LocalStore(path, read_only=mode == "r"),
+            group = zarr.open_group(fsio.zarr_store(path, read_only=mode == "r"),
                                     mode="r" if mode == "r" else "r+", zarr_format=3)
             attrs = group.attrs.asdict()
+        except IgavoxError:
+            raise
         except Exception as exc:   # zarr raises many kinds for a foreign directory
             raise IgavoxError(f"{path}: not a Zarr v3 group ({type(exc).__name__}: "
                               f"{exc})") from None
@@ -197,7 +202,7 @@ class VoxelStore:
             what differs), something that is not an igavox store, or a store
             another process is writing.
         """
-        path = os.fspath(path).rstrip("/") or "/"
+        path = fsio.normalize(path).rstrip("/") or "/"
         for _ in range(3):           # another writer may create it while we build ours
             try:
                 return cls._create_or_resume(path, spec, overwrite, wait)
@@ -207,6 +212,9 @@ class VoxelStore:
 
     @classmethod
     def _create_or_resume(cls, path, spec, overwrite, wait) -> "VoxelStore":
+        if fsio.is_url(path):             # object storage: no rename (see .remote)
+            from .remote import create_or_resume
+            return create_or_resume(cls, path, spec, overwrite, wait)
         remove_stale(path)
         if os.path.isdir(path) and not os.listdir(path):
             os.rmdir(path)
@@ -334,6 +342,8 @@ class VoxelStore:
         stats, timings = _totals(m["frames"], self.fields + self._adding())
         m["field_stats"], m["timings"] = stats, timings
         m["complete"] = bool(m.get("complete")) and all(r is not None for r in m["frames"])
+        if self._lock is not None and hasattr(self._lock, "verify"):
+            self._lock.verify()     # object storage: still ours (not taken over as stale)
         with _io(self.path, "update the store's attributes"):
             _doc.save(self.path, self._group, m, self.spec)
 
@@ -387,7 +397,7 @@ class VoxelStore:
 
         record = _frames.write_chunks(self, i, labels, fields, xi=xi, flags=flags,
                                       timings=timings, stats=stats, before_write=unmark)
-        _frames.commit(self, {i: record})
+        _frames.commit(self, {i: record}, fresh=True)
         return float(record["timings"]["store_write"])
 
     def write_frame_chunks(self, i: int, labels, fields: Mapping[str, Any], *, xi=None,
@@ -443,6 +453,8 @@ class VoxelStore:
 
     def chunk_keys(self, name: str, i: int) -> list[str]:
         """Keys (``c/<i>/...``) of the files stored for frame ``i`` of array ``name``."""
+        if fsio.is_url(self.path):
+            return [f"c/{int(i)}/{k}" for k in fsio.find(f"{self.path}/{name}/c/{int(i)}")]
         top = os.path.join(self.path, *name.split("/"))
         base = os.path.join(top, "c", str(int(i)))
         if os.path.isfile(base):               # a 1-d key (not used by this layout)
@@ -461,6 +473,10 @@ class VoxelStore:
         """
         rec = self._meta["frames"][i]
         keys = (rec or {}).get("chunks", {}).get(name)
+        if fsio.is_url(self.path):      # one GET a chunk: checked and decoded from its bytes
+            from .remote import read_array_frame
+            return read_array_frame(self.path, self._array(name), name, i, keys or (),
+                                    (rec or {}).get("digests", {}).get(name) or {}, digests)
         top = _array_dir(self.path, name)
         for k in keys or ():
             if not os.path.isfile(os.path.join(top, *k.split("/"))):
@@ -524,6 +540,9 @@ class VoxelStore:
     def frame_nbytes(self, i: int) -> dict[str, int]:
         """Bytes on disk of frame ``i`` per array path (0: nothing stored, all fill)."""
         i, out = self._index(i), {}
+        if fsio.is_url(self.path):      # the record's files: listing may be impossible (HTTP)
+            from .remote import frame_nbytes
+            return frame_nbytes(self.path, self._meta["frames"][i], self._paths())
         for name in self._paths():
             top = os.path.join(self.path, name, "c", str(i))    # chunk keys c/<t>/...
             out[name] = sum(os.path.getsize(os.path.join(d, f))
