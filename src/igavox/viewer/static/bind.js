@@ -157,12 +157,16 @@ export function createBinding(panel, v, meta, opts) {
     for (let i = 0; i < 3; i++) showPlane(q, spec.planes[i], i, meta.grid, meta.choices.normal);
   }
 
+  let shown = null;
   // the overlay: time, frame, drawing rate, GPU memory, playback waits; the last error
   function readout(cache) {
     const st = v.state, t = meta.times[st.frame], u = cache.usage();
-    over.textContent = `t = ${t === undefined ? "?" : +t.toPrecision(6)} ${meta.time_unit}   frame ${st.frame} / ${meta.n_frames - 1}` +
+    // (every animation frame: the text is replaced only when it changes, as a new text
+    // over the canvas is laid out, painted and composited again)
+    const text = `t = ${t === undefined ? "?" : +t.toPrecision(6)} ${meta.time_unit}   frame ${st.frame} / ${meta.n_frames - 1}` +
       `   ${st.fps.toFixed(1)} fps   ${u.textures} textures, ${(u.bytes / 1048576).toFixed(0)} MB` +
       (st.playing && st.stalls ? `   waits ${st.stalls}` : "");
+    if (text !== shown) { shown = text; over.textContent = text; }
     if (st.error) status.textContent = st.error;
   }
 

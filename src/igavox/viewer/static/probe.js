@@ -98,6 +98,7 @@ export function createProbes(v, panel) {
   hoverBox.className = "igv-probe-hover"; hoverBox.style.display = "none";
   const marks = document.createElement("canvas");
   marks.className = "igv-probe-marks";
+  marks.style.display = "none";
   marks.title = "the pinned probes' markers, where their material points are in this frame";
   main.append(style, marks, hoverBox);
   const list = document.createElement("fieldset");
@@ -235,13 +236,26 @@ export function createProbes(v, panel) {
     return spec.mode === "field" && spec.field ? spec.field : (meta.fields[0] || {}).name;
   }
 
+  // the markers' layer: full size over a reduced picture too. Every change of the view
+  // calls redraw (60 a second while dragging), so the layer is resized only when the
+  // picture's size changes and cleared only when it holds markers: resizing a canvas
+  // reallocates it, and a 2D canvas touched in a frame is uploaded and composited
+  // again over the whole picture (at 1020x790 on a software rasterizer that cost more
+  // than the reduced picture itself)
+  let marked = false, layout = "";
   function redraw() {
+    if (!pins.length && !marked) return;
     const spec = v.spec, r = canvas.getBoundingClientRect();
-    const [W, H] = v.size;          // full-size markers over a reduced picture too
-    marks.width = W; marks.height = H;
-    marks.style.width = r.width + "px"; marks.style.height = r.height + "px";
+    const [W, H] = v.size;
+    if (marks.width !== W || marks.height !== H) { marks.width = W; marks.height = H; }
+    const css = r.width + "px " + r.height + "px";
+    if (css !== layout) { layout = css; marks.style.width = r.width + "px"; marks.style.height = r.height + "px"; }
     const ctx = marks.getContext("2d");
     ctx.clearRect(0, 0, marks.width, marks.height);
+    marked = pins.length > 0;
+    // (no layer at all without markers: an empty one is blended over the whole picture
+    // at every composite all the same)
+    marks.style.display = marked ? "" : "none";
     const field = charted(spec);
     for (const p of pins) {
       const rec = p.records.find((x) => x.frame === spec.frame);

@@ -166,8 +166,12 @@ export function createTFEditor(viewer, { width = 220, height = 96 } = {}) {
     if (document.activeElement !== thrLo) thrLo.value = +(s.threshold ? s.threshold[0] : lo).toPrecision(6);
     if (document.activeElement !== thrHi) thrHi.value = +(s.threshold ? s.threshold[1] : hi).toPrecision(6);
     loadHist(s);
-    draw();
+    // (every change of the view comes here, 60 a second while the camera is dragged:
+    // the curve is drawn again only when what it shows changed)
+    const key = JSON.stringify([s.field, s.range, s.threshold, s.mode, s.iso, s.opacity]);
+    if (key !== drawnKey) { drawnKey = key; draw(); }
   }
+  let drawnKey = null;
   viewer.onChange(sync);
   sync(spec());
   return {
