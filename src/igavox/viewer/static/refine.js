@@ -8,10 +8,14 @@
 // too that no scale removes.
 
 // budgetMs: a picture's time while interacting; restMs: the rest after the last
-// change before the full picture; maxScale: the coarsest, per axis
-export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, maxScale = 8 } = {}) {
-  let lastChange = -1e9, lastDraw = -1e9, fullMs = null, scale = null;
-  const clamp = (s) => Math.max(1, Math.min(maxScale, s));
+// change before the full picture; maxScale: the coarsest, per axis, of a small
+// picture; minSide: a large one may go coarser, as long as the reduced picture keeps
+// that many pixels on its shorter side (a picture of 1020x790 at scale 8 still casts
+// 16 times the rays of one of 256x192 at that scale, which a software rasterizer
+// cannot do within the budget)
+export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, maxScale = 8, minSide = 48 } = {}) {
+  let lastChange = -1e9, lastDraw = -1e9, fullMs = null, scale = null, coarsest = maxScale;
+  const clamp = (s) => Math.max(1, Math.min(coarsest, s));
   return {
     get enabled() { return enabled; },
     get estimate() { return fullMs; },
@@ -22,8 +26,10 @@ export function createRefiner({ enabled = true, budgetMs = 60, restMs = 250, max
     // pointer's events wait while a picture is drawn: a long one is no rest)
     resting() { return performance.now() - Math.max(lastChange, lastDraw) >= restMs; },
     // the scale of the next picture: 1 (full) or the factor per axis. frameMs: the
-    // playback's time per frame, when it plays (a tighter budget when it is short)
-    scale(now, frameMs) {
+    // playback's time per frame, when it plays (a tighter budget when it is short);
+    // size: the full picture's [W, H]
+    scale(now, frameMs, size) {
+      if (size) coarsest = Math.max(maxScale, Math.floor(Math.min(size[0], size[1]) / minSide));
       // a change since the last picture is drawn reduced first (however late the
       // animation frame that draws it comes), a plain redraw in full
       const moving = frameMs !== undefined || lastChange >= lastDraw;

@@ -162,7 +162,7 @@ function compose(el, api, opts, parts) {
     }
     if (dirty) {
       // reduced while the view changes or playback would miss its rate (refine.js)
-      const sc = refiner.scale(now, playback.playing ? 1000 / (spec.fps * playback.speed) : undefined);
+      const sc = refiner.scale(now, playback.playing ? 1000 / (spec.fps * playback.speed) : undefined, picture.size());
       if (drawNow(sc)) {
         dirty = false; coarse = sc > 1 || picture.drawnDiv > 1;
         if (picture.lastMs !== null) refiner.drew(sc, picture.lastMs);
