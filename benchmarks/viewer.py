@@ -30,7 +30,10 @@ Prints one JSON document:
   pointer events come) and while playing at the spec's fps (frames cached), the
   scales drawn, the frames advanced per second and the waits; at each of
   ``--interaction-sizes`` (default 256x192 and 1020x790, the page's size in a
-  1280x800 window);
+  1280x800 window); with ``--trace`` a traced drag's time per picture, split
+  between the GPU process (the WebGL draw, the compositor's frame) and the
+  page's thread, and the page's floor (frames per second when a frame only
+  clears the canvas): see ``viewer_trace.py``;
 * ``histogram``: ``GET /api/histogram`` latency, cold (the frame read) and
   cached, of one frame and over all frames, and ``GET /api/slice`` of one plane.
 
@@ -274,8 +277,9 @@ def browser_figures(path: str, sizes, redraws: int) -> dict:
     return out
 
 
-def interaction_figures(path: str, sizes, seconds: float) -> dict:
-    """Refinement on: pictures per second while dragging and while playing (see doc)."""
+def interaction_figures(path: str, sizes, seconds: float, trace: bool = False) -> dict:
+    """Refinement on: pictures per second while dragging and while playing (see doc);
+    trace: then a traced drag's time per picture (viewer_trace.py)."""
     from playwright.sync_api import sync_playwright
     from igavox.viewer.server import ViewerServer
     out = {}
@@ -312,6 +316,9 @@ def interaction_figures(path: str, sizes, seconds: float) -> dict:
                 play.spec_fps = v.spec.fps;
                 await v.whenDrawn();
                 return { drag, play, full_ms_estimate: v.state.refineEstimateMs }; }""", seconds)
+            if trace:
+                from viewer_trace import traced_drag
+                r["trace"] = traced_drag(b, page, seconds)
             out[f"{w}x{h}"] = r
             page.close()
         b.close()
@@ -366,6 +373,8 @@ def main(argv=None) -> int:
                     help="only the refinement figures (dragging, playing) and the histogram's")
     ap.add_argument("--interaction-sizes", default="256x192,1020x790")
     ap.add_argument("--interaction-seconds", type=float, default=6.0)
+    ap.add_argument("--trace", action="store_true", help="with --interaction: a traced drag "
+                    "too, its time per picture (GPU process, page thread) and the page's floor")
     a = ap.parse_args(argv)
     if not os.path.isdir(a.store):
         raise SystemExit(f"{a.store}: no store; build it with: igavox voxelize demo:heart -r 256 "
@@ -379,7 +388,8 @@ def main(argv=None) -> int:
     if a.interaction:
         res["histogram"] = histogram_figures(a.store)
         isz = [tuple(int(v) for v in s.split("x")) for s in a.interaction_sizes.split(",")]
-        res["interaction"] = interaction_figures(a.store, isz, a.interaction_seconds)
+        res["interaction"] = interaction_figures(a.store, isz, a.interaction_seconds,
+                                                 a.trace)
         res["machine"]["load_average_after"] = list(os.getloadavg())
         print(json.dumps(res, indent=1))
         return 0

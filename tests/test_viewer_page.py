@@ -399,3 +399,36 @@ def test_the_canvas_follows_the_window(browser, server):
     assert w1 == w0 + 200 and h1 == 490, (w0, w1, h1)
     assert pg.evaluate("window.igavoxViewer.resolvedSpec()")["size"] == [w1, h1]
     ctx.close()
+
+
+def test_a_large_picture_may_be_reduced_further(page):
+    """The coarsest scale is 8, or what keeps 48 pixels on the picture's shorter side."""
+    got = page.evaluate("""async () => { const { createRefiner } = await import("./static/refine.js");
+        const out = {};
+        for (const [w, h] of [[256, 192], [1020, 790], [1600, 1200]]) {
+          const r = createRefiner(); r.drew(1, 1e7); r.changed(performance.now());
+          out[`${w}x${h}`] = r.scale(performance.now(), undefined, [w, h]); }
+        return out; }""")
+    assert got == {"256x192": 8, "1020x790": 790 // 48, "1600x1200": 1200 // 48}
+
+
+def test_a_camera_edit_draws_on_no_2d_canvas(page, store):
+    """Moving the camera redraws the picture only: no 2D canvas (the probes' markers
+    without pins, the transfer-function curve) is cleared or drawn again."""
+    set_spec(page, resolved(store, {}).to_dict())
+    assert page.evaluate("window.igavoxViewer.probes.pins.length") == 0
+    calls = page.evaluate("""() => { const P = CanvasRenderingContext2D.prototype, n = { c: 0 };
+        const keep = {};
+        for (const k of ["clearRect", "fillRect", "stroke", "fill"]) {
+          keep[k] = P[k]; P[k] = function (...a) { n.c++; return keep[k].apply(this, a); }; }
+        for (let i = 0; i < 5; i++) window.igavoxViewer.edit((s) => { s.camera.fov = 30 + i; }, { tables: false });
+        for (const k in keep) P[k] = keep[k];
+        return n.c; }""")
+    assert calls == 0
+    # an edit of what the curve shows draws it again (the count above can be non-zero)
+    calls = page.evaluate("""() => { const P = CanvasRenderingContext2D.prototype, keep = P.clearRect;
+        let n = 0; P.clearRect = function (...a) { n++; return keep.apply(this, a); };
+        window.igavoxViewer.edit((s) => { s.opacity = [[0, 0], [1, 0.5]]; }, { tables: false });
+        P.clearRect = keep; return n; }""")
+    assert calls >= 1
+    drawn(page)

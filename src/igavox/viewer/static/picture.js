@@ -213,8 +213,11 @@ export function createPicture(gl, parts) {
       const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
       fit(w, h);
       gl.viewport(0, 0, w, h);
-      // and, at a quarter of the resolution or less, half the samples along a ray as well
-      rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(reqs[2])), ...cu, uStep: spec.step * (scale >= 4 ? 2 : 1) }, textures);
+      // and, at a quarter of the resolution or less, half the samples along a ray as
+      // well; a quarter of them at a twelfth or less (a large picture's coarsest
+      // scales: a ray then stands for over a hundred pixels of the full picture)
+      const longer = scale >= 12 ? 4 : scale >= 4 ? 2 : 1;
+      rc.draw({ ...uniforms(spec, meta, bits, w, h, quantized(reqs[2])), ...cu, uStep: spec.step * longer }, textures);
     } else {
       fit(W, H);
       gl.viewport(0, 0, W, H);
