@@ -17,8 +17,8 @@ The figures, per picture drawn during the traced drag (milliseconds):
 * ``canvas2d_frames_per_picture``: 2D canvases finalized per picture (each one
   is rastered in the GPU process and composited again).
 
-And ``floor_frames_per_s``: the frames per second of the same page when each
-animation frame only clears the viewer's canvas (no ray casting at all): the
+And ``floor_frames_per_s``: the frames per second of the same page at rest when
+each animation frame only clears the viewer's canvas (no ray casting at all): the
 browser's own floor for a page of that size, composite included.
 """
 
@@ -122,8 +122,8 @@ def traced_drag(browser, page, seconds: float) -> dict:
     raw = browser.stop_tracing()
     res = {"pictures_per_s": 1000 * r["pictures"] / r["ms"], "scale": r["scale"],
            **breakdown(raw, r["pictures"])}
+    # at rest (the full picture drawn: the viewer draws nothing more), the canvas
+    # cleared in each frame; it holds no picture after this, the last thing done here
     page.evaluate("window.igavoxViewer.whenDrawn()")
-    page.evaluate(DRAG, 0.5)             # the reduced drawing buffer again
-    # (the canvas holds no picture after this: the last thing done on the page)
     res["floor_frames_per_s"] = page.evaluate(FLOOR, min(3.0, seconds))
     return res
