@@ -240,8 +240,8 @@ export function createProbes(v, panel) {
   // calls redraw (60 a second while dragging), so the layer is resized only when the
   // picture's size changes and cleared only when it holds markers: resizing a canvas
   // reallocates it, and a 2D canvas touched in a frame is uploaded and composited
-  // again over the whole picture (at 1020x790 on a software rasterizer that cost more
-  // than the reduced picture itself)
+  // again over the whole picture (traced at 1020x790 on SwiftShader, the page waited
+  // longer for that per picture than for the reduced picture's draw)
   let marked = false, layout = "";
   function redraw() {
     if (!pins.length && !marked) return;
