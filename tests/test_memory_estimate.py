@@ -35,6 +35,24 @@ def test_too_large_a_run_is_refused_by_the_estimate(tmp_path):
     assert time.perf_counter() - t0 < 120
 
 
+def test_a_one_frame_refusal_names_no_batch_setting(tmp_path):
+    """One frame in batch mode: --mode sequential or --memory-limit would not help,
+    so the refusal does not offer them (it still offers a smaller -r)."""
+    out = str(tmp_path / "r.zarr")
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (8_000_000_000, 8_000_000_000))
+
+    r = subprocess.run(_cmd("voxelize", "demo:cube", "-r", "2500", "--frames", "0:1",
+                            "--mode", "batch", "--memory-limit", "8G", "-o", out, "--quiet"),
+                       capture_output=True, text=True, timeout=300, preexec_fn=limit)
+    line = _one_line(r.stderr)
+    assert r.returncode == 2, r.stderr
+    assert "1 frame(s) in flight" in line and "-r " in line
+    assert "--mode sequential" not in line and "--memory-limit" not in line
+    assert os.listdir(tmp_path) == []
+
+
 def test_a_start_that_runs_out_of_memory_leaves_no_store(tmp_path, capsys, monkeypatch):
     from igavox.voxelize.voxelizer import Voxelizer
 

@@ -74,7 +74,8 @@ def _refusal(path, est, avail, limit_name, *, options, mode, store_xi, n_fields)
         tips.append(f"--voxel-size {options.voxel_size / ratio:.3g}")
     else:
         tips.append("a smaller -r")
-    if mode == "batch":
+    # (a batch of one frame in flight holds no more than a sequential run)
+    if mode == "batch" and est.frames_in_flight > 1:
         tips.append("--mode sequential or a lower --memory-limit")
     if store_xi:
         tips.append("no --store-xi")
