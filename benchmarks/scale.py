@@ -15,9 +15,13 @@ resolution:
   (``memory_estimate``, computed here by :func:`igavox.voxelize.jobs.memory.
   estimate_run_memory` for the same options: its terms in bytes);
 * ``store``: bytes on disk per frame of every array (labels and each field per
-  pyramid level, flags, xi), from the arrays' folders, with the array's
-  shape, dtype and layout (``chunk``: the chunk shape, or ``shard`` and its
-  ``inner`` brick when the frame is a shard), and the store's total per frame;
+  pyramid level, flags, xi: the files of its done frames, ``c/<frame>/``), with
+  the array's shape, dtype and layout (``chunk``: the chunk shape, or ``shard``
+  and its ``inner`` brick when the frame is a shard); ``by_level``: the same
+  per level for the labels and each field; ``bytes_per_frame``: all arrays,
+  ``bytes_on_disk``: the whole store (``du -sb``), metadata included.
+  ``python benchmarks/scale.py --store-only STORE`` prints these of any store
+  (one being written too: a frame counts once its record is committed);
 * ``viewer`` (``--viewer-resolutions``, default 256 512): ``igavox view``'s
   Python server (:class:`igavox.viewer.server.ViewerServer`, in its own child
   process, started cold: ``warm=False``, nothing prepared) asked over HTTP what
@@ -27,7 +31,8 @@ resolution:
   occupancy; the labels too where the view shows them) two at a time as the
   page's volume cache does: ``first_picture_data_s`` and bytes; then the rest
   of the first full picture (the labels and the full field), and, per played
-  frame (frames 1 to F-1: labels, occupancy, field), seconds and bytes; bytes
+  frame (the first ``--played`` other done frames, default 2: labels, occupancy,
+  field), seconds and bytes; bytes
   are the gzip bodies on the wire (``Accept-Encoding: gzip``, as a browser),
   ``raw`` what they decode to.  Then the same first picture again from the
   server's payload cache (``cached_first_picture_s``).  No browser: what a
@@ -112,23 +117,52 @@ def _layout(meta: dict) -> dict:
     return out
 
 
-def store_figures(path: str, frames: int) -> dict:
-    """Bytes per frame of every array of the store, with its layout."""
-    arrays, total = {}, 0
+def _done_frames(path: str) -> list[int]:
+    """Indices of the store's done frames (its records node's ``frames``)."""
+    with open(os.path.join(path, "igavox", "zarr.json")) as fh:
+        recs = json.load(fh)["attributes"]["frames"]
+    return [i for i, r in enumerate(recs) if r]
+
+
+def _level_of(name: str) -> tuple[str, int]:
+    """``("labels" | field name, level)`` of an array's path, or ``(name, 0)``."""
+    parts = name.split("/")
+    if parts[:2] == ["labels", "patches"]:
+        return "labels", int(parts[2])
+    if parts[0] == "levels" and parts[2] == "fields":
+        return parts[3], int(parts[1])
+    if parts[0] == "fields":
+        return parts[1], 0
+    return name, 0
+
+
+def store_figures(path: str) -> dict:
+    """Bytes per done frame of every array of the store (its frames' chunk or shard
+    files, ``c/<frame>/...``), with its layout, and by level (labels, each field).
+
+    A frame being written (chunks there, its record not yet) is not counted.
+    """
+    done = _done_frames(path)
+    n = max(len(done), 1)
+    arrays, by_level, total = {}, {}, 0
     for d, _, files in os.walk(path):
-        size = sum(os.path.getsize(os.path.join(d, f)) for f in files)
-        total += size
+        total += sum(os.path.getsize(os.path.join(d, f)) for f in files)
         if "zarr.json" not in files:
             continue
         with open(os.path.join(d, "zarr.json")) as fh:
             meta = json.load(fh)
         if meta.get("node_type") != "array" or not meta.get("shape"):
             continue
-        nbytes = sum(os.path.getsize(os.path.join(dd, f)) for dd, _, fs in os.walk(d)
-                     for f in fs if not (dd == d and f == "zarr.json"))
+        nbytes = sum(os.path.getsize(os.path.join(dd, f)) for i in done
+                     for dd, _, fs in os.walk(os.path.join(d, "c", str(i))) for f in fs)
         name = os.path.relpath(d, path)
-        arrays[name] = {"bytes_per_frame": nbytes / frames, **_layout(meta)}
-    return {"frames": frames, "bytes_per_frame": total / frames,
+        arrays[name] = {"bytes_per_frame": nbytes / n, **_layout(meta)}
+        what, level = _level_of(name)
+        if what != name:
+            by_level.setdefault(str(level), {})[what] = nbytes / n
+    frames_bytes = sum(a["bytes_per_frame"] for a in arrays.values())
+    return {"frames_done": len(done), "bytes_per_frame": frames_bytes,
+            "bytes_on_disk": total, "by_level": dict(sorted(by_level.items())),
             "arrays": dict(sorted(arrays.items()))}
 
 
@@ -203,7 +237,7 @@ def _sum(rows, key):
     return sum(r[key] for r in rows)
 
 
-def viewer_one(path: str, width: int, height: int) -> dict:
+def viewer_one(path: str, width: int, height: int, played: int = 2) -> dict:
     """The page's requests of the first picture and of every further frame (see doc)."""
     sys.path.insert(0, SRC)
     from igavox.viewer.server import ViewerServer, static_files
@@ -251,23 +285,25 @@ def viewer_one(path: str, width: int, height: int) -> dict:
             "first_full_picture_data_s": t_full,
             "first_full_picture_bytes": js + _sum(prev, "bytes") + _sum(rest, "bytes"),
             "full_payloads": [{k: r[k] for k in ("url", "s", "bytes", "raw")} for r in rest]})
-        done = [i for i, d in enumerate(meta["done"]) if d and i != frame]
-        played = []
-        for i in done:
+        others = [i for i, d in enumerate(meta["done"]) if d and i != frame][:played]
+        rows_played = []
+        for i in others:
             t = time.perf_counter()
             rows = _two_at_a_time(h, p, _payload_urls(spec, i, 0, preview=False))
-            played.append({"frame": i, "s": time.perf_counter() - t,
-                           "bytes": _sum(rows, "bytes"), "raw": _sum(rows, "raw"),
-                           "by_kind": {r["url"].split("?")[0].rsplit("/", 1)[1]: r["bytes"]
-                                       for r in rows}})
-        out["played_frames"] = played
-        if played:
-            out["played_frame_s"] = sum(x["s"] for x in played) / len(played)
-            out["played_frame_bytes"] = sum(x["bytes"] for x in played) / len(played)
+            rows_played.append({"frame": i, "s": time.perf_counter() - t,
+                                "bytes": _sum(rows, "bytes"), "raw": _sum(rows, "raw"),
+                                "by_kind": {r["url"].split("?")[0].rsplit("/", 1)[1]:
+                                            r["bytes"] for r in rows}})
+        out["played_frames"] = rows_played
+        if rows_played:
+            n = len(rows_played)
+            out["played_frame_s"] = sum(x["s"] for x in rows_played) / n
+            out["played_frame_bytes"] = sum(x["bytes"] for x in rows_played) / n
         # the same first picture again: from the server's payload cache
         t = time.perf_counter()
         _two_at_a_time(h, p, _payload_urls(spec, frame, level, preview=True)
-                       + [u for u in _payload_urls(spec, frame, 0, preview=False) if u not in have])
+                       + [u for u in _payload_urls(spec, frame, 0, preview=False)
+                          if u not in have])
         out["cached_first_picture_s"] = time.perf_counter() - t
     out["server_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return out
@@ -297,9 +333,10 @@ def one_resolution(args, r: int, work: str) -> dict:
                        "s_per_frame_wall": (table.get("wall") or {}).get("s_per_frame"),
                        "summary": [ln for ln in run["stdout"].splitlines()
                                    if ln.startswith(path)]}
-    res["store"] = store_figures(path, args.frames)
+    res["store"] = store_figures(path)
     if r in args.viewer_resolutions:
-        v = _child([sys.executable, __file__, "--viewer-one", path, "--size", args.size],
+        v = _child([sys.executable, __file__, "--viewer-one", path, "--size", args.size,
+                    "--played", str(args.played)],
                    os.path.join(work, f"viewer{r}"))
         if v["rc"]:
             res["viewer"] = {"error": (v["stderr"].strip().splitlines() or ["?"])[-1]}
@@ -319,16 +356,27 @@ def main(argv=None) -> int:
     ap.add_argument("--viewer-resolutions", nargs="*", type=int, default=[256, 512],
                     help="resolutions whose store the viewer server serves (none: no viewer)")
     ap.add_argument("--size", default="800x600", help="the page's canvas (the view's size)")
+    ap.add_argument("--played", type=int, default=2,
+                    help="frames after the first one whose payloads are fetched (default 2)")
     ap.add_argument("--keep", metavar="DIR", help="write the stores and logs into DIR and "
                     "keep them (default: a temporary folder, removed)")
     ap.add_argument("--no-warmup", action="store_true",
                     help="do not run `igavox warmup` first (a cold kernel cache then "
                          "compiles inside the first run)")
+    ap.add_argument("--store-only", metavar="STORE",
+                    help="only print the store figures of STORE (no run)")
+    ap.add_argument("--viewer-only", metavar="STORE",
+                    help="only print the viewer figures of STORE (no run)")
     ap.add_argument("--viewer-one", metavar="STORE", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.store_only:
+        print(json.dumps(store_figures(args.store_only), indent=1))
+        return 0
+    if args.viewer_only:
+        args.viewer_one = args.viewer_only
     if args.viewer_one:
         w, h = (int(v) for v in args.size.split("x"))
-        print(json.dumps(viewer_one(args.viewer_one, w, h)))
+        print(json.dumps(viewer_one(args.viewer_one, w, h, args.played)))
         return 0
     work = args.keep or tempfile.mkdtemp(prefix="igavox-scale-")
     os.makedirs(work, exist_ok=True)
