@@ -19,7 +19,8 @@ resolution:
   the array's shape, dtype and layout (``chunk``: the chunk shape, or ``shard``
   and its ``inner`` brick when the frame is a shard); ``by_level``: the same
   per level for the labels and each field; ``bytes_per_frame``: all arrays,
-  ``bytes_on_disk``: the whole store (``du -sb``), metadata included.
+  ``bytes_on_disk``: the whole store (``du -sb``), metadata included;
+  ``phase_s_median``: each phase's median seconds over the frames' records.
   ``python benchmarks/scale.py --store-only STORE`` prints these of any store
   (one being written too: a frame counts once its record is committed);
 * ``viewer`` (``--viewer-resolutions``, default 256 512): ``igavox view``'s
@@ -117,11 +118,23 @@ def _layout(meta: dict) -> dict:
     return out
 
 
-def _done_frames(path: str) -> list[int]:
-    """Indices of the store's done frames (its records node's ``frames``)."""
+def _records(path: str) -> list:
+    """The store's frame records (its records node's ``frames``; None: not done)."""
     with open(os.path.join(path, "igavox", "zarr.json")) as fh:
-        recs = json.load(fh)["attributes"]["frames"]
-    return [i for i, r in enumerate(recs) if r]
+        return json.load(fh)["attributes"]["frames"]
+
+
+def _done_frames(path: str) -> list[int]:
+    return [i for i, r in enumerate(_records(path)) if r]
+
+
+def _phase_medians(path: str) -> dict:
+    """Median seconds per phase over the done frames' records (each frame's own timings;
+    in batch mode a frame's store write runs beside the next frames' compute)."""
+    import statistics
+    recs = [r["timings"] for r in _records(path) if r]
+    keys = sorted({k for r in recs for k in r})
+    return {k: statistics.median(r.get(k, 0.0) for r in recs) for k in keys} if recs else {}
 
 
 def _level_of(name: str) -> tuple[str, int]:
@@ -161,7 +174,8 @@ def store_figures(path: str) -> dict:
         if what != name:
             by_level.setdefault(str(level), {})[what] = nbytes / n
     frames_bytes = sum(a["bytes_per_frame"] for a in arrays.values())
-    return {"frames_done": len(done), "bytes_per_frame": frames_bytes,
+    return {"frames_done": len(done), "phase_s_median": _phase_medians(path),
+            "bytes_per_frame": frames_bytes,
             "bytes_on_disk": total, "by_level": dict(sorted(by_level.items())),
             "arrays": dict(sorted(arrays.items()))}
 
