@@ -341,6 +341,8 @@ def one_resolution(args, r: int, work: str) -> dict:
         res["peak_rss_mb"] = run["peak_rss_mb"]
         return res
     table = parse_table(run["stdout"])
+    if "wall" not in table:
+        res["error"] = "no timing table in the command's output (its format changed?)"
     res["voxelize"] = {"table": table, "process_wall_s": run["wall_s"],
                        "user_s": run["user_s"], "sys_s": run["sys_s"],
                        "peak_rss_mb": run["peak_rss_mb"],
