@@ -32,8 +32,8 @@ resolution:
   occupancy; the labels too where the view shows them) two at a time as the
   page's volume cache does: ``first_picture_data_s`` and bytes; then the rest
   of the first full picture (the labels and the full field), and, per played
-  frame (the first ``--played`` other done frames, default 2: labels, occupancy,
-  field), seconds and bytes; bytes
+  frame (``--played`` other done frames, default 2, spread over them: labels,
+  occupancy, field), seconds and bytes; bytes
   are the gzip bodies on the wire (``Accept-Encoding: gzip``, as a browser),
   ``raw`` what they decode to.  Then the same first picture again from the
   server's payload cache (``cached_first_picture_s``).  No browser: what a
@@ -299,7 +299,10 @@ def viewer_one(path: str, width: int, height: int, played: int = 2) -> dict:
             "first_full_picture_data_s": t_full,
             "first_full_picture_bytes": js + _sum(prev, "bytes") + _sum(rest, "bytes"),
             "full_payloads": [{k: r[k] for k in ("url", "s", "bytes", "raw")} for r in rest]})
-        others = [i for i, d in enumerate(meta["done"]) if d and i != frame][:played]
+        # spread over the done frames (the first ones of an animation may hold little)
+        rest_done = [i for i, d in enumerate(meta["done"]) if d and i != frame]
+        n_play = min(played, len(rest_done))
+        others = [rest_done[(k + 1) * len(rest_done) // n_play - 1] for k in range(n_play)]
         rows_played = []
         for i in others:
             t = time.perf_counter()
