@@ -33,9 +33,8 @@ resolution:
   page's volume cache does: ``first_picture_data_s`` and bytes; then the rest
   of the first full picture (the labels and the full field), and, per played
   frame (``--played`` other done frames, default 2, spread over them: labels,
-  occupancy, field), seconds and bytes; bytes
-  are the gzip bodies on the wire (``Accept-Encoding: gzip``, as a browser),
-  ``raw`` what they decode to.  Then the same first picture again from the
+  occupancy, field), seconds and bytes; bytes are the gzip bodies on the wire
+  (``Accept-Encoding: gzip``, as a browser), ``raw`` what they decode to.  Then the same first picture again from the
   server's payload cache (``cached_first_picture_s``).  No browser: what a
   WebGL2 ray caster does with the bytes is ``benchmarks/viewer.py``'s; a
   published site (static files, no server) is ``benchmarks/publish.py``'s.
