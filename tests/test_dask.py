@@ -232,3 +232,23 @@ def test_ctrl_c_to_the_process_group_is_one_line_and_exit_130(tmp_path, after):
     assert r.returncode == 0, r.stderr
     with VoxelStore.open(path) as s:
         assert s.complete
+
+
+def test_a_second_cluster_on_the_machine_prints_nothing(tmp_path):
+    """Port 8787 taken (another Dask cluster, another igavox run): the run's scheduler
+    listens elsewhere without a word about it."""
+    import socket
+    sock = socket.socket()
+    try:
+        sock.bind(("0.0.0.0", 8787))
+        sock.listen()
+    except OSError:
+        pass                                  # already taken: the same situation
+    try:
+        r = subprocess.run([sys.executable, "-m", "igavox", "voxelize", "demo:heart", "-r",
+                            "12", "--frames", "0:2", "--quiet", "--dask", "local:2", "-o",
+                            str(tmp_path / "p.zarr")], capture_output=True, text=True,
+                           timeout=300)
+    finally:
+        sock.close()
+    assert r.returncode == 0 and r.stderr == "", r.stderr

@@ -88,9 +88,13 @@ def local_cluster(n_workers: int):
     """
     distributed = _import_distributed()
     with _sigint_blocked():
+        # the scheduler serves its health routes over HTTP even without a dashboard, by
+        # default on port 8787: a second run on the machine then warned "Port 8787 is
+        # already in use"; any free port on loopback instead
         cluster = distributed.LocalCluster(
             n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, silence_logs=logging.ERROR)
+            dashboard_address=None, silence_logs=logging.ERROR,
+            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
     return cluster
 
 
