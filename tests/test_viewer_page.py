@@ -416,6 +416,8 @@ def test_a_camera_edit_draws_on_no_2d_canvas(page, store):
     """Moving the camera redraws the picture only: no 2D canvas (the probes' markers
     without pins, the transfer-function curve) is cleared or drawn again."""
     set_spec(page, resolved(store, {}).to_dict())
+    page.evaluate("""() => { const p = window.igavoxViewer.probes;     // (earlier tests' pins)
+        while (p.pins.length) p.unpin(p.pins[0].id); }""")
     assert page.evaluate("window.igavoxViewer.probes.pins.length") == 0
     calls = page.evaluate("""() => { const P = CanvasRenderingContext2D.prototype, n = { c: 0 };
         const keep = {};
