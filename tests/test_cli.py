@@ -91,3 +91,27 @@ def test_unknown_demo_and_option_errors(capsys):
     assert e.value.code == 2
     assert main(["info", "demo:nonsense"]) == 2
     assert "unknown demo" in capsys.readouterr().err
+
+
+def test_a_stop_inside_zarrs_sync_wrapper_is_one_line():
+    """A Ctrl-C that lands while zarr's synchronous call holds a coroutine it made but
+    did not await yet: the one line, no "coroutine ... was never awaited" warning (in a
+    child process: the warning is Python's own, printed as the process ends)."""
+    import subprocess
+    import sys
+    code = """if True:
+        import sys
+        import igavox.cli.info as info
+        from igavox.cli import main
+        async def pending():
+            pass
+        def stopped(args):
+            coro = pending()             # dropped unawaited, as zarr's is
+            raise KeyboardInterrupt
+        info.run = stopped
+        sys.exit(main(["info", "demo:cube"]))
+    """
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 130
+    assert r.stderr.strip().splitlines() == ["igavox info: interrupted"], r.stderr

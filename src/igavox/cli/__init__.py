@@ -199,6 +199,12 @@ def _interruption(exc: BaseException) -> KeyboardInterrupt | None:
 
 def _stopped(command: str, exc: KeyboardInterrupt) -> int:
     """The line of a command stopped by Ctrl-C or SIGTERM, and its exit code."""
+    import warnings
+    # a stop that lands inside zarr's synchronous wrapper leaves the coroutine it had
+    # made unawaited, and Python warns when it is collected (here, or at exit): noise
+    # after the one line that says what happened
+    warnings.filterwarnings("ignore", message="coroutine .* was never awaited",
+                            category=RuntimeWarning)
     what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
     # stopped before the command was known (while starting): say it all the same
     writes = command == "igavox" or command.split(" ")[-1] in _RESUMABLE
