@@ -114,18 +114,17 @@ def recorded_model(store) -> tuple[Any, str | None]:
     if not record:
         return None, None
     where = record.get("path") if isinstance(record, Mapping) else record
-    shown = where if isinstance(where, str) else f"{where[0]} (and {len(where) - 1} more)" \
-        if isinstance(where, list) and where else repr(where)
+    if isinstance(where, list) and where:
+        where = f"{where[0]} (and {len(where) - 1} more)"
+    head = f"the recorded input of {store.path} ({where})"
     try:
         model = load_recorded(record)
     except (IgavoxError, OSError, ValueError, TypeError) as exc:
-        return None, (f"the recorded input of {store.path} ({shown}) cannot be loaded "
-                      f"({exc}): give --model for exact values")
+        return None, f"{head} cannot be loaded ({exc}): give --model for exact values"
     want = store.spec.input_checksum
     if want and model_checksum(model) != want:
-        return None, (f"the recorded input of {store.path} ({shown}) has changed since it "
-                      "was voxelized (its checksum differs): no exact values")
+        return None, (f"{head} has changed since it was voxelized (its checksum "
+                      "differs): no exact values")
     if max(store.spec.frame_indices) >= model.n_frames:
-        return None, (f"the recorded input of {store.path} ({shown}) has "
-                      f"{model.n_frames} frames, fewer than the store uses")
+        return None, f"{head} has {model.n_frames} frames, fewer than the store uses"
     return model, None
