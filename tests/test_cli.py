@@ -115,3 +115,33 @@ def test_a_stop_inside_zarrs_sync_wrapper_is_one_line():
                        timeout=120)
     assert r.returncode == 130
     assert r.stderr.strip().splitlines() == ["igavox info: interrupted"], r.stderr
+
+
+@pytest.mark.parametrize("stop, code, line", [
+    ("Terminated", 143, "igavox info: terminated (SIGTERM)"),
+    ("KeyboardInterrupt", 130, "igavox info: interrupted")])
+def test_a_stop_inside_a_finalizer_still_stops_the_command(stop, code, line):
+    """A SIGTERM or Ctrl-C that lands in a finalizer (h5py closing a file as an
+    export ends), where Python can only drop it: the command stops all the same,
+    with its one line, and no "Exception ignored" traceback."""
+    import subprocess
+    import sys
+    script = f"""if True:
+        import sys, time
+        import igavox.cli.info as info
+        from igavox.cli import main, Terminated
+        class Closing:
+            def __del__(self):
+                raise {stop}()
+        def run(args):
+            Closing()                    # collected at once: the stop lands in __del__
+            time.sleep(30)               # the command would go on without it
+            print("went on")
+        info.run = run
+        sys.exit(main(["info", "demo:cube"]))
+    """
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == code, r.stderr
+    assert "went on" not in r.stdout
+    assert r.stderr.strip().splitlines() == [line], r.stderr

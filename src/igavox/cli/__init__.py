@@ -115,12 +115,53 @@ def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 2 user error, 130/143 stopped)."""
     import signal
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if threading_main() else None
+    global _stopping
+    _stopping = False
+    hook = sys.unraisablehook
+    sys.unraisablehook = _stop_not_dropped(hook)
     try:
         with _safe_streams():
             return _main(argv)
     finally:
+        sys.unraisablehook = hook
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+_stopping = False     # set once a stop is being reported
+
+
+def _stop_not_dropped(previous):
+    """An unraisable-exception hook under which a Ctrl-C or SIGTERM is never lost.
+
+    A stop that lands in a finalizer or a gc callback (h5py closing a file, a
+    zarr coroutine collected) cannot propagate: Python would print "Exception
+    ignored in ..." with a traceback and go on as if no signal had come.  Here
+    the signal is sent to the main thread again instead, a moment later (sent from
+    the hook itself, its handler would run inside the hook and be dropped again),
+    where it stops the command with its one line.  Once the command is stopping,
+    or after the hook is taken down, a further one is dropped.
+    """
+    import signal
+    import threading
+
+    def send(signum):
+        if not _stopping and sys.unraisablehook is hook:
+            if hasattr(signal, "pthread_kill"):    # wakes the main thread from a wait
+                signal.pthread_kill(threading.main_thread().ident, signum)
+            else:
+                import _thread
+                _thread.interrupt_main(signum)
+
+    def hook(info):
+        if not isinstance(info.exc_value, KeyboardInterrupt):
+            previous(info)
+            return
+        signum = signal.SIGTERM if isinstance(info.exc_value, Terminated) else signal.SIGINT
+        timer = threading.Timer(0.01, send, (signum,))
+        timer.daemon = True
+        timer.start()
+    return hook
 
 
 def _main(argv) -> int:
@@ -200,6 +241,8 @@ def _interruption(exc: BaseException) -> KeyboardInterrupt | None:
 def _stopped(command: str, exc: KeyboardInterrupt) -> int:
     """The line of a command stopped by Ctrl-C or SIGTERM, and its exit code."""
     import warnings
+    global _stopping
+    _stopping = True
     # a stop that lands inside zarr's synchronous wrapper leaves the coroutine it had
     # made unawaited, and Python warns when it is collected (here, or at exit): noise
     # after the one line that says what happened
