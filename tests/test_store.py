@@ -138,7 +138,7 @@ def test_one_frame_per_chunk_and_zstd_shuffle(tmp_path):
         codecs = [c["name"] for c in meta["codecs"]]
         assert codecs == ["bytes", "blosc", "crc32c"], name     # a checksum on every chunk
         blosc = meta["codecs"][1]["configuration"]
-        assert (blosc["cname"], blosc["clevel"], blosc["shuffle"]) == ("zstd", 3, "shuffle")
+        assert (blosc["cname"], blosc["clevel"], blosc["shuffle"]) == ("zstd", 2, "shuffle")
         assert blosc["typesize"] == np.dtype(dtype).itemsize
         assert zarr.open_array(os.path.join(path, name), mode="r").nchunks_initialized == 1
     assert sorted(os.listdir(os.path.join(path, "fields", "pressure", "c"))) == ["0"]

@@ -20,6 +20,7 @@ next run.  :meth:`VoxelStore.write_frame` is the two steps in one process.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from typing import Any, Mapping
@@ -148,21 +149,29 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
                   for n, (a, _) in levels.items()}
         if n_levels_of(s) > 1:     # (part of store_write)
             record["timings"]["store_levels"] = time.perf_counter() - t_levels
-        writes = []                  # (array, its frame): every chunk of the frame
+        parts = []                   # (array path, its frame, all fill): the frame's arrays
         for n, (a, e) in levels.items():
-            writes.append((store._array(n, e), a))
-            writes += [(store._array(level_path(n, lev), e), c)
-                       for lev, c in enumerate(coarse[n], start=1)]
+            parts.append((n, a, e))
+            parts += [(level_path(n, lev), c, e) for lev, c in enumerate(coarse[n], start=1)]
         if s.store_xi:
-            writes.append((store._array("xi", labels_empty), x))
+            parts.append(("xi", x, labels_empty))
         if s.store_flags:
-            writes.append((store._array("flags", not fl.any()), fl))
+            parts.append(("flags", fl, not fl.any()))
+        # an array all fill in this frame stores no chunk: its old chunks, if any, are
+        # removed rather than the frame handed to zarr, whose scan of it for the fill
+        # value takes 0.3-0.9 s for a 256R frame of flags (a nearest-mode run's)
+        writes = [(store._array(n), a) for n, a, e in parts if not e]
+        for n, _, e in parts:
+            if e:
+                _remove_chunks(store, n, i)
         if fsio.is_url(store.path):  # a request each: all at once (the order is free:
             from .remote import write_all       # the record commits them together)
             write_all(writes, i)
         else:
             for arr, v in writes:
-                arr[i] = v
+                # the frame as a whole chunk (1, Z, Y, X): zarr then encodes it as is,
+                # not a copy into a new chunk buffer first
+                arr[i:i + 1] = v[None]
         names = [n for n in store._paths() if not split_level(n)[0].startswith("fields/")
                  or split_level(n)[0][7:] in values]
         # the bytes as they landed, read back (from the page cache): `igavox check`
@@ -177,6 +186,18 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
     record["spec_digest"] = spec_digest(store._meta["spec"])
     record["timings"].setdefault("store_write", time.perf_counter() - t_start)
     return record
+
+
+def _remove_chunks(store, name: str, i: int) -> None:
+    """Remove the files stored for frame ``i`` of array ``name`` (an all-fill frame has none)."""
+    top = array_dir(store.path, name)
+    for k in store.chunk_keys(name, i):
+        path = fsio.join(top, *k.split("/"))
+        if fsio.is_url(path):
+            fsio.remove(path)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(path)
 
 
 def commit(store, records: Mapping[int, dict], fresh: bool = False) -> None:
