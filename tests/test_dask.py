@@ -195,6 +195,33 @@ def test_cli_local_cluster(reference, tmp_path):
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "local:N" in bad.stderr
 
 
+def test_a_local_cluster_gets_the_model_in_memory_not_its_loader(heart, monkeypatch):
+    """The workers of ``local:N`` receive the driver's model instead of each loading it
+    (building the heart demo costs a worker more than receiving it); a scheduler's
+    workers elsewhere, a model read frame by frame and a model too large to copy per
+    worker keep the loader."""
+    import igavox.voxelize.jobs.run as run
+    from igavox.model import Model
+    assert run._send_model_instead("local:2", heart)
+    assert not run._send_model_instead("tcp://127.0.0.1:8786", heart)
+
+    class Frames:                       # a frame source: each frame read when asked for
+        def __init__(self, frames):
+            self.frames = frames
+
+        def __len__(self):
+            return len(self.frames)
+
+        def __getitem__(self, t):
+            return self.frames[t]
+    lazy = Model(patches=heart.patches, control_points=Frames(heart.frames),
+                 times=heart.times, fields=list(heart.fields.values()), validate=False)
+    assert not run._send_model_instead("local:2", lazy)
+    size = heart.frames.nbytes + sum(f.values.nbytes for f in heart.fields.values())
+    monkeypatch.setattr(run, "_SENT_MODEL_BYTES", size - 1)
+    assert not run._send_model_instead("local:2", heart)
+
+
 @pytest.mark.parametrize("after", [0.6, 1.5, 2.5, 3.5, 5.0])
 def test_ctrl_c_to_the_process_group_is_one_line_and_exit_130(tmp_path, after):
     """A terminal's Ctrl-C reaches the driver and every worker (one process group), at

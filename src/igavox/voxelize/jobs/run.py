@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
+
 from ...errors import IgavoxError
 from ...jit import compile_seconds, work_clock
 from ...model import model_checksum
@@ -203,6 +205,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
             raise IgavoxError("--backend cuda|auto does not apply to --dask (the workers "
                               "run the CPU kernels)")
     compile_start = compile_seconds()   # numba compiles (a first run) book apart
+    if dask is not None and loader is not None and _send_model_instead(dask, model):
+        loader = None
     started = None
     if dask is not None and _may_have_work(path, frames, wait):
         # the cluster starts and its workers load the kernels (and the model) while
@@ -227,6 +231,25 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
 
 #: what a store's layout defaults to when a run names none and no store is there
 _LAYOUT_DEFAULTS = {"levels": None, "shards": "auto", "chunks": 128}
+
+
+#: a model in memory up to this size goes to a local cluster's workers as it is
+_SENT_MODEL_BYTES = 512 << 20
+
+
+def _send_model_instead(dask, model) -> bool:
+    """Whether a local cluster's workers get this process's model rather than each
+    loading it again: the heart demo takes a worker 1-1.6 s to build and 0.3-0.5 s to
+    receive (125 MB over loopback), and the workers of one machine read it while this
+    process could only wait.  Not for a model read frame by frame from its files, nor
+    for one so large that a copy per worker costs more than loading it."""
+    from .distributed import parse_dask_address
+    if parse_dask_address(dask)[0] != "local" or not isinstance(model.frames, np.ndarray):
+        return False
+    values = [f.values for f in model.fields.values()]
+    if not all(isinstance(v, np.ndarray) for v in values):
+        return False
+    return model.frames.nbytes + sum(v.nbytes for v in values) <= _SENT_MODEL_BYTES
 
 
 def _kept_layout(path, layout: dict, overwrite: bool, units: dict) -> dict:
