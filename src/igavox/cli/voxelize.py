@@ -149,11 +149,6 @@ def _source(src, args, model) -> dict:
 
 
 def run(args) -> int:
-    import functools
-    from ..io.recorded import load_recorded
-    from ..voxelize.options import VoxelizeOptions
-    from ..selection import parse_frames
-    from ..voxelize.jobs.run import run_voxelize
     from ..errors import IgavoxError
     from ..output import refuse_inside, refuse_inside_store
     if args.memory_limit is not None and args.mode != "batch":
@@ -169,28 +164,56 @@ def run(args) -> int:
     if local:
         refuse_inside([args.output], input_files(args.models, args))
         refuse_inside_store(args.output)
-    model = load_model(src, args)
-    if local:
-        refuse_inside([args.output], input_files(args.models, args, model))
-    if args.time_unit is not None:
-        model.metadata["time_unit"] = _time_unit(args.time_unit, model)
+    from ..demos import DEMOS
+    from ..voxelize.options import VoxelizeOptions
     res = 256 if args.resolution is None else args.resolution
     options = VoxelizeOptions(
         resolution=None if args.voxel_size is not None else res, voxel_size=args.voxel_size,
         padding=args.padding, ray_axis=args.ray_axis, intersect=args.intersect,
         interp=args.interp, fields=None if args.fields is None else tuple(args.fields),
-        shepard_power=2.0 if args.shepard_power is None else args.shepard_power, tolerance=args.tolerance, seed=args.seed,
-        store_xi=args.store_xi)
+        shepard_power=2.0 if args.shepard_power is None else args.shepard_power,
+        tolerance=args.tolerance, seed=args.seed, store_xi=args.store_xi)
+    settings = {"options": options, "layout": _store_layout(args),
+                "memory_limit": parse_bytes(args.memory_limit or "2G")}
+    model_record(src, args)          # the options that do not apply to the input, refused
+    cluster = None
+    if isinstance(src, str) and src.startswith("demo:") and src[5:] in DEMOS:
+        # a demo takes seconds to build and has no input to refuse: the local cluster
+        # starts first, beside it (a model read from files is read first: a bad file
+        # then fails at once, not after a cluster's start and shutdown)
+        from ..voxelize.jobs.run import start_cluster_early
+        cluster = start_cluster_early(args.dask, args.output, mode=args.mode,
+                                      backend=args.backend, wait=args.wait)
+    try:
+        return _voxelize(args, src, local, cluster, **settings)
+    except BaseException:
+        # a bad model, found while the cluster was still starting, or Ctrl-C
+        if cluster is not None:
+            cluster.close(stopped=True)
+        raise
+
+
+def _voxelize(args, src, local: bool, cluster, *, options, layout, memory_limit) -> int:
+    import functools
+    from ..io.recorded import load_recorded
+    from ..output import refuse_inside
+    from ..selection import parse_frames
+    from ..voxelize.jobs.run import run_voxelize
+    model = load_model(src, args)
+    if local:
+        refuse_inside([args.output], input_files(args.models, args, model))
+    if args.time_unit is not None:
+        model.metadata["time_unit"] = _time_unit(args.time_unit, model)
     frames = parse_frames(args.frames, model.n_frames)
     source = _source(src, args, model)
     report = run_voxelize(model, args.output, options=options, frames=frames, mode=args.mode,
-                          memory_limit=parse_bytes(args.memory_limit or "2G"),
+                          memory_limit=memory_limit,
                           dtype=args.dtype,
                           overwrite=args.overwrite, wait=args.wait,
                           progress=Progress(args.quiet), dask=args.dask,
                           loader=(functools.partial(load_recorded, source) if args.dask
                                   else None), source=source,
-                          backend=args.backend, store_layout=_store_layout(args))
+                          backend=args.backend, store_layout=layout, cluster=cluster)
     g = report.grid
     if report.how == "kept":
         print(f"{report.store}: --overwrite: the store has the same settings, so it is "

@@ -93,7 +93,10 @@ def local_cluster(n_workers: int):
         # already in use"; any free port on loopback instead
         cluster = distributed.LocalCluster(
             n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, silence_logs=logging.ERROR,
+            # workers log nothing but the critical: a run cut short (a bad model found
+            # while they start, Ctrl-C) breaks their connections, which they would log
+            # as errors; the failures of a run itself reach the driver as its errors
+            dashboard_address=None, silence_logs=logging.CRITICAL,
             scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
     return cluster
 

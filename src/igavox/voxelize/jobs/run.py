@@ -133,7 +133,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                  progress: Callable[[int, int, float], None] | None = None,
                  dask=None, loader: Callable[[], object] | None = None,
                  backend: str = "cpu", store_layout: dict | None = None,
-                 source: dict | None = None) -> RunReport:
+                 source: dict | None = None, cluster=None) -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
     Parameters
@@ -182,6 +182,9 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         recorded in the store's parameters so that probes find the model for
         exact values; default: a built-in demo's recipe, else nothing.  Not
         compared on resume.
+    cluster : ClusterStart, optional
+        The cluster of ``dask``, started by the caller before it loaded the
+        model (:func:`start_cluster_early`); this run closes it.
 
     Returns
     -------
@@ -195,20 +198,12 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     """
     if mode not in ("sequential", "batch"):
         raise IgavoxError(f"--mode must be sequential or batch, not {mode!r}")
-    if dask is not None:
-        from .distributed import parse_dask_address
-        parse_dask_address(dask)        # a bad address is refused before any work
-        if mode == "batch":
-            raise IgavoxError("--mode batch does not apply to --dask (each worker writes "
-                              "one frame at a time; use more workers)")
-        if backend != "cpu":
-            raise IgavoxError("--backend cuda|auto does not apply to --dask (the workers "
-                              "run the CPU kernels)")
+    _check_dask(dask, mode, backend)
     compile_start = compile_seconds()   # numba compiles (a first run) book apart
     if dask is not None and loader is not None and _send_model_instead(dask, model):
         loader = None
-    started = None
-    if dask is not None and _may_have_work(path, frames, wait):
+    started = cluster
+    if started is None and dask is not None and _may_have_work(path, frames, wait):
         # the cluster starts and its workers load the kernels (and the model) while
         # this process builds the grid and the tables
         from .distributed import ClusterStart
@@ -287,10 +282,43 @@ def _source_parameter(model, source) -> dict:
     return {SOURCE_KEY: record} if record else {}
 
 
+def _check_dask(dask, mode: str, backend: str) -> None:
+    """Refuse a bad ``dask`` address, and options that do not apply to it, before any work."""
+    if dask is None:
+        return
+    from .distributed import parse_dask_address
+    parse_dask_address(dask)
+    if mode == "batch":
+        raise IgavoxError("--mode batch does not apply to --dask (each worker writes "
+                          "one frame at a time; use more workers)")
+    if backend != "cpu":
+        raise IgavoxError("--backend cuda|auto does not apply to --dask (the workers "
+                          "run the CPU kernels)")
+
+
+def start_cluster_early(dask, path, *, mode: str = "sequential", backend: str = "cpu",
+                        wait: bool = False):
+    """The local cluster of ``dask`` (``"local:N"``) started now, before the model is
+    loaded, for :func:`run_voxelize`'s ``cluster``; None for other clusters, or when
+    the store at ``path`` has nothing left to write.
+
+    Its processes start and load the kernels while this process reads the model
+    (the heart demo: 1.2-1.6 s, which the cluster's start otherwise followed).
+    """
+    from .distributed import ClusterStart, parse_dask_address
+    _check_dask(dask, mode, backend)
+    if dask is None or parse_dask_address(dask)[0] != "local":
+        return None
+    if not _may_have_work(path, None, wait):
+        return None
+    return ClusterStart(dask)
+
+
 def _may_have_work(path, frames, wait: bool) -> bool:
     """Whether a run into ``path`` may have frames to write: not when a store there is
-    complete with as many frames, or held by another writer (refused at once unless
-    ``wait``).  A quick look, before a cluster is started for nothing."""
+    complete with as many frames (``frames`` None: with any number), or held by another
+    writer (refused at once unless ``wait``).  A quick look, before a cluster is
+    started for nothing."""
     from ...store import VoxelStore
     from ...store import fsio
     from ...store.lock import StoreLockedError
@@ -305,7 +333,8 @@ def _may_have_work(path, frames, wait: bool) -> bool:
                 return False
         store = VoxelStore.open(path)
         try:
-            return not (store.complete and store.n_frames == len(frames))
+            return not (store.complete
+                        and (frames is None or store.n_frames == len(frames)))
         finally:
             store.close()
     except Exception:  # noqa: BLE001 - anything odd: the run itself says what
