@@ -12,14 +12,14 @@ import zarr
 
 from ..errors import IgavoxError
 from . import document as _doc, fsio, frames as _frames
-from .create import StoreAppeared, build_store, io_errors as _io, remove_stale
+from .create import StoreAppeared, io_errors as _io
 from .digests import array_dir as _array_dir, differing as _differing
 from .integrity import StoreDamagedError, damaged as _damaged, malformed as _malformed
 from .lock import StoreLock
 from .remote_lock import lock_for
 from .pyramid import level_path, level_shape, n_levels_of
 from .records import meta_problems as _meta_problems, totals as _totals
-from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _join, _ranges
+from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec, _ranges
 
 __all__ = ["VoxelStore", "StoreDamagedError"]
 
@@ -214,39 +214,9 @@ class VoxelStore:
     def _create_or_resume(cls, path, spec, overwrite, wait) -> "VoxelStore":
         if fsio.is_url(path):             # object storage: no rename (see .remote)
             from .remote import create_or_resume
-            return create_or_resume(cls, path, spec, overwrite, wait)
-        remove_stale(path)
-        if os.path.isdir(path) and not os.listdir(path):
-            os.rmdir(path)
-        if not os.path.lexists(path):
-            store = cls.open(path, mode="r+", _lock=build_store(path, spec, replace=False))
-            store.how = "created"
-            return store
-        try:
-            cls.open(path)
-        except IgavoxError as exc:
-            raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
-                              "stores)") from None
-        store = cls.open(path, mode="r+", wait=wait)
-        try:
-            diffs = store.spec.differences(spec)
-            if diffs and not overwrite:
-                raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new "
-                                  "path or --overwrite")
-            if not diffs:
-                for d, _, files in os.walk(path):   # zarr's temporaries of a killed write
-                    for f in files:
-                        if f.endswith(".partial"):
-                            os.remove(os.path.join(d, f))
-                store.how = "kept" if overwrite else "resumed"
-                return store
-            new_lock = build_store(path, spec, replace=True)
-        finally:
-            if store.how not in ("kept", "resumed"):
-                store.close()     # the old store (now swapped out) or a refusal
-        store = cls.open(path, mode="r+", _lock=new_lock)
-        store.how = "replaced"
-        return store
+        else:
+            from .local import create_or_resume
+        return create_or_resume(cls, path, spec, overwrite, wait)
 
     # -- state
     @property

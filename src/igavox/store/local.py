@@ -1,0 +1,54 @@
+"""Creating, resuming or replacing a store at a local path (a directory).
+
+The counterpart of :mod:`igavox.store.remote` (object storage, which has no
+rename): here a new store is built under a temporary name and renamed into
+place (:func:`~igavox.store.create.build_store`), so a store is complete or
+absent whatever stops its creation.
+"""
+
+from __future__ import annotations
+
+import os
+
+from ..errors import IgavoxError
+from .create import build_store, remove_stale
+from .spec import StoreSpec, _join
+
+__all__ = ["create_or_resume"]
+
+
+def create_or_resume(cls, path: str, spec: StoreSpec, overwrite: bool, wait):
+    """:meth:`VoxelStore.create_or_resume` (``cls``) for the local ``path``: the store
+    created, resumed or (``overwrite``, other settings) replaced, opened ``"r+"``."""
+    remove_stale(path)
+    if os.path.isdir(path) and not os.listdir(path):
+        os.rmdir(path)
+    if not os.path.lexists(path):
+        store = cls.open(path, mode="r+", _lock=build_store(path, spec, replace=False))
+        store.how = "created"
+        return store
+    try:
+        cls.open(path)
+    except IgavoxError as exc:
+        raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
+                          "stores)") from None
+    store = cls.open(path, mode="r+", wait=wait)
+    try:
+        diffs = store.spec.differences(spec)
+        if diffs and not overwrite:
+            raise IgavoxError(f"{path}: exists with {_join(diffs)}; use a new "
+                              "path or --overwrite")
+        if not diffs:
+            for d, _, files in os.walk(path):   # zarr's temporaries of a killed write
+                for f in files:
+                    if f.endswith(".partial"):
+                        os.remove(os.path.join(d, f))
+            store.how = "kept" if overwrite else "resumed"
+            return store
+        new_lock = build_store(path, spec, replace=True)
+    finally:
+        if store.how not in ("kept", "resumed"):
+            store.close()     # the old store (now swapped out) or a refusal
+    store = cls.open(path, mode="r+", _lock=new_lock)
+    store.how = "replaced"
+    return store
