@@ -73,7 +73,9 @@ def one(demo, resolution, mode, method, interp, frames, dtype) -> dict:
         frame_recs = [r for r in VoxelStore.open(path).attrs["frames"] if r]
         recs = [r["timings"] for r in frame_recs]
         median = {k: statistics.median(r.get(k, 0.0) for r in recs) for k in recs[0]}
-        compute = [sum(v for k, v in r.items() if k not in ("store_write", "compile"))
+        # store_levels is a part of store_write (the pyramid), not compute
+        compute = [sum(v for k, v in r.items()
+                       if k not in ("store_write", "store_levels", "compile"))
                    for r in recs]
         # once per run, not per frame: the grid over every frame of the animation, the
         # input checksum, the per-topology tables and the store's creation; the first
