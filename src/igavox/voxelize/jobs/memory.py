@@ -168,8 +168,18 @@ def _inside_voxels(vox, frames) -> int:
         return N
 
 
+#: a slab holds at most this many times its share (by thickness) of the inside voxels: a
+#: ball's middle slab holds 1.5 times its share; the heart's measured 1.2-1.4 (see
+#: docs/store.md, "Big grids")
+SLAB_PEAK = 2.0
+#: bytes of a stored (compressed) float32 field per inside voxel at most: a slab's write
+#: reads the shard it rewrites and writes it anew (measured about 2 on the heart)
+_SHARD_BYTES_PER_INSIDE = 3
+
+
 def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: str,
-                        store_xi: bool, overlap: bool = True) -> MemoryEstimate:
+                        store_xi: bool, overlap: bool = True,
+                        slab_rows: int | None = None) -> MemoryEstimate:
     """Peak memory of voxelizing ``frames`` with the :class:`Voxelizer` ``vox``.
 
     Parameters
@@ -185,6 +195,10 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     overlap : bool
         Sequential mode: one frame is written while the next is computed (two
         frames' outputs alive).
+    slab_rows : int, optional
+        Frames computed and written in slabs of this many rows
+        (:mod:`igavox.voxelize.slabs`): one slab's buffers are alive at once, with
+        the whole frame's crossings and the shard a slab's write rewrites.
 
     Returns
     -------
@@ -196,6 +210,8 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     P = len(vox.plans)
     L = np.dtype(vox.labels_dtype).itemsize
     frame = frame_bytes(g, P, store_xi, L)
+    if slab_rows:
+        return _slab_estimate(vox, frames, slab_rows, dtype, store_xi, frame)
     if mode == "batch" and len(frames) > 1:
         # queued frames + the one being written + the one being computed (fresh arrays),
         # and the voxelizer's own labels buffer
@@ -224,3 +240,35 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     return MemoryEstimate(base=current_rss(), fixed=_FIXED, frames_in_flight=in_flight, frame=frame,
                           voxels=voxels, write=write, model=model, inside_voxels=V,
                           grid_voxels=N)
+
+
+def _slab_estimate(vox, frames, rows: int, dtype: str, store_xi: bool, frame: int
+                   ) -> MemoryEstimate:
+    """:func:`estimate_run_memory` of a run in slabs of ``rows`` rows (one frame, one slab
+    alive at a time)."""
+    from ..slabs import slab_axis
+    g = vox.grid
+    N = math.prod(g.array_shape)
+    n_cut = g.array_shape[slab_axis(g)]
+    share = min(1.0, int(rows) / n_cut)
+    N_s = int(math.ceil(N * share))
+    P = len(vox.plans)
+    L = np.dtype(vox.labels_dtype).itemsize
+    V = _inside_voxels(vox, frames)
+    V_s = int(min(N_s, SLAB_PEAK * V * share))
+    nf = vox.field_inputs.n_cp_columns
+    rays_s = int(math.ceil(g.n_rays * share))
+    # the slab's compact buffers as a frame's (see estimate_run_memory); the whole
+    # frame's crossings and ray origins, the slab's per-ray counters
+    voxels = (int(2 * 1.25 * V_s * (8 + 4 + 24 + 1 + 8 * nf)) + g.n_rays * (16 + 8 * 48)
+              + rays_s * 56)
+    largest = N_s * max(12 if store_xi else 0, 4 if P else 0, L)
+    # the slab's casts and coarser levels (1/7 of it), zarr's and blosc's copies of its
+    # largest array, and the shard its write rewrites, read and written
+    write = ((P * N_s * 2 if dtype == "float16" else 0) + (P * 4 + L) * N_s // 7
+             + 3 * largest + 2 * _SHARD_BYTES_PER_INSIDE * V)
+    coeffs = sum(b.n_elements * math.prod(b.net_shape) for b in vox.mesh.blocks)
+    model = 4 * coeffs * (4 + vox.field_inputs.n_cp_columns) * 8
+    return MemoryEstimate(base=current_rss(), fixed=_FIXED, frames_in_flight=1,
+                          frame=int(math.ceil(frame * share)), voxels=voxels, write=write,
+                          model=model, inside_voxels=V, grid_voxels=N)

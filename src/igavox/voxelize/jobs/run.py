@@ -131,7 +131,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                  progress: Callable[[int, int, float], None] | None = None,
                  dask=None, loader: Callable[[], object] | None = None,
                  backend: str = "cpu", store_layout: dict | None = None,
-                 source: dict | None = None) -> RunReport:
+                 source: dict | None = None, slab_rows: int | None = None) -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
     Parameters
@@ -180,6 +180,11 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         recorded in the store's parameters so that probes find the model for
         exact values; default: a built-in demo's recipe, else nothing.  Not
         compared on resume.
+    slab_rows : int, optional
+        Frames in slabs (:mod:`igavox.voxelize.jobs.slabbed`): ``None`` when a whole
+        frame does not fit the memory available (the thickness from the budget),
+        ``0`` never, ``n`` in slabs of ``n`` rows (rounded up to the slabs' unit).
+        Bit-identical to a run without slabs.
 
     Returns
     -------
@@ -215,7 +220,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                       check_memory=check_memory, progress=progress, dask=dask,
                       loader=loader, backend=backend, started=started,
                       compile_start=compile_start, store_layout=store_layout,
-                      source=source)
+                      source=source, slab_rows=slab_rows)
     except BaseException:
         if started is not None:
             started.close(stopped=True)
@@ -291,7 +296,7 @@ def _may_have_work(path, frames, wait: bool) -> bool:
 
 def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, wait,
          check_memory, progress, dask, loader, backend, started, compile_start,
-         store_layout=None, source=None) -> RunReport:
+         store_layout=None, source=None, slab_rows=None) -> RunReport:
     """:func:`run_voxelize` once its options are checked (and the cluster is starting)."""
     from ...version import __version__
     from ...store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
@@ -331,6 +336,10 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
         overlap = False
         est = estimate_run_memory(vox, frames=frames, mode=mode, memory_limit=memory_limit,
                                   dtype=dtype, store_xi=options.store_xi, overlap=False)
+    from .slabbed import plan_slabs, run_frames_slabs
+    slabs, est = plan_slabs(vox, spec, frames=frames, mode=mode, memory_limit=memory_limit,
+                            dtype=dtype, avail=avail, whole=est, slab_rows=slab_rows,
+                            dask=dask)
     if check_memory and avail is not None and est.added > avail:
         raise IgavoxError(_refusal(path, est, avail, limit_name, options=options, mode=mode,
                                    store_xi=options.store_xi, n_fields=len(vox.plans)))
@@ -347,6 +356,9 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                                                loader=loader, totals=totals,
                                                progress=progress, resumed=resumed,
                                                started=started)
+        elif slabs:
+            done = run_frames_slabs(vox, store, frames, pending, rows=slabs, totals=totals,
+                                    progress=progress, resumed=resumed)
         else:
             depth = batch_depth(frame_bytes(vox.grid, len(vox.plans), options.store_xi),
                                 memory_limit)
@@ -382,9 +394,10 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
     return RunReport(store=os.fspath(path), frames_total=spec.n_frames, frames_written=done,
                      frames_resumed=resumed, seconds_per_phase=totals,
                      stats=store_totals(store), grid=vox.grid.to_dict(), how=store.how,
-                     memory={**est.to_dict(), "available": avail, "limit": limit_name},
+                     memory={**est.to_dict(), "available": avail, "limit": limit_name,
+                             "slab_rows": slabs},
                      dask=dask_info, backend=vox.backend_name, wall_seconds=wall,
-                     overlapped=overlap and done > 1, hidden_seconds=hidden)
+                     overlapped=overlap and done > 1 and not slabs, hidden_seconds=hidden)
 
 
 def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progress,
