@@ -84,7 +84,7 @@ class _SlabGrid:
     """The grid of one slab as the CPU ray stages read it: the whole grid's, with rows
     ``r0:r1`` of the first cross axis, and the whole grid's ray origins of those rows."""
 
-    def __init__(self, g: VoxelGrid, r0: int, r1: int):
+    def __init__(self, g: VoxelGrid, r0: int, r1: int, origins: np.ndarray):
         a, b = g.cross_axes
         shape = list(g.shape)
         shape[a] = r1 - r0
@@ -92,7 +92,7 @@ class _SlabGrid:
         origin[a] = origin[a] + r0 * g.spacing   # (not used by the exact mode's kernels)
         self.sub = VoxelGrid(origin=tuple(origin), spacing=g.spacing, shape=tuple(shape),
                              ray_axis=g.ray_axis)
-        self._origins = g.ray_origins()[r0 * g.shape[b]:r1 * g.shape[b]]
+        self._origins = origins[r0 * g.shape[b]:r1 * g.shape[b]]
 
     def __getattr__(self, name):
         return getattr(self.sub, name)
@@ -172,9 +172,10 @@ def frame_slabs(vox, t: int, rows: list[tuple[int, int]], rays=None
     V = defects = defect_rays = overlaps = failed = extended = iters = 0
     pairs: dict[tuple[int, int], int] = {}
     cut = slab_axis(g)
+    origins = g.ray_origins()
     for r0, r1 in rows:
         a0 = clock()
-        sg = _SlabGrid(g, r0, r1)
+        sg = _SlabGrid(g, r0, r1, origins)
         rays.vox = _SlabVoxelizer(vox, sg)
         rays.layout = RayLayout.of(sg.sub, o.inversion_tolerance)._replace(tol=tol)
         scr = _slice_crossings(cr, r0 * n_b, r1 * n_b)

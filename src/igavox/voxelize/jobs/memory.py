@@ -179,7 +179,8 @@ _SHARD_BYTES_PER_INSIDE = 3
 
 def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: str,
                         store_xi: bool, overlap: bool = True,
-                        slab_rows: int | None = None) -> MemoryEstimate:
+                        slab_rows: int | None = None,
+                        compute_rows: int | None = None) -> MemoryEstimate:
     """Peak memory of voxelizing ``frames`` with the :class:`Voxelizer` ``vox``.
 
     Parameters
@@ -195,10 +196,11 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     overlap : bool
         Sequential mode: one frame is written while the next is computed (two
         frames' outputs alive).
-    slab_rows : int, optional
-        Frames computed and written in slabs of this many rows
-        (:mod:`igavox.voxelize.slabs`): one slab's buffers are alive at once, with
-        the whole frame's crossings and the shard a slab's write rewrites.
+    slab_rows, compute_rows : int, optional
+        Frames written in slabs of ``slab_rows`` rows, each computed in slabs of
+        ``compute_rows`` (default: as many; :mod:`igavox.voxelize.slabs`): one slab's
+        dense outputs and one compute slab's buffers are alive at once, with the
+        whole frame's crossings and the shard a slab's write rewrites.
 
     Returns
     -------
@@ -211,7 +213,8 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     L = np.dtype(vox.labels_dtype).itemsize
     frame = frame_bytes(g, P, store_xi, L)
     if slab_rows:
-        return _slab_estimate(vox, frames, slab_rows, dtype, store_xi, frame)
+        return _slab_estimate(vox, frames, slab_rows, compute_rows or slab_rows, dtype,
+                              store_xi, frame)
     if mode == "batch" and len(frames) > 1:
         # queued frames + the one being written + the one being computed (fresh arrays),
         # and the voxelizer's own labels buffer
@@ -242,26 +245,29 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
                           grid_voxels=N)
 
 
-def _slab_estimate(vox, frames, rows: int, dtype: str, store_xi: bool, frame: int
-                   ) -> MemoryEstimate:
-    """:func:`estimate_run_memory` of a run in slabs of ``rows`` rows (one frame, one slab
-    alive at a time)."""
+def _slab_estimate(vox, frames, rows: int, compute: int, dtype: str, store_xi: bool,
+                   frame: int) -> MemoryEstimate:
+    """:func:`estimate_run_memory` of a run written in slabs of ``rows`` rows computed in
+    slabs of ``compute`` rows (one frame, one slab of each alive at a time)."""
     from ..slabs import slab_axis
     g = vox.grid
     N = math.prod(g.array_shape)
     n_cut = g.array_shape[slab_axis(g)]
     share = min(1.0, int(rows) / n_cut)
+    part = min(share, int(compute) / n_cut)
     N_s = int(math.ceil(N * share))
+    N_c = int(math.ceil(N * part))
     P = len(vox.plans)
     L = np.dtype(vox.labels_dtype).itemsize
     V = _inside_voxels(vox, frames)
-    V_s = int(min(N_s, SLAB_PEAK * V * share))
+    V_c = int(min(N_c, SLAB_PEAK * V * part))
     nf = vox.field_inputs.n_cp_columns
-    rays_s = int(math.ceil(g.n_rays * share))
-    # the slab's compact buffers as a frame's (see estimate_run_memory); the whole
-    # frame's crossings and ray origins, the slab's per-ray counters
-    voxels = (int(2 * 1.25 * V_s * (8 + 4 + 24 + 1 + 8 * nf)) + g.n_rays * (16 + 8 * 48)
-              + rays_s * 56)
+    rays_c = int(math.ceil(g.n_rays * part))
+    # the compute slab's compact buffers as a frame's (see estimate_run_memory) and its
+    # dense outputs (copied into the written slab's); the whole frame's crossings and
+    # ray origins, the compute slab's per-ray counters
+    voxels = (int(2 * 1.25 * V_c * (8 + 4 + 24 + 1 + 8 * nf)) + g.n_rays * (16 + 8 * 48)
+              + rays_c * 56 + (int(math.ceil(frame * part)) if compute < rows else 0))
     largest = N_s * max(12 if store_xi else 0, 4 if P else 0, L)
     # the slab's casts and coarser levels (1/7 of it), zarr's and blosc's copies of its
     # largest array, and the shard its write rewrites, read and written

@@ -13,15 +13,28 @@ frame after its last slab.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ...errors import IgavoxError
 from ...jit import work_clock
 
 __all__ = ["plan_slabs", "run_frames_slabs"]
 
 
+#: compute slabs this thin at the least (a slab's per-call overheads: slicing the
+#: crossings, the kernels' thread start)
+MIN_COMPUTE_ROWS = 8
+
+
 def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
-               avail: int | None, whole, slab_rows: int | None, dask) -> tuple[int | None, object]:
-    """``(thickness or None, the run's estimate)``.
+               avail: int | None, whole, slab_rows: int | None, dask
+               ) -> tuple[tuple[int, int] | None, object]:
+    """``((written rows, computed rows) or None, the run's estimate)``.
+
+    A frame is written in slabs of a multiple of :func:`~igavox.store.slabs.slab_unit`'s
+    rows (whole chunks: each write rewrites the shards it touches) and each of those
+    computed in slabs of fewer rows where the budget needs it (their arrays copied
+    into the written slab's).
 
     Parameters
     ----------
@@ -32,7 +45,7 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
         The whole-frame estimate of the run.
     slab_rows : int, optional
         ``None``: slabs only when ``whole`` does not fit ``avail``; ``0``: never;
-        ``n > 0``: slabs of ``n`` rows, rounded up to the unit.
+        ``n > 0``: written slabs of the unit, computed in slabs of ``n`` rows.
 
     Raises
     ------
@@ -52,38 +65,106 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
         return None, whole          # (refused by the caller with the whole-frame figure)
     n = vox.grid.array_shape[slab_axis(vox.grid)]
     unit, _aligned = slab_unit(spec, slab_axis(vox.grid))
+    unit = min(unit, n)
 
-    def estimate(rows):
+    def estimate(rows, compute):
         return estimate_run_memory(vox, frames=frames, mode=mode, memory_limit=memory_limit,
-                                   dtype=dtype, store_xi=spec.store_xi, slab_rows=rows)
+                                   dtype=dtype, store_xi=spec.store_xi, slab_rows=rows,
+                                   compute_rows=compute)
     if slab_rows is not None:
-        rows = min(n, -(-int(slab_rows) // unit) * unit)
-        return rows, estimate(rows)
+        compute = max(1, min(unit, int(slab_rows)))
+        return (unit, compute), estimate(unit, compute)
     budget = min(memory_limit, avail) if mode == "batch" else avail
-    rows, est = unit, estimate(unit)
+    # the thinnest written slab, computed as thick as fits (halving), then written
+    # slabs as thick as fit with computed ones of that thickness
+    compute = unit
+    est = estimate(unit, compute)
+    while est.added > budget and compute > MIN_COMPUTE_ROWS:
+        compute = max(MIN_COMPUTE_ROWS, compute // 2)
+        est = estimate(unit, compute)
+    rows = unit
     while rows + unit < n:
-        nxt = estimate(rows + unit)
+        nxt = estimate(rows + unit, compute if compute < unit else rows + unit)
         if nxt.added > budget:
             break
         rows, est = rows + unit, nxt
-    return rows, est
+        if compute == rows - unit:
+            compute = rows
+    return (rows, compute), est
 
 
-def run_frames_slabs(vox, store, frames, pending, *, rows: int, totals: dict,
+class _Buffer:
+    """A written slab's arrays, filled from the compute slabs inside it."""
+
+    def __init__(self):
+        self.arrays: dict[str, np.ndarray] = {}
+
+    def take(self, name, shape, dtype) -> np.ndarray:
+        a = self.arrays.get(name)
+        if a is None or a.shape != shape or a.dtype != dtype:
+            self.arrays.pop(name, None)
+            a = self.arrays[name] = np.empty(shape, dtype)
+        return a
+
+
+def _written_slabs(vox, t, written, computed, rays, axis):
+    """``frame_slabs`` over compute slabs of ``computed`` rows, gathered into the written
+    slabs ``written``: yields each written :class:`Slab`, then the :class:`SlabFrame`."""
+    from ..slabs import Slab, frame_slabs, slab_rows as cut
+    parts = [p for w0, w1 in written for p in
+             ((w0 + a, w0 + b) for a, b in cut(w1 - w0, computed))]
+    if computed >= max(w1 - w0 for w0, w1 in written):
+        yield from frame_slabs(vox, t, parts, rays)
+        return
+    buf = _Buffer()
+    slabs = iter(written)
+    w0, w1 = next(slabs)
+    cur = None
+    for part in frame_slabs(vox, t, parts, rays):
+        if not isinstance(part, Slab):
+            yield part
+            continue
+        if cur is None:
+            def region(a, lo, hi, ax=axis):
+                sel = [slice(None)] * a.ndim
+                sel[ax] = slice(lo, hi)
+                return tuple(sel)
+            shape = list(part.labels.shape)
+            shape[axis] = w1 - w0
+            shape = tuple(shape)
+            cur = Slab(r0=w0, r1=w1, labels=buf.take("labels", shape, part.labels.dtype),
+                       fields={n: buf.take(n, shape, a.dtype) for n, a in part.fields.items()},
+                       xi=None if part.xi is None else buf.take("xi", shape + (3,),
+                                                                part.xi.dtype),
+                       flags=buf.take("flags", shape, part.flags.dtype))
+        lo, hi = part.r0 - w0, part.r1 - w0
+        cur.labels[region(cur.labels, lo, hi)] = part.labels
+        cur.flags[region(cur.flags, lo, hi)] = part.flags
+        for n, a in part.fields.items():
+            cur.fields[n][region(a, lo, hi)] = a
+        if part.xi is not None:
+            cur.xi[region(cur.xi, lo, hi)] = part.xi
+        if part.r1 == w1:
+            yield cur
+            cur = None
+            w0, w1 = next(slabs, (None, None))
+
+
+def run_frames_slabs(vox, store, frames, pending, *, rows: tuple[int, int], totals: dict,
                      progress=None, resumed: int = 0) -> int:
-    """Voxelize and write the ``pending`` stored frames in slabs of ``rows`` rows; returns
-    how many were written."""
+    """Voxelize and write the ``pending`` stored frames, written in slabs of ``rows[0]``
+    rows computed in slabs of ``rows[1]``; returns how many were written."""
     from ...store.slabs import SlabWriter
     from ..rays.cpu import CpuRays
-    from ..slabs import Slab, frame_slabs, slab_axis, slab_rows as cut
+    from ..slabs import Slab, slab_axis, slab_rows as cut
     axis = slab_axis(vox.grid)
-    plan = cut(vox.grid.array_shape[axis], rows)
+    written = cut(vox.grid.array_shape[axis], rows[0])
     rays = CpuRays(vox)                # the slabs' buffers, kept from frame to frame
     done = 0
     t_start = work_clock()
     for i in pending:
         writer = SlabWriter(store, i, axis)
-        for part in frame_slabs(vox, frames[i], plan, rays):
+        for part in _written_slabs(vox, frames[i], written, rows[1], rays, axis):
             if isinstance(part, Slab):
                 writer.write(part.r0, part.r1, part.labels, part.fields, xi=part.xi,
                              flags=part.flags if store.spec.store_flags else None)
