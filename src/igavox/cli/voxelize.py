@@ -40,6 +40,10 @@ def add_parser(sub) -> None:
     p.add_argument("--memory-limit", default=None, metavar="SIZE",
                    help="memory for frames in flight in batch mode (e.g. 500MB, 512M, 4G, "
                    "2GiB or bytes; default 2G)")
+    p.add_argument("--slab-rows", type=int, default=None, metavar="N",
+                   help="compute each frame in slabs of N rows of rays (0: never; default: "
+                   "only when a whole frame does not fit the memory, the thickness from "
+                   "--memory-limit); bit-identical either way")
     p.add_argument("--time-unit", default=None, metavar="UNIT",
                    help="unit of the model's frame times (s, ms, ...) when its file does "
                    "not say; recorded in the store (OME axes, exports, viewer)")
@@ -96,6 +100,14 @@ def _store_layout(args) -> dict:
     if args.shards is not None:
         out["shards"] = args.shards
     return out
+
+
+def _slab_rows(n: int | None) -> int | None:
+    from ..errors import IgavoxError
+    if n is not None and n < 0:
+        raise IgavoxError(f"--slab-rows {n}: expected 0 (no slabs) or a positive number "
+                          "of rows")
+    return n
 
 
 def parse_bytes(text: str) -> int:
@@ -190,7 +202,8 @@ def run(args) -> int:
                           progress=Progress(args.quiet), dask=args.dask,
                           loader=(functools.partial(load_recorded, source) if args.dask
                                   else None), source=source,
-                          backend=args.backend, store_layout=_store_layout(args))
+                          backend=args.backend, store_layout=_store_layout(args),
+                          slab_rows=_slab_rows(args.slab_rows))
     g = report.grid
     if report.how == "kept":
         print(f"{report.store}: --overwrite: the store has the same settings, so it is "
