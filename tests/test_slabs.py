@@ -68,16 +68,19 @@ def assert_same_bytes(a, b) -> None:
 
 LAYOUTS = {
     # sharded bricks of 8: slabs of whole chunks, computed in thinner ones, with xi
-    "sharded": (dict(shards="frame", chunks=8, levels=3), True, "float32", 3),
+    "sharded": (dict(shards="frame", chunks=8, levels=3), True, "float32", 3, "z"),
     # one chunk a frame: slabs of the pyramid's 4 rows, chunks rewritten in part
-    "one-chunk": (dict(shards="auto", chunks=128, levels=3), False, "float16", 4),
+    "one-chunk": (dict(shards="auto", chunks=128, levels=3), False, "float16", 4, "z"),
+    # rays along x: slabs cut the array's first axis (z)
+    "rays-along-x": (dict(shards="frame", chunks=16, levels=2), False, "float32", 5, "x"),
 }
 
 
 @pytest.mark.parametrize("case", sorted(LAYOUTS))
 def test_slabbed_run_is_bit_identical_to_whole_frames(tmp_path, heart, case):
-    layout, xi, dtype, rows = LAYOUTS[case]
-    opt = VoxelizeOptions(resolution=RES, store_xi=xi)
+    from igavox.voxelize.slabs import slab_axis
+    layout, xi, dtype, rows, ray_axis = LAYOUTS[case]
+    opt = VoxelizeOptions(resolution=RES, store_xi=xi, ray_axis=ray_axis)
     paths = {}
     for name, slab in (("whole", 0), ("slabs", rows)):
         paths[name] = str(tmp_path / f"{name}.zarr")
@@ -85,7 +88,9 @@ def test_slabbed_run_is_bit_identical_to_whole_frames(tmp_path, heart, case):
                          store_layout=layout, slab_rows=slab)
         assert r.frames_written == 2
         assert (r.memory["slab_rows"] is None) == (slab == 0)
-    n = VoxelStore.open(paths["whole"]).spec.grid.array_shape[1]
+    g = VoxelStore.open(paths["whole"]).spec.grid
+    n = g.array_shape[slab_axis(g)]
+    assert slab_axis(g) == (1 if ray_axis == "z" else 0)
     written, computed = run_voxelize(heart, str(tmp_path / "again.zarr"), options=opt,
                                      frames=[0], dtype=dtype, store_layout=layout,
                                      slab_rows=rows).memory["slab_rows"]
@@ -215,6 +220,37 @@ def test_kill9_between_two_slabs_leaves_the_frame_undone_and_resumes(tmp_path):
     assert_same_bytes(ref, out)
     chk = subprocess.run(_cmd("check", out), capture_output=True, text=True, timeout=300)
     assert chk.returncode == 0, chk.stdout + chk.stderr
+
+
+# ------------------------------------------------------------ no compile mid-run
+_SLAB_PATHS = """
+import json, sys, tempfile
+from igavox.cli import main
+from igavox.warmup import signatures
+tmp = tempfile.mkdtemp()
+for i, (model, extra) in enumerate([
+        ("demo:heart", ["--store-xi", "--dtype", "float16", "--shards", "frame",
+                        "--chunks", "8", "--levels", "2"]),
+        ("demo:twisted_bar", ["--ray-axis", "x"]),
+        ("demo:cube", ["--field", "height", "--levels", "3"])]):
+    assert main(["voxelize", model, "-r", "20", "--frames", "0:2", "--quiet", "-o",
+                 f"{tmp}/s{i}.zarr", "--slab-rows", "3", *extra]) == 0
+json.dump(signatures(), sys.stdout)
+"""
+
+
+def test_the_slab_path_compiles_no_unlisted_signature():
+    import json
+    from igavox.warmup import SIGNATURES_FILE
+    with open(SIGNATURES_FILE) as fh:
+        listed = json.load(fh)
+    out = subprocess.run([sys.executable, "-c", _SLAB_PATHS], capture_output=True, text=True,
+                         timeout=1200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    held = json.loads(out.stdout.strip().splitlines()[-1])
+    assert "igavox.voxelize.rays.invert.invert_rays" in held
+    extra = {k: sorted(set(v) - set(listed.get(k, []))) for k, v in held.items()}
+    assert not {k: v for k, v in extra.items() if v}
 
 
 # ------------------------------------------------------------ planning
