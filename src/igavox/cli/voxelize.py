@@ -241,6 +241,10 @@ def run(args) -> int:
         print(f"dask ({d['cluster']}, {d['address']}): {len(d['workers'])} workers wrote "
               f"frames ({', '.join(f'{w} {n}' for w, n in sorted(d['workers'].items()))}); "
               f"setup once per worker {min(setup, default=0):.2f}-{max(setup, default=0):.2f} s")
+    slabs = (report.memory or {}).get("slab_rows")
+    if slabs and report.frames_written:
+        print(f"frames in slabs: written {slabs[0]} rows at a time, computed {slabs[1]} "
+              "(a whole frame does not fit the memory, or --slab-rows)")
     if report.frames_written:
         print(f"backend: {report.backend}")
         print(format_table(report))
