@@ -10,6 +10,7 @@ frame; and how the slabs are planned from the memory budget.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -293,3 +294,38 @@ def test_slabs_refused_where_a_slab_would_round_differently(heart):
     # not forced: the whole-frame estimate stands (and the run refuses on it)
     rows, est, whole = _plan(heart, avail=10, interp="shepard")
     assert rows is None and est is whole
+
+
+# ------------------------------------------------------------ the estimate, measured
+_MEASURE = """
+import json, sys, tempfile, os
+from igavox.demos import build
+from igavox.voxelize.options import VoxelizeOptions
+from igavox.voxelize.jobs.run import run_voxelize
+m = build("heart")
+open("/proc/self/clear_refs", "w").write("5")     # reset the peak RSS (VmHWM) to now
+rep = run_voxelize(m, os.path.join(tempfile.mkdtemp(), "s.zarr"),
+                   options=VoxelizeOptions(resolution=128), frames=[0, 1],
+                   store_layout={"shards": "frame", "chunks": 32}, slab_rows=int(sys.argv[1]))
+hwm = [int(x.split()[1]) * 1024 for x in open("/proc/self/status") if x.startswith("VmHWM")]
+print(json.dumps({"estimate": rep.memory, "peak": hwm[0]}))
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/clear_refs"), reason="needs Linux's VmHWM")
+def test_the_slab_estimate_bounds_the_measured_peak():
+    runs = {}
+    for rows in (0, 16):
+        p = subprocess.run([sys.executable, "-c", _MEASURE, str(rows)], capture_output=True,
+                           text=True, timeout=600)
+        assert p.returncode == 0, p.stderr
+        runs[rows] = json.loads(p.stdout)
+    whole, slab = runs[0], runs[16]
+    assert slab["estimate"]["slab_rows"] == [32, 16]
+    est = slab["estimate"]
+    measured = slab["peak"] - est["base"]
+    assert est["peak"] >= slab["peak"]               # an upper bound ...
+    assert est["added"] <= 4.0 * measured            # ... within a sane factor
+    # slabs hold less than whole frames, by the estimate and by the measure
+    assert est["added"] < whole["estimate"]["added"]
+    assert slab["peak"] < whole["peak"]
