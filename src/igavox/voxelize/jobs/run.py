@@ -183,7 +183,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     slab_rows : int, optional
         Frames in slabs (:mod:`igavox.voxelize.jobs.slabbed`): ``None`` when a whole
         frame does not fit the memory available (the thickness from the budget),
-        ``0`` never, ``n`` in slabs of ``n`` rows (rounded up to the slabs' unit).
+        ``0`` never, ``n`` in slabs of ``n`` rows (see
+        :func:`~igavox.voxelize.jobs.slabbed.plan_slabs`).
         Bit-identical to a run without slabs.
 
     Returns

@@ -45,7 +45,8 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
         The whole-frame estimate of the run.
     slab_rows : int, optional
         ``None``: slabs only when ``whole`` does not fit ``avail``; ``0``: never;
-        ``n > 0``: written slabs of the unit, computed in slabs of ``n`` rows.
+        ``n > 0``: slabs of ``n`` rows rounded up to the unit, or below the unit,
+        written slabs of the unit computed in slabs of ``n`` rows.
 
     Raises
     ------
@@ -72,8 +73,10 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
                                    dtype=dtype, store_xi=spec.store_xi, slab_rows=rows,
                                    compute_rows=compute)
     if slab_rows is not None:
-        compute = max(1, min(unit, int(slab_rows)))
-        return (unit, compute), estimate(unit, compute)
+        if slab_rows >= unit:
+            rows = min(n, -(-int(slab_rows) // unit) * unit)
+            return (rows, rows), estimate(rows, rows)
+        return (unit, int(slab_rows)), estimate(unit, int(slab_rows))
     budget = min(memory_limit, avail) if mode == "batch" else avail
     # the thinnest written slab, computed as thick as fits (halving), then written
     # slabs as thick as fit with computed ones of that thickness
