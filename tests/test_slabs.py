@@ -288,6 +288,17 @@ def test_slabs_only_where_a_whole_frame_does_not_fit(heart):
     assert thin[0] * thin[1] <= written * computed and thin_est.added <= est.added
 
 
+def test_batch_mode_slabs_a_frame_over_the_memory_limit(heart):
+    _, _, one = _plan(heart, avail=10**12, mode="sequential")
+    grid = one.frame + one.voxels + one.write
+    # plenty available, but one frame's buffers over --memory-limit: slabs within it
+    rows, est, _ = _plan(heart, avail=10**12, limit=0.5 * grid)
+    assert rows is not None and est.frame + est.voxels + est.write <= 0.5 * grid
+    assert _plan(heart, avail=10**12, limit=1.01 * grid)[0] is None
+    # --memory-limit is batch mode's: a sequential run fits what is available
+    assert _plan(heart, avail=10**12, limit=0.5 * grid, mode="sequential")[0] is None
+
+
 def test_slabs_refused_where_a_slab_would_round_differently(heart):
     with pytest.raises(IgavoxError, match="--interp shepard computes voxel centres"):
         _plan(heart, avail=10**12, slab_rows=8, interp="shepard")

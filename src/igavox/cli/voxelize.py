@@ -42,8 +42,8 @@ def add_parser(sub) -> None:
                    "2GiB or bytes; default 2G)")
     p.add_argument("--slab-rows", type=int, default=None, metavar="N",
                    help="compute each frame in slabs of N rows of rays (0: never; default: "
-                   "only when a whole frame does not fit the memory, the thickness from "
-                   "--memory-limit); bit-identical either way")
+                   "when a whole frame does not fit the memory or, in batch mode, "
+                   "--memory-limit; as thick as fit); bit-identical either way")
     p.add_argument("--time-unit", default=None, metavar="UNIT",
                    help="unit of the model's frame times (s, ms, ...) when its file does "
                    "not say; recorded in the store (OME axes, exports, viewer)")
@@ -244,7 +244,7 @@ def run(args) -> int:
     slabs = (report.memory or {}).get("slab_rows")
     if slabs and report.frames_written:
         print(f"frames in slabs: written {slabs[0]} rows at a time, computed {slabs[1]} "
-              "(a whole frame does not fit the memory, or --slab-rows)")
+              "(a whole frame does not fit the memory or --memory-limit, or --slab-rows)")
     if report.frames_written:
         print(f"backend: {report.backend}")
         print(format_table(report))

@@ -1,12 +1,12 @@
 """A run whose frames are too large to hold whole: each frame in slabs (the ``voxelize`` job).
 
 :func:`plan_slabs` decides, before anything is created, whether a run's frames
-are computed in slabs and how thick: only when the whole-frame estimate
-(:func:`~.memory.estimate_run_memory`) exceeds the memory available, or when
-the caller forces a thickness.  The thickness is then the largest multiple of
-:func:`~igavox.store.slabs.slab_unit`'s rows whose estimate fits the budget:
-``--memory-limit`` in batch mode (at most what is available), what is
-available in sequential mode.  :func:`run_frames_slabs` voxelizes and writes
+are computed in slabs and how thick: when the whole-frame run
+(:func:`~.memory.estimate_run_memory`) does not fit the memory available, in
+batch mode also when one whole frame's buffers exceed ``--memory-limit``, or
+when the caller forces a thickness.  The thickness is then the largest
+multiple of :func:`~igavox.store.slabs.slab_unit`'s rows whose estimate fits
+both.  :func:`run_frames_slabs` voxelizes and writes
 the pending frames, each slab by slab, one frame at a time, and commits each
 frame after its last slab.
 """
@@ -31,6 +31,11 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
                ) -> tuple[tuple[int, int] | None, object]:
     """``((written rows, computed rows) or None, the run's estimate)``.
 
+    Slabs when the whole-frame run does not fit what is available, or in batch mode
+    when one whole frame's grid bytes (:func:`_grid_bytes`) exceed ``memory_limit``;
+    then as thick as fit both (the thinnest where none does: the caller refuses
+    what does not fit ``avail``).
+
     A frame is written in slabs of a multiple of :func:`~igavox.store.slabs.slab_unit`'s
     rows (whole chunks: each write rewrites the shards it touches) and each of those
     computed in slabs of fewer rows where the budget needs it (their arrays copied
@@ -44,7 +49,7 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
     whole : MemoryEstimate
         The whole-frame estimate of the run.
     slab_rows : int, optional
-        ``None``: slabs only when ``whole`` does not fit ``avail``; ``0``: never;
+        ``None``: slabs where needed (above); ``0``: never;
         ``n > 0``: slabs of ``n`` rows rounded up to the unit, or below the unit,
         written slabs of the unit computed in slabs of ``n`` rows.
 
@@ -57,7 +62,19 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
     from ...store.slabs import slab_unit
     from ..slabs import can_slab, slab_axis
     from .memory import estimate_run_memory
-    if slab_rows == 0 or (slab_rows is None and (avail is None or whole.added <= avail)):
+
+    def estimate(rows=None, compute=None, m=mode):
+        return estimate_run_memory(vox, frames=frames, mode=m, memory_limit=memory_limit,
+                                   dtype=dtype, store_xi=spec.store_xi, overlap=False,
+                                   slab_rows=rows, compute_rows=compute)
+
+    def fits(e) -> bool:
+        return ((avail is None or e.added <= avail)
+                and (mode != "batch" or _grid_bytes(e) <= memory_limit))
+    if slab_rows == 0:
+        return None, whole
+    if slab_rows is None and (avail is None or whole.added <= avail) and (
+            mode != "batch" or _grid_bytes(estimate(m="sequential")) <= memory_limit):
         return None, whole
     why = "--dask runs whole frames on its workers" if dask is not None else can_slab(vox)
     if why is not None:
@@ -67,33 +84,33 @@ def plan_slabs(vox, spec, *, frames, mode: str, memory_limit: float, dtype: str,
     n = vox.grid.array_shape[slab_axis(vox.grid)]
     unit, _aligned = slab_unit(spec, slab_axis(vox.grid))
     unit = min(unit, n)
-
-    def estimate(rows, compute):
-        return estimate_run_memory(vox, frames=frames, mode=mode, memory_limit=memory_limit,
-                                   dtype=dtype, store_xi=spec.store_xi, slab_rows=rows,
-                                   compute_rows=compute)
     if slab_rows is not None:
         if slab_rows >= unit:
             rows = min(n, -(-int(slab_rows) // unit) * unit)
             return (rows, rows), estimate(rows, rows)
         return (unit, int(slab_rows)), estimate(unit, int(slab_rows))
-    budget = min(memory_limit, avail) if mode == "batch" else avail
     # the thinnest written slab, computed as thick as fits (halving), then written
     # slabs as thick as fit with computed ones of that thickness
     compute = unit
     est = estimate(unit, compute)
-    while est.added > budget and compute > MIN_COMPUTE_ROWS:
+    while not fits(est) and compute > MIN_COMPUTE_ROWS:
         compute = max(MIN_COMPUTE_ROWS, compute // 2)
         est = estimate(unit, compute)
     rows = unit
     while rows + unit < n:
         nxt = estimate(rows + unit, compute if compute < unit else rows + unit)
-        if nxt.added > budget:
+        if not fits(nxt):
             break
         rows, est = rows + unit, nxt
         if compute == rows - unit:
             compute = rows
     return (rows, compute), est
+
+
+def _grid_bytes(e) -> int:
+    """What an estimate books for the grid (what ``--memory-limit`` bounds): the frames'
+    or slab's dense outputs, the per-voxel buffers and the store write."""
+    return e.frames_in_flight * e.frame + e.voxels + e.write
 
 
 class _Buffer:
