@@ -178,7 +178,8 @@ class SlabWriter:
                 store._array(name)[(i,) + _region(ax, r0, r1)] = a
                 for lev, c in enumerate(coarse[name], start=1):
                     lo = r0 >> lev
-                    store._array(level_path(name, lev))[(i,) + _region(ax, lo, lo + c.shape[ax])] = c
+                    sel = (i,) + _region(ax, lo, lo + c.shape[ax])
+                    store._array(level_path(name, lev))[sel] = c
             if s.store_xi:
                 store._array("xi")[(i,) + _region(ax, r0, r1, 4)] = np.asarray(xi, np.float32)
             if s.store_flags:
