@@ -169,8 +169,8 @@ def _inside_voxels(vox, frames) -> int:
 
 
 #: a slab holds at most this many times its share (by thickness) of the inside voxels: a
-#: ball's middle slab holds 1.5 times its share; the heart's measured 1.2-1.4 (see
-#: docs/store.md, "Big grids")
+#: ball's middle slab holds 1.5 times its share; the heart's fullest slab at 512R holds
+#: 1.08 times its share in slabs of 128 rows, 1.47-1.48 in slabs of 4-8 rows
 SLAB_PEAK = 2.0
 #: bytes of a stored (compressed) float32 field per inside voxel at most: a slab's write
 #: reads the shard it rewrites and writes it anew (measured about 2 on the heart)
