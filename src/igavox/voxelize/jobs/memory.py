@@ -173,7 +173,8 @@ def _inside_voxels(vox, frames) -> int:
 #: 1.08 times its share in slabs of 128 rows, 1.47-1.48 in slabs of 4-8 rows
 SLAB_PEAK = 2.0
 #: bytes of a stored (compressed) float32 field per inside voxel at most: a slab's write
-#: reads the shard it rewrites and writes it anew (measured about 2 on the heart)
+#: reads the shard it rewrites and writes it anew (the heart: 1.9-2.3 at 512R, 1.9-2.7 at
+#: 1024R)
 _SHARD_BYTES_PER_INSIDE = 3
 
 
