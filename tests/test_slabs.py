@@ -67,27 +67,34 @@ def assert_same_bytes(a, b) -> None:
 
 
 LAYOUTS = {
-    # sharded bricks of 8: slabs of whole chunks, computed in thinner ones, with xi
-    "sharded": (dict(shards="frame", chunks=8, levels=3), True, "float32", 3, "z"),
-    # one chunk a frame: slabs of the pyramid's 4 rows, chunks rewritten in part
-    "one-chunk": (dict(shards="auto", chunks=128, levels=3), False, "float16", 4, "z"),
+    # sharded bricks of 8: slabs of whole chunks, computed in thinner ones, with xi; the
+    # writes beside the compute (the memory allows two slabs)
+    "sharded": (dict(shards="frame", chunks=8, levels=3), True, "float32", 3, "z", None),
+    # one chunk a frame: slabs of the pyramid's 4 rows, chunks rewritten in part; batch
+    # mode with 1 MB of --memory-limit: one slab at a time
+    "one-chunk": (dict(shards="auto", chunks=128, levels=3), False, "float16", 4, "z", 1e6),
     # rays along x: slabs cut the array's first axis (z)
-    "rays-along-x": (dict(shards="frame", chunks=16, levels=2), False, "float32", 5, "x"),
+    "rays-along-x": (dict(shards="frame", chunks=16, levels=2), False, "float32", 5, "x",
+                     1e6),
 }
 
 
 @pytest.mark.parametrize("case", sorted(LAYOUTS))
 def test_slabbed_run_is_bit_identical_to_whole_frames(tmp_path, heart, case):
     from igavox.voxelize.slabs import slab_axis
-    layout, xi, dtype, rows, ray_axis = LAYOUTS[case]
+    layout, xi, dtype, rows, ray_axis, limit = LAYOUTS[case]
     opt = VoxelizeOptions(resolution=RES, store_xi=xi, ray_axis=ray_axis)
+    mode = dict(mode="sequential") if limit is None else dict(mode="batch",
+                                                              memory_limit=limit)
     paths = {}
     for name, slab in (("whole", 0), ("slabs", rows)):
         paths[name] = str(tmp_path / f"{name}.zarr")
         r = run_voxelize(heart, paths[name], options=opt, frames=[0, 3], dtype=dtype,
-                         store_layout=layout, slab_rows=slab)
+                         store_layout=layout, slab_rows=slab, **mode)
         assert r.frames_written == 2
         assert (r.memory["slab_rows"] is None) == (slab == 0)
+        if slab:
+            assert r.memory["slab_overlap"] == (limit is None) == r.overlapped
     g = VoxelStore.open(paths["whole"]).spec.grid
     n = g.array_shape[slab_axis(g)]
     assert slab_axis(g) == (1 if ray_axis == "z" else 0)
@@ -279,12 +286,18 @@ def test_slabs_only_where_a_whole_frame_does_not_fit(heart):
     assert rows is None and est is whole
     assert _plan(heart, avail=10, slab_rows=0)[0] is None
     rows, est, whole = _plan(heart, avail=whole.added - 1, limit=0.5 * whole.added)
-    written, computed = rows
+    written, computed, overlap = rows
     assert written % 8 == 0 and computed <= written
-    assert est.added < whole.added
-    # the budget is --memory-limit in batch mode: a lower one, thinner slabs
+    assert est.added < whole.added and est.frames_in_flight == (2 if overlap else 1)
+    assert est.frames_in_flight * est.frame + est.voxels + est.write <= 0.5 * whole.added
+    # the budget is --memory-limit in batch mode: a lower one, thinner slabs (and the
+    # writes beside the compute only where two slabs fit)
     thin, thin_est, _ = _plan(heart, avail=whole.added - 1, limit=0.05 * whole.added)
-    assert thin[0] * thin[1] <= written * computed and thin_est.added <= est.added
+    assert thin.rows * thin.compute <= written * computed
+    assert thin_est.added <= est.added and (overlap or not thin.overlap)
+    # plenty of room: two slabs, the writes beside the compute
+    assert _plan(heart, avail=10**12, slab_rows=8)[0].overlap
+    assert not _plan(heart, avail=10**12, limit=1e6, slab_rows=8)[0].overlap
 
 
 def test_batch_mode_slabs_a_frame_over_the_memory_limit(heart):

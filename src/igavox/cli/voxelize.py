@@ -243,8 +243,11 @@ def run(args) -> int:
               f"setup once per worker {min(setup, default=0):.2f}-{max(setup, default=0):.2f} s")
     slabs = (report.memory or {}).get("slab_rows")
     if slabs and report.frames_written:
-        print(f"frames in slabs: written {slabs[0]} rows at a time, computed {slabs[1]} "
-              "(a whole frame does not fit the memory or --memory-limit, or --slab-rows)")
+        beside = ("each written beside the next one's compute"
+                  if report.memory.get("slab_overlap") else "one at a time")
+        print(f"frames in slabs: written {slabs[0]} rows at a time, computed {slabs[1]}, "
+              f"{beside} (a whole frame does not fit the memory or --memory-limit, or "
+              "--slab-rows)")
     if report.frames_written:
         print(f"backend: {report.backend}")
         print(format_table(report))

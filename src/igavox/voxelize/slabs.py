@@ -103,11 +103,11 @@ class _SlabGrid:
 
 class _SlabVoxelizer:
     """A :class:`~.voxelizer.Voxelizer` seen through one slab's grid (what
-    :class:`~.rays.cpu.CpuRays` reads of it)."""
+    :class:`~.rays.cpu.CpuRays` reads of it): outputs reused ``in_flight`` slabs later."""
 
-    def __init__(self, vox, grid):
+    def __init__(self, vox, grid, in_flight: int = 1):
         self._vox, self.grid = vox, grid
-        self.reuse_outputs, self.in_flight = True, 1   # a slab is written before the next
+        self.reuse_outputs, self.in_flight = True, in_flight
 
     def __getattr__(self, name):
         return getattr(self._vox, name)
@@ -126,7 +126,7 @@ def _merge_pairs(pairs: dict, rows: np.ndarray) -> None:
         pairs[(p, q)] = pairs.get((p, q), 0) + n
 
 
-def frame_slabs(vox, t: int, rows: list[tuple[int, int]], rays=None
+def frame_slabs(vox, t: int, rows: list[tuple[int, int]], rays=None, *, in_flight: int = 1
                 ) -> Iterator[Slab | SlabFrame]:
     """Voxelize frame ``t`` of ``vox`` slab by slab.
 
@@ -140,6 +140,9 @@ def frame_slabs(vox, t: int, rows: list[tuple[int, int]], rays=None
     rays : CpuRays, optional
         The slabs' ray stages, kept across frames for their buffers (a fresh
         one by default).
+    in_flight : int
+        Slabs alive at once: a slab's arrays are overwritten ``in_flight`` slabs
+        later (2: one written while the next is computed).
 
     Yields
     ------
@@ -176,12 +179,14 @@ def frame_slabs(vox, t: int, rows: list[tuple[int, int]], rays=None
     for r0, r1 in rows:
         a0 = clock()
         sg = _SlabGrid(g, r0, r1, origins)
-        rays.vox = _SlabVoxelizer(vox, sg)
+        rays.vox = _SlabVoxelizer(vox, sg, in_flight)
         rays.layout = RayLayout.of(sg.sub, o.inversion_tolerance)._replace(tol=tol)
         scr = _slice_crossings(cr, r0 * n_b, r1 * n_b)
         n = (r1 - r0) * n_b * g.shape[g.axis]
         if any(a.size != n for a in rays._labels.values()):
-            rays._labels.clear()          # a slab of another thickness (the last one)
+            # a slab of another thickness (the last one): new buffers (one being written
+            # keeps its own alive)
+            rays._labels.clear()
         rays.allocate()
         timings["allocation"] += clock() - a0
         out = rays.run(t, pts, bez, nets, net_ptr, scr, clock)

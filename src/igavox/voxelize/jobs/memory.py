@@ -180,8 +180,8 @@ _SHARD_BYTES_PER_INSIDE = 3
 
 def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: str,
                         store_xi: bool, overlap: bool = True,
-                        slab_rows: int | None = None,
-                        compute_rows: int | None = None) -> MemoryEstimate:
+                        slab_rows: int | None = None, compute_rows: int | None = None,
+                        slab_overlap: bool = False) -> MemoryEstimate:
     """Peak memory of voxelizing ``frames`` with the :class:`Voxelizer` ``vox``.
 
     Parameters
@@ -202,6 +202,9 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
         ``compute_rows`` (default: as many; :mod:`igavox.voxelize.slabs`): one slab's
         dense outputs and one compute slab's buffers are alive at once, with the
         whole frame's crossings and the shard a slab's write rewrites.
+    slab_overlap : bool
+        With ``slab_rows``: one written slab is written while the next is computed (two
+        slabs' dense outputs alive).
 
     Returns
     -------
@@ -215,7 +218,7 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     frame = frame_bytes(g, P, store_xi, L)
     if slab_rows:
         return _slab_estimate(vox, frames, slab_rows, compute_rows or slab_rows, dtype,
-                              store_xi, frame)
+                              store_xi, frame, 2 if slab_overlap else 1)
     if mode == "batch" and len(frames) > 1:
         # queued frames + the one being written + the one being computed (fresh arrays),
         # and the voxelizer's own labels buffer
@@ -247,9 +250,10 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
 
 
 def _slab_estimate(vox, frames, rows: int, compute: int, dtype: str, store_xi: bool,
-                   frame: int) -> MemoryEstimate:
+                   frame: int, in_flight: int = 1) -> MemoryEstimate:
     """:func:`estimate_run_memory` of a run written in slabs of ``rows`` rows computed in
-    slabs of ``compute`` rows (one frame, one slab of each alive at a time)."""
+    slabs of ``compute`` rows (one frame, ``in_flight`` written slabs and one compute
+    slab alive at a time)."""
     from ..slabs import slab_axis
     g = vox.grid
     N = math.prod(g.array_shape)
@@ -276,6 +280,6 @@ def _slab_estimate(vox, frames, rows: int, compute: int, dtype: str, store_xi: b
              + 3 * largest + 2 * _SHARD_BYTES_PER_INSIDE * V)
     coeffs = sum(b.n_elements * math.prod(b.net_shape) for b in vox.mesh.blocks)
     model = 4 * coeffs * (4 + vox.field_inputs.n_cp_columns) * 8
-    return MemoryEstimate(base=current_rss(), fixed=_FIXED, frames_in_flight=1,
+    return MemoryEstimate(base=current_rss(), fixed=_FIXED, frames_in_flight=in_flight,
                           frame=int(math.ceil(frame * share)), voxels=voxels, write=write,
                           model=model, inside_voxels=V, grid_voxels=N)

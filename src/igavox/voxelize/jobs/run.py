@@ -358,7 +358,7 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                                                progress=progress, resumed=resumed,
                                                started=started)
         elif slabs:
-            done = run_frames_slabs(vox, store, frames, pending, rows=slabs, totals=totals,
+            done = run_frames_slabs(vox, store, frames, pending, plan=slabs, totals=totals,
                                     progress=progress, resumed=resumed)
         else:
             depth = batch_depth(frame_bytes(vox.grid, len(vox.plans), options.store_xi),
@@ -396,9 +396,11 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                      frames_resumed=resumed, seconds_per_phase=totals,
                      stats=store_totals(store), grid=vox.grid.to_dict(), how=store.how,
                      memory={**est.to_dict(), "available": avail, "limit": limit_name,
-                             "slab_rows": slabs},
+                             "slab_rows": slabs and [slabs.rows, slabs.compute],
+                             "slab_overlap": bool(slabs and slabs.overlap)},
                      dask=dask_info, backend=vox.backend_name, wall_seconds=wall,
-                     overlapped=overlap and done > 1 and not slabs, hidden_seconds=hidden)
+                     overlapped=(slabs.overlap if slabs else overlap and done > 1),
+                     hidden_seconds=hidden)
 
 
 def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progress,
