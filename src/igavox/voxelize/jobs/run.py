@@ -181,11 +181,11 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         exact values; default: a built-in demo's recipe, else nothing.  Not
         compared on resume.
     slab_rows : int, optional
-        Frames in slabs (:mod:`igavox.voxelize.jobs.slabbed`): ``None`` when a whole
-        frame does not fit the memory available (the thickness from the budget),
-        ``0`` never, ``n`` in slabs of ``n`` rows (see
-        :func:`~igavox.voxelize.jobs.slabbed.plan_slabs`).
-        Bit-identical to a run without slabs.
+        Frames in slabs of rays (:mod:`igavox.voxelize.jobs.slabbed`): ``None``
+        where a whole frame does not fit the memory available or, in batch mode,
+        ``memory_limit`` (as thick as fit), ``0`` never, ``n`` in slabs of ``n`` rows
+        (see :func:`~igavox.voxelize.jobs.slabbed.plan_slabs`).  Bit-identical to a
+        run without slabs.
 
     Returns
     -------
@@ -399,7 +399,8 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                              "slab_rows": slabs and [slabs.rows, slabs.compute],
                              "slab_overlap": bool(slabs and slabs.overlap)},
                      dask=dask_info, backend=vox.backend_name, wall_seconds=wall,
-                     overlapped=(slabs.overlap if slabs else overlap and done > 1),
+                     overlapped=(slabs.overlap and done > 0 if slabs
+                                 else overlap and done > 1),
                      hidden_seconds=hidden)
 
 
