@@ -108,6 +108,31 @@ def test_slabbed_run_is_bit_identical_to_whole_frames(tmp_path, heart, case):
             paths["whole"]).frame_identity(1)
 
 
+def _overlapping_cubes():
+    """Three trilinear cubes that overlap pairwise (two frames)."""
+    import igavox
+    k = np.array([0, 0, 1, 1.0])
+    g = np.stack(np.meshgrid(*3 * [np.linspace(0, 1, 2)], indexing="ij"), -1)
+    cps = [np.stack([g, 1.1 * g]), np.stack([g + 0.4, 1.1 * g + 0.5]),
+           np.stack([0.8 * g + [0.1, 0.7, 0.1], 0.8 * g + [0.1, 0.8, 0.2]])]
+    return igavox.from_arrays(
+        patches=[{"degrees": (1, 1, 1), "knots": (k, k, k)}] * 3, control_points=cps,
+        fields={"t": {"values": [c[..., 0] for c in cps], "kind": "scalar"}})
+
+
+def test_overlapping_patches_are_counted_across_slabs_as_in_one_frame(tmp_path):
+    m = _overlapping_cubes()
+    opt = VoxelizeOptions(resolution=24)
+    layout = dict(shards="frame", chunks=8, levels=2)
+    a, b = str(tmp_path / "whole.zarr"), str(tmp_path / "slabs.zarr")
+    run_voxelize(m, a, options=opt, frames=[0, 1], store_layout=layout, slab_rows=0)
+    r = run_voxelize(m, b, options=opt, frames=[0, 1], store_layout=layout, slab_rows=3)
+    assert r.memory["slab_rows"] == [8, 3]
+    assert_same_bytes(a, b)
+    pairs = VoxelStore.open(b).attrs["frames"][0]["frame"]["overlapping_patches"]
+    assert len(pairs) == 3 and all(n > 0 for _, _, n in pairs)   # every pair, summed
+
+
 # ------------------------------------------------------------ the store's slab writer
 GRID = VoxelGrid(origin=(-1.0, 2.0, 0.5), spacing=0.25, shape=(11, 21, 13))   # (X, Y, Z)
 
