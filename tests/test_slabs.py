@@ -109,10 +109,11 @@ def test_slabbed_run_is_bit_identical_to_whole_frames(tmp_path, heart, case):
 
 
 def _overlapping_cubes():
-    """Three trilinear cubes that overlap pairwise (two frames)."""
+    """Three trilinear boxes that overlap pairwise (two frames), three times as long
+    along y as across: the slabs cut the grid's longest axis."""
     import igavox
     k = np.array([0, 0, 1, 1.0])
-    g = np.stack(np.meshgrid(*3 * [np.linspace(0, 1, 2)], indexing="ij"), -1)
+    g = np.stack(np.meshgrid(*3 * [np.linspace(0, 1, 2)], indexing="ij"), -1) * [1, 3, 1]
     cps = [np.stack([g, 1.1 * g]), np.stack([g + 0.4, 1.1 * g + 0.5]),
            np.stack([0.8 * g + [0.1, 0.7, 0.1], 0.8 * g + [0.1, 0.8, 0.2]])]
     return igavox.from_arrays(
@@ -128,9 +129,25 @@ def test_overlapping_patches_are_counted_across_slabs_as_in_one_frame(tmp_path):
     run_voxelize(m, a, options=opt, frames=[0, 1], store_layout=layout, slab_rows=0)
     r = run_voxelize(m, b, options=opt, frames=[0, 1], store_layout=layout, slab_rows=3)
     assert r.memory["slab_rows"] == [8, 3]
+    g = r.grid["shape"]
+    assert g[1] >= 2 * max(g[0], g[2])
     assert_same_bytes(a, b)
     pairs = VoxelStore.open(b).attrs["frames"][0]["frame"]["overlapping_patches"]
     assert len(pairs) == 3 and all(n > 0 for _, _, n in pairs)   # every pair, summed
+
+
+def test_slabs_across_the_longest_axis_are_bit_identical(tmp_path):
+    """The twisted bar, long along z, rays along x: the slabs cut the grid's longest side
+    and the bar's curved patch (two frames of its twist)."""
+    m = build("twisted_bar")
+    opt = VoxelizeOptions(resolution=32, ray_axis="x")
+    layout = dict(shards="frame", chunks=8, levels=2)
+    a, b = str(tmp_path / "whole.zarr"), str(tmp_path / "slabs.zarr")
+    run_voxelize(m, a, options=opt, frames=[0, 5], store_layout=layout, slab_rows=0)
+    r = run_voxelize(m, b, options=opt, frames=[0, 5], store_layout=layout, slab_rows=3)
+    g = r.grid["shape"]
+    assert g[2] > max(g[0], g[1]) and r.memory["slab_rows"] == [8, 3]
+    assert_same_bytes(a, b)
 
 
 # ------------------------------------------------------------ the store's slab writer
