@@ -150,6 +150,19 @@ def test_slabs_across_the_longest_axis_are_bit_identical(tmp_path):
     assert_same_bytes(a, b)
 
 
+def test_a_slab_takes_the_whole_grid_ray_origins_not_a_shifted_grid_s():
+    from igavox.voxelize.slabs import _SlabGrid
+    g = VoxelGrid(origin=(0.1, -0.7, 0.3), spacing=0.1, shape=(7, 40, 5))
+    full = g.ray_origins()
+    for r0 in (8, 16, 24):
+        rows = full[r0 * 7:(r0 + 8) * 7]
+        sg = _SlabGrid(g, r0, r0 + 8, full)
+        assert sg.ray_origins().tobytes() == rows.tobytes()
+        # a grid of the slab's own, origin shifted by r0 voxels, rounds otherwise
+        assert (sg.sub.ray_origins() != rows).any()
+        assert sg.n_rays == 8 * 7 and sg.array_shape == (5, 8, 7)
+
+
 # ------------------------------------------------------------ the store's slab writer
 GRID = VoxelGrid(origin=(-1.0, 2.0, 0.5), spacing=0.25, shape=(11, 21, 13))   # (X, Y, Z)
 
