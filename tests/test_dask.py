@@ -200,10 +200,10 @@ def test_a_local_cluster_gets_the_model_in_memory_not_its_loader(heart, monkeypa
     (building the heart demo costs a worker more than receiving it); a scheduler's
     workers elsewhere, a model read frame by frame and a model too large to copy per
     worker keep the loader."""
-    import igavox.voxelize.jobs.run as run
+    import igavox.voxelize.jobs.cluster_use as run
     from igavox.model import Model
-    assert run._send_model_instead("local:2", heart)
-    assert not run._send_model_instead("tcp://127.0.0.1:8786", heart)
+    assert run.send_model_instead("local:2", heart)
+    assert not run.send_model_instead("tcp://127.0.0.1:8786", heart)
 
     class Frames:                       # a frame source: each frame read when asked for
         def __init__(self, frames):
@@ -216,10 +216,10 @@ def test_a_local_cluster_gets_the_model_in_memory_not_its_loader(heart, monkeypa
             return self.frames[t]
     lazy = Model(patches=heart.patches, control_points=Frames(heart.frames),
                  times=heart.times, fields=list(heart.fields.values()), validate=False)
-    assert not run._send_model_instead("local:2", lazy)
+    assert not run.send_model_instead("local:2", lazy)
     size = heart.frames.nbytes + sum(f.values.nbytes for f in heart.fields.values())
     monkeypatch.setattr(run, "_SENT_MODEL_BYTES", size - 1)
-    assert not run._send_model_instead("local:2", heart)
+    assert not run.send_model_instead("local:2", heart)
 
 
 @pytest.mark.parametrize("after", [0.6, 1.5, 2.5, 3.5, 5.0])

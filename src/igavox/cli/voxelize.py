@@ -40,6 +40,10 @@ def add_parser(sub) -> None:
     p.add_argument("--memory-limit", default=None, metavar="SIZE",
                    help="memory for frames in flight in batch mode (e.g. 500MB, 512M, 4G, "
                    "2GiB or bytes; default 2G)")
+    p.add_argument("--slab-rows", type=int, default=None, metavar="N",
+                   help="compute each frame in slabs of N rows of rays (0: never; default: "
+                   "when a whole frame does not fit the memory or, in batch mode, "
+                   "--memory-limit; as thick as fit); bit-identical either way")
     p.add_argument("--time-unit", default=None, metavar="UNIT",
                    help="unit of the model's frame times (s, ms, ...) when its file does "
                    "not say; recorded in the store (OME axes, exports, viewer)")
@@ -96,6 +100,14 @@ def _store_layout(args) -> dict:
     if args.shards is not None:
         out["shards"] = args.shards
     return out
+
+
+def _slab_rows(n: int | None) -> int | None:
+    from ..errors import IgavoxError
+    if n is not None and n < 0:
+        raise IgavoxError(f"--slab-rows {n}: expected 0 (no slabs) or a positive number "
+                          "of rows")
+    return n
 
 
 def parse_bytes(text: str) -> int:
@@ -181,7 +193,7 @@ def run(args) -> int:
         # a demo takes seconds to build and has no input to refuse: the local cluster
         # starts first, beside it (a model read from files is read first: a bad file
         # then fails at once, not after a cluster's start and shutdown)
-        from ..voxelize.jobs.run import start_cluster_early
+        from ..voxelize.jobs.cluster_use import start_cluster_early
         cluster = start_cluster_early(args.dask, args.output, mode=args.mode,
                                       backend=args.backend, wait=args.wait)
     try:
@@ -213,7 +225,8 @@ def _voxelize(args, src, local: bool, cluster, *, options, layout, memory_limit)
                           progress=Progress(args.quiet), dask=args.dask,
                           loader=(functools.partial(load_recorded, source) if args.dask
                                   else None), source=source,
-                          backend=args.backend, store_layout=layout, cluster=cluster)
+                          backend=args.backend, store_layout=layout, cluster=cluster,
+                          slab_rows=_slab_rows(args.slab_rows))
     g = report.grid
     if report.how == "kept":
         print(f"{report.store}: --overwrite: the store has the same settings, so it is "
@@ -251,6 +264,13 @@ def _voxelize(args, src, local: bool, cluster, *, options, layout, memory_limit)
         print(f"dask ({d['cluster']}, {d['address']}): {len(d['workers'])} workers wrote "
               f"frames ({', '.join(f'{w} {n}' for w, n in sorted(d['workers'].items()))}); "
               f"setup once per worker {min(setup, default=0):.2f}-{max(setup, default=0):.2f} s")
+    slabs = (report.memory or {}).get("slab_rows")
+    if slabs and report.frames_written:
+        beside = ("each written beside the next one's compute"
+                  if report.memory.get("slab_overlap") else "one at a time")
+        print(f"frames in slabs: written {slabs[0]} rows at a time, computed {slabs[1]}, "
+              f"{beside} (a whole frame does not fit the memory or --memory-limit, or "
+              "--slab-rows)")
     if report.frames_written:
         print(f"backend: {report.backend}")
         print(format_table(report))

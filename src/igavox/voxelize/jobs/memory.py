@@ -168,8 +168,20 @@ def _inside_voxels(vox, frames) -> int:
         return N
 
 
+#: a slab holds at most this many times its share (by thickness) of the inside voxels: a
+#: ball's middle slab holds 1.5 times its share; the heart's fullest slab at 512R holds
+#: 1.08 times its share in slabs of 128 rows, 1.47-1.48 in slabs of 4-8 rows
+SLAB_PEAK = 2.0
+#: bytes of a stored (compressed) float32 field per inside voxel at most: a slab's write
+#: reads the shard it rewrites and writes it anew (the heart: 1.9-2.3 at 512R, 1.9-2.7 at
+#: 1024R)
+_SHARD_BYTES_PER_INSIDE = 3
+
+
 def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: str,
-                        store_xi: bool, overlap: bool = True) -> MemoryEstimate:
+                        store_xi: bool, overlap: bool = True,
+                        slab_rows: int | None = None, compute_rows: int | None = None,
+                        slab_overlap: bool = False) -> MemoryEstimate:
     """Peak memory of voxelizing ``frames`` with the :class:`Voxelizer` ``vox``.
 
     Parameters
@@ -185,6 +197,14 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     overlap : bool
         Sequential mode: one frame is written while the next is computed (two
         frames' outputs alive).
+    slab_rows, compute_rows : int, optional
+        Frames written in slabs of ``slab_rows`` rows, each computed in slabs of
+        ``compute_rows`` (default: as many; :mod:`igavox.voxelize.slabs`): one slab's
+        dense outputs and one compute slab's buffers are alive at once, with the
+        whole frame's crossings and the shard a slab's write rewrites.
+    slab_overlap : bool
+        With ``slab_rows``: one written slab is written while the next is computed (two
+        slabs' dense outputs alive).
 
     Returns
     -------
@@ -196,6 +216,9 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     P = len(vox.plans)
     L = np.dtype(vox.labels_dtype).itemsize
     frame = frame_bytes(g, P, store_xi, L)
+    if slab_rows:
+        return _slab_estimate(vox, frames, slab_rows, compute_rows or slab_rows, dtype,
+                              store_xi, frame, 2 if slab_overlap else 1)
     if mode == "batch" and len(frames) > 1:
         # queued frames + the one being written + the one being computed (fresh arrays),
         # and the voxelizer's own labels buffer
@@ -224,3 +247,39 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     return MemoryEstimate(base=current_rss(), fixed=_FIXED, frames_in_flight=in_flight, frame=frame,
                           voxels=voxels, write=write, model=model, inside_voxels=V,
                           grid_voxels=N)
+
+
+def _slab_estimate(vox, frames, rows: int, compute: int, dtype: str, store_xi: bool,
+                   frame: int, in_flight: int = 1) -> MemoryEstimate:
+    """:func:`estimate_run_memory` of a run written in slabs of ``rows`` rows computed in
+    slabs of ``compute`` rows (one frame, ``in_flight`` written slabs and one compute
+    slab alive at a time)."""
+    from ..slabs import slab_axis
+    g = vox.grid
+    N = math.prod(g.array_shape)
+    n_cut = g.array_shape[slab_axis(g)]
+    share = min(1.0, int(rows) / n_cut)
+    part = min(share, int(compute) / n_cut)
+    N_s = int(math.ceil(N * share))
+    N_c = int(math.ceil(N * part))
+    P = len(vox.plans)
+    L = np.dtype(vox.labels_dtype).itemsize
+    V = _inside_voxels(vox, frames)
+    V_c = int(min(N_c, SLAB_PEAK * V * part))
+    nf = vox.field_inputs.n_cp_columns
+    rays_c = int(math.ceil(g.n_rays * part))
+    # the compute slab's compact buffers as a frame's (see estimate_run_memory) and its
+    # dense outputs (copied into the written slab's); the whole frame's crossings and
+    # ray origins, the compute slab's per-ray counters
+    voxels = (int(2 * 1.25 * V_c * (8 + 4 + 24 + 1 + 8 * nf)) + g.n_rays * (16 + 8 * 48)
+              + rays_c * 56 + (int(math.ceil(frame * part)) if compute < rows else 0))
+    largest = N_s * max(12 if store_xi else 0, 4 if P else 0, L)
+    # the slab's casts and coarser levels (1/7 of it), zarr's and blosc's copies of its
+    # largest array, and the shard its write rewrites, read and written
+    write = ((P * N_s * 2 if dtype == "float16" else 0) + (P * 4 + L) * N_s // 7
+             + 3 * largest + 2 * _SHARD_BYTES_PER_INSIDE * V)
+    coeffs = sum(b.n_elements * math.prod(b.net_shape) for b in vox.mesh.blocks)
+    model = 4 * coeffs * (4 + vox.field_inputs.n_cp_columns) * 8
+    return MemoryEstimate(base=current_rss(), fixed=_FIXED, frames_in_flight=in_flight,
+                          frame=int(math.ceil(frame * share)), voxels=voxels, write=write,
+                          model=model, inside_voxels=V, grid_voxels=N)

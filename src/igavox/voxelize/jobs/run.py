@@ -23,6 +23,7 @@ from ...jit import compile_seconds, work_clock
 from ...model import model_checksum
 from ..options import PHASES, VoxelizeOptions
 from ..voxelizer import Voxelizer
+from .cluster_use import check_dask, may_have_work, send_model_instead
 
 __all__ = ["run_voxelize", "RunReport", "store_totals"]
 
@@ -133,7 +134,8 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                  progress: Callable[[int, int, float], None] | None = None,
                  dask=None, loader: Callable[[], object] | None = None,
                  backend: str = "cpu", store_layout: dict | None = None,
-                 source: dict | None = None, cluster=None) -> RunReport:
+                 source: dict | None = None, cluster=None,
+                 slab_rows: int | None = None) -> RunReport:
     """Voxelize ``frames`` of ``model`` into the store at ``path`` (resuming it).
 
     Parameters
@@ -184,7 +186,13 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
         compared on resume.
     cluster : ClusterStart, optional
         The cluster of ``dask``, started by the caller before it loaded the
-        model (:func:`start_cluster_early`); this run closes it.
+        model (:func:`~.cluster_use.start_cluster_early`); this run closes it.
+    slab_rows : int, optional
+        Frames in slabs of rays (:mod:`igavox.voxelize.jobs.slabbed`): ``None``
+        where a whole frame does not fit the memory available or, in batch mode,
+        ``memory_limit`` (as thick as fit), ``0`` never, ``n`` in slabs of ``n`` rows
+        (see :func:`~igavox.voxelize.jobs.slabbed.plan_slabs`).  Bit-identical to a
+        run without slabs.
 
     Returns
     -------
@@ -198,12 +206,12 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
     """
     if mode not in ("sequential", "batch"):
         raise IgavoxError(f"--mode must be sequential or batch, not {mode!r}")
-    _check_dask(dask, mode, backend)
+    check_dask(dask, mode, backend)
     compile_start = compile_seconds()   # numba compiles (a first run) book apart
-    if dask is not None and loader is not None and _send_model_instead(dask, model):
+    if dask is not None and loader is not None and send_model_instead(dask, model):
         loader = None
     started = cluster
-    if started is None and dask is not None and _may_have_work(path, frames, wait):
+    if started is None and dask is not None and may_have_work(path, frames, wait):
         # the cluster starts and its workers load the kernels (and the model) while
         # this process builds the grid and the tables
         from .distributed import ClusterStart
@@ -214,7 +222,7 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
                       check_memory=check_memory, progress=progress, dask=dask,
                       loader=loader, backend=backend, started=started,
                       compile_start=compile_start, store_layout=store_layout,
-                      source=source)
+                      source=source, slab_rows=slab_rows)
     except BaseException:
         if started is not None:
             started.close(stopped=True)
@@ -226,25 +234,6 @@ def run_voxelize(model, path: str, *, options: VoxelizeOptions, frames: list[int
 
 #: what a store's layout defaults to when a run names none and no store is there
 _LAYOUT_DEFAULTS = {"levels": None, "shards": "auto", "chunks": 128}
-
-
-#: a model in memory up to this size goes to a local cluster's workers as it is
-_SENT_MODEL_BYTES = 512 << 20
-
-
-def _send_model_instead(dask, model) -> bool:
-    """Whether a local cluster's workers get this process's model rather than each
-    loading it again: the heart demo takes a worker 1-1.6 s to build and 0.3-0.5 s to
-    receive (125 MB over loopback), and the workers of one machine read it while this
-    process could only wait.  Not for a model read frame by frame from its files, nor
-    for one so large that a copy per worker costs more than loading it."""
-    from .distributed import parse_dask_address
-    if parse_dask_address(dask)[0] != "local" or not isinstance(model.frames, np.ndarray):
-        return False
-    values = [f.values for f in model.fields.values()]
-    if not all(isinstance(v, np.ndarray) for v in values):
-        return False
-    return model.frames.nbytes + sum(v.nbytes for v in values) <= _SENT_MODEL_BYTES
 
 
 def _kept_layout(path, layout: dict, overwrite: bool, units: dict) -> dict:
@@ -282,68 +271,9 @@ def _source_parameter(model, source) -> dict:
     return {SOURCE_KEY: record} if record else {}
 
 
-def _check_dask(dask, mode: str, backend: str) -> None:
-    """Refuse a bad ``dask`` address, and options that do not apply to it, before any work."""
-    if dask is None:
-        return
-    from .distributed import parse_dask_address
-    parse_dask_address(dask)
-    if mode == "batch":
-        raise IgavoxError("--mode batch does not apply to --dask (each worker writes "
-                          "one frame at a time; use more workers)")
-    if backend != "cpu":
-        raise IgavoxError("--backend cuda|auto does not apply to --dask (the workers "
-                          "run the CPU kernels)")
-
-
-def start_cluster_early(dask, path, *, mode: str = "sequential", backend: str = "cpu",
-                        wait: bool = False):
-    """The local cluster of ``dask`` (``"local:N"``) started now, before the model is
-    loaded, for :func:`run_voxelize`'s ``cluster``; None for other clusters, or when
-    the store at ``path`` has nothing left to write.
-
-    Its processes start and load the kernels while this process reads the model
-    (the heart demo: 1.2-1.6 s, which the cluster's start otherwise followed).
-    """
-    from .distributed import ClusterStart, parse_dask_address
-    _check_dask(dask, mode, backend)
-    if dask is None or parse_dask_address(dask)[0] != "local":
-        return None
-    if not _may_have_work(path, None, wait):
-        return None
-    return ClusterStart(dask)
-
-
-def _may_have_work(path, frames, wait: bool) -> bool:
-    """Whether a run into ``path`` may have frames to write: not when a store there is
-    complete with as many frames (``frames`` None: with any number), or held by another
-    writer (refused at once unless ``wait``).  A quick look, before a cluster is
-    started for nothing."""
-    from ...store import VoxelStore
-    from ...store import fsio
-    from ...store.lock import StoreLockedError
-    from ...store.remote_lock import lock_for
-    if fsio.is_url(path) or not os.path.isdir(path):
-        return True       # (a URL: the lock would be written; the run itself says)
-    try:
-        if not wait:
-            try:
-                lock_for(path).acquire().release()
-            except StoreLockedError:
-                return False
-        store = VoxelStore.open(path)
-        try:
-            return not (store.complete
-                        and (frames is None or store.n_frames == len(frames)))
-        finally:
-            store.close()
-    except Exception:  # noqa: BLE001 - anything odd: the run itself says what
-        return True
-
-
 def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, wait,
          check_memory, progress, dask, loader, backend, started, compile_start,
-         store_layout=None, source=None) -> RunReport:
+         store_layout=None, source=None, slab_rows=None) -> RunReport:
     """:func:`run_voxelize` once its options are checked (and the cluster is starting)."""
     from ...version import __version__
     from ...store import FieldSpec, StoreSpec, VoxelStore, labels_dtype_for
@@ -383,6 +313,10 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
         overlap = False
         est = estimate_run_memory(vox, frames=frames, mode=mode, memory_limit=memory_limit,
                                   dtype=dtype, store_xi=options.store_xi, overlap=False)
+    from .slabbed import plan_slabs, run_frames_slabs
+    slabs, est = plan_slabs(vox, spec, frames=frames, mode=mode, memory_limit=memory_limit,
+                            dtype=dtype, avail=avail, whole=est, slab_rows=slab_rows,
+                            dask=dask)
     if check_memory and avail is not None and est.added > avail:
         raise IgavoxError(_refusal(path, est, avail, limit_name, options=options, mode=mode,
                                    store_xi=options.store_xi, n_fields=len(vox.plans)))
@@ -399,6 +333,9 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
                                                loader=loader, totals=totals,
                                                progress=progress, resumed=resumed,
                                                started=started)
+        elif slabs:
+            done = run_frames_slabs(vox, store, frames, pending, plan=slabs, totals=totals,
+                                    progress=progress, resumed=resumed)
         else:
             depth = batch_depth(frame_bytes(vox.grid, len(vox.plans), options.store_xi),
                                 memory_limit)
@@ -434,9 +371,13 @@ def _run(model, path, *, options, frames, mode, memory_limit, dtype, overwrite, 
     return RunReport(store=os.fspath(path), frames_total=spec.n_frames, frames_written=done,
                      frames_resumed=resumed, seconds_per_phase=totals,
                      stats=store_totals(store), grid=vox.grid.to_dict(), how=store.how,
-                     memory={**est.to_dict(), "available": avail, "limit": limit_name},
+                     memory={**est.to_dict(), "available": avail, "limit": limit_name,
+                             "slab_rows": slabs and [slabs.rows, slabs.compute],
+                             "slab_overlap": bool(slabs and slabs.overlap)},
                      dask=dask_info, backend=vox.backend_name, wall_seconds=wall,
-                     overlapped=overlap and done > 1, hidden_seconds=hidden)
+                     overlapped=(slabs.overlap and done > 0 if slabs
+                                 else overlap and done > 1),
+                     hidden_seconds=hidden)
 
 
 def _run_frames_dask(vox, store, frames, pending, *, dask, loader, totals, progress,
