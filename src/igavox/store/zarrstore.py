@@ -498,6 +498,29 @@ class VoxelStore:
                            "another frame's chunk copied over it?)")
         return values
 
+    def read_block(self, name: str, i: int, lo, hi) -> np.ndarray:
+        """Voxels ``lo .. hi - 1`` (per axis ``(z, y, x)``) of written frame ``i`` of array ``name``.
+
+        Zarr reads only the chunks (of a sharded frame, the inner chunks) the
+        block touches; their crc32c checksums are checked, the frame record's
+        whole-file digests are not (they would read every chunk of the frame).
+
+        Returns
+        -------
+        (hi - lo) per axis, the array's dtype
+        """
+        i = self._index(i)
+        if self._meta["frames"][i] is None:
+            raise IgavoxError(f"{self.path}: frame {i}: not written yet")
+        sl = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+        try:
+            return self._array(name)[(i,) + sl]
+        except ValueError as exc:
+            raise _damaged(self.path, name, i, f"a chunk cannot be decoded ({exc})") from None
+        except (OSError, RuntimeError, TypeError) as exc:
+            raise _damaged(self.path, name, i, f"a chunk cannot be read "
+                           f"({type(exc).__name__}: {exc})") from None
+
     def read_frame(self, i: int, *, fields: Sequence[str] | None = None,
                    xi: bool | None = None) -> dict[str, Any]:
         """Read a written frame.

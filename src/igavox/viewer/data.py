@@ -29,7 +29,7 @@ from ..store.lock import LOCK_NAME, NODE_LOCK_NAME, NODE_OWNER_NAME, OWNER_NAME
 from ..view.defaults import CHORD_DEPTH, default_range, mean_chord
 from ..view.quantize import quantize_padded
 from .follow import Follower, Stale, StoreGone, Version
-from .payloads import BLOCK, coarsen, occupancy
+from .payloads import BLOCK, BRICK, BRICK_MIN_EDGE, BRICK_SIZES, coarsen, occupancy
 
 __all__ = ["StoreSource", "BLOCK", "pack_field", "coarsen", "occupancy", "UnsafePath", "NotFound",
            "BadRequest", "NotReady", "Stale", "StoreGone"]
@@ -231,7 +231,9 @@ class StoreSource:
                 "times": list(spec.times), "time_unit": spec.time_unit,
                 "length_unit": spec.length_unit, "fields": fields,
                 "labels": {"dtype": spec.labels_dtype, "max_label": self.label_max(v)},
-                "occupancy_block": BLOCK, "preview_level": self.preview_level(v)}
+                "occupancy_block": BLOCK, "preview_level": self.preview_level(v),
+                "bricks": {"size": BRICK, "sizes": list(BRICK_SIZES),
+                           "min_edge": BRICK_MIN_EDGE}}
         v.memo["meta"] = meta
         return meta
 

@@ -34,9 +34,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["coarsen", "occupancy", "BLOCK"]
+__all__ = ["coarsen", "occupancy", "BLOCK", "BRICK", "BRICK_SIZES", "BRICK_MIN_EDGE"]
 
 BLOCK = 8                 # occupancy block edge in voxels
+#: the default field brick edge in voxels, without its apron (:mod:`.bricks`)
+BRICK = 32
+#: the brick edges a request may ask for (multiples of the occupancy block: a
+#: brick's emptiness is read off the occupancy grid)
+BRICK_SIZES = (8, 16, 32, 64)
+#: the smallest grid edge (voxels, shortest axis) the viewer draws through bricks
+BRICK_MIN_EDGE = 256
 
 
 def coarsen(payload: np.ndarray, level: int) -> np.ndarray:

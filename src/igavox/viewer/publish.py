@@ -22,6 +22,13 @@ page draws the bytes ``igavox view`` sends:
     The field payload of :mod:`.payloads` (field ``k`` in ``meta.fields``),
     quantized over the field's global range at 8 (and 16) bits, levels
     ``0 .. levels - 1`` (each coarser by 2 per axis), gzip.
+``data/brick/<k>/<bits>/0/<frame>/<z>_<y>_<x>.gz``
+    For a grid of at least :data:`.payloads.BRICK_MIN_EDGE` voxels on every axis
+    (or ``bricks=SIZE``): the level-0 field payload cut into bricks with their
+    apron (:mod:`.bricks`, the bytes of the server's ``/api/brick``), only those
+    the occupancy says may hold the model (the others are all empty, and the page
+    never asks for them).  The manifest's ``bricks`` gives ``size``, ``level``
+    and ``counts`` (bricks per axis, z, y, x); absent: no bricks.
 ``data/labels/<frame>.gz``, ``data/occupancy/<frame>.gz``
     The labels and the occupancy grid, gzip.
 ``data/colormaps.json``
@@ -57,7 +64,9 @@ from ..view.nodes import LabelStyle
 from ..view.spec import COLORMAP_PRESETS, ViewSpec
 from ..view.tables import colormap_table
 from . import views
+from .bricks import brick_counts, brick_of_payload, occupied_bricks
 from .data import MAX_LEVEL, StoreSource
+from .payloads import BRICK, BRICK_MIN_EDGE, BRICK_SIZES
 from .sections import Sections
 
 __all__ = ["publish", "read_manifest", "FORMAT", "MANIFEST", "HIST_BINS"]
@@ -211,19 +220,28 @@ def _first_view(source: StoreSource, v, sel: list[int]) -> dict:
 
 
 def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int, ...],
-                levels: int, progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+                levels: int, progress: Callable[[int, int], None] | None,
+                brick: int = 0) -> dict[str, Any]:
     v = source.version()
     meta = _site_meta(views.metadata(source, v), sel, bits, levels)
     names = [f["name"] for f in meta["fields"]]
     files = {"field": "field/{k}/{bits}/{level}/{frame}.gz", "labels": "labels/{frame}.gz",
              "occupancy": "occupancy/{frame}.gz", "histograms": "histograms.json",
              "colormaps": "colormaps.json"}
+    counts = brick_counts(v.store.spec.grid.array_shape, brick) if brick else None
+    if brick:
+        files["brick"] = "brick/{k}/{bits}/{level}/{frame}/{b}.gz"
+        meta["bricks"] = dict(meta.get("bricks") or {}, size=brick, sizes=[brick])
+    else:
+        meta["bricks"] = None          # the page draws whole frames
     volumes: dict[str, dict] = {n: {} for n in names}
     labels, density = [], []
     sections = Sections(source)
     hists: dict[str, dict] = {n: {"frames": []} for n in names}
     occ_shape = None
     for j, i in enumerate(sel):          # j: the site's frame, i: the store's
+        occ, d = source.occupancy_frame(i, version=v)
+        wanted = np.argwhere(occupied_bricks(occ, brick, counts)) if brick else ()
         for k, name in enumerate(names):
             for b in bits:
                 for level in range(levels):
@@ -232,13 +250,17 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
                         "shape": d["shape"], "dtype": d["dtype"], "scale": d["scale"]}
                     w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=j),
                             arr)
+                    if level == 0:          # the server's /api/brick bytes, cut from it
+                        for zyx in wanted:
+                            w.array("data/" + files["brick"].format(
+                                k=k, bits=b, level=0, frame=j, b="_".join(map(str, zyx))),
+                                brick_of_payload(arr, tuple(zyx), brick))
             h = sections.histogram(name, str(i), HIST_BINS)
             hists[name]["frames"].append(h["counts"])
             hists[name].update(range=h["range"], edges=h["edges"], bins=h["bins"])
         lab, d = source.labels_frame(i, version=v)
         labels.append({"dtype": d["dtype"], "shape": d["shape"], "max_label": d["max_label"]})
         w.array("data/" + files["labels"].format(frame=j), lab)
-        occ, d = source.occupancy_frame(i, version=v)
         occ_shape = d["shape"]
         w.array("data/" + files["occupancy"].format(frame=j), occ)
         density.append(source.chord_density(i, v))
@@ -253,7 +275,8 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
             "density": density, "colormaps": _colormaps(_first_colormaps(first)), "bits": list(bits),
             "levels": levels, "volumes": volumes, "labels": labels, "files": files,
             "constants": _constants(),
-            "occupancy_shape": occ_shape}
+            "occupancy_shape": occ_shape,
+            **({"bricks": {"size": brick, "level": 0, "counts": list(counts)}} if brick else {})}
 
 
 def _replace(tmp: str, final: str) -> None:
@@ -277,7 +300,7 @@ def _replace(tmp: str, final: str) -> None:
 
 
 def publish(store, site, *, frames: str | None = None, bits=(8,),
-            levels: int = MAX_LEVEL + 1, overwrite: bool = False,
+            levels: int = MAX_LEVEL + 1, overwrite: bool = False, bricks: int | None = None,
             progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Write a static viewer site of a complete store (see module doc).
 
@@ -299,6 +322,11 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
         picture and playback fall back on the coarser ones.
     overwrite : bool
         Replace a folder at ``site`` that is not a site too (with all it holds).
+    bricks : int, optional
+        The level-0 brick edge to publish bricks of (one of
+        :data:`.payloads.BRICK_SIZES`), 0 for none; default :data:`.payloads.BRICK`
+        for a grid of at least :data:`.payloads.BRICK_MIN_EDGE` voxels on every
+        axis, else none.
     progress : callable, optional
         ``progress(frames_done, n_frames)`` after each frame.
 
@@ -319,8 +347,14 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
         raise IgavoxError(f"bits: {list(bits)}; give 8, 16 or both")
     if not (isinstance(levels, int) and 1 <= levels <= MAX_LEVEL + 1):
         raise IgavoxError(f"levels: {levels!r}; give 1 to {MAX_LEVEL + 1}")
+    if bricks is not None and bricks != 0 and bricks not in BRICK_SIZES:
+        raise IgavoxError(f"bricks: {bricks!r}; give 0 (none) or one of "
+                          f"{', '.join(map(str, BRICK_SIZES))}")
     final = os.path.abspath(os.fspath(site))
     source = _open(store)
+    if bricks is None:
+        big = min(source.store().spec.grid.array_shape) >= BRICK_MIN_EDGE
+        bricks = BRICK if big else 0
     sel = parse_frames(frames, source.store().n_frames, of="store")
     root = source.root
     if os.path.commonpath([root, final]) in (root, final):
@@ -340,7 +374,7 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
             if name != "index.html":
                 w.write(f"static/{name}", body)
         w.write("index.html", _index_html(static, source.name))
-        manifest = _write_data(source, w, sel, bits, levels, progress)
+        manifest = _write_data(source, w, sel, bits, levels, progress, bricks)
         w.json(MANIFEST, manifest)
         w.sync()
         _replace(tmp, final)

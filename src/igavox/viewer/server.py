@@ -18,6 +18,9 @@ a traceback; see docs/viewer.md):
 ``GET /api/frame?field=NAME&t=I&bits=8|16[&level=0|1|2]``, ``GET /api/labels?t=I``, ``GET /api/occupancy?t=I``
     Binary volumes (gzip when accepted); their shape, dtype, frame identity
     and generation in the ``X-Igavox-Meta`` header (JSON).
+``GET /api/brick?field=NAME&t=I&bits=8|16&level=L&b=Z,Y,X[&size=32]``
+    One brick of the field payload at level ``L`` with its one-voxel apron,
+    ``(size + 2)**3 x 2`` (:mod:`.bricks`), read from the store chunks it touches.
 ``GET /api/probe?t=I&x=&y=&z=[&follow=1]``, ``GET /api/probe/series?x=&y=&z=[&follow=1][&fields=A,B]``
     What is at a world point: the record of :func:`igavox.probe` for frame ``I``, or
     ``{"records": [...]}`` for every written frame (:mod:`.probing`).
@@ -52,6 +55,7 @@ from aiohttp import web
 from ..errors import IgavoxError
 from . import views
 from ..view.spec import ViewSpec
+from .bricks import BRICK, BRICK_SIZES, brick_counts, brick_index, field_brick
 from .data import MAX_LEVEL, BadRequest, NotFound, Stale, StoreSource
 from .guard import GUARD, Guard, guard, is_loopback, new_token
 from .http import (MAX_BODY, ViewConflict, binary, bits, errors, integer,
@@ -129,8 +133,14 @@ class _Payloads:
     def __init__(self, source: StoreSource, frames: _Frames):
         self.source, self.frames, self.layout = source, frames, None
 
-    def _job(self, v, kind: str, i: int, field, nbits: int, level: int):
+    def _job(self, v, kind: str, i: int, field, nbits: int, level: int, brick=None):
         s = self.source
+        if kind == "brick":
+            field = s.field_name(field, v)
+            size, b = brick
+            key = ("brick", v.layout, v.identity(i), i, field, nbits, level, size, b,
+                   s.field_range(field, v))
+            return key, lambda: field_brick(s, field, i, nbits, level, b, size, version=v)
         if kind == "field":
             field = s.field_name(field, v)
             key = ("field", v.layout, v.identity(i), i, field, nbits, level,
@@ -140,7 +150,8 @@ class _Payloads:
             return (kind, v.layout, v.identity(i), i), lambda: s.labels_frame(i, version=v)
         return (kind, v.layout, v.identity(i), i), lambda: s.occupancy_frame(i, version=v)
 
-    async def get(self, kind: str, t, field=None, nbits: int = 8, level: int = 0):
+    async def get(self, kind: str, t, field=None, nbits: int = 8, level: int = 0,
+                  brick=None):
         """``(gzip bytes, description)`` of a payload at the store's current version.
 
         Raises
@@ -155,7 +166,11 @@ class _Payloads:
                 self.frames.clear()
                 self.layout = v.layout
             i = self.source.frame_index(t, v)
-            key, make = self._job(v, kind, i, field, nbits, level)
+            if brick is not None:      # (size, "z,y,x"): the index checked against the grid
+                size = brick[0]
+                counts = brick_counts(v.store.spec.grid.array_shape, size, level)
+                brick = (size, brick_index(brick[1], counts))
+            key, make = self._job(v, kind, i, field, nbits, level, brick)
             try:
                 gz, meta = await self.frames.get(key, make)
             except Stale:
@@ -292,6 +307,16 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
         level = integer(request, "level", 0, MAX_LEVEL, "0")
         return binary(request, *await payloads.get("field", t, name, nbits, level))
 
+    async def brick(request):
+        name, t, nbits = query(request, "field"), query(request, "t"), bits(request)
+        level = integer(request, "level", 0, MAX_LEVEL, "0")
+        size = integer(request, "size", 0, 1 << 10, str(BRICK))
+        if size not in BRICK_SIZES:
+            raise BadRequest(f"query parameter 'size' must be one of "
+                             f"{', '.join(map(str, BRICK_SIZES))}, not {size}")
+        b = query(request, "b")
+        return binary(request, *await payloads.get("brick", t, name, nbits, level, (size, b)))
+
     async def labels(request):
         return binary(request, *await payloads.get("labels", query(request, "t")))
 
@@ -313,6 +338,7 @@ def make_app(store, *, view=None, warm: bool = True, model=None,
     app.router.add_get("/api/tf", get_tf)
     app.router.add_post("/api/tf", post_tf)
     app.router.add_get("/api/frame", frame)
+    app.router.add_get("/api/brick", brick)
     app.router.add_get("/api/labels", labels)
     app.router.add_get("/api/occupancy", occ)
     add_probe_routes(app, probes, frames.pool)        # /api/probe, /api/probe/series, /api/pick
