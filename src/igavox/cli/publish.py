@@ -1,5 +1,5 @@
 """``igavox publish STORE -o SITE [--frames A:B:S] [--bits 8|16|8,16] [--levels N]
-[--overwrite] [--quiet]``."""
+[--bricks auto|0|8|16|32|64] [--overwrite] [--quiet]``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,10 @@ def add_parser(sub) -> None:
     p.add_argument("--levels", type=int, default=3, metavar="N",
                    help="field levels 0..N-1, each 2x coarser per axis: the first picture and "
                    "playback start on the coarser ones (1 to 3, default 3)")
+    p.add_argument("--bricks", default="auto", metavar="auto|0|8|16|32|64",
+                   help="also write the level-0 field as bricks of this edge, which the page "
+                   "fetches for what is on screen (auto: 32 for grids of at least 256 voxels "
+                   "on every axis, else none; 0: none)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace a folder at SITE that is not a published site (with all "
                    "it holds)")
@@ -40,12 +44,18 @@ def run(args) -> int:
         bits = tuple(int(b) for b in args.bits.split(","))
     except ValueError:
         raise IgavoxError(f"--bits {args.bits!r}: give 8, 16 or 8,16") from None
+    if args.bricks == "auto":
+        bricks = None
+    elif args.bricks in ("0", "8", "16", "32", "64"):
+        bricks = int(args.bricks)
+    else:
+        raise IgavoxError(f"--bricks {args.bricks!r}: give auto, 0, 8, 16, 32 or 64")
     bar, t0 = Progress(args.quiet), time.monotonic()
 
     def progress(done, total):
         bar(done, total, (time.monotonic() - t0) / max(done, 1))
     out = publish(args.store, args.output, frames=args.frames, bits=bits, levels=args.levels,
-                  overwrite=args.overwrite, progress=progress)
+                  overwrite=args.overwrite, bricks=bricks, progress=progress)
     if not args.quiet:
         print(f"igavox publish: {out['site']}: {out['frames']} frames, {out['files']} files, "
               f"{out['bytes'] / 1e6:.1f} MB; serve the folder with any static web server "

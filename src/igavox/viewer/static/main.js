@@ -1,7 +1,8 @@
 // Page entry of `igavox view`: the viewer over HTTP, with the page's tools (page.js);
 // ?width=&height=&bits=&budget=&preview=&refine=0 override defaults (preview: 1 or 2,
 // the first picture's field grid coarser by that per axis; refine=0: always full
-// resolution); #view=SPEC (urlstate.js) opens that view. A published site (igavox
+// resolution; bricks=1|0: the brick path forced on or off, brick=B its brick edge,
+// brickmb=MB its atlas, coarse=L its coarse level: docs/viewer.md); #view=SPEC (urlstate.js) opens that view. A published site (igavox
 // publish: <html data-igavox-site="data/">) or ?url=SITE (a site on another host) reads
 // static files instead of the server's /api/ (site.js).
 import { httpApi } from "./api.js";
@@ -42,6 +43,8 @@ Promise.all([addressView(), siteBits]).then(([{ spec, error }, b]) => startViewe
   fallback: site || num("fallback") === 1,
   refine: num("refine") !== 0,
   previewDiv: num("preview") === 1 || num("preview") === 2 ? num("preview") : undefined,
+  bricks: num("bricks") === 1 ? true : num("bricks") === 0 ? false : undefined,
+  brickSize: num("brick"), brickMB: num("brickmb"), coarseLevel: num("coarse"),
 }).then((v) => {
   window.igavoxViewer = v;
   window.igavoxPage = attachPage(v, { width: num("width"), height: num("height"), refine: num("refine") !== 0, reserve });

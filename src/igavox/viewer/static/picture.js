@@ -86,7 +86,7 @@ export function uniforms(spec, meta, bits, W, H, quantized) {
     uViewport: [W, H], uEye: cam.position, uFwd: b.fwd, uRight: b.right, uUp: b.up,
     uTanHalf: Math.tan(cam.fov * Math.PI / 360), uOrthoScale: cam.ortho_scale || 1,
     uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
-    uDims: g.shape, uFieldDiv: 1, uOccBlock: meta.occupancy_block, uStep: spec.step,
+    uDims: g.shape, uFieldDiv: 1, uBricks: 0, uOccBlock: meta.occupancy_block, uStep: spec.step,
     uGlobal: global, uRange: range, uQScale: bits === 8 ? 255 / 254 : 1,
     uMode: spec.mode === "labels" ? 1 : spec.mode === "iso" ? 2 : 0,
     ...isoUniforms(spec, range, global), uVolumeOn: spec.volume === false ? 0 : 1,
@@ -112,7 +112,8 @@ function isoUniforms(spec, range, global) {
 // the canvas as well: that one is built for the full picture, after the preview.)
 // Returns what createPicture takes over: {dummies, preview}.
 export function prepare(gl, canvas, rc, tf, spec, marks) {
-  const dummies = { uVolume: dummy3D(gl, 0), uLabels: dummy3D(gl, 1), uOcc: dummy3D(gl, 2) };
+  const dummies = { uVolume: dummy3D(gl, 0), uLabels: dummy3D(gl, 1), uOcc: dummy3D(gl, 2),
+    uPages: dummy3D(gl, 1), uAtlas: dummyVolume(gl) };
   marks.gl = performance.now();
   const preview = { w: Math.max(1, canvas.width >> 2), h: Math.max(1, canvas.height >> 2),
     fbo: gl.createFramebuffer(), rb: gl.createRenderbuffer() };
@@ -140,7 +141,7 @@ export function createPicture(gl, parts) {
   const { dummies, preview } = parts.prepared;
   const drawMs = [], frameTimes = [];
   let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
-  let lastMs = null, drawnScale = 1, drawnDiv = 1;
+  let lastMs = null, drawnScale = 1, drawnDiv = 1, bricksMissing = 0;
   // the canvas' own size; a reduced picture makes its drawing buffer smaller for a
   // while (the page scales it up to the element's CSS size: no full-size pass here,
   // which costs a software rasterizer 0.1-0.3 s at 1020x790)
@@ -184,30 +185,58 @@ export function createPicture(gl, parts) {
     fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
   }
 
+  // the volumes a frame is drawn from: {reqs, tex: [labels, occupancy, field, colour],
+  // div}, or null while one is missing (asked for). The brick path (bv): the coarse
+  // whole frame; else the full volumes, or a coarser field on the GPU standing in
+  // while they travel (asked for just now)
+  function frameVolumes(spec, bits, frame, bv) {
+    let reqs = volumeRequests(spec, frame, bits);
+    let tex = bv ? null : reqs.map((q) => cache.get(q));
+    if (tex && tex.every(Boolean)) return { reqs, tex, div: 1 };
+    let alt;
+    if (bv) {
+      const own = bv.requests(spec, frame, bits);
+      if (!own.map((q) => cache.get(q)).every(Boolean)) return null;
+      alt = { reqs: own, div: bv.div };
+    } else {
+      alt = levels.length ? fallbackRequests(spec, frame, bits, levels, (q) => cache.has(q)) : null;
+      if (!alt) {
+        if (levels.length) previewRequests(spec, frame, bits, 1 << levels[0]).forEach((q) => cache.load(q, true));
+        return null;
+      }
+    }
+    const byKind = (k) => alt.reqs.findIndex((q) => q.kind === k);
+    const fi = alt.reqs.findIndex((q) => q.kind === "field" && q.field === spec.field);
+    const ci = alt.reqs.findIndex((q) => q.kind === "field" && q.field !== spec.field);
+    const at = (i) => (i < 0 ? null : cache.get(alt.reqs[i]));
+    reqs = [{}, {}, fi < 0 ? undefined : alt.reqs[fi], ci < 0 ? undefined : alt.reqs[ci]];
+    tex = [at(byKind("labels")) || dummies.uLabels, at(byKind("occupancy")), at(fi), at(ci)];
+    return { reqs, tex, div: alt.div };
+  }
+
   // the full picture (scale 1), or one drawn scale times coarser per axis and scaled up
   function drawFull(spec, bits, frame, scale = 1) {
     const [W, H] = size();
-    let reqs = volumeRequests(spec, frame, bits);
-    let tex = reqs.map((q) => cache.get(q)), div = 1;
-    if (tex.some((t) => !t)) {
-      // a coarser field on the GPU stands in while the full one travels (asked for just now)
-      const alt = levels.length ? fallbackRequests(spec, frame, bits, levels, (q) => cache.has(q)) : null;
-      if (!alt) {
-        if (levels.length) previewRequests(spec, frame, bits, 1 << levels[0]).forEach((q) => cache.load(q, true));
-        return false;
-      }
-      const byKind = (k) => alt.reqs.findIndex((q) => q.kind === k);
-      const fi = alt.reqs.findIndex((q) => q.kind === "field" && q.field === spec.field);
-      const ci = alt.reqs.findIndex((q) => q.kind === "field" && q.field !== spec.field);
-      const at = (i) => (i < 0 ? null : cache.get(alt.reqs[i]));
-      reqs = [{}, {}, fi < 0 ? undefined : alt.reqs[fi], ci < 0 ? undefined : alt.reqs[ci]];
-      tex = [at(byKind("labels")) || dummies.uLabels, at(byKind("occupancy")), at(fi), at(ci)];
-      div = alt.div;
-    }
+    const bv = parts.bricks && parts.bricks.active(spec) ? parts.bricks : null;
+    const got = frameVolumes(spec, bits, frame, bv);
+    if (!got) return false;
+    const { reqs, tex } = got;
+    let div = got.div;
     const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume,
-      uColor: tex[3] || tex[2] || dummies.uVolume };
+      uColor: tex[3] || tex[2] || dummies.uVolume, uPages: dummies.uPages, uAtlas: dummies.uAtlas };
     // the colour field's range: its own payload's, or the field's when it colours itself
     const cu = { ...colorUniforms(spec, meta, quantized(reqs[3] || reqs[2])), uFieldDiv: div };
+    if (bv) {
+      // level-0 bricks where the atlas has them (the picture is full once every
+      // visible one is there)
+      const bt = bv.textures(spec, frame, W, H);
+      if (bt) {
+        Object.assign(textures, { uPages: bt.uPages, uAtlas: bt.uAtlas || dummies.uAtlas });
+        Object.assign(cu, { uBricks: 1, uBrick: bv.size, uSlot: bv.size + 2 });
+        bricksMissing = bt.missing;
+        if (!bt.missing) div = 1;
+      }
+    }
     const t0 = performance.now();
     if (scale > 1) {
       const w = Math.max(1, Math.ceil(W / scale)), h = Math.max(1, Math.ceil(H / scale));
@@ -246,7 +275,7 @@ export function createPicture(gl, parts) {
     const at = (test) => { const i = pr.findIndex(test); return i < 0 ? null : pt[i]; };
     const isField = (q) => q.kind === "field" && q.field === spec.field, isColor = (q) => q.kind === "field" && q.field !== spec.field;
     const field = at(isField);
-    drawPreview(spec, bits, { ...tf.textures(), uOcc: at((q) => q.kind === "occupancy"), uLabels: at((q) => q.kind === "labels") || dummies.uLabels,
+    drawPreview(spec, bits, { ...tf.textures(), uPages: dummies.uPages, uAtlas: dummies.uAtlas, uOcc: at((q) => q.kind === "occupancy"), uLabels: at((q) => q.kind === "labels") || dummies.uLabels,
       uVolume: field || dummies.uVolume, uColor: at(isColor) || field || dummies.uVolume }, pr.find(isField), pr.find(isColor));
     return false;
   }
@@ -272,8 +301,16 @@ export function createPicture(gl, parts) {
     // the field grid's coarsening of the picture drawn (1: full; 2, 4: a coarser level)
     get drawnDiv() { return drawnDiv; },
     // the frame's full volumes are on the GPU (those missing are asked for: a coarse
-    // picture is refined once they come, even when they were evicted meanwhile)
-    fullReady: (spec, bits) => volumeRequests(spec, spec.frame, bits).map((q) => cache.get(q)).every(Boolean),
+    // picture is refined once they come, even when they were evicted meanwhile); on
+    // the brick path its coarse volumes and every visible brick
+    fullReady(spec, bits) {
+      const bv = parts.bricks && parts.bricks.active(spec) ? parts.bricks : null;
+      if (!bv) return volumeRequests(spec, spec.frame, bits).map((q) => cache.get(q)).every(Boolean);
+      const [W, H] = size();
+      return bv.requests(spec, spec.frame, bits).map((q) => cache.get(q)).every(Boolean) && bv.complete(spec, spec.frame, W, H);
+    },
+    // visible bricks not in the atlas when the last picture was drawn (the brick path)
+    get bricksMissing() { return bricksMissing; },
     get drawMs() { return drawMs; },
     get fps() { return fps; },
     get firstFrameMs() { return firstFrameMs; },

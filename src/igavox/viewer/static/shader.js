@@ -5,6 +5,9 @@
 // transfer function table, front-to-back compositing with opacity
 // 1 - (1 - a)^step with a the table's one-voxel opacity, early termination, empty-space skipping
 // over the occupancy blocks, clip and slice planes, the label view, the isosurface view.
+// The field comes from one whole-frame texture (uVolume, on the grid coarser by
+// uFieldDiv), or, with uBricks, from level-0 bricks in an atlas (bricks.js) through a
+// page table, the coarse whole frame where a brick is not in the atlas.
 
 const VERT = `#version 300 es
 void main() {
@@ -30,6 +33,11 @@ uniform vec3 uOrigin;            // grid lower corner (world)
 uniform float uH;                // voxel size
 uniform vec3 uDims;              // voxels (X, Y, Z)
 uniform float uFieldDiv;         // the field texture's voxel edge in voxels (2: a preview's coarse grid)
+uniform int uBricks;             // 1: level-0 bricks through the page table first
+uniform usampler3D uPages;       // per brick (x, y, z): atlas slot x, y, z and state (1 atlas, 2 empty, 0 coarse)
+uniform sampler3D uAtlas;        // the bricks' slots, uSlot texels a side (the brick and its apron)
+uniform float uBrick;            // a brick's edge in voxels
+uniform float uSlot;             // uBrick + 2
 uniform float uOccBlock;
 uniform float uStep;
 uniform vec2 uGlobal;            // the field's global range (quantization)
@@ -90,8 +98,31 @@ bool clipped(vec3 x, float tol) {
   return false;
 }
 
+// the brick of the page table holding x: its state (0 coarse, 1 atlas, 2 empty),
+// the slot's first texel and x in the brick's voxel coordinates (0 at its first voxel)
+int brickAt(vec3 x, out ivec3 slot, out vec3 local) {
+  vec3 v = (x - uOrigin) / uH;
+  vec3 b = floor(v / uBrick);
+  slot = ivec3(0); local = vec3(0.0);
+  if (any(lessThan(b, vec3(0.0))) || any(greaterThanEqual(b, vec3(textureSize(uPages, 0))))) return 0;
+  uvec4 p = texelFetch(uPages, ivec3(b), 0);
+  slot = ivec3(p.xyz) * int(uSlot);
+  local = v - b * uBrick;
+  return int(p.a);
+}
+
 // masked trilinear field sample: x in [0, 1] of the global range, or -1 outside
 float fieldAt(vec3 x) {
+  if (uBricks == 1) {
+    ivec3 slot; vec3 local;
+    int st = brickAt(x, slot, local);
+    if (st == 2) return -1.0;
+    if (st == 1) {       // hardware filtering inside the slot: the apron gives the neighbours
+      vec2 rm = texture(uAtlas, (vec3(slot) + local + 1.0) / vec3(textureSize(uAtlas, 0))).rg;
+      if (rm.g < 0.5) return -1.0;
+      return rm.r / rm.g * uQScale;
+    }
+  }
   // the texture has an empty border of one voxel: outside voxels weigh 0
   vec2 rm = texture(uVolume, ((x - uOrigin) / (uH * uFieldDiv) + 1.0) / vec3(textureSize(uVolume, 0))).rg;
   if (rm.g < 0.5) return -1.0;
@@ -125,6 +156,22 @@ float maskAt(vec3 x) {
 // the same masked trilinear sample with exact weights (texelFetch): gradients
 // amplify the fixed-point weights of hardware filtering
 float fieldExact(vec3 x) {
+  if (uBricks == 1) {
+    ivec3 slot; vec3 local;
+    int st = brickAt(x, slot, local);
+    if (st == 2) return -1.0;
+    if (st == 1) {
+      vec3 u = local + 0.5;            // the slot's texel coordinates (its apron at 0)
+      vec3 f = floor(u), a = u - f;
+      vec2 acc = vec2(0.0);
+      for (int d = 0; d < 8; d++) {
+        vec3 o = vec3(float(d & 1), float((d >> 1) & 1), float((d >> 2) & 1));
+        vec3 w = mix(1.0 - a, a, o);
+        acc += w.x * w.y * w.z * texelFetch(uAtlas, slot + ivec3(f + o), 0).rg;
+      }
+      return acc.y < 0.5 ? -1.0 : acc.x / acc.y * uQScale;
+    }
+  }
   vec3 u = (x - uOrigin) / (uH * uFieldDiv) + 0.5;   // padded voxel coordinates
   vec3 f = floor(u), a = u - f;
   ivec3 n = textureSize(uVolume, 0) - 1;
@@ -352,7 +399,7 @@ export function createRaycaster(gl, { shading = false } = {}) {
   const variant = (sh) => (variants[sh] = variants[sh] || program(gl, sh));
   variant(shading ? 1 : 0);
   const vao = gl.createVertexArray();
-  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4, uColor: 5 };
+  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4, uColor: 5, uPages: 6, uAtlas: 7 };
   function set(loc, name, v) {
     const u = loc[name];
     if (!u) return;
@@ -364,7 +411,8 @@ export function createRaycaster(gl, { shading = false } = {}) {
     else if (T === gl.FLOAT_VEC4) gl.uniform4fv(u.at, arr);
     else gl.uniform1iv(u.at, arr);
   }
-  // draw(uniforms, textures): textures {uVolume, uLabels, uOcc, uTF, uPalette} (WebGLTexture)
+  // draw(uniforms, textures): textures {uVolume, uLabels, uOcc, uTF, uPalette, uColor,
+  // uPages, uAtlas} (WebGLTexture; a sampler the shader reads must have one)
   function draw(uniforms, textures) {
     // the isosurface view is always shaded
     const { prog, loc } = variant(uniforms.uShading || uniforms.uMode === 2 ? 1 : 0);

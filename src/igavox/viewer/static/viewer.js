@@ -6,6 +6,7 @@
 // widget messages).
 
 import { createBinding } from "./bind.js";
+import { createBrickView, planBricks } from "./brickview.js";
 import { buildPanel, makeCanvas } from "./panel.js";
 import { createPicture, fallbackRequests, prepare, previewRequests, volumeRequests } from "./picture.js";
 import { createPlayback } from "./playback.js";
@@ -19,6 +20,8 @@ const clone = (o) => JSON.parse(JSON.stringify(o));
 
 export async function startViewer(el, api, options = {}) {
   const opts = { width: 0, height: 0, bits: 8, budgetMB: 1024, ahead: 8, ...options };
+  // the brick atlas' share of the GPU budget (the brick path only; the volume cache has the rest)
+  const brickMB = opts.brickMB || Math.min(256, opts.budgetMB / 4);
   // Startup order (the first picture as early as a software rasterizer allows): the
   // metadata and the view are asked for at once, the tables as soon as the view is
   // known; then the WebGL context, the first frame's volumes (the preview's only: the
@@ -34,8 +37,12 @@ export async function startViewer(el, api, options = {}) {
   marks.view = performance.now();
   // the metadata may come after the view: a coarse preview field only for a grid
   // large enough that it matters (the server's preview_level; a 256R frame: 34 MB -> 4 MB)
-  let previewDiv = 1;
-  const gridP = metaP.then((m) => { previewDiv = opts.previewDiv || (1 << (m.preview_level || 0)); });
+  // (the brick path: the first picture from the coarse level every frame is drawn from)
+  let previewDiv = 1, plan = null;
+  const gridP = metaP.then((m) => {
+    plan = planBricks(m, opts);
+    previewDiv = opts.previewDiv || (1 << (plan ? plan.level : (m.preview_level || 0)));
+  });
   gridP.catch(() => {});
   const tfAnswer = api.send("/api/tf", spec);
   tfAnswer.catch(() => {});
@@ -62,14 +69,20 @@ export async function startViewer(el, api, options = {}) {
   // a coarser level (the site's, or the server's 1 and 2), refined when it comes
   const levels = [];
   if (opts.fallback) for (let l = 1; l < (meta.field_levels || 3); l++) levels.push(l);
-  const picture = createPicture(gl, { canvas, rc, tf, cache, meta, marks, prepared, previewDiv, levels });
-  return compose(el, api, opts, { spec, tfFirst, meta, canvas, gl, cache, tf, picture, marks, previewDiv, follow, levels });
+  let bricks = null;
+  if (plan) {
+    cache.setBudget(opts.budgetMB - brickMB);
+    bricks = createBrickView(gl, api, cache, meta, plan, { budgetBytes: brickMB * 1048576, bits: opts.bits,
+      accept: (m) => follow.accept(m) });
+  }
+  const picture = createPicture(gl, { canvas, rc, tf, cache, meta, marks, prepared, previewDiv, levels, bricks });
+  return compose(el, api, opts, { spec, tfFirst, meta, canvas, gl, cache, tf, picture, marks, previewDiv, follow, levels, bricks });
 }
 
 // The running viewer: the live spec, its edits and listeners, the tables' state, the
 // animation loop, and the calls the controls, the widget and the tests make.
 function compose(el, api, opts, parts) {
-  const { meta, canvas, gl, cache, tf, picture, marks } = parts;
+  const { meta, canvas, gl, cache, tf, picture, marks, bricks } = parts;
   let spec = parts.spec, bits = opts.bits, dirty = true, tfReady = false, error = null;
   let coarse = false;      // the picture on the canvas is a reduced one, to be refined
   const refiner = createRefiner({ enabled: opts.refine !== false });
@@ -79,15 +92,18 @@ function compose(el, api, opts, parts) {
   // the coarse level fetched ahead when falling back: the first picture's, else level 1
   const ahead = levels.length ? Math.max(Math.log2(parts.previewDiv || 1), levels[0]) : 0;
   const has = (q) => cache.has(q);
+  // the whole-frame volumes a frame is drawn from: on the brick path its coarse ones
+  const bricked = () => !!bricks && bricks.active(spec);
+  const frameRequests = (frame) => (bricked() ? bricks.requests(spec, frame, bits) : volumeRequests(spec, frame, bits));
   // (none for a frame whose full volumes are there already)
-  const coarseOf = (frame) => (ahead && !volumeRequests(spec, frame, bits).every(has)
+  const coarseOf = (frame) => (ahead && !bricked() && !volumeRequests(spec, frame, bits).every(has)
     ? previewRequests(spec, frame, bits, 1 << ahead) : []);
   const playback = createPlayback(meta, {
     spec: () => spec,
     show: (frame) => setFrame(frame),
-    ready: (frame) => volumeRequests(spec, frame, bits).every(has)
-      || (levels.length > 0 && !!fallbackRequests(spec, frame, bits, levels, has)),
-    fetch: (frame) => [...volumeRequests(spec, frame, bits), ...coarseOf(frame)].forEach((q) => cache.load(q, true)),
+    ready: (frame) => frameRequests(frame).every(has)
+      || (!bricked() && levels.length > 0 && !!fallbackRequests(spec, frame, bits, levels, has)),
+    fetch: (frame) => [...frameRequests(frame), ...coarseOf(frame)].forEach((q) => cache.load(q, true)),
     changed: () => ui.sync(spec),
   });
 
@@ -134,6 +150,7 @@ function compose(el, api, opts, parts) {
       if (m.generation === meta.generation) return;
       Object.assign(meta, m);
       cache.retain(fits);
+      if (bricks) bricks.clear();
       panel.controls.frame.max = Math.max(0, meta.n_frames - 1);
       ui.status("");
       refreshTF();
@@ -153,12 +170,20 @@ function compose(el, api, opts, parts) {
   const polling = setInterval(followStore, opts.followMs || 2000);
 
   const drawNow = (scale = 1) => tfReady && picture.draw(spec, bits, scale);
+  // the brick atlas' version when the last picture was drawn
+  let drawnBricks = -1, drawsSeen = -1, lastBrickDraw = -1e9;
+  opts.brickRedrawMs = opts.brickRedrawMs ?? 1500;
   function tick(now) {
     playback.tick(now);
     if (!picture.previewPending()) {
       // falling back: the coarse volumes of the frames ahead first, then their full ones
       const next = playback.ahead(opts.ahead);
-      cache.prefetch([...next.flatMap(coarseOf), ...next.flatMap((frame) => volumeRequests(spec, frame, bits))]);
+      cache.prefetch([...next.flatMap(coarseOf), ...next.flatMap(frameRequests)]);
+      // the brick path: at rest, the current frame's visible bricks; playing, those of
+      // the frames ahead when they all fit in the atlas (else the coarse level plays)
+      const [W, H] = picture.size();
+      if (bricked() && playback.playing) bricks.want(spec, next, W, H, { fit: true });
+      else if (bricked() && refiner.resting(now)) bricks.want(spec, [spec.frame], W, H);
     }
     if (dirty) {
       // reduced while the view changes or playback would miss its rate (refine.js)
@@ -170,7 +195,14 @@ function compose(el, api, opts, parts) {
     } else if (coarse && !playback.playing && refiner.resting(now) && picture.fullReady(spec, bits) && drawNow(1)) {
       coarse = false;
       refiner.drew(1, picture.lastMs);
+    } else if (coarse && bricked() && !playback.playing && refiner.resting(now) && bricks.pool.version !== drawnBricks
+      && now - lastBrickDraw > opts.brickRedrawMs && drawNow(1)) {
+      // bricks arriving: the picture refines as they come, at most every brickRedrawMs
+      coarse = picture.drawnDiv > 1;
+      lastBrickDraw = now;
+      refiner.drew(1, picture.lastMs);
     }
+    if (bricks && picture.drawCount !== drawsSeen) { drawsSeen = picture.drawCount; drawnBricks = bricks.pool.version; }
     ui.readout(cache);
     raf = requestAnimationFrame(tick);
   }
@@ -183,6 +215,10 @@ function compose(el, api, opts, parts) {
     get coarse() { return coarse; },
     get drawnScale() { return picture.drawnScale; },
     get drawnDiv() { return picture.drawnDiv; },
+    // the brick path: its plan ({size, level, counts}) or null, and the visible
+    // bricks missing from the last picture
+    get bricks() { return bricks ? { size: bricks.size, level: bricks.level, counts: bricks.counts } : null; },
+    get bricksMissing() { return picture.bricksMissing; },
     get refineEstimateMs() { return refiner.estimate; },
     get tfReady() { return tfReady; },
     get error() { return error; },
@@ -197,12 +233,17 @@ function compose(el, api, opts, parts) {
     get firstPreviewMs() { return picture.firstPreviewMs; },
   };
   const viewer = {
-    meta, api, canvas, gl, state, cache,
+    meta, api, canvas, gl, state, cache, bricks,
+    // GPU bytes in use: the volume cache's and the brick atlas'
+    usage() {
+      const u = cache.usage(), b = bricks ? bricks.usage() : { bytes: 0, budget: 0 };
+      return { bytes: u.bytes + b.bytes, budget: u.budget + b.budget, volumes: u, bricks: bricks ? b : null };
+    },
     get spec() { return clone(spec); },
     setSpec, edit, setFrame,
     step: playback.step, play: playback.play, pause: playback.pause, setSpeed: playback.setSpeed,
     toggle() { playback.playing ? viewer.pause() : viewer.play(); },
-    setBits(b) { bits = b; dirty = true; },
+    setBits(b) { bits = b; if (bricks) bricks.setBits(b); dirty = true; },
     setRefine(on) { refiner.setEnabled(on); dirty = true; },
     // the picture's full size in pixels (a reduced picture shrinks the drawing buffer)
     get size() { return picture.size(); },
@@ -266,6 +307,6 @@ function compose(el, api, opts, parts) {
   setSpec(spec, { pending: parts.tfFirst });
   let raf = requestAnimationFrame(tick);
   viewer.followStore = followStore;
-  viewer.destroy = () => { cancelAnimationFrame(raf); clearInterval(polling); cache.clear(); ui.destroy(); };
+  viewer.destroy = () => { cancelAnimationFrame(raf); clearInterval(polling); cache.clear(); if (bricks) bricks.destroy(); ui.destroy(); };
   return viewer;
 }

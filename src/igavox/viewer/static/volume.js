@@ -77,7 +77,9 @@ export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2, ac
         stats.fetchMs += t1 - t0; stats.uploadMs += t2 - t1; stats.lastMs = t2 - t0;
         // the first loads' times (ms since navigation): where a first picture's time went
         if (stats.timeline.length < 16) stats.timeline.push({ key, start: t0, fetched: t1, uploaded: t2 });
-        const e = { tex, bytes: buffer.byteLength, used: ++clock, meta };
+        // (the occupancy's bytes kept too: the brick path reads which bricks hold the model)
+        const e = { tex, bytes: buffer.byteLength, used: ++clock, meta,
+          data: meta.kind === "occupancy" ? new Uint8Array(buffer) : null };
         entries.set(key, e);
         used += e.bytes;
         evict();
@@ -121,6 +123,8 @@ export function createVolumeCache(glOr, api, { budgetMB = 1024, parallel = 2, ac
     has(req) { const e = entries.get(keyOf(req)); return !!(e && e.tex); },
     // the payload's description (X-Igavox-Meta) when on the GPU, else null
     metaOf(req) { const e = entries.get(keyOf(req)); return e && e.tex ? e.meta : null; },
+    // the bytes of an occupancy volume on the GPU, else null
+    dataOf(req) { const e = entries.get(keyOf(req)); return e && e.tex ? e.data : null; },
     // drop the volumes whose description keep(meta) refuses (the store changed)
     retain(keep) {
       for (const [k, e] of [...entries.entries()]) {

@@ -1,0 +1,109 @@
+// The brick path of a large grid (docs/viewer.md, Bricks and the page table): a
+// frame is drawn from its coarse whole-frame field (always fetched, as the first
+// picture's) and the level-0 bricks of what is on screen that are in the atlas
+// (bricks.js; which ones: visible.js). planBricks decides whether a store takes it.
+
+import { createBrickPool } from "./bricks.js";
+import { previewRequests } from "./picture.js";
+import { occupiedBricks, visibleBricks } from "./visible.js";
+
+// the coarse whole-frame level's largest edge, in voxels, the level is chosen for
+const COARSE_EDGE = 128;
+
+// {size, level, counts} of the brick path, or null for whole frames: a source that
+// serves bricks (meta.bricks) and a grid of at least meta.bricks.min_edge voxels on its
+// shortest axis, or opts.bricks true (false: never); opts.brickSize one of the sizes
+// the source has; the coarse level the finest (>= 1) whose largest edge is at most
+// COARSE_EDGE, within the levels the source has (opts.coarseLevel overrides)
+export function planBricks(meta, opts = {}) {
+  const b = meta.bricks, shape = meta.array_shape;
+  if (!b || opts.bricks === false) return null;
+  if (opts.bricks !== true && Math.min(...shape) < b.min_edge) return null;
+  const sizes = b.sizes || [b.size];
+  const size = opts.brickSize && sizes.includes(opts.brickSize) ? opts.brickSize : b.size;
+  const most = (meta.field_levels || 3) - 1;
+  if (most < 1) return null;
+  const want = Math.ceil(Math.log2(Math.max(...shape) / COARSE_EDGE));
+  const level = Math.max(1, Math.min(most, opts.coarseLevel || want));
+  return { size, level, counts: shape.map((n) => Math.ceil(n / size)) };
+}
+
+// cache: the volume cache (the coarse frames and the occupancy come from it)
+export function createBrickView(gl, api, cache, meta, plan, { budgetBytes, bits, accept }) {
+  const { size, level, counts } = plan;
+  const div = 1 << level;
+  const make = (b) => createBrickPool(gl, api, { size, counts, budgetBytes, bits: b, accept });
+  let pool = make(bits), poolBits = bits;
+  const occ = new Map();          // frame identity -> occupied bricks
+  const vis = new Map();          // a view's key -> {o, list}
+  let wanted = null;
+
+  function occupied(frame) {
+    const q = { kind: "occupancy", frame }, m = cache.metaOf(q), data = cache.dataOf(q);
+    if (!m || !data) return null;
+    const key = `${frame}/${m.identity}/${m.generation}`;
+    if (!occ.has(key)) {
+      if (occ.size > 64) occ.delete(occ.keys().next().value);
+      occ.set(key, occupiedBricks(data, m.shape, m.block || meta.occupancy_block, size, counts));
+    }
+    return occ.get(key);
+  }
+
+  // the bricks [z, y, x] frame's view on a W x H picture needs, nearest first (null:
+  // its occupancy is not here yet)
+  function visible(spec, frame, W, H) {
+    const o = occupied(frame);
+    if (!o) return null;
+    const key = JSON.stringify([spec.camera, spec.planes, spec.volume, frame, W, H]);
+    let v = vis.get(key);
+    if (!v || v.o !== o) {
+      if (vis.size >= 16) vis.delete(vis.keys().next().value);
+      v = { o, list: visibleBricks(spec, meta, size, counts, o, W, H) };
+      vis.set(key, v);
+    }
+    return v.list;
+  }
+
+  const items = (frame, list) => list.map((b) => ({ frame, b }));
+
+  return {
+    size, level, div, counts,
+    get pool() { return pool; },
+    // the spec draws a field (the label view draws none)
+    active: (spec) => spec.mode !== "labels" && !!spec.field,
+    // the whole-frame volumes a frame is drawn with: the coarse field, the occupancy
+    // (and the labels, the colour field as the first picture's)
+    requests: (spec, frame, b) => previewRequests(spec, frame, b, div),
+    setBits(b) { if (b !== poolBits) { pool.destroy(); pool = make(b); poolBits = b; wanted = null; } },
+    // Fetch the bricks these frames' views need, the first frame's first; with fit,
+    // only when all of them fit in the atlas at once (else none: they would evict
+    // each other). Asked again only when what is wanted changed.
+    want(spec, frames, W, H, { fit = false } = {}) {
+      if (!this.active(spec)) return;
+      const all = [];
+      let known = 0;
+      for (const f of frames) { const l = visible(spec, f, W, H); if (l) { known++; all.push(...items(f, l)); } }
+      const key = JSON.stringify([spec.field, frames, known, W, H, spec.camera, spec.planes, spec.volume, fit]);
+      if (wanted === key) return;
+      wanted = key;
+      pool.want(spec.field, fit && all.length > pool.slots ? [] : all);
+    },
+    // the page table and the atlas of frame's view, and how many of its visible bricks
+    // are not in the atlas (a view larger than the atlas always misses some); null
+    // before the occupancy is here
+    textures(spec, frame, W, H) {
+      const o = occupied(frame), l = visible(spec, frame, W, H);
+      if (!o || !l) return null;
+      return { uPages: pool.pageTable(spec.field, frame, o), uAtlas: pool.atlas,
+        missing: pool.missing(spec.field, items(frame, l), true), visible: l.length };
+    },
+    // every visible brick of the frame the atlas can hold (the nearest) is in it
+    complete(spec, frame, W, H) {
+      const l = visible(spec, frame, W, H);
+      return !!l && pool.missing(spec.field, items(frame, l)) === 0;
+    },
+    usage: () => pool.usage(),
+    clear() { pool.clear(); occ.clear(); vis.clear(); wanted = null; },
+    destroy() { pool.destroy(); },
+  };
+}

@@ -1,0 +1,240 @@
+"""The viewer's brick path in headless Chromium (SwiftShader's WebGL2): level-0 bricks
+through the page table over the coarse whole-frame level (docs/viewer.md, Bricks and
+the page table).
+
+A 64^3 store with bricks of 16 forced (``?bricks=1&brick=16``): with every visible
+brick in the atlas the picture must be the whole-frame level-0 picture; with no
+room for bricks it must be the whole-frame path's own coarse fallback (level 1,
+its level-0 frames refused by the test); zoomed in, only bricks on screen are
+fetched and the refined picture still equals the whole-frame one; the atlas never
+exceeds its budget.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+
+import numpy as np
+import pytest
+
+pytest.importorskip("aiohttp")
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed "
+                               "(the 'test' extra)")
+
+CHROMIUM = "/usr/bin/chromium"
+if not os.path.exists(CHROMIUM):
+    pytest.skip(f"{CHROMIUM} is absent (apt-get install chromium); browser tests need it",
+                allow_module_level=True)
+
+from igavox.grid import VoxelGrid  # noqa: E402
+from igavox.store import FieldSpec, StoreSpec, VoxelStore  # noqa: E402
+from igavox.viewer.server import ViewerServer  # noqa: E402
+
+W, H = 256, 192
+N = 64
+B = 16
+ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", "--disable-dev-shm-usage"]
+GRID = VoxelGrid(origin=(0.0, 0.0, 0.0), spacing=1.0, shape=(N, N, N))
+
+
+def make_store(path):
+    """A ball of radius 26 voxels off the centre, field ``f`` varying fast (so that the
+    coarse level differs from level 0), two frames."""
+    spec = StoreSpec(grid=GRID, frame_indices=(0, 1), times=(0.0, 1.0),
+                     fields=(FieldSpec(name="f", units="1", source_field="f"),),
+                     parameters={"resolution": N}, input_checksum="sha256:test")
+    store = VoxelStore.create_or_resume(path, spec)
+    c = np.arange(N) + 0.5
+    Z, Y, X = np.meshgrid(c, c, c, indexing="ij")
+    for i in range(2):
+        inside = (X - 30) ** 2 + (Y - 33) ** 2 + (Z - 31) ** 2 <= 26 ** 2
+        labels = inside.astype(np.uint16)
+        f = np.sin(X * 1.6 + i) * np.cos(Y / 3.0) + Z / 40.0
+        store.write_frame(i, labels, {"f": np.where(inside, f, np.nan).astype(np.float32)})
+    store.finalize()
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = ViewerServer(make_store(tmp_path_factory.mktemp("bricks") / "b.zarr")).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+VIEW = {"camera": {"position": [110.0, -70.0, 90.0], "focal_point": [32.0, 32.0, 32.0],
+                   "up": [0, 0, 1], "fov": 30, "projection": "perspective"}}
+# a close view of one side: most of the ball off screen
+ZOOM = {"camera": {"position": [32.0, -14.0, 32.0], "focal_point": [32.0, 32.0, 32.0],
+                   "up": [0, 0, 1], "fov": 14, "projection": "perspective"}}
+
+
+def open_viewer(browser, server, query, spec, *, block_level0=False):
+    """The viewer's page with a view (``#view=``, the address's view), its /api/brick
+    requests counted in ``page.bricks``; ``block_level0``: whole level-0 frames
+    refused (the whole-frame path falls back on its coarser levels)."""
+    ctx = browser.new_context(viewport={"width": 900, "height": 700})
+    pg = ctx.new_page()
+    pg.errors, pg.bricks = [], []
+    pg.on("pageerror", lambda e: pg.errors.append(str(e)))
+    pg.on("request", lambda r: pg.bricks.append(r.url) if "/api/brick?" in r.url else None)
+    if block_level0:
+        def refuse(route):
+            if "level=" in route.request.url:
+                route.continue_()
+            else:
+                route.abort()
+        ctx.route(re.compile(r".*/api/frame\?.*"), refuse)
+    from urllib.parse import quote
+    pg.goto(server.url + f"?width={W}&height={H}&{query}#view=" + quote(json.dumps(spec)))
+    pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=60000)
+    assert pg.evaluate("window.igavoxError || null") is None
+    return ctx, pg
+
+
+def settled(pg, expr="!v.state.coarse", timeout=120000):
+    """Wait for the picture to be drawn in full resolution of the current spec and
+    ``expr`` (JS, ``v`` the viewer) to hold."""
+    pg.wait_for_function(f"""() => {{ const v = window.igavoxViewer;
+        return v.state.tfReady && !v.state.dirty && v.state.drawn === v.spec.frame
+          && v.state.drawnScale === 1 && ({expr}); }}""", timeout=timeout, polling=100)
+
+
+def pixels(pg) -> np.ndarray:
+    b64 = pg.evaluate("""() => { const p = window.igavoxViewer.pixels(); let s = "";
+        for (let i = 0; i < p.length; i += 8192) s += String.fromCharCode(...p.subarray(i, i + 8192));
+        return btoa(s); }""")
+    return np.frombuffer(base64.b64decode(b64), np.uint8).reshape(H, W, 4)[..., :3].astype(int)
+
+
+def picture(browser, server, query, spec, expr="!v.state.coarse", **kw):
+    ctx, pg = open_viewer(browser, server, query, spec, **kw)
+    try:
+        settled(pg, expr)
+        img = pixels(pg)
+        info = pg.evaluate("""() => { const v = window.igavoxViewer; return {
+            usage: v.usage(), plan: v.state.bricks, missing: v.state.bricksMissing,
+            div: v.state.drawnDiv, stats: v.bricks ? v.bricks.pool.stats : null }; }""")
+        info["requests"] = list(pg.bricks)
+        assert not pg.errors, pg.errors
+        return img, info
+    finally:
+        ctx.close()
+
+
+def lit(img):
+    return (np.abs(img - img[0, 0]).max(-1) > 10).mean()
+
+
+@pytest.fixture(scope="module")
+def whole(browser, server):
+    """The whole-frame level-0 pictures of both views (the brick path off)."""
+    return {name: picture(browser, server, "bricks=0", spec)[0]
+            for name, spec in (("view", VIEW), ("zoom", ZOOM))}
+
+
+def test_all_visible_bricks_give_the_full_resolution_picture(browser, server, whole):
+    img, info = picture(browser, server, f"bricks=1&brick={B}&brickmb=4", VIEW)
+    assert info["plan"] == {"size": B, "level": 1, "counts": [4, 4, 4]}
+    assert info["missing"] == 0 and info["div"] == 1
+    assert 0.1 < lit(img) < 0.95
+    d = np.abs(img - whole["view"]).max(-1)
+    assert d.max() <= 12 and (d > 3).mean() < 0.002, (d.max(), (d > 3).mean())
+    # every occupied brick is on screen, each asked for once; the empty ones never
+    occupied = nearest_occupied(VIEW["camera"]["position"])
+    assert 8 < len(occupied) < 64
+    assert sorted(fetched(info)) == sorted(occupied)
+    u = info["usage"]
+    assert u["bricks"]["bytes"] <= 4 << 20 and u["bytes"] <= u["budget"]
+
+
+def test_missing_bricks_give_the_coarse_picture(browser, server, whole):
+    """No room for a single brick (brickmb below one brick's bytes): the coarse level
+    throughout, what the whole-frame path draws from its level 1 fallback."""
+    img, info = picture(browser, server, f"bricks=1&brick={B}&brickmb=0.005", VIEW,
+                        expr="v.state.drawCount >= 1")
+    assert info["usage"]["bricks"]["slots"] == 0 and info["requests"] == []
+    assert info["div"] == 2 and info["missing"] > 0
+    ref, rinfo = picture(browser, server, "bricks=0&fallback=1", VIEW,
+                         expr="v.state.drawnDiv === 2 && v.state.drawCount >= 1",
+                         block_level0=True)
+    d = np.abs(img - ref).max(-1)
+    # (empty bricks are exactly empty on the brick path; the coarse texture's filter
+    # reaches a voxel into them: the ball's rim may differ)
+    assert (d > 12).mean() < 0.01, (d > 12).mean()
+    coarse_vs_full = (np.abs(img - whole["view"]).max(-1) > 12).mean()
+    assert coarse_vs_full > 0.05, coarse_vs_full
+
+
+def test_zoomed_in_only_bricks_on_screen_are_fetched(browser, server, whole):
+    img, info = picture(browser, server, f"bricks=1&brick={B}&brickmb=4", ZOOM)
+    n = len(info["requests"])
+    assert info["missing"] == 0 and 0 < n < 28, n
+    d = np.abs(img - whole["zoom"]).max(-1)
+    assert d.max() <= 12 and (d > 3).mean() < 0.002, (d.max(), (d > 3).mean())
+    # every fetched brick's box meets the view's frustum (checked here in numpy)
+    cam = ZOOM["camera"]
+    eye, fp = np.array(cam["position"]), np.array(cam["focal_point"])
+    fwd = (fp - eye) / np.linalg.norm(fp - eye)
+    right = np.cross(fwd, cam["up"])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    th = np.tan(np.radians(cam["fov"]) / 2)
+    for url in info["requests"]:
+        z, y, x = map(int, re.search(r"b=(\d+)%2C(\d+)%2C(\d+)", url).groups())
+        corners = np.array([[(x + i) * B, (y + j) * B, (z + k) * B]
+                            for i in (0, 1) for j in (0, 1) for k in (0, 1)], float) - eye
+        f, r, u = corners @ fwd, corners @ right, corners @ up
+        slack = 2 * np.abs(f).max() * 0.02 + 1
+        assert (r <= f * th * W / H + slack).any() and (r >= -f * th * W / H - slack).any()
+        assert (u <= f * th + slack).any() and (u >= -f * th - slack).any()
+
+
+def test_a_small_atlas_holds_the_nearest_bricks_within_its_budget(browser, server):
+    """An atlas of 8 bricks: the 8 nearest visible ones are fetched, never more bricks
+    than slots are resident, the bytes stay within the budget; the rest draws coarse."""
+    per = (B + 2) ** 3 * 2
+    mb = 8.5 * per / 1048576
+    img, info = picture(browser, server, f"bricks=1&brick={B}&brickmb={mb}", VIEW,
+                        expr="v.bricks.pool.pending === 0 && v.bricks.pool.stats.loads >= 8"
+                        " && v.state.drawCount >= 2")
+    u = info["usage"]["bricks"]
+    assert u["slots"] == 8 and u["resident"] <= 8 and u["bytes"] == 8 * per
+    assert u["bytes"] <= u["budget"] and info["usage"]["bytes"] <= info["usage"]["budget"]
+    assert len(info["requests"]) == 8 and info["stats"]["errors"] == 0
+    # the nearest 8 of the occupied bricks (their centres' distance from the eye)
+    assert set(fetched(info)) == set(nearest_occupied(VIEW["camera"]["position"])[:8])
+    assert info["missing"] > 0 and info["div"] == 2
+
+
+def fetched(info):
+    """The bricks (z, y, x) the page asked the server for."""
+    return [tuple(map(int, re.search(r"b=(\d+)%2C(\d+)%2C(\d+)", r).groups()))
+            for r in info["requests"]]
+
+
+def nearest_occupied(eye):
+    """The occupied bricks (z, y, x) of frame 0, nearest to ``eye`` first."""
+    from igavox.viewer.bricks import occupied_bricks
+    from igavox.viewer.payloads import occupancy
+    c = np.arange(N) + 0.5
+    Z, Y, X = np.meshgrid(c, c, c, indexing="ij")
+    labels = ((X - 30) ** 2 + (Y - 33) ** 2 + (Z - 31) ** 2 <= 26 ** 2).astype(np.uint8)
+    occ = occupied_bricks(occupancy(labels), B, (4, 4, 4))
+    out = []
+    for b in zip(*np.nonzero(occ)):
+        mid = [(k * B + min((k + 1) * B, N)) / 2 for k in b]        # z, y, x
+        out.append((np.linalg.norm(np.array(mid[::-1]) - eye), tuple(int(k) for k in b)))
+    return [b for _, b in sorted(out)]
