@@ -240,7 +240,7 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
     hists: dict[str, dict] = {n: {"frames": []} for n in names}
     occ_shape = None
     for j, i in enumerate(sel):          # j: the site's frame, i: the store's
-        occ, d = source.occupancy_frame(i, version=v)
+        occ, occ_d = source.occupancy_frame(i, version=v)
         wanted = np.argwhere(occupied_bricks(occ, brick, counts)) if brick else ()
         for k, name in enumerate(names):
             for b in bits:
@@ -261,7 +261,7 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
         lab, d = source.labels_frame(i, version=v)
         labels.append({"dtype": d["dtype"], "shape": d["shape"], "max_label": d["max_label"]})
         w.array("data/" + files["labels"].format(frame=j), lab)
-        occ_shape = d["shape"]
+        occ_shape = occ_d["shape"]
         w.array("data/" + files["occupancy"].format(frame=j), occ)
         density.append(source.chord_density(i, v))
         if progress is not None:
