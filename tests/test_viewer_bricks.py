@@ -37,6 +37,37 @@ def server(store):
     srv.stop()
 
 
+@pytest.fixture(scope="module")
+def sharded(tmp_path_factory):
+    """The same store with each frame a shard of 8^3-voxel chunks (a brick and its
+    apron then span up to 27 of them), served."""
+    import dataclasses
+
+    from igavox.store import VoxelStore
+    base = VoxelStore.open(make_store(tmp_path_factory.mktemp("plain") / "p.zarr")).spec
+    spec = dataclasses.replace(base, shards="frame", chunks=8)
+    path = tmp_path_factory.mktemp("sharded") / "s.zarr"
+    st = VoxelStore.create_or_resume(path, spec)
+    for i in range(4):
+        labels, fields = frame_arrays(i)
+        st.write_frame(i, labels, fields)
+    st.finalize()
+    srv = ViewerServer(str(path), warm=False).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.mark.parametrize("level,size", [(0, 8), (0, 16), (1, 8)])
+def test_bricks_of_a_sharded_frame_are_the_same(server, sharded, level, size):
+    """(The sharded frame's bricks are assembled from several chunks: the same bytes
+    as the one-chunk frame's, which the slice test checks against the formula.)"""
+    counts = brick_counts((16, 20, 24), size, level)
+    for b in np.ndindex(*counts):
+        q = f"field=temp&t=3&bits=8&level={level}&size={size}&b={','.join(map(str, b))}"
+        want = get_brick(server, q)[2]
+        assert get_brick(sharded, q)[2] == want, q
+
+
 def payload_truth(name, frame, bits):
     """The padded level-0 payload of a frame, from the formula: (Z+2, Y+2, X+2, 2) float64."""
     v = frame_arrays(frame)[1][name].astype(np.float32).astype(np.float64)

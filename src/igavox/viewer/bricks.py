@@ -17,10 +17,17 @@ texels equals filtering the whole frame.  Every brick has the same shape
 A brick reads only the store chunks its voxels (and apron) touch, at level 0
 the region itself, at level ``L`` the ``2**L`` times larger level-0 region
 whose block means it is (the means of :func:`.payloads.coarsen`, summed in the
-same order, so the bytes are the whole frame's).
+same order, so the bytes are the whole frame's).  The chunks are kept
+quantized (:data:`CHUNK_CACHE_BYTES` per source, least recently used dropped):
+a chunk of a sharded frame (128^3 voxels) serves 64 bricks of 32 and the aprons
+of their neighbours, decoded once.
 """
 
 from __future__ import annotations
+
+import collections
+import threading
+import weakref
 
 import numpy as np
 
@@ -89,16 +96,96 @@ def _pack_region(values: np.ndarray, lo: float, hi: float, bits: int) -> np.ndar
     return out.astype(np.uint8) if bits == 8 else out.view(np.float16)
 
 
-def _read_block(source: StoreSource, v: Version, name: str, i: int, lo, hi) -> np.ndarray:
-    """Level-0 values of voxels ``lo .. hi - 1`` (per axis, inside the grid) of frame ``i``."""
+class _Chunks:
+    """The quantized payload channels of store chunks, by chunk: an LRU within a byte
+    budget, each chunk read and quantized once however many bricks (and threads) ask.
+
+    A brick and its apron touch up to 8 chunks (128^3 voxels in a sharded frame, the
+    whole frame in an unsharded one); reading them for every brick would decode each
+    chunk 8 to 64 times.
+    """
+
+    def __init__(self, budget: int):
+        self.budget, self.used = budget, 0
+        self.items: collections.OrderedDict = collections.OrderedDict()
+        self.lock = threading.Lock()
+        self.busy: dict = {}
+
+    def get(self, key, make) -> np.ndarray:
+        while True:
+            with self.lock:
+                if key in self.items:
+                    self.items.move_to_end(key)
+                    return self.items[key]
+                ev = self.busy.get(key)
+                if ev is None:
+                    ev = self.busy[key] = threading.Event()
+                    break
+            ev.wait()           # another thread reads it: then it is cached (or failed)
+        try:
+            arr = make()
+            with self.lock:
+                self.items[key] = arr
+                self.used += arr.nbytes
+                while self.used > self.budget and len(self.items) > 1:
+                    _, old = self.items.popitem(last=False)
+                    self.used -= old.nbytes
+            return arr
+        finally:
+            with self.lock:
+                self.busy.pop(key, None)
+            ev.set()
+
+
+#: quantized chunks kept per source (bytes)
+CHUNK_CACHE_BYTES = 256 << 20
+_CACHES: "weakref.WeakKeyDictionary[StoreSource, _Chunks]" = weakref.WeakKeyDictionary()
+_CACHES_LOCK = threading.Lock()
+
+
+def _chunks_of(source: StoreSource) -> _Chunks:
+    with _CACHES_LOCK:
+        c = _CACHES.get(source)
+        if c is None:
+            c = _CACHES[source] = _Chunks(CHUNK_CACHE_BYTES)
+        return c
+
+
+def _packed_block(source: StoreSource, v: Version, name: str, i: int, bits: int,
+                  lo_v: float, hi_v: float, lo, hi) -> np.ndarray:
+    """Payload channels (no border) of level-0 voxels ``lo .. hi - 1`` (per axis, inside
+    the grid) of frame ``i``, assembled from the quantized chunks they touch."""
     source._check_arrays(f"fields/{name}", i)
-    try:
-        block = v.store.read_block(f"fields/{name}", i, lo, hi)
-    except Exception:
-        source.check(v)        # the store changing under the read is why it failed
-        raise
+    path = f"fields/{name}"
+    shape = v.store.spec.grid.array_shape
+    cs = tuple(int(c) for c in v.store._array(path).chunks[1:4])
+    cache = _chunks_of(source)
+    dtype = np.uint8 if bits == 8 else np.float16
+    out = np.zeros(tuple(b - a for a, b in zip(lo, hi)) + (2,), dtype)
+    first = [a // c for a, c in zip(lo, cs)]
+    last = [(b - 1) // c for b, c in zip(hi, cs)]
+    for cz in range(first[0], last[0] + 1):
+        for cy in range(first[1], last[1] + 1):
+            for cx in range(first[2], last[2] + 1):
+                c = (cz, cy, cx)
+                c0 = [k * n for k, n in zip(c, cs)]
+                c1 = [min((k + 1) * n, m) for k, n, m in zip(c, cs, shape)]
+
+                def make(c0=c0, c1=c1):
+                    try:
+                        block = v.store.read_block(path, i, c0, c1)
+                    except Exception:
+                        source.check(v)    # the store changing under the read is why it failed
+                        raise
+                    return _pack_region(block, lo_v, hi_v, bits)
+                key = (v.layout, v.identity(i), name, bits, lo_v, hi_v, c)
+                part = cache.get(key, make)
+                a = [max(p, q) for p, q in zip(lo, c0)]
+                z = [min(p, q) for p, q in zip(hi, c1)]
+                out[a[0] - lo[0]:z[0] - lo[0], a[1] - lo[1]:z[1] - lo[1], a[2] - lo[2]:z[2] - lo[2]] = \
+                    part[a[0] - c0[0]:z[0] - c0[0], a[1] - c0[1]:z[1] - c0[1], a[2] - c0[2]:z[2] - c0[2]]
     source.check(v)
-    return block
+    return out
 
 
 def field_brick(source: StoreSource, name, t, bits: int, level: int, b, size: int = BRICK,
@@ -173,7 +260,7 @@ def _brick(source: StoreSource, v: Version, name, t, bits, level, b, size):
     if all(a < z for a, z in zip(c0, c1)):
         lo = [a * f for a in c0]
         hi = [min(z * f, n) for z, n in zip(c1, shape)]
-        block = _pack_region(_read_block(source, v, name, i, lo, hi), lo_v, hi_v, bits)
+        block = _packed_block(source, v, name, i, bits, lo_v, hi_v, lo, hi)
         if level:
             # whole level blocks (zeros past the grid, as coarsen counts them), a
             # border for coarsen to strip
