@@ -60,8 +60,13 @@ def make_store(path):
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = ViewerServer(make_store(tmp_path_factory.mktemp("bricks") / "b.zarr")).start()
+def store(tmp_path_factory):
+    return make_store(tmp_path_factory.mktemp("bricks") / "b.zarr")
+
+
+@pytest.fixture(scope="module")
+def server(store):
+    srv = ViewerServer(store).start()
     yield srv
     srv.stop()
 
@@ -81,7 +86,7 @@ ZOOM = {"camera": {"position": [32.0, -14.0, 32.0], "focal_point": [32.0, 32.0, 
                    "up": [0, 0, 1], "fov": 14, "projection": "perspective"}}
 
 
-def open_viewer(browser, server, query, spec, *, block_level0=False):
+def open_viewer(browser, server, query, spec, *, block_level0=False, pattern="/api/brick?"):
     """The viewer's page with a view (``#view=``, the address's view), its /api/brick
     requests counted in ``page.bricks``; ``block_level0``: whole level-0 frames
     refused (the whole-frame path falls back on its coarser levels)."""
@@ -89,7 +94,7 @@ def open_viewer(browser, server, query, spec, *, block_level0=False):
     pg = ctx.new_page()
     pg.errors, pg.bricks = [], []
     pg.on("pageerror", lambda e: pg.errors.append(str(e)))
-    pg.on("request", lambda r: pg.bricks.append(r.url) if "/api/brick?" in r.url else None)
+    pg.on("request", lambda r: pg.bricks.append(r.url) if pattern in r.url else None)
     if block_level0:
         def refuse(route):
             if "level=" in route.request.url:
@@ -238,3 +243,21 @@ def nearest_occupied(eye):
         mid = [(k * B + min((k + 1) * B, N)) / 2 for k in b]        # z, y, x
         out.append((np.linalg.norm(np.array(mid[::-1]) - eye), tuple(int(k) for k in b)))
     return [b for _, b in sorted(out)]
+
+
+def test_a_published_site_draws_its_bricks(browser, store, tmp_path, whole):
+    """The site's static brick files through the same path: the whole-frame picture."""
+    from igavox.viewer.publish import publish
+    from test_publish_browser import Host
+    publish(store, tmp_path / "site", frames="0:1", levels=2, bricks=B)
+    host = Host(tmp_path / "site")
+    try:
+        img, info = picture(browser, host, f"bricks=1&brickmb=4", VIEW,
+                            pattern="/data/brick/")
+    finally:
+        host.stop()
+    assert info["plan"] == {"size": B, "level": 1, "counts": [4, 4, 4]}
+    assert info["missing"] == 0 and info["div"] == 1 and info["stats"]["errors"] == 0
+    assert len(info["requests"]) == len(nearest_occupied(VIEW["camera"]["position"]))
+    d = np.abs(img - whole["view"]).max(-1)
+    assert d.max() <= 12 and (d > 3).mean() < 0.002, (d.max(), (d > 3).mean())

@@ -8,7 +8,7 @@ import { previewRequests } from "./picture.js";
 import { occupiedBricks, visibleBricks } from "./visible.js";
 
 // the coarse whole-frame level's largest edge, in voxels, the level is chosen for
-const COARSE_EDGE = 128;
+const COARSE_EDGE = 160;
 
 // {size, level, counts} of the brick path, or null for whole frames: a source that
 // serves bricks (meta.bricks) and a grid of at least meta.bricks.min_edge voxels on its
