@@ -10,10 +10,11 @@ store's first view, and prints one JSON document with:
   ``refined_s``: the wall time from ``page.goto`` until the picture is final (every
   visible brick in; whole frames: the level-0 frame drawn);
 * ``first_picture_bytes``: the bytes the page received (as sent: gzip) until then,
-  by kind (``frame``, ``brick``, ``labels``, ``occupancy``), and the bricks asked for;
-* ``per_played_frame_bytes``: playing once through the other frames, the bytes
-  received per frame (what playback fetches, prefetch included), and the playback's
-  frames per second, waits;
+  by kind (``frame``, ``brick``, ``labels``, ``occupancy``; the prefetch of the
+  frames ahead included), and the bricks asked for;
+* ``per_played_frame_bytes``: after playing once through the other frames, the
+  bytes received for each of them (prefetched or played) per frame, and the
+  playback's seconds and waits;
 * ``gpu``: the viewer's GPU bytes (``viewer.usage()``).
 
     python benchmarks/bricks.py --store /tmp/bricks/h256.zarr --size 640x480
@@ -74,19 +75,23 @@ def run_mode(browser, server, mode: str, size, timeout_s: float) -> dict:
     for _, kind, _, n in got:
         first[kind] = first.get(kind, 0) + n
     n_first = len(got)
-    bricks_asked = sum(1 for g in got if g[1] == "brick")
-    # playing once through the other frames (the refiner off: full pictures)
-    pg.evaluate("() => { const v = window.igavoxViewer; v.setRefine(false); v.play(); }")
+    times = [g[0] for g in got if g[1] == "brick"]
+    bricks_asked = len(times)
+    draws = pg.evaluate("() => window.igavoxViewer.state.drawCount")
+    # playing once through the other frames, looping (the refiner off: full pictures)
+    start = pg.evaluate("""() => { const v = window.igavoxViewer; window.seen = new Set();
+        v.onChange((s) => window.seen.add(s.frame)); v.setRefine(false);
+        v.edit((s) => { s.loop = true; }, { tables: false }); v.play(); return v.state.frame; }""")
     tp = time.monotonic()
     nf = st["nframes"]
-    pg.wait_for_function(f"() => window.igavoxViewer.state.frame === {nf - 1}",
+    pg.wait_for_function(f"() => [...window.seen].filter((f) => f !== {start}).length >= {nf - 1}",
                          timeout=timeout_s * 1000, polling=50)
     played_s = time.monotonic() - tp
     pg.evaluate("() => window.igavoxViewer.pause()")
     play = pg.evaluate("() => ({ stalls: window.igavoxViewer.state.stalls })")
-    per = {}
-    for _, kind, frame, n in got[n_first:]:
-        if frame != 0:
+    per = {}            # every byte of the other frames, prefetched or played
+    for _, kind, frame, n in got:
+        if frame != start:
             per[kind] = per.get(kind, 0) + n
     ctx.close()
     return {
@@ -97,6 +102,8 @@ def run_mode(browser, server, mode: str, size, timeout_s: float) -> dict:
         "first_picture_bytes": {k: v for k, v in sorted(first.items())},
         "first_picture_total_MB": round(sum(first.values()) / 1e6, 2),
         "bricks_asked": bricks_asked,
+        "bricks_first_last_s": [round(min(times), 2), round(max(times), 2)] if times else None,
+        "draws_until_final": draws,
         "per_played_frame_bytes": {k: round(v / max(nf - 1, 1)) for k, v in sorted(per.items())},
         "per_played_frame_MB": round(sum(per.values()) / max(nf - 1, 1) / 1e6, 2),
         "playback": {"frames": nf - 1, "seconds": round(played_s, 2), "stalls": play["stalls"]},

@@ -11,7 +11,7 @@ const STATE_COARSE = 0, STATE_ATLAS = 1, STATE_EMPTY = 2;
 // glOr: the context or a function returning it; api: the data source (getBinary);
 // size: B; counts: bricks per axis [z, y, x]; budgetBytes: the atlas' bytes at most;
 // bits: 8 (RG8 texels, 2 bytes) or 16 (RG16F, 4 bytes); accept(meta) as volume.js's
-export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8, parallel = 4, accept = () => true }) {
+export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8, parallel = 6, accept = () => true }) {
   const ctx = typeof glOr === "function" ? glOr : () => glOr;
   const S = size + 2;                                  // a slot's edge in texels
   const texel = bits === 8 ? 2 : 4;

@@ -196,8 +196,10 @@ function compose(el, api, opts, parts) {
       coarse = false;
       refiner.drew(1, picture.lastMs);
     } else if (coarse && bricked() && !playback.playing && refiner.resting(now) && bricks.pool.version !== drawnBricks
-      && now - lastBrickDraw > opts.brickRedrawMs && drawNow(1)) {
+      && now - lastBrickDraw > Math.max(opts.brickRedrawMs, 4 * (picture.lastMs || 0)) && drawNow(1)) {
       // bricks arriving: the picture refines as they come, at most every brickRedrawMs
+      // and at most a fifth of the time drawing (a draw holds up the page's thread,
+      // which takes the bricks' answers)
       coarse = picture.drawnDiv > 1;
       lastBrickDraw = now;
       refiner.drew(1, picture.lastMs);
