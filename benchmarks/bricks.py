@@ -43,7 +43,7 @@ def _kind(url: str):
     return name, int(q.get("t", ["-1"])[0])
 
 
-def run_mode(browser, server, mode: str, size, timeout_s: float) -> dict:
+def run_mode(browser, server, mode: str, size, timeout_s: float, query: str = "") -> dict:
     W, H = size
     ctx = browser.new_context(viewport={"width": W + 300, "height": H + 200})
     pg = ctx.new_page()
@@ -59,7 +59,7 @@ def run_mode(browser, server, mode: str, size, timeout_s: float) -> dict:
                 n = 0
             got.append((time.monotonic() - t0, kind, frame, n))
     pg.on("requestfinished", finished)
-    pg.goto(server.url + f"?width={W}&height={H}&bricks={1 if mode == 'bricks' else 0}")
+    pg.goto(server.url + f"?width={W}&height={H}&bricks={1 if mode == 'bricks' else 0}{query}")
     pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=timeout_s * 1000)
     pg.wait_for_function("""() => { const v = window.igavoxViewer; return v.state.drawCount >= 1
         && !v.state.dirty && !v.state.coarse && v.state.drawnScale === 1; }""",
@@ -95,7 +95,7 @@ def run_mode(browser, server, mode: str, size, timeout_s: float) -> dict:
             per[kind] = per.get(kind, 0) + n
     ctx.close()
     return {
-        "mode": mode, "size": [W, H], "plan": st["plan"],
+        "mode": mode, "query": query, "size": [W, H], "plan": st["plan"],
         "preview_s": round(st["preview"] / 1e3, 2) if st["preview"] else None,
         "refined_s": round(refined, 2),
         "final_picture_page_s": round(st["full"] / 1e3, 2) if st["full"] else None,
@@ -109,6 +109,9 @@ def run_mode(browser, server, mode: str, size, timeout_s: float) -> dict:
         "playback": {"frames": nf - 1, "seconds": round(played_s, 2), "stalls": play["stalls"]},
         "gpu_MB": round(st["usage"]["bytes"] / 1e6, 1),
         "brick_stats": st["stats"],
+        "marks_s": {k: round((v - st["marks"]["start"]) / 1e3, 2) for k, v in st["marks"].items()
+                    if isinstance(v, (int, float))},
+        "volumes_s": [(round(t, 2), k, f) for t, k, f, _ in got[:8]],
     }
 
 
@@ -118,6 +121,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--modes", default="bricks,whole")
     ap.add_argument("--timeout", type=float, default=600)
+    ap.add_argument("--query", default="", help="more of the page's options, e.g. '&brick=64'")
     a = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
@@ -128,7 +132,7 @@ def main(argv=None) -> int:
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         for mode in a.modes.split(","):
             with ViewerServer(a.store, warm=False) as srv:     # a cold server each
-                out["results"].append(run_mode(b, srv, mode, size, a.timeout))
+                out["results"].append(run_mode(b, srv, mode, size, a.timeout, a.query))
         b.close()
     json.dump(out, sys.stdout, indent=1)
     print()

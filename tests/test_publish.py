@@ -130,7 +130,7 @@ def test_metadata_and_histograms_are_the_servers(site, server):
     # what a site says differently: its bits, its levels, its frames' numbers
     assert ours.pop("choices")["bits"] == [8, 16]
     assert ours.pop("store_frames") == [0, 1, 2, 3] and ours.pop("field_levels") == 3
-    assert ours.pop("bricks") is None and meta.pop("bricks")["size"] == 32  # a small grid
+    assert ours.pop("bricks") is None and meta.pop("bricks")["size"] == 64  # a small grid
     meta.pop("choices")
     assert ours == meta
     for k, name in enumerate(["temp", "pressure"]):

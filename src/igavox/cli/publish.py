@@ -27,7 +27,7 @@ def add_parser(sub) -> None:
                    "playback start on the coarser ones (1 to 3, default 3)")
     p.add_argument("--bricks", default="auto", metavar="auto|0|8|16|32|64",
                    help="also write the level-0 field as bricks of this edge, which the page "
-                   "fetches for what is on screen (auto: 32 for grids of at least 256 voxels "
+                   "fetches for what is on screen (auto: 64 for grids of at least 256 voxels "
                    "on every axis, else none; 0: none)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace a folder at SITE that is not a published site (with all "

@@ -19,8 +19,8 @@ the region itself, at level ``L`` the ``2**L`` times larger level-0 region
 whose block means it is (the means of :func:`.payloads.coarsen`, summed in the
 same order, so the bytes are the whole frame's).  The chunks are kept
 quantized (:data:`CHUNK_CACHE_BYTES` per source, least recently used dropped):
-a chunk of a sharded frame (128^3 voxels) serves 64 bricks of 32 and the aprons
-of their neighbours, decoded once.
+a chunk of a sharded frame (128^3 voxels) serves 8 bricks of 64 (64 of 32) and
+the aprons of their neighbours, decoded once.
 """
 
 from __future__ import annotations

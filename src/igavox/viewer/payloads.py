@@ -38,7 +38,7 @@ __all__ = ["coarsen", "occupancy", "BLOCK", "BRICK", "BRICK_SIZES", "BRICK_MIN_E
 
 BLOCK = 8                 # occupancy block edge in voxels
 #: the default field brick edge in voxels, without its apron (:mod:`.bricks`)
-BRICK = 32
+BRICK = 64
 #: the brick edges a request may ask for (multiples of the occupancy block: a
 #: brick's emptiness is read off the occupancy grid)
 BRICK_SIZES = (8, 16, 32, 64)

@@ -160,9 +160,9 @@ def _answer(w, c: dict[str, Any]):
             raise BadRequest(f"level must be 0, 1 or 2, not {level!r}")
         return "binary", s.field_frame(p.get("field"), str(p.get("t")), int(bits), int(level))
     if method == "GET" and path == "/api/brick":
-        from .bricks import field_brick
+        from .bricks import BRICK, field_brick
         bits, level, size = (str(p.get(k, d)) for k, d in (("bits", "8"), ("level", "0"),
-                                                            ("size", "32")))
+                                                            ("size", str(BRICK))))
         if bits not in ("8", "16") or level not in ("0", "1", "2") or not size.isdigit():
             raise BadRequest(f"bits {bits!r}, level {level!r} or size {size!r} is malformed")
         return "binary", field_brick(s, p.get("field"), str(p.get("t")), int(bits), int(level),

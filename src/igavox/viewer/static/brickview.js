@@ -37,6 +37,7 @@ export function createBrickView(gl, api, cache, meta, plan, { budgetBytes, bits,
   const occ = new Map();          // frame identity -> occupied bricks
   const vis = new Map();          // a view's key -> {o, list}
   let wanted = null;
+  const done = { list: null, version: -1, field: null, pool: null, value: false };
 
   function occupied(frame) {
     const q = { kind: "occupancy", frame }, m = cache.metaOf(q), data = cache.dataOf(q);
@@ -100,7 +101,14 @@ export function createBrickView(gl, api, cache, meta, plan, { budgetBytes, bits,
     // every visible brick of the frame the atlas can hold (the nearest) is in it
     complete(spec, frame, W, H) {
       const l = visible(spec, frame, W, H);
-      return !!l && pool.missing(spec.field, items(frame, l)) === 0;
+      if (!l) return false;
+      // (asked every animation frame while refining: answered again only when the
+      // view or the atlas changed)
+      if (done.list !== l || done.version !== pool.version || done.field !== spec.field || done.pool !== pool) {
+        Object.assign(done, { list: l, version: pool.version, field: spec.field, pool,
+          value: pool.missing(spec.field, items(frame, l)) === 0 });
+      }
+      return done.value;
     },
     usage: () => pool.usage(),
     clear() { pool.clear(); occ.clear(); vis.clear(); wanted = null; },
