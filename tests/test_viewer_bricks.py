@@ -227,3 +227,17 @@ def test_small_grids_publish_no_bricks(store, tmp_path):
     m = json.load(open(tmp_path / "site" / "data" / "manifest.json"))
     assert "bricks" not in m and "brick" not in m["files"] and m["meta"]["bricks"] is None
     assert not (tmp_path / "site" / "data" / "brick").exists()
+
+
+def test_the_widget_answers_bricks_as_the_server(server, store):
+    pytest.importorskip("anywidget")
+    from igavox.viewer import widget as wmod
+    w = wmod.view(store, width=320, height=240)
+    params = {"field": "temp", "t": "2", "bits": "8", "level": "0", "size": "8", "b": "1,2,0"}
+    reply, bufs = w.handle({"kind": "igavox-request", "id": 3, "method": "GET",
+                            "path": "/api/brick", "params": params})
+    assert reply["ok"] and reply["meta"]["kind"] == "brick"
+    assert bufs[0] == get_brick(server, "field=temp&t=2&bits=8&level=0&size=8&b=1,2,0")[2]
+    reply, _ = w.handle({"kind": "igavox-request", "id": 4, "method": "GET",
+                         "path": "/api/brick", "params": {**params, "b": "9,0,0"}})
+    assert not reply["ok"] and "outside the brick grid" in reply["error"]
