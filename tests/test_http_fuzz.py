@@ -76,7 +76,7 @@ SEGMENTS = st.sampled_from([
     "a" * 300, "%", "%zz", "é", "igavox.lock", "\u2024\u2024"])
 PREFIXES = st.sampled_from([
     "/", "/api/meta", "/api/view", "/api/view/default", "/api/tf", "/api/frame",
-    "/api/labels", "/api/occupancy", "/store/", "/store", "/static/", "/favicon.ico",
+    "/api/labels", "/api/occupancy", "/api/brick", "/store/", "/store", "/static/", "/favicon.ico",
     "/nope/", "//", "/api/", "/store//", "/STORE/"])
 PATHS = st.one_of(
     st.builds(lambda p, segs: p + "/".join(segs), PREFIXES, st.lists(SEGMENTS, max_size=5)),
@@ -84,16 +84,18 @@ PATHS = st.one_of(
                      "/store/leak.txt", "/store/leakdir/secret.txt", "/store//etc/passwd",
                      "/store/fields/temp/c/3/0/0/0", "/static/../server.py",
                      "/store/fields/temp/zarr.json", "/store/zarr.json"]))
-KEYS = st.sampled_from(["field", "t", "bits", "level", "width", "height", "x", "", "t[]"])
+KEYS = st.sampled_from(["field", "t", "bits", "level", "width", "height", "x", "", "t[]",
+                        "b", "size"])
 QVALUES = st.one_of(
     st.sampled_from(["0", "1", "3", "-1", "99999999999999999999", "1e3", "temp", "pressure",
                      "../temp", "/etc/passwd", "NaN", "", "16", "8", "2", " 1", "0x1",
-                     "\u00b3", "16384", "0"]),
+                     "\u00b3", "16384", "0", "0,0,0", "1,1,1", "0,0", "-1,0,0", "9,9,9"]),
     st.text(max_size=12))
 QUERIES = st.one_of(
     st.lists(st.tuples(KEYS, QVALUES), max_size=5).map(urllib.parse.urlencode),
     st.sampled_from(["%ZZ", "t=%FF", "field=%00&t=0", "&&&", "=", "t=0&t=1", "a=%",
-                     "field=temp&t=0&bits=16&level=2", "field=temp&t=3"]))
+                     "field=temp&t=0&bits=16&level=2", "field=temp&t=3",
+                     "field=temp&t=0&b=0,0,0&size=8", "field=temp&t=1&b=1,1,1&size=16&level=1"]))
 
 NUMBERS = st.one_of(st.floats(allow_nan=False, allow_infinity=False), st.integers(),
                     st.sampled_from([1e-300, 5e-324, 1e300, 0, -1, 179, 0.05]))

@@ -499,7 +499,7 @@ class VoxelStore:
         return values
 
     def read_block(self, name: str, i: int, lo, hi) -> np.ndarray:
-        """Voxels ``lo .. hi - 1`` (per axis ``(z, y, x)``) of written frame ``i`` of array ``name``.
+        """Voxels ``lo .. hi - 1`` (per axis, z y x) of written frame ``i`` of array ``name``.
 
         Zarr reads only the chunks (of a sharded frame, the inner chunks) the
         block touches; their crc32c checksums are checked, the frame record's

@@ -180,10 +180,11 @@ def _packed_block(source: StoreSource, v: Version, name: str, i: int, bits: int,
                     return _pack_region(block, lo_v, hi_v, bits)
                 key = (v.layout, v.identity(i), name, bits, lo_v, hi_v, c)
                 part = cache.get(key, make)
-                a = [max(p, q) for p, q in zip(lo, c0)]
+                a = [max(p, q) for p, q in zip(lo, c0)]      # the overlap, per axis
                 z = [min(p, q) for p, q in zip(hi, c1)]
-                out[a[0] - lo[0]:z[0] - lo[0], a[1] - lo[1]:z[1] - lo[1], a[2] - lo[2]:z[2] - lo[2]] = \
-                    part[a[0] - c0[0]:z[0] - c0[0], a[1] - c0[1]:z[1] - c0[1], a[2] - c0[2]:z[2] - c0[2]]
+                dst = tuple(slice(p - q, r - q) for p, r, q in zip(a, z, lo))
+                src = tuple(slice(p - q, r - q) for p, r, q in zip(a, z, c0))
+                out[dst] = part[src]
     source.check(v)
     return out
 

@@ -272,7 +272,8 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
     w.json("data/" + files["colormaps"], _colormaps(_all_colormaps(first)))
     return {"format": FORMAT, "version": 1, "id": secrets.token_hex(8),
             "meta": meta, "first_view": first,
-            "density": density, "colormaps": _colormaps(_first_colormaps(first)), "bits": list(bits),
+            "density": density, "colormaps": _colormaps(_first_colormaps(first)),
+            "bits": list(bits),
             "levels": levels, "volumes": volumes, "labels": labels, "files": files,
             "constants": _constants(),
             "occupancy_shape": occ_shape,
