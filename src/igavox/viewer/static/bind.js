@@ -161,10 +161,13 @@ export function createBinding(panel, v, meta, opts) {
   // the overlay: time, frame, drawing rate, GPU memory, playback waits; the last error
   function readout(cache) {
     const st = v.state, t = meta.times[st.frame], u = cache.usage();
+    // (the brick path: the atlas' bytes too, and the bricks it holds)
+    const b = v.bricks ? v.bricks.usage() : null;
     // (every animation frame: the text is replaced only when it changes, as a new text
     // over the canvas is laid out, painted and composited again)
     const text = `t = ${t === undefined ? "?" : +t.toPrecision(6)} ${meta.time_unit}   frame ${st.frame} / ${meta.n_frames - 1}` +
-      `   ${st.fps.toFixed(1)} fps   ${u.textures} textures, ${(u.bytes / 1048576).toFixed(0)} MB` +
+      `   ${st.fps.toFixed(1)} fps   ${u.textures} textures${b ? `, ${b.resident} bricks` : ""}, ` +
+      `${((u.bytes + (b ? b.bytes : 0)) / 1048576).toFixed(0)} MB` +
       (st.playing && st.stalls ? `   waits ${st.stalls}` : "");
     if (text !== shown) { shown = text; over.textContent = text; }
     if (st.error) status.textContent = st.error;
