@@ -261,3 +261,39 @@ def test_a_published_site_draws_its_bricks(browser, store, tmp_path, whole):
     assert len(info["requests"]) == len(nearest_occupied(VIEW["camera"]["position"]))
     d = np.abs(img - whole["view"]).max(-1)
     assert d.max() <= 12 and (d > 3).mean() < 0.002, (d.max(), (d > 3).mean())
+
+
+def test_playing_draws_coarse_and_a_new_view_evicts_the_old_bricks(browser, server, whole):
+    """An atlas of 20 slots: the overview fetches its 20 nearest bricks; playing (the
+    frames' bricks cannot all fit) asks for none and plays the coarse level; paused
+    on the zoomed view, the old view's bricks make room (least recently used first)
+    and the picture is the whole frame's."""
+    per = (B + 2) ** 3 * 2
+    mb = 20.5 * per / 1048576
+    ctx, pg = open_viewer(browser, server, f"bricks=1&brick={B}&brickmb={mb}", VIEW)
+    try:
+        settled(pg, "v.bricks.pool.pending === 0 && v.bricks.pool.stats.loads >= 20 "
+                    "&& v.state.drawCount >= 2")
+        assert len(pg.bricks) == 20
+        pg.evaluate("() => { const v = window.igavoxViewer; window.seen = [];"
+                    " v.onChange((s) => window.seen.push([s.frame, v.state.drawnDiv]));"
+                    " v.edit((s) => { s.loop = true; }, { tables: false }); v.play(); }")
+        pg.wait_for_function("() => new Set(window.seen.map((x) => x[0])).size >= 2",
+                             timeout=120000, polling=100)
+        pg.evaluate("() => window.igavoxViewer.pause()")
+        assert len(pg.bricks) == 20, "playing asks for no bricks that cannot all fit"
+        pg.evaluate("() => window.igavoxViewer.setFrame(0)")
+        pg.evaluate("s => window.igavoxViewer.edit((x) => { x.camera = s.camera; })", ZOOM)
+        settled(pg)
+        img = pixels(pg)
+        st = pg.evaluate("""() => { const v = window.igavoxViewer; return {
+            u: v.bricks.usage(), stats: v.bricks.pool.stats, missing: v.state.bricksMissing }; }""")
+        assert not pg.errors, pg.errors
+    finally:
+        ctx.close()
+    assert st["missing"] == 0 and st["u"]["resident"] <= 20 and st["u"]["slots"] == 20
+    # the zoomed view's bricks not fetched before took the slots of the overview's
+    zoom_new = len(pg.bricks) - 20
+    assert 0 < zoom_new and st["stats"]["evictions"] == zoom_new
+    d = np.abs(img - whole["zoom"]).max(-1)
+    assert d.max() <= 12 and (d > 3).mean() < 0.002, (d.max(), (d > 3).mean())

@@ -30,14 +30,16 @@ export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8
 
   const keyOf = (field, frame, flat) => `${field}/${bits}/${frame}/${flat}`;
 
-  // the slot grid within the budget and the largest 3D texture: near cubic
+  // the slot grid within the budget and the largest 3D texture: the most slots
   function layout(gl) {
     const n = Math.floor(budgetBytes / brickBytes);
     const most = Math.floor(gl.getParameter(gl.MAX_3D_TEXTURE_SIZE) / S);
-    const gx = Math.max(1, Math.min(most, n, Math.round(Math.cbrt(n))));
-    const gy = Math.max(1, Math.min(most, Math.floor(Math.sqrt(n / gx))));
-    const gz = Math.max(1, Math.min(most, Math.floor(n / (gx * gy))));
-    return n < 1 ? [0, 0, 0] : [gx, gy, gz];
+    let best = [0, 0, 0], got = 0;
+    for (let gx = 1; gx <= Math.min(most, n); gx++) {
+      const gy = Math.min(most, Math.floor(n / gx)), gz = Math.min(most, Math.floor(n / (gx * gy)));
+      if (gx * gy * gz > got) { got = gx * gy * gz; best = [gx, gy, gz]; }
+    }
+    return best;
   }
 
   function ensureAtlas() {
