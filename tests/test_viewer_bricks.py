@@ -176,29 +176,29 @@ def test_bad_brick_requests(server, query, status):
 
 
 def test_published_bricks_are_the_servers(server, store, tmp_path):
-    out = publish(store, tmp_path / "site", frames="1:3", levels=2, bricks=8)
+    out = publish(store, tmp_path / "site", frames="1:3", levels=3, bricks=8)
     m = json.load(open(tmp_path / "site" / "data" / "manifest.json"))
-    assert m["bricks"] == {"size": 8, "level": 0, "counts": [2, 3, 3]}
-    assert m["meta"]["bricks"]["size"] == 8
-    n_files = n_skipped = 0
-    for j, i in enumerate((1, 2)):          # the site's frames 0, 1 are the store's 1, 2
-        for bz in range(2):
-            for by in range(3):
-                for bx in range(3):
-                    _, meta, body = get_brick(server, f"field=temp&t={i}&bits=8&size=8"
-                                              f"&b={bz},{by},{bx}")
-                    rel = m["files"]["brick"].format(k=0, bits=8, level=0, frame=j,
-                                                     b=f"{bz}_{by}_{bx}")
-                    path = tmp_path / "site" / "data" / rel
-                    full = np.frombuffer(body, np.uint8).reshape(meta["shape"])[..., 1].any()
-                    if not path.exists():
-                        # left out as empty by the occupancy: truly empty, apron included
-                        assert not full, rel
-                        n_skipped += 1
-                        continue
-                    assert gzip.decompress(path.read_bytes()) == body
-                    n_files += 1
-    assert n_files >= 4 and out["files"] > n_files
+    assert m["bricks"] == {"size": 8, "level": 0, "counts": [2, 3, 3], "levels": [0, 1],
+                           "counts_by_level": {"0": [2, 3, 3], "1": [1, 2, 2]}}
+    assert m["meta"]["bricks"]["size"] == 8 and m["meta"]["bricks"]["levels"] == [0, 1]
+    n_files = 0
+    for level, counts in ((0, (2, 3, 3)), (1, (1, 2, 2))):
+        for j, i in enumerate((1, 2)):      # the site's frames 0, 1 are the store's 1, 2
+            for b in np.ndindex(*counts):
+                _, meta, body = get_brick(server, f"field=temp&t={i}&bits=8&size=8"
+                                          f"&level={level}&b={','.join(map(str, b))}")
+                rel = m["files"]["brick"].format(k=0, bits=8, level=level, frame=j,
+                                                 b="_".join(map(str, b)))
+                path = tmp_path / "site" / "data" / rel
+                mask = np.frombuffer(body, np.uint8).reshape(meta["shape"])[..., 1]
+                if not path.exists():
+                    # left out by the occupancy: nothing inside it (level 0: nor in its
+                    # apron, which reaches a voxel; level 1's reaches two)
+                    assert not (mask if level == 0 else mask[1:-1, 1:-1, 1:-1]).any(), rel
+                    continue
+                assert gzip.decompress(path.read_bytes()) == body
+                n_files += 1
+    assert n_files >= 8 and out["files"] > n_files
 
 
 def test_bricks_left_out_by_the_occupancy_hold_nothing():

@@ -86,7 +86,8 @@ ZOOM = {"camera": {"position": [32.0, -14.0, 32.0], "focal_point": [32.0, 32.0, 
                    "up": [0, 0, 1], "fov": 14, "projection": "perspective"}}
 
 
-def open_viewer(browser, server, query, spec, *, block_level0=False, pattern="/api/brick?"):
+def open_viewer(browser, server, query, spec, *, block_level0=False, pattern="/api/brick?",
+                block_bricks0=False):
     """The viewer's page with a view (``#view=``, the address's view), its /api/brick
     requests counted in ``page.bricks``; ``block_level0``: whole level-0 frames
     refused (the whole-frame path falls back on its coarser levels)."""
@@ -102,6 +103,8 @@ def open_viewer(browser, server, query, spec, *, block_level0=False, pattern="/a
             else:
                 route.abort()
         ctx.route(re.compile(r".*/api/frame\?.*"), refuse)
+    if block_bricks0:          # level-0 bricks refused: the intermediate level stays
+        ctx.route(re.compile(r".*/api/brick\?.*level=0.*"), lambda route: route.abort())
     from urllib.parse import quote
     pg.goto(server.url + f"?width={W}&height={H}&{query}#view=" + quote(json.dumps(spec)))
     pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=60000)
@@ -165,6 +168,18 @@ def test_all_visible_bricks_give_the_full_resolution_picture(browser, server, wh
     assert u["bricks"]["bytes"] <= 4 << 20 and u["bytes"] <= u["budget"]
 
 
+_LEVEL1 = {}
+
+
+def level1(browser, server):
+    """The whole-frame path's picture from its level-1 fallback (level-0 frames refused)."""
+    if "img" not in _LEVEL1:
+        _LEVEL1["img"] = picture(browser, server, "bricks=0&fallback=1", VIEW,
+                                 expr="v.state.drawnDiv === 2 && v.state.drawCount >= 1",
+                                 block_level0=True)[0]
+    return _LEVEL1["img"]
+
+
 def test_missing_bricks_give_the_coarse_picture(browser, server, whole):
     """No room for a single brick (brickmb below one brick's bytes): the coarse level
     throughout, what the whole-frame path draws from its level 1 fallback."""
@@ -172,10 +187,7 @@ def test_missing_bricks_give_the_coarse_picture(browser, server, whole):
                         expr="v.state.drawCount >= 1")
     assert info["usage"]["bricks"]["slots"] == 0 and info["requests"] == []
     assert info["div"] == 2 and info["missing"] > 0
-    ref, rinfo = picture(browser, server, "bricks=0&fallback=1", VIEW,
-                         expr="v.state.drawnDiv === 2 && v.state.drawCount >= 1",
-                         block_level0=True)
-    d = np.abs(img - ref).max(-1)
+    d = np.abs(img - level1(browser, server)).max(-1)
     # (empty bricks are exactly empty on the brick path; the coarse texture's filter
     # reaches a voxel into them: the ball's rim may differ)
     assert (d > 12).mean() < 0.01, (d > 12).mean()
@@ -230,17 +242,20 @@ def fetched(info):
             for r in info["requests"]]
 
 
-def nearest_occupied(eye):
-    """The occupied bricks (z, y, x) of frame 0, nearest to ``eye`` first."""
+def nearest_occupied(eye, level=0):
+    """The occupied bricks (z, y, x) of frame 0, nearest to ``eye`` first (level 1:
+    bricks of B voxels of the grid coarser by 2)."""
     from igavox.viewer.bricks import occupied_bricks
     from igavox.viewer.payloads import occupancy
     c = np.arange(N) + 0.5
     Z, Y, X = np.meshgrid(c, c, c, indexing="ij")
     labels = ((X - 30) ** 2 + (Y - 33) ** 2 + (Z - 31) ** 2 <= 26 ** 2).astype(np.uint8)
-    occ = occupied_bricks(occupancy(labels), B, (4, 4, 4))
+    E = B << level
+    n = -(-N // E)
+    occ = occupied_bricks(occupancy(labels), E, (n, n, n))
     out = []
     for b in zip(*np.nonzero(occ)):
-        mid = [(k * B + min((k + 1) * B, N)) / 2 for k in b]        # z, y, x
+        mid = [(k * E + min((k + 1) * E, N)) / 2 for k in b]        # z, y, x
         out.append((np.linalg.norm(np.array(mid[::-1]) - eye), tuple(int(k) for k in b)))
     return [b for _, b in sorted(out)]
 
@@ -297,3 +312,27 @@ def test_playing_draws_coarse_and_a_new_view_evicts_the_old_bricks(browser, serv
     assert 0 < zoom_new and st["stats"]["evictions"] == zoom_new
     d = np.abs(img - whole["zoom"]).max(-1)
     assert d.max() <= 12 and (d > 3).mean() < 0.002, (d.max(), (d > 3).mean())
+
+
+def test_level1_bricks_stand_between_a_coarse_level_2_and_level_0(browser, server, whole):
+    """Coarse level 2 (``?coarse=2``): the visible level-1 bricks are asked for first,
+    then level 0's; all in, the picture is the whole level-0 one; with level-0 bricks
+    refused, it is the whole-frame path's level-1 picture."""
+    img, info = picture(browser, server, f"bricks=1&brick={B}&brickmb=4&coarse=2", VIEW)
+    assert info["plan"]["level"] == 2 and info["missing"] == 0 and info["div"] == 1
+    levels = [int(re.search(r"level=(\d)", u).group(1)) for u in info["requests"]]
+    n1 = len(nearest_occupied(VIEW["camera"]["position"], level=1))
+    assert levels[:n1] == [1] * n1 and levels[n1:] == [0] * (len(levels) - n1), levels
+    assert len(levels) - n1 == len(nearest_occupied(VIEW["camera"]["position"]))
+    d = np.abs(img - whole["view"]).max(-1)
+    assert d.max() <= 12 and (d > 3).mean() < 0.002, (d.max(), (d > 3).mean())
+    img1, info1 = picture(browser, server, f"bricks=1&brick={B}&brickmb=4&coarse=2", VIEW,
+                          expr="v.bricks.pool.pending === 0 && v.state.drawnDiv === 2",
+                          block_bricks0=True)
+    assert info1["missing"] > 0 and info1["stats"]["loads"] == n1
+    d = np.abs(img1 - level1(browser, server)).max(-1)
+    assert (d > 4).mean() < 0.01, (d > 4).mean()
+    # (and not the coarse level 2's picture, which no brick refines)
+    img2, _ = picture(browser, server, f"bricks=1&brick={B}&brickmb=0.005&coarse=2", VIEW,
+                      expr="v.state.drawCount >= 1")
+    assert (np.abs(img1 - img2).max(-1) > 4).mean() > 0.03

@@ -233,7 +233,8 @@ class StoreSource:
                 "labels": {"dtype": spec.labels_dtype, "max_label": self.label_max(v)},
                 "occupancy_block": BLOCK, "preview_level": self.preview_level(v),
                 "bricks": {"size": BRICK, "sizes": list(BRICK_SIZES),
-                           "min_edge": BRICK_MIN_EDGE}}
+                           "min_edge": BRICK_MIN_EDGE,
+                           "levels": list(range(MAX_LEVEL + 1))}}
         v.memo["meta"] = meta
         return meta
 

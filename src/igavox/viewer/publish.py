@@ -22,13 +22,15 @@ page draws the bytes ``igavox view`` sends:
     The field payload of :mod:`.payloads` (field ``k`` in ``meta.fields``),
     quantized over the field's global range at 8 (and 16) bits, levels
     ``0 .. levels - 1`` (each coarser by 2 per axis), gzip.
-``data/brick/<k>/<bits>/0/<frame>/<z>_<y>_<x>.gz``
+``data/brick/<k>/<bits>/<level>/<frame>/<z>_<y>_<x>.gz``
     For a grid of at least :data:`.payloads.BRICK_MIN_EDGE` voxels on every axis
     (or ``bricks=SIZE``): the level-0 field payload cut into bricks with their
     apron (:mod:`.bricks`, the bytes of the server's ``/api/brick``), only those
     the occupancy says may hold the model (the others are all empty, and the page
-    never asks for them).  The manifest's ``bricks`` gives ``size``, ``level``
-    and ``counts`` (bricks per axis, z, y, x); absent: no bricks.
+    never asks for them); with ``levels`` 3, level 1's too (the page draws them
+    between its coarse level 2 and level 0).  The manifest's ``bricks`` gives
+    ``size``, ``level`` (0), ``counts`` (level 0's bricks per axis, z, y, x),
+    ``levels`` and ``counts_by_level``; absent: no bricks.
 ``data/labels/<frame>.gz``, ``data/occupancy/<frame>.gz``
     The labels and the occupancy grid, gzip.
 ``data/colormaps.json``
@@ -228,10 +230,14 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
     files = {"field": "field/{k}/{bits}/{level}/{frame}.gz", "labels": "labels/{frame}.gz",
              "occupancy": "occupancy/{frame}.gz", "histograms": "histograms.json",
              "colormaps": "colormaps.json"}
-    counts = brick_counts(v.store.spec.grid.array_shape, brick) if brick else None
+    shape = v.store.spec.grid.array_shape
+    counts = brick_counts(shape, brick) if brick else None
+    brick_levels = ([0, 1] if levels >= 3 else [0]) if brick else []
+    by_level = {lv: brick_counts(shape, brick, lv) for lv in brick_levels}
     if brick:
         files["brick"] = "brick/{k}/{bits}/{level}/{frame}/{b}.gz"
-        meta["bricks"] = dict(meta.get("bricks") or {}, size=brick, sizes=[brick])
+        meta["bricks"] = dict(meta.get("bricks") or {}, size=brick, sizes=[brick],
+                              levels=brick_levels)
     else:
         meta["bricks"] = None          # the page draws whole frames
     volumes: dict[str, dict] = {n: {} for n in names}
@@ -241,7 +247,8 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
     occ_shape = None
     for j, i in enumerate(sel):          # j: the site's frame, i: the store's
         occ, occ_d = source.occupancy_frame(i, version=v)
-        wanted = np.argwhere(occupied_bricks(occ, brick, counts)) if brick else ()
+        wanted = {lv: np.argwhere(occupied_bricks(occ, brick << lv, by_level[lv]))
+                  for lv in brick_levels}
         for k, name in enumerate(names):
             for b in bits:
                 for level in range(levels):
@@ -250,11 +257,10 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
                         "shape": d["shape"], "dtype": d["dtype"], "scale": d["scale"]}
                     w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=j),
                             arr)
-                    if level == 0:          # the server's /api/brick bytes, cut from it
-                        for zyx in wanted:
-                            w.array("data/" + files["brick"].format(
-                                k=k, bits=b, level=0, frame=j, b="_".join(map(str, zyx))),
-                                brick_of_payload(arr, tuple(zyx), brick))
+                    for zyx in wanted.get(level, ()):   # /api/brick's bytes, cut from it
+                        w.array("data/" + files["brick"].format(
+                            k=k, bits=b, level=level, frame=j, b="_".join(map(str, zyx))),
+                            brick_of_payload(arr, tuple(zyx), brick))
             h = sections.histogram(name, str(i), HIST_BINS)
             hists[name]["frames"].append(h["counts"])
             hists[name].update(range=h["range"], edges=h["edges"], bins=h["bins"])
@@ -277,7 +283,10 @@ def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int
             "levels": levels, "volumes": volumes, "labels": labels, "files": files,
             "constants": _constants(),
             "occupancy_shape": occ_shape,
-            **({"bricks": {"size": brick, "level": 0, "counts": list(counts)}} if brick else {})}
+            **({"bricks": {"size": brick, "level": 0, "counts": list(counts),
+                           "levels": brick_levels,
+                           "counts_by_level": {str(lv): list(c) for lv, c in by_level.items()}}}
+               if brick else {})}
 
 
 def _replace(tmp: str, final: str) -> None:

@@ -9,15 +9,18 @@
 const STATE_COARSE = 0, STATE_ATLAS = 1, STATE_EMPTY = 2;
 
 // glOr: the context or a function returning it; api: the data source (getBinary);
-// size: B; counts: bricks per axis [z, y, x]; budgetBytes: the atlas' bytes at most;
+// size: B; counts: bricks per axis [z, y, x] of level 0; levels: {level: counts} of
+// the levels bricks are fetched of (default {0: counts}; a level-L brick is B voxels
+// of that level's grid, in the same slot size); budgetBytes: the atlas' bytes at most;
 // bits: 8 (RG8 texels, 2 bytes) or 16 (RG16F, 4 bytes); accept(meta) as volume.js's
-export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8, parallel = 6, accept = () => true }) {
+export function createBrickPool(glOr, api, { size, counts, levels = null, budgetBytes, bits = 8, parallel = 6, accept = () => true }) {
   const ctx = typeof glOr === "function" ? glOr : () => glOr;
   const S = size + 2;                                  // a slot's edge in texels
   const texel = bits === 8 ? 2 : 4;
   const brickBytes = S * S * S * texel;
-  const [nz, ny, nx] = counts;
-  const nBricks = nz * ny * nx;
+  const grids = levels || { 0: counts };
+  const dims = (level) => grids[level];
+  const nOf = (level) => grids[level][0] * grids[level][1] * grids[level][2];
   let atlas = null, grid = null;                       // slots per axis [x, y, z]
   let nSlots = 0;
   const slotKey = [], slotUsed = [];                   // per slot: the brick's key, its last use
@@ -26,9 +29,10 @@ export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8
   let queue = [], protect = new Set(), active = 0, clock = 0, version = 0;
   let onLoad = () => {};
   const stats = { loads: 0, bytes: 0, requests: 0, errors: 0, stale: 0, evictions: 0, uploadMs: 0 };
-  const pages = { key: null, version: -1, tex: null, data: new Uint8Array(nBricks * 4), missing: 0 };
+  const pages = {};       // level -> {key, version, tex, data}
+  for (const l of Object.keys(grids)) pages[l] = { key: null, version: -1, tex: null, data: new Uint8Array(nOf(l) * 4) };
 
-  const keyOf = (field, frame, flat) => `${field}/${bits}/${frame}/${flat}`;
+  const keyOf = (field, frame, flat, level = 0) => `${field}/${bits}/${level}/${frame}/${flat}`;
 
   // the slot grid within the budget and the largest 3D texture: the most slots
   function layout(gl) {
@@ -95,7 +99,7 @@ export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8
       if (resident.has(r.key) || inflight.has(r.key)) continue;
       active++; stats.requests++;
       const [bz, by, bx] = r.b;
-      const p = api.getBinary("/api/brick", { field: r.field, t: r.frame, bits, level: 0, size, b: `${bz},${by},${bx}` })
+      const p = api.getBinary("/api/brick", { field: r.field, t: r.frame, bits, level: r.level, size, b: `${bz},${by},${bx}` })
         .then(({ meta, buffer }) => {
           if (!accept(meta)) { stats.stale++; return; }
           if (buffer.byteLength !== brickBytes) throw new Error(`a brick of ${buffer.byteLength} bytes, not ${brickBytes}`);
@@ -108,19 +112,19 @@ export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8
     }
   }
 
-  const flatOf = (b) => (b[0] * ny + b[1]) * nx + b[2];
-  const bOf = (flat) => [Math.floor(flat / (ny * nx)), Math.floor(flat / nx) % ny, flat % nx];
+  const flatOf = (b, level = 0) => { const [, ny, nx] = dims(level); return (b[0] * ny + b[1]) * nx + b[2]; };
+  const keyOfItem = (field, { frame, b, level = 0 }) => keyOf(field, frame, flatOf(b, level), level);
 
   return {
-    size, counts, keyOf, stats, flatOf, bOf,
+    size, counts, keyOf, stats, flatOf,
     // the slots the budget gives (0 before the first brick arrives: the atlas is made then)
     get slots() { if (!grid) ensureAtlas(); return nSlots; },
-    // Fetch these bricks (items {frame, b: [z, y, x]}, the most wanted first): the
+    // Fetch these bricks (items {frame, b: [z, y, x], level (0)}, the most wanted first): the
     // waiting queue is replaced, and bricks not among them are no longer protected
     // from eviction. At most as many as the atlas has slots are wanted; the count.
     want(field, items) {
       const keep = items.slice(0, this.slots);
-      const reqs = keep.map(({ frame, b }) => ({ key: keyOf(field, frame, flatOf(b)), field, frame, b }));
+      const reqs = keep.map((it) => ({ key: keyOfItem(field, it), field, frame: it.frame, b: it.b, level: it.level || 0 }));
       protect = new Set(reqs.map((r) => r.key));
       queue = reqs.filter((r) => !resident.has(r.key) && !inflight.has(r.key));
       for (const k of protect) { const s = resident.get(k); if (s !== undefined) slotUsed[s] = ++clock; }
@@ -131,41 +135,43 @@ export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8
     // are not in the atlas
     missing(field, items, all = false) {
       let n = 0;
-      for (const { frame, b } of all ? items : items.slice(0, this.slots)) if (!resident.has(keyOf(field, frame, flatOf(b)))) n++;
+      for (const it of all ? items : items.slice(0, this.slots)) if (!resident.has(keyOfItem(field, it))) n++;
       return n;
     },
-    has: (field, frame, b) => resident.has(keyOf(field, frame, flatOf(b))),
-    // The page table of a frame: an RGBA8UI texture of nx x ny x nz texels, (slot x,
-    // y, z, state): state 1 the slot holds the brick, 2 the brick is empty (occupied:
-    // a Uint8Array of nBricks, 0 where no model voxel is in it or its apron), 0 the
-    // coarse level stands in. Made again only when the frame or the atlas changed.
-    pageTable(field, frame, occupied) {
+    has: (field, frame, b, level = 0) => resident.has(keyOf(field, frame, flatOf(b, level), level)),
+    // The page table of a frame at a level: an RGBA8UI texture of nx x ny x nz texels,
+    // (slot x, y, z, state): state 1 the slot holds the brick, 2 the brick is empty
+    // (occupied: a Uint8Array of its bricks, 0 where no model voxel is in it or its
+    // apron; null: none is said empty), 0 a coarser level stands in. Made again only
+    // when the frame or the atlas changed.
+    pageTable(field, frame, occupied, level = 0) {
       const gl = ctx();
       const id = `${field}/${bits}/${frame}`;
-      if (pages.key === id && pages.version === version && pages.tex) return pages.tex;
-      const d = pages.data;
+      const pg = pages[level], [nz, ny, nx] = dims(level), nBricks = nOf(level);
+      if (pg.key === id && pg.version === version && pg.tex) return pg.tex;
+      const d = pg.data;
       for (let f = 0; f < nBricks; f++) {
         const o = 4 * f;
-        const s = resident.get(keyOf(field, frame, f));
-        if (!occupied[f]) { d[o] = d[o + 1] = d[o + 2] = 0; d[o + 3] = STATE_EMPTY; } else if (s === undefined) {
+        const s = resident.get(keyOf(field, frame, f, level));
+        if (occupied && !occupied[f]) { d[o] = d[o + 1] = d[o + 2] = 0; d[o + 3] = STATE_EMPTY; } else if (s === undefined) {
           d[o] = d[o + 1] = d[o + 2] = 0; d[o + 3] = STATE_COARSE;
         } else {
           d[o] = s % grid[0]; d[o + 1] = Math.floor(s / grid[0]) % grid[1]; d[o + 2] = Math.floor(s / (grid[0] * grid[1]));
           d[o + 3] = STATE_ATLAS; slotUsed[s] = ++clock;
         }
       }
-      if (!pages.tex) {
-        pages.tex = gl.createTexture();
-        gl.bindTexture(gl.TEXTURE_3D, pages.tex);
+      if (!pg.tex) {
+        pg.tex = gl.createTexture();
+        gl.bindTexture(gl.TEXTURE_3D, pg.tex);
         gl.texStorage3D(gl.TEXTURE_3D, 1, gl.RGBA8UI, nx, ny, nz);
         gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
         gl.texParameteri(gl.TEXTURE_3D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
       }
-      gl.bindTexture(gl.TEXTURE_3D, pages.tex);
+      gl.bindTexture(gl.TEXTURE_3D, pg.tex);
       gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
       gl.texSubImage3D(gl.TEXTURE_3D, 0, 0, 0, 0, nx, ny, nz, gl.RGBA_INTEGER, gl.UNSIGNED_BYTE, d);
-      pages.key = id; pages.version = version;
-      return pages.tex;
+      pg.key = id; pg.version = version;
+      return pg.tex;
     },
     get atlas() { return atlas; },
     // bricks uploaded so far (a picture drawn before the last one may be refined)
@@ -173,7 +179,7 @@ export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8
     get pending() { return queue.length + inflight.size; },
     usage() {
       return { bytes: nSlots * brickBytes, budget: budgetBytes, slots: nSlots, resident: resident.size,
-        brickBytes, pageBytes: nBricks * 4 };
+        brickBytes, pageBytes: Object.keys(grids).reduce((a, l) => a + nOf(l) * 4, 0) };
     },
     onLoad(f) { onLoad = f; },
     // forget every brick (the store changed)
@@ -181,8 +187,8 @@ export function createBrickPool(glOr, api, { size, counts, budgetBytes, bits = 8
     destroy() {
       const gl = ctx();
       if (atlas) gl.deleteTexture(atlas);
-      if (pages.tex) gl.deleteTexture(pages.tex);
-      atlas = null; pages.tex = null; resident.clear(); queue = [];
+      for (const pg of Object.values(pages)) { if (pg.tex) gl.deleteTexture(pg.tex); pg.tex = null; }
+      atlas = null; resident.clear(); queue = [];
     },
   };
 }

@@ -86,7 +86,7 @@ export function uniforms(spec, meta, bits, W, H, quantized) {
     uViewport: [W, H], uEye: cam.position, uFwd: b.fwd, uRight: b.right, uUp: b.up,
     uTanHalf: Math.tan(cam.fov * Math.PI / 360), uOrthoScale: cam.ortho_scale || 1,
     uOrtho: cam.projection === "orthographic" ? 1 : 0, uOrigin: g.origin, uH: g.spacing,
-    uDims: g.shape, uFieldDiv: 1, uBricks: 0, uOccBlock: meta.occupancy_block, uStep: spec.step,
+    uDims: g.shape, uFieldDiv: 1, uBricks: 0, uBricks1: 0, uOccBlock: meta.occupancy_block, uStep: spec.step,
     uGlobal: global, uRange: range, uQScale: bits === 8 ? 255 / 254 : 1,
     uMode: spec.mode === "labels" ? 1 : spec.mode === "iso" ? 2 : 0,
     ...isoUniforms(spec, range, global), uVolumeOn: spec.volume === false ? 0 : 1,
@@ -114,6 +114,7 @@ function isoUniforms(spec, range, global) {
 export function prepare(gl, canvas, rc, tf, spec, marks) {
   const dummies = { uVolume: dummy3D(gl, 0), uLabels: dummy3D(gl, 1), uOcc: dummy3D(gl, 2),
     uPages: dummy3D(gl, 1), uAtlas: dummyVolume(gl) };
+  dummies.uPages1 = dummies.uPages;
   marks.gl = performance.now();
   const preview = { w: Math.max(1, canvas.width >> 2), h: Math.max(1, canvas.height >> 2),
     fbo: gl.createFramebuffer(), rb: gl.createRenderbuffer() };
@@ -223,7 +224,7 @@ export function createPicture(gl, parts) {
     const { reqs, tex } = got;
     let div = got.div;
     const textures = { ...tf.textures(), uLabels: tex[0], uOcc: tex[1], uVolume: tex[2] || dummies.uVolume,
-      uColor: tex[3] || tex[2] || dummies.uVolume, uPages: dummies.uPages, uAtlas: dummies.uAtlas };
+      uColor: tex[3] || tex[2] || dummies.uVolume, uPages: dummies.uPages, uPages1: dummies.uPages, uAtlas: dummies.uAtlas };
     // the colour field's range: its own payload's, or the field's when it colours itself
     const cu = { ...colorUniforms(spec, meta, quantized(reqs[3] || reqs[2])), uFieldDiv: div };
     if (bv) {
@@ -231,10 +232,12 @@ export function createPicture(gl, parts) {
       // visible one is there)
       const bt = bv.textures(spec, frame, W, H);
       if (bt) {
-        Object.assign(textures, { uPages: bt.uPages, uAtlas: bt.uAtlas || dummies.uAtlas });
-        Object.assign(cu, { uBricks: 1, uBrick: bv.size, uSlot: bv.size + 2 });
+        Object.assign(textures, { uPages: bt.uPages, uPages1: bt.uPages1 || dummies.uPages, uAtlas: bt.uAtlas || dummies.uAtlas });
+        Object.assign(cu, { uBricks: 1, uBricks1: bt.uPages1 ? 1 : 0, uBrick: bv.size, uSlot: bv.size + 2 });
         bricksMissing = bt.missing;
+        // (level 1 throughout: a picture twice as coarse as the full one)
         if (!bt.missing) div = 1;
+        else if (bt.uPages1 && !bt.missing1) div = 2;
       }
     }
     const t0 = performance.now();
@@ -275,7 +278,7 @@ export function createPicture(gl, parts) {
     const at = (test) => { const i = pr.findIndex(test); return i < 0 ? null : pt[i]; };
     const isField = (q) => q.kind === "field" && q.field === spec.field, isColor = (q) => q.kind === "field" && q.field !== spec.field;
     const field = at(isField);
-    drawPreview(spec, bits, { ...tf.textures(), uPages: dummies.uPages, uAtlas: dummies.uAtlas, uOcc: at((q) => q.kind === "occupancy"), uLabels: at((q) => q.kind === "labels") || dummies.uLabels,
+    drawPreview(spec, bits, { ...tf.textures(), uPages: dummies.uPages, uPages1: dummies.uPages, uAtlas: dummies.uAtlas, uOcc: at((q) => q.kind === "occupancy"), uLabels: at((q) => q.kind === "labels") || dummies.uLabels,
       uVolume: field || dummies.uVolume, uColor: at(isColor) || field || dummies.uVolume }, pr.find(isField), pr.find(isColor));
     return false;
   }

@@ -35,6 +35,8 @@ uniform vec3 uDims;              // voxels (X, Y, Z)
 uniform float uFieldDiv;         // the field texture's voxel edge in voxels (2: a preview's coarse grid)
 uniform int uBricks;             // 1: level-0 bricks through the page table first
 uniform usampler3D uPages;       // per brick (x, y, z): atlas slot x, y, z and state (1 atlas, 2 empty, 0 coarse)
+uniform int uBricks1;            // 1: where a level-0 brick is not in the atlas, level-1 bricks (uPages1)
+uniform usampler3D uPages1;      // the page table of the level-1 bricks (B voxels of the grid coarser by 2)
 uniform sampler3D uAtlas;        // the bricks' slots, uSlot texels a side (the brick and its apron)
 uniform float uBrick;            // a brick's edge in voxels
 uniform float uSlot;             // uBrick + 2
@@ -98,17 +100,25 @@ bool clipped(vec3 x, float tol) {
   return false;
 }
 
-// the brick of the page table holding x: its state (0 coarse, 1 atlas, 2 empty),
-// the slot's first texel and x in the brick's voxel coordinates (0 at its first voxel)
-int brickAt(vec3 x, out ivec3 slot, out vec3 local) {
-  vec3 v = (x - uOrigin) / uH;
+// the brick of a page table (of the grid coarser by f) holding x: its state (0
+// coarser, 1 atlas, 2 empty), the slot's first texel and x in the brick's voxel
+// coordinates (0 at its first voxel)
+int brickIn(usampler3D pages, float f, vec3 x, out ivec3 slot, out vec3 local) {
+  vec3 v = (x - uOrigin) / (uH * f);
   vec3 b = floor(v / uBrick);
   slot = ivec3(0); local = vec3(0.0);
-  if (any(lessThan(b, vec3(0.0))) || any(greaterThanEqual(b, vec3(textureSize(uPages, 0))))) return 0;
-  uvec4 p = texelFetch(uPages, ivec3(b), 0);
+  if (any(lessThan(b, vec3(0.0))) || any(greaterThanEqual(b, vec3(textureSize(pages, 0))))) return 0;
+  uvec4 p = texelFetch(pages, ivec3(b), 0);
   slot = ivec3(p.xyz) * int(uSlot);
   local = v - b * uBrick;
   return int(p.a);
+}
+
+// the finest brick holding x: level 0, else level 1 (state 2 only at level 0)
+int brickAt(vec3 x, out ivec3 slot, out vec3 local) {
+  int st = brickIn(uPages, 1.0, x, slot, local);
+  if (st == 0 && uBricks1 == 1) st = brickIn(uPages1, 2.0, x, slot, local) == 1 ? 1 : 0;
+  return st;
 }
 
 // masked trilinear field sample: x in [0, 1] of the global range, or -1 outside
@@ -399,7 +409,7 @@ export function createRaycaster(gl, { shading = false } = {}) {
   const variant = (sh) => (variants[sh] = variants[sh] || program(gl, sh));
   variant(shading ? 1 : 0);
   const vao = gl.createVertexArray();
-  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4, uColor: 5, uPages: 6, uAtlas: 7 };
+  const units = { uVolume: 0, uLabels: 1, uOcc: 2, uTF: 3, uPalette: 4, uColor: 5, uPages: 6, uAtlas: 7, uPages1: 8 };
   function set(loc, name, v) {
     const u = loc[name];
     if (!u) return;
@@ -412,7 +422,7 @@ export function createRaycaster(gl, { shading = false } = {}) {
     else gl.uniform1iv(u.at, arr);
   }
   // draw(uniforms, textures): textures {uVolume, uLabels, uOcc, uTF, uPalette, uColor,
-  // uPages, uAtlas} (WebGLTexture; a sampler the shader reads must have one)
+  // uPages, uAtlas, uPages1} (WebGLTexture; a sampler the shader reads must have one)
   function draw(uniforms, textures) {
     // the isosurface view is always shaded
     const { prog, loc } = variant(uniforms.uShading || uniforms.uMode === 2 ? 1 : 0);

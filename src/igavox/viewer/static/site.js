@@ -79,12 +79,14 @@ export function siteApi(manifestAddress, fetchImpl = (...a) => fetch(...a)) {
       if (!B) throw new Error("this site has no bricks (igavox publish --bricks)");
       if (k < 0) throw new Error(`no field ${field}`);
       if (!m.bits.includes(bits)) throw new Error(`${bits}-bit bricks are not in this site`);
-      if (Number(params.level || 0) !== 0 || Number(params.size || B) !== B) throw new Error(`this site's bricks are level 0, ${B} voxels a side`);
+      const level = Number(params.level || 0), levels = m.bricks.levels || [0];
+      if (!levels.includes(level) || Number(params.size || B) !== B) throw new Error(`this site's bricks are of levels ${levels.join(", ")}, ${B} voxels a side`);
+      const counts = (m.bricks.counts_by_level || {})[level] || m.bricks.counts;
       const b = wanted(params, "b").split(",").map(Number);
-      if (b.length !== 3 || b.some((x, a) => !(Number.isInteger(x) && x >= 0 && x < m.bricks.counts[a]))) throw new Error(`brick ${params.b} is outside the brick grid`);
-      rel = m.files.brick.replace("{k}", k).replace("{bits}", bits).replace("{level}", 0).replace("{frame}", frame).replace("{b}", b.join("_"));
+      if (b.length !== 3 || b.some((x, a) => !(Number.isInteger(x) && x >= 0 && x < counts[a]))) throw new Error(`brick ${params.b} is outside the brick grid`);
+      rel = m.files.brick.replace("{k}", k).replace("{bits}", bits).replace("{level}", level).replace("{frame}", frame).replace("{b}", b.join("_"));
       const f = m.meta.fields[k];
-      meta = { ...base, kind: "brick", field, bits, level: 0, size: B, brick: b, counts: m.bricks.counts, pad: 1,
+      meta = { ...base, kind: "brick", field, bits, level, size: B, brick: b, counts, pad: 1,
         scale: bits === 8 ? 255 / 254 : 1, dtype: bits === 8 ? "uint8" : "float16", shape: [B + 2, B + 2, B + 2, 2], range: [f.min, f.max] };
     } else if (path === "/api/labels") {
       const l = m.labels[frame];
