@@ -61,9 +61,18 @@ def run_mode(browser, server, mode: str, size, timeout_s: float, query: str = ""
     pg.on("requestfinished", finished)
     pg.goto(server.url + f"?width={W}&height={H}&bricks={1 if mode == 'bricks' else 0}{query}")
     pg.wait_for_function("window.igavoxViewer || window.igavoxError", timeout=timeout_s * 1000)
-    pg.wait_for_function("""() => { const v = window.igavoxViewer; return v.state.drawCount >= 1
-        && !v.state.dirty && !v.state.coarse && v.state.drawnScale === 1; }""",
-                         timeout=timeout_s * 1000, polling=100)
+    # polled: when a full-resolution picture of each field grid (drawnDiv) came first
+    by_div = {}
+    while True:
+        s = pg.evaluate("""() => { const v = window.igavoxViewer, s = v.state; return [s.drawCount,
+            s.dirty, s.coarse, s.drawnScale, s.drawnDiv]; }""")
+        if s[0] >= 1 and s[3] == 1:
+            by_div.setdefault(str(s[4]), round(time.monotonic() - t0, 2))
+        if s[0] >= 1 and not s[1] and not s[2] and s[3] == 1:
+            break
+        if time.monotonic() - t0 > timeout_s:
+            raise TimeoutError(f"{mode}: no final picture in {timeout_s} s")
+        time.sleep(0.25)
     refined = time.monotonic() - t0
     st = pg.evaluate("""() => { const v = window.igavoxViewer, s = v.state; return {
         preview: s.firstPreviewMs, full: s.firstFrameMs, marks: s.marks, plan: s.bricks,
@@ -98,6 +107,7 @@ def run_mode(browser, server, mode: str, size, timeout_s: float, query: str = ""
         "mode": mode, "query": query, "size": [W, H], "plan": st["plan"],
         "preview_s": round(st["preview"] / 1e3, 2) if st["preview"] else None,
         "refined_s": round(refined, 2),
+        "full_resolution_by_grid_s": by_div,
         "final_picture_page_s": round(st["full"] / 1e3, 2) if st["full"] else None,
         "first_picture_bytes": {k: v for k, v in sorted(first.items())},
         "first_picture_total_MB": round(sum(first.values()) / 1e6, 2),

@@ -130,6 +130,11 @@ export function createBrickView(gl, api, cache, meta, plan, { budgetBytes, bits,
       }
       return done.value;
     },
+    // every visible level-1 brick is in the atlas (false without the level)
+    complete1(spec, frame, W, H) {
+      const l = inter ? visible(spec, frame, W, H, 1) : null;
+      return !!l && pool.missing(spec.field, items(frame, l, 1)) === 0;
+    },
     usage: () => pool.usage(),
     clear() { pool.clear(); occ.clear(); vis.clear(); wanted = null; },
     destroy() { pool.destroy(); },

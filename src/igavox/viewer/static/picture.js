@@ -142,7 +142,7 @@ export function createPicture(gl, parts) {
   const { dummies, preview } = parts.prepared;
   const drawMs = [], frameTimes = [];
   let drawn = null, drawCount = 0, fps = 0, firstFrameMs = null, firstPreviewMs = null;
-  let lastMs = null, drawnScale = 1, drawnDiv = 1, bricksMissing = 0;
+  let lastMs = null, drawnScale = 1, drawnDiv = 1, bricksMissing = 0, bricksMissing1 = 0;
   // the canvas' own size; a reduced picture makes its drawing buffer smaller for a
   // while (the page scales it up to the element's CSS size: no full-size pass here,
   // which costs a software rasterizer 0.1-0.3 s at 1020x790)
@@ -234,7 +234,7 @@ export function createPicture(gl, parts) {
       if (bt) {
         Object.assign(textures, { uPages: bt.uPages, uPages1: bt.uPages1 || dummies.uPages, uAtlas: bt.uAtlas || dummies.uAtlas });
         Object.assign(cu, { uBricks: 1, uBricks1: bt.uPages1 ? 1 : 0, uBrick: bv.size, uSlot: bv.size + 2 });
-        bricksMissing = bt.missing;
+        bricksMissing = bt.missing; bricksMissing1 = bt.missing1 || 0;
         // (level 1 throughout: a picture twice as coarse as the full one)
         if (!bt.missing) div = 1;
         else if (bt.uPages1 && !bt.missing1) div = 2;
@@ -314,6 +314,7 @@ export function createPicture(gl, parts) {
     },
     // visible bricks not in the atlas when the last picture was drawn (the brick path)
     get bricksMissing() { return bricksMissing; },
+    get bricksMissing1() { return bricksMissing1; },
     get drawMs() { return drawMs; },
     get fps() { return fps; },
     get firstFrameMs() { return firstFrameMs; },

@@ -173,6 +173,8 @@ function compose(el, api, opts, parts) {
   // the brick atlas' version when the last picture was drawn
   let drawnBricks = -1, drawsSeen = -1, lastBrickDraw = -1e9;
   opts.brickRedrawMs = opts.brickRedrawMs ?? 1500;
+  // the last picture lacked level-1 bricks that are all in now
+  const level1Done = () => picture.bricksMissing1 > 0 && bricks.complete1(spec, spec.frame, ...picture.size());
   function tick(now) {
     playback.tick(now);
     if (!picture.previewPending()) {
@@ -196,10 +198,11 @@ function compose(el, api, opts, parts) {
       coarse = false;
       refiner.drew(1, picture.lastMs);
     } else if (coarse && bricked() && !playback.playing && refiner.resting(now) && bricks.pool.version !== drawnBricks
-      && now - lastBrickDraw > Math.max(opts.brickRedrawMs, 4 * (picture.lastMs || 0)) && drawNow(1)) {
+      && (now - lastBrickDraw > Math.max(opts.brickRedrawMs, 4 * (picture.lastMs || 0)) || level1Done(now)) && drawNow(1)) {
       // bricks arriving: the picture refines as they come, at most every brickRedrawMs
       // and at most a fifth of the time drawing (a draw holds up the page's thread,
-      // which takes the bricks' answers)
+      // which takes the bricks' answers); and at once when the intermediate level is
+      // complete
       coarse = picture.drawnDiv > 1;
       lastBrickDraw = now;
       refiner.drew(1, picture.lastMs);
