@@ -64,7 +64,7 @@ export function createBrickView(gl, api, cache, meta, plan, { budgetBytes, bits,
     const key = JSON.stringify([spec.camera, spec.planes, spec.volume, frame, W, H, lv]);
     let v = vis.get(key);
     if (!v || v.o !== o) {
-      if (vis.size >= 16) vis.delete(vis.keys().next().value);
+      if (vis.size >= 64) vis.delete(vis.keys().next().value);
       v = { o, list: visibleBricks(spec, meta, size << lv, lv ? counts1 : counts, o, W, H) };
       vis.set(key, v);
     }
