@@ -138,7 +138,8 @@ def test_files_and_functions_are_small():
 
 def test_the_voxelizer_touches_no_other_objects_privates():
     """In voxelize/, ``obj._name`` only on ``self``/``cls`` or a module."""
-    allowed = {("voxelize/cuda/kernels.py", "_ary")}   # numba's device array internals
+    allowed = {("voxelize/cuda/kernels.py", "_ary"),   # numba's device array internals
+               ("voxelize/slabs.py", "_replace")}      # a NamedTuple's public copy-with
     bad = []
     for p in sorted((PKG / "voxelize").rglob("*.py")):
         tree = ast.parse(p.read_text())

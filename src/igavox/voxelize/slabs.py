@@ -182,12 +182,7 @@ def frame_slabs(vox, t: int, rows: list[tuple[int, int]], rays=None, *, in_fligh
         rays.vox = _SlabVoxelizer(vox, sg, in_flight)
         rays.layout = RayLayout.of(sg.sub, o.inversion_tolerance)._replace(tol=tol)
         scr = _slice_crossings(cr, r0 * n_b, r1 * n_b)
-        n = (r1 - r0) * n_b * g.shape[g.axis]
-        if any(a.size != n for a in rays._labels.values()):
-            # a slab of another thickness (the last one): new buffers (one being written
-            # keeps its own alive)
-            rays._labels.clear()
-        rays.allocate()
+        rays.allocate()           # (new buffers for a slab of another thickness)
         timings["allocation"] += clock() - a0
         out = rays.run(t, pts, bez, nets, net_ptr, scr, clock)
         for k, v in out.seconds.items():

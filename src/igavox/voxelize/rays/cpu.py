@@ -99,7 +99,9 @@ class CpuRays:
         Z, Y, X = self.vox.grid.array_shape
         self._slot = (self._slot + 1) % max(1, self.vox.in_flight)
         labels = self._labels.get(self._slot)
-        if labels is None:
+        if labels is None or labels.size != Z * Y * X:
+            # (another size: the grid of a slab of another thickness; a frame being
+            # written keeps its own buffer alive)
             self._labels[self._slot] = np.zeros(Z * Y * X, self.vox.labels_dtype)
         else:
             labels[:] = 0
