@@ -236,9 +236,9 @@ def estimate_run_memory(vox, *, frames, mode: str, memory_limit: float, dtype: s
     voxels = (int(2 * 1.25 * V * (8 + 4 + 24 + 1 + 8 * nf)) + g.n_rays * (56 + 8 * 48)
               + labels_own)
     # store write: the float16 casts of every field at once, then for the largest array
-    # zarr's copy, blosc's output and the crc32c copy
+    # blosc's output and the crc32c copy (zarr encodes a whole-chunk frame as it is)
     largest = N * max(12 if store_xi else 0, 4 if P else 0, L)
-    write = (P * N * 2 if dtype == "float16" else 0) + 3 * largest
+    write = (P * N * 2 if dtype == "float16" else 0) + 2 * largest
     # Bezier nets of a frame: the extraction, its flat copy and the fold check's work
     coeffs = sum(b.n_elements * math.prod(b.net_shape) for b in vox.mesh.blocks)
     model = 4 * coeffs * (4 + vox.field_inputs.n_cp_columns) * 8
