@@ -36,7 +36,7 @@ from .integrity import check_record
 from .pyramid import level_path, n_levels_of, pyramid, split_level
 from .spec import LABELS_PATH, FieldSpec, _jsonable
 
-__all__ = ["cast_field", "write_chunks", "commit"]
+__all__ = ["cast_field", "refuse_added", "refuse_cast", "write_chunks", "commit"]
 
 
 def cast_field(store, loc: str, f: FieldSpec, values) -> tuple[np.ndarray, dict[str, Any]]:
@@ -59,16 +59,22 @@ def cast_field(store, loc: str, f: FieldSpec, values) -> tuple[np.ndarray, dict[
         if st["inf"] and not (v.dtype.kind == "f" and np.isinf(v).any()):
             st["inf"], st["overflow"] = False, True
             st["min"], st["max"] = float(np.nanmin(v)), float(np.nanmax(v))
+    refuse_cast(loc, f, st)
+    if not st["count"]:
+        return out, {"min": None, "max": None, "inside_voxels": 0}
+    lo, hi = np.array([st["min"], st["max"]], np.float32).astype(f.dtype)
+    return out, {"min": float(lo), "max": float(hi), "inside_voxels": st["count"]}
+
+
+def refuse_cast(loc: str, f: FieldSpec, st: Mapping[str, Any]) -> None:
+    """Raise for a field whose cast (statistics ``st`` of :func:`cast_with_stats`) met
+    an inf or overflowed the stored dtype."""
     if st["inf"]:
         raise IgavoxError(f"{loc}: field {f.name!r} contains inf")
     if st["overflow"]:
         raise IgavoxError(f"{loc}: field {f.name!r} overflows {f.dtype} (|value| up to "
                           f"{max(abs(st['min']), abs(st['max'])):.4g}); use float32 or "
                           "other units")
-    if not st["count"]:
-        return out, {"min": None, "max": None, "inside_voxels": 0}
-    lo, hi = np.array([st["min"], st["max"]], np.float32).astype(f.dtype)
-    return out, {"min": float(lo), "max": float(hi), "inside_voxels": st["count"]}
 
 
 def _validate(store, i, loc, labels, fields, xi, flags):
@@ -105,7 +111,7 @@ def _validate(store, i, loc, labels, fields, xi, flags):
     return lab, cast, x, fl
 
 
-def _refuse_added(store, i, loc) -> None:
+def refuse_added(store, i, loc) -> None:
     m = store._meta
     if (m.get("added_fields") or m.get("adding")) and m["frames"][i] is not None:
         # a frame marked not done by `igavox check --repair` may be rewritten: its
@@ -126,7 +132,7 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
     i = store._index(i)
     loc, s = f"{store.path}: frame {i}", store.spec
     lab, cast, x, fl = _validate(store, i, loc, labels, fields, xi, flags)
-    _refuse_added(store, i, loc)
+    refuse_added(store, i, loc)
     values = {n: c[0] for n, c in cast.items()}
     record = {"stats": {n: c[1] for n, c in cast.items()},
               "timings": {str(k): float(t) for k, t in (timings or {}).items()},
@@ -220,7 +226,7 @@ def commit(store, records: Mapping[int, dict], fresh: bool = False) -> None:
         if set(rec["stats"]) != names:
             raise IgavoxError(f"{loc}: the record has fields {sorted(rec['stats'])}, the "
                               f"store has {sorted(names)}")
-        _refuse_added(store, i, loc)
+        refuse_added(store, i, loc)
         # a record is committed only over chunks that are really there, as written
         # (by another process, possibly on another machine, into the same folder)
         if rec.get("spec_digest", want) != want:

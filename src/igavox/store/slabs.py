@@ -32,7 +32,7 @@ from . import fsio
 from .cast import cast_with_stats
 from .create import io_errors as _io
 from .digests import array_dir, chunk_digests, spec_digest
-from .frames import _refuse_added, commit
+from .frames import commit, refuse_added, refuse_cast
 from .layout import codec_args
 from .pyramid import level_path, n_levels_of, pyramid, split_level
 from .spec import LABELS_PATH, _jsonable
@@ -104,7 +104,7 @@ class SlabWriter:
         self._stats = {f.name: [math.inf, -math.inf, 0] for f in s.fields}
         self._labels_max = 0
         self._filled = {LABELS_PATH: False, "flags": False}
-        _refuse_added(store, self.i, self._loc)
+        refuse_added(store, self.i, self._loc)
         if store._meta["frames"][self.i] is not None:
             store._meta["frames"][self.i] = None
             store._save()
@@ -146,12 +146,7 @@ class SlabWriter:
                 raise IgavoxError(f"{loc}: slab of field {f.name!r} is {v.dtype} {v.shape}, "
                                   f"expected float32 {shape}")
             out, st = cast_with_stats(v, f.dtype)
-            if st["inf"]:
-                raise IgavoxError(f"{loc}: field {f.name!r} contains inf")
-            if st["overflow"]:
-                raise IgavoxError(f"{loc}: field {f.name!r} overflows {f.dtype} (|value| up "
-                                  f"to {max(abs(st['min']), abs(st['max'])):.4g}); use "
-                                  "float32 or other units")
+            refuse_cast(loc, f, st)
             acc = self._stats[f.name]
             acc[0], acc[1], acc[2] = min(acc[0], st["min"]), max(acc[1], st["max"]), \
                 acc[2] + st["count"]
