@@ -27,8 +27,8 @@ from .lock import StoreLock
 from .pyramid import level_path, level_shape, n_levels_of
 from .spec import ATTR_KEY, LABELS_PATH, LAYOUT_VERSION, FieldSpec, StoreSpec
 
-__all__ = ["build_store", "new_field_array", "remove_stale", "StoreAppeared", "io_errors",
-           "skeleton_into",
+__all__ = ["build_store", "new_field_array", "remove_stale", "reopen_own", "StoreAppeared",
+           "io_errors", "skeleton_into",
            "array_definitions", "group_definitions", "root_attributes", "initial_records"]
 
 DIMS = ("t", "z", "y", "x")
@@ -221,3 +221,15 @@ def build_store(path: str, spec: StoreSpec, *, replace: bool) -> StoreLock:
     lock.directory = path
     shutil.rmtree(old, ignore_errors=True)
     return lock
+
+
+def reopen_own(cls, path: str, wait):
+    """The igavox store at ``path`` opened for writing (``cls.open``, ``"r+"``), to be
+    resumed or replaced; anything else there is refused (igavox replaces only its own
+    stores)."""
+    try:
+        cls.open(path)
+    except IgavoxError as exc:
+        raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
+                          "stores)") from None
+    return cls.open(path, mode="r+", wait=wait)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from ..errors import IgavoxError
-from .create import build_store, remove_stale
+from .create import build_store, remove_stale, reopen_own
 from .spec import StoreSpec, _join
 
 __all__ = ["create_or_resume"]
@@ -27,12 +27,7 @@ def create_or_resume(cls, path: str, spec: StoreSpec, overwrite: bool, wait):
         store = cls.open(path, mode="r+", _lock=build_store(path, spec, replace=False))
         store.how = "created"
         return store
-    try:
-        cls.open(path)
-    except IgavoxError as exc:
-        raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
-                          "stores)") from None
-    store = cls.open(path, mode="r+", wait=wait)
+    store = reopen_own(cls, path, wait)
     try:
         diffs = store.spec.differences(spec)
         if diffs and not overwrite:

@@ -28,6 +28,7 @@ import zarr
 
 from ..errors import IgavoxError
 from . import fsio
+from .create import reopen_own
 from .remote_lock import lock_for
 from .spec import StoreSpec, _join
 
@@ -97,12 +98,7 @@ def create_or_resume(cls, path: str, spec: StoreSpec, overwrite: bool, wait):
             raise
         store.how = "created"
         return store
-    try:
-        cls.open(path)
-    except IgavoxError as exc:
-        raise IgavoxError(f"{exc}; use a new path (igavox replaces only its own "
-                          "stores)") from None
-    store = cls.open(path, mode="r+", wait=wait)
+    store = reopen_own(cls, path, wait)
     diffs = store.spec.differences(spec)
     if not diffs:
         store.how = "kept" if overwrite else "resumed"
