@@ -127,9 +127,12 @@ def test_a_stop_inside_a_finalizer_still_stops_the_command(stop, code, line):
     import subprocess
     import sys
     script = f"""if True:
-        import sys, time
+        import signal, sys, time
         import igavox.cli.info as info
         from igavox.cli import main, Terminated
+        # Ctrl-C as in a terminal: a test command run in the background starts its
+        # processes with SIGINT ignored
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         class Closing:
             def __del__(self):
                 raise {stop}()
