@@ -36,7 +36,8 @@ from .integrity import check_record
 from .pyramid import level_path, n_levels_of, pyramid, split_level
 from .spec import LABELS_PATH, FieldSpec, _jsonable
 
-__all__ = ["cast_field", "refuse_added", "refuse_cast", "write_chunks", "commit"]
+__all__ = ["cast_field", "refuse_added", "refuse_cast", "remove_chunks", "stored_chunks",
+           "write_chunks", "commit"]
 
 
 def cast_field(store, loc: str, f: FieldSpec, values) -> tuple[np.ndarray, dict[str, Any]]:
@@ -169,7 +170,7 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
         writes = [(store._array(n), a) for n, a, e in parts if not e]
         for n, _, e in parts:
             if e:
-                _remove_chunks(store, n, i)
+                remove_chunks(store, n, i)
         if fsio.is_url(store.path):  # a request each: all at once (the order is free:
             from .remote import write_all       # the record commits them together)
             write_all(writes, i)
@@ -178,23 +179,28 @@ def write_chunks(store, i: int, labels, fields: Mapping[str, Any], *, xi=None, f
                 # the frame as a whole chunk (1, Z, Y, X): zarr then encodes it as is,
                 # not a copy into a new chunk buffer first
                 arr[i:i + 1] = v[None]
-        names = [n for n in store._paths() if not split_level(n)[0].startswith("fields/")
-                 or split_level(n)[0][7:] in values]
-        # the bytes as they landed, read back (from the page cache): `igavox check`
-        # tells a sound chunk of another frame from this frame's by them
-        if fsio.is_url(store.path):       # a request each: all arrays at once
-            from .remote import listed_digests
-            record["chunks"], record["digests"] = listed_digests(store, i, names)
-        else:
-            record["chunks"] = {n: store.chunk_keys(n, i) for n in names}
-            record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)
-                                 for n, keys in record["chunks"].items()}
+        record["chunks"], record["digests"] = stored_chunks(store, i, values)
     record["spec_digest"] = spec_digest(store._meta["spec"])
     record["timings"].setdefault("store_write", time.perf_counter() - t_start)
     return record
 
 
-def _remove_chunks(store, name: str, i: int) -> None:
+def stored_chunks(store, i: int, fields) -> tuple[dict, dict]:
+    """``(chunks, digests)`` of frame ``i``'s record: the keys of the files stored for
+    each array (the labels, the ``fields`` named, their levels, xi, flags) and the digest
+    of each, from the bytes as they landed, read back (from the page cache): `igavox
+    check` tells a sound chunk of another frame from this frame's by them."""
+    names = [n for n in store._paths() if not split_level(n)[0].startswith("fields/")
+             or split_level(n)[0][7:] in fields]
+    if fsio.is_url(store.path):       # a request each: all arrays at once
+        from .remote import listed_digests
+        return listed_digests(store, i, names)
+    chunks = {n: store.chunk_keys(n, i) for n in names}
+    return chunks, {n: chunk_digests(array_dir(store.path, n), keys)
+                    for n, keys in chunks.items()}
+
+
+def remove_chunks(store, name: str, i: int) -> None:
     """Remove the files stored for frame ``i`` of array ``name`` (an all-fill frame has none)."""
     top = array_dir(store.path, name)
     for k in store.chunk_keys(name, i):

@@ -63,10 +63,10 @@ def codec_args(shape: tuple[int, ...], dtype: str, shards: str = "legacy",
     block = max(item, min(chunk_bytes, _BLOCK_BYTES) // item * item)
     # crc32c after compression: every stored chunk carries its checksum, so a flipped
     # byte is an error on read instead of garbage that blosc happily decodes
-    # zstd level 2: on the heart's 256R frame 2.2-2.5x faster than level 3 (float16
-    # 0.36 s against 0.80 s on one core, float32 1.2 s against 3.1 s) for 2-8 % more
-    # bytes; the write runs beside the compute on the same cores, so its CPU time is
-    # the frame's time (level 1: 0.25 s but 19 % more bytes in float16)
+    # zstd level 2: on the heart's 256R frame 2.4-2.9x faster than level 3 for 2-8 %
+    # more bytes (benchmarks/codecs.py, docs/store.md); the write runs beside the
+    # compute on the same cores, so its CPU time is the frame's time (level 1: 19 %
+    # more bytes in float16)
     args["compressors"] = [BloscCodec(cname="zstd", clevel=2, shuffle="shuffle",
                                       blocksize=block), Crc32cCodec()]
     return args

@@ -28,11 +28,10 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import IgavoxError
-from . import fsio
 from .cast import cast_with_stats
 from .create import io_errors as _io
-from .digests import array_dir, chunk_digests, spec_digest
-from .frames import commit, refuse_added, refuse_cast
+from .digests import spec_digest
+from .frames import commit, refuse_added, refuse_cast, remove_chunks, stored_chunks
 from .layout import codec_args
 from .pyramid import level_path, n_levels_of, pyramid, split_level
 from .spec import LABELS_PATH, _jsonable
@@ -214,27 +213,15 @@ class SlabWriter:
         if self._levels > 1:
             record["timings"]["store_levels"] = self._levels_seconds
         fnames = {f.name for f in s.fields}
-        names = [n for n in store._paths() if not split_level(n)[0].startswith("fields/")
-                 or split_level(n)[0][7:] in fnames]
         with _io(loc):
-            for n in names:
-                if empty[split_level(n)[0]]:
-                    self._remove_frame_chunks(n)
-            if fsio.is_url(store.path):
-                from .remote import listed_digests
-                record["chunks"], record["digests"] = listed_digests(store, i, names)
-            else:
-                record["chunks"] = {n: store.chunk_keys(n, i) for n in names}
-                record["digests"] = {n: chunk_digests(array_dir(store.path, n), keys)
-                                     for n, keys in record["chunks"].items()}
+            # an array with no value in the whole frame stores no chunk, as a whole
+            # frame's write (the slabs may have written fill chunks of it)
+            for n in store._paths():
+                if empty.get(split_level(n)[0]):
+                    remove_chunks(store, n, i)
+            record["chunks"], record["digests"] = stored_chunks(store, i, fnames)
         record["spec_digest"] = spec_digest(store._meta["spec"])
         record["timings"].setdefault("store_write",
                                      self._seconds + time.perf_counter() - t0)
         commit(store, {i: record}, fresh=True)
         return float(record["timings"]["store_write"])
-
-    def _remove_frame_chunks(self, name: str) -> None:
-        """Frame ``i``'s chunks of an array that has no value in the whole frame (the
-        whole frame's write stores none there either)."""
-        a = self.store._array(name, True)     # zarr drops chunks of the fill value alone
-        a[self.i] = a.fill_value
