@@ -178,3 +178,54 @@ def test_kill9_and_ctrl_c_then_the_same_command_completes(writer, store, clean, 
         if writer == "convert" and os.path.exists(os.path.join(d, final)):
             continue        # finished before the signal: convert never replaces a model
         _rerun_equals_clean(writer, store, d, clean_contents)
+
+
+#: the writers whose files HDF5 writes through igavox's guarded file object
+HDF5_WRITERS = ["export vtkhdf", "export-mesh vtkhdf", "convert"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("writer", HDF5_WRITERS)
+def test_a_stop_inside_hdf5s_write_callback_waits_until_hdf5_returns(
+        writer, sig, store, clean, tmp_path):
+    """Ctrl-C or SIGTERM that lands while HDF5 writes through its file driver's Python
+    callback as h5py drops an object (a dataset closed, its chunk cache flushed:
+    an exception there leaves HDF5 mid-write and the process crashed) still stops
+    the command with its one line once HDF5 has returned; the same command then
+    completes."""
+    d = str(tmp_path / "out")
+    os.makedirs(d)
+    argv = _argv(writer, store, d)[3:]             # after "python -m igavox"
+    script = f"""if True:
+        import os, signal, sys
+        signal.signal(signal.SIGINT, signal.default_int_handler)   # as in a terminal
+        from igavox.cli import main
+        from igavox.output import GuardedFile
+        callbacks = {{GuardedFile.seek.__code__, GuardedFile.write.__code__}}
+        calls = 0
+        def profile(frame, event, arg):
+            global calls
+            # called by HDF5 straight from igavox's line (no h5py method between):
+            # h5py is releasing an object
+            if (event == "call" and frame.f_code in callbacks
+                    and "igavox" in frame.f_back.f_code.co_filename):
+                calls += 1
+                if calls == 3:
+                    os.kill(os.getpid(), {int(sig)})
+        sys.setprofile(profile)
+        code = main({argv!r})
+        sys.setprofile(None)
+        print("callbacks", calls)
+        sys.exit(code)
+    """
+    import sys
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=300)
+    assert "callbacks" in r.stdout and int(r.stdout.split()[-1]) >= 3, r.stdout
+    assert r.returncode == (143 if sig == signal.SIGTERM else 130), r.stderr
+    _assert_one_line(r.stderr, "terminated (SIGTERM)" if sig == signal.SIGTERM
+                     else "interrupted")
+    _assert_complete_or_absent(d, WRITERS[writer][1], clean[writer][0])
+    if writer == "convert" and os.path.exists(os.path.join(d, WRITERS[writer][1])):
+        return          # HDF5 wrote its last block: convert never replaces a model
+    _rerun_equals_clean(writer, store, d, clean[writer][0])

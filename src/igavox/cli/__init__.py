@@ -69,8 +69,45 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised where Ctrl-C would be: every writer cleans up as for Ctrl-C."""
 
 
-def _on_sigterm(signum, frame):
-    raise Terminated()
+def _on_stop(signum, frame):
+    """Ctrl-C and SIGTERM as exceptions, except inside a C library's callback into
+    Python (HDF5 writing through :class:`~igavox.output.GuardedFile`), which an
+    exception would leave half-done: there the signal is sent again a moment later,
+    until it lands where it can stop the command."""
+    global _held
+    from ..output.h5guard import inside_hdf5_callback
+    if _finished:           # the command has run to its end: its outcome stands
+        return
+    if inside_hdf5_callback(frame):
+        _held = signum
+        _send_later(signum, lambda: _held == signum and not _finished)
+        return
+    _held = None
+    raise _stop_for(signum)
+
+
+def _stop_for(signum) -> KeyboardInterrupt:
+    import signal
+    return Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
+def _send_later(signum, check=lambda: True) -> None:
+    """Send ``signum`` to the main thread again in 10 ms (from a timer thread: a
+    signal sent from a handler or hook would run there, where it is held or
+    dropped), unless ``check()`` is then false."""
+    import signal
+    import threading
+
+    def send():
+        if check():
+            if hasattr(signal, "pthread_kill"):    # wakes the main thread from a wait
+                signal.pthread_kill(threading.main_thread().ident, signum)
+            else:
+                import _thread
+                _thread.interrupt_main(signum)
+    timer = threading.Timer(0.01, send)
+    timer.daemon = True
+    timer.start()
 
 
 def printable(text: str) -> str:
@@ -114,9 +151,16 @@ def _safe_streams():
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 2 user error, 130/143 stopped)."""
     import signal
-    previous = signal.signal(signal.SIGTERM, _on_sigterm) if threading_main() else None
-    global _stopping
-    _stopping = False
+    previous = {}
+    if threading_main():
+        previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, _on_stop)
+        # Ctrl-C only where Python's own handler is in place (not where it is ignored,
+        # as for a command started in the background)
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            previous[signal.SIGINT] = signal.signal(signal.SIGINT, _on_stop)
+    global _stopping, _finished, _held
+    _stopping = _finished = False
+    _held = None
     hook = sys.unraisablehook
     sys.unraisablehook = _stop_not_dropped(hook)
     try:
@@ -124,11 +168,13 @@ def main(argv=None) -> int:
             return _main(argv)
     finally:
         sys.unraisablehook = hook
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 _stopping = False     # set once a stop is being reported
+_finished = False     # set once the command has run to its end (or stopped)
+_held = None          # a stop held while HDF5 was inside a callback, not yet raised
 
 
 def _stop_not_dropped(previous):
@@ -143,28 +189,18 @@ def _stop_not_dropped(previous):
     or after the hook is taken down, a further one is dropped.
     """
     import signal
-    import threading
-
-    def send(signum):
-        if not _stopping and sys.unraisablehook is hook:
-            if hasattr(signal, "pthread_kill"):    # wakes the main thread from a wait
-                signal.pthread_kill(threading.main_thread().ident, signum)
-            else:
-                import _thread
-                _thread.interrupt_main(signum)
 
     def hook(info):
         if not isinstance(info.exc_value, KeyboardInterrupt):
             previous(info)
             return
         signum = signal.SIGTERM if isinstance(info.exc_value, Terminated) else signal.SIGINT
-        timer = threading.Timer(0.01, send, (signum,))
-        timer.daemon = True
-        timer.start()
+        _send_later(signum, lambda: not _stopping and sys.unraisablehook is hook)
     return hook
 
 
 def _main(argv) -> int:
+    global _finished
     command = "igavox"
     try:
         parser = build_parser()
@@ -180,6 +216,9 @@ def _main(argv) -> int:
         from ..jit import compile_notice
         with compile_notice():  # a first run on this machine compiles the kernels: say so
             code = int(args.run(args) or 0)
+        _finished = True
+        if _held is not None:   # a stop came during the last write: report it
+            return _stopped(command, _stop_for(_held))
         if sys.stdout is not None:     # a full standard output fails here, not at exit
             sys.stdout.flush()
         return code

@@ -7,7 +7,7 @@ import os
 
 from .atomic import write_error
 
-__all__ = ["GuardedFile"]
+__all__ = ["GuardedFile", "inside_hdf5_callback"]
 
 
 class GuardedFile:
@@ -76,3 +76,24 @@ class GuardedFile:
 
     def close(self) -> None:
         self.raw.close()
+
+
+def inside_hdf5_callback(frame) -> bool:
+    """Whether ``frame`` (or a caller) runs a :class:`GuardedFile` method, which only
+    HDF5's file driver calls.
+
+    An exception raised there (a Ctrl-C or SIGTERM handler's) unwinds into HDF5
+    mid-write: the file is left in a state HDF5 cannot close, and the process may
+    crash.  A signal handler asks this first and holds its stop until HDF5 has
+    returned.
+    """
+    while frame is not None:
+        if frame.f_code in _CALLBACKS:
+            return True
+        frame = frame.f_back
+    return False
+
+
+_CALLBACKS = frozenset(getattr(GuardedFile, name).__code__ for name, value
+                       in vars(GuardedFile).items() if callable(value)
+                       and hasattr(value, "__code__"))
