@@ -356,3 +356,38 @@ def test_store_write_time_is_the_tables(tmp_path, capsys):
     table = float(row.split()[2])
     stored = VoxelStore.open(out).timings["store_write"]
     assert stored > 0 and abs(stored - table) < 1e-3 + 1e-6 * table
+
+
+def test_a_second_ctrl_c_while_a_stopped_run_removes_its_new_store_leaves_none(tmp_path):
+    """A run stopped before its first frame removes the store it created; a second
+    Ctrl-C in the middle of that removal leaves no part of a store at the path (which
+    the next run would refuse as not igavox's), and the next run completes."""
+    out = str(tmp_path / "s.zarr")
+    script = f"""if True:
+        import os, shutil, sys
+        from igavox.cli import main
+        from igavox.voxelize.voxelizer import Voxelizer
+        stopped = []
+        def frame(self, t):
+            stopped.append(t)
+            raise KeyboardInterrupt          # the first Ctrl-C, in the first frame
+        Voxelizer.frame = frame
+        real = shutil.rmtree
+        def cut_short(p, *args, **kw):
+            if stopped and os.path.isdir(p):   # the removal of the new store
+                first = sorted(os.listdir(p))[0]
+                real(os.path.join(p, first), ignore_errors=True)
+                raise KeyboardInterrupt      # the second Ctrl-C
+            return real(p, *args, **kw)
+        shutil.rmtree = cut_short
+        sys.exit(main(["voxelize", {MODEL!r}, "-o", {out!r}, *{ARGS!r}]))
+    """
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 130, r.stderr
+    assert "run the same command again" in _one_line(r.stderr)
+    assert not os.path.lexists(out), sorted(os.listdir(out))
+    r = _run("voxelize", MODEL, "-o", out, *ARGS)
+    assert r.returncode == 0, r.stderr
+    assert VoxelStore.open(out).complete
+    assert leftovers(tmp_path) == []

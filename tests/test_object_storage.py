@@ -500,3 +500,25 @@ def test_exports_and_renders_to_a_url_are_refused_with_one_line(local_ref, tmp_p
         assert r.returncode == 2
         assert "written to local files, not to a URL" in one_line(r.stderr)
         assert os.listdir(tmp_path) == []                # no folder named 's3:'
+
+
+def test_a_run_stopped_before_its_first_frame_leaves_no_store_on_s3(remote_env, monkeypatch,
+                                                                    capsys):
+    """As on local disk: a store created by a run that got no frame done is removed
+    (every output is complete or absent), and the next run creates it anew."""
+    from igavox.cli import main
+    from igavox.voxelize.voxelizer import Voxelizer
+    endpoint, fs = remote_env
+    url = f"s3://{BUCKET}/stopped-early.zarr"
+
+    def stopped(self, t):
+        raise KeyboardInterrupt
+    with monkeypatch.context() as m:
+        m.setattr(Voxelizer, "frame", stopped)
+        assert main(["voxelize", "demo:cube", "-r", "16", "--frames", "0:3", "--quiet",
+                     "-o", url]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert fs.find(url[len("s3://"):]) == []
+    assert main(["voxelize", "demo:cube", "-r", "16", "--frames", "0:3", "--quiet",
+                 "-o", url]) == 0
+    assert VoxelStore.open(url).complete

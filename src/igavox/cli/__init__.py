@@ -16,6 +16,7 @@ import os
 import sys
 
 from ..errors import IgavoxError
+from ..output.h5guard import inside_hdf5_callback   # here: no import in a signal handler
 
 __all__ = ["main", "COMMANDS"]
 
@@ -75,7 +76,6 @@ def _on_stop(signum, frame):
     exception would leave half-done: there the signal is sent again a moment later,
     until it lands where it can stop the command."""
     global _held
-    from ..output.h5guard import inside_hdf5_callback
     if _finished:           # the command has run to its end: its outcome stands
         return
     if inside_hdf5_callback(frame):

@@ -9,12 +9,13 @@ absent whatever stops its creation.
 from __future__ import annotations
 
 import os
+import shutil
 
 from ..errors import IgavoxError
 from .create import build_store, remove_stale, reopen_own
 from .spec import StoreSpec, _join
 
-__all__ = ["create_or_resume"]
+__all__ = ["create_or_resume", "discard"]
 
 
 def create_or_resume(cls, path: str, spec: StoreSpec, overwrite: bool, wait):
@@ -47,3 +48,17 @@ def create_or_resume(cls, path: str, spec: StoreSpec, overwrite: bool, wait):
     store = cls.open(path, mode="r+", _lock=new_lock)
     store.how = "replaced"
     return store
+
+
+def discard(path: str) -> None:
+    """Remove the store at ``path`` that this process created (and closed): renamed
+    aside first, in one step, so a removal cut short (a second Ctrl-C) leaves no part
+    of a store at ``path``, only a ``path.old-<pid>`` that the next run on ``path``
+    removes."""
+    old = f"{path}.old-{os.getpid()}"
+    shutil.rmtree(old, ignore_errors=True)
+    try:
+        os.rename(path, old)
+    except FileNotFoundError:
+        return
+    shutil.rmtree(old, ignore_errors=True)

@@ -11,6 +11,7 @@ it finished.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass
@@ -93,10 +94,18 @@ def _refusal(path, est, avail, limit_name, *, options, mode, store_xi, n_fields)
 
 def _remove_new_store(store) -> None:
     """Remove a store this run created (or swapped in) when no frame got done."""
-    import shutil
     if store.how in ("created", "replaced") and not store.done_frames().any():
         store.close()
-        shutil.rmtree(store.path, ignore_errors=True)
+        from ...store import fsio
+        if fsio.is_url(store.path):
+            # the root zarr.json first: cut short, what is left is a partial store of
+            # igavox's, which the next run replaces
+            from ...store.remote import clear
+            with contextlib.suppress(IgavoxError):
+                clear(store.path, keep_lock=False)
+        else:
+            from ...store.local import discard
+            discard(store.path)
 
 
 def store_totals(store) -> dict:
