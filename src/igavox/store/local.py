@@ -61,4 +61,6 @@ def discard(path: str) -> None:
         os.rename(path, old)
     except FileNotFoundError:
         return
+    except OSError:           # cannot rename here (e.g. a read-only parent): in place
+        old = path
     shutil.rmtree(old, ignore_errors=True)

@@ -101,7 +101,7 @@ def _remove_new_store(store) -> None:
             # the root zarr.json first: cut short, what is left is a partial store of
             # igavox's, which the next run replaces
             from ...store.remote import clear
-            with contextlib.suppress(IgavoxError):
+            with contextlib.suppress(Exception):   # best effort: the run's own error stands
                 clear(store.path, keep_lock=False)
         else:
             from ...store.local import discard
