@@ -167,6 +167,7 @@ def main(argv=None) -> int:
         with _safe_streams():
             return _main(argv)
     finally:
+        _finished = True      # a stop still held (timer pending) is not sent any more
         sys.unraisablehook = hook
         for signum, handler in previous.items():
             signal.signal(signum, handler)
