@@ -210,6 +210,19 @@ class VoxelStore:
                 continue
         raise IgavoxError(f"{path}: appeared and vanished while being created; try again")
 
+    @staticmethod
+    def discard(path: str) -> None:
+        """Remove the store at ``path`` that this process created and has closed (a run
+        stopped before its first frame): locally renamed aside first, on object
+        storage the root ``zarr.json`` first, so that a removal cut short leaves no
+        part of a store, or a partial store of igavox's that the next run replaces."""
+        if fsio.is_url(path):
+            from .remote import clear
+            clear(path, keep_lock=False)
+        else:
+            from .local import discard
+            discard(path)
+
     @classmethod
     def _create_or_resume(cls, path, spec, overwrite, wait) -> "VoxelStore":
         if fsio.is_url(path):             # object storage: no rename (see .remote)

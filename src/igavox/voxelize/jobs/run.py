@@ -96,16 +96,8 @@ def _remove_new_store(store) -> None:
     """Remove a store this run created (or swapped in) when no frame got done."""
     if store.how in ("created", "replaced") and not store.done_frames().any():
         store.close()
-        from ...store import fsio
-        if fsio.is_url(store.path):
-            # the root zarr.json first: cut short, what is left is a partial store of
-            # igavox's, which the next run replaces
-            from ...store.remote import clear
-            with contextlib.suppress(Exception):   # best effort: the run's own error stands
-                clear(store.path, keep_lock=False)
-        else:
-            from ...store.local import discard
-            discard(store.path)
+        with contextlib.suppress(Exception):   # best effort: the run's own error stands
+            store.discard(store.path)
 
 
 def store_totals(store) -> dict:
