@@ -148,3 +148,42 @@ def test_a_stop_inside_a_finalizer_still_stops_the_command(stop, code, line):
     assert r.returncode == code, r.stderr
     assert "went on" not in r.stdout
     assert r.stderr.strip().splitlines() == [line], r.stderr
+
+
+@pytest.mark.parametrize("sig, code, line", [
+    ("SIGTERM", 143, "igavox info: terminated (SIGTERM)"),
+    ("SIGINT", 130, "igavox info: interrupted")])
+def test_more_stops_after_the_first_change_nothing(sig, code, line):
+    """Ctrl-C pressed again and again (or SIGTERMs in a row): once the command reports
+    its stop, and after it has ended, the further ones change nothing: the same one
+    line and exit code, no traceback."""
+    import subprocess
+    import sys
+    script = f"""if True:
+        import os, signal, sys, time
+        signal.signal(signal.SIGINT, signal.default_int_handler)   # as in a terminal
+        import igavox.cli as cli
+        import igavox.cli.info as info
+        def run(args):
+            raise cli._stop_for(signal.{sig})
+        info.run = run
+        say = cli._say
+        def say_then_more(text):
+            say(text)
+            for _ in range(3):             # more of the same while the line is reported
+                os.kill(os.getpid(), signal.{sig})
+                time.sleep(0.02)
+        cli._say = say_then_more
+        real_exit = os._exit
+        def exit_after_more(status):
+            os.kill(os.getpid(), signal.{sig})   # and one as the process ends
+            time.sleep(0.02)
+            real_exit(status)
+        os._exit = exit_after_more
+        sys.argv = ["igavox", "info", "demo:cube"]
+        cli._entry()
+    """
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == code, r.stderr
+    assert r.stderr.strip().splitlines() == [line], r.stderr

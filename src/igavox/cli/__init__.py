@@ -76,8 +76,8 @@ def _on_stop(signum, frame):
     exception would leave half-done: there the signal is sent again a moment later,
     until it lands where it can stop the command."""
     global _held
-    if _finished:           # the command has run to its end: its outcome stands
-        return
+    if _finished or _stopping:    # the command has ended or is reporting its stop:
+        return                    # its outcome stands (a second Ctrl-C changes nothing)
     if inside_hdf5_callback(frame):
         _held = signum
         _send_later(signum, lambda: _held == signum and not _finished)
@@ -148,8 +148,12 @@ def _safe_streams():
                 stream.reconfigure(errors=errors)
 
 
-def main(argv=None) -> int:
-    """Run the command line; returns the exit code (0 ok, 2 user error, 130/143 stopped)."""
+def main(argv=None, *, _restore_handlers: bool = True) -> int:
+    """Run the command line; returns the exit code (0 ok, 2 user error, 130/143 stopped).
+
+    (The console script keeps igavox's signal handlers until the process ends, so that
+    a Ctrl-C after the command is over changes nothing.)
+    """
     import signal
     previous = {}
     if threading_main():
@@ -169,8 +173,9 @@ def main(argv=None) -> int:
     finally:
         _finished = True      # a stop still held (timer pending) is not sent any more
         sys.unraisablehook = hook
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        if _restore_handlers:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
 
 
 _stopping = False     # set once a stop is being reported
@@ -311,7 +316,7 @@ def threading_main() -> bool:
 
 
 def _entry() -> None:  # pragma: no cover - console script
-    code = main()
+    code = main(_restore_handlers=False)
     # The interpreter's shutdown runs full garbage collections over everything the
     # command imported and built (numba's typing tables, the model): 0.3-0.5 s of a
     # 2 s warm run.  Every output is written and closed by now, so freeze those
