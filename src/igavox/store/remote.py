@@ -33,7 +33,7 @@ from .remote_lock import lock_for
 from .spec import StoreSpec, _join
 
 __all__ = ["state", "build_remote", "clear", "create_or_resume", "read_array_frame",
-           "frame_nbytes", "listed_digests", "write_all"]
+           "frame_nbytes", "listed_digests", "write_all", "discard"]
 
 _OWN = "igavox/"          # the records node and the lock (igavox.store.document)
 
@@ -62,6 +62,13 @@ def clear(path: str, *, keep_lock: bool = True) -> None:
             pass
         except Exception as exc:  # noqa: BLE001 - one line, whatever the backend raises
             raise fsio.remote_errors(path, "remove the old store's objects", exc) from None
+
+
+def discard(path: str) -> None:
+    """Remove the store at ``path`` that this process created and closed: the root
+    ``zarr.json`` first, so a removal cut short leaves a partial store of igavox's,
+    which the next run replaces."""
+    clear(path, keep_lock=False)
 
 
 def _skeleton_bytes(spec: StoreSpec) -> dict[str, bytes]:

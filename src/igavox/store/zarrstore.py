@@ -205,31 +205,15 @@ class VoxelStore:
         path = fsio.normalize(path).rstrip("/") or "/"
         for _ in range(3):           # another writer may create it while we build ours
             try:
-                return cls._create_or_resume(path, spec, overwrite, wait)
+                return _backend(path).create_or_resume(cls, path, spec, overwrite, wait)
             except StoreAppeared:
                 continue
         raise IgavoxError(f"{path}: appeared and vanished while being created; try again")
 
     @staticmethod
     def discard(path: str) -> None:
-        """Remove the store at ``path`` that this process created and has closed (a run
-        stopped before its first frame): locally renamed aside first, on object
-        storage the root ``zarr.json`` first, so that a removal cut short leaves no
-        part of a store, or a partial store of igavox's that the next run replaces."""
-        if fsio.is_url(path):
-            from .remote import clear
-            clear(path, keep_lock=False)
-        else:
-            from .local import discard
-            discard(path)
-
-    @classmethod
-    def _create_or_resume(cls, path, spec, overwrite, wait) -> "VoxelStore":
-        if fsio.is_url(path):             # object storage: no rename (see .remote)
-            from .remote import create_or_resume
-        else:
-            from .local import create_or_resume
-        return create_or_resume(cls, path, spec, overwrite, wait)
+        """Remove the store at ``path`` that this process created and closed."""
+        _backend(path).discard(path)
 
     # -- state
     @property
@@ -604,3 +588,13 @@ class VoxelStore:
         done = int(self.done_frames().sum())
         return (f"VoxelStore({self.path!r}, {done}/{self.n_frames} frames, grid "
                 f"{self.spec.grid.shape}, fields {[f.name for f in self.fields]})")
+
+
+def _backend(path: str):
+    """The module that creates and removes stores at ``path`` (object storage has no
+    rename: see :mod:`.remote`)."""
+    if fsio.is_url(path):
+        from . import remote as backend
+    else:
+        from . import local as backend
+    return backend
