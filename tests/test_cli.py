@@ -1,6 +1,7 @@
 """The command line: reports, JSON, conversion, and one-line errors with exit code 2."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -148,6 +149,50 @@ def test_a_stop_inside_a_finalizer_still_stops_the_command(stop, code, line):
     assert r.returncode == code, r.stderr
     assert "went on" not in r.stdout
     assert r.stderr.strip().splitlines() == [line], r.stderr
+
+
+def test_a_stop_while_zarr_waits_on_its_event_loop_is_one_line(tmp_path):
+    """Ctrl-C while the main thread waits for a zarr read on zarr's event-loop thread
+    leaves that read's tasks pending; when Python collects them at exit, asyncio logs
+    "Task was destroyed but it is pending!" with their coroutines.  The stop is still
+    one line, its exit code 130, and the same command then completes."""
+    store = str(tmp_path / "s.zarr")
+    assert main(["voxelize", "demo:cube", "-r", "16", "-o", store, "--quiet"]) == 0
+    out = str(tmp_path / "e.vtkhdf")
+    argv = ["export", store, "--format", "vtkhdf", "-o", out, "--quiet"]
+    script = f"""if True:
+        import asyncio, signal, sys, threading
+        signal.signal(signal.SIGINT, signal.default_int_handler)   # as in a terminal
+        from igavox.cli import main
+        import zarr.core.sync as zsync
+        real_sync, calls = zsync.sync, [0]
+        def sync(coro, *args, **kwargs):
+            calls[0] += 1
+            if calls[0] == 3:
+                inner = coro
+                async def stopped_in_flight():
+                    # the signal comes while the read runs on zarr's loop
+                    signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+                    await asyncio.sleep(0.05)
+                    return await inner
+                coro = stopped_in_flight()
+            return real_sync(coro, *args, **kwargs)
+        for name, module in list(sys.modules.items()):
+            if name.startswith("zarr") and getattr(module, "sync", None) is real_sync:
+                module.sync = sync
+        code = main({argv!r})
+        print("reads", calls[0])
+        sys.exit(code)
+    """
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 130, r.stderr
+    assert r.stdout.split() == ["reads", "3"], r.stdout
+    assert r.stderr.strip().splitlines() == [
+        "igavox export: interrupted; finished frames are kept, run the same command again "
+        "to resume"], r.stderr
+    assert main(argv) == 0
+    assert os.path.isfile(out)
 
 
 @pytest.mark.parametrize("sig, code, line", [

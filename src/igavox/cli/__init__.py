@@ -285,6 +285,7 @@ def _interruption(exc: BaseException) -> KeyboardInterrupt | None:
 
 def _stopped(command: str, exc: KeyboardInterrupt) -> int:
     """The line of a command stopped by Ctrl-C or SIGTERM, and its exit code."""
+    import logging
     import warnings
     global _stopping
     _stopping = True
@@ -293,12 +294,19 @@ def _stopped(command: str, exc: KeyboardInterrupt) -> int:
     # after the one line that says what happened
     warnings.filterwarnings("ignore", message="coroutine .* was never awaited",
                             category=RuntimeWarning)
+    # and the tasks it left pending on zarr's event loop log "Task was destroyed but it
+    # is pending!" with their coroutines when they are collected
+    logging.getLogger("asyncio").addFilter(_no_pending_task_report)
     what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
     # stopped before the command was known (while starting): say it all the same
     writes = command == "igavox" or command.split(" ")[-1] in _RESUMABLE
     _say(f"{command}: {what}" + ("; finished frames are kept, run the same command "
                                  "again to resume" if writes else ""))
     return 143 if isinstance(exc, Terminated) else 130
+
+
+def _no_pending_task_report(record) -> bool:
+    return not str(record.msg).startswith("Task was destroyed but it is pending")
 
 
 def _drop_stdout() -> None:
