@@ -280,6 +280,50 @@ def test_killed_while_replacing_a_site_leaves_the_old_one(store, tmp_path):
     assert _tree(out) == before
 
 
+def test_a_write_error_on_a_writer_thread_fails_the_publish_and_leaves_nothing(
+        store, tmp_path, monkeypatch):
+    """The payloads are compressed and written on threads: a full disk there (the
+    tenth array) fails the publish with the site named, and neither a site nor its
+    temporary stays; nothing is written into the folder after the call returns."""
+    import errno
+    import threading
+    from igavox.output.atomic import OutputError
+    from igavox.viewer import sitefiles
+    real, calls = sitefiles.SiteWriter._put, []
+
+    def put(self, path, data):
+        if threading.current_thread() is not threading.main_thread():
+            calls.append(path)
+            if len(calls) == 10:
+                raise OSError(errno.ENOSPC, "No space left on device", path)
+        real(self, path, data)
+    monkeypatch.setattr(sitefiles.SiteWriter, "_put", put)
+    out = tmp_path / "site"
+    with pytest.raises(OutputError, match="No space left on device") as err:
+        publish(store, out, levels=3)
+    assert str(out) in str(err.value)
+    assert os.listdir(tmp_path) == []
+    assert not any(t.name.startswith("igavox-site") for t in threading.enumerate())
+
+
+def test_ctrl_c_while_threads_write_leaves_no_site(store, tmp_path):
+    """Ctrl-C between two frames, with the last frame's files still being written on
+    the threads: no site and no temporary (the threads are done before the folder is
+    removed), and the same publish then completes."""
+    import threading
+    out = tmp_path / "site"
+
+    def stop(done, total):
+        if done == 2:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        publish(store, out, levels=3, progress=stop)
+    assert os.listdir(tmp_path) == []
+    assert not any(t.name.startswith("igavox-site") for t in threading.enumerate())
+    publish(store, out, levels=3)
+    assert manifest(out)["meta"]["n_frames"] == 4
+
+
 def test_cli_errors_are_one_line(store, tmp_path):
     def run(*args):
         p = subprocess.run(igavox_command("publish", *args), capture_output=True, text=True,

@@ -140,6 +140,7 @@ def _steps(tmp: str):
         name = data.metadata()["fields"][0]["name"]
         for bits in (8, 16):
             data.field_frame(name, 0, bits)
+        data.field_frame(name, 0, 8, 1)      # the coarse levels of the 8-bit payload
         data.labels_frame(0)
         data.occupancy_frame(0)
 

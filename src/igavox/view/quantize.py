@@ -4,7 +4,7 @@ Code 0 means "no value" (NaN: outside the model); codes 1 .. 2^bits - 1 map
 linearly onto ``[vmin, vmax]`` (the store's global range of the field, so a
 frame's codes do not change when the view's range does).  docs/view.md.
 
-float32 frames (what stores hold) go through a numba kernel that
+float32 and float16 frames (what stores hold) go through a numba kernel that
 does the float64 arithmetic of the NumPy definition operation by operation
 (no fused multiply-add), so its codes are the same bit for bit; other dtypes
 use NumPy.  The NumPy route took 0.6-1 s of a 16.7 M-voxel frame in float64
@@ -64,6 +64,12 @@ def _check(vmin, vmax, bits):
     return L
 
 
+def _kernel_input(values) -> np.ndarray:
+    """float16 frames (a ``--dtype float16`` store) as float32, exactly, for the kernel."""
+    v = np.asarray(values)
+    return v.astype(np.float32) if v.dtype == np.float16 and v.ndim == 3 else v
+
+
 def quantize(values, vmin: float, vmax: float, *, bits: int = 16) -> np.ndarray:
     """Codes of ``values``: 0 for NaN, else ``1 + round((clip(v) - vmin) / (vmax - vmin) * L)``.
 
@@ -82,7 +88,7 @@ def quantize(values, vmin: float, vmax: float, *, bits: int = 16) -> np.ndarray:
         clipped to the range first.
     """
     L = _check(vmin, vmax, bits)
-    v = np.asarray(values)
+    v = _kernel_input(values)
     dtype = np.uint8 if bits == 8 else np.uint16
     if v.dtype == np.float32 and v.ndim == 3:
         out = np.empty(v.shape, np.uint16)
@@ -112,7 +118,7 @@ def quantize_padded(values, vmin: float, vmax: float, *, bits: int = 16,
     (Z + 2 pad, Y + 2 pad, X + 2 pad) uint16
     """
     L = _check(vmin, vmax, bits)
-    v = np.asarray(values)
+    v = _kernel_input(values)
     shape = tuple(n + 2 * pad for n in v.shape)
     if v.dtype == np.float32 and v.ndim == 3:
         out = np.zeros(shape, np.uint16)

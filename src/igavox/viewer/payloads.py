@@ -33,6 +33,7 @@ Payloads (little endian, C order, ``(Z, Y, X)`` like the store):
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 __all__ = ["coarsen", "occupancy", "BLOCK", "BRICK", "BRICK_SIZES", "BRICK_MIN_EDGE"]
 
@@ -64,21 +65,47 @@ def coarsen(payload: np.ndarray, level: int) -> np.ndarray:
     if level == 0:
         return payload
     f = 1 << level
-    inner = payload[1:-1, 1:-1, 1:-1]
-    n = inner.shape[:3]
+    n = tuple(k - 2 for k in payload.shape[:3])
     shape = tuple(-(-k // f) for k in n)
+    out = np.zeros((shape[0] + 2, shape[1] + 2, shape[2] + 2, 2), payload.dtype)
+    if payload.dtype == np.uint8 and payload.flags.c_contiguous:
+        # one pass over the frame (the f**3 strided sums took 1.7 s of a 512R frame)
+        _coarsen_codes(payload, f, np.zeros(shape + (2,), np.uint32), out)
+        return out
+    inner = payload[1:-1, 1:-1, 1:-1]
     acc = np.zeros(shape + (2,), np.uint32 if payload.dtype == np.uint8 else np.float32)
     for a in range(f):          # the f**3 strided sub-grids: one pass each, no copies
         for b in range(f):
             for c in range(f):
                 part = inner[a::f, b::f, c::f]
                 acc[:part.shape[0], :part.shape[1], :part.shape[2]] += part
-    out = np.zeros((shape[0] + 2, shape[1] + 2, shape[2] + 2, 2), payload.dtype)
     if payload.dtype == np.uint8:
         out[1:-1, 1:-1, 1:-1] = (acc + (f ** 3 // 2)) // (f ** 3)   # rounded mean
     else:
         out[1:-1, 1:-1, 1:-1] = acc / np.float32(f ** 3)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _coarsen_codes(payload, f, acc, out):
+    """:func:`coarsen` of a uint8 payload: block sums into ``acc`` (uint32, no
+    overflow), then the rounded means into ``out``'s inside (its border stays 0)."""
+    Z, Y, X = payload.shape[0] - 2, payload.shape[1] - 2, payload.shape[2] - 2
+    for z in range(Z):
+        zz = z // f
+        for y in range(Y):
+            yy = y // f
+            for x in range(X):
+                xx = x // f
+                acc[zz, yy, xx, 0] += payload[z + 1, y + 1, x + 1, 0]
+                acc[zz, yy, xx, 1] += payload[z + 1, y + 1, x + 1, 1]
+    n = f * f * f
+    half = n // 2
+    for z in range(acc.shape[0]):
+        for y in range(acc.shape[1]):
+            for x in range(acc.shape[2]):
+                for c in range(2):
+                    out[z + 1, y + 1, x + 1, c] = (acc[z, y, x, c] + half) // n
 
 
 def occupancy(labels: np.ndarray, block: int = BLOCK) -> np.ndarray:

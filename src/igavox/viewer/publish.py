@@ -49,7 +49,6 @@ hands over the inflated bytes, which the page takes as they are).
 from __future__ import annotations
 
 import contextlib
-import gzip
 import json
 import os
 import secrets
@@ -70,6 +69,7 @@ from .bricks import brick_counts, brick_of_payload, occupied_bricks
 from .data import MAX_LEVEL, StoreSource
 from .payloads import BRICK, BRICK_MIN_EDGE, BRICK_SIZES
 from .sections import Sections
+from .sitefiles import SiteWriter
 
 __all__ = ["publish", "read_manifest", "FORMAT", "MANIFEST", "HIST_BINS"]
 
@@ -78,7 +78,6 @@ FORMAT = "igavox-site"
 MANIFEST = "data/manifest.json"
 #: bins of the published histograms (the server's default)
 HIST_BINS = 128
-_GZIP_LEVEL = 6
 _MARK = '<html lang="en">'
 
 
@@ -130,43 +129,6 @@ def _index_html(static: dict[str, bytes], name: str) -> bytes:
     html = html.replace("<title>igavox view</title>", f"<title>igavox: {_escape(name)}</title>", 1)
     # no icon to ask the host for (igavox view answers /favicon.ico itself)
     return html.replace("</head>", '<link rel="icon" href="data:,">\n</head>', 1).encode()
-
-
-class _Writer:
-    """Files into the temporary site folder; bytes written counted. Each file is
-    flushed to the disk, and each folder by :meth:`sync`, before the site is renamed
-    into place: a power cut after the rename leaves no empty file in it."""
-
-    def __init__(self, root: str):
-        self.root, self.nbytes, self.files = root, 0, 0
-        self.folders: set[str] = {root}
-
-    def write(self, rel: str, data: bytes) -> None:
-        path = os.path.join(self.root, *rel.split("/"))
-        folder = os.path.dirname(path)
-        if folder not in self.folders:
-            os.makedirs(folder, exist_ok=True)
-            while folder not in self.folders:        # it and the folders made above it
-                self.folders.add(folder)
-                folder = os.path.dirname(folder)
-        with open(path, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        self.nbytes += len(data)
-        self.files += 1
-
-    def sync(self) -> None:
-        """Flush every folder's entries (the deepest first)."""
-        for folder in sorted(self.folders, key=len, reverse=True):
-            fsync_path(folder)
-
-    def array(self, rel: str, arr: np.ndarray) -> None:
-        self.write(rel, gzip.compress(np.ascontiguousarray(arr).tobytes(), _GZIP_LEVEL,
-                                      mtime=0))
-
-    def json(self, rel: str, obj) -> None:
-        self.write(rel, json.dumps(obj, separators=(",", ":"), allow_nan=False).encode())
 
 
 def _colormaps(names) -> dict[str, list[float]]:
@@ -221,7 +183,7 @@ def _first_view(source: StoreSource, v, sel: list[int]) -> dict:
     return first
 
 
-def _write_data(source: StoreSource, w: _Writer, sel: list[int], bits: tuple[int, ...],
+def _write_data(source: StoreSource, w: SiteWriter, sel: list[int], bits: tuple[int, ...],
                 levels: int, progress: Callable[[int, int], None] | None,
                 brick: int = 0) -> dict[str, Any]:
     v = source.version()
@@ -375,9 +337,9 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
         raise IgavoxError(f"{final}: the folder {os.path.dirname(final)} does not exist")
     remove_stale(final)
     tmp = temporary_name(final)
+    w = SiteWriter(tmp)
     try:
         os.mkdir(tmp)
-        w = _Writer(tmp)
         from .server import static_files
         static = static_files()
         for name, body in sorted(static.items()):
@@ -385,13 +347,16 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
                 w.write(f"static/{name}", body)
         w.write("index.html", _index_html(static, source.name))
         manifest = _write_data(source, w, sel, bits, levels, progress, bricks)
+        w.finish()
         w.json(MANIFEST, manifest)
         w.sync()
         _replace(tmp, final)
     except OSError as exc:
+        w.abort()
         shutil.rmtree(tmp, ignore_errors=True)
         raise write_error(final, exc) from None
     except BaseException:
+        w.abort()      # no thread writes into the folder while it is removed
         with contextlib.suppress(OSError):
             shutil.rmtree(tmp, ignore_errors=True)
         raise
