@@ -261,15 +261,82 @@ def _killed(store, out, levels):
     assert p.returncode == -signal.SIGKILL, p.stderr
 
 
-def test_killed_mid_publish_leaves_no_site_and_a_rerun_works(store, tmp_path):
+def _site_tree(site) -> dict:
+    """Every file's bytes, the manifest's random ``id`` left out."""
+    out = {}
+    for d, _, names in os.walk(site):
+        for n in names:
+            path = os.path.join(d, n)
+            rel = os.path.relpath(path, site)
+            with open(path, "rb") as fh:
+                out[rel] = fh.read()
+    m = json.loads(out.pop("data/manifest.json"))
+    m.pop("id")
+    out["manifest"] = m
+    return out
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(store, tmp_path_factory):
+    out = tmp_path_factory.mktemp("whole") / "site"
+    publish(store, out, levels=1)
+    return _site_tree(out)
+
+
+def test_killed_mid_publish_leaves_no_site_and_the_rerun_resumes(store, tmp_path,
+                                                                uninterrupted):
+    """SIGKILL once two frames are on the disk: no site, the frames kept in the hidden
+    ``.site.publishing``; the same publish then writes only the other two and gives
+    the bytes of an uninterrupted one."""
     out = tmp_path / "site"
     _killed(store, out, 1)
     assert not out.exists()
-    left = os.listdir(tmp_path)
-    assert len(left) == 1 and left[0].startswith(".site.tmp"), left   # the dead run's
-    publish(store, out, levels=1)
-    assert manifest(out)["meta"]["n_frames"] == 4
-    assert os.listdir(tmp_path) == ["site"]                 # its temporary removed
+    left = sorted(os.listdir(tmp_path))
+    assert ".site.publishing" in left, left
+    kept = sorted(os.listdir(tmp_path / ".site.publishing" / "progress"))
+    assert kept[:2] == ["0.json", "1.json"], kept
+    r = publish(store, out, levels=1)
+    assert r["resumed"] >= 2 and r["frames"] == 4
+    assert os.listdir(tmp_path) == ["site"]                 # nothing else left
+    assert _site_tree(out) == uninterrupted
+
+
+def test_a_publish_of_other_options_starts_over(store, tmp_path, uninterrupted):
+    """What a stopped run left is resumed only by the same publish: other levels (or
+    frames, bits, bricks, a rewritten store frame) remove it and start afresh."""
+    out = tmp_path / "site"
+    _killed(store, out, 2)
+    assert (tmp_path / ".site.publishing").is_dir()
+    r = publish(store, out, levels=1)
+    assert r["resumed"] == 0
+    assert _site_tree(out) == uninterrupted and os.listdir(tmp_path) == ["site"]
+
+
+def test_a_second_publisher_of_the_same_site_is_refused(store, tmp_path):
+    """While one publish writes SITE, another of the same SITE fails at once (the
+    first one's pid named) and leaves the first one's work alone."""
+    import threading
+    out = tmp_path / "site"
+    started, release, errors = threading.Event(), threading.Event(), []
+
+    def slow(done, total):
+        started.set()
+        release.wait(60)
+    def first():
+        try:
+            publish(store, out, levels=1, progress=slow)
+        except Exception as exc:      # noqa: BLE001 - reported by the assert below
+            errors.append(exc)
+    t = threading.Thread(target=first)
+    t.start()
+    try:
+        assert started.wait(120)
+        with pytest.raises(IgavoxError, match="another igavox process"):
+            publish(store, out, levels=1)
+    finally:
+        release.set()
+        t.join(120)
+    assert not errors and manifest(out)["meta"]["n_frames"] == 4
 
 
 def test_killed_while_replacing_a_site_leaves_the_old_one(store, tmp_path):
@@ -280,11 +347,12 @@ def test_killed_while_replacing_a_site_leaves_the_old_one(store, tmp_path):
     assert _tree(out) == before
 
 
-def test_a_write_error_on_a_writer_thread_fails_the_publish_and_leaves_nothing(
-        store, tmp_path, monkeypatch):
+def test_a_write_error_on_a_writer_thread_fails_the_publish_and_keeps_what_it_finished(
+        store, tmp_path, monkeypatch, uninterrupted):
     """The payloads are compressed and written on threads: a full disk there (the
-    tenth array) fails the publish with the site named, and neither a site nor its
-    temporary stays; nothing is written into the folder after the call returns."""
+    tenth array) fails the publish with the site named and the frames kept; nothing
+    is written into the folder after the call returns; the same publish, with room
+    again, completes with an uninterrupted one's bytes."""
     import errno
     import threading
     from igavox.output.atomic import OutputError
@@ -300,16 +368,20 @@ def test_a_write_error_on_a_writer_thread_fails_the_publish_and_leaves_nothing(
     monkeypatch.setattr(sitefiles.SiteWriter, "_put", put)
     out = tmp_path / "site"
     with pytest.raises(OutputError, match="No space left on device") as err:
-        publish(store, out, levels=3)
-    assert str(out) in str(err.value)
-    assert os.listdir(tmp_path) == []
+        publish(store, out, levels=1)
+    assert str(out) in str(err.value) and "run the same command again" in str(err.value)
+    assert os.listdir(tmp_path) == [".site.publishing"]
     assert not any(t.name.startswith("igavox-site") for t in threading.enumerate())
+    monkeypatch.setattr(sitefiles.SiteWriter, "_put", real)
+    publish(store, out, levels=1)
+    assert _site_tree(out) == uninterrupted and os.listdir(tmp_path) == ["site"]
 
 
-def test_ctrl_c_while_threads_write_leaves_no_site(store, tmp_path):
-    """Ctrl-C between two frames, with the last frame's files still being written on
-    the threads: no site and no temporary (the threads are done before the folder is
-    removed), and the same publish then completes."""
+def test_ctrl_c_while_threads_write_keeps_the_finished_frames(store, tmp_path,
+                                                             uninterrupted):
+    """Ctrl-C once two frames are on the disk, the next frame's files still being
+    written on the threads: no site; the threads are done when the call returns; the
+    same publish then resumes after the two frames."""
     import threading
     out = tmp_path / "site"
 
@@ -317,11 +389,12 @@ def test_ctrl_c_while_threads_write_leaves_no_site(store, tmp_path):
         if done == 2:
             raise KeyboardInterrupt
     with pytest.raises(KeyboardInterrupt):
-        publish(store, out, levels=3, progress=stop)
-    assert os.listdir(tmp_path) == []
+        publish(store, out, levels=1, progress=stop)
+    assert os.listdir(tmp_path) == [".site.publishing"]
     assert not any(t.name.startswith("igavox-site") for t in threading.enumerate())
-    publish(store, out, levels=3)
-    assert manifest(out)["meta"]["n_frames"] == 4
+    r = publish(store, out, levels=1)
+    assert r["resumed"] == 2
+    assert _site_tree(out) == uninterrupted
 
 
 def test_cli_errors_are_one_line(store, tmp_path):

@@ -39,7 +39,8 @@ COMMANDS = {
 
 
 #: commands that write frames and resume where a stopped run left off
-_RESUMABLE = {"voxelize", "fields", "export", "export-mesh", "render", "check", "convert"}
+_RESUMABLE = {"voxelize", "fields", "export", "export-mesh", "render", "check", "convert",
+              "publish"}
 
 #: commands whose kernels a cold cache compiles in parallel before they run
 _PRECOMPILED = {"voxelize": "voxelize"}

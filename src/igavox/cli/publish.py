@@ -11,8 +11,9 @@ def add_parser(sub) -> None:
                        description="Write a self-contained folder (index.html, the viewer's "
                        "modules and the store's frames pre-quantized for it) that any static "
                        "web host serves: the viewer then runs with no Python behind it. "
-                       "SITE is written under a temporary name and renamed; a site published "
-                       "before at SITE is replaced, any other folder refused (unless "
+                       "SITE is written under a hidden name beside it (.SITE.publishing) and "
+                       "renamed when complete; a publish stopped before resumes from the frames "
+                       "it finished when run again; a site published before at SITE is replaced, any other folder refused (unless "
                        "--overwrite). Probes and the "
                        "section views need igavox view and are left out of the page.")
     p.add_argument("store", metavar="STORE", help="a complete voxel store (.zarr)")
@@ -57,7 +58,9 @@ def run(args) -> int:
     out = publish(args.store, args.output, frames=args.frames, bits=bits, levels=args.levels,
                   overwrite=args.overwrite, bricks=bricks, progress=progress)
     if not args.quiet:
-        print(f"igavox publish: {out['site']}: {out['frames']} frames, {out['files']} files, "
+        again = (f" ({out['resumed']} published before, {out['frames'] - out['resumed']} now)"
+                 if out["resumed"] else "")
+        print(f"igavox publish: {out['site']}: {out['frames']} frames{again}, {out['files']} files, "
               f"{out['bytes'] / 1e6:.1f} MB; serve the folder with any static web server "
               "(python -m http.server -d SITE) and open index.html")
     return 0

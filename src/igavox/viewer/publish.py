@@ -48,7 +48,6 @@ hands over the inflated bytes, which the page takes as they are).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import secrets
@@ -59,7 +58,9 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import IgavoxError
-from ..output.atomic import fsync_path, remove_stale, temporary_name, write_error
+from ..output.atomic import (OutputError, fsync_path, remove_stale, temporary_name,
+                             writing)
+from ..output.targets import target_lock
 from ..selection import parse_frames
 from ..view.nodes import LabelStyle
 from ..view.spec import COLORMAP_PRESETS, ViewSpec
@@ -70,6 +71,7 @@ from .data import MAX_LEVEL, StoreSource
 from .payloads import BRICK, BRICK_MIN_EDGE, BRICK_SIZES
 from .sections import Sections
 from .sitefiles import SiteWriter
+from .sitepartial import PartialSite
 
 __all__ = ["publish", "read_manifest", "FORMAT", "MANIFEST", "HIST_BINS"]
 
@@ -185,8 +187,7 @@ def _first_view(source: StoreSource, v, sel: list[int]) -> dict:
 
 def _write_data(source: StoreSource, w: SiteWriter, sel: list[int], bits: tuple[int, ...],
                 levels: int, progress: Callable[[int, int], None] | None,
-                brick: int = 0) -> dict[str, Any]:
-    v = source.version()
+                brick: int, partial: PartialSite, v) -> dict[str, Any]:
     meta = _site_meta(views.metadata(source, v), sel, bits, levels)
     names = [f["name"] for f in meta["fields"]]
     files = {"field": "field/{k}/{bits}/{level}/{frame}.gz", "labels": "labels/{frame}.gz",
@@ -207,33 +208,29 @@ def _write_data(source: StoreSource, w: SiteWriter, sel: list[int], bits: tuple[
     sections = Sections(source)
     hists: dict[str, dict] = {n: {"frames": []} for n in names}
     occ_shape = None
-    for j, i in enumerate(sel):          # j: the site's frame, i: the store's
-        occ, occ_d = source.occupancy_frame(i, version=v)
-        wanted = {lv: np.argwhere(occupied_bricks(occ, brick << lv, by_level[lv]))
-                  for lv in brick_levels}
-        for k, name in enumerate(names):
-            for b in bits:
-                for level in range(levels):
-                    arr, d = source.field_frame(name, i, b, level, version=v)
-                    volumes[name].setdefault(str(b), {})[str(level)] = {
-                        "shape": d["shape"], "dtype": d["dtype"], "scale": d["scale"]}
-                    w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=j),
-                            arr)
-                    for zyx in wanted.get(level, ()):   # /api/brick's bytes, cut from it
-                        w.array("data/" + files["brick"].format(
-                            k=k, bits=b, level=level, frame=j, b="_".join(map(str, zyx))),
-                            brick_of_payload(arr, tuple(zyx), brick))
-            h = sections.histogram(name, str(i), HIST_BINS)
-            hists[name]["frames"].append(h["counts"])
-            hists[name].update(range=h["range"], edges=h["edges"], bins=h["bins"])
-        lab, d = source.labels_frame(i, version=v)
-        labels.append({"dtype": d["dtype"], "shape": d["shape"], "max_label": d["max_label"]})
-        w.array("data/" + files["labels"].format(frame=j), lab)
-        occ_shape = occ_d["shape"]
-        w.array("data/" + files["occupancy"].format(frame=j), occ)
-        density.append(source.chord_density(i, v))
+
+    def finished(j, rec):      # every file of site frame j is on the disk
+        partial.done(j, rec)
         if progress is not None:
             progress(j + 1, len(sel))
+    for j, i in enumerate(sel):          # j: the site's frame, i: the store's
+        if j < len(partial.records):     # finished by a run before
+            rec = partial.records[j]
+            if progress is not None:
+                progress(j + 1, len(sel))
+        else:
+            rec = _write_frame(source, v, w, j, i, names, bits, levels, files, brick,
+                               brick_levels, by_level, sections)
+            w.after_written(lambda j=j, rec=rec: finished(j, rec))
+        for name in names:
+            hists[name]["frames"].append(rec["histograms"][name]["counts"])
+            hists[name].update({k: rec["histograms"][name][k] for k in ("range", "edges",
+                                                                        "bins")})
+            volumes[name].update(rec["volumes"][name])
+        labels.append(rec["labels"])
+        occ_shape = rec["occupancy_shape"]
+        density.append(rec["density"])
+    w.finish()
     source.check(v)          # the store did not change while it was read
     w.json("data/" + files["histograms"], hists)
     first = _first_view(source, v, sel)
@@ -249,6 +246,37 @@ def _write_data(source: StoreSource, w: SiteWriter, sel: list[int], bits: tuple[
                            "levels": brick_levels,
                            "counts_by_level": {str(lv): list(c) for lv, c in by_level.items()}}}
                if brick else {})}
+
+
+def _write_frame(source, v, w, j, i, names, bits, levels, files, brick, brick_levels,
+                 by_level, sections) -> dict[str, Any]:
+    """Site frame ``j`` (the store's ``i``) handed to the writer; its record
+    (:mod:`.sitepartial`): what the manifest and the histograms take of it."""
+    occ, occ_d = source.occupancy_frame(i, version=v)
+    wanted = {lv: np.argwhere(occupied_bricks(occ, brick << lv, by_level[lv]))
+              for lv in brick_levels}
+    volumes: dict[str, dict] = {n: {} for n in names}
+    hists = {}
+    for k, name in enumerate(names):
+        for b in bits:
+            for level in range(levels):
+                arr, d = source.field_frame(name, i, b, level, version=v)
+                volumes[name].setdefault(str(b), {})[str(level)] = {
+                    "shape": d["shape"], "dtype": d["dtype"], "scale": d["scale"]}
+                w.array("data/" + files["field"].format(k=k, bits=b, level=level, frame=j),
+                        arr)
+                for zyx in wanted.get(level, ()):   # /api/brick's bytes, cut from it
+                    w.array("data/" + files["brick"].format(
+                        k=k, bits=b, level=level, frame=j, b="_".join(map(str, zyx))),
+                        brick_of_payload(arr, tuple(zyx), brick))
+        h = sections.histogram(name, str(i), HIST_BINS)
+        hists[name] = {key: h[key] for key in ("counts", "range", "edges", "bins")}
+    lab, d = source.labels_frame(i, version=v)
+    w.array("data/" + files["labels"].format(frame=j), lab)
+    w.array("data/" + files["occupancy"].format(frame=j), occ)
+    return {"labels": {"dtype": d["dtype"], "shape": d["shape"], "max_label": d["max_label"]},
+            "density": source.chord_density(i, v), "histograms": hists, "volumes": volumes,
+            "occupancy_shape": occ_d["shape"]}
 
 
 def _replace(tmp: str, final: str) -> None:
@@ -282,7 +310,8 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
         A complete voxel store.
     site : str or path-like
         The output folder: new, empty, or a site published before (replaced).
-        Written under a temporary name beside it, then renamed.
+        Written in ``.<site>.publishing`` beside it (:mod:`.sitepartial`: a stopped
+        publish resumes), then renamed.
     frames : str, optional
         The store's frames to publish, ``START:STOP:STEP``
         (:func:`igavox.selection.parse_frames`; default all); the site numbers
@@ -336,28 +365,49 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
     if not os.path.isdir(os.path.dirname(final)):
         raise IgavoxError(f"{final}: the folder {os.path.dirname(final)} does not exist")
     remove_stale(final)
-    tmp = temporary_name(final)
-    w = SiteWriter(tmp)
+    with target_lock(final):           # one publisher of SITE at a time
+        return _publish(source, final, sel, bits, levels, bricks, progress)
+
+
+def _publish(source, final, sel, bits, levels, bricks, progress) -> dict[str, Any]:
+    v = source.version()
+    plan = {"store": source.root, "frames": sel, "identities": [v.identity(i) for i in sel],
+            "bits": list(bits), "levels": levels, "bricks": bricks, "site_format": FORMAT}
+    with writing(final):
+        partial = PartialSite(final, plan)
+    w = SiteWriter(partial.root)
     try:
-        os.mkdir(tmp)
         from .server import static_files
         static = static_files()
         for name, body in sorted(static.items()):
             if name != "index.html":
                 w.write(f"static/{name}", body)
         w.write("index.html", _index_html(static, source.name))
-        manifest = _write_data(source, w, sel, bits, levels, progress, bricks)
-        w.finish()
+        manifest = _write_data(source, w, sel, bits, levels, progress, bricks, partial, v)
         w.json(MANIFEST, manifest)
+        partial.seal()
         w.sync()
-        _replace(tmp, final)
+        _replace(partial.root, final)
     except OSError as exc:
         w.abort()
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise write_error(final, exc) from None
+        reason = exc.strerror or " ".join(str(exc).split()) or type(exc).__name__
+        raise OutputError(f"{final}: cannot write: {reason}; nothing was left at that name "
+                          f"(the {partial.finished} frames finished are kept in "
+                          f"{partial.root}: run the same command again to resume)") from None
     except BaseException:
-        w.abort()      # no thread writes into the folder while it is removed
-        with contextlib.suppress(OSError):
-            shutil.rmtree(tmp, ignore_errors=True)
+        w.abort()      # no thread writes into the folder after this
         raise
-    return {"site": final, "files": w.files, "bytes": w.nbytes, "frames": len(manifest["labels"])}
+    resumed = len(partial.records)
+    files, nbytes = w.files, w.nbytes
+    if resumed:           # the files of the frames written before count too
+        files, nbytes = _tree_size(final)
+    return {"site": final, "files": files, "bytes": nbytes, "frames": len(manifest["labels"]),
+            "resumed": resumed}
+
+
+def _tree_size(root: str) -> tuple[int, int]:
+    files = nbytes = 0
+    for d, _, names in os.walk(root):
+        files += len(names)
+        nbytes += sum(os.path.getsize(os.path.join(d, n)) for n in names)
+    return files, nbytes

@@ -15,6 +15,7 @@ import json
 import os
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any, Callable
 
 import numpy as np
 
@@ -43,7 +44,8 @@ class SiteWriter:
         self.folders: set[str] = {root}
         n = threads or min(4, os.cpu_count() or 1)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="igavox-site")
-        self._pending: collections.deque[tuple[Future, int]] = collections.deque()
+        # (job, bytes) or (None, callback): a callback runs once the jobs before it end
+        self._pending: collections.deque[tuple[Future | None, Any]] = collections.deque()
         self._pending_bytes = 0
         self._lock = threading.Lock()
 
@@ -79,12 +81,25 @@ class SiteWriter:
             lambda: self._put(path, gzip.compress(memoryview(flat), GZIP_LEVEL, mtime=0)))
         self._pending.append((job, flat.nbytes))
         self._pending_bytes += flat.nbytes
+        self._collect()
+
+    def after_written(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` (on this thread) once every file asked for so far is
+        written: from a later :meth:`array` or :meth:`finish`."""
+        self._pending.append((None, callback))
+        self._collect()
+
+    def _collect(self) -> None:
         while self._pending and (self._pending_bytes > MAX_PENDING_BYTES
+                                 or self._pending[0][0] is None
                                  or self._pending[0][0].done()):
             self._wait_oldest()
 
     def _wait_oldest(self) -> None:
         job, n = self._pending.popleft()
+        if job is None:
+            n()
+            return
         self._pending_bytes -= n
         job.result()
 
