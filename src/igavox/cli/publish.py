@@ -52,9 +52,14 @@ def run(args) -> int:
     else:
         raise IgavoxError(f"--bricks {args.bricks!r}: give auto, 0, 8, 16, 32 or 64")
     bar, t0 = Progress(args.quiet), time.monotonic()
+    base = [t0, 0, 0]     # the rate's start (time, frames) and the last report's frames
 
     def progress(done, total):
-        bar(done, total, (time.monotonic() - t0) / max(done, 1))
+        now = time.monotonic()
+        if done - base[2] > 1:      # the frames a stopped run finished, reported at once
+            base[:2] = now, done
+        base[2] = done
+        bar(done, total, (now - base[0]) / max(done - base[1], 1))
     out = publish(args.store, args.output, frames=args.frames, bits=bits, levels=args.levels,
                   overwrite=args.overwrite, bricks=bricks, progress=progress)
     if not args.quiet:

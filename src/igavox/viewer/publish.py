@@ -214,9 +214,9 @@ def _write_data(source: StoreSource, w: SiteWriter, sel: list[int], bits: tuple[
         if progress is not None:
             progress(j + 1, len(sel))
     for j, i in enumerate(sel):          # j: the site's frame, i: the store's
-        if j < len(partial.records):     # finished by a run before
+        if j < len(partial.records):     # finished by a run before: reported at once
             rec = partial.records[j]
-            if progress is not None:
+            if progress is not None and j + 1 == len(partial.records):
                 progress(j + 1, len(sel))
         else:
             rec = _write_frame(source, v, w, j, i, names, bits, levels, files, brick,
@@ -329,7 +329,8 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
         for a grid of at least :data:`.payloads.BRICK_MIN_EDGE` voxels on every
         axis, else none.
     progress : callable, optional
-        ``progress(frames_done, n_frames)`` after each frame.
+        ``progress(frames_done, n_frames)`` after each frame is on the disk; the
+        frames a stopped run finished are one call, before the first new frame.
 
     Returns
     -------
