@@ -58,6 +58,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import IgavoxError
+from ..version import __version__
 from ..output.atomic import (OutputError, fsync_path, remove_stale, temporary_name,
                              writing)
 from ..output.targets import target_lock
@@ -373,7 +374,8 @@ def publish(store, site, *, frames: str | None = None, bits=(8,),
 def _publish(source, final, sel, bits, levels, bricks, progress) -> dict[str, Any]:
     v = source.version()
     plan = {"store": source.root, "frames": sel, "identities": [v.identity(i) for i in sel],
-            "bits": list(bits), "levels": levels, "bricks": bricks, "site_format": FORMAT}
+            "bits": list(bits), "levels": levels, "bricks": bricks, "site_format": FORMAT,
+            "igavox": __version__}       # another igavox may encode payloads otherwise
     with writing(final):
         partial = PartialSite(final, plan)
     w = SiteWriter(partial.root)

@@ -8,7 +8,7 @@ file system, so the final rename is atomic):
 ``plan.json``
     What fixes the site's content: the store (its path and the identity of every
     selected frame, so a frame rewritten since starts the site over), the frames,
-    bit depths, levels, brick edge and the site format.  A run with another plan
+    bit depths, levels, brick edge, the site format and igavox's version.  A run with another plan
     removes the folder and starts afresh.
 ``progress/<frame>.json``
     Written (and flushed to the disk) once every file of the site's frame
