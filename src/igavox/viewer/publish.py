@@ -60,7 +60,7 @@ import numpy as np
 from ..errors import IgavoxError
 from ..version import __version__
 from ..output.atomic import (OutputError, fsync_path, remove_stale, temporary_name,
-                             writing)
+                             write_error, writing)
 from ..output.targets import target_lock
 from ..selection import parse_frames
 from ..view.nodes import LabelStyle
@@ -393,10 +393,9 @@ def _publish(source, final, sel, bits, levels, bricks, progress) -> dict[str, An
         _replace(partial.root, final)
     except OSError as exc:
         w.abort()
-        reason = exc.strerror or " ".join(str(exc).split()) or type(exc).__name__
-        raise OutputError(f"{final}: cannot write: {reason}; nothing was left at that name "
-                          f"(the {partial.finished} frames finished are kept in "
-                          f"{partial.root}: run the same command again to resume)") from None
+        raise OutputError(f"{write_error(final, exc)} (the {partial.finished} frames "
+                          f"finished are kept in {partial.root}: run the same command "
+                          "again to resume)") from None
     except BaseException:
         w.abort()      # no thread writes into the folder after this
         raise
